@@ -1,0 +1,23 @@
+"""Signed distances and ray tests of the primitives that model the hand and arm as occluders.
+
+All shapes live in one frame chosen by the caller (the object frame when carving, the world frame for
+rendering); distances are in metres, negative inside.
+"""
+
+from nbvjax.geometry.primitives import (
+    Boxes,
+    Capsules,
+    Occluder,
+    box_signed_distance,
+    capsule_signed_distance,
+    transform_occluder,
+)
+
+__all__ = [
+    "Boxes",
+    "Capsules",
+    "Occluder",
+    "box_signed_distance",
+    "capsule_signed_distance",
+    "transform_occluder",
+]
