@@ -1,0 +1,167 @@
+"""Batched inverse kinematics with optimistix (Levenberg-Marquardt), many targets x many seeds at once.
+
+The target is ``T_root_link`` of one link (root frame, metres). Only the ``free`` actuated joints move
+(default: the joints on the root-to-target chain); every other joint keeps its value from ``q_fixed`` (or
+from the seed). Joint limits hold by construction: each bounded free joint is ``q = c + h sin(u)`` of an
+unconstrained ``u`` (``c``, ``h`` the centre and half-range), continuous joints are ``q = u``; returned
+joints are additionally clipped into the limits and their errors recomputed from that q. A target that no
+seed reaches is reported with ``success = False``; nothing raises inside the solve.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Float
+
+from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax.kinematics.fk import chain_pose, check_q
+from nbvjax.kinematics.robot import Robot
+
+
+class IKResult(eqx.Module):
+    """Best solution per target over the seeds."""
+
+    q: Float[Array, "*batch dof"]  # full actuated configuration (rad / m)
+    success: Bool[Array, " *batch"]  # position_error <= tol and rotation_error <= tol
+    position_error: Float[Array, " *batch"]  # m, |p - p_target|
+    rotation_error: Float[Array, " *batch"]  # rad, angle of R_target^T R
+
+
+def _pose_errors(robot, q, chain, T_target: jaxlie.SE3):
+    T = chain_pose(robot, q, chain)
+    pos = jnp.linalg.norm(T.translation() - T_target.translation(), axis=-1)
+    rot = jnp.linalg.norm((T_target.rotation().inverse() @ T.rotation()).log(), axis=-1)
+    return pos, rot
+
+
+@eqx.filter_jit
+def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol):
+    # T_target: (B, 7) wxyz_xyz; seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
+    dtype = seeds.dtype
+    free_idx = np.array(free, dtype=np.int32)
+    lo = robot.lower[free_idx].astype(dtype)
+    hi = robot.upper[free_idx].astype(dtype)
+    bounded = jnp.isfinite(lo) & jnp.isfinite(hi)
+    c = jnp.where(bounded, 0.5 * (lo + hi), 0.0)
+    h = jnp.where(bounded, 0.5 * (hi - lo), 1.0)
+
+    def to_q(u, base):
+        qf = jnp.where(bounded, c + h * jnp.sin(u), u)
+        return base.at[free_idx].set(qf)
+
+    def residual(u, args):
+        base, target = args
+        T = chain_pose(robot, to_q(u, base), chain)
+        target = jaxlie.SE3(target)
+        dp = T.translation() - target.translation()
+        dr = (target.rotation().inverse() @ T.rotation()).log()
+        return jnp.concatenate([dp, rot_weight * dr])
+
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+
+    def one(seed, base, target):
+        base = base.at[free_idx].set(seed[free_idx])  # non-free joints from q_fixed
+        s = jnp.clip((seed[free_idx] - c) / h, -0.999, 0.999)
+        u0 = jnp.where(bounded, jnp.arcsin(s), seed[free_idx])
+        sol = optx.least_squares(residual, solver, u0, args=(base, target), max_steps=max_steps, throw=False)
+        u = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, u0)
+        q = to_q(u, base)
+        q = q.at[free_idx].set(jnp.clip(q[free_idx], lo, hi))
+        return q
+
+    B, S = seeds.shape[:2]
+    q_all = jax.vmap(jax.vmap(one, in_axes=(0, None, None)), in_axes=(0, 0, 0))(seeds, q_fixed, T_target)
+    pos, rot = _pose_errors(robot, q_all, chain, jaxlie.SE3(T_target[:, None, :]))
+    pos = jnp.where(jnp.isfinite(pos), pos, jnp.inf)
+    rot = jnp.where(jnp.isfinite(rot), rot, jnp.inf)
+    ok = (pos <= pos_tol) & (rot <= rot_tol)
+    err = pos / pos_tol + rot / rot_tol
+    if q_reference is None:
+        score = jnp.where(ok, err, 1e6 + err)
+    else:
+        dist = jnp.max(jnp.abs(q_all - q_reference[:, None, :])[..., free_idx], axis=-1)
+        score = jnp.where(ok, dist, 1e6 + err)
+    best = jnp.argmin(score, axis=1)
+    take = lambda x: jnp.take_along_axis(x, best.reshape((B, 1) + (1,) * (x.ndim - 2)), axis=1)[:, 0]
+    return IKResult(take(q_all), take(ok), take(pos), take(rot))
+
+
+def solve_ik(
+    robot: Robot,
+    target_link: str,
+    T_root_target: Float[Array, "*batch 4 4"] | jaxlie.SE3,
+    seeds: Float[Array, "seeds dof"] | Float[Array, "*batch seeds dof"],
+    *,
+    q_fixed: Float[Array, " dof"] | Float[Array, "*batch dof"] | None = None,
+    free_joints: tuple[str, ...] | None = None,
+    q_reference: Float[Array, " dof"] | Float[Array, "*batch dof"] | None = None,
+    max_steps: int = 40,
+    position_tolerance: float = 1e-3,
+    rotation_tolerance: float = 1e-2,
+    rotation_weight: float = 0.2,
+    rtol: float = 1e-7,
+    atol: float = 1e-7,
+) -> IKResult:
+    """Solve ``T_root_link(q) = T_root_target`` for every target, trying every seed, keeping the best.
+
+    Args:
+        robot: the robot.
+        target_link: name of the link whose pose is prescribed (e.g. ``"bhand_grasp"``).
+        T_root_target: target poses in the root frame, ``(..., 4, 4)`` or a ``jaxlie.SE3`` of batch ``(...)``.
+        seeds: initial configurations, full actuated vectors: ``(S, dof)`` shared by all targets or
+            ``(..., S, dof)`` per target. Only their free entries matter unless ``q_fixed`` is None.
+        q_fixed: values of the non-free joints, ``(dof,)`` or ``(..., dof)``; default the first seed.
+        free_joints: actuated joints the solver may move; default ``robot.chain_joints(target_link)``.
+        q_reference: if given, among successful seeds the one nearest (max-norm over free joints) to it
+            wins, else the one with the smallest normalised pose error.
+        max_steps: Levenberg-Marquardt iterations (fixed; static).
+        position_tolerance, rotation_tolerance: success thresholds (m, rad).
+        rotation_weight: metres per radian weighting the rotation residual against the position residual.
+        rtol, atol: optimistix convergence tolerances.
+
+    Returns:
+        ``IKResult`` with batch shape ``(...)`` (the targets' batch shape).
+    """
+    if not isinstance(robot, Robot):
+        raise ValueError(f"robot must be an nbvjax.Robot, got {type(robot).__name__}")
+    chain = robot.chain(target_link)
+    T = check_rigid(T_root_target, "T_root_target")
+    batch = T.get_batch_axes()
+    dof = robot.num_joints
+    seeds = check_q(robot, seeds, "seeds")
+    require(seeds.ndim >= 2, f"seeds must have shape (S, {dof}) or (..., S, {dof}), got {tuple(seeds.shape)}")
+    require(seeds.ndim == 2 or seeds.shape[:-2] == batch,
+            f"seeds must have shape (S, {dof}) or {batch + (-1, dof)}, got {tuple(seeds.shape)}")  # fmt: skip
+    require(seeds.shape[-2] >= 1, "seeds must hold at least one seed")
+    if free_joints is None:
+        free_joints = robot.chain_joints(target_link)
+    if isinstance(free_joints, str):
+        free_joints = (free_joints,)
+    free = tuple(sorted({robot.joint_index(n) for n in free_joints}))
+    require(len(free) > 0, f"free_joints is empty: no actuated joint moves {target_link!r}")
+    dtype = seeds.dtype
+    n = int(np.prod(batch, dtype=np.int64))
+    S = seeds.shape[-2]
+    seeds_b = jnp.broadcast_to(seeds, batch + (S, dof)).reshape(n, S, dof)
+
+    def per_target(x, name):
+        if x is None:
+            return None
+        x = check_q(robot, x, name).astype(dtype)
+        require(x.ndim == 1 or x.shape[:-1] == batch, f"{name} must have shape ({dof},) or {batch + (dof,)}, got {tuple(x.shape)}")
+        return jnp.broadcast_to(x, batch + (dof,)).reshape(n, dof)
+
+    qf = per_target(q_fixed, "q_fixed")
+    if qf is None:
+        qf = seeds_b[:, 0, :]
+    qr = per_target(q_reference, "q_reference")
+    require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be a positive int, got {max_steps!r}")
+    target = T.wxyz_xyz.astype(dtype).reshape(n, 7)
+    res = _solve(robot, target, seeds_b, qf, qr, chain, free, max_steps, float(position_tolerance),
+                 float(rotation_tolerance), float(rotation_weight), float(rtol), float(atol))  # fmt: skip
+    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

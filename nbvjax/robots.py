@@ -1,0 +1,305 @@
+"""The bundled robot: Barrett WAM 7-DOF + BarrettHand BH8-280 + depth camera on a pan-tilt unit.
+
+The URDF is *generated* here from the published kinematic tables (shared/facts.md) so the package never
+depends on a data file: ``robots/wam_bhand.urdf`` at the repository top is the committed output of
+:func:`wam_bhand_urdf_text` (a test checks they agree). :func:`wam_bhand_urdf_path` returns that file when
+the repository is present (editable install) and otherwise writes the generated text once to a cache
+directory and returns that path, so an installed wheel finds the URDF too.
+
+Frames (metres, radians; ``T_a_b`` maps frame-b points into frame a):
+
+- ``world``: robot base frame at the base plate, z up; the table and object are in front (+x).
+- ``wam_link1..7``: URDF link i is the standard-DH frame i-1 rotated by q_i about its z axis (the only way a
+  URDF can express standard DH). The standard-DH frame 7 (the flange) is ``wam_tool``.
+- ``bhand_palm``: at the flange, z out of the palm. Finger links are the BH8 manual's modified-DH frames;
+  F1 and F2 sit on the palm's -y side, F3 opposes them on +y; x of the palm runs from F1 (-x) to F2 (+x).
+- ``bhand_grasp``: palm surface centre, z along the approach direction (out of the palm), axes as the palm.
+- ``bhand_f{1,2,3}_tip``: fingertip pad centre, z out of the pad (towards the grasped object).
+- ``camera_optical_frame``: OpenCV (z forward, x right, y down) on ``ptu_tilt_link``.
+
+Joint conventions for the hand (decided here, documented once):
+
+- ``bhand_f1_spread`` is the hand's single spread DOF (0..pi); ``bhand_f2_spread`` mimics it with
+  multiplier 1 (the real BH8-280 drives both from one motor). F3 has no spread joint.
+- ``bhand_f{k}_distal`` mimics ``bhand_f{k}_proximal`` with multiplier 1/3 and offset 0; the manual's fixed
+  Phi3 = 42 deg is built into the distal joint origin, so the distal DH angle is q2/3 + 42 deg (facts.md),
+  and the URDF distal value stays in its 0..48 deg range.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+# --- Barrett WAM, standard DH (a, alpha, d) per joint, WAM manual Table 5 ---------------------------
+WAM_DH = (
+    (0.0, -math.pi / 2, 0.0),
+    (0.0, math.pi / 2, 0.0),
+    (0.045, -math.pi / 2, 0.55),
+    (-0.045, math.pi / 2, 0.0),
+    (0.0, -math.pi / 2, 0.30),
+    (0.0, math.pi / 2, 0.0),
+    (0.0, 0.0, 0.060),
+)
+WAM_BASE_HEIGHT = 0.346  # m, base plate to the J1/J2 axis intersection
+WAM_LOWER = (-2.6, -2.0, -2.8, -0.9, -4.76, -1.6, -3.0)  # rad, manual Table 6
+WAM_UPPER = (2.6, 2.0, 2.8, 3.1, 1.24, 1.6, 3.0)
+WAM_VELOCITY = 2.0  # rad/s, every joint (facts.md: the value URDFs in use set)
+WAM_EFFORT = (60.0, 60.0, 45.0, 30.0, 10.0, 10.0, 10.0)  # N m
+WAM_MASS = (10.77, 3.87, 1.80, 2.17, 0.357, 0.409, 0.075)  # kg
+WAM_ARM_JOINTS = tuple(f"wam_j{i}" for i in range(1, 8))
+WAM_HOME = (0.0, -2.0, 0.0, 3.13, 0.0, 0.0, 0.0)  # rad, libbarrett folded home (J4 clipped to 3.1 below)
+
+# --- BarrettHand BH8-280, modified DH, BH8 manual Table 9 --------------------------------------------
+BH_AW, BH_A1, BH_A2, BH_A3, BH_D3, BH_DW = 0.025, 0.050, 0.070, 0.050, 0.0095, 0.076  # m
+BH_PHI2, BH_PHI3 = 0.0, math.radians(42.0)
+BH_SPREAD_MAX = math.pi
+BH_PROXIMAL_MAX = math.radians(140.0)
+BH_DISTAL_MAX = math.radians(48.0)
+BH_DISTAL_RATIO = 1.0 / 3.0
+BH_PALM_DEPTH = 0.076  # m, flange to palm surface (the finger base height Dw)
+BH_FINGER_R = (-1.0, 1.0, 0.0)
+BH_FINGER_J = (1.0, 1.0, -1.0)
+BH_VELOCITY = 2.0  # rad/s (not published; the hand closes 140 deg in about a second)
+HAND_FINGER_JOINTS = ("bhand_f1_spread", "bhand_f1_proximal", "bhand_f2_proximal", "bhand_f3_proximal")
+HAND_LINKS = (
+    "bhand_palm",
+    "bhand_f1_link1", "bhand_f1_link2", "bhand_f1_link3",
+    "bhand_f2_link1", "bhand_f2_link2", "bhand_f2_link3",
+    "bhand_f3_link2", "bhand_f3_link3",
+)  # fmt: skip
+WRIST_LINKS = ("wam_link5", "wam_link6", "wam_link7")
+ARM_LINKS = ("wam_base",) + tuple(f"wam_link{i}" for i in range(1, 8))
+
+# --- Pan-tilt unit and camera (placement chosen for this rig; see module docstring) -------------------
+PTU_BASE_XYZ = (0.50, -0.72, 0.75)  # m, top of the PTU post in world, beside the arm (-y side)
+PTU_BASE_YAW = math.pi / 2  # zero pan looks along world +y, across the arm's front workspace
+PTU_TILT_HEIGHT = 0.05  # m, pan link origin to tilt axis
+CAMERA_IN_TILT = (0.02, 0.0, 0.04)  # m, camera_link origin in ptu_tilt_link (x forward, z up)
+PTU_LIMIT = math.radians(159.0)  # rad, pan and tilt range +-
+PTU_TILT_LIMIT = math.radians(47.0)
+PTU_VELOCITY = 1.0  # rad/s
+
+# Default scan set-up: the camera looks at the point SCAN_RANGE in front of it where the object centre is;
+# the grasp frame sits SCAN_OBJECT_OFFSET behind it (towards the palm), its z axis pointing at the camera.
+SCAN_RANGE = 0.70  # m, camera to the held object's centre (the paper's range)
+SCAN_OBJECT_OFFSET = 0.05  # m, grasp frame to object centre along grasp z
+PTU_DEFAULT = (0.0, 0.2023544645049562)  # rad, pan/tilt that aim the optical axis at SCAN_TARGET
+SCAN_TARGET = (0.5, -0.0010309961154622788, 0.6985137542478646)  # m, world point 0.7 m along the axis
+# Arm configuration that puts bhand_grasp SCAN_RANGE + SCAN_OBJECT_OFFSET along the optical axis, z
+# towards the camera, with the default pan/tilt (found once with nbvjax IK, checked by a test).
+WAM_SCAN = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _rx(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _tr(x: float, y: float, z: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def dh_standard(a: float, alpha: float, d: float, theta: float) -> np.ndarray:
+    """Standard (Spong) DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha), 4x4 NumPy."""
+    return _rz(theta) @ _tr(0, 0, d) @ _tr(a, 0, 0) @ _rx(alpha)
+
+
+def dh_modified(a: float, alpha: float, d: float, theta: float) -> np.ndarray:
+    """Modified (Craig) DH link transform Rx(alpha) Tx(a) Rz(theta) Tz(d), 4x4 NumPy."""
+    return _rx(alpha) @ _tr(a, 0, 0) @ _rz(theta) @ _tr(0, 0, d)
+
+
+def _fmt(v: float) -> str:
+    v = 0.0 if abs(v) < 1e-15 else float(v)
+    return repr(v)
+
+
+def _origin(T: np.ndarray) -> str:
+    """URDF <origin> of a 4x4 transform (rpy: R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    R = T[:3, :3]
+    roll = math.atan2(R[2, 1], R[2, 2])
+    pitch = math.atan2(-R[2, 0], math.hypot(R[2, 1], R[2, 2]))
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    xyz = " ".join(_fmt(x) for x in T[:3, 3])
+    rpy = " ".join(_fmt(x) for x in (roll, pitch, yaw))
+    return f'<origin xyz="{xyz}" rpy="{rpy}"/>'
+
+
+_Y_TO_Z = (0.0, math.pi / 2, 0.0)  # rpy turning a z-axis cylinder along x
+
+
+def _geom(kind: str, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), **size) -> str:
+    if kind == "cylinder":
+        g = f'<cylinder radius="{size["radius"]}" length="{size["length"]}"/>'
+    elif kind == "sphere":
+        g = f'<sphere radius="{size["radius"]}"/>'
+    else:
+        g = f'<box size="{" ".join(str(s) for s in size["size"])}"/>'
+    o = f'<origin xyz="{" ".join(str(x) for x in xyz)}" rpy="{" ".join(_fmt(x) for x in rpy)}"/>'
+    return (
+        f"    <visual>{o}<geometry>{g}</geometry><material name=\"grey\"/></visual>\n"
+        f"    <collision>{o}<geometry>{g}</geometry></collision>\n"
+    )
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.parts: list[str] = []
+
+    def link(self, name: str, *geoms: str, mass: float | None = None) -> None:
+        body = "".join(geoms)
+        if mass is not None:
+            body += (
+                f'    <inertial><mass value="{mass}"/><origin xyz="0 0 0"/>'
+                f'<inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>\n'
+            )
+        self.parts.append(f'  <link name="{name}">\n{body}  </link>\n' if body else f'  <link name="{name}"/>\n')
+
+    def joint(self, name, kind, parent, child, T, axis=(0, 0, 1), limit=None, mimic=None) -> None:
+        s = f'  <joint name="{name}" type="{kind}">\n    <parent link="{parent}"/>\n    <child link="{child}"/>\n'
+        s += f"    {_origin(T)}\n"
+        if kind != "fixed":
+            s += f'    <axis xyz="{" ".join(_fmt(a) for a in axis)}"/>\n'
+        if limit is not None:
+            lo, hi, vel, eff = limit
+            s += f'    <limit lower="{_fmt(lo)}" upper="{_fmt(hi)}" velocity="{vel}" effort="{eff}"/>\n'
+        if mimic is not None:
+            s += f'    <mimic joint="{mimic[0]}" multiplier="{_fmt(mimic[1])}" offset="{_fmt(mimic[2])}"/>\n'
+        self.parts.append(s + "  </joint>\n")
+
+
+def wam_bhand_urdf_text() -> str:
+    """The URDF of the WAM + BH8-280 + pan-tilt camera rig, generated from the kinematic tables."""
+    w = _Writer()
+    w.parts.append(
+        '<?xml version="1.0"?>\n<!-- Generated by nbvjax.robots.wam_bhand_urdf_text() from shared/facts.md; '
+        "do not edit by hand. Frames and joint conventions: see nbvjax/robots.py. -->\n"
+        '<robot name="wam_bhand">\n  <material name="grey"><color rgba="0.6 0.6 0.65 1"/></material>\n'
+    )
+    w.link("world")
+    w.link("wam_base", _geom("box", xyz=(-0.04, 0.0, 0.13), size=(0.24, 0.2, 0.26)))
+    w.joint("world_to_wam_base", "fixed", "world", "wam_base", np.eye(4))
+    # Arm: joint i sits at the standard-DH frame i-1 (origin = the previous row's fixed part).
+    arm_geoms = {
+        1: [_geom("sphere", radius=0.10)],
+        2: [_geom("sphere", radius=0.08)],
+        3: [_geom("cylinder", xyz=(0.0, 0.0, 0.26), radius=0.048, length=0.46)],
+        4: [_geom("cylinder", xyz=(-0.0225, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.055, length=0.135)],
+        5: [_geom("cylinder", xyz=(0.0, 0.0, 0.14), radius=0.045, length=0.22)],
+        6: [_geom("sphere", radius=0.045)],
+        7: [_geom("cylinder", xyz=(0.0, 0.0, 0.03), radius=0.04, length=0.06)],
+    }
+    parent, T = "wam_base", _tr(0, 0, WAM_BASE_HEIGHT)
+    for i in range(1, 8):
+        child = f"wam_link{i}"
+        w.link(child, *arm_geoms[i], mass=WAM_MASS[i - 1])
+        lim = (WAM_LOWER[i - 1], WAM_UPPER[i - 1], WAM_VELOCITY, WAM_EFFORT[i - 1])
+        w.joint(f"wam_j{i}", "revolute", parent, child, T, limit=lim)
+        a, alpha, d = WAM_DH[i - 1]
+        parent, T = child, dh_standard(a, alpha, d, 0.0)
+    w.link("wam_tool")
+    w.joint("wam_j7_to_tool", "fixed", "wam_link7", "wam_tool", T)
+    # Hand.
+    w.link("bhand_palm", _geom("box", xyz=(0.0, 0.0, BH_PALM_DEPTH / 2), size=(0.09, 0.09, BH_PALM_DEPTH)), mass=0.589)
+    w.joint("wam_tool_to_bhand_palm", "fixed", "wam_tool", "bhand_palm", np.eye(4))
+    w.link("bhand_grasp")
+    w.joint("bhand_palm_to_grasp", "fixed", "bhand_palm", "bhand_grasp", _tr(0, 0, BH_PALM_DEPTH))
+    knuckle = _geom("cylinder", xyz=(BH_A1 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.012, length=BH_A1)
+    proximal = _geom("cylinder", xyz=(BH_A2 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.012, length=BH_A2)
+    distal = _geom("cylinder", xyz=(BH_A3 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.0095, length=BH_A3)
+    for k in (1, 2, 3):
+        r, j = BH_FINGER_R[k - 1], BH_FINGER_J[k - 1]
+        f = f"bhand_f{k}"
+        T_palm_1 = dh_modified(r * BH_AW, 0.0, BH_DW, -math.pi / 2 * j)  # spread joint frame at q1 = 0
+        if k == 3:
+            prox_parent, T_prox = "bhand_palm", T_palm_1 @ dh_modified(BH_A1, math.pi / 2, 0.0, BH_PHI2)
+        else:
+            w.link(f"{f}_link1", knuckle)
+            mimic = None if k == 1 else ("bhand_f1_spread", 1.0, 0.0)
+            axis = (0.0, 0.0, r)  # DH angle r*q1: F1 turns about -z, F2 about +z
+            w.joint(f"{f}_spread", "revolute", "bhand_palm", f"{f}_link1", T_palm_1, axis,
+                    (0.0, BH_SPREAD_MAX, BH_VELOCITY, 2.0), mimic)  # fmt: skip
+            prox_parent, T_prox = f"{f}_link1", dh_modified(BH_A1, math.pi / 2, 0.0, BH_PHI2)
+        w.link(f"{f}_link2", proximal)
+        w.joint(f"{f}_proximal", "revolute", prox_parent, f"{f}_link2", T_prox,
+                limit=(0.0, BH_PROXIMAL_MAX, BH_VELOCITY, 2.0))  # fmt: skip
+        w.link(f"{f}_link3", distal)
+        w.joint(f"{f}_distal", "revolute", f"{f}_link2", f"{f}_link3", dh_modified(BH_A2, 0.0, 0.0, BH_PHI3),
+                limit=(0.0, BH_DISTAL_MAX, BH_VELOCITY, 2.0), mimic=(f"{f}_proximal", BH_DISTAL_RATIO, 0.0))  # fmt: skip
+        w.link(f"{f}_tip")
+        w.joint(f"{f}_tip_joint", "fixed", f"{f}_link3", f"{f}_tip", dh_modified(BH_A3, -math.pi / 2, BH_D3, 0.0))
+    # Pan-tilt unit on a post beside the arm, and the depth camera.
+    px, py, pz = PTU_BASE_XYZ
+    w.link("ptu_base", _geom("cylinder", xyz=(0.0, 0.0, -pz / 2), radius=0.03, length=pz))
+    w.joint("world_to_ptu_base", "fixed", "world", "ptu_base", _tr(px, py, pz) @ _rz(PTU_BASE_YAW))
+    w.link("ptu_pan_link", _geom("box", xyz=(0.0, 0.0, 0.025), size=(0.06, 0.06, 0.05)))
+    w.joint("ptu_pan", "revolute", "ptu_base", "ptu_pan_link", np.eye(4),
+            limit=(-PTU_LIMIT, PTU_LIMIT, PTU_VELOCITY, 5.0))  # fmt: skip
+    w.link("ptu_tilt_link", _geom("box", xyz=(0.0, 0.0, 0.01), size=(0.04, 0.08, 0.02)))
+    w.joint("ptu_tilt", "revolute", "ptu_pan_link", "ptu_tilt_link", _tr(0, 0, PTU_TILT_HEIGHT), (0.0, 1.0, 0.0),
+            (-PTU_TILT_LIMIT, PTU_TILT_LIMIT, PTU_VELOCITY, 5.0))  # fmt: skip
+    w.link("camera_link", _geom("box", xyz=(-0.01, 0.0, 0.0), size=(0.04, 0.28, 0.04)))
+    w.joint("ptu_tilt_to_camera", "fixed", "ptu_tilt_link", "camera_link", _tr(*CAMERA_IN_TILT))
+    w.link("camera_optical_frame")
+    w.joint("camera_optical_joint", "fixed", "camera_link", "camera_optical_frame", _rz(-math.pi / 2) @ _rx(-math.pi / 2))
+    w.parts.append("</robot>\n")
+    return "".join(w.parts)
+
+
+def _repo_urdf() -> Path:
+    return Path(__file__).resolve().parent.parent / "robots" / "wam_bhand.urdf"
+
+
+def wam_bhand_urdf_path() -> Path:
+    """Path of the WAM + BarrettHand + pan-tilt camera URDF.
+
+    The repository's ``robots/wam_bhand.urdf`` when present (source checkout or editable install); else
+    the generated text written once to ``$NBVJAX_CACHE`` (default: the temp dir) and that path returned.
+    """
+    repo = _repo_urdf()
+    if repo.is_file():
+        return repo
+    cache = Path(os.environ.get("NBVJAX_CACHE", Path(tempfile.gettempdir()) / "nbvjax"))
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / "wam_bhand.urdf"
+    text = wam_bhand_urdf_text()
+    if not path.is_file() or path.read_text() != text:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    return path
+
+
+def wam_default_configuration(robot=None, *, scan: bool = True):
+    """Full actuated configuration (rad) of the bundled rig in ``robot.joint_names`` order.
+
+    ``scan=True``: the arm at :data:`WAM_SCAN` (object in the hand ~0.7 m in front of the camera), the hand
+    open (spread 0, fingers 0) and the pan-tilt at :data:`PTU_DEFAULT`. ``scan=False``: the folded home
+    :data:`WAM_HOME`. ``robot`` defaults to ``Robot.from_urdf(wam_bhand_urdf_path())``. Returns float32.
+    """
+    from nbvjax.kinematics import Robot
+
+    if robot is None:
+        robot = Robot.from_urdf(wam_bhand_urdf_path())
+    arm = WAM_SCAN if scan else tuple(min(v, u) for v, u in zip(WAM_HOME, WAM_UPPER))
+    values = dict(zip(WAM_ARM_JOINTS, arm))
+    values.update(ptu_pan=PTU_DEFAULT[0], ptu_tilt=PTU_DEFAULT[1])
+    missing = [n for n in values if n not in robot.joint_names]
+    if missing:
+        raise ValueError(f"robot lacks the WAM rig joints {missing}; pass the bundled WAM robot")
+    q = np.zeros(len(robot.joint_names), np.float32)
+    for name, v in values.items():
+        q[robot.joint_names.index(name)] = v
+    return q

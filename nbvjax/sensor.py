@@ -1,0 +1,194 @@
+"""PrimeSense-like structured-light depth sensor: range limits, projector, noise, per-pixel variance.
+
+Frames and units: camera frame is OpenCV (x right, y down, z forward); depth images hold z-depth in
+metres with invalid pixels as 0, negative, NaN or inf. The projector sits ``baseline`` metres along
+camera +x. Noise model: Nguyen, Izadi & Lovell (3DIMPVT 2012), see shared/facts.md.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from nbvjax._checks import as_float_array, is_traced, require
+from nbvjax.camera import Intrinsics
+
+
+class DepthSensor(eqx.Module):
+    """A depth camera with its measurement model.
+
+    Attributes:
+        intrinsics: pinhole intrinsics of the depth image.
+        min_range, max_range: z-depths (m) outside which the sensor returns nothing.
+        baseline: projector offset (m) along camera +x.
+        max_incidence: largest angle (rad) between a ray and the surface normal that still returns depth.
+        axial_*: sigma_z(z, theta) = c0 + c1 (z - z0)^2 + c2 / sqrt(z) * theta^2 / (pi/2 - theta)^2 [m].
+        lateral_*: sigma_L(theta) = l0 + l1 * theta / (pi/2 - theta) [px].
+        discontinuity_jump: a depth jump to a 4-neighbour larger than this fraction of the depth marks a
+            depth discontinuity (as does an invalid neighbour).
+        edge_variance_scale: variance multiplier at a discontinuity, falling linearly to 1 over
+            ``edge_ramp_px`` pixels (the paper's footnote 1: data near depth edges is poorest).
+    """
+
+    intrinsics: Intrinsics
+    min_range: float = 0.5
+    max_range: float = 5.0
+    baseline: float = 0.075
+    max_incidence: float = math.radians(75.0)
+    axial_c0: float = 0.0012
+    axial_c1: float = 0.0019
+    axial_z0: float = 0.4
+    axial_c2: float = 0.0001
+    lateral_l0: float = 0.8
+    lateral_l1: float = 0.035
+    discontinuity_jump: float = 0.03
+    edge_variance_scale: float = 4.0
+    edge_ramp_px: int = eqx.field(static=True, default=3)
+
+    def __check_init__(self):
+        require(isinstance(self.intrinsics, Intrinsics), f"intrinsics must be an Intrinsics, got {type(self.intrinsics).__name__}")
+        values = {k: getattr(self, k) for k in ("min_range", "max_range", "baseline", "max_incidence", "edge_variance_scale")}
+        if not is_traced(*values.values()):
+            require(0 < values["min_range"] < values["max_range"], f"need 0 < min_range < max_range, got {values['min_range']}, {values['max_range']}")
+            require(0 < values["max_incidence"] < math.pi / 2, f"max_incidence must be in (0, pi/2) rad, got {values['max_incidence']}")
+            require(values["edge_variance_scale"] >= 1, f"edge_variance_scale must be >= 1, got {values['edge_variance_scale']}")
+        require(isinstance(self.edge_ramp_px, int) and self.edge_ramp_px >= 0, f"edge_ramp_px must be an integer >= 0, got {self.edge_ramp_px!r}")
+
+    @classmethod
+    def primesense(cls, intrinsics: Intrinsics | None = None, **overrides) -> "DepthSensor":
+        """The PrimeSense reference design / Kinect v1 (shared/facts.md); ``overrides`` set any field."""
+        return cls(intrinsics if intrinsics is not None else Intrinsics.primesense(), **overrides)
+
+    # --- noise model -------------------------------------------------------------------------------
+    def axial_sigma(self, z: Float[Array, "*b"], theta: Float[Array, "*b"] | float = 0.0) -> Float[Array, "*b"]:
+        """Axial standard deviation (m) at z-depth ``z`` (m) and incidence angle ``theta`` (rad).
+
+        ``theta`` is clipped to ``max_incidence`` so the model stays finite.
+        """
+        z = jnp.maximum(jnp.asarray(z), 1e-3)
+        theta = jnp.clip(jnp.asarray(theta), 0.0, self.max_incidence)
+        grazing = theta**2 / (jnp.pi / 2 - theta) ** 2
+        return self.axial_c0 + self.axial_c1 * (z - self.axial_z0) ** 2 + self.axial_c2 / jnp.sqrt(z) * grazing
+
+    def lateral_sigma_px(self, theta: Float[Array, "*b"] | float) -> Float[Array, "*b"]:
+        """Lateral standard deviation in pixels at incidence ``theta`` (rad), clipped to ``max_incidence``."""
+        theta = jnp.clip(jnp.asarray(theta), 0.0, self.max_incidence)
+        return self.lateral_l0 + self.lateral_l1 * theta / (jnp.pi / 2 - theta)
+
+    def in_range(self, z: Float[Array, "*b"]) -> Bool[Array, "*b"]:
+        return (z >= self.min_range) & (z <= self.max_range)
+
+    # --- whole depth images ------------------------------------------------------------------------
+    def check_depth(self, depth, name: str = "depth") -> None:
+        """Raise ValueError unless ``depth`` is a floating (H, W) image matching the intrinsics."""
+        shape = (self.intrinsics.height, self.intrinsics.width)
+        as_float_array(depth, name, shape)
+
+    def measurement_variance(self, depth: Float[Array, "h w"]) -> Float[Array, "h w"]:
+        """Per-pixel variance (m^2) of each depth measurement along its line of sight; inf where invalid.
+
+        The incidence angle comes from normals estimated from depth gradients; pixels within
+        ``edge_ramp_px`` of a depth discontinuity get up to ``edge_variance_scale`` times the variance.
+        """
+        self.check_depth(depth)
+        return _measurement_variance(self, jnp.asarray(depth, jnp.float32))
+
+    def valid_mask(self, depth: Float[Array, "h w"]) -> Bool[Array, "h w"]:
+        """Pixels holding a usable measurement: finite, positive and within the range limits."""
+        depth = jnp.asarray(depth)
+        return jnp.isfinite(depth) & (depth > 0) & self.in_range(jnp.where(jnp.isfinite(depth), depth, 0.0))
+
+    def normals(self, depth: Float[Array, "h w"]) -> tuple[Float[Array, "h w 3"], Float[Array, "h w"]]:
+        """Unit surface normals (camera frame, facing the camera) and incidence angles (rad) per pixel."""
+        self.check_depth(depth)
+        return _normals_and_incidence(self, jnp.asarray(depth, jnp.float32))
+
+
+def _clean_depth(sensor: DepthSensor, depth):
+    valid = sensor.valid_mask(depth)
+    return jnp.where(valid, depth, 0.0), valid
+
+
+def _shift(a, step: int, axis: int):
+    """``a`` moved so that index i holds a[i + step] along ``axis`` (edge values repeated)."""
+    n = a.shape[axis]
+    idx = jnp.clip(jnp.arange(n) + step, 0, n - 1)
+    return jnp.take(a, idx, axis=axis)
+
+
+def _tangent(components, depth, valid, jump, axis: int):
+    """Per pixel, the 3D difference to a neighbour along ``axis`` — forward or backward, whichever is a
+    valid continuous neighbour with the smaller depth change — and whether one exists."""
+    n = depth.shape[axis]
+    idx = jnp.arange(n).reshape((n, 1) if axis == 0 else (1, n))
+    dz_f = _shift(depth, 1, axis) - depth
+    dz_b = depth - _shift(depth, -1, axis)
+    ok_f = valid & _shift(valid, 1, axis) & (idx < n - 1) & (jnp.abs(dz_f) <= jump)
+    ok_b = valid & _shift(valid, -1, axis) & (idx > 0) & (jnp.abs(dz_b) <= jump)
+    use_f = ok_f & (~ok_b | (jnp.abs(dz_f) <= jnp.abs(dz_b)))
+    diffs = tuple(
+        jnp.where(use_f, _shift(c, 1, axis) - c, c - _shift(c, -1, axis)) for c in components
+    )
+    return diffs, ok_f | ok_b
+
+
+def _normals_and_incidence(sensor: DepthSensor, depth):
+    depth, valid = _clean_depth(sensor, depth)
+    intr = sensor.intrinsics
+    a = (jnp.arange(intr.width, dtype=jnp.float32)[None, :] - intr.cx) / intr.fx
+    b = (jnp.arange(intr.height, dtype=jnp.float32)[:, None] - intr.cy) / intr.fy
+    points = (depth * a, depth * b, depth)
+    jump = sensor.discontinuity_jump * depth
+    (ux, uy, uz), ok_u = _tangent(points, depth, valid, jump, axis=1)
+    (vx, vy, vz), ok_v = _tangent(points, depth, valid, jump, axis=0)
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    inv_ray = 1.0 / jnp.sqrt(1.0 + a * a + b * b)
+    rx, ry, rz = a * inv_ray, b * inv_ray, inv_ray
+    norm = jnp.sqrt(nx * nx + ny * ny + nz * nz)
+    has_normal = ok_u & ok_v & (norm > 0)
+    inv_norm = jnp.where(has_normal, 1.0 / jnp.where(has_normal, norm, 1.0), 0.0)
+    # Orient towards the camera; pixels without a normal fall back to facing the camera head-on.
+    sign = jnp.where(nx * rx + ny * ry + nz * rz > 0, -inv_norm, inv_norm)
+    nx = jnp.where(has_normal, nx * sign, -rx)
+    ny = jnp.where(has_normal, ny * sign, -ry)
+    nz = jnp.where(has_normal, nz * sign, -rz)
+    cos_theta = jnp.clip(-(nx * rx + ny * ry + nz * rz), 0.0, 1.0)
+    return jnp.stack([nx, ny, nz], axis=-1), jnp.arccos(cos_theta)
+
+
+def _discontinuity_mask(sensor: DepthSensor, depth, valid):
+    """Valid pixels with an invalid 4-neighbour or a depth jump larger than the threshold."""
+    jump = sensor.discontinuity_jump * depth
+    padded = jnp.pad(depth, 1, constant_values=0.0)
+    padded_valid = jnp.pad(valid, 1, constant_values=False)
+    h, w = depth.shape
+    edge = jnp.zeros_like(valid)
+    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+        nd = padded[dy : dy + h, dx : dx + w]
+        nv = padded_valid[dy : dy + h, dx : dx + w]
+        edge = edge | ~nv | (jnp.abs(nd - depth) > jump)
+    return edge & valid
+
+
+def _edge_variance_factor(sensor: DepthSensor, edge):
+    """1 far from discontinuities, ``edge_variance_scale`` on them, linear over ``edge_ramp_px``."""
+    ramp = sensor.edge_ramp_px
+    level = edge.astype(jnp.float32)
+    dilated = edge
+    for _ in range(ramp):
+        dilated = jax.lax.reduce_window(dilated, False, jax.lax.bitwise_or, (3, 3), (1, 1), "SAME")
+        level = level + dilated.astype(jnp.float32)
+    return 1.0 + (sensor.edge_variance_scale - 1.0) * level / (ramp + 1)
+
+
+def _measurement_variance(sensor: DepthSensor, depth):
+    depth, valid = _clean_depth(sensor, depth)
+    _, theta = _normals_and_incidence(sensor, depth)
+    sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), theta)
+    factor = _edge_variance_factor(sensor, _discontinuity_mask(sensor, depth, valid))
+    return jnp.where(valid, sigma**2 * factor, jnp.inf)

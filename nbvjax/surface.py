@@ -1,0 +1,151 @@
+"""Confidence meshes: the zero level set of the combined field with per-vertex variance (Sec. III-B).
+
+The surface is extracted from ``Volume.combined_field`` (D/mu where observed, +1 empty, -1 unknown), so
+the boundary between empty and unknown space closes holes. Each voxel carries a variance: 1/W where
+observed (capped at the hole-fill variance) and the hole-fill variance sigma_hole^2 (5 cm by default,
+as in the paper) elsewhere; a vertex gets the trilinear interpolation of it. Vertices in the object
+frame, metres; variance in m^2; entropy of the Gaussian, 0.5 ln(2 pi e sigma^2), in nats.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+from jaxtyping import Array, Float
+
+from nbvjax._checks import require
+from nbvjax.volume import Volume
+
+HOLE_SIGMA = 0.05  # metres: the paper's standard deviation of hole-filled surface
+CONFIDENT_SIGMA = 0.0005  # metres: shown fully grey
+GREY = np.array([170, 170, 170], np.uint8)
+RED = np.array([220, 30, 30], np.uint8)
+
+
+@dataclass(frozen=True)
+class ConfidenceMesh:
+    """A triangle mesh whose vertices carry the variance of the surface estimate.
+
+    vertices (V, 3) and normals (V, 3, outward: towards empty space) in the object frame (m); faces
+    (F, 3) int indices, counter-clockwise seen from outside; variance (V,) in m^2.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    variance: np.ndarray
+    hole_sigma: float = HOLE_SIGMA
+
+    @property
+    def entropy(self) -> np.ndarray:
+        """Per-vertex entropy 0.5 ln(2 pi e sigma^2) (nats)."""
+        return 0.5 * np.log(2.0 * np.pi * np.e * np.maximum(self.variance, 1e-30))
+
+    @property
+    def hole_filled(self) -> np.ndarray:
+        """Vertices on the empty/unknown boundary, never observed: variance = hole_sigma^2."""
+        return self.variance >= (1.0 - 1e-4) * self.hole_sigma**2
+
+    @property
+    def is_empty(self) -> bool:
+        return len(self.vertices) == 0
+
+    def confidence(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
+        """0 for hole-filled, 1 for sigma <= confident_sigma, log-linear in sigma between."""
+        s = np.log(np.sqrt(np.maximum(self.variance, 1e-30)) / confident_sigma) / np.log(self.hole_sigma / confident_sigma)
+        return 1.0 - np.clip(s, 0.0, 1.0)
+
+    def colors(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
+        """(V, 3) uint8 RGB in the paper's scheme: grey confident, red hole-filled, shades between."""
+        c = self.confidence(confident_sigma)[:, None]
+        return np.round(c * GREY + (1.0 - c) * RED).astype(np.uint8)
+
+    def to_trimesh(self, confident_sigma: float = CONFIDENT_SIGMA) -> trimesh.Trimesh:
+        """A trimesh coloured by confidence, with ``variance`` as a vertex attribute."""
+        rgba = np.concatenate([self.colors(confident_sigma), np.full((len(self.vertices), 1), 255, np.uint8)], axis=1)
+        mesh = trimesh.Trimesh(
+            vertices=self.vertices,
+            faces=self.faces,
+            vertex_normals=self.normals,
+            vertex_colors=rgba,
+            process=False,
+        )
+        mesh.vertex_attributes["variance"] = self.variance.astype(np.float32)
+        return mesh
+
+    def save_ply(self, path: str | Path) -> None:
+        """Binary PLY with per-vertex position, normal, colour and ``variance`` (float, m^2)."""
+        data = trimesh.exchange.ply.export_ply(self.to_trimesh(), encoding="binary", include_attributes=True)
+        Path(path).write_bytes(data)
+
+    @classmethod
+    def load_ply(cls, path: str | Path, hole_sigma: float = HOLE_SIGMA) -> "ConfidenceMesh":
+        path = Path(path)
+        require(path.is_file(), f"path {str(path)!r} is not a file")
+        mesh = trimesh.load(path, process=False, force="mesh")
+        require("variance" in mesh.vertex_attributes, f"{str(path)!r} has no per-vertex 'variance' property")
+        return cls(
+            vertices=np.asarray(mesh.vertices, np.float32),
+            faces=np.asarray(mesh.faces, np.int64),
+            normals=np.asarray(mesh.vertex_normals, np.float32),
+            variance=np.asarray(mesh.vertex_attributes["variance"], np.float32).reshape(-1),
+            hole_sigma=hole_sigma,
+        )
+
+
+def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Array, "nx ny nz"]:
+    """Per-voxel variance (m^2): 1/W where observed, capped at hole_sigma^2, and hole_sigma^2 elsewhere."""
+    cap = hole_sigma**2
+    return jnp.where(volume.observed, jnp.minimum(1.0 / jnp.where(volume.observed, volume.weight, 1.0), cap), cap)
+
+
+def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
+    """Extract the confidence mesh of ``volume`` (object frame, metres).
+
+    With ``fill_holes`` (the paper's surface) the level set includes the empty/unknown boundary; without
+    it only cells whose eight corners are all observed are meshed (a plain TSDF mesh, as Open3D makes).
+    An all-unknown or all-empty volume gives an empty mesh.
+    """
+    from scipy.ndimage import map_coordinates
+    from skimage.measure import marching_cubes
+
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    require(np.isfinite(hole_sigma) and hole_sigma > 0, f"hole_sigma must be positive, got {hole_sigma}")
+    field_ = np.array(volume.combined_field(), np.float32)  # writable copy: skimage needs one
+    observed = np.array(volume.observed)
+    mask = None
+    if not fill_holes:
+        mask = observed.copy()
+    if min(field_.shape) < 2 or field_.min() > 0 or field_.max() < 0 or (mask is not None and not mask.any()):
+        return _empty_mesh(hole_sigma)
+    try:
+        verts, faces, normals, _ = marching_cubes(field_, level=0.0, mask=mask, allow_degenerate=False)
+    except (ValueError, RuntimeError):
+        return _empty_mesh(hole_sigma)
+    if len(faces) == 0:
+        return _empty_mesh(hole_sigma)
+    variance = map_coordinates(np.asarray(voxel_variance(volume, hole_sigma)), verts.T, order=1, mode="nearest")
+    # skimage returns normals along -gradient; our field grows outwards (its faces already wind outwards).
+    normals = -normals
+    vertices = np.asarray(volume.lower, np.float64) + (verts + 0.5) * volume.voxel_size
+    return ConfidenceMesh(
+        vertices=vertices.astype(np.float32),
+        faces=faces.astype(np.int64),
+        normals=normals.astype(np.float32),
+        variance=variance.astype(np.float32),
+        hole_sigma=hole_sigma,
+    )
+
+
+def _empty_mesh(hole_sigma: float) -> ConfidenceMesh:
+    return ConfidenceMesh(
+        vertices=np.zeros((0, 3), np.float32),
+        faces=np.zeros((0, 3), np.int64),
+        normals=np.zeros((0, 3), np.float32),
+        variance=np.zeros((0,), np.float32),
+        hole_sigma=hole_sigma,
+    )

@@ -1,0 +1,316 @@
+"""Probabilistic Curless–Levoy volume of the object (paper Sec. III-B and Sec. IV).
+
+Frame: the object frame; voxel (i, j, k) has its centre at ``lower + (i + 0.5, j + 0.5, k + 0.5) *
+voxel_size`` (metres). Per voxel the volume stores
+
+* ``sdf``: the weighted mean D = sum(w_i d_i) / sum(w_i) of signed distances d_i (metres, positive in
+  front of the surface, i.e. towards the sensor) measured along each pixel's line of sight and kept
+  only within the truncation band |d| <= mu;
+* ``weight``: W = sum(w_i) with w_i = 1 / sigma_i^2 (1/m^2), the accumulated precision;
+* ``empty``: carved, i.e. seen to lie more than mu in front of some measurement (or inside the hand).
+
+A voxel is *observed* where W > 0, *empty* where it was carved and never observed, and *unknown* where
+it was neither. Measurements within ``t_hand`` of the hand only carve, and voxels inside the hand are
+marked empty (Sec. IV, Fig. 3(c)).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int8
+
+from nbvjax._checks import as_float_array, check_rigid, is_traced, require
+from nbvjax.camera import pixel_rays
+from nbvjax.geometry import Occluder
+from nbvjax.sensor import DepthSensor, _measurement_variance
+
+UNKNOWN, EMPTY, OBSERVED = 0, 1, 2
+_FORMAT = "nbvjax.Volume/1"
+
+
+class Volume(eqx.Module):
+    """Weighted signed-distance volume with carved/empty flags, in the object frame (metres)."""
+
+    lower: Float[Array, "3"]
+    sdf: Float[Array, "nx ny nz"]
+    weight: Float[Array, "nx ny nz"]
+    empty: Bool[Array, "nx ny nz"]
+    voxel_size: float = eqx.field(static=True)
+    truncation: float = eqx.field(static=True)
+
+    @classmethod
+    def create(cls, lower, upper, voxel_size: float, truncation: float | None = None) -> "Volume":
+        """An all-unknown volume covering the box ``lower``–``upper`` (object frame, metres).
+
+        ``truncation`` (mu, metres) defaults to 4 voxels. The grid has ceil((upper - lower) / voxel_size)
+        voxels per axis.
+        """
+        lower = np.asarray(as_float_array(lower, "lower", (3,)), np.float64)
+        upper = np.asarray(as_float_array(upper, "upper", (3,)), np.float64)
+        require(np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)), "lower and upper must be finite")
+        require(np.all(upper > lower), f"upper must exceed lower on every axis, got lower={lower}, upper={upper}")
+        require(np.isfinite(voxel_size) and voxel_size > 0, f"voxel_size must be positive, got {voxel_size}")
+        truncation = 4.0 * voxel_size if truncation is None else truncation
+        require(np.isfinite(truncation) and truncation >= voxel_size,
+                f"truncation must be at least one voxel ({voxel_size}), got {truncation}")
+        shape = tuple(int(math.ceil(s / voxel_size - 1e-6)) for s in upper - lower)
+        require(np.prod(shape) <= 2**31 - 1, f"grid {shape} is too large")
+        return cls(
+            lower=jnp.asarray(lower, jnp.float32),
+            sdf=jnp.zeros(shape, jnp.float32),
+            weight=jnp.zeros(shape, jnp.float32),
+            empty=jnp.zeros(shape, bool),
+            voxel_size=float(voxel_size),
+            truncation=float(truncation),
+        )
+
+    # --- derived quantities -----------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.sdf.shape)
+
+    @property
+    def upper(self) -> Float[Array, "3"]:
+        return self.lower + jnp.asarray(self.shape, jnp.float32) * self.voxel_size
+
+    @property
+    def observed(self) -> Bool[Array, "nx ny nz"]:
+        return self.weight > 0
+
+    @property
+    def unknown(self) -> Bool[Array, "nx ny nz"]:
+        return ~self.observed & ~self.empty
+
+    def state(self) -> Int8[Array, "nx ny nz"]:
+        """UNKNOWN (0), EMPTY (1) or OBSERVED (2) per voxel; observation wins over carving."""
+        return jnp.where(self.observed, OBSERVED, jnp.where(self.empty, EMPTY, UNKNOWN)).astype(jnp.int8)
+
+    def centers(self) -> Float[Array, "nx ny nz 3"]:
+        """Voxel centres in the object frame (m)."""
+        return _voxel_centers(self.lower, self.shape, self.voxel_size)
+
+    def combined_field(self) -> Float[Array, "nx ny nz"]:
+        """The field whose zero level set is the surface: D/mu where observed, +1 empty, -1 unknown."""
+        return jnp.where(self.observed, self.sdf / self.truncation, jnp.where(self.empty, 1.0, -1.0))
+
+    # --- persistence ------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """Write the volume to a .npz file; ``Volume.load`` restores it bit for bit."""
+        np.savez_compressed(
+            path,
+            format=np.array(_FORMAT),
+            lower=np.asarray(self.lower),
+            sdf=np.asarray(self.sdf),
+            weight=np.asarray(self.weight),
+            empty=np.asarray(self.empty),
+            voxel_size=np.float64(self.voxel_size),
+            truncation=np.float64(self.truncation),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Volume":
+        path = Path(path)
+        require(path.is_file(), f"path {str(path)!r} is not a file")
+        with np.load(path, allow_pickle=False) as data:
+            require("format" in data and str(data["format"]) == _FORMAT, f"{str(path)!r} is not an nbvjax volume file")
+            return cls(
+                lower=jnp.asarray(data["lower"]),
+                sdf=jnp.asarray(data["sdf"]),
+                weight=jnp.asarray(data["weight"]),
+                empty=jnp.asarray(data["empty"]),
+                voxel_size=float(data["voxel_size"]),
+                truncation=float(data["truncation"]),
+            )
+
+
+def _voxel_centers(lower, shape, voxel_size):
+    axes = [jnp.arange(n, dtype=jnp.float32) for n in shape]
+    grid = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1)
+    return lower + (grid + 0.5) * voxel_size
+
+
+# --- public operations ------------------------------------------------------------------------------
+def integrate(
+    volume: Volume,
+    depth: Float[Array, "h w"],
+    T_obj_cam,
+    sensor: DepthSensor,
+    occluder: Occluder | None = None,
+    t_hand: float = 0.01,
+    mark_occluder_empty: bool = True,
+) -> Volume:
+    """Fuse one depth frame into ``volume`` (pure; returns a new volume).
+
+    Args:
+        volume: the current volume (object frame).
+        depth: (H, W) z-depth image in metres matching ``sensor.intrinsics``; 0, negative, NaN, inf and
+            out-of-range pixels are invalid and ignored.
+        T_obj_cam: camera-to-object rigid transform, a (4, 4) array or ``jaxlie.SE3``.
+        sensor: the depth sensor (gives per-pixel variances, range limits).
+        occluder: the hand (and arm) in the object frame at this frame's configuration, or None.
+        t_hand: measurements whose 3D point lies within this distance (m) of the occluder only carve.
+        mark_occluder_empty: also mark voxels inside the occluder empty (Fig. 3(c)); False gives
+            Fig. 3(b).
+    """
+    _check_frame_inputs(volume, sensor, depth, T_obj_cam, occluder, t_hand, batched=False)
+    T = check_rigid(T_obj_cam, "T_obj_cam")
+    return _integrate_jit(volume, jnp.asarray(depth, jnp.float32), T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty)
+
+
+def integrate_frames(
+    volume: Volume,
+    depths: Float[Array, "n h w"],
+    T_obj_cams,
+    sensor: DepthSensor,
+    occluders: Occluder | None = None,
+    t_hand: float = 0.01,
+    mark_occluder_empty: bool = True,
+) -> Volume:
+    """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame)."""
+    _check_frame_inputs(volume, sensor, depths, T_obj_cams, occluders, t_hand, batched=True)
+    T = check_rigid(T_obj_cams, "T_obj_cams", batch_ndim=1)
+    return _integrate_frames_jit(volume, jnp.asarray(depths, jnp.float32), T, sensor, occluders, jnp.float32(t_hand), mark_occluder_empty)
+
+
+def carve(volume: Volume, depth: Float[Array, "h w"], T_obj_cam, sensor: DepthSensor) -> Volume:
+    """Mark voxels in front of the measurements empty without adding signed distances (all pixels
+    treated as hand measurements)."""
+    _check_frame_inputs(volume, sensor, depth, T_obj_cam, None, 0.0, batched=False)
+    T = check_rigid(T_obj_cam, "T_obj_cam")
+    return _carve_jit(volume, jnp.asarray(depth, jnp.float32), T, sensor)
+
+
+def mark_empty(volume: Volume, occluder: Occluder) -> Volume:
+    """Mark every voxel whose centre lies inside ``occluder`` (object frame) empty and forget its data."""
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    require(isinstance(occluder, Occluder), f"occluder must be an Occluder, got {type(occluder).__name__}")
+    return _mark_empty_jit(volume, occluder)
+
+
+# --- validation -------------------------------------------------------------------------------------
+def _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched: bool) -> None:
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    h, w = sensor.intrinsics.height, sensor.intrinsics.width
+    name = "depths" if batched else "depth"
+    as_float_array(depth, name, (-1, h, w) if batched else (h, w))
+    if occluder is not None:
+        require(isinstance(occluder, Occluder), f"occluder must be an Occluder or None, got {type(occluder).__name__}")
+        if batched:
+            n = depth.shape[0]
+            lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluder)}
+            require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
+    if batched and not isinstance(T, jaxlie.SE3):
+        shape = getattr(T, "shape", np.shape(T))
+        require(len(shape) >= 1 and shape[0] == depth.shape[0],
+                f"T_obj_cams must have one pose per frame ({depth.shape[0]}), got shape {tuple(shape)}")
+    if not is_traced(t_hand):
+        require(np.isfinite(t_hand) and t_hand >= 0, f"t_hand must be a non-negative distance, got {t_hand}")
+
+
+# --- jitted kernels ---------------------------------------------------------------------------------
+def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_hand):
+    """Per pixel: cleaned depth, validity, variance, and whether the measurement is near the hand."""
+    valid = sensor.valid_mask(depth)
+    depth = jnp.where(valid, depth, 0.0)
+    variance = _measurement_variance(sensor, depth)
+    if occluder is None:
+        near_hand = jnp.zeros_like(valid)
+    else:
+        points_obj = T_obj_cam @ (depth[..., None] * pixel_rays(sensor.intrinsics))
+        near_hand = valid & (occluder.signed_distance(points_obj) < t_hand)
+    return depth, valid, variance, near_hand
+
+
+def _camera_frame_grid(volume: Volume, T_obj_cam: jaxlie.SE3):
+    """Voxel centres in the camera frame as three (nx, ny, nz) coordinate arrays (x, y, z).
+
+    Built separably from per-axis offsets, so no (nx, ny, nz, 3) array is ever formed.
+    """
+    T_cam_obj = T_obj_cam.inverse()
+    R = T_cam_obj.rotation().as_matrix()
+    origin = R @ (volume.lower + 0.5 * volume.voxel_size) + T_cam_obj.translation()
+    steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
+    ii = steps[0][:, None, None]
+    jj = steps[1][None, :, None]
+    kk = steps[2][None, None, :]
+    return tuple(origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
+
+
+def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only) -> Volume:
+    """Project every voxel into the image and apply the Curless–Levoy update and carving."""
+    intr = sensor.intrinsics
+    h, w = intr.height, intr.width
+    # Per pixel: depth (0 where invalid) and precision 1/sigma^2 (-1 marks carve-only measurements).
+    depth_table = jnp.where(valid, depth, 0.0).reshape(-1)
+    precision_table = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0)).reshape(-1)
+    x, y, z = _camera_frame_grid(volume, T_obj_cam)
+    inv_z = 1.0 / jnp.where(z > 1e-6, z, 1.0)
+    col = jnp.floor(intr.fx * x * inv_z + intr.cx + 0.5).astype(jnp.int32)
+    row = jnp.floor(intr.fy * y * inv_z + intr.cy + 0.5).astype(jnp.int32)
+    inside = (z > 1e-6) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = jnp.where(inside, row * w + col, 0)
+    measured = jnp.take(depth_table, flat, mode="clip")
+    precision = jnp.take(precision_table, flat, mode="clip")
+    has_data = inside & (measured > 0)
+    only_carve = precision < 0
+    # Signed distance along the line of sight: z difference times the ray's length per unit z.
+    ray_scale = jnp.sqrt(1.0 + (x * x + y * y) * inv_z * inv_z)
+    d = (measured - z) * ray_scale
+    mu = volume.truncation
+    carved = has_data & ((d > mu) | (only_carve & (d > 0)))
+    update = has_data & ~only_carve & (jnp.abs(d) <= mu)
+    w_new = jnp.where(update, precision, 0.0)
+    total = volume.weight + w_new
+    sdf = jnp.where(update, volume.sdf + (d - volume.sdf) * w_new / jnp.where(update, total, 1.0), volume.sdf)
+    return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, total, volume.empty | carved))
+
+
+def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:
+    inside = occluder.signed_distance(volume.centers()) < 0
+    return eqx.tree_at(
+        lambda v: (v.sdf, v.weight, v.empty),
+        volume,
+        (jnp.where(inside, 0.0, volume.sdf), jnp.where(inside, 0.0, volume.weight), volume.empty | inside),
+    )
+
+
+def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty):
+    depth, valid, variance, near_hand = _pixel_data(sensor, depth, T_obj_cam, occluder, t_hand)
+    volume = _fuse(volume, sensor, T_obj_cam, depth, valid, variance, near_hand)
+    if occluder is not None and mark_occluder_empty:
+        volume = _mark_empty_kernel(volume, occluder)
+    return volume
+
+
+@eqx.filter_jit
+def _integrate_jit(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty):
+    return _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty)
+
+
+@eqx.filter_jit
+def _integrate_frames_jit(volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty):
+    def step(vol, frame):
+        depth, T, occ = frame
+        return _integrate_one(vol, depth, T, sensor, occ, t_hand, mark_occluder_empty), None
+
+    volume, _ = jax.lax.scan(step, volume, (depths, T_obj_cams, occluders))
+    return volume
+
+
+@eqx.filter_jit
+def _carve_jit(volume, depth, T_obj_cam, sensor):
+    depth, valid, variance, _ = _pixel_data(sensor, depth, T_obj_cam, None, 0.0)
+    return _fuse(volume, sensor, T_obj_cam, depth, valid, variance, valid)
+
+
+@eqx.filter_jit
+def _mark_empty_jit(volume, occluder):
+    return _mark_empty_kernel(volume, occluder)
