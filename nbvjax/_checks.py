@@ -35,6 +35,17 @@ def as_float_array(value, name: str, shape: tuple | None = None):
     return value
 
 
+def as_vector3(value, name: str) -> np.ndarray:
+    """A finite real 3-vector (ints allowed) as float64, or a ValueError naming ``name``."""
+    arr = np.asarray(value)
+    require(np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating),
+            f"{name} must be a real 3-vector, got dtype {arr.dtype}")
+    require(arr.shape == (3,), f"{name} must have shape (3,), got {arr.shape}")
+    arr = arr.astype(np.float64)
+    require(np.all(np.isfinite(arr)), f"{name} must be finite, got {arr}")
+    return arr
+
+
 def check_rigid(T, name: str, batch_ndim: int | None = None, tol: float = 1e-3) -> jaxlie.SE3:
     """Accept a (..., 4, 4) homogeneous rigid transform or a ``jaxlie.SE3``; return a ``jaxlie.SE3``.
 

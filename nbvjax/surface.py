@@ -87,12 +87,14 @@ class ConfidenceMesh:
         path = Path(path)
         require(path.is_file(), f"path {str(path)!r} is not a file")
         mesh = trimesh.load(path, process=False, force="mesh")
-        require("variance" in mesh.vertex_attributes, f"{str(path)!r} has no per-vertex 'variance' property")
+        raw = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
+        names = raw.dtype.names if raw is not None and raw.dtype.names else ()
+        require("variance" in names, f"{str(path)!r} has no per-vertex 'variance' property")
         return cls(
             vertices=np.asarray(mesh.vertices, np.float32),
             faces=np.asarray(mesh.faces, np.int64),
             normals=np.asarray(mesh.vertex_normals, np.float32),
-            variance=np.asarray(mesh.vertex_attributes["variance"], np.float32).reshape(-1),
+            variance=np.asarray(raw["variance"], np.float32).reshape(-1),
             hole_sigma=hole_sigma,
         )
 
@@ -119,7 +121,12 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
     observed = np.array(volume.observed)
     mask = None
     if not fill_holes:
+        # skimage tests a cube's lowest corner only: require all eight corners observed.
         mask = observed.copy()
+        for axis in range(3):
+            mask[tuple(slice(0, -1) if a == axis else slice(None) for a in range(3))] &= mask[
+                tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
+            ]
     if min(field_.shape) < 2 or field_.min() > 0 or field_.max() < 0 or (mask is not None and not mask.any()):
         return _empty_mesh(hole_sigma)
     try:

@@ -26,7 +26,7 @@ import jaxlie
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int8
 
-from nbvjax._checks import as_float_array, check_rigid, is_traced, require
+from nbvjax._checks import as_float_array, as_vector3, check_rigid, is_traced, require
 from nbvjax.camera import pixel_rays
 from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor, _measurement_variance
@@ -52,9 +52,8 @@ class Volume(eqx.Module):
         ``truncation`` (mu, metres) defaults to 4 voxels. The grid has ceil((upper - lower) / voxel_size)
         voxels per axis.
         """
-        lower = np.asarray(as_float_array(lower, "lower", (3,)), np.float64)
-        upper = np.asarray(as_float_array(upper, "upper", (3,)), np.float64)
-        require(np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)), "lower and upper must be finite")
+        lower = as_vector3(lower, "lower")
+        upper = as_vector3(upper, "upper")
         require(np.all(upper > lower), f"upper must exceed lower on every axis, got lower={lower}, upper={upper}")
         require(np.isfinite(voxel_size) and voxel_size > 0, f"voxel_size must be positive, got {voxel_size}")
         truncation = 4.0 * voxel_size if truncation is None else truncation

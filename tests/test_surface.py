@@ -1,0 +1,76 @@
+import numpy as np
+import open3d as o3d
+import pytest
+import trimesh
+
+from analytic import look_at_matrix, sphere_depth
+from nbvjax import DepthSensor, Volume, extract_mesh, integrate
+from nbvjax.surface import GREY, HOLE_SIGMA, RED, ConfidenceMesh
+
+SENSOR = DepthSensor.primesense()
+
+
+@pytest.fixture(scope="module")
+def one_view_mesh():
+    T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
+    vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
+    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    return extract_mesh(vol)
+
+
+def test_entropy_is_gaussian_entropy(one_view_mesh):
+    m = one_view_mesh
+    np.testing.assert_allclose(m.entropy, 0.5 * np.log(2 * np.pi * np.e * m.variance), rtol=1e-6)
+    hole = m.hole_filled
+    np.testing.assert_allclose(m.entropy[hole], 0.5 * np.log(2 * np.pi * np.e * HOLE_SIGMA**2), rtol=1e-5)
+
+
+def test_colours_grey_to_red(one_view_mesh):
+    m = one_view_mesh
+    colours = m.colors()
+    assert np.all(colours[m.hole_filled] == RED)
+    confident = np.sqrt(m.variance) <= 0.0005
+    fake = ConfidenceMesh(m.vertices[:3], m.faces[:0], m.normals[:3], np.array([1e-8, 0.01**2, HOLE_SIGMA**2], np.float32))
+    c = fake.colors()
+    assert np.all(c[0] == GREY) and np.all(c[2] == RED)
+    assert np.all(c[1] != GREY) and np.all(c[1] != RED)  # a shade between
+    assert c[1][0] > c[1][1]  # reddish
+    tm = m.to_trimesh()
+    np.testing.assert_array_equal(tm.visual.vertex_colors[:, :3], colours)
+    assert not confident[m.hole_filled].any()
+
+
+def test_ply_keeps_variance_and_reads_in_open3d_and_trimesh(one_view_mesh, tmp_path):
+    m = one_view_mesh
+    path = tmp_path / "mesh.ply"
+    m.save_ply(path)
+    back = ConfidenceMesh.load_ply(path)
+    np.testing.assert_array_equal(back.variance, m.variance)
+    np.testing.assert_array_equal(back.vertices, m.vertices)
+    np.testing.assert_array_equal(back.faces, m.faces)
+    tm = trimesh.load(path, process=False)
+    assert len(tm.vertices) == len(m.vertices)
+    o3 = o3d.io.read_triangle_mesh(str(path))
+    assert len(o3.vertices) == len(m.vertices) and len(o3.triangles) == len(m.faces)
+    np.testing.assert_allclose(np.asarray(o3.vertices), m.vertices, atol=1e-6)
+    # Open3D's mesh readers drop custom properties; its tensor point-cloud reader keeps them.
+    points = o3d.t.io.read_point_cloud(str(path))
+    np.testing.assert_array_equal(points.point["variance"].numpy().ravel(), m.variance)
+
+
+def test_load_ply_without_variance_is_an_error(tmp_path):
+    path = tmp_path / "plain.ply"
+    trimesh.creation.box().export(path)
+    with pytest.raises(ValueError, match="variance"):
+        ConfidenceMesh.load_ply(path)
+
+
+def test_fill_holes_false_meshes_only_observed_cells(one_view_mesh):
+    T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
+    vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
+    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    plain = extract_mesh(vol, fill_holes=False)
+    assert len(plain.vertices) > 100
+    assert not plain.hole_filled.any()
+    assert plain.vertices[:, 2].max() < 0.0  # only the seen front half
+    np.testing.assert_allclose(np.linalg.norm(plain.vertices, axis=1), 0.05, atol=0.002)
