@@ -1,0 +1,94 @@
+"""Rigid triangle-mesh bodies for ray casting, and tessellation of hand/arm primitives.
+
+A ``Body`` holds a mesh in its own frame (metres), a label saying what it is (object, hand, arm, table,
+room), and an Embree scene built once and reused for every frame: per frame only the body's pose
+changes, and rays are moved into the body frame rather than the mesh into the world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from nbvjax.geometry import Occluder
+from nbvjax.sim.objects import validate_mesh
+
+NONE, OBJECT, HAND, ARM, TABLE, ROOM = 0, 1, 2, 3, 4, 5
+LABEL_NAMES = {NONE: "none", OBJECT: "object", HAND: "hand", ARM: "arm", TABLE: "table", ROOM: "room"}
+
+CAPSULE_SECTIONS = 48  # segments around a capsule; chord sag r (1 - cos(pi/48)) ~ 0.2% of r
+
+
+class Body:
+    """A rigid mesh (body frame, metres) with a per-pixel ``label`` and a lazily built Embree scene."""
+
+    def __init__(self, mesh: trimesh.Trimesh, label: int, name: str = ""):
+        validate_mesh(mesh, f"mesh of body {name!r}")
+        if label not in LABEL_NAMES:
+            raise ValueError(f"label must be one of {sorted(LABEL_NAMES)}, got {label!r}")
+        self.mesh = mesh
+        self.label = int(label)
+        self.name = name
+        self.triangles = np.asarray(mesh.triangles, np.float64)  # (F, 3, 3), body frame
+        edges1 = self.triangles[:, 1] - self.triangles[:, 0]
+        edges2 = self.triangles[:, 2] - self.triangles[:, 0]
+        normals = np.cross(edges1, edges2)
+        norm = np.linalg.norm(normals, axis=1, keepdims=True)
+        self.face_normals = normals / np.where(norm > 0, norm, 1.0)  # unit, body frame (sign arbitrary)
+        vertices = np.asarray(mesh.vertices, np.float64)
+        lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+        self.center = 0.5 * (lo + hi)  # bounding sphere about the box centre, body frame
+        self.radius = float(np.max(np.linalg.norm(vertices - self.center, axis=1))) + 1e-6
+        self._scene = None
+
+    @property
+    def embree(self):
+        """The Embree scene of the mesh in the body frame (float32 geometry; hits are refined in float64)."""
+        if self._scene is None:
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            scene = rtcore_scene.EmbreeScene()
+            TriangleMesh(scene, self.triangles.astype(np.float32))
+            self._scene = scene
+        return self._scene
+
+    def __repr__(self) -> str:
+        return f"Body({self.name!r}, {LABEL_NAMES[self.label]}, {len(self.triangles)} triangles)"
+
+
+def capsule_mesh(start, end, radius: float, sections: int = CAPSULE_SECTIONS) -> trimesh.Trimesh:
+    """Triangle mesh of the capsule around segment ``start``–``end`` (m), in the frame of the points."""
+    start, end = np.asarray(start, np.float64), np.asarray(end, np.float64)
+    axis = end - start
+    length = float(np.linalg.norm(axis))
+    mesh = trimesh.creation.capsule(height=length, radius=float(radius), count=[sections, sections])
+    T = np.eye(4)
+    if length > 1e-12:
+        T[:3, :3] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / length)[:3, :3]
+    T[:3, 3] = 0.5 * (start + end)
+    mesh.apply_transform(T)
+    return mesh
+
+
+def box_mesh(T_frame_box, half_extents) -> trimesh.Trimesh:
+    """Triangle mesh (12 faces, exact) of the box of ``half_extents`` (m) placed by ``T_frame_box``."""
+    return trimesh.creation.box(extents=2.0 * np.asarray(half_extents, np.float64), transform=np.asarray(T_frame_box, np.float64))
+
+
+def occluder_mesh(occluder: Occluder, sections: int = CAPSULE_SECTIONS) -> trimesh.Trimesh | None:
+    """All capsules and boxes of an (unbatched) ``Occluder`` as one mesh in the occluder's frame; None if empty."""
+    caps, boxes = occluder.capsules, occluder.boxes
+    parts = [capsule_mesh(s, e, r, sections) for s, e, r in zip(np.asarray(caps.start), np.asarray(caps.end), np.asarray(caps.radius))]
+    parts += [box_mesh(T, h) for T, h in zip(np.asarray(boxes.T_frame_box), np.asarray(boxes.half_extents))]
+    if not parts:
+        return None
+    return trimesh.util.concatenate(parts)
+
+
+def occluder_body(occluder: Occluder | None, label: int, name: str) -> Body | None:
+    """A ``Body`` (pose: the occluder's frame) of an occluder's tessellated parts; None if it has none."""
+    if occluder is None:
+        return None
+    mesh = occluder_mesh(occluder)
+    return None if mesh is None else Body(mesh, label, name)
