@@ -115,15 +115,18 @@ def _clean_depth(sensor: DepthSensor, depth):
 
 
 def _shift(a, step: int, axis: int):
-    """``a`` moved so that index i holds a[i + step] along ``axis`` (edge values repeated)."""
+    """``a`` moved by ``step`` (+1 or -1) along ``axis`` so index i holds a[i + step]; edges repeat."""
     n = a.shape[axis]
-    idx = jnp.clip(jnp.arange(n) + step, 0, n - 1)
-    return jnp.take(a, idx, axis=axis)
+    if step > 0:
+        parts = [jax.lax.slice_in_dim(a, step, n, axis=axis), jax.lax.slice_in_dim(a, n - 1, n, axis=axis)]
+    else:
+        parts = [jax.lax.slice_in_dim(a, 0, 1, axis=axis), jax.lax.slice_in_dim(a, 0, n + step, axis=axis)]
+    return jnp.concatenate(parts, axis=axis)
 
 
-def _tangent(components, depth, valid, jump, axis: int):
-    """Per pixel, the 3D difference to a neighbour along ``axis`` — forward or backward, whichever is a
-    valid continuous neighbour with the smaller depth change — and whether one exists."""
+def _depth_gradient(depth, valid, jump, axis: int):
+    """Per pixel, dz per pixel step along ``axis`` from the forward or backward neighbour — whichever is
+    a valid continuous neighbour with the smaller depth change — and whether one exists."""
     n = depth.shape[axis]
     idx = jnp.arange(n).reshape((n, 1) if axis == 0 else (1, n))
     dz_f = _shift(depth, 1, axis) - depth
@@ -131,33 +134,33 @@ def _tangent(components, depth, valid, jump, axis: int):
     ok_f = valid & _shift(valid, 1, axis) & (idx < n - 1) & (jnp.abs(dz_f) <= jump)
     ok_b = valid & _shift(valid, -1, axis) & (idx > 0) & (jnp.abs(dz_b) <= jump)
     use_f = ok_f & (~ok_b | (jnp.abs(dz_f) <= jnp.abs(dz_b)))
-    diffs = tuple(
-        jnp.where(use_f, _shift(c, 1, axis) - c, c - _shift(c, -1, axis)) for c in components
-    )
-    return diffs, ok_f | ok_b
+    return jnp.where(use_f, dz_f, jnp.where(ok_b, dz_b, 0.0)), ok_f | ok_b
 
 
 def _normals_and_incidence(sensor: DepthSensor, depth):
+    """Normals from the depth gradient: with P(u, v) = z (a, b, 1), a = (u - cx)/fx, b = (v - cy)/fy,
+    dP/du x dP/dv is parallel to (-fx z_u, -fy z_v, (u - cx) z_u + (v - cy) z_v + z)."""
     depth, valid = _clean_depth(sensor, depth)
     intr = sensor.intrinsics
-    a = (jnp.arange(intr.width, dtype=jnp.float32)[None, :] - intr.cx) / intr.fx
-    b = (jnp.arange(intr.height, dtype=jnp.float32)[:, None] - intr.cy) / intr.fy
-    points = (depth * a, depth * b, depth)
+    du = jnp.arange(intr.width, dtype=jnp.float32)[None, :] - intr.cx
+    dv = jnp.arange(intr.height, dtype=jnp.float32)[:, None] - intr.cy
     jump = sensor.discontinuity_jump * depth
-    (ux, uy, uz), ok_u = _tangent(points, depth, valid, jump, axis=1)
-    (vx, vy, vz), ok_v = _tangent(points, depth, valid, jump, axis=0)
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    z_u, ok_u = _depth_gradient(depth, valid, jump, axis=1)
+    z_v, ok_v = _depth_gradient(depth, valid, jump, axis=0)
+    has_normal = ok_u & ok_v
+    nx = jnp.where(has_normal, -intr.fx * z_u, 0.0)
+    ny = jnp.where(has_normal, -intr.fy * z_v, 0.0)
+    nz = jnp.where(has_normal, du * z_u + dv * z_v + depth, -1.0)
+    a, b = du / intr.fx, dv / intr.fy
     inv_ray = 1.0 / jnp.sqrt(1.0 + a * a + b * b)
-    rx, ry, rz = a * inv_ray, b * inv_ray, inv_ray
-    norm = jnp.sqrt(nx * nx + ny * ny + nz * nz)
-    has_normal = ok_u & ok_v & (norm > 0)
-    inv_norm = jnp.where(has_normal, 1.0 / jnp.where(has_normal, norm, 1.0), 0.0)
+    inv_norm = 1.0 / jnp.maximum(jnp.sqrt(nx * nx + ny * ny + nz * nz), 1e-30)
+    dot = (nx * a + ny * b + nz) * inv_ray * inv_norm  # cos of the angle between normal and ray
     # Orient towards the camera; pixels without a normal fall back to facing the camera head-on.
-    sign = jnp.where(nx * rx + ny * ry + nz * rz > 0, -inv_norm, inv_norm)
-    nx = jnp.where(has_normal, nx * sign, -rx)
-    ny = jnp.where(has_normal, ny * sign, -ry)
-    nz = jnp.where(has_normal, nz * sign, -rz)
-    cos_theta = jnp.clip(-(nx * rx + ny * ry + nz * rz), 0.0, 1.0)
+    sign = jnp.where(dot > 0, -inv_norm, inv_norm)
+    nx = jnp.where(has_normal, nx * sign, -a * inv_ray)
+    ny = jnp.where(has_normal, ny * sign, -b * inv_ray)
+    nz = jnp.where(has_normal, nz * sign, -inv_ray)
+    cos_theta = jnp.where(has_normal, jnp.clip(jnp.abs(dot), 0.0, 1.0), 1.0)
     return jnp.stack([nx, ny, nz], axis=-1), jnp.arccos(cos_theta)
 
 
