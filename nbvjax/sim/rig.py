@@ -1,0 +1,106 @@
+"""The robot in the simulator: camera pose, hand and arm geometry at a joint configuration, from a URDF.
+
+Uses ``nbvjax.kinematics`` (forward kinematics of the URDF's tree) and the URDF's collision primitives
+(capsules and boxes per link). Links whose names start with ``hand_prefix`` are the hand (label HAND);
+every other link with geometry is the arm (label ARM), except the camera's own mount (``mount_prefixes``),
+which the camera cannot see. Poses are in the URDF root frame (``world``, the robot base), metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.geometry import Boxes, Capsules, Occluder
+from nbvjax.sim.bodies import ARM, HAND, Body, box_mesh, capsule_mesh
+from nbvjax.sim.scene import Placed, Room, Table, make_scene
+
+
+@dataclass(frozen=True)
+class RigState:
+    """The rig at one configuration q: camera and grasp-frame poses (4, 4 float64), the hand and arm
+    occluders (world frame) and the robot's rendered link bodies with their world poses."""
+
+    q: np.ndarray
+    T_world_cam: np.ndarray
+    T_world_hand: np.ndarray
+    hand: Occluder
+    arm: Occluder
+    bodies: tuple[Placed, ...]
+
+
+class RobotRig:
+    """A robot (``nbvjax.kinematics.Robot``) with its link bodies built once for rendering."""
+
+    def __init__(self, robot=None, *, camera_link: str = "camera_optical_frame", hand_link: str = "bhand_grasp",
+                 hand_prefix: str = "bhand_", mount_prefixes: tuple[str, ...] = ("ptu_", "camera_")):
+        from nbvjax.kinematics import Robot
+
+        if robot is None:
+            from nbvjax.robots import wam_bhand_urdf_path
+
+            robot = Robot.from_urdf(wam_bhand_urdf_path())
+        require(isinstance(robot, Robot), f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
+        for name in (camera_link, hand_link):
+            require(name in robot.link_names, f"robot has no link {name!r}")
+        self.robot = robot
+        self.camera_index = robot.link_index(camera_link)
+        self.hand_index = robot.link_index(hand_link)
+        names = robot.link_names
+        self._cap_link = np.asarray(robot.capsule_link, np.int64)
+        self._box_link = np.asarray(robot.box_link, np.int64)
+        self._cap = (np.asarray(robot.capsule_start, np.float64), np.asarray(robot.capsule_end, np.float64), np.asarray(robot.capsule_radius, np.float64))
+        self._box = (np.asarray(robot.box_pose, np.float64), np.asarray(robot.box_half_extents, np.float64))
+        is_mount = np.array([n.startswith(mount_prefixes) for n in names])
+        is_hand = np.array([n.startswith(hand_prefix) for n in names])
+        self._cap_hand = is_hand[self._cap_link] if len(self._cap_link) else np.zeros(0, bool)
+        self._box_hand = is_hand[self._box_link] if len(self._box_link) else np.zeros(0, bool)
+        self._cap_keep = ~is_mount[self._cap_link] if len(self._cap_link) else np.zeros(0, bool)
+        self._box_keep = ~is_mount[self._box_link] if len(self._box_link) else np.zeros(0, bool)
+        self.link_bodies: dict[int, Body] = {}
+        for link in range(len(names)):
+            if is_mount[link]:
+                continue
+            parts = [capsule_mesh(s, e, r) for s, e, r, l in zip(*self._cap, self._cap_link) if l == link]
+            parts += [box_mesh(T, he) for T, he, l in zip(*self._box, self._box_link) if l == link]
+            if parts:
+                import trimesh
+
+                self.link_bodies[link] = Body(trimesh.util.concatenate(parts), HAND if is_hand[link] else ARM, names[link])
+
+    def link_poses(self, q) -> np.ndarray:
+        """T_world_link (n_links, 4, 4) float64 at configuration ``q`` (robot.joint_names order)."""
+        from nbvjax.kinematics import forward_kinematics
+
+        return np.asarray(forward_kinematics(self.robot, jnp.asarray(q, jnp.float32)), np.float64)
+
+    def _occluder(self, poses, hand: bool) -> Occluder:
+        cs = (self._cap_hand == hand) & self._cap_keep
+        bs = (self._box_hand == hand) & self._box_keep
+        T = poses[self._cap_link[cs]]
+        start = np.einsum("kij,kj->ki", T[:, :3, :3], self._cap[0][cs]) + T[:, :3, 3]
+        end = np.einsum("kij,kj->ki", T[:, :3, :3], self._cap[1][cs]) + T[:, :3, 3]
+        boxes = poses[self._box_link[bs]] @ self._box[0][bs]
+        f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+        return Occluder(Capsules(f32(start).reshape(-1, 3), f32(end).reshape(-1, 3), f32(self._cap[2][cs])),
+                        Boxes(f32(boxes).reshape(-1, 4, 4), f32(self._box[1][bs]).reshape(-1, 3)))
+
+    def state(self, q) -> RigState:
+        """Everything the simulator needs from the robot at ``q``."""
+        q = np.asarray(q, np.float64)
+        require(q.shape == (self.robot.num_joints,) and np.all(np.isfinite(q)),
+                f"q must be {self.robot.num_joints} finite joint values, got shape {q.shape}")
+        poses = self.link_poses(q)
+        bodies = tuple(Placed(body, poses[link]) for link, body in self.link_bodies.items())
+        return RigState(q, poses[self.camera_index], poses[self.hand_index], self._occluder(poses, True),
+                        self._occluder(poses, False), bodies)
+
+    def scene(self, q, obj, *, T_hand_obj=None, T_world_obj=None, table: Table | None = Table(), room: Room | None = Room()):
+        """The scene at ``q``: the object held with ``T_hand_obj`` (grasp frame) or placed/resting."""
+        st = self.state(q)
+        held = T_hand_obj is not None
+        return make_scene(obj, st.T_world_cam, T_world_obj=T_world_obj, T_world_hand=st.T_world_hand if held else None,
+                          T_hand_obj=T_hand_obj, hand=st.hand, arm=st.arm, robot_bodies=st.bodies, table=table, room=room)

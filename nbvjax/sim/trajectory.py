@@ -1,0 +1,113 @@
+"""Joint-space trajectories and the frames a moving rig captures along them (the paper fuses data along
+the entire trajectory, not only at the chosen views).
+
+A path is the straight line q(s) = q_start + s (q_end - q_start), s in [0, 1], timed with all joints
+synchronised: constant speed over ``nbvjax.kinematics.trajectory_time`` (the slowest joint at its
+velocity limit), or with ``acceleration_limit`` a trapezoidal profile of the same total time. Frames are
+taken every 1 / ``rate_hz`` seconds from t = 0, plus the final configuration. Seconds, radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim.render import Frame, _as_rng, render
+from nbvjax.sim.rig import RobotRig
+from nbvjax.sim.scene import object_body
+from nbvjax.sim.tracker import TrackerNoise, TrackerOutput, stack_occluders, track
+
+
+def path_parameter(t, duration: float, ramp: float = 0.0):
+    """s(t) in [0, 1] at times ``t`` (s) of a move lasting ``duration`` s; ``ramp`` s of constant
+    acceleration at each end (0: constant speed). Returns float64."""
+    t = np.clip(np.asarray(t, np.float64), 0.0, duration)
+    if duration <= 0:
+        return np.ones_like(t)
+    ramp = min(max(ramp, 0.0), duration / 2)
+    if ramp == 0:
+        return t / duration
+    v = 1.0 / (duration - ramp)  # cruise speed in s per second
+    a = v / ramp
+    s = np.where(t < ramp, 0.5 * a * t**2,
+                 np.where(t > duration - ramp, 1.0 - 0.5 * a * (duration - t) ** 2, 0.5 * a * ramp**2 + v * (t - ramp)))
+    return s
+
+
+def joint_path(robot, q_start, q_end, rate_hz: float = 30.0, acceleration_limit: float | None = None):
+    """Times (N,) s and configurations (N, dof) rad of frames along the move ``q_start`` -> ``q_end``."""
+    from nbvjax.kinematics import trajectory_time
+
+    require(np.isfinite(rate_hz) and rate_hz > 0, f"rate_hz must be positive, got {rate_hz}")
+    q_start, q_end = np.asarray(q_start, np.float64), np.asarray(q_end, np.float64)
+    duration = float(trajectory_time(robot, q_start.astype(np.float32), q_end.astype(np.float32), acceleration_limit=acceleration_limit))
+    ramp = 0.0
+    if acceleration_limit is not None and duration > 0:
+        # Trapezoid of the slowest joint: ramp = v/a, or half the move when it never reaches cruise.
+        v = np.asarray(robot.velocity_limit, np.float64)
+        dq = np.abs(q_end - q_start)
+        j = int(np.argmax(np.where(np.isfinite(v), dq / np.where(np.isfinite(v), v, 1.0), 0.0)))
+        ramp = min(v[j] / float(acceleration_limit), duration / 2)
+    times = np.arange(0.0, duration, 1.0 / rate_hz)
+    times = np.append(times, duration) if duration > 0 else np.zeros(1)
+    s = path_parameter(times, duration, ramp)
+    return times, q_start + s[:, None] * (q_end - q_start)
+
+
+@dataclass(frozen=True)
+class Capture:
+    """Frames captured along a trajectory, ready for ``volume.integrate_frames``.
+
+    times (N,) s; q (N, dof) rad; depths (N, H, W) float32 m; labels (N, H, W) int8; T_obj_cams
+    (N, 4, 4) float32 (tracker estimate); T_obj_cams_true (N, 4, 4) float64; occluders: the hand in the
+    estimated object frame with a leading axis N, or None; frames and tracks: the per-frame records.
+    """
+
+    times: np.ndarray
+    q: np.ndarray
+    depths: np.ndarray
+    labels: np.ndarray
+    T_obj_cams: np.ndarray
+    T_obj_cams_true: np.ndarray
+    occluders: object
+    frames: tuple[Frame, ...]
+    tracks: tuple[TrackerOutput, ...]
+
+
+def capture_trajectory(
+    rig: RobotRig,
+    obj,
+    q_start,
+    q_end,
+    *,
+    T_hand_obj=None,
+    T_world_obj=None,
+    sensor: DepthSensor | None = None,
+    rate_hz: float = 30.0,
+    acceleration_limit: float | None = None,
+    noise: bool = True,
+    tracker_noise: TrackerNoise | None = None,
+    rng=None,
+    **scene_kwargs,
+) -> Capture:
+    """Move the rig from ``q_start`` to ``q_end`` and render every frame (at ``rate_hz``) with its tracker output.
+
+    The object is held with ``T_hand_obj`` (grasp frame) or fixed at ``T_world_obj``; ``scene_kwargs``
+    go to ``RobotRig.scene`` (table, room). ``rng``: numpy Generator or seed for sensor and tracker noise.
+    """
+    require(isinstance(rig, RobotRig), f"rig must be a RobotRig, got {type(rig).__name__}")
+    rng = _as_rng(rng)
+    body = object_body(obj)
+    times, qs = joint_path(rig.robot, q_start, q_end, rate_hz, acceleration_limit)
+    frames, tracks = [], []
+    for q in qs:
+        scene = rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_obj=T_world_obj, **scene_kwargs)
+        frames.append(render(scene, sensor, noise=noise, rng=rng))
+        tracks.append(track(scene, tracker_noise, rng))
+    occluders = stack_occluders([t.occluder for t in tracks]) if tracks[0].occluder is not None else None
+    return Capture(times, qs, np.stack([f.depth for f in frames]), np.stack([f.labels for f in frames]),
+                   np.stack([t.T_obj_cam for t in tracks]), np.stack([t.T_obj_cam_true for t in tracks]),
+                   occluders, tuple(frames), tuple(tracks))
