@@ -98,9 +98,13 @@ class RobotRig:
         return RigState(q, poses[self.camera_index], poses[self.hand_index], self._occluder(poses, True),
                         self._occluder(poses, False), bodies)
 
-    def scene(self, q, obj, *, T_hand_obj=None, T_world_obj=None, table: Table | None = Table(), room: Room | None = Room()):
-        """The scene at ``q``: the object held with ``T_hand_obj`` (grasp frame) or placed/resting."""
+    def scene(self, q, obj, *, T_hand_obj=None, T_world_obj=None, table: Table | None = Table(), room: Room | None = Room(),
+              T_world_cam=None):
+        """The scene at ``q``: the object held with ``T_hand_obj`` (grasp frame) or placed/resting.
+
+        ``T_world_cam`` overrides the camera pose from the URDF's camera link (e.g. an external camera).
+        """
         st = self.state(q)
         held = T_hand_obj is not None
-        return make_scene(obj, st.T_world_cam, T_world_obj=T_world_obj, T_world_hand=st.T_world_hand if held else None,
+        return make_scene(obj, st.T_world_cam if T_world_cam is None else T_world_cam, T_world_obj=T_world_obj, T_world_hand=st.T_world_hand if held else None,
                           T_hand_obj=T_hand_obj, hand=st.hand, arm=st.arm, robot_bodies=st.bodies, table=table, room=room)
