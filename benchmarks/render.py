@@ -1,0 +1,75 @@
+"""Depth rendering speed of the simulated rig: frames/s at 640x480 for object + hand + arm + table + room.
+
+Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s``.
+Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim import HAND, ARM, OBJECT, TABLE, ROOM, object_body, render
+from nbvjax.sim.rig import RobotRig
+
+
+def _look_at(eye, target):
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="few frames (well under a minute)")
+    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--object", default="mug")
+    args = parser.parse_args(argv)
+    n = args.frames or (8 if args.quick else 40)
+
+    from nbvjax.robots import wam_default_configuration
+
+    sensor = DepthSensor.primesense()
+    rig = RobotRig()
+    body = object_body(args.object)
+    q = np.asarray(wam_default_configuration(rig.robot), np.float64)
+    T_hand_obj = np.eye(4)
+    T_hand_obj[2, 3] = 0.04
+    hand = rig.state(q).T_world_hand[:3, 3]
+    # A camera 0.8 m from the held object, looking slightly down, so object, hand, arm, table and room all show.
+    target = hand + np.array([0.0, 0.0, 0.05])
+    eye = target + np.array([0.0, -0.75, 0.25])
+    scene = rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target),
+                      table=__import__("nbvjax.sim", fromlist=["Table"]).Table(top_z=target[2] - 0.35, center_xy=(0.0, 0.2)))
+    rng = np.random.default_rng(0)
+    frame = render(scene, sensor, rng=rng)  # warm-up: builds the Embree scenes
+    counts = {name: int(np.sum(frame.labels == lab)) for name, lab in
+              (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))}
+    print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
+    results = {}
+    for noise in (False, True):
+        start = time.perf_counter()
+        for _ in range(n):
+            render(scene, sensor, noise=noise, rng=rng)
+        results[noise] = n / (time.perf_counter() - start)
+        print(f"noise={noise}: {results[noise]:.2f} frames/s over {n} frames (640x480)")
+    start = time.perf_counter()
+    for _ in range(max(2, n // 4)):
+        rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target))
+    scene_s = (time.perf_counter() - start) / max(2, n // 4)
+    print(f"scene assembly (FK + occluders): {scene_s * 1000:.1f} ms")
+    print(json.dumps({"frames_per_s": round(results[True], 3), "frames_per_s_noise_free": round(results[False], 3),
+                      "width": 640, "height": 480, "frames": n, "scene_ms": round(scene_s * 1000, 2), "labels": counts}))
+
+
+if __name__ == "__main__":
+    main()
