@@ -64,12 +64,12 @@ def test_fused_ycb_model_within_2mm(name):
     _check(name)
 
 
-@needs_data
-@pytest.mark.slow
 THIN = {"024_bowl": "thin wall (~3 mm) is not resolved by a 2 mm-voxel volume under 1.4 mm noise: measured 3.3 mm "
                     "(2.2 mm at 1.5 mm voxels, 4.5 mm truncation)"}
 
 
+@needs_data
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=THIN[n], strict=True)) if n in THIN else n
                                   for n in (OBJECTS or ["none"])])
 def test_fused_ycb_model_within_2mm_all(name):
