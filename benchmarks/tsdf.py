@@ -141,7 +141,7 @@ def main():
             pts.append(p @ T[:3, :3].T + T[:3, 3])
         pts = np.concatenate(pts)
         lower = np.percentile(pts, 0.5, axis=0) - 0.1
-        res = int(np.ceil(np.max(np.percentile(pts, 99.5, axis=0) + 0.1 - lower) / 0.02))
+        res = int(np.ceil(np.max(np.percentile(pts, 99.5, axis=0) + 0.1 - lower) / 0.02 / 8)) * 8  # whole 8^3 bricks
         sev = run_case("7-Scenes heads (2 cm)", s_intr, s_depths, s_poses, lower, res, 0.02, 0.06, repeats)
         result.update(
             seven_scenes_ms_per_frame=sev["ms"], seven_scenes_open3d_uniform_ms=sev["uniform"],

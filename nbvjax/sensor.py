@@ -114,25 +114,15 @@ def _clean_depth(sensor: DepthSensor, depth):
     return jnp.where(valid, depth, 0.0), valid
 
 
-def _shift(a, step: int, axis: int):
-    """``a`` moved by ``step`` (+1 or -1) along ``axis`` so index i holds a[i + step]; edges repeat."""
-    n = a.shape[axis]
-    if step > 0:
-        parts = [jax.lax.slice_in_dim(a, step, n, axis=axis), jax.lax.slice_in_dim(a, n - 1, n, axis=axis)]
-    else:
-        parts = [jax.lax.slice_in_dim(a, 0, 1, axis=axis), jax.lax.slice_in_dim(a, 0, n + step, axis=axis)]
-    return jnp.concatenate(parts, axis=axis)
+def _neighbours(a, pad_value):
+    """(next_col, prev_col, next_row, prev_row) of ``a``, padded with ``pad_value`` past the border."""
+    h, w = a.shape
+    p = jnp.pad(a, 1, constant_values=pad_value)
+    return p[1:h + 1, 2:w + 2], p[1:h + 1, 0:w], p[2:h + 2, 1:w + 1], p[0:h, 1:w + 1]
 
 
-def _depth_gradient(depth, valid, jump, axis: int):
-    """Per pixel, dz per pixel step along ``axis`` from the forward or backward neighbour — whichever is
-    a valid continuous neighbour with the smaller depth change — and whether one exists."""
-    n = depth.shape[axis]
-    idx = jnp.arange(n).reshape((n, 1) if axis == 0 else (1, n))
-    dz_f = _shift(depth, 1, axis) - depth
-    dz_b = depth - _shift(depth, -1, axis)
-    ok_f = valid & _shift(valid, 1, axis) & (idx < n - 1) & (jnp.abs(dz_f) <= jump)
-    ok_b = valid & _shift(valid, -1, axis) & (idx > 0) & (jnp.abs(dz_b) <= jump)
+def _one_sided(dz_f, dz_b, ok_f, ok_b):
+    """The forward or backward difference — whichever is usable and smaller — and whether one is."""
     use_f = ok_f & (~ok_b | (jnp.abs(dz_f) <= jnp.abs(dz_b)))
     return jnp.where(use_f, dz_f, jnp.where(ok_b, dz_b, 0.0)), ok_f | ok_b
 
@@ -145,8 +135,13 @@ def _normals_and_incidence(sensor: DepthSensor, depth):
     du = jnp.arange(intr.width, dtype=jnp.float32)[None, :] - intr.cx
     dv = jnp.arange(intr.height, dtype=jnp.float32)[:, None] - intr.cy
     jump = sensor.discontinuity_jump * depth
-    z_u, ok_u = _depth_gradient(depth, valid, jump, axis=1)
-    z_v, ok_v = _depth_gradient(depth, valid, jump, axis=0)
+    # Invalid neighbours (and those past the border, padded invalid) are never used.
+    zr, zl, zd, zu = _neighbours(depth, 0.0)
+    vr, vl, vd, vu = _neighbours(valid, False)
+    dz_r, dz_l, dz_d, dz_u = zr - depth, depth - zl, zd - depth, depth - zu
+    ok = lambda nv, dz: valid & nv & (jnp.abs(dz) <= jump)
+    z_u, ok_u = _one_sided(dz_r, dz_l, ok(vr, dz_r), ok(vl, dz_l))
+    z_v, ok_v = _one_sided(dz_d, dz_u, ok(vd, dz_d), ok(vu, dz_u))
     has_normal = ok_u & ok_v
     nx = jnp.where(has_normal, -intr.fx * z_u, 0.0)
     ny = jnp.where(has_normal, -intr.fy * z_v, 0.0)
@@ -181,11 +176,14 @@ def _discontinuity_mask(sensor: DepthSensor, depth, valid):
 def _edge_variance_factor(sensor: DepthSensor, edge):
     """1 far from discontinuities, ``edge_variance_scale`` on them, linear over ``edge_ramp_px``."""
     ramp = sensor.edge_ramp_px
-    level = edge.astype(jnp.float32)
-    dilated = edge
-    for _ in range(ramp):
-        dilated = jax.lax.reduce_window(dilated, False, jax.lax.bitwise_or, (3, 3), (1, 1), "SAME")
-        level = level + dilated.astype(jnp.float32)
+    near = edge.astype(jnp.float32)
+    level = near
+    h, w = edge.shape
+    for _ in range(ramp):  # 3x3 dilation, separably, by max over padded slices
+        p = jnp.pad(near, 1)
+        rows = jnp.maximum(jnp.maximum(p[:, 0:w], p[:, 1:w + 1]), p[:, 2:w + 2])
+        near = jnp.maximum(jnp.maximum(rows[0:h], rows[1:h + 1]), rows[2:h + 2])
+        level = level + near
     return 1.0 + (sensor.edge_variance_scale - 1.0) * level / (ramp + 1)
 
 

@@ -27,11 +27,14 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int8
 
 from nbvjax._checks import as_float_array, as_vector3, check_rigid, is_traced, require
+from nbvjax import _fusion
 from nbvjax.camera import pixel_rays
 from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor, _measurement_variance
 
 UNKNOWN, EMPTY, OBSERVED = 0, 1, 2
+# Fraction of 8^3 bricks the brick-sparse update handles per frame before it falls back to the dense one.
+BRICK_CAPACITY = 0.35
 _FORMAT = "nbvjax.Volume/1"
 
 
@@ -228,48 +231,16 @@ def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_h
     return depth, valid, variance, near_hand
 
 
-def _camera_frame_grid(volume: Volume, T_obj_cam: jaxlie.SE3):
-    """Voxel centres in the camera frame as three (nx, ny, nz) coordinate arrays (x, y, z).
-
-    Built separably from per-axis offsets, so no (nx, ny, nz, 3) array is ever formed.
-    """
-    T_cam_obj = T_obj_cam.inverse()
-    R = T_cam_obj.rotation().as_matrix()
-    origin = R @ (volume.lower + 0.5 * volume.voxel_size) + T_cam_obj.translation()
-    steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
-    ii = steps[0][:, None, None]
-    jj = steps[1][None, :, None]
-    kk = steps[2][None, None, :]
-    return tuple(origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
-
-
 def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only) -> Volume:
     """Project every voxel into the image and apply the Curless–Levoy update and carving."""
-    intr = sensor.intrinsics
-    h, w = intr.height, intr.width
-    # Per pixel: depth (0 where invalid) and precision 1/sigma^2 (-1 marks carve-only measurements).
-    depth_table = jnp.where(valid, depth, 0.0).reshape(-1)
-    precision_table = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0)).reshape(-1)
-    x, y, z = _camera_frame_grid(volume, T_obj_cam)
-    inv_z = 1.0 / jnp.where(z > 1e-6, z, 1.0)
-    col = jnp.floor(intr.fx * x * inv_z + intr.cx + 0.5).astype(jnp.int32)
-    row = jnp.floor(intr.fy * y * inv_z + intr.cy + 0.5).astype(jnp.int32)
-    inside = (z > 1e-6) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = jnp.where(inside, row * w + col, 0)
-    measured = jnp.take(depth_table, flat, mode="clip")
-    precision = jnp.take(precision_table, flat, mode="clip")
-    has_data = inside & (measured > 0)
-    only_carve = precision < 0
-    # Signed distance along the line of sight: z difference times the ray's length per unit z.
-    ray_scale = jnp.sqrt(1.0 + (x * x + y * y) * inv_z * inv_z)
-    d = (measured - z) * ray_scale
-    mu = volume.truncation
-    carved = has_data & ((d > mu) | (only_carve & (d > 0)))
-    update = has_data & ~only_carve & (jnp.abs(d) <= mu)
-    w_new = jnp.where(update, precision, 0.0)
-    total = volume.weight + w_new
-    sdf = jnp.where(update, volume.sdf + (d - volume.sdf) * w_new / jnp.where(update, total, 1.0), volume.sdf)
-    return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, total, volume.empty | carved))
+    tables = _fusion.FrameTables.from_pixels(depth, valid, variance, carve_only)
+    if _fusion.brick_sparse_supported(volume.shape):
+        n_bricks = math.prod(n // _fusion.BRICK for n in volume.shape)
+        capacity = max(1, int(math.ceil(BRICK_CAPACITY * n_bricks)))
+        sdf, weight, empty = _fusion.fuse_bricks(volume, sensor.intrinsics, T_obj_cam, tables, capacity)
+    else:
+        sdf, weight, empty = _fusion.fuse_dense(volume, sensor.intrinsics, T_obj_cam, tables)
+    return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, weight, empty))
 
 
 def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:

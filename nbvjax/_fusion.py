@@ -1,0 +1,202 @@
+"""Per-voxel Curless–Levoy update and carving for one depth frame, dense or brick-sparse.
+
+Internal to ``nbvjax.volume``. Frames: voxel indices are turned into camera-frame points with the
+frame's T_cam_obj; depths are z-depths in metres. Signed distances d are measured along the line of
+sight (z difference times the ray's length per unit z, s = |ray| / z >= 1), positive in front.
+
+Per voxel with a valid measurement m at the pixel it projects to:
+* d > mu (or d > 0 for a carve-only measurement near the hand): carved (empty);
+* |d| <= mu and not carve-only: D <- (W D + w d) / (W + w), W <- W + w, w = 1/sigma^2;
+* otherwise nothing changes.
+
+The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
+entirely more than mu in front of fully valid depth is carved as a whole, a brick entirely more than
+mu behind all valid depth (or outside the image) is left alone, and only the remaining bricks run the
+per-voxel update. It gives exactly the dense result (the tests compare them); when more bricks are
+active than its static capacity it falls back to the dense path.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+
+BRICK = 8
+_NEAR = 1e-6
+
+
+class FrameTables(eqx.Module):
+    """Per-pixel lookup tables of one frame: depth (m, 0 = invalid) and precision (1/m^2, -1 = carve-only)."""
+
+    depth: jax.Array
+    precision: jax.Array
+
+    @classmethod
+    def from_pixels(cls, depth, valid, variance, carve_only) -> "FrameTables":
+        return cls(
+            jnp.where(valid, depth, 0.0),
+            jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0)),
+        )
+
+    @property
+    def height(self) -> int:
+        return self.depth.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.depth.shape[1]
+
+
+def _affine(volume, T_obj_cam: jaxlie.SE3):
+    """(origin, R) with p_cam = origin + R @ (index * voxel_size) for voxel indices (i, j, k)."""
+    T_cam_obj = T_obj_cam.inverse()
+    R = T_cam_obj.rotation().as_matrix()
+    origin = R @ (volume.lower + 0.5 * volume.voxel_size) + T_cam_obj.translation()
+    return origin, R
+
+
+def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu):
+    """The per-voxel rule (module docstring) for voxels at camera-frame coordinates x, y, z (m)."""
+    h, w = tables.height, tables.width
+    inv_z = 1.0 / jnp.where(z > _NEAR, z, 1.0)
+    col = jnp.floor(intr.fx * x * inv_z + intr.cx + 0.5).astype(jnp.int32)
+    row = jnp.floor(intr.fy * y * inv_z + intr.cy + 0.5).astype(jnp.int32)
+    inside = (z > _NEAR) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = jnp.where(inside, row * w + col, 0)
+    measured = jnp.take(tables.depth.reshape(-1), flat, mode="clip")
+    precision = jnp.take(tables.precision.reshape(-1), flat, mode="clip")
+    has_data = inside & (measured > 0)
+    only_carve = precision < 0
+    ray_scale = jnp.sqrt(1.0 + (x * x + y * y) * inv_z * inv_z)
+    d = (measured - z) * ray_scale
+    carved = has_data & ((d > mu) | (only_carve & (d > 0)))
+    update = has_data & ~only_carve & (jnp.abs(d) <= mu)
+    w_new = jnp.where(update, precision, 0.0)
+    total = weight + w_new
+    new_sdf = jnp.where(update, sdf + (d - sdf) * w_new / jnp.where(update, total, 1.0), sdf)
+    return new_sdf, total, empty | carved
+
+
+def fuse_dense(volume, intr, T_obj_cam, tables: FrameTables):
+    """Apply the per-voxel rule to every voxel; returns (sdf, weight, empty)."""
+    origin, R = _affine(volume, T_obj_cam)
+    steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
+    ii, jj, kk = steps[0][:, None, None], steps[1][None, :, None], steps[2][None, None, :]
+    x, y, z = (origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
+    return update_voxels(x, y, z, volume.sdf, volume.weight, volume.empty, tables, intr, volume.truncation)
+
+
+def brick_sparse_supported(shape) -> bool:
+    return all(n % BRICK == 0 for n in shape) and min(shape) >= BRICK
+
+
+SPARSE_LEVELS = 6  # windows of up to 2^6 = 64 pixels
+
+
+def _shift_by(a, step: int, axis: int):
+    """``a`` with index i holding a[min(i + step, n - 1)] along ``axis``."""
+    n = a.shape[axis]
+    if step >= n:
+        return jnp.repeat(jax.lax.slice_in_dim(a, n - 1, n, axis=axis), n, axis=axis)
+    edge = jnp.repeat(jax.lax.slice_in_dim(a, n - 1, n, axis=axis), step, axis=axis)
+    return jnp.concatenate([jax.lax.slice_in_dim(a, step, n, axis=axis), edge], axis=axis)
+
+
+def _sparse_table(image, op):
+    """(levels + 1, H, W): level L holds ``op`` over the 2^L x 2^L window starting at each pixel."""
+    tables = [image]
+    for level in range(1, SPARSE_LEVELS + 1):
+        half = 2 ** (level - 1)
+        t = op(tables[-1], _shift_by(tables[-1], half, 0))
+        tables.append(op(t, _shift_by(t, half, 1)))
+    return jnp.stack(tables)
+
+
+def _rect_reduce(table, op, r0, r1, c0, c1):
+    """Exact ``op`` over the pixel rectangle rows r0..r1, cols c0..c1 (inclusive, inside the image),
+    from 4 x 4 overlapping windows of side 2^L <= the shorter side; also whether the rectangle was
+    coverable (longer side <= 4 * 2^L)."""
+    rows, cols = r1 - r0 + 1, c1 - c0 + 1
+    short = jnp.minimum(rows, cols)
+    level = jnp.clip(jnp.floor(jnp.log2(short.astype(jnp.float32))).astype(jnp.int32), 0, SPARSE_LEVELS)
+    size = jnp.left_shift(1, level)
+    ok = (jnp.maximum(rows, cols) <= 4 * size)
+    starts_r = [r0 + ((rows - size) * m) // 3 for m in range(4)]
+    starts_c = [c0 + ((cols - size) * m) // 3 for m in range(4)]
+    result = None
+    for sr in starts_r:
+        for sc in starts_c:
+            v = table[level, sr, sc]
+            result = v if result is None else op(result, v)
+    return result, ok
+
+
+def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
+    """Per brick (nbx, nby, nbz): (carve_whole, untouched) booleans, both conservative."""
+    nb = tuple(n // BRICK for n in volume.shape)
+    origin, R = _affine(volume, T_obj_cam)
+    span = (BRICK - 1) * volume.voxel_size  # voxel-centre extent of a brick
+    corners = jnp.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], jnp.float32) * span
+    grids = jnp.meshgrid(*[jnp.arange(n, dtype=jnp.float32) * BRICK * volume.voxel_size for n in nb], indexing="ij")
+    base = jnp.stack(grids, axis=-1)  # (nbx, nby, nbz, 3) object-frame offset of each brick's first centre
+    pts = origin + (base[..., None, :] + corners) @ R.T  # (nbx, nby, nbz, 8, 3) camera frame
+    z = pts[..., 2]
+    zmin, zmax = z.min(-1), z.max(-1)
+    in_front = zmin > _NEAR
+    safe_z = jnp.where(z > _NEAR, z, 1.0)
+    u = intr.fx * pts[..., 0] / safe_z + intr.cx
+    v = intr.fy * pts[..., 1] / safe_z + intr.cy
+    c0 = jnp.floor(u.min(-1) + 0.5).astype(jnp.int32)
+    c1 = jnp.floor(u.max(-1) + 0.5).astype(jnp.int32)
+    r0 = jnp.floor(v.min(-1) + 0.5).astype(jnp.int32)
+    r1 = jnp.floor(v.max(-1) + 0.5).astype(jnp.int32)
+    h, w = tables.height, tables.width
+    fully_inside = in_front & (c0 >= 0) & (c1 < w) & (r0 >= 0) & (r1 < h)
+    outside = in_front & ((c1 < 0) | (c0 >= w) | (r1 < 0) | (r0 >= h))
+    cr0, cr1 = jnp.clip(r0, 0, h - 1), jnp.clip(r1, 0, h - 1)
+    cc0, cc1 = jnp.clip(c0, 0, w - 1), jnp.clip(c1, 0, w - 1)
+    # Depth 0 marks invalid pixels: a minimum above zmax + mu also proves every pixel valid, and an
+    # invalid pixel (no data) can never be touched, like one far in front of the voxel.
+    depth_min, ok_min = _rect_reduce(_sparse_table(tables.depth, jnp.minimum), jnp.minimum, cr0, cr1, cc0, cc1)
+    depth_max, ok_max = _rect_reduce(_sparse_table(tables.depth, jnp.maximum), jnp.maximum, cr0, cr1, cc0, cc1)
+    mu = volume.truncation
+    # d = (m - z) s with s >= 1: m - z > mu everywhere implies d > mu; m - z < -mu implies d < -mu.
+    carve_whole = fully_inside & ok_min & (depth_min - zmax > mu)
+    untouched = outside | (in_front & ok_max & (depth_max - zmin < -mu))
+    return carve_whole, untouched
+
+
+def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, capacity: int):
+    """Brick-sparse equivalent of ``fuse_dense``; falls back to it above ``capacity`` active bricks."""
+    nbx, nby, nbz = (n // BRICK for n in volume.shape)
+    carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
+    active = ~carve_whole & ~untouched
+    n_active = jnp.sum(active)
+
+    def as_bricks(a):
+        return a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
+
+    def sparse(_):
+        empty = as_bricks(volume.empty) | carve_whole[:, None, :, None, :, None]
+        (bi, bj, bk) = jnp.nonzero(active, size=capacity, fill_value=(nbx, 0, 0))
+        origin, R = _affine(volume, T_obj_cam)
+        local = jnp.arange(BRICK, dtype=jnp.int32)
+        gi = (bi[:, None] * BRICK + local)[:, :, None, None]
+        gj = (bj[:, None] * BRICK + local)[:, None, :, None]
+        gk = (bk[:, None] * BRICK + local)[:, None, None, :]
+        vs = volume.voxel_size
+        fi, fj, fk = (g.astype(jnp.float32) * vs for g in (gi, gj, gk))
+        x, y, z = (origin[r] + R[r, 0] * fi + R[r, 1] * fj + R[r, 2] * fk for r in range(3))
+        sdf6, w6 = as_bricks(volume.sdf), as_bricks(volume.weight)
+        pick = lambda a: a[jnp.clip(bi, 0, nbx - 1), :, bj, :, bk, :]  # (capacity, 8, 8, 8)
+        s, wgt, e = update_voxels(x, y, z, pick(sdf6), pick(w6), pick(empty), tables, intr, volume.truncation)
+        put = lambda a, vals: a.at[bi, :, bj, :, bk, :].set(vals, mode="drop")
+        shape = volume.shape
+        return put(sdf6, s).reshape(shape), put(w6, wgt).reshape(shape), put(empty, e).reshape(shape)
+
+    def dense(_):
+        return fuse_dense(volume, intr, T_obj_cam, tables)
+
+    return jax.lax.cond(n_active <= capacity, sparse, dense, None)
