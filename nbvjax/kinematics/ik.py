@@ -43,6 +43,7 @@ def _pose_errors(robot, q, chain, T_target: jaxlie.SE3):
 def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol):
     # T_target: (B, 7) wxyz_xyz; seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
     dtype = seeds.dtype
+    B, S, dof = seeds.shape
     free_idx = np.array(free, dtype=np.int32)
     lo = robot.lower[free_idx].astype(dtype)
     hi = robot.upper[free_idx].astype(dtype)
@@ -51,8 +52,7 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
     h = jnp.where(bounded, 0.5 * (hi - lo), 1.0)
 
     def to_q(u, base):
-        qf = jnp.where(bounded, c + h * jnp.sin(u), u)
-        return base.at[free_idx].set(qf)
+        return base.at[free_idx].set(jnp.where(bounded, c + h * jnp.sin(u), u))
 
     def residual(u, args):
         base, target = args
@@ -65,16 +65,14 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
 
     def one(seed, base, target):
-        base = base.at[free_idx].set(seed[free_idx])  # non-free joints from q_fixed
+        base = base.at[free_idx].set(seed[free_idx])
         s = jnp.clip((seed[free_idx] - c) / h, -0.999, 0.999)
         u0 = jnp.where(bounded, jnp.arcsin(s), seed[free_idx])
         sol = optx.least_squares(residual, solver, u0, args=(base, target), max_steps=max_steps, throw=False)
         u = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, u0)
         q = to_q(u, base)
-        q = q.at[free_idx].set(jnp.clip(q[free_idx], lo, hi))
-        return q
+        return q.at[free_idx].set(jnp.clip(q[free_idx], lo, hi))
 
-    B, S = seeds.shape[:2]
     q_all = jax.vmap(jax.vmap(one, in_axes=(0, None, None)), in_axes=(0, 0, 0))(seeds, q_fixed, T_target)
     pos, rot = _pose_errors(robot, q_all, chain, jaxlie.SE3(T_target[:, None, :]))
     pos = jnp.where(jnp.isfinite(pos), pos, jnp.inf)
