@@ -4,6 +4,7 @@ All shapes live in one frame chosen by the caller (the object frame when carving
 rendering); distances are in metres, negative inside.
 """
 
+from nbvjax.geometry.manipulator import manipulator_occluder
 from nbvjax.geometry.primitives import (
     Boxes,
     Capsules,
@@ -12,6 +13,7 @@ from nbvjax.geometry.primitives import (
     capsule_signed_distance,
     transform_occluder,
 )
+from nbvjax.geometry.rays import occluder_is_empty, ray_boxes, ray_capsules, ray_occluder
 
 __all__ = [
     "Boxes",
@@ -19,5 +21,10 @@ __all__ = [
     "Occluder",
     "box_signed_distance",
     "capsule_signed_distance",
+    "manipulator_occluder",
+    "occluder_is_empty",
+    "ray_boxes",
+    "ray_capsules",
+    "ray_occluder",
     "transform_occluder",
 ]

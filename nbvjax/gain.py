@@ -1,0 +1,394 @@
+"""View quality: the information gain G(z) of eq. (9) with every exclusion criterion of Sec. III-B.
+
+For a camera pose ``T_obj_cam`` (object frame, OpenCV camera) one ray per (strided) pixel is cast into
+the :class:`~nbvjax.raycast.SurfaceField`. A ray counts unless (the paper's five criteria, in order):
+
+1. ``NO_HIT``: it does not hit the surface (or the hit's z-depth is outside the sensor's range);
+2. ``HAND_FIRST``: it hits the hand/arm occluder before the surface;
+3. ``NEAR_HAND``: the hit lies within ``t_hand`` of the occluder (such data would only carve);
+4. ``GRAZING``: the angle between the ray and the surface normal exceeds ``sensor.max_incidence``;
+5. ``PROJECTOR``: the segment from the hit to the projector (camera origin + baseline along camera x) is
+   blocked by the surface or the occluder, or meets the surface at more than ``max_incidence``.
+
+A counted ray adds 0.5 ln(1 + sigma_t^2 / sigma_z^2) * d_z^2 / (fx fy |n_z|) * stride^2, with sigma_t^2 the
+surface variance at the hit, sigma_z = ``sensor.axial_sigma(d_z, theta)`` the new measurement's standard
+deviation (theta = angle between ray and normal), d_z the hit's z-depth and n_z the z component of the
+unit normal in the camera frame (the last factor is the surface area the ray stands for). Units: metres,
+so G is in nats * m^2.
+
+Only rays that can reach the surface's bounding sphere are cast: a static window of the ray grid around
+its projection (an exact optimisation: every other ray misses and contributes 0). Alternative gain
+functions share the per-ray terms: ``unknown_area`` (visible hole-filled area, Connolly's planetarium
+style), ``average_entropy`` (mean surface entropy over counted rays, Isler et al. 2016 style) and
+``random``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from nbvjax._checks import check_rigid, is_traced, require
+from nbvjax.camera import Intrinsics
+from nbvjax.geometry import Occluder, ray_occluder
+from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _cast_soa
+from nbvjax.sensor import DepthSensor
+
+COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
+REASONS = ("counted", "no_hit", "hand_first", "near_hand", "grazing", "projector")
+DEFAULT_T_HAND = 0.01  # m
+
+
+class RayTerms(eqx.Module):
+    """Per ray of one or more views: why it is excluded (``reason``, 0 = counted) and the terms of (9)."""
+
+    reason: Int[Array, " *rays"]
+    depth: Float[Array, " *rays"]  # z-depth of the hit (m), 0 without a hit
+    variance: Float[Array, " *rays"]  # sigma_t^2 at the hit (m^2)
+    sigma_z2: Float[Array, " *rays"]  # sigma_z^2 of the simulated measurement (m^2)
+    area: Float[Array, " *rays"]  # d_z^2 / (fx fy |n_z|) * stride^2 (m^2)
+    hole_variance: float = eqx.field(static=True, default=0.05**2)
+
+    @property
+    def counted(self) -> Bool[Array, " *rays"]:
+        return self.reason == COUNTED
+
+    def pixel_gain(self) -> Float[Array, " *rays"]:
+        """0.5 ln(1 + sigma_t^2 / sigma_z^2) * area per counted ray, 0 elsewhere (nats m^2)."""
+        g = 0.5 * jnp.log1p(self.variance / jnp.maximum(self.sigma_z2, 1e-30)) * self.area
+        return jnp.where(self.counted, g, 0.0)
+
+
+# --- gain functions: (terms of one view, PRNG key) -> scalar ------------------------------------------
+GainFunction = Callable[[RayTerms, Array], Array]
+
+
+def information_gain(terms: RayTerms, key=None) -> Array:
+    """Eq. (9): expected entropy reduction summed over the surface area the view sees."""
+    return jnp.sum(terms.pixel_gain(), axis=-1)
+
+
+def unknown_area(terms: RayTerms, key=None) -> Array:
+    """Visible hole-filled (never observed) surface area, m^2 (Connolly 1985 planetarium style)."""
+    hole = terms.variance >= (1.0 - 1e-4) * terms.hole_variance
+    return jnp.sum(jnp.where(terms.counted & hole, terms.area, 0.0), axis=-1)
+
+
+def average_entropy(terms: RayTerms, key=None) -> Array:
+    """Mean Gaussian entropy 0.5 ln(2 pi e sigma_t^2) of the surface over counted rays (nats), 0 when
+    none counts (Isler et al. 2016 "average entropy" style). Not comparable with t_q."""
+    ent = 0.5 * jnp.log(2.0 * jnp.pi * jnp.e * jnp.maximum(terms.variance, 1e-30))
+    n = jnp.sum(terms.counted, axis=-1)
+    return jnp.where(n > 0, jnp.sum(jnp.where(terms.counted, ent, 0.0), axis=-1) / jnp.maximum(n, 1), 0.0)
+
+
+def random_gain(terms: RayTerms, key=None) -> Array:
+    """Uniform in [0, 1) per view where any ray counts, else 0 (the random baseline)."""
+    key = jax.random.PRNGKey(0) if key is None else key
+    u = jax.random.uniform(key, terms.reason.shape[:-1])
+    return jnp.where(jnp.any(terms.counted, axis=-1), u, 0.0)
+
+
+GAIN_FUNCTIONS: dict[str, GainFunction] = {
+    "information": information_gain,
+    "unknown_area": unknown_area,
+    "average_entropy": average_entropy,
+    "random": random_gain,
+}
+
+
+def resolve_gain(gain: str | GainFunction) -> GainFunction:
+    if callable(gain):
+        return gain
+    require(gain in GAIN_FUNCTIONS, f"unknown gain {gain!r}; choose one of {sorted(GAIN_FUNCTIONS)} or pass a callable")
+    return GAIN_FUNCTIONS[gain]
+
+
+# --- the ray window ---------------------------------------------------------------------------------
+def _sphere_extent(center_cam, radius, f, c):
+    """Pixel interval along one image axis covering the projection of a sphere (camera frame)."""
+    X, Z = center_cam
+    s = jnp.sqrt(jnp.maximum(X * X + Z * Z - radius * radius, 0.0))
+    den = jnp.maximum(Z * Z - radius * radius, 1e-12)
+    lo = (X * Z - radius * s) / den
+    hi = (X * Z + radius * s) / den
+    return f * lo + c, f * hi + c
+
+
+def window_shape(sf: SurfaceField, T_obj_cams, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
+    """Static (rows, cols) of the ray window that covers the surface's bounding sphere in every view
+    (host-side; rounded up to multiples of 4 so few shapes compile). The full grid when a view is inside
+    or behind the sphere."""
+    rows, cols = intrinsics.strided_shape(stride)
+    T = check_rigid(T_obj_cams, "T_obj_cams")
+    T = jaxlie.SE3(jnp.asarray(T.wxyz_xyz).reshape(-1, 7))
+    if T.wxyz_xyz.shape[0] == 0 or not bool(sf.has_surface):
+        return min(rows, 4), min(cols, 4)
+    c = np.asarray(T.inverse() @ sf.center, np.float64)  # (V, 3) sphere centre in each camera frame
+    r = float(sf.radius) + 1.5 * sf.voxel_size
+    if np.any(c[:, 2] <= r * 1.0001):
+        return rows, cols
+    Z, r2 = c[:, 2], r * r
+    def extent(X, f):
+        s = np.sqrt(np.maximum(X * X + Z * Z - r2, 0.0))
+        return f * 2 * r * s / (Z * Z - r2)
+
+    need_c = int(np.ceil(np.max(extent(c[:, 0], intrinsics.fx)) / stride)) + 2
+    need_r = int(np.ceil(np.max(extent(c[:, 1], intrinsics.fy)) / stride)) + 2
+    up4 = lambda n: int(4 * math.ceil(n / 4))
+    return min(rows, up4(need_r)), min(cols, up4(need_c))
+
+
+def _window_offset(sf: SurfaceField, T_obj_cam: jaxlie.SE3, intr: Intrinsics, stride: int, window):
+    rows, cols = intr.strided_shape(stride)
+    wr, wc = window
+    if (wr, wc) == (rows, cols):
+        return jnp.int32(0), jnp.int32(0)
+    c = T_obj_cam.inverse() @ sf.center
+    r = sf.radius + 1.5 * sf.voxel_size
+    off = (stride - 1) / 2.0
+    u_lo, _ = _sphere_extent((c[0], c[2]), r, intr.fx, intr.cx)
+    v_lo, _ = _sphere_extent((c[1], c[2]), r, intr.fy, intr.cy)
+    c0 = jnp.floor((u_lo - off) / stride).astype(jnp.int32)
+    r0 = jnp.floor((v_lo - off) / stride).astype(jnp.int32)
+    return jnp.clip(r0, 0, rows - wr), jnp.clip(c0, 0, cols - wc)
+
+
+# --- per-ray terms of a batch of views -------------------------------------------------------------------
+def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occluder | None, occ_batched: bool, t_hand,
+                 stride: int, window, step: float, n_bisect: int, projector_offset: float) -> RayTerms:  # fmt: skip
+    """Per-ray terms, shaped (C, rows * cols), of C views given as wxyz_xyz poses (C, 7).
+
+    The rays of all C views are marched as one flat batch (vmapping the marcher over views costs ~1.7x).
+    """
+    intr = sensor.intrinsics
+    C = poses7.shape[0]
+    finite_pose = jnp.all(jnp.isfinite(poses7), axis=-1)
+    poses7 = jnp.where(finite_pose[:, None], poses7, jnp.array([1.0, 0, 0, 0, 0, 0, 0], poses7.dtype))
+    T = jaxlie.SE3(poses7)
+    wr, wc = window
+    r0, c0 = jax.vmap(lambda p: _window_offset(sf, jaxlie.SE3(p), intr, stride, window))(poses7)
+    off = (stride - 1) / 2.0
+    rr = (r0[:, None] + jnp.arange(wr, dtype=jnp.int32)).astype(jnp.float32) * stride + off  # (C, wr)
+    cc = (c0[:, None] + jnp.arange(wc, dtype=jnp.int32)).astype(jnp.float32) * stride + off  # (C, wc)
+    x = jnp.broadcast_to(((cc - intr.cx) / intr.fx)[:, None, :], (C, wr, wc)).reshape(C, -1)
+    y = jnp.broadcast_to(((rr - intr.cy) / intr.fy)[:, :, None], (C, wr, wc)).reshape(C, -1)
+    inv_len = 1.0 / jnp.sqrt(1.0 + x * x + y * y)
+    R = T.rotation().as_matrix()  # (C, 3, 3)
+    origin = T.translation()  # (C, 3)
+    d_cam = (x * inv_len, y * inv_len, inv_len)
+    d = tuple(R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2] for a in range(3))
+    o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape) for a in range(3))
+    flat = lambda v: tuple(c.reshape(-1) for c in v)
+    unflat = lambda v: tuple(c.reshape(x.shape) for c in v)
+    hit, t, point, normal, variance = _cast_soa(sf, flat(o), flat(d), step, n_bisect)
+    hit, t, variance = hit.reshape(x.shape), t.reshape(x.shape), variance.reshape(x.shape)
+    point, normal = unflat(point), unflat(normal)
+    hit = hit & finite_pose[:, None]
+    depth = jnp.where(hit, t * d_cam[2], 0.0)
+    in_range = (depth >= sensor.min_range) & (depth <= sensor.max_range)
+    cos_cam = -(normal[0] * d[0] + normal[1] * d[1] + normal[2] * d[2])
+    theta = jnp.arccos(jnp.clip(cos_cam, -1.0, 1.0))
+    n_z = normal[0] * R[:, 0, 2:3] + normal[1] * R[:, 1, 2:3] + normal[2] * R[:, 2, 2:3]
+    cos_max = jnp.cos(sensor.max_incidence)
+    grazing = cos_cam < cos_max
+    point_aos, d_aos = _aos(point), _aos(d)
+    if occluder is not None:
+        occ_axis = 0 if occ_batched else None
+        t_occ = jax.vmap(ray_occluder, in_axes=(occ_axis, 0, 0))(occluder, jnp.broadcast_to(origin[:, None, :], point_aos.shape), d_aos)
+        hand_first = t_occ < t
+        near_hand = jax.vmap(lambda oc, pt: oc.signed_distance(pt), in_axes=(occ_axis, 0))(occluder, point_aos) < t_hand
+    else:
+        hand_first = near_hand = jnp.zeros_like(hit)
+    reason = jnp.where(~(hit & in_range), NO_HIT,
+             jnp.where(hand_first, HAND_FIRST,
+             jnp.where(near_hand, NEAR_HAND,
+             jnp.where(grazing, GRAZING, COUNTED))))  # fmt: skip
+    # Projector: from the hit towards the projector origin (camera origin + baseline * camera x).
+    proj = origin + sensor.baseline * R[:, :, 0]  # (C, 3)
+    u = tuple(proj[:, a : a + 1] - point[a] for a in range(3))
+    u_len = jnp.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+    cos_proj = (normal[0] * u[0] + normal[1] * u[1] + normal[2] * u[2]) / jnp.maximum(u_len, 1e-12)
+    candidate = (reason == COUNTED) & (cos_proj >= cos_max)
+    ends = tuple(jnp.where(candidate, proj[:, a : a + 1], point[a]) for a in range(3))
+    blocked = _blocked_soa(sf, flat(point), flat(ends), projector_offset, step).reshape(x.shape)
+    if occluder is not None:
+        u_aos = _aos(u) / jnp.maximum(u_len, 1e-12)[..., None]
+        blocked = blocked | (jax.vmap(ray_occluder, in_axes=(occ_axis, 0, 0))(occluder, point_aos, u_aos) < u_len)
+    reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
+    sigma = sensor.axial_sigma(jnp.where(hit, depth, 1.0), theta)
+    area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)
+    return RayTerms(
+        reason=reason.astype(jnp.int32),
+        depth=depth,
+        variance=variance,
+        sigma_z2=sigma * sigma,
+        area=jnp.where(hit, area, 0.0),
+        hole_variance=sf.hole_variance,
+    )
+
+
+# --- public API ---------------------------------------------------------------------------------------
+def _check_common(sf, sensor, stride, t_hand):
+    require(isinstance(sf, SurfaceField), f"field must be a SurfaceField (nbvjax.raycast.surface_field(volume)), got {type(sf).__name__}")
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    require(isinstance(stride, (int, np.integer)) and stride >= 1, f"stride must be an integer >= 1, got {stride!r}")
+    if not is_traced(t_hand):
+        require(np.isfinite(t_hand) and t_hand >= 0, f"t_hand must be a non-negative distance (m), got {t_hand}")
+
+
+def _occluder_batched(occluder: Occluder | None) -> bool:
+    if occluder is None:
+        return False
+    require(isinstance(occluder, Occluder), f"occluder must be an Occluder or None, got {type(occluder).__name__}")
+    return occluder.capsules.start.ndim == 3 or occluder.boxes.T_frame_box.ndim == 4
+
+
+def view_gains(
+    sf: SurfaceField,
+    T_obj_cams,
+    sensor: DepthSensor,
+    occluders: Occluder | None = None,
+    *,
+    stride: int = 8,
+    t_hand: float = DEFAULT_T_HAND,
+    gain: str | GainFunction = "information",
+    window: tuple[int, int] | str | None = "auto",
+    chunk: int = 64,
+    key=None,
+    step: float = DEFAULT_STEP,
+    n_bisect: int = DEFAULT_BISECT,
+    projector_offset: float = PROJECTOR_OFFSET,
+) -> Float[Array, " views"]:
+    """Quality of every camera pose ``T_obj_cams`` ((V, 4, 4) or a batched ``jaxlie.SE3``).
+
+    ``occluders``: None, one ``Occluder`` for all views, or one per view (leading axis V), in the object
+    frame. ``window``: "auto" (the smallest static window covering the surface in every view), None (the
+    full ray grid) or explicit (rows, cols). ``chunk`` views are evaluated at once (memory bound).
+    Returns (V,) gains; an empty pose set gives an empty array, a field with no surface zeros.
+    """
+    _check_common(sf, sensor, stride, t_hand)
+    T = check_rigid(T_obj_cams, "T_obj_cams", batch_ndim=None if isinstance(T_obj_cams, jaxlie.SE3) else 1)
+    poses = jnp.asarray(T.wxyz_xyz, jnp.float32).reshape(-1, 7)
+    V = poses.shape[0]
+    fn = resolve_gain(gain)
+    rows, cols = sensor.intrinsics.strided_shape(stride)
+    if V == 0:
+        return jnp.zeros((0,), jnp.float32)
+    if window == "auto":
+        window = (rows, cols) if is_traced(poses, sf) else window_shape(sf, poses_to_se3(poses), sensor.intrinsics, stride)
+    elif window is None:
+        window = (rows, cols)
+    window = (min(int(window[0]), rows), min(int(window[1]), cols))
+    batched = _occluder_batched(occluders)
+    if batched:
+        lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
+        require(lead == {V}, f"occluders must have a leading axis of {V} (one per view), got {sorted(lead)}")
+    key = jax.random.PRNGKey(0) if key is None else key
+    return _view_gains_jit(sf, poses, sensor, occluders, jnp.float32(t_hand), key, fn, batched, stride, window,
+                           int(chunk), float(step), int(n_bisect), float(projector_offset))  # fmt: skip
+
+
+def poses_to_se3(poses7) -> jaxlie.SE3:
+    return jaxlie.SE3(jnp.asarray(poses7))
+
+
+def evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset):
+    """Traceable core of :func:`view_gains`: (V, 7) wxyz_xyz poses -> (V,) gains (V static)."""
+    V = poses.shape[0]
+    chunk = max(1, min(chunk, V))
+    n_chunks = -(-V // chunk)
+    pad = n_chunks * chunk - V
+    poses_p = jnp.concatenate([poses, jnp.full((pad, 7), jnp.nan, poses.dtype)]) if pad else poses
+    keys = jax.random.split(key, n_chunks * chunk)
+
+    def pad_occ(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+
+    occ_p = jax.tree_util.tree_map(pad_occ, occluders) if batched else occluders
+
+    def per_chunk(args):
+        p, occ, k = args
+        terms = _batch_terms(sf, p, sensor, occ, batched, t_hand, stride, window, step, n_bisect, projector_offset)
+        return jax.vmap(fn)(terms, k)
+
+    resh = lambda x: x.reshape((n_chunks, chunk) + x.shape[1:])
+    if batched:
+        out = jax.lax.map(per_chunk, (resh(poses_p), jax.tree_util.tree_map(resh, occ_p), resh(keys)))
+    else:
+        out = jax.lax.map(lambda a: per_chunk((a[0], occ_p, a[1])), (resh(poses_p), resh(keys)))
+    return out.reshape(-1)[:V]
+
+
+@eqx.filter_jit
+def _view_gains_jit(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset):
+    return evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset)
+
+
+class GainImage(eqx.Module):
+    """Per-pixel view of one pose on the full (strided) ray grid: gain (nats m^2), exclusion reason,
+    hit z-depth (m), sigma_t^2 and sigma_z^2 (m^2). ``total`` equals the view's eq. (9) value."""
+
+    gain: Float[Array, "rows cols"]
+    reason: Int[Array, "rows cols"]
+    depth: Float[Array, "rows cols"]
+    variance: Float[Array, "rows cols"]
+    sigma_z2: Float[Array, "rows cols"]
+
+    @property
+    def total(self) -> Array:
+        return jnp.sum(self.gain)
+
+
+def gain_image(
+    sf: SurfaceField,
+    T_obj_cam,
+    sensor: DepthSensor,
+    occluder: Occluder | None = None,
+    *,
+    stride: int = 1,
+    t_hand: float = DEFAULT_T_HAND,
+    step: float = DEFAULT_STEP,
+    n_bisect: int = DEFAULT_BISECT,
+    projector_offset: float = PROJECTOR_OFFSET,
+) -> GainImage:
+    """The per-pixel gain image of one view (for inspection), every ray of the strided grid cast."""
+    _check_common(sf, sensor, stride, t_hand)
+    T = check_rigid(T_obj_cam, "T_obj_cam")
+    require(T.get_batch_axes() == (), "gain_image takes one pose; use view_gains for many")
+    require(not _occluder_batched(occluder), "gain_image takes one (unbatched) occluder")
+    return _gain_image_jit(sf, jnp.asarray(T.wxyz_xyz, jnp.float32), sensor, occluder, jnp.float32(t_hand), stride,
+                           float(step), int(n_bisect), float(projector_offset))  # fmt: skip
+
+
+@eqx.filter_jit
+def _gain_image_jit(sf, pose, sensor, occluder, t_hand, stride, step, n_bisect, projector_offset):
+    shape = sensor.intrinsics.strided_shape(stride)
+    terms = _batch_terms(sf, pose[None], sensor, occluder, False, t_hand, stride, shape, step, n_bisect, projector_offset)
+    r = lambda x: x.reshape(shape)
+    return GainImage(r(terms.pixel_gain()), r(terms.reason), r(terms.depth), r(terms.variance), r(terms.sigma_z2))
+
+
+def ray_terms(
+    sf: SurfaceField,
+    T_obj_cam,
+    sensor: DepthSensor,
+    occluder: Occluder | None = None,
+    *,
+    stride: int = 1,
+    t_hand: float = DEFAULT_T_HAND,
+) -> RayTerms:
+    """Per-ray terms of one view on the full (strided) grid, shaped (rows, cols)."""
+    _check_common(sf, sensor, stride, t_hand)
+    T = check_rigid(T_obj_cam, "T_obj_cam")
+    shape = sensor.intrinsics.strided_shape(stride)
+    terms = eqx.filter_jit(_batch_terms)(sf, jnp.asarray(T.wxyz_xyz, jnp.float32)[None], sensor, occluder, False,
+                                         jnp.float32(t_hand), stride, shape, DEFAULT_STEP, DEFAULT_BISECT, PROJECTOR_OFFSET)  # fmt: skip
+    return jax.tree_util.tree_map(lambda x: x.reshape(shape), terms)
