@@ -15,7 +15,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.geometry import Boxes, Capsules, Occluder
-from nbvjax.sim.bodies import ARM, HAND, Body, box_mesh, capsule_mesh
+from nbvjax.sim.bodies import ARM, HAND, Body, Primitives, primitive_body
 from nbvjax.sim.scene import Placed, Room, Table, make_scene
 
 
@@ -64,12 +64,10 @@ class RobotRig:
         for link in range(len(names)):
             if is_mount[link]:
                 continue
-            parts = [capsule_mesh(s, e, r) for s, e, r, l in zip(*self._cap, self._cap_link) if l == link]
-            parts += [box_mesh(T, he) for T, he, l in zip(*self._box, self._box_link) if l == link]
-            if parts:
-                import trimesh
-
-                self.link_bodies[link] = Body(trimesh.util.concatenate(parts), HAND if is_hand[link] else ARM, names[link])
+            prims = Primitives.make([(s, e, r) for s, e, r, l in zip(*self._cap, self._cap_link) if l == link],
+                                    [(T, he) for T, he, l in zip(*self._box, self._box_link) if l == link])
+            if prims.count:
+                self.link_bodies[link] = primitive_body(prims, HAND if is_hand[link] else ARM, names[link])
 
     def link_poses(self, q) -> np.ndarray:
         """T_world_link (n_links, 4, 4) float64 at configuration ``q`` (robot.joint_names order)."""

@@ -18,7 +18,7 @@ import trimesh
 
 from nbvjax._checks import check_rigid, require
 from nbvjax.geometry import Occluder
-from nbvjax.sim.bodies import ARM, HAND, OBJECT, ROOM, TABLE, Body, occluder_body
+from nbvjax.sim.bodies import ARM, HAND, OBJECT, ROOM, TABLE, Body, Primitives, occluder_body
 from nbvjax.sim.objects import MAX_HELD_RADIUS, check_holdable, make_object
 
 
@@ -50,7 +50,8 @@ class Room:
 def _table_body(table: Table) -> Body:
     require(table.thickness > 0 and min(table.size) > 0, f"table size and thickness must be positive, got {table}")
     T = trimesh.transformations.translation_matrix([*table.center_xy, table.top_z - table.thickness / 2])
-    return Body(trimesh.creation.box(extents=[*table.size, table.thickness], transform=T), TABLE, "table")
+    half = 0.5 * np.array([*table.size, table.thickness], np.float64)
+    return Body(trimesh.creation.box(extents=2 * half, transform=T), TABLE, "table", primitives=Primitives.make(boxes=[(T, half)]))
 
 
 @functools.lru_cache(maxsize=32)
@@ -59,7 +60,7 @@ def _room_body(room: Room) -> Body:
     T = trimesh.transformations.translation_matrix(room.center)
     mesh = trimesh.creation.box(extents=2 * np.asarray(room.half_extents), transform=T)
     mesh.invert()  # faces point inwards (the renderer ignores orientation; this documents intent)
-    return Body(mesh, ROOM, "room")
+    return Body(mesh, ROOM, "room", primitives=Primitives.make(boxes=[(T, np.asarray(room.half_extents, np.float64))]))
 
 
 @dataclass(frozen=True)
