@@ -88,11 +88,11 @@ PTU_VELOCITY = 1.0  # rad/s
 # the grasp frame sits SCAN_OBJECT_OFFSET behind it (towards the palm), its z axis pointing at the camera.
 SCAN_RANGE = 0.70  # m, camera to the held object's centre (the paper's range)
 SCAN_OBJECT_OFFSET = 0.05  # m, grasp frame to object centre along grasp z
-PTU_DEFAULT = (0.0, 0.2023544645049562)  # rad, pan/tilt that aim the optical axis at SCAN_TARGET
-SCAN_TARGET = (0.5, -0.0010309961154622788, 0.6985137542478646)  # m, world point 0.7 m along the axis
+PTU_DEFAULT = (0.0, 0.1946217790252649)  # rad, pan/tilt that aim the optical axis at SCAN_TARGET
+SCAN_TARGET = (0.5, -0.005857092142105169, 0.7)  # m, world point 0.7 m along the axis
 # Arm configuration that puts bhand_grasp SCAN_RANGE + SCAN_OBJECT_OFFSET along the optical axis, z
 # towards the camera, with the default pan/tilt (found once with nbvjax IK, checked by a test).
-WAM_SCAN = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+WAM_SCAN = (0.9792, 0.6625, -1.1547, 1.8438, -1.271, 1.2873, -1.0036)
 
 
 def _rx(a: float) -> np.ndarray:
@@ -137,7 +137,7 @@ def _origin(T: np.ndarray) -> str:
     return f'<origin xyz="{xyz}" rpy="{rpy}"/>'
 
 
-_Y_TO_Z = (0.0, math.pi / 2, 0.0)  # rpy turning a z-axis cylinder along x
+_Z_TO_X = (0.0, math.pi / 2, 0.0)  # rpy turning a z-axis cylinder along x
 
 
 def _geom(kind: str, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), **size) -> str:
@@ -196,7 +196,7 @@ def wam_bhand_urdf_text() -> str:
         1: [_geom("sphere", radius=0.10)],
         2: [_geom("sphere", radius=0.08)],
         3: [_geom("cylinder", xyz=(0.0, 0.0, 0.26), radius=0.048, length=0.46)],
-        4: [_geom("cylinder", xyz=(-0.0225, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.055, length=0.135)],
+        4: [_geom("cylinder", xyz=(-0.0225, 0.0, 0.0), rpy=_Z_TO_X, radius=0.055, length=0.135)],
         5: [_geom("cylinder", xyz=(0.0, 0.0, 0.14), radius=0.045, length=0.22)],
         6: [_geom("sphere", radius=0.045)],
         7: [_geom("cylinder", xyz=(0.0, 0.0, 0.03), radius=0.04, length=0.06)],
@@ -216,9 +216,9 @@ def wam_bhand_urdf_text() -> str:
     w.joint("wam_tool_to_bhand_palm", "fixed", "wam_tool", "bhand_palm", np.eye(4))
     w.link("bhand_grasp")
     w.joint("bhand_palm_to_grasp", "fixed", "bhand_palm", "bhand_grasp", _tr(0, 0, BH_PALM_DEPTH))
-    knuckle = _geom("cylinder", xyz=(BH_A1 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.012, length=BH_A1)
-    proximal = _geom("cylinder", xyz=(BH_A2 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.012, length=BH_A2)
-    distal = _geom("cylinder", xyz=(BH_A3 / 2, 0.0, 0.0), rpy=_Y_TO_Z, radius=0.0095, length=BH_A3)
+    knuckle = _geom("cylinder", xyz=(BH_A1 / 2, 0.0, 0.0), rpy=_Z_TO_X, radius=0.012, length=BH_A1)
+    proximal = _geom("cylinder", xyz=(BH_A2 / 2, 0.0, 0.0), rpy=_Z_TO_X, radius=0.012, length=BH_A2)
+    distal = _geom("cylinder", xyz=(BH_A3 / 2, 0.0, 0.0), rpy=_Z_TO_X, radius=0.0095, length=BH_A3)
     for k in (1, 2, 3):
         r, j = BH_FINGER_R[k - 1], BH_FINGER_J[k - 1]
         f = f"bhand_f{k}"

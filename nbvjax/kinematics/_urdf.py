@@ -20,6 +20,14 @@ def _load(path):
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"path: URDF file not found: {str(p)!r}")
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(str(p)).getroot()
+    except ET.ParseError as e:
+        raise ValueError(f"path: malformed URDF {str(p)!r}: {e}") from e
+    if root.tag != "robot":
+        raise ValueError(f"path: malformed URDF {str(p)!r}: root element is <{root.tag}>, not <robot>")
     try:
         urdf = yourdfpy.URDF.load(
             str(p), build_scene_graph=False, build_collision_scene_graph=False,

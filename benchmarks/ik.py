@@ -1,0 +1,82 @@
+"""IK throughput: nbvjax.solve_ik vs pytorch-kinematics PseudoInverseIK, same targets and seeds, this CPU.
+
+Targets: FK of random in-limit WAM configurations (bhand_grasp frame); seeds: the same S random in-limit
+configurations for every target in both solvers. Success: <= 1 mm and <= 0.01 rad. Compile time is
+reported separately; the last line is JSON.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="a smaller run (fewer targets)")
+    ap.add_argument("--targets", type=int, default=None)
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--max-steps", type=int, default=40)
+    args = ap.parse_args()
+    n = args.targets or (200 if args.quick else 1000)
+
+    import jax
+    from nbvjax import Robot, forward_kinematics
+    from nbvjax.kinematics import solve_ik
+    from nbvjax.robots import wam_bhand_urdf_path
+
+    path = wam_bhand_urdf_path()
+    robot = Robot.from_urdf(path)
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(robot.lower), np.asarray(robot.upper)
+    q = (lo + (hi - lo) * rng.uniform(size=(n, robot.num_joints))).astype(np.float32)
+    seeds = (lo + (hi - lo) * rng.uniform(size=(args.seeds, robot.num_joints))).astype(np.float32)
+    T = np.asarray(forward_kinematics(robot, q))[:, robot.link_index("bhand_grasp")]
+
+    t0 = time.perf_counter()
+    res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
+    jax.block_until_ready(res)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
+    jax.block_until_ready(res)
+    run = time.perf_counter() - t0
+    ok = float(np.mean(np.asarray(res.success)))
+    print(f"nbvjax  : {n} targets x {args.seeds} seeds, {args.max_steps} LM steps: {run:.3f} s "
+          f"({n / run:.0f} solutions/s), compile {first - run:.1f} s, success {ok:.4f}")
+
+    import pytorch_kinematics as pk
+    import torch
+
+    chain = pk.build_serial_chain_from_urdf(open(path).read(), "bhand_grasp")
+    arm = [robot.joint_index(j) for j in chain.get_joint_parameter_names()]
+    lim = torch.tensor(np.stack([lo[arm], hi[arm]], 1), dtype=torch.float32)
+    ik = pk.PseudoInverseIK(chain, max_iterations=50, retry_configs=torch.tensor(seeds[:, arm]),
+                            joint_limits=lim, early_stopping_any_converged=True)  # fmt: skip
+    Tt = pk.Transform3d(matrix=torch.tensor(T))
+    ik.solve(Tt)  # warm-up
+    t0 = time.perf_counter()
+    sol = ik.solve(Tt)
+    pk_run = time.perf_counter() - t0
+    # Score pk with the same criterion, from FK of its best retry.
+    qs = sol.solutions.numpy()  # (n, S, 7)
+    full = np.repeat(seeds[None, :1], n, 0).repeat(qs.shape[1], 1)
+    full[..., arm] = qs
+    Ts = np.asarray(forward_kinematics(robot, full.reshape(-1, robot.num_joints)))[:, robot.link_index("bhand_grasp")]
+    Ts = Ts.reshape(n, -1, 4, 4)
+    pos = np.linalg.norm(Ts[..., :3, 3] - T[:, None, :3, 3], axis=-1)
+    rot = np.arccos(np.clip((np.einsum("nsij,nij->ns", Ts[..., :3, :3], T[:, :3, :3]) - 1) / 2, -1, 1))
+    inlim = np.all((qs >= lo[arm] - 1e-6) & (qs <= hi[arm] + 1e-6), axis=-1)
+    pk_ok = float(np.mean(np.any((pos <= 1e-3) & (rot <= 0.01) & inlim, axis=1)))
+    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s), success {pk_ok:.4f} (in limits, same criterion)")
+    out = {
+        "targets": n, "seeds": args.seeds, "solutions_per_s": n / run, "success_rate": ok,
+        "compile_s": first - run, "pk_solutions_per_s": n / pk_run, "pk_success_rate": pk_ok,
+        "ratio_vs_pk": pk_run / run, "device": str(jax.devices()[0]),
+    }  # fmt: skip
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
