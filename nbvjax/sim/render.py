@@ -3,7 +3,12 @@
 Per pixel (OpenCV camera frame, z-depth in metres):
 
 1. A camera ray through the pixel centre is cast against every body (object, hand, arm, table, room);
-   the nearest hit is re-intersected with its triangle's plane in float64 (Embree works in float32).
+   the nearest hit is kept. Bodies with ``Primitives`` (robot links, table, room) are intersected in
+   closed form in float64 (ray-capsule quadratics, box slabs; from inside a box, 1/t is the maximum of
+   three functions linear in the ray), each part only over the pixel window its bounds project to.
+   Mesh bodies (the object) are cast with Embree over their window and the hit is re-intersected with
+   its triangle's plane in float64 (Embree works in float32). The noise model (sigma_L, sigma_z, the
+   incidence output) is evaluated in float32; depth, normals and the dropout decisions stay float64.
 2. Dropouts: no hit; incidence angle theta (ray vs surface normal) above ``sensor.max_incidence``; the
    hit point not lit by the projector (it sits ``sensor.baseline`` m along camera +x): a ray from the
    projector centre to the point is blocked, or meets the surface beyond ``max_incidence``; the measured
