@@ -5,6 +5,7 @@ View Manipulation Planning" (ICRA 2011) as pure, jit-able functions over equinox
 """
 
 from nbvjax.camera import Intrinsics, look_at, pixel_rays, project
+from nbvjax.kinematics import Robot, forward_kinematics
 from nbvjax.sensor import DepthSensor
 from nbvjax.volume import Volume, integrate, integrate_frames
 from nbvjax.surface import ConfidenceMesh, extract_mesh
@@ -13,8 +14,10 @@ __all__ = [
     "ConfidenceMesh",
     "DepthSensor",
     "Intrinsics",
+    "Robot",
     "Volume",
     "extract_mesh",
+    "forward_kinematics",
     "integrate",
     "integrate_frames",
     "look_at",
