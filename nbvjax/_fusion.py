@@ -12,8 +12,8 @@ Per voxel with a valid measurement m at the pixel it projects to:
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
 entirely more than mu in front of fully valid depth is carved as a whole, a brick entirely more than
 mu behind all valid depth (or outside the image) is left alone, and only the remaining bricks run the
-per-voxel update. It gives exactly the dense result (the tests compare them); when more bricks are
-active than its static capacity it falls back to the dense path.
+per-voxel update, in chunks, as many as there are active bricks. It gives the dense result (the
+tests compare them) with work proportional to the active bricks.
 """
 
 from __future__ import annotations
@@ -92,7 +92,8 @@ def brick_sparse_supported(shape) -> bool:
     return all(n % BRICK == 0 for n in shape) and min(shape) >= BRICK
 
 
-SPARSE_LEVELS = 6  # windows of up to 2^6 = 64 pixels
+SPARSE_LEVELS = 5  # windows of up to 2^5 cells
+CELL = 4  # the sparse tables work on CELL x CELL pixel cells (a conservative superset of each rectangle)
 
 
 def _shift_by(a, step: int, axis: int):
@@ -104,8 +105,17 @@ def _shift_by(a, step: int, axis: int):
     return jnp.concatenate([jax.lax.slice_in_dim(a, step, n, axis=axis), edge], axis=axis)
 
 
+def _cells(image, op, pad_value):
+    """``op`` over CELL x CELL blocks of ``image`` (padded with ``pad_value`` to whole cells)."""
+    h, w = image.shape
+    ph, pw = -h % CELL, -w % CELL
+    a = jnp.pad(image, ((0, ph), (0, pw)), constant_values=pad_value)
+    a = a.reshape((h + ph) // CELL, CELL, (w + pw) // CELL, CELL)
+    return op(op(a, axis=3), axis=1)
+
+
 def _sparse_table(image, op):
-    """(levels + 1, H, W): level L holds ``op`` over the 2^L x 2^L window starting at each pixel."""
+    """(levels + 1, H, W): level L holds ``op`` over the 2^L x 2^L window starting at each cell."""
     tables = [image]
     for level in range(1, SPARSE_LEVELS + 1):
         half = 2 ** (level - 1)
@@ -159,8 +169,12 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     cc0, cc1 = jnp.clip(c0, 0, w - 1), jnp.clip(c1, 0, w - 1)
     # Depth 0 marks invalid pixels: a minimum above zmax + mu also proves every pixel valid, and an
     # invalid pixel (no data) can never be touched, like one far in front of the voxel.
-    depth_min, ok_min = _rect_reduce(_sparse_table(tables.depth, jnp.minimum), jnp.minimum, cr0, cr1, cc0, cc1)
-    depth_max, ok_max = _rect_reduce(_sparse_table(tables.depth, jnp.maximum), jnp.maximum, cr0, cr1, cc0, cc1)
+    # Cells are CELL x CELL pixels; padding past the image counts as invalid (depth 0).
+    cells = (cr0 // CELL, cr1 // CELL, cc0 // CELL, cc1 // CELL)
+    min_table = _sparse_table(_cells(tables.depth, jnp.min, 0.0), jnp.minimum)
+    max_table = _sparse_table(_cells(tables.depth, jnp.max, 0.0), jnp.maximum)
+    depth_min, ok_min = _rect_reduce(min_table, jnp.minimum, *cells)
+    depth_max, ok_max = _rect_reduce(max_table, jnp.maximum, *cells)
     mu = volume.truncation
     # d = (m - z) s with s >= 1: m - z > mu everywhere implies d > mu; m - z < -mu implies d < -mu.
     carve_whole = fully_inside & ok_min & (depth_min - zmax > mu)
@@ -168,35 +182,42 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     return carve_whole, untouched
 
 
-def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, capacity: int):
-    """Brick-sparse equivalent of ``fuse_dense``; falls back to it above ``capacity`` active bricks."""
+def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128):
+    """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
+    active bricks only, ``chunk`` bricks at a time in a loop whose trip count follows the active count."""
     nbx, nby, nbz = (n // BRICK for n in volume.shape)
+    n_bricks = nbx * nby * nbz
     carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
-    active = ~carve_whole & ~untouched
-    n_active = jnp.sum(active)
+    active = (~carve_whole & ~untouched).reshape(-1)
+    n_padded = -(-n_bricks // chunk) * chunk
+    order = jnp.nonzero(active, size=n_padded, fill_value=n_bricks)[0]
+    n_chunks = (jnp.sum(active) + chunk - 1) // chunk
 
     def as_bricks(a):
         return a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
 
-    def sparse(_):
-        empty = as_bricks(volume.empty) | carve_whole[:, None, :, None, :, None]
-        (bi, bj, bk) = jnp.nonzero(active, size=capacity, fill_value=(nbx, 0, 0))
-        origin, R = _affine(volume, T_obj_cam)
-        local = jnp.arange(BRICK, dtype=jnp.int32)
-        gi = (bi[:, None] * BRICK + local)[:, :, None, None]
-        gj = (bj[:, None] * BRICK + local)[:, None, :, None]
-        gk = (bk[:, None] * BRICK + local)[:, None, None, :]
-        vs = volume.voxel_size
-        fi, fj, fk = (g.astype(jnp.float32) * vs for g in (gi, gj, gk))
+    origin, R = _affine(volume, T_obj_cam)
+    local = jnp.arange(BRICK, dtype=jnp.int32)
+    vs = volume.voxel_size
+
+    def step(c, state):
+        sdf6, w6, e6 = state
+        b = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
+        bi, rest = jnp.divmod(b, nby * nbz)  # the sentinel n_bricks gives bi = nbx: dropped below
+        bj, bk = jnp.divmod(rest, nbz)
+        fi, fj, fk = (
+            ((g[:, None] * BRICK + local).astype(jnp.float32) * vs)[:, :, None, None].reshape(shape)
+            for g, shape in ((bi, (chunk, BRICK, 1, 1)), (bj, (chunk, 1, BRICK, 1)), (bk, (chunk, 1, 1, BRICK)))
+        )
         x, y, z = (origin[r] + R[r, 0] * fi + R[r, 1] * fj + R[r, 2] * fk for r in range(3))
-        sdf6, w6 = as_bricks(volume.sdf), as_bricks(volume.weight)
-        pick = lambda a: a[jnp.clip(bi, 0, nbx - 1), :, bj, :, bk, :]  # (capacity, 8, 8, 8)
-        s, wgt, e = update_voxels(x, y, z, pick(sdf6), pick(w6), pick(empty), tables, intr, volume.truncation)
+        safe_bi = jnp.minimum(bi, nbx - 1)
+        pick = lambda a: a[safe_bi, :, bj, :, bk, :]  # (chunk, 8, 8, 8)
+        s, w, e = update_voxels(x, y, z, pick(sdf6), pick(w6), pick(e6), tables, intr, volume.truncation)
         put = lambda a, vals: a.at[bi, :, bj, :, bk, :].set(vals, mode="drop")
-        shape = volume.shape
-        return put(sdf6, s).reshape(shape), put(w6, wgt).reshape(shape), put(empty, e).reshape(shape)
+        return put(sdf6, s), put(w6, w), put(e6, e)
 
-    def dense(_):
-        return fuse_dense(volume, intr, T_obj_cam, tables)
-
-    return jax.lax.cond(n_active <= capacity, sparse, dense, None)
+    empty6 = as_bricks(volume.empty) | carve_whole[:, None, :, None, :, None]
+    state = (as_bricks(volume.sdf), as_bricks(volume.weight), empty6)
+    sdf6, w6, e6 = jax.lax.fori_loop(0, n_chunks, step, state)
+    shape = volume.shape
+    return sdf6.reshape(shape), w6.reshape(shape), e6.reshape(shape)

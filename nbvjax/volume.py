@@ -33,8 +33,6 @@ from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor, _measurement_variance
 
 UNKNOWN, EMPTY, OBSERVED = 0, 1, 2
-# Fraction of 8^3 bricks the brick-sparse update handles per frame before it falls back to the dense one.
-BRICK_CAPACITY = 0.35
 _FORMAT = "nbvjax.Volume/1"
 
 
@@ -235,9 +233,7 @@ def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, val
     """Project every voxel into the image and apply the Curless–Levoy update and carving."""
     tables = _fusion.FrameTables.from_pixels(depth, valid, variance, carve_only)
     if _fusion.brick_sparse_supported(volume.shape):
-        n_bricks = math.prod(n // _fusion.BRICK for n in volume.shape)
-        capacity = max(1, int(math.ceil(BRICK_CAPACITY * n_bricks)))
-        sdf, weight, empty = _fusion.fuse_bricks(volume, sensor.intrinsics, T_obj_cam, tables, capacity)
+        sdf, weight, empty = _fusion.fuse_bricks(volume, sensor.intrinsics, T_obj_cam, tables)
     else:
         sdf, weight, empty = _fusion.fuse_dense(volume, sensor.intrinsics, T_obj_cam, tables)
     return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, weight, empty))
