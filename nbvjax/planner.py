@@ -1,0 +1,295 @@
+"""Next best view of a grasped object: Alg. 1 of the paper, every candidate in one jitted call.
+
+For every viewing direction (at least ``t_theta`` from used views) x roll x range, the camera pose
+``T_obj_cam`` looks at the object centre ``x_obj`` (the centre of the surface's bounding box) from that
+range. The object is held, so the camera pose fixes where the hand must be:
+``T_root_grasp = T_root_cam . T_cam_obj . T_obj_hand`` with ``T_root_cam`` the (fixed) camera link in the
+robot's root frame at the current joints. Batched IK on the arm for the hand link gives feasibility and
+joints; ``cost`` is the estimated trajectory time from the current joints. Per direction the first range
+(0.7 m, then the fallbacks) with any feasible roll is used, and among its feasible rolls the one with the
+least cost (Alg. 1, line 7). Its quality q is eq. (9) (``nbvjax.gain``), with the hand/wrist occluder
+posed at that candidate's own IK configuration when a robot is given; ``score = q - alpha_cost * cost``;
+the best score among candidates with q >= t_q wins (lines 12-14).
+
+Frames: object frame for views and the volume, the robot's root frame for IK; metres, radians, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax.gain import DEFAULT_T_HAND, _occluder_batched, evaluate_poses, resolve_gain, window_shape
+from nbvjax.geometry import Occluder, transform_occluder
+from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, surface_field
+from nbvjax.sensor import DepthSensor
+from nbvjax.views import DEFAULT_RANGES, T_THETA, angular_filter, candidate_poses, fibonacci_directions, rolls
+from nbvjax.volume import Volume
+
+T_Q = 0.005  # the paper's termination threshold on quality
+ALPHA_COST = 0.0005  # per second of estimated trajectory time
+
+
+class CandidateTable(eqx.Module):
+    """Every candidate of one ``select_view`` call (D directions, R rolls, G ranges).
+
+    Per (direction, roll, range): ``feasible`` (IK success), ``cost`` (s; inf where infeasible) and
+    ``q_ik`` (joints). Per direction, for its chosen (roll, range): ``allowed`` (passes the t_theta
+    filter), ``reachable``, ``roll``/``range``/``T_obj_cam`` (4x4), ``q`` (joints), ``quality``,
+    ``motion_cost`` and ``score`` (-inf where not eligible).
+    """
+
+    directions: Float[Array, "d 3"]
+    rolls: Float[Array, " r"]
+    ranges: Float[Array, " g"]
+    feasible: Bool[Array, "d r g"]
+    cost: Float[Array, "d r g"]
+    q_ik: Float[Array, "d r g dof"]
+    allowed: Bool[Array, " d"]
+    reachable: Bool[Array, " d"]
+    roll: Float[Array, " d"]
+    range: Float[Array, " d"]
+    T_obj_cam: Float[Array, "d 4 4"]
+    q: Float[Array, "d dof"]
+    quality: Float[Array, " d"]
+    motion_cost: Float[Array, " d"]
+    score: Float[Array, " d"]
+
+
+class ViewSelection(eqx.Module):
+    """The result of Alg. 1. ``found`` is False when no candidate has q >= t_q (imaging is complete for
+    this grasp); the other fields then describe the best-quality reachable candidate (or index -1)."""
+
+    found: Bool[Array, ""]
+    index: Int[Array, ""]  # direction index into the table
+    T_obj_cam: Float[Array, "4 4"]
+    q: Float[Array, " dof"]  # joints to move to (the IK solution)
+    quality: Float[Array, ""]
+    score: Float[Array, ""]
+    cost: Float[Array, ""]
+    table: CandidateTable
+
+
+def select_view(
+    field: SurfaceField | Volume,
+    sensor: DepthSensor,
+    robot=None,
+    q_current=None,
+    T_obj_hand=None,
+    *,
+    occluder: Occluder | None = None,
+    occluder_fn: Callable | str | None = "auto",
+    directions=None,
+    n_directions: int = 256,
+    n_rolls: int = 8,
+    ranges=DEFAULT_RANGES,
+    used_directions=None,
+    t_theta: float = T_THETA,
+    t_q: float = T_Q,
+    alpha_cost: float = ALPHA_COST,
+    stride: int = 8,
+    t_hand: float = DEFAULT_T_HAND,
+    gain="information",
+    hand_link: str = "bhand_grasp",
+    camera_link: str = "camera_optical_frame",
+    ik_seeds=None,
+    ik_steps: int = 30,
+    reach: Callable | None = None,
+    chunk: int = 64,
+    devices=None,
+    key=None,
+) -> ViewSelection:
+    """Choose the next best view (Alg. 1) over every direction x roll x range at once.
+
+    Args:
+        field: a ``SurfaceField`` (or a ``Volume``, converted with ``surface_field``).
+        sensor: the depth camera model.
+        robot: an ``nbvjax.kinematics.Robot`` (e.g. the bundled WAM rig) or None. With None every
+            candidate is reachable at zero cost (pure view-quality planning; the object frame is then
+            the root frame) unless ``reach`` is given.
+        q_current: current joints (dof,) (with a robot).
+        T_obj_hand: pose of ``hand_link`` in the object frame (4x4 or SE3), Alg. 1's T_hand.
+        occluder: the hand model in the object frame (Alg. 1, line 3), used for every candidate when no
+            per-candidate occluder is available.
+        occluder_fn: "auto" (with a robot: ``manipulator_occluder(robot, q)``, the hand and wrist at each
+            candidate's own IK joints), None (use ``occluder``), or a callable q -> Occluder in the root
+            frame.
+        directions: (D, 3) viewing directions (default: ``n_directions`` Fibonacci directions).
+        ranges: camera-to-centre distances, the first preferred, the rest fallbacks when IK fails.
+        used_directions: (M, 3) viewing directions already used (t_theta filter).
+        reach: instead of IK, a callable ``T_root_grasp (N,) SE3 -> (feasible (N,), cost (N,), q (N, dof))``.
+        devices: devices to shard the candidate directions over (default: all local devices).
+
+    Raises ValueError for bad inputs (no directions, non-finite or non-rigid poses, unknown links).
+    """
+    if isinstance(field, Volume):
+        field = surface_field(field)
+    require(isinstance(field, SurfaceField), f"field must be a SurfaceField or Volume, got {type(field).__name__}")
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    dirs = fibonacci_directions(n_directions) if directions is None else jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+    require(dirs.shape[0] > 0, "no candidate viewing directions (directions is empty)")
+    require(bool(jnp.all(jnp.isfinite(dirs))) and bool(jnp.all(jnp.linalg.norm(dirs, axis=-1) > 0)), "directions must be finite and non-zero")
+    roll_values = rolls(n_rolls)
+    ranges = jnp.asarray(as_float_array(np.asarray(ranges, np.float32), "ranges", (-1,)))
+    require(ranges.shape[0] > 0 and bool(jnp.all(ranges > 0)), f"ranges must be positive distances, got {ranges}")
+    used = jnp.zeros((0, 3), jnp.float32) if used_directions is None else jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
+    allowed = angular_filter(dirs, used, t_theta)
+    for name, v in (("t_q", t_q), ("alpha_cost", alpha_cost), ("t_hand", t_hand)):
+        require(np.isfinite(v) and v >= 0, f"{name} must be finite and >= 0, got {v}")
+    if occluder is not None:
+        require(isinstance(occluder, Occluder) and not _occluder_batched(occluder), "occluder must be one unbatched Occluder")
+    fn = resolve_gain(gain)
+    D = dirs.shape[0]
+
+    # --- reachability: IK (robot), a user callable, or everything ---------------------------------------
+    if robot is not None:
+        from nbvjax.kinematics import Robot, forward_kinematics, solve_ik, trajectory_time
+
+        require(isinstance(robot, Robot), f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
+        require(q_current is not None and T_obj_hand is not None, "with a robot, q_current and T_obj_hand are required")
+        q0 = jnp.asarray(as_float_array(q_current, "q_current", (robot.num_joints,)), jnp.float32)
+        require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
+        T_oh = check_rigid(T_obj_hand, "T_obj_hand")
+        T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(camera_link)])
+        robot.link_index(hand_link)
+        seeds = q0[None] if ik_seeds is None else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
+        if occluder_fn == "auto":
+            from nbvjax.geometry.manipulator import manipulator_occluder
+
+            occluder_fn = lambda q: manipulator_occluder(robot, q)
+        free = robot.chain_joints(hand_link)
+
+        def reach_fn(T_root_grasp):
+            res = solve_ik(robot, hand_link, T_root_grasp, seeds, q_fixed=q0, free_joints=free, q_reference=q0, max_steps=ik_steps)
+            cost = trajectory_time(robot, jnp.broadcast_to(q0, res.q.shape), res.q, joints=free)
+            return res.success, cost, res.q
+        dof = robot.num_joints
+    else:
+        T_root_cam = jaxlie.SE3.identity()
+        T_oh = jaxlie.SE3.identity() if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
+        q0 = jnp.zeros((0,), jnp.float32)
+        occluder_fn = None if occluder_fn == "auto" else occluder_fn
+        if reach is None:
+            reach_fn = lambda T: (jnp.ones(T.get_batch_axes(), bool), jnp.zeros(T.get_batch_axes(), jnp.float32), jnp.zeros(T.get_batch_axes() + (0,), jnp.float32))
+            dof = 0
+        else:
+            reach_fn = reach
+            dof = None
+    if reach is not None and robot is not None:
+        reach_fn = reach
+
+    # --- static window for the gains (host side, from the field's bounding sphere and the ranges) --------
+    center = field.center
+    probe = candidate_poses(dirs[:1], jnp.zeros(1), jnp.min(ranges)[None], center).as_matrix().reshape(-1, 4, 4)
+    window = window_shape(field, probe, sensor.intrinsics, stride)
+    rows, cols = sensor.intrinsics.strided_shape(stride)
+    if not bool(field.has_surface):
+        window = (min(rows, 4), min(cols, 4))
+
+    if devices is None:
+        devices = jax.devices()
+    devices = list(devices)
+    key = jax.random.PRNGKey(0) if key is None else key
+
+    return _select_jit(field, sensor, dirs, roll_values, ranges, allowed, T_root_cam.wxyz_xyz, T_oh.wxyz_xyz, q0,
+                       occluder, key, jnp.float32(t_q), jnp.float32(alpha_cost), jnp.float32(t_hand),
+                       _Static(reach_fn, occluder_fn, fn, stride, window, int(chunk), tuple(devices)))  # fmt: skip
+
+
+class _Static(eqx.Module):
+    reach_fn: Callable = eqx.field(static=True)
+    occluder_fn: Callable | None = eqx.field(static=True)
+    gain_fn: Callable = eqx.field(static=True)
+    stride: int = eqx.field(static=True)
+    window: tuple = eqx.field(static=True)
+    chunk: int = eqx.field(static=True)
+    devices: tuple = eqx.field(static=True)
+
+
+@eqx.filter_jit
+def _select_jit(field, sensor, dirs, roll_values, ranges, allowed, T_root_cam7, T_obj_hand7, q0, occluder, key,
+                t_q, alpha_cost, t_hand, st: _Static):  # fmt: skip
+    D, R, G = dirs.shape[0], roll_values.shape[0], ranges.shape[0]
+    T_obj_cam = candidate_poses(dirs, roll_values, ranges, field.center)  # (D, R, G)
+    T_root_cam = jaxlie.SE3(T_root_cam7)
+    T_obj_hand = jaxlie.SE3(T_obj_hand7)
+    # The object moves with the hand; the camera stays: T_root_obj = T_root_cam . T_cam_obj.
+    T_root_obj = T_root_cam @ T_obj_cam.inverse()
+    T_root_grasp = T_root_obj @ T_obj_hand
+    flat = jaxlie.SE3(T_root_grasp.wxyz_xyz.reshape(-1, 7))
+    feasible, cost, q_ik = st.reach_fn(flat)
+    feasible = feasible.reshape(D, R, G)
+    cost = jnp.where(feasible, cost.reshape(D, R, G), jnp.inf)
+    q_ik = q_ik.reshape(D, R, G, -1)
+    # Per direction: the first range with a feasible roll, then the cheapest feasible roll there.
+    any_at_range = jnp.any(feasible, axis=1)  # (D, G)
+    g_idx = jnp.argmax(any_at_range, axis=1)  # first True (0 if none)
+    reachable = jnp.any(any_at_range, axis=1)
+    cost_at = jnp.take_along_axis(cost, g_idx[:, None, None], axis=2)[:, :, 0]  # (D, R)
+    r_idx = jnp.argmin(cost_at, axis=1)
+    pick = lambda x: x[jnp.arange(D), r_idx, g_idx]
+    chosen7 = pick(T_obj_cam.wxyz_xyz)
+    chosen_q = pick(q_ik)
+    chosen_cost = jnp.where(reachable, pick(cost), jnp.inf)
+    # Occluder per candidate (hand and wrist at its own IK joints), in the object frame.
+    if st.occluder_fn is not None:
+        T_obj_root = jaxlie.SE3(pick(T_root_obj.wxyz_xyz)).inverse()
+        occ = jax.vmap(lambda T, q: transform_occluder(jaxlie.SE3(T), st.occluder_fn(q)))(T_obj_root.wxyz_xyz, chosen_q)
+        batched = True
+    else:
+        occ, batched = occluder, False
+    eligible = allowed & reachable
+    quality = _sharded_gains(field, chosen7, sensor, occ, batched, t_hand, key, st)
+    quality = jnp.where(eligible, quality, 0.0)
+    motion = jnp.where(reachable, chosen_cost, 0.0)
+    score = jnp.where(eligible & (quality >= t_q), quality - alpha_cost * motion, -jnp.inf)
+    best = jnp.argmax(score)
+    found = jnp.isfinite(score[best])
+    fallback = jnp.argmax(jnp.where(eligible, quality, -1.0))
+    index = jnp.where(found, best, jnp.where(jnp.any(eligible), fallback, -1))
+    safe = jnp.maximum(index, 0)
+    T_mats = jaxlie.SE3(chosen7).as_matrix()
+    table = CandidateTable(
+        directions=dirs, rolls=roll_values, ranges=ranges, feasible=feasible, cost=cost, q_ik=q_ik,
+        allowed=allowed, reachable=reachable, roll=roll_values[r_idx], range=ranges[g_idx], T_obj_cam=T_mats,
+        q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
+    )  # fmt: skip
+    return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
+                         score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
+
+
+def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static):
+    """Eq. (9) for every chosen candidate; the candidate axis is sharded over ``st.devices``."""
+    D = poses7.shape[0]
+
+    def run(p, o, k):
+        return evaluate_poses(field, p, sensor, o, t_hand, k, st.gain_fn, batched, st.stride, st.window, st.chunk,
+                              DEFAULT_STEP, DEFAULT_BISECT, PROJECTOR_OFFSET)  # fmt: skip
+
+    n = len(st.devices)
+    if n <= 1:
+        return run(poses7, occ, key)
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    pad = (-D) % n
+    if pad:
+        poses7 = jnp.concatenate([poses7, jnp.repeat(poses7[-1:], pad, axis=0)])
+        if batched:
+            occ = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), occ)
+    mesh = Mesh(np.array(st.devices), ("c",))
+    keys = jax.random.split(key, n)
+    occ_spec = jax.tree_util.tree_map(lambda _: P("c") if batched else P(), occ)
+
+    def shard_fn(p, o, k):
+        return run(p, o, k[0])
+
+    out = jax.shard_map(shard_fn, mesh=mesh, in_specs=(P("c"), occ_spec, P("c")), out_specs=P("c"), check_vma=False)(poses7, occ, keys)
+    return out[:D]

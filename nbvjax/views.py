@@ -1,0 +1,81 @@
+"""Candidate views (Alg. 1, lines 5-10): directions on the sphere, the t_theta filter, rolls and ranges.
+
+A *viewing direction* is the camera's optical axis (camera +z) in the object frame, pointing from the
+camera towards the object centre; the camera sits at ``center - range * direction`` (Alg. 1, line 9).
+Angles in radians, ranges in metres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from nbvjax._checks import as_float_array, require
+from nbvjax.camera import look_at
+
+T_THETA = math.radians(10.0)  # the paper's angular threshold to used views
+DEFAULT_RANGE = 0.7  # m
+DEFAULT_RANGES = (0.7, 0.8, 0.9, 0.6, 1.0)  # m: 0.7 first, then fallbacks used when IK fails at 0.7
+
+
+def fibonacci_directions(n: int) -> Float[Array, "n 3"]:
+    """``n`` near-uniform unit vectors on the sphere (Fibonacci lattice), float32."""
+    require(isinstance(n, (int, np.integer)) and n >= 0, f"n must be a non-negative int, got {n!r}")
+    i = np.arange(n, dtype=np.float64) + 0.5
+    phi = np.arccos(1.0 - 2.0 * i / max(n, 1))
+    theta = np.pi * (1.0 + 5.0**0.5) * i
+    out = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=-1)
+    return jnp.asarray(out.reshape(n, 3), jnp.float32)
+
+
+def viewing_directions(T_obj_cams) -> Float[Array, "n 3"]:
+    """Optical axes (camera +z in the object frame) of camera poses ((N, 4, 4) or a batched SE3)."""
+    if isinstance(T_obj_cams, jaxlie.SE3):
+        R = T_obj_cams.rotation().as_matrix()
+    else:
+        R = jnp.asarray(as_float_array(T_obj_cams, "T_obj_cams", (-1, 4, 4)))[:, :3, :3]
+    return R.reshape(-1, 3, 3)[:, :, 2]
+
+
+def angular_filter(directions, used_directions, t_theta: float = T_THETA) -> Bool[Array, " n"]:
+    """True for each direction at least ``t_theta`` from every used viewing direction (Alg. 1, line 5).
+
+    ``used_directions`` (M, 3) may be empty (everything passes); neither needs unit length; zero or
+    non-finite used directions are ignored.
+    """
+    d = jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+    u = jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
+    require(np.isfinite(t_theta) and 0 <= t_theta <= math.pi, f"t_theta must be an angle in [0, pi], got {t_theta}")
+    if u.shape[0] == 0:
+        return jnp.ones(d.shape[0], bool)
+    dn = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    un_len = jnp.linalg.norm(u, axis=-1, keepdims=True)
+    ok = jnp.all(jnp.isfinite(u), axis=-1) & (un_len[:, 0] > 0)
+    un = jnp.where(ok[:, None], u / jnp.where(un_len > 0, un_len, 1.0), 0.0)
+    cos = jnp.clip(dn @ un.T, -1.0, 1.0)  # (N, M)
+    return jnp.all(~ok[None, :] | (cos <= math.cos(t_theta) + 1e-7), axis=-1)
+
+
+def rolls(n: int) -> Float[Array, " n"]:
+    """``n`` evenly spaced rolls about the optical axis in [0, 2 pi)."""
+    require(isinstance(n, (int, np.integer)) and n >= 1, f"n must be a positive int, got {n!r}")
+    return jnp.arange(n, dtype=jnp.float32) * (2.0 * math.pi / n)
+
+
+def candidate_poses(directions, roll_values, ranges, center) -> jaxlie.SE3:
+    """Camera poses T_obj_cam for every (direction, roll, range): batch shape (D, R, G).
+
+    The camera looks along each direction at ``center`` (object frame) from each range.
+    """
+    d = jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+    r = jnp.asarray(roll_values, jnp.float32).reshape(-1)
+    g = jnp.asarray(ranges, jnp.float32).reshape(-1)
+    D, R, G = d.shape[0], r.shape[0], g.shape[0]
+    dd = jnp.broadcast_to(d[:, None, None, :], (D, R, G, 3))
+    rr = jnp.broadcast_to(r[None, :, None], (D, R, G))
+    gg = jnp.broadcast_to(g[None, None, :], (D, R, G))
+    return look_at(dd, rr, gg, target=jnp.asarray(center, jnp.float32))
