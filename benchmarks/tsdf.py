@@ -66,15 +66,14 @@ def seven_scenes():
 def time_nbvjax(volume, depths, poses, sensor, repeats):
     poses32 = poses.astype(np.float32)
     t0 = time.perf_counter()
-    jax.block_until_ready(integrate_frames(volume, depths[:1], poses32[:1], sensor).weight)
     jax.block_until_ready(integrate_frames(volume, depths, poses32, sensor).weight)
-    compile_s = time.perf_counter() - t0
+    first_call = time.perf_counter() - t0
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(integrate_frames(volume, depths, poses32, sensor).weight)
         best = min(best, time.perf_counter() - t0)
-    return 1000 * best / len(depths), compile_s
+    return 1000 * best / len(depths), max(first_call - best, 0.0)  # compile time: first call minus a run
 
 
 def time_open3d(make, intr, depths, poses, max_range, repeats):
@@ -119,7 +118,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer frames and repeats (under a minute)")
     args = parser.parse_args()
-    n_frames, repeats = (8, 2) if args.quick else (40, 3)
+    n_frames, repeats = (8, 1) if args.quick else (40, 3)
     intr = Intrinsics.primesense()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, open3d {o3d.__version__}")
     depths, poses = sphere_in_room_frames(intr, n_frames)
@@ -133,6 +132,8 @@ def main():
     scenes = seven_scenes()
     if scenes is not None:
         s_intr, s_depths, s_poses = scenes
+        if args.quick:
+            s_depths, s_poses = s_depths[::2], s_poses[::2]
         valid = (s_depths > 0.5) & (s_depths < 5.0)
         pts = []
         for d, T, ok in zip(s_depths, s_poses, valid):
