@@ -285,3 +285,19 @@ def test_save_load_round_trips_bit_for_bit(tmp_path):
         Volume.load(bogus)
     with pytest.raises(ValueError, match="is not a file"):
         Volume.load(tmp_path / "missing.npz")
+
+
+def test_carve_marks_space_in_front_empty_without_adding_data():
+    from nbvjax.volume import carve
+
+    T = view([0, 0, 1])
+    depth = sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32)
+    carved = carve(sphere_volume(), depth, T, SENSOR)
+    fused = integrate(sphere_volume(), depth, T, SENSOR)
+    assert not np.asarray(carved.observed).any()
+    # Carve-only measurements empty everything in front of the surface, the band included.
+    empty_c, empty_f = np.asarray(carved.empty), np.asarray(fused.empty)
+    assert np.all(empty_c >= empty_f) and empty_c.sum() > empty_f.sum()
+    centers = np.asarray(carved.centers())
+    behind = np.linalg.norm(centers, axis=-1) < RADIUS - 0.005
+    assert not empty_c[behind].any()
