@@ -1,0 +1,73 @@
+"""select_view (Alg. 1): the unscanned side wins; sharding over 2 host devices gives the same choice."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from analytic import look_at_matrix, sphere_depth
+from nbvjax import DepthSensor, Volume, integrate
+from nbvjax.planner import select_view
+from nbvjax.raycast import surface_field
+from nbvjax.views import fibonacci_directions
+
+SENSOR = DepthSensor.primesense()
+
+
+def one_side_sphere():
+    """A sphere scanned by 5 views within 46 deg of viewing direction +z (camera on the -z side)."""
+    vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.004)
+    sp = 0.8
+    scan = [np.array([0, 0, 1.0])] + [np.array([np.sin(sp) * np.cos(a), np.sin(sp) * np.sin(a), np.cos(sp)]) for a in np.linspace(0, 2 * np.pi, 5)[:-1]]
+    for d in scan:
+        T = look_at_matrix(-0.7 * d, np.zeros(3))
+        vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    return vol
+
+
+@pytest.mark.slow
+def test_best_view_looks_at_the_unscanned_side():
+    sf = surface_field(one_side_sphere(), brick=4)
+    res = select_view(sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,))
+    assert bool(res.found)
+    d = np.asarray(res.table.directions[res.index])
+    assert np.degrees(np.arccos(-d[2])) < 30  # within 30 deg of the opposite of the scan direction
+    # The t_theta filter removes the used direction itself.
+    used = select_view(sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,), used_directions=d[None])
+    assert int(used.index) != int(res.index) and not bool(used.table.allowed[res.index])
+
+
+def test_bad_inputs():
+    sf = surface_field(Volume.create([-0.1] * 3, [0.1] * 3, 0.02))
+    with pytest.raises(ValueError, match="empty"):
+        select_view(sf, SENSOR, directions=np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        select_view(sf, SENSOR, directions=np.array([[np.nan, 0, 1.0]]))
+
+
+@pytest.mark.slow
+def test_sharding_over_two_host_devices_gives_the_same_choice():
+    code = textwrap.dedent(
+        """
+        import sys; sys.path.insert(0, "tests")
+        import jax, numpy as np
+        from test_planner import one_side_sphere, SENSOR
+        from nbvjax.planner import select_view
+        from nbvjax.raycast import surface_field
+        from nbvjax.views import fibonacci_directions
+        assert len(jax.devices()) == 2
+        sf = surface_field(one_side_sphere(), brick=4)
+        kw = dict(directions=fibonacci_directions(30), n_rolls=1, ranges=(0.7,))
+        a = select_view(sf, SENSOR, devices=jax.devices(), **kw)
+        b = select_view(sf, SENSOR, devices=jax.devices()[:1], **kw)
+        assert int(a.index) == int(b.index), (a.index, b.index)
+        np.testing.assert_allclose(np.asarray(a.table.quality), np.asarray(b.table.quality), rtol=1e-5, atol=1e-9)
+        print("OK")
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)), timeout=900)
+    assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
