@@ -182,16 +182,18 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     return carve_whole, untouched
 
 
-def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128):
+def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128, single_pass: float = 0.25):
     """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
-    active bricks only, ``chunk`` bricks at a time in a loop whose trip count follows the active count."""
+    active bricks only — in one pass over ``single_pass`` × all bricks when that many suffice, else
+    ``chunk`` bricks at a time in a loop whose trip count follows the active count."""
     nbx, nby, nbz = (n // BRICK for n in volume.shape)
     n_bricks = nbx * nby * nbz
     carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
     active = (~carve_whole & ~untouched).reshape(-1)
+    n_active = jnp.sum(active)
     n_padded = -(-n_bricks // chunk) * chunk
     order = jnp.nonzero(active, size=n_padded, fill_value=n_bricks)[0]
-    n_chunks = (jnp.sum(active) + chunk - 1) // chunk
+    capacity = min(n_padded, max(chunk, int(single_pass * n_bricks)))
 
     def as_bricks(a):
         return a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
@@ -200,24 +202,32 @@ def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128):
     local = jnp.arange(BRICK, dtype=jnp.int32)
     vs = volume.voxel_size
 
-    def step(c, state):
+    def update(state, b):
+        """Apply the per-voxel rule to the bricks with flat indices ``b`` (n_bricks = none)."""
         sdf6, w6, e6 = state
-        b = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
+        n = b.shape[0]
         bi, rest = jnp.divmod(b, nby * nbz)  # the sentinel n_bricks gives bi = nbx: dropped below
         bj, bk = jnp.divmod(rest, nbz)
         fi, fj, fk = (
-            ((g[:, None] * BRICK + local).astype(jnp.float32) * vs)[:, :, None, None].reshape(shape)
-            for g, shape in ((bi, (chunk, BRICK, 1, 1)), (bj, (chunk, 1, BRICK, 1)), (bk, (chunk, 1, 1, BRICK)))
+            ((g[:, None] * BRICK + local).astype(jnp.float32) * vs).reshape(shape)
+            for g, shape in ((bi, (n, BRICK, 1, 1)), (bj, (n, 1, BRICK, 1)), (bk, (n, 1, 1, BRICK)))
         )
         x, y, z = (origin[r] + R[r, 0] * fi + R[r, 1] * fj + R[r, 2] * fk for r in range(3))
         safe_bi = jnp.minimum(bi, nbx - 1)
-        pick = lambda a: a[safe_bi, :, bj, :, bk, :]  # (chunk, 8, 8, 8)
+        pick = lambda a: a[safe_bi, :, bj, :, bk, :]  # (n, 8, 8, 8)
         s, w, e = update_voxels(x, y, z, pick(sdf6), pick(w6), pick(e6), tables, intr, volume.truncation)
         put = lambda a, vals: a.at[bi, :, bj, :, bk, :].set(vals, mode="drop")
         return put(sdf6, s), put(w6, w), put(e6, e)
 
+    def one_pass(state):
+        return update(state, order[:capacity])
+
+    def chunked(state):
+        step = lambda c, st: update(st, jax.lax.dynamic_slice(order, (c * chunk,), (chunk,)))
+        return jax.lax.fori_loop(0, (n_active + chunk - 1) // chunk, step, state)
+
     empty6 = as_bricks(volume.empty) | carve_whole[:, None, :, None, :, None]
     state = (as_bricks(volume.sdf), as_bricks(volume.weight), empty6)
-    sdf6, w6, e6 = jax.lax.fori_loop(0, n_chunks, step, state)
+    sdf6, w6, e6 = jax.lax.cond(n_active <= capacity, one_pass, chunked, state)
     shape = volume.shape
     return sdf6.reshape(shape), w6.reshape(shape), e6.reshape(shape)

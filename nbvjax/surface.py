@@ -108,37 +108,47 @@ def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Arra
 def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
     """Extract the confidence mesh of ``volume`` (object frame, metres).
 
-    With ``fill_holes`` (the paper's surface) the level set includes the empty/unknown boundary; without
-    it only cells whose eight corners are all observed are meshed (a plain TSDF mesh, as Open3D makes).
-    An all-unknown or all-empty volume gives an empty mesh.
+    With ``fill_holes`` (the paper's surface) the level set includes the empty/unknown boundary, and
+    space outside the volume counts as empty (the volume is chosen to contain the object), so unknown
+    regions that reach the volume's faces are capped there too and the mesh is closed — the same
+    surface ``nbvjax.raycast`` marches. Without ``fill_holes`` only cells whose eight corners are all
+    observed are meshed (a plain TSDF mesh, as Open3D makes). A volume with nothing observed or carved
+    (no information at all), or with everything empty, gives an empty mesh.
     """
     from scipy.ndimage import map_coordinates
     from skimage.measure import marching_cubes
 
     require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
     require(np.isfinite(hole_sigma) and hole_sigma > 0, f"hole_sigma must be positive, got {hole_sigma}")
-    field_ = np.array(volume.combined_field(), np.float32)  # writable copy: skimage needs one
     observed = np.array(volume.observed)
+    if min(volume.shape) < 2 or not (observed.any() or np.asarray(volume.empty).any()):
+        return _empty_mesh(hole_sigma)
+    field_ = np.array(volume.combined_field(), np.float32)  # writable copy: skimage needs one
+    variance_grid = np.asarray(voxel_variance(volume, hole_sigma))
     mask = None
-    if not fill_holes:
+    if fill_holes:
+        field_ = np.pad(field_, 1, constant_values=1.0)
+        variance_grid = np.pad(variance_grid, 1, constant_values=hole_sigma**2)
+        offset = 1.0
+    else:
+        offset = 0.0
         # skimage tests a cube's lowest corner only: require all eight corners observed.
         mask = observed.copy()
         for axis in range(3):
             mask[tuple(slice(0, -1) if a == axis else slice(None) for a in range(3))] &= mask[
                 tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
             ]
-    if min(field_.shape) < 2 or field_.min() > 0 or field_.max() < 0 or (mask is not None and not mask.any()):
+        if not mask.any():
+            return _empty_mesh(hole_sigma)
+    if field_.min() > 0 or field_.max() < 0:
         return _empty_mesh(hole_sigma)
-    try:
-        verts, faces, normals, _ = marching_cubes(field_, level=0.0, mask=mask, allow_degenerate=False)
-    except (ValueError, RuntimeError):
-        return _empty_mesh(hole_sigma)
+    verts, faces, normals, _ = marching_cubes(field_, level=0.0, mask=mask, allow_degenerate=False)
     if len(faces) == 0:
         return _empty_mesh(hole_sigma)
-    variance = map_coordinates(np.asarray(voxel_variance(volume, hole_sigma)), verts.T, order=1, mode="nearest")
+    variance = map_coordinates(variance_grid, verts.T, order=1, mode="nearest")
     # skimage returns normals along -gradient; our field grows outwards (its faces already wind outwards).
     normals = -normals
-    vertices = np.asarray(volume.lower, np.float64) + (verts + 0.5) * volume.voxel_size
+    vertices = np.asarray(volume.lower, np.float64) + (verts - offset + 0.5) * volume.voxel_size
     return ConfidenceMesh(
         vertices=vertices.astype(np.float32),
         faces=faces.astype(np.int64),

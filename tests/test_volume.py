@@ -89,12 +89,11 @@ def test_states_after_one_view_and_after_all_around():
     np.testing.assert_allclose(np.sqrt(mesh.variance[back]), 0.05, rtol=1e-4)
     front = mesh.vertices[:, 2] < -0.03
     assert np.all(np.sqrt(mesh.variance[front]) < 0.005)
-    # The hole-filled part extrudes the silhouette away from the camera: the mesh is closed except where
-    # that shadow leaves the volume (its far face).
-    tm = mesh.to_trimesh()
-    open_edges = tm.edges_sorted[trimesh.grouping.group_rows(tm.edges_sorted, require_count=1)]
-    assert len(open_edges) > 0
-    assert np.all(mesh.vertices[open_edges.ravel(), 2] > 0.09)
+    # The hole-filled part extrudes the silhouette away from the camera up to the volume's far face,
+    # where it is capped (outside the volume counts as empty): the mesh is closed.
+    assert mesh.vertices[:, 2].max() > 0.095
+    assert np.all(mesh.hole_filled[mesh.vertices[:, 2] > 0.095])
+    assert mesh.to_trimesh().is_watertight
 
     for d in fibonacci_directions(20):
         Td = view(d)
@@ -264,6 +263,15 @@ def test_empty_volume_gives_empty_mesh():
     vol = sphere_volume(0.01)
     for mesh in (extract_mesh(vol), extract_mesh(vol, fill_holes=False)):
         assert mesh.is_empty and mesh.vertices.shape == (0, 3) and mesh.faces.shape == (0, 3)
+    # Only carved and unknown space: a hole-filled surface, but no plain TSDF surface.
+    from nbvjax.volume import carve
+
+    T = view([0, 0, 1])
+    carved_only = carve(vol, sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32), T, SENSOR)
+    assert not np.asarray(carved_only.observed).any() and np.asarray(carved_only.empty).any()
+    holes = extract_mesh(carved_only)
+    assert not holes.is_empty and holes.hole_filled.all()
+    assert extract_mesh(carved_only, fill_holes=False).is_empty
     carved = integrate(vol, np.full((480, 640), 2.0, np.float32), view([0, 0, 1]), SENSOR)
     assert np.asarray(carved.empty).all()
     assert extract_mesh(carved).is_empty
