@@ -1,12 +1,21 @@
 """Batched IK: reachable targets (FK of random in-limit configurations) are solved within 1 mm / 0.01 rad,
 solutions stay within limits, unreachable targets fail without raising; trajectory time vs NumPy."""
 
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from nbvjax import Robot, forward_kinematics
-from nbvjax.kinematics import solve_ik, trajectory_time
+from nbvjax.kinematics import jacobian, solve_ik, trajectory_time
+from nbvjax.kinematics._chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
+from nbvjax.kinematics._linsolve import cholesky_solve
 from nbvjax.robots import WAM_ARM_JOINTS, wam_bhand_urdf_path
+
+DATA = Path(__file__).parent / "data"
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +49,51 @@ def _check(robot, n, seed):
     return ok.mean()
 
 
-def test_ik_200_reachable_targets(wam):
-    assert _check(wam, 200, seed=10) >= 0.985
-
-
-@pytest.mark.slow
 def test_ik_1000_reachable_targets(wam):
+    # The issue's criterion: >= 99.5% of 1,000 random reachable targets within 1 mm / 0.01 rad, all in limits.
     assert _check(wam, 1000, seed=11) >= 0.995
+
+
+@pytest.mark.parametrize(
+    "path, link",
+    [(None, "bhand_grasp"), (None, "bhand_f2_tip"), (DATA / "ur5_rail.urdf", "tool0"),
+     (DATA / "branching.urdf", "finger_slide")],
+)  # fmt: skip
+def test_unrolled_chain_matches_fk_and_jacobian(path, link):
+    """The IK inner loop's FK/Jacobian (fixed joints folded, Rodrigues as M0 + sin M1 + cos M2, mimic
+    columns summed) equals forward_kinematics / jacobian, incl. prismatic and mimic joints."""
+    robot = Robot.from_urdf(wam_bhand_urdf_path() if path is None else path)
+    rng = np.random.default_rng(3)
+    lo, hi = np.asarray(robot.lower), np.asarray(robot.upper)
+    lo, hi = np.where(np.isfinite(lo), lo, -3), np.where(np.isfinite(hi), hi, 3)
+    q = (lo + (hi - lo) * rng.uniform(size=(6, robot.num_joints))).astype(np.float32)
+    consts, spec = chain_constants(robot, robot.chain(link), jnp.float32)
+    R, p, J = jax.vmap(lambda x: chain_fk_jacobian(consts, spec, x, robot.num_joints))(jnp.asarray(q))
+    T = np.asarray(forward_kinematics(robot, q))[:, robot.link_index(link)]
+    np.testing.assert_allclose(R, T[:, :3, :3], atol=2e-6)
+    np.testing.assert_allclose(p, T[:, :3, 3], atol=2e-6)
+    np.testing.assert_allclose(J, jacobian(robot, q, link), atol=2e-6)
+
+
+def test_so3_log_jacobian_and_cholesky():
+    rots = Rotation.random(500, random_state=4)
+    vec = rots.as_rotvec()
+    vec[:5] *= 1e-5  # near identity
+    vec[5:10] *= (np.pi - 1e-4) / np.linalg.norm(vec[5:10], axis=1, keepdims=True)  # near pi
+    R = Rotation.from_rotvec(vec).as_matrix().astype(np.float32)
+    np.testing.assert_allclose(jax.vmap(so3_log)(jnp.asarray(R)), vec, atol=2e-3)  # float32 near pi
+    np.testing.assert_allclose(jax.vmap(so3_log)(jnp.asarray(R))[:5], vec[:5], atol=1e-7)
+    np.testing.assert_allclose(jax.vmap(so3_log)(jnp.asarray(R))[10:], vec[10:], atol=2e-5)
+    # J_l^{-1}(w) d = d/de log(exp(e d) exp(w)) at e = 0, by central differences.
+    w, d = vec[20], np.array([0.3, -0.2, 0.5])
+    e = 1e-5
+    fd = (Rotation.from_rotvec(e * d) * Rotation.from_rotvec(w)).as_rotvec()
+    fd = (fd - (Rotation.from_rotvec(-e * d) * Rotation.from_rotvec(w)).as_rotvec()) / (2 * e)
+    np.testing.assert_allclose(so3_left_jacobian_inverse(jnp.asarray(w, jnp.float32)) @ d, fd, atol=1e-5)
+    A = np.random.default_rng(5).normal(size=(13, 7))
+    M, b = A.T @ A + 0.1 * np.eye(7), np.arange(7.0)
+    x = cholesky_solve(jnp.asarray(M, jnp.float32), jnp.asarray(b, jnp.float32))
+    np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=1e-4, atol=1e-4)
 
 
 def test_ik_unreachable_targets_fail_without_raising(wam):

@@ -1,5 +1,12 @@
 """Batched inverse kinematics with optimistix (Levenberg-Marquardt), many targets x many seeds at once.
 
+All (target, seed) problems form one flat batch solved by one vmapped ``optimistix.least_squares`` (one
+while_loop over the batch, ``max_steps`` fixed, ``throw=False``). The residual (position error, weighted
+rotation vector) carries an analytic Jacobian (geometric Jacobian from one unrolled FK pass, see
+``_chain``) through a ``custom_jvp``, and the damped step is solved by normal equations with an unrolled
+Cholesky (``_linsolve``), so every operation is elementwise over the batch. The best 2 seeds per target
+then get 1.5 x ``max_steps`` more iterations (polishing); the best candidate per target wins.
+
 The target is ``T_root_link`` of one link (root frame, metres). Only the ``free`` actuated joints move
 (default: the joints on the root-to-target chain); every other joint keeps its value from ``q_fixed`` (or
 from the seed). Joint limits hold by construction: each bounded free joint is ``q = c + h sin(u)`` of an
@@ -19,7 +26,9 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
 from nbvjax._checks import as_float_array, check_rigid, require
-from nbvjax.kinematics.fk import chain_pose, check_q
+from nbvjax.kinematics._chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
+from nbvjax.kinematics._linsolve import NormalCholesky
+from nbvjax.kinematics.fk import check_q
 from nbvjax.kinematics.robot import Robot
 
 
@@ -32,16 +41,19 @@ class IKResult(eqx.Module):
     rotation_error: Float[Array, " *batch"]  # rad, angle of R_target^T R
 
 
-def _pose_errors(robot, q, chain, T_target: jaxlie.SE3):
-    T = chain_pose(robot, q, chain)
-    pos = jnp.linalg.norm(T.translation() - T_target.translation(), axis=-1)
-    rot = jnp.linalg.norm((T_target.rotation().inverse() @ T.rotation()).log(), axis=-1)
+def _errors(R, p, target_R, target_p):
+    pos = jnp.linalg.norm(p - target_p, axis=-1)
+    cos = 0.5 * (jnp.sum(R * target_R, axis=(-2, -1)) - 1.0)
+    d = R @ jnp.swapaxes(target_R, -1, -2)
+    w = 0.5 * jnp.stack([d[..., 2, 1] - d[..., 1, 2], d[..., 0, 2] - d[..., 2, 0], d[..., 1, 0] - d[..., 0, 1]], -1)
+    rot = jnp.arctan2(jnp.linalg.norm(w, axis=-1), cos)  # angle of R_target^T R, accurate near 0 too
     return pos, rot
 
 
 @eqx.filter_jit
-def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol):
-    # T_target: (B, 7) wxyz_xyz; seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
+def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol,
+           polish_seeds=2, polish_steps=None):
+    # T_target: (B, 4, 4); seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
     dtype = seeds.dtype
     B, S, dof = seeds.shape
     free_idx = np.array(free, dtype=np.int32)
@@ -50,31 +62,77 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
     bounded = jnp.isfinite(lo) & jnp.isfinite(hi)
     c = jnp.where(bounded, 0.5 * (lo + hi), 0.0)
     h = jnp.where(bounded, 0.5 * (hi - lo), 1.0)
+    consts, spec = chain_constants(robot, chain, dtype)
+    w_rot = jnp.asarray(rot_weight, dtype)
 
-    def to_q(u, base):
-        return base.at[free_idx].set(jnp.where(bounded, c + h * jnp.sin(u), u))
+    def to_q(u, base, sin_param):
+        qf = jnp.where(bounded, c + h * jnp.sin(u), u) if sin_param else u
+        return base.at[free_idx].set(qf)
 
-    def residual(u, args):
-        base, target = args
-        T = chain_pose(robot, to_q(u, base), chain)
-        target = jaxlie.SE3(target)
-        dp = T.translation() - target.translation()
-        dr = (target.rotation().inverse() @ T.rotation()).log()
-        return jnp.concatenate([dp, rot_weight * dr])
+    def make_residual(sin_param):
+        def res_jac(u, args):
+            base, target_R, target_p = args
+            R, p, J = chain_fk_jacobian(consts, spec, to_q(u, base, sin_param), dof)
+            w = so3_log(R @ target_R.T)  # rotation error in the root frame
+            Jf = J[:, free_idx]
+            if sin_param:
+                Jf = Jf * jnp.where(bounded, h * jnp.cos(u), 1.0)[None, :]
+            Jr = jnp.concatenate([Jf[:3], w_rot * (so3_left_jacobian_inverse(w) @ Jf[3:])])
+            return jnp.concatenate([p - target_p, w_rot * w]), Jr
 
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        # Analytic Jacobian: optimistix linearises through this rule instead of autodiff through FK.
+        @jax.custom_jvp
+        def residual(u, args):
+            return res_jac(u, args)[0]
 
-    def one(seed, base, target):
-        base = base.at[free_idx].set(seed[free_idx])
-        s = jnp.clip((seed[free_idx] - c) / h, -0.999, 0.999)
-        u0 = jnp.where(bounded, jnp.arcsin(s), seed[free_idx])
-        sol = optx.least_squares(residual, solver, u0, args=(base, target), max_steps=max_steps, throw=False)
+        @residual.defjvp
+        def _residual_jvp(primals, tangents):
+            u, args = primals
+            r, Jr = res_jac(u, args)
+            return r, Jr @ tangents[0]
+
+        return residual
+
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=NormalCholesky())
+
+    def run_lm(q0, base, target_R, target_p, sin_param, steps):
+        base = base.at[free_idx].set(q0[free_idx])
+        if sin_param:
+            s = jnp.clip((q0[free_idx] - c) / h, -0.999, 0.999)
+            u0 = jnp.where(bounded, jnp.arcsin(s), q0[free_idx])
+        else:
+            u0 = q0[free_idx]
+        sol = optx.least_squares(make_residual(sin_param), solver, u0, args=(base, target_R, target_p),
+                                 max_steps=steps, throw=False)  # fmt: skip
         u = jnp.where(jnp.all(jnp.isfinite(sol.value)), sol.value, u0)
-        q = to_q(u, base)
-        return q.at[free_idx].set(jnp.clip(q[free_idx], lo, hi))
+        q = to_q(u, base, sin_param)
+        q = q.at[free_idx].set(jnp.clip(q[free_idx], lo, hi))
+        R, p, _ = chain_fk_jacobian(consts, spec, q, dof)
+        pos, rot = _errors(R, p, target_R, target_p)
+        return q, pos, rot
 
-    q_all = jax.vmap(jax.vmap(one, in_axes=(0, None, None)), in_axes=(0, 0, 0))(seeds, q_fixed, T_target)
-    pos, rot = _pose_errors(robot, q_all, chain, jaxlie.SE3(T_target[:, None, :]))
+    def flat(x, k):
+        return jnp.broadcast_to(x[:, None], (B, k) + x.shape[1:]).reshape((B * k,) + x.shape[1:])
+
+    # Stage 1: every seed of every target, joint limits by the sin parameterisation. One flat batch of
+    # B*S problems: the vmapped optimistix solve is one while_loop over the whole batch.
+    tR, tp = T_target[:, :3, :3], T_target[:, :3, 3]
+    q_all, pos, rot = jax.vmap(lambda *a: run_lm(*a, True, max_steps))(
+        seeds.reshape(B * S, dof), flat(q_fixed, S), flat(tR, S), flat(tp, S))
+    q_all, pos, rot = q_all.reshape(B, S, dof), pos.reshape(B, S), rot.reshape(B, S)
+    # Stage 2 (polish): more steps for the best K seeds per target only. Most stage-1 misses are slow
+    # convergence (the sin map's slope vanishes near a limit), not wrong basins; candidates of both compete.
+    K = min(polish_seeds, S)
+    polish_steps = (3 * max_steps) // 2 if polish_steps is None else polish_steps
+    if K > 0 and polish_steps > 0:
+        err1 = jnp.where(jnp.isfinite(pos), pos, jnp.inf) / pos_tol + jnp.where(jnp.isfinite(rot), rot, jnp.inf) / rot_tol
+        top = jnp.argsort(err1, axis=1)[:, :K]
+        q0 = jnp.take_along_axis(q_all, top[..., None], axis=1)
+        q2, pos2, rot2 = jax.vmap(lambda *a: run_lm(*a, True, polish_steps))(
+            q0.reshape(B * K, dof), flat(q_fixed, K), flat(tR, K), flat(tp, K))
+        q_all = jnp.concatenate([q_all, q2.reshape(B, K, dof)], axis=1)
+        pos = jnp.concatenate([pos, pos2.reshape(B, K)], axis=1)
+        rot = jnp.concatenate([rot, rot2.reshape(B, K)], axis=1)
     pos = jnp.where(jnp.isfinite(pos), pos, jnp.inf)
     rot = jnp.where(jnp.isfinite(rot), rot, jnp.inf)
     ok = (pos <= pos_tol) & (rot <= rot_tol)
@@ -117,7 +175,8 @@ def solve_ik(
         free_joints: actuated joints the solver may move; default ``robot.chain_joints(target_link)``.
         q_reference: if given, among successful seeds the one nearest (max-norm over free joints) to it
             wins, else the one with the smallest normalised pose error.
-        max_steps: Levenberg-Marquardt iterations (fixed; static).
+        max_steps: Levenberg-Marquardt iterations over all seeds (fixed; static); the polishing stage runs
+            ``3 * max_steps // 2`` more on the best 2 seeds per target.
         position_tolerance, rotation_tolerance: success thresholds (m, rad).
         rotation_weight: metres per radian weighting the rotation residual against the position residual.
         rtol, atol: optimistix convergence tolerances.
@@ -159,7 +218,7 @@ def solve_ik(
         qf = seeds_b[:, 0, :]
     qr = per_target(q_reference, "q_reference")
     require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be a positive int, got {max_steps!r}")
-    target = T.wxyz_xyz.astype(dtype).reshape(n, 7)
+    target = T.as_matrix().astype(dtype).reshape(n, 4, 4)
     res = _solve(robot, target, seeds_b, qf, qr, chain, free, max_steps, float(position_tolerance),
                  float(rotation_tolerance), float(rotation_weight), float(rtol), float(atol))  # fmt: skip
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

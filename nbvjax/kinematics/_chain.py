@@ -1,0 +1,131 @@
+"""Serial-chain forward kinematics with an analytic geometric Jacobian, for the IK inner loop.
+
+The chain from the root to one link is static, so it is unrolled: fixed joints are folded into the
+origin of the next moving joint (and into a final tool transform), and each revolute joint's local
+rotation ``O_R @ Rodrigues(axis, v)`` is written as ``M0 + sin(v) M1 + cos(v) M2`` with constant 3x3
+matrices. One FK pass (one small matrix product per joint) gives the tool pose and, from the joint origins
+and world axes, the geometric Jacobian ``J_i = [z_i x (p_tool - p_i); z_i]`` (revolute) or ``[z_i; 0]``
+(prismatic); mimic joints add ``multiplier`` times their column to their source joint. Everything here is
+written for one configuration (no batch axes): callers ``vmap``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax.kinematics.robot import PRISMATIC, REVOLUTE, Robot
+
+
+def _skew(a):
+    z = jnp.zeros((), a.dtype)
+    return jnp.stack([jnp.stack([z, -a[2], a[1]]), jnp.stack([a[2], z, -a[0]]), jnp.stack([-a[1], a[0], z])])
+
+
+def chain_constants(robot: Robot, chain: tuple[int, ...], dtype):
+    """Constants of the root-to-link ``chain`` (a pytree of arrays) and its static joint description.
+
+    Returns ``(consts, spec)``: ``consts["P"][k]`` is the ``(3, 11)`` matrix ``[M0 | M1 | M2 | O_p | O_R a]`` of
+    moving joint k (M's zero for a prismatic joint, ``M0 = O_R``), ``consts["tool"]`` the ``(4, 4)`` fixed
+    transform after the last moving joint, ``consts["mult"]``/``consts["offset"]`` the mimic maps; ``spec`` is
+    a tuple of ``(link_type, q_index)`` per moving joint (static).
+    """
+    eye = jnp.eye(4, dtype=dtype)
+    pending = eye  # fixed transforms accumulated since the last moving joint
+    P, spec, mult, offs = [], [], [], []
+    for i in chain[1:]:
+        O = pending @ robot.joint_origin[i].astype(dtype)
+        t = robot.link_type[i]
+        if t not in (REVOLUTE, PRISMATIC) or robot.link_q_index[i] < 0:
+            pending = O
+            continue
+        a = robot.joint_axis[i].astype(dtype)
+        OR, Op = O[:3, :3], O[:3, 3]
+        if t == REVOLUTE:
+            K = _skew(a)
+            K2 = K @ K
+            M0, M1, M2 = OR @ (jnp.eye(3, dtype=dtype) + K2), OR @ K, -(OR @ K2)
+        else:
+            M0, M1, M2 = OR, jnp.zeros((3, 3), dtype), jnp.zeros((3, 3), dtype)
+        P.append(jnp.concatenate([M0, M1, M2, Op[:, None], (OR @ a)[:, None]], axis=1))
+        spec.append((int(t), int(robot.link_q_index[i])))
+        mult.append(robot.joint_multiplier[i].astype(dtype))
+        offs.append(robot.joint_offset[i].astype(dtype))
+        pending = eye
+    consts = {
+        "P": jnp.stack(P) if P else jnp.zeros((0, 3, 11), dtype),
+        "tool": pending,
+        "mult": jnp.stack(mult) if mult else jnp.zeros((0,), dtype),
+        "offset": jnp.stack(offs) if offs else jnp.zeros((0,), dtype),
+    }
+    return consts, tuple(spec)
+
+
+def chain_fk_jacobian(consts, spec, q, dof: int):
+    """Tool rotation ``(3, 3)``, position ``(3,)`` and geometric Jacobian ``(6, dof)`` (rows: linear, angular;
+    root frame) of the chain at the full actuated configuration ``q`` ``(dof,)``."""
+    dtype = q.dtype
+    R = jnp.eye(3, dtype=dtype)
+    p = jnp.zeros(3, dtype)
+    origins, axes = [], []
+    for k, (t, qi) in enumerate(spec):
+        v = consts["mult"][k] * q[qi] + consts["offset"][k]
+        RP = R @ consts["P"][k]  # (3, 11): one product per joint
+        pj, z = p + RP[:, 9], RP[:, 10]
+        if t == REVOLUTE:
+            R = RP[:, 0:3] + jnp.sin(v) * RP[:, 3:6] + jnp.cos(v) * RP[:, 6:9]
+            p = pj
+        else:
+            R = RP[:, 0:3]
+            p = pj + z * v
+        origins.append(pj)
+        axes.append(z)
+    tool = consts["tool"]
+    p_tool = p + R @ tool[:3, 3]
+    R_tool = R @ tool[:3, :3]
+    cols = [None] * dof
+    for k, (t, qi) in enumerate(spec):
+        z = axes[k]
+        if t == REVOLUTE:
+            col = jnp.concatenate([jnp.cross(z, p_tool - origins[k]), z])
+        else:
+            col = jnp.concatenate([z, jnp.zeros(3, dtype)])
+        col = consts["mult"][k] * col
+        cols[qi] = col if cols[qi] is None else cols[qi] + col
+    zero = jnp.zeros(6, dtype)
+    J = jnp.stack([zero if c is None else c for c in cols], axis=1) if dof else jnp.zeros((6, 0), dtype)
+    return R_tool, p_tool, J
+
+
+def so3_log(R):
+    """Rotation vector of a rotation matrix (rad), robust at 0 and near pi."""
+    dtype = R.dtype
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    cos = jnp.clip(0.5 * (tr - 1.0), -1.0, 1.0)
+    w = 0.5 * jnp.stack([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(theta) * axis
+    sin = jnp.sqrt(jnp.dot(w, w))
+    theta = jnp.arctan2(sin, cos)  # well conditioned at every angle, unlike arccos(cos)
+    small = theta < 1e-3
+    generic = jnp.where(small, 1.0 + theta * theta / 6.0, theta / jnp.where(small, 1.0, sin)) * w
+    # Near pi: axis from the diagonal of (R + I) / 2 = a a^T (largest column), sign from w.
+    B = 0.5 * (R + R.T)  # = cos I + (1 - cos) a a^T
+    S = (B - cos * jnp.eye(3, dtype=dtype)) / jnp.maximum(1.0 - cos, 1e-6)  # = a a^T
+    j = jnp.argmax(jnp.diagonal(S))
+    col = S[:, j] / jnp.sqrt(jnp.maximum(S[j, j], 1e-12))
+    col = jnp.where(jnp.dot(col, w) < 0, -col, col)
+    near_pi = theta > np.pi - 1e-2
+    return jnp.where(near_pi, theta * col, generic)
+
+
+def so3_left_jacobian_inverse(w):
+    """``J_l^{-1}(w)``: d log(exp(d) exp(w)) / d d at d = 0."""
+    dtype = w.dtype
+    theta2 = jnp.dot(w, w)
+    theta = jnp.sqrt(theta2)
+    small = theta < 1e-2
+    t = jnp.where(small, 1.0, theta)
+    # Clamp away from pi, where the log is not differentiable (the coefficient blows up).
+    t = jnp.minimum(t, np.pi - 1e-2)
+    c2 = jnp.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / (t * t) - (1.0 + jnp.cos(t)) / (2.0 * t * jnp.sin(t)))
+    K = _skew(w)
+    return jnp.eye(3, dtype=dtype) - 0.5 * K + c2 * (K @ K)
