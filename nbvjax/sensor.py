@@ -68,17 +68,21 @@ class DepthSensor(eqx.Module):
     def axial_sigma(self, z: Float[Array, "*b"], theta: Float[Array, "*b"] | float = 0.0) -> Float[Array, "*b"]:
         """Axial standard deviation (m) at z-depth ``z`` (m) and incidence angle ``theta`` (rad).
 
-        ``theta`` is clipped to ``max_incidence`` so the model stays finite.
+        ``theta`` is clipped to ``max_incidence`` so the model stays finite. NumPy inputs give a NumPy
+        result in their own dtype (the simulator's path); anything else gives a JAX array.
         """
-        z = jnp.maximum(jnp.asarray(z), 1e-3)
-        theta = jnp.clip(jnp.asarray(theta), 0.0, self.max_incidence)
-        grazing = theta**2 / (jnp.pi / 2 - theta) ** 2
-        return self.axial_c0 + self.axial_c1 * (z - self.axial_z0) ** 2 + self.axial_c2 / jnp.sqrt(z) * grazing
+        xp = _array_module(z, theta)
+        z = xp.maximum(xp.asarray(z), 1e-3)
+        theta = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
+        grazing = theta**2 / (np.pi / 2 - theta) ** 2
+        return self.axial_c0 + self.axial_c1 * (z - self.axial_z0) ** 2 + self.axial_c2 / xp.sqrt(z) * grazing
 
     def lateral_sigma_px(self, theta: Float[Array, "*b"] | float) -> Float[Array, "*b"]:
-        """Lateral standard deviation in pixels at incidence ``theta`` (rad), clipped to ``max_incidence``."""
-        theta = jnp.clip(jnp.asarray(theta), 0.0, self.max_incidence)
-        return self.lateral_l0 + self.lateral_l1 * theta / (jnp.pi / 2 - theta)
+        """Lateral standard deviation in pixels at incidence ``theta`` (rad), clipped to ``max_incidence``;
+        NumPy in, NumPy out, as ``axial_sigma``."""
+        xp = _array_module(theta)
+        theta = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
+        return self.lateral_l0 + self.lateral_l1 * theta / (np.pi / 2 - theta)
 
     def in_range(self, z: Float[Array, "*b"]) -> Bool[Array, "*b"]:
         return (z >= self.min_range) & (z <= self.max_range)
@@ -107,6 +111,12 @@ class DepthSensor(eqx.Module):
         """Unit surface normals (camera frame, facing the camera) and incidence angles (rad) per pixel."""
         self.check_depth(depth)
         return _normals_and_incidence(self, jnp.asarray(depth, jnp.float32))
+
+
+def _array_module(*values):
+    """NumPy when every value is a NumPy array or Python/NumPy scalar, else jax.numpy."""
+    host = all(isinstance(v, (np.ndarray, np.generic, float, int)) for v in values)
+    return np if host else jnp
 
 
 def _clean_depth(sensor: DepthSensor, depth):

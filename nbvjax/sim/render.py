@@ -68,20 +68,6 @@ def _as_rng(rng) -> np.random.Generator:
     raise ValueError(f"rng must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
 
 
-def axial_sigma(sensor: DepthSensor, z, theta):
-    """NumPy twin of ``DepthSensor.axial_sigma`` (m) at z-depth ``z`` (m) and incidence ``theta`` (rad)."""
-    z = np.maximum(z, 1e-3)
-    theta = np.clip(theta, 0.0, sensor.max_incidence)
-    grazing = theta**2 / (np.pi / 2 - theta) ** 2
-    return sensor.axial_c0 + sensor.axial_c1 * (z - sensor.axial_z0) ** 2 + sensor.axial_c2 / np.sqrt(z) * grazing
-
-
-def lateral_sigma_px(sensor: DepthSensor, theta):
-    """NumPy twin of ``DepthSensor.lateral_sigma_px`` (pixels) at incidence ``theta`` (rad)."""
-    theta = np.clip(theta, 0.0, sensor.max_incidence)
-    return sensor.lateral_l0 + sensor.lateral_l1 * theta / (np.pi / 2 - theta)
-
-
 _EPS_Z = 1e-6
 
 
@@ -440,32 +426,6 @@ def _acos32(cos):
     return p
 
 
-def _lateral_sigma32(sensor, theta):
-    """``lateral_sigma_px`` in float32 (theta float32)."""
-    t = np.minimum(theta, np.float32(sensor.max_incidence))
-    out = np.float32(np.pi / 2) - t
-    np.divide(t, out, out=out)
-    out *= np.float32(sensor.lateral_l1)
-    out += np.float32(sensor.lateral_l0)
-    return out
-
-
-def _axial_sigma32(sensor, z, theta):
-    """``axial_sigma`` in float32 (z float64 or float32, theta float32)."""
-    z = np.maximum(z.astype(np.float32), np.float32(1e-3))
-    t = np.minimum(theta, np.float32(sensor.max_incidence))
-    g = t / (np.float32(np.pi / 2) - t)
-    g *= g
-    g /= np.sqrt(z)
-    g *= np.float32(sensor.axial_c2)
-    z -= np.float32(sensor.axial_z0)
-    z *= z
-    z *= np.float32(sensor.axial_c1)
-    g += z
-    g += np.float32(sensor.axial_c0)
-    return g
-
-
 def _grid(intr):
     u = np.arange(intr.width, dtype=np.float64)
     v = np.arange(intr.height, dtype=np.float64)
@@ -507,10 +467,10 @@ def _render(scene, sensor, noise, rng, axial, lateral):
     if noise and lateral:
         jitter = rng.standard_normal((2, h, w), dtype=np.float32)
         np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
-        s0 = float(lateral_sigma_px(sensor, 0.0))
+        s0 = float(sensor.lateral_sigma_px(0.0))
         X = X0[None, :] + (s0 / intr.fx) * jitter[0]
         Y = Y0[:, None] + (s0 / intr.fy) * jitter[1]
-        margin = int(math.ceil(_JITTER_CLIP * float(lateral_sigma_px(sensor, sensor.max_incidence)))) + 1
+        margin = int(math.ceil(_JITTER_CLIP * float(sensor.lateral_sigma_px(sensor.max_incidence)))) + 1
     else:
         X = np.broadcast_to(X0[None, :], (h, w))
         Y = np.broadcast_to(Y0[:, None], (h, w))
@@ -531,7 +491,7 @@ def _render(scene, sensor, noise, rng, axial, lateral):
     cos_theta = -ndr / np.sqrt(rr)
     if jitter is not None:
         # Re-intersect the hit's plane with the ray jittered by sigma_L(theta) instead of sigma_L(0).
-        s = _lateral_sigma32(sensor, _acos32(cos_theta))
+        s = sensor.lateral_sigma_px(_acos32(cos_theta))
         X2 = X0[None, :] + (s * np.float32(1.0 / intr.fx)) * jitter[0]
         Y2 = Y0[:, None] + (s * np.float32(1.0 / intr.fy)) * jitter[1]
         denom = nx * X2
@@ -568,7 +528,7 @@ def _render(scene, sensor, noise, rng, axial, lateral):
     shadow = _projector_blocked(parts, lit, part_of, sx, sy, z, dist, sensor.baseline, intr, margin)
     if noise and axial:
         gauss = rng.standard_normal((h, w), dtype=np.float32)
-        z = z + _axial_sigma32(sensor, z, theta) * gauss
+        z = z + sensor.axial_sigma(z.astype(np.float32), theta) * gauss
     valid = lit & ~shadow
     out_of_range = valid & ((z < sensor.min_range) | (z > sensor.max_range))
     valid &= ~out_of_range
