@@ -18,6 +18,8 @@ tests compare them) with work proportional to the active bricks.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -182,52 +184,95 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     return carve_whole, untouched
 
 
-def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128, single_pass: float = 0.25):
-    """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
-    active bricks only — in one pass over ``single_pass`` × all bricks when that many suffice, else
-    ``chunk`` bricks at a time in a loop whose trip count follows the active count."""
-    nbx, nby, nbz = (n // BRICK for n in volume.shape)
+def _over_bricks(volume, selected, voxel_fn, chunk: int, single_pass: float):
+    """Apply ``voxel_fn(i, j, k, sdf, weight, empty) -> (sdf, weight, empty)`` to the voxels of the
+    bricks flagged in ``selected`` (nbx, nby, nbz) and return the updated (sdf, weight, empty) grids.
+
+    i, j, k are float voxel indices broadcastable to (n, 8, 8, 8). The selected bricks are processed in
+    one pass when they fit in ``single_pass`` × all bricks, else ``chunk`` at a time in a loop whose
+    trip count follows the number selected; unselected bricks are untouched.
+    """
+    nbx, nby, nbz = selected.shape
     n_bricks = nbx * nby * nbz
-    carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
-    active = (~carve_whole & ~untouched).reshape(-1)
-    n_active = jnp.sum(active)
+    flags = selected.reshape(-1)
+    n_selected = jnp.sum(flags)
     n_padded = -(-n_bricks // chunk) * chunk
-    order = jnp.nonzero(active, size=n_padded, fill_value=n_bricks)[0]
+    order = jnp.nonzero(flags, size=n_padded, fill_value=n_bricks)[0]
     capacity = min(n_padded, max(chunk, int(single_pass * n_bricks)))
-
-    def as_bricks(a):
-        return a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
-
-    origin, R = _affine(volume, T_obj_cam)
     local = jnp.arange(BRICK, dtype=jnp.int32)
-    vs = volume.voxel_size
 
     def update(state, b):
-        """Apply the per-voxel rule to the bricks with flat indices ``b`` (n_bricks = none)."""
         sdf6, w6, e6 = state
         n = b.shape[0]
         bi, rest = jnp.divmod(b, nby * nbz)  # the sentinel n_bricks gives bi = nbx: dropped below
         bj, bk = jnp.divmod(rest, nbz)
-        fi, fj, fk = (
-            ((g[:, None] * BRICK + local).astype(jnp.float32) * vs).reshape(shape)
+        i, j, k = (
+            (g[:, None] * BRICK + local).astype(jnp.float32).reshape(shape)
             for g, shape in ((bi, (n, BRICK, 1, 1)), (bj, (n, 1, BRICK, 1)), (bk, (n, 1, 1, BRICK)))
         )
-        x, y, z = (origin[r] + R[r, 0] * fi + R[r, 1] * fj + R[r, 2] * fk for r in range(3))
         safe_bi = jnp.minimum(bi, nbx - 1)
         pick = lambda a: a[safe_bi, :, bj, :, bk, :]  # (n, 8, 8, 8)
-        s, w, e = update_voxels(x, y, z, pick(sdf6), pick(w6), pick(e6), tables, intr, volume.truncation)
+        new = voxel_fn(i, j, k, pick(sdf6), pick(w6), pick(e6))
         put = lambda a, vals: a.at[bi, :, bj, :, bk, :].set(vals, mode="drop")
-        return put(sdf6, s), put(w6, w), put(e6, e)
+        return tuple(put(a, v) for a, v in zip(state, new))
 
     def one_pass(state):
         return update(state, order[:capacity])
 
     def chunked(state):
         step = lambda c, st: update(st, jax.lax.dynamic_slice(order, (c * chunk,), (chunk,)))
-        return jax.lax.fori_loop(0, (n_active + chunk - 1) // chunk, step, state)
+        return jax.lax.fori_loop(0, (n_selected + chunk - 1) // chunk, step, state)
 
-    empty6 = as_bricks(volume.empty) | carve_whole[:, None, :, None, :, None]
-    state = (as_bricks(volume.sdf), as_bricks(volume.weight), empty6)
-    sdf6, w6, e6 = jax.lax.cond(n_active <= capacity, one_pass, chunked, state)
-    shape = volume.shape
-    return sdf6.reshape(shape), w6.reshape(shape), e6.reshape(shape)
+    as_bricks = lambda a: a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
+    state = (as_bricks(volume.sdf), as_bricks(volume.weight), as_bricks(volume.empty))
+    out = jax.lax.cond(n_selected <= capacity, one_pass, chunked, state)
+    return tuple(a.reshape(volume.shape) for a in out)
+
+
+def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128, single_pass: float = 0.25):
+    """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
+    active bricks only (see ``_over_bricks``)."""
+    carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
+    origin, R = _affine(volume, T_obj_cam)
+    vs = volume.voxel_size
+
+    def rule(i, j, k, sdf, weight, empty):
+        x, y, z = (origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
+        return update_voxels(x, y, z, sdf, weight, empty, tables, intr, volume.truncation)
+
+    carved = volume.empty.reshape(carve_whole.shape[0], BRICK, carve_whole.shape[1], BRICK, carve_whole.shape[2], BRICK)
+    carved = (carved | carve_whole[:, None, :, None, :, None]).reshape(volume.shape)
+    volume = eqx.tree_at(lambda v: v.empty, volume, carved)
+    return _over_bricks(volume, ~carve_whole & ~untouched, rule, chunk, single_pass)
+
+
+def mark_inside(volume, occluder, chunk: int = 32):
+    """Voxels whose centre lies inside ``occluder`` (object frame) become empty with no data.
+
+    With whole bricks, only bricks whose bounding sphere meets the occluder are visited; otherwise the
+    grid is visited slab by slab, so memory stays bounded either way.
+    """
+
+    def rule(i, j, k, sdf, weight, empty):
+        vs = volume.voxel_size
+        p = volume.lower + (jnp.stack(jnp.broadcast_arrays(i, j, k), axis=-1) + 0.5) * vs
+        inside = occluder.signed_distance(p) < 0
+        return jnp.where(inside, 0.0, sdf), jnp.where(inside, 0.0, weight), empty | inside
+
+    if brick_sparse_supported(volume.shape):
+        nb = tuple(n // BRICK for n in volume.shape)
+        grids = jnp.meshgrid(*[jnp.arange(n, dtype=jnp.float32) for n in nb], indexing="ij")
+        centres = volume.lower + (jnp.stack(grids, axis=-1) * BRICK + BRICK / 2) * volume.voxel_size
+        radius = 0.5 * math.sqrt(3.0) * (BRICK - 1) * volume.voxel_size
+        near = occluder.signed_distance(centres) < radius
+        return _over_bricks(volume, near, rule, chunk, single_pass=0.0)
+
+    nx, ny, nz = volume.shape
+    j = jnp.arange(ny, dtype=jnp.float32)[:, None]
+    k = jnp.arange(nz, dtype=jnp.float32)[None, :]
+
+    def slab(args):
+        i, sdf, weight, empty = args
+        return rule(i, j, k, sdf, weight, empty)
+
+    return jax.lax.map(slab, (jnp.arange(nx, dtype=jnp.float32), volume.sdf, volume.weight, volume.empty))

@@ -224,7 +224,10 @@ def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_h
     if occluder is None:
         near_hand = jnp.zeros_like(valid)
     else:
-        points_obj = T_obj_cam @ (depth[..., None] * pixel_rays(sensor.intrinsics))
+        rays = pixel_rays(sensor.intrinsics)
+        R, t = T_obj_cam.rotation().as_matrix(), T_obj_cam.translation()
+        points_cam = [depth * rays[..., c] for c in range(3)]
+        points_obj = jnp.stack([sum(R[r, c] * points_cam[c] for c in range(3)) + t[r] for r in range(3)], axis=-1)
         near_hand = valid & (occluder.signed_distance(points_obj) < t_hand)
     return depth, valid, variance, near_hand
 
@@ -240,12 +243,8 @@ def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, val
 
 
 def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:
-    inside = occluder.signed_distance(volume.centers()) < 0
-    return eqx.tree_at(
-        lambda v: (v.sdf, v.weight, v.empty),
-        volume,
-        (jnp.where(inside, 0.0, volume.sdf), jnp.where(inside, 0.0, volume.weight), volume.empty | inside),
-    )
+    sdf, weight, empty = _fusion.mark_inside(volume, occluder)
+    return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, weight, empty))
 
 
 def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty):

@@ -170,8 +170,9 @@ def test_fig3_hand_handling(finger_frames):
     assert np.all(np.sqrt(c.variance[far]) < 0.01)
 
 
-def test_mark_empty_clears_voxels_inside_the_hand():
-    vol = sphere_volume()
+@pytest.mark.parametrize("voxel", [0.004, 0.0025])  # 50^3 (slab by slab) and 80^3 (whole 8^3 bricks)
+def test_mark_empty_clears_voxels_inside_the_hand(voxel):
+    vol = sphere_volume(voxel)
     T = view([0, 0, -1])  # from above
     vol = integrate(vol, sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0), T, SENSOR)
     assert np.asarray(vol.observed).any()

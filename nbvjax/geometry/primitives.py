@@ -13,6 +13,7 @@ import jaxlie
 from jaxtyping import Array, Float
 
 _BIG = 1e6  # metres; the distance reported for an occluder with no parts
+_UNROLL = 48  # up to this many capsules, distances are unrolled into one fused pass
 
 
 class Capsules(eqx.Module):
@@ -68,31 +69,51 @@ class Occluder(eqx.Module):
         )
 
 
+def _components(points):
+    """x, y, z of ``points`` (*batch, 3), each (*batch, 1) to broadcast against K shapes."""
+    return tuple(points[..., c, None] for c in range(3))
+
+
 def capsule_signed_distance(capsules: Capsules, points: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
-    """Signed distance (m) from each point to the nearest of the capsules; +1e6 when there are none."""
+    """Signed distance (m) from each point to the nearest of the capsules; +1e6 when there are none.
+
+    Written per coordinate (no trailing axis of 3), which XLA vectorises far better.
+    """
     if capsules.count == 0:
         return jnp.full(points.shape[:-1], _BIG, points.dtype)
-    p = points[..., None, :]  # (*batch, 1, 3)
-    a, b = capsules.start, capsules.end
-    ab = b - a
-    denom = jnp.maximum(jnp.sum(ab * ab, axis=-1), 1e-12)
-    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / denom, 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    dist = jnp.linalg.norm(p - closest, axis=-1) - capsules.radius
-    return jnp.min(dist, axis=-1)
+    if capsules.count <= _UNROLL:
+        # A running minimum over the (few) capsules: XLA fuses the whole chain into one pass.
+        px, py, pz = (points[..., c] for c in range(3))
+        index = lambda a, i: a[i]
+    else:
+        px, py, pz = _components(points)
+        index = lambda a, i: a
+    best = None
+    for i in range(capsules.count if capsules.count <= _UNROLL else 1):
+        ax, ay, az = (index(capsules.start[:, c], i) for c in range(3))
+        ux, uy, uz = (index(capsules.end[:, c] - capsules.start[:, c], i) for c in range(3))
+        inv_len2 = 1.0 / jnp.maximum(ux * ux + uy * uy + uz * uz, 1e-12)
+        dx, dy, dz = px - ax, py - ay, pz - az
+        t = jnp.clip((dx * ux + dy * uy + dz * uz) * inv_len2, 0.0, 1.0)
+        ex, ey, ez = dx - t * ux, dy - t * uy, dz - t * uz
+        d = jnp.sqrt(ex * ex + ey * ey + ez * ez) - index(capsules.radius, i)
+        best = d if best is None else jnp.minimum(best, d)
+    return best if capsules.count <= _UNROLL else jnp.min(best, axis=-1)
 
 
 def box_signed_distance(boxes: Boxes, points: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
     """Exact signed distance (m) from each point to the nearest oriented box; +1e6 when there are none."""
     if boxes.count == 0:
         return jnp.full(points.shape[:-1], _BIG, points.dtype)
-    T_box_frame = jaxlie.SE3.from_matrix(boxes.T_frame_box).inverse()
-    local = jax.vmap(lambda T: T @ points.reshape(-1, 3), out_axes=1)(T_box_frame)  # (n, k, 3)
-    q = jnp.abs(local) - boxes.half_extents
-    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
-    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
-    dist = jnp.min(outside + inside, axis=-1)
-    return dist.reshape(points.shape[:-1])
+    px, py, pz = _components(points)
+    R = boxes.T_frame_box[:, :3, :3]
+    t = boxes.T_frame_box[:, :3, 3]
+    dx, dy, dz = px - t[:, 0], py - t[:, 1], pz - t[:, 2]
+    # Box-frame coordinates: R^T (p - t), then the distance to the box of those half extents.
+    q = [jnp.abs(dx * R[:, 0, c] + dy * R[:, 1, c] + dz * R[:, 2, c]) - boxes.half_extents[:, c] for c in range(3)]
+    outside = jnp.sqrt(sum(jnp.maximum(qc, 0.0) ** 2 for qc in q))
+    inside = jnp.minimum(jnp.maximum(jnp.maximum(q[0], q[1]), q[2]), 0.0)
+    return jnp.min(outside + inside, axis=-1)
 
 
 def transform_occluder(T_new_old: jaxlie.SE3, occluder: Occluder) -> Occluder:
