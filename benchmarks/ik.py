@@ -21,6 +21,7 @@ def main():
     args = ap.parse_args()
     n = args.targets or (200 if args.quick else 1000)
 
+    t_start = time.perf_counter()
     import jax
     from nbvjax import Robot, forward_kinematics
     from nbvjax.kinematics import solve_ik
@@ -38,13 +39,13 @@ def main():
     res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
     jax.block_until_ready(res)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
     jax.block_until_ready(res)
-    run = time.perf_counter() - t0
+    run, cpu = time.perf_counter() - t0, time.process_time() - c0
     ok = float(np.mean(np.asarray(res.success)))
-    print(f"nbvjax  : {n} targets x {args.seeds} seeds, {args.max_steps} LM steps: {run:.3f} s "
-          f"({n / run:.0f} solutions/s), compile {first - run:.1f} s, success {ok:.4f}")
+    print(f"nbvjax  : {n} targets x {args.seeds} seeds, {args.max_steps} LM steps (+ polish/rescue): {run:.3f} s "
+          f"({n / run:.0f} solutions/s; CPU time {cpu:.3f} s), compile {first - run:.1f} s, success {ok:.4f}")
 
     import pytorch_kinematics as pk
     import torch
@@ -55,25 +56,25 @@ def main():
     ik = pk.PseudoInverseIK(chain, max_iterations=50, retry_configs=torch.tensor(seeds[:, arm]),
                             joint_limits=lim, early_stopping_any_converged=True)  # fmt: skip
     Tt = pk.Transform3d(matrix=torch.tensor(T))
-    ik.solve(Tt)  # warm-up
-    t0 = time.perf_counter()
+    ik.solve(pk.Transform3d(matrix=torch.tensor(T[:8])))  # warm-up (pk has no compile step)
+    t0, c0 = time.perf_counter(), time.process_time()
     sol = ik.solve(Tt)
-    pk_run = time.perf_counter() - t0
+    pk_run, pk_cpu = time.perf_counter() - t0, time.process_time() - c0
     # Score pk with the same criterion, from FK of its best retry.
     qs = sol.solutions.numpy()  # (n, S, 7)
-    full = np.repeat(seeds[None, :1], n, 0).repeat(qs.shape[1], 1)
-    full[..., arm] = qs
-    Ts = np.asarray(forward_kinematics(robot, full.reshape(-1, robot.num_joints)))[:, robot.link_index("bhand_grasp")]
-    Ts = Ts.reshape(n, -1, 4, 4)
+    # pk's own FK of its solutions (same bhand_grasp frame; FK agreement is tested in test_kinematics_fk).
+    Ts = chain.forward_kinematics(torch.tensor(qs.reshape(-1, len(arm)))).get_matrix().numpy().reshape(n, -1, 4, 4)
     pos = np.linalg.norm(Ts[..., :3, 3] - T[:, None, :3, 3], axis=-1)
     rot = np.arccos(np.clip((np.einsum("nsij,nij->ns", Ts[..., :3, :3], T[:, :3, :3]) - 1) / 2, -1, 1))
     inlim = np.all((qs >= lo[arm] - 1e-6) & (qs <= hi[arm] + 1e-6), axis=-1)
     pk_ok = float(np.mean(np.any((pos <= 1e-3) & (rot <= 0.01) & inlim, axis=1)))
-    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s), success {pk_ok:.4f} (in limits, same criterion)")
+    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), success {pk_ok:.4f} "
+          "(in limits, same criterion)")
     out = {
         "targets": n, "seeds": args.seeds, "solutions_per_s": n / run, "success_rate": ok,
         "compile_s": first - run, "pk_solutions_per_s": n / pk_run, "pk_success_rate": pk_ok,
-        "ratio_vs_pk": pk_run / run, "device": str(jax.devices()[0]),
+        "ratio_vs_pk": pk_run / run, "cpu_s": cpu, "pk_cpu_s": pk_cpu, "ratio_vs_pk_cpu": pk_cpu / cpu,
+        "total_wall_s": time.perf_counter() - t_start, "device": str(jax.devices()[0]), "torch_threads": torch.get_num_threads(),
     }  # fmt: skip
     print(json.dumps(out))
 

@@ -4,8 +4,10 @@ All (target, seed) problems form one flat batch solved by one vmapped ``optimist
 while_loop over the batch, ``max_steps`` fixed, ``throw=False``). The residual (position error, weighted
 rotation vector) carries an analytic Jacobian (geometric Jacobian from one unrolled FK pass, see
 ``_chain``) through a ``custom_jvp``, and the damped step is solved by normal equations with an unrolled
-Cholesky (``_linsolve``), so every operation is elementwise over the batch. The best 2 seeds per target
-then get 1.5 x ``max_steps`` more iterations (polishing); the best candidate per target wins.
+Cholesky (``_linsolve``), so every operation is elementwise over the batch. A second flat batch then runs
+1.5 x ``max_steps`` iterations on the best 2 seeds of every target (polishing) and on 16 fresh random
+in-limit seeds for each of the worst 3% of targets (rescue; deterministic PRNG key); the best candidate per
+target wins.
 
 The target is ``T_root_link`` of one link (root frame, metres). Only the ``free`` actuated joints move
 (default: the joints on the root-to-target chain); every other joint keeps its value from ``q_fixed`` (or
@@ -52,7 +54,7 @@ def _errors(R, p, target_R, target_p):
 
 @eqx.filter_jit
 def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol,
-           polish_seeds=2, polish_steps=None):
+           polish_seeds=2, polish_steps=None, rescue_fraction=0.03, rescue_seeds=16):
     # T_target: (B, 4, 4); seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
     dtype = seeds.dtype
     B, S, dof = seeds.shape
@@ -120,19 +122,37 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
     q_all, pos, rot = jax.vmap(lambda *a: run_lm(*a, True, max_steps))(
         seeds.reshape(B * S, dof), flat(q_fixed, S), flat(tR, S), flat(tp, S))
     q_all, pos, rot = q_all.reshape(B, S, dof), pos.reshape(B, S), rot.reshape(B, S)
-    # Stage 2 (polish): more steps for the best K seeds per target only. Most stage-1 misses are slow
-    # convergence (the sin map's slope vanishes near a limit), not wrong basins; candidates of both compete.
+    # Stage 2, one more flat batch (one while_loop): (a) polish: the best K seeds of every target get more
+    # steps -- most stage-1 misses are slow convergence, the sin map's slope vanishing near a limit; (b)
+    # rescue: the F targets worst after stage 1 restart from R fresh in-limit seeds (wrong basins).
+    # Candidates of both stages compete.
     K = min(polish_seeds, S)
+    F = min(B, int(np.ceil(rescue_fraction * B))) if rescue_seeds > 0 else 0
+    R_ = rescue_seeds if F > 0 else 0
     polish_steps = (3 * max_steps) // 2 if polish_steps is None else polish_steps
-    if K > 0 and polish_steps > 0:
+    if (K > 0 or F > 0) and polish_steps > 0:
         err1 = jnp.where(jnp.isfinite(pos), pos, jnp.inf) / pos_tol + jnp.where(jnp.isfinite(rot), rot, jnp.inf) / rot_tol
-        top = jnp.argsort(err1, axis=1)[:, :K]
-        q0 = jnp.take_along_axis(q_all, top[..., None], axis=1)
-        q2, pos2, rot2 = jax.vmap(lambda *a: run_lm(*a, True, polish_steps))(
-            q0.reshape(B * K, dof), flat(q_fixed, K), flat(tR, K), flat(tp, K))
-        q_all = jnp.concatenate([q_all, q2.reshape(B, K, dof)], axis=1)
-        pos = jnp.concatenate([pos, pos2.reshape(B, K)], axis=1)
-        rot = jnp.concatenate([rot, rot2.reshape(B, K)], axis=1)
+        order = jnp.argsort(err1, axis=1)
+        q0 = jnp.take_along_axis(q_all, order[:, :K, None], axis=1).reshape(B * K, dof)
+        tgt = jnp.repeat(jnp.arange(B), K)
+        if F > 0:
+            worst = jnp.argsort(-jnp.min(err1, axis=1))[:F]
+            key = jax.random.PRNGKey(0)
+            lo_s = jnp.where(bounded, lo, -np.pi)
+            hi_s = jnp.where(bounded, hi, np.pi)
+            fresh = lo_s + (hi_s - lo_s) * jax.random.uniform(key, (F, R_, len(free)), dtype)
+            qr0 = jnp.broadcast_to(q_fixed[worst][:, None, :], (F, R_, dof)).at[..., free_idx].set(fresh)
+            q0 = jnp.concatenate([q0, qr0.reshape(F * R_, dof)])
+            tgt = jnp.concatenate([tgt, jnp.repeat(worst, R_)])
+        q2, pos2, rot2 = jax.vmap(lambda *a: run_lm(*a, True, polish_steps))(q0, q_fixed[tgt], tR[tgt], tp[tgt])
+        q_all = jnp.concatenate([q_all, q2[: B * K].reshape(B, K, dof)], axis=1)
+        pos = jnp.concatenate([pos, pos2[: B * K].reshape(B, K)], axis=1)
+        rot = jnp.concatenate([rot, rot2[: B * K].reshape(B, K)], axis=1)
+        if F > 0:
+            put = lambda full, x: full.at[worst].set(x.reshape((F, R_) + x.shape[1:]))
+            q_all = jnp.concatenate([q_all, put(jnp.broadcast_to(q_fixed[:, None], (B, R_, dof)), q2[B * K :])], axis=1)
+            pos = jnp.concatenate([pos, put(jnp.full((B, R_), jnp.inf, dtype), pos2[B * K :])], axis=1)
+            rot = jnp.concatenate([rot, put(jnp.full((B, R_), jnp.inf, dtype), rot2[B * K :])], axis=1)
     pos = jnp.where(jnp.isfinite(pos), pos, jnp.inf)
     rot = jnp.where(jnp.isfinite(rot), rot, jnp.inf)
     ok = (pos <= pos_tol) & (rot <= rot_tol)
@@ -176,7 +196,8 @@ def solve_ik(
         q_reference: if given, among successful seeds the one nearest (max-norm over free joints) to it
             wins, else the one with the smallest normalised pose error.
         max_steps: Levenberg-Marquardt iterations over all seeds (fixed; static); the polishing stage runs
-            ``3 * max_steps // 2`` more on the best 2 seeds per target.
+            ``3 * max_steps // 2`` on the best 2 seeds per target and on 16 fresh seeds for each of the
+            worst 3% of targets.
         position_tolerance, rotation_tolerance: success thresholds (m, rad).
         rotation_weight: metres per radian weighting the rotation residual against the position residual.
         rtol, atol: optimistix convergence tolerances.
