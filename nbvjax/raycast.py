@@ -37,7 +37,8 @@ from nbvjax.volume import Volume
 DEFAULT_STEP = 0.5  # voxels between lattice samples in surface bricks
 DEFAULT_BISECT = 6
 PROJECTOR_OFFSET = 2.0  # voxels: the projector ray starts this far off the hit, clear of its own surface
-_DEBUG = False
+_COMPACT = 4  # active rays shrink by this factor between compaction levels
+_MIN_COMPACT = 256  # smallest compacted batch
 
 
 class SurfaceField(eqx.Module):
@@ -45,7 +46,9 @@ class SurfaceField(eqx.Module):
 
     ``field`` and ``variance`` live on the (possibly padded) voxel-centre grid whose point (0, 0, 0) is
     at ``origin`` (object frame, m). ``brick_distance[b]`` is the Chebyshev distance in bricks from brick
-    b to the nearest brick holding a cell with a corner <= 0 (0 for such bricks). ``box_lo``/``box_hi``
+    b to the nearest brick holding a cell with a corner <= 0 (0 for such bricks). ``cell_skip[c]`` (per
+    trilinear cell) is the Chebyshev distance in cells from cell c to the nearest such cell when it is
+    below ``skip_cap``, else minus the brick distance of c's brick (>= 1 there). ``box_lo``/``box_hi``
     bound those cells (grid coordinates); ``center``/``radius`` is their bounding sphere (object frame,
     m). ``has_surface`` is False when the volume has nothing observed or carved (all gains are then 0).
     """
@@ -53,6 +56,7 @@ class SurfaceField(eqx.Module):
     field: Float[Array, "px py pz"]
     variance: Float[Array, "px py pz"]
     brick_distance: Int[Array, "bx by bz"]
+    cell_skip: Int[Array, "cx cy cz"]
     origin: Float[Array, "3"]
     box_lo: Float[Array, "3"]
     box_hi: Float[Array, "3"]
@@ -61,6 +65,7 @@ class SurfaceField(eqx.Module):
     has_surface: Bool[Array, ""]
     voxel_size: float = eqx.field(static=True)
     brick: int = eqx.field(static=True)
+    skip_cap: int = eqx.field(static=True)
     hole_variance: float = eqx.field(static=True)
 
     @property
@@ -126,6 +131,19 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     for k in range(1, far):
         cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, (3, 3, 3), (1, 1, 1), "SAME")
         dist = jnp.where(cur & (dist > k), k, dist)
+    # Cell-level Chebyshev distance, capped at skip_cap (>= brick, so a capped cell's brick has dist >= 1).
+    cap = max(2 * brick, 4)
+    cdist = jnp.where(occupied, 0, cap).astype(jnp.int32)
+    cur = occupied
+    for k in range(1, cap):
+        for win in ((3, 1, 1), (1, 3, 1), (1, 1, 3)):
+            cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, win, (1, 1, 1), "SAME")
+        cdist = jnp.where(cur & (cdist > k), k, cdist)
+    db_cell = dist
+    for a in range(3):
+        db_cell = jnp.repeat(db_cell, brick, axis=a)
+    db_cell = db_cell[: P[0] - 1, : P[1] - 1, : P[2] - 1]
+    cell_skip = jnp.where(cdist < cap, cdist, -db_cell).astype(jnp.int16)
     # Bounding box of the occupied cells, in grid coordinates.
     def extent(axis):
         a = jnp.any(occupied, axis=tuple(i for i in range(3) if i != axis))
@@ -141,9 +159,9 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     center = origin + 0.5 * (box_lo + box_hi) * volume.voxel_size
     radius = 0.5 * jnp.linalg.norm(box_hi - box_lo) * volume.voxel_size
     return SurfaceField(
-        field=F, variance=V, brick_distance=dist, origin=origin.astype(jnp.float32),
+        field=F, variance=V, brick_distance=dist, cell_skip=cell_skip, origin=origin.astype(jnp.float32),
         box_lo=box_lo, box_hi=box_hi, center=center.astype(jnp.float32), radius=radius.astype(jnp.float32),
-        has_surface=has_surface, voxel_size=float(volume.voxel_size), brick=brick, hole_variance=hole,
+        has_surface=has_surface, voxel_size=float(volume.voxel_size), brick=brick, skip_cap=cap, hole_variance=hole,
     )  # fmt: skip
 
 
@@ -245,35 +263,49 @@ def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, ste
 
     Returns (found, k_lo, f_lo, k_hi, f_hi): the first sample k_hi whose field is <= 0 (and, with
     ``need_positive_before``, whose previous lattice sample is > 0), the sample before it and both values.
+
+    A vectorised while loop costs every lane the slowest ray's iteration count, so the batch is marched
+    in levels of shrinking static size: once at most ``N / 4**l`` rays are still active they are gathered
+    (stream compaction) into a batch of that size and marched on, their results scattered back. Which
+    lattice samples a ray tests does not depend on the batch it is in, so the results are the same.
     """
     shape = sf.shape
     flat = sf.field.reshape(-1)
     B = sf.brick
-    bshape = sf.brick_distance.shape
-    bflat = sf.brick_distance.reshape(-1)
+    skip_cap = sf.skip_cap
+    cshape = sf.cell_skip.shape
+    cs = (cshape[1] * cshape[2], cshape[2])
+    sflat = sf.cell_skip.reshape(-1)
     h = jnp.float32(step)
-    inv_d = [1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, 1e-12, d[a]) for a in range(3)]
-    pos = [d[a] > 0 for a in range(3)]
+    N = t0.shape[0]
 
-    def cell_of(k):
-        return _cell(shape, _along(o, d, t0 + k.astype(jnp.float32) * h))
+    def cell_of(r, k):
+        return _cell(shape, _along(r["o"], r["d"], r["t0"] + k.astype(jnp.float32) * h))
 
-    def next_candidate(k):
-        """The next lattice index to test from k: one step in a surface brick, else past the empty box."""
-        p = _along(o, d, t0 + k.astype(jnp.float32) * h)
-        b = [jnp.clip(jnp.floor(p[a] * (1.0 / B)).astype(jnp.int32), 0, bshape[a] - 1) for a in range(3)]
-        dist = bflat.at[b[0] * (bshape[1] * bshape[2]) + b[1] * bshape[2] + b[2]].get(mode="promise_in_bounds")
-        exit_t = None
+    def next_candidate(r, k):
+        """The next lattice index to test from k: one step in a surface cell, else the last sample inside
+        the empty box around the sample's cell ((2d - 1)^3 cells) or, farther out, its brick."""
+        p = _along(r["o"], r["d"], r["t0"] + k.astype(jnp.float32) * h)
+        c = [jnp.clip(jnp.floor(p[a]).astype(jnp.int32), 0, shape[a] - 2) for a in range(3)]
+        v = sflat.at[c[0] * cs[0] + c[1] * cs[1] + c[2]].get(mode="promise_in_bounds").astype(jnp.int32)
+        dc = jnp.where(v >= 0, v, skip_cap)
+        db = jnp.where(v < 0, -v, 0)
+        exit_c = exit_b = None
         for a in range(3):
-            lo = ((b[a] - dist + 1) * B).astype(jnp.float32)
-            hi = ((b[a] + dist) * B).astype(jnp.float32)
-            ta = (jnp.where(pos[a], hi, lo) - p[a]) * inv_d[a]
-            exit_t = ta if exit_t is None else jnp.minimum(exit_t, ta)
+            pos = r["d"][a] > 0
+            tc = (jnp.where(pos, c[a] + dc, c[a] - dc + 1).astype(jnp.float32) - p[a]) * r["inv_d"][a]
+            bi = c[a] // B
+            tb = (jnp.where(pos, (bi + db) * B, (bi - db + 1) * B).astype(jnp.float32) - p[a]) * r["inv_d"][a]
+            exit_c = tc if exit_c is None else jnp.minimum(exit_c, tc)
+            exit_b = tb if exit_b is None else jnp.minimum(exit_b, tb)
+        exit_t = jnp.where(v < 0, jnp.maximum(exit_c, exit_b), exit_c)
         jump = jnp.floor(jnp.minimum(exit_t, 1e7) * (1.0 / h) - 1e-3).astype(jnp.int32)
-        return jnp.where(dist > 0, k + jnp.maximum(jump, 1), k + 1)
+        return jnp.where(v != 0, k + jnp.maximum(jump, 1), k + 1)
 
+    rays = {"o": tuple(o), "d": tuple(d), "t0": t0, "kend": kend,
+            "inv_d": tuple(1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, 1e-12, d[a]) for a in range(3))}  # fmt: skip
     k_start = jnp.minimum(k0, jnp.maximum(kend, k0))
-    base0, frac0 = cell_of(k_start)
+    base0, frac0 = cell_of(rays, k_start)
     f = _lerp3(_corners(flat, shape, base0), frac0)
     active = k0 <= kend
     if need_positive_before:
@@ -282,38 +314,52 @@ def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, ste
         found = active & (f <= 0)
         active = active & ~found
     cap = int(math.ceil(math.sqrt(3.0) * max(shape) / step)) + 8
-    kn = next_candidate(k0)
-    base_n, frac_n = cell_of(jnp.minimum(kn, kend))
-
+    kn = next_candidate(rays, k0)
+    base_n, frac_n = cell_of(rays, jnp.minimum(kn, kend))
     # Software-pipelined: the cell index of the sample to test is carried, so XLA's gathers read it
     # from the loop state instead of re-deriving the whole index chain inside each of them.
-    def cond(carry):
-        it, c = carry
-        return (it < cap) & jnp.any(c[5])
+    state = {"k": k0, "f": f, "k_hi": k0, "f_hi": f, "found": found, "act": active, "kn": kn, "base_n": base_n,
+             "frac_n": tuple(frac_n)}  # fmt: skip
 
-    def body(carry):
-        it, (k, f, k_hi, f_hi, found, act, kn, base_n, frac_n) = carry
-        f_new = _lerp3(_corners(flat, shape, base_n), frac_n)
-        in_range = kn <= kend
-        cross = act & in_range & (f_new <= 0)
+    def body(r, s):
+        f_new = _lerp3(_corners(flat, shape, s["base_n"]), s["frac_n"])
+        in_range = s["kn"] <= r["kend"]
+        cross = s["act"] & in_range & (f_new <= 0)
         if need_positive_before:
-            cross = cross & (f > 0)
-        found = found | cross
-        k_hi = jnp.where(cross, kn, k_hi)
-        f_hi = jnp.where(cross, f_new, f_hi)
-        move = act & ~cross
-        k = jnp.where(move, kn, k)
-        f = jnp.where(move, f_new, f)
-        act = move & in_range
-        kn = next_candidate(k)
-        base_n, frac_n = cell_of(jnp.minimum(kn, kend))
-        return it + 1, (k, f, k_hi, f_hi, found, act, kn, base_n, tuple(frac_n))
+            cross = cross & (s["f"] > 0)
+        move = s["act"] & ~cross
+        k = jnp.where(move, s["kn"], s["k"])
+        kn = next_candidate(r, k)
+        base_n, frac_n = cell_of(r, jnp.minimum(kn, r["kend"]))
+        return {"k": k, "f": jnp.where(move, f_new, s["f"]), "k_hi": jnp.where(cross, s["kn"], s["k_hi"]),
+                "f_hi": jnp.where(cross, f_new, s["f_hi"]), "found": s["found"] | cross, "act": move & in_range,
+                "kn": kn, "base_n": base_n, "frac_n": tuple(frac_n)}  # fmt: skip
 
-    init = (k0, f, k0, f, found, active, kn, base_n, tuple(frac_n))
-    _it, (k, f, k_hi, f_hi, found, *_) = jax.lax.while_loop(cond, body, (jnp.int32(0), init))
-    if _DEBUG:
-        jax.debug.print("iters {}", _it)
-    return found, k, f, k_hi, f_hi
+    def run(r, s, threshold):
+        def cond(c):
+            return (c[0] < cap) & (jnp.sum(c[1]["act"], dtype=jnp.int32) > threshold)
+
+        return jax.lax.while_loop(cond, lambda c: (c[0] + 1, body(r, c[1])), (jnp.int32(0), s))[1]
+
+    outs = ("found", "k", "f", "k_hi", "f_hi")
+    sizes = [N]
+    while sizes[-1] // _COMPACT >= _MIN_COMPACT:
+        sizes.append(sizes[-1] // _COMPACT)
+    sizes.append(0)
+    state = run(rays, state, sizes[1])
+    result = {n: state[n] for n in outs}
+    orig = jnp.arange(N, dtype=jnp.int32)
+    for M, nxt in zip(sizes[1:-1], sizes[2:]):
+        idx = jnp.nonzero(state["act"], size=M, fill_value=0)[0]
+        valid = jnp.arange(M) < jnp.sum(state["act"], dtype=jnp.int32)
+        take = lambda x: x.at[idx].get(mode="promise_in_bounds")
+        state = jax.tree_util.tree_map(take, state)
+        state["act"] = state["act"] & valid
+        rays = jax.tree_util.tree_map(take, rays)
+        orig = jnp.where(valid, take(orig), N)
+        state = run(rays, state, nxt)
+        result = {n: result[n].at[orig].set(state[n], mode="drop") for n in outs}
+    return tuple(result[n] for n in outs)
 
 
 def _refine(sf: SurfaceField, o, d, t_a, t_b, f_a, f_b, n_bisect: int):
