@@ -2,7 +2,9 @@
 
 Targets: FK of random in-limit WAM configurations (bhand_grasp frame); seeds: the same S random in-limit
 configurations for every target in both solvers. Success: <= 1 mm and <= 0.01 rad. Compile time is
-reported separately; the last line is JSON.
+reported separately; the last line is JSON. pk runs with 1 torch thread by default (--pk-threads): with
+torch's default 2 OpenMP threads on this shared 2-core machine pk was 10-40x slower (oversubscription), which
+made earlier ratios look far better than they are.
 """
 
 import argparse
@@ -18,6 +20,9 @@ def main():
     ap.add_argument("--targets", type=int, default=None)
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--max-steps", type=int, default=40)
+    ap.add_argument("--pk-threads", type=int, default=1,
+                    help="torch threads for pk (0: torch default). On this shared 2-core machine the default (2) "
+                         "OpenMP threads oversubscribe and pk runs ~10-40x slower, so 1 is the fair setting")
     args = ap.parse_args()
     n = args.targets or (200 if args.quick else 1000)
 
@@ -50,13 +55,19 @@ def main():
     import pytorch_kinematics as pk
     import torch
 
+    if args.pk_threads > 0:
+        torch.set_num_threads(args.pk_threads)
+
     chain = pk.build_serial_chain_from_urdf(open(path).read(), "bhand_grasp")
     arm = [robot.joint_index(j) for j in chain.get_joint_parameter_names()]
     lim = torch.tensor(np.stack([lo[arm], hi[arm]], 1), dtype=torch.float32)
     ik = pk.PseudoInverseIK(chain, max_iterations=50, retry_configs=torch.tensor(seeds[:, arm]),
                             joint_limits=lim, early_stopping_any_converged=True)  # fmt: skip
     Tt = pk.Transform3d(matrix=torch.tensor(T))
-    ik.solve(pk.Transform3d(matrix=torch.tensor(T[:8])))  # warm-up (pk has no compile step)
+    # Warm-up on the same targets: pk torch.compiles its FK/Jacobian/step kernels per batch shape.
+    t0 = time.perf_counter()
+    ik.solve(Tt)
+    pk_first = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
     sol = ik.solve(Tt)
     pk_run, pk_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -68,12 +79,12 @@ def main():
     rot = np.arccos(np.clip((np.einsum("nsij,nij->ns", Ts[..., :3, :3], T[:, :3, :3]) - 1) / 2, -1, 1))
     inlim = np.all((qs >= lo[arm] - 1e-6) & (qs <= hi[arm] + 1e-6), axis=-1)
     pk_ok = float(np.mean(np.any((pos <= 1e-3) & (rot <= 0.01) & inlim, axis=1)))
-    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), success {pk_ok:.4f} "
-          "(in limits, same criterion)")
+    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), compile/warm-up "
+          f"{pk_first - pk_run:.1f} s, success {pk_ok:.4f} (in limits, same criterion)")
     out = {
         "targets": n, "seeds": args.seeds, "solutions_per_s": n / run, "success_rate": ok,
         "compile_s": first - run, "pk_solutions_per_s": n / pk_run, "pk_success_rate": pk_ok,
-        "ratio_vs_pk": pk_run / run, "cpu_s": cpu, "pk_cpu_s": pk_cpu, "ratio_vs_pk_cpu": pk_cpu / cpu,
+        "ratio_vs_pk": pk_run / run, "pk_compile_s": pk_first - pk_run, "cpu_s": cpu, "pk_cpu_s": pk_cpu, "ratio_vs_pk_cpu": pk_cpu / cpu,
         "total_wall_s": time.perf_counter() - t_start, "device": str(jax.devices()[0]), "torch_threads": torch.get_num_threads(),
     }  # fmt: skip
     print(json.dumps(out))
