@@ -4,10 +4,11 @@ Volume: 128^3 voxels (2 mm) holding a sphere (r = 6 cm) fused from 6 analytic de
 hand/finger occluder of 3 capsules. Candidates: Fibonacci directions at 0.7 m looking at the centre.
 ours: ``view_gains`` (windowed, brick-skipping ray marching of the SurfaceField, one jitted call).
 peer: what a user would write instead: the closed confidence mesh (``extract_mesh(padded_volume)``) plus
-a hand mesh in an Open3D RaycastingScene; primary rays, hand distance, projector occlusion rays cast by
-Embree; eq. (9) in NumPy from the hit's barycentric vertex variance. Both count the same rays (the full
-strided grid for the peer, which cannot window without our bounding sphere — we give it the same window,
-so the comparison is per cast ray set of equal size).
+a hand mesh in an Open3D RaycastingScene; primary rays, hand distance, and projector occlusion rays
+(only for rays still counted, each a segment from 2 voxels off the hit to the projector, as nbvjax's)
+cast by Embree; eq. (9) in NumPy from the hit's barycentric vertex variance. Both cast the same primary
+rays: the peer cannot window without our bounding sphere, so it gets the same window size, centred (the
+candidates look at the sphere's centre).
 
 Prints a table and, last, one JSON line. ``--quick`` runs in under a minute.
 """
@@ -127,10 +128,14 @@ class Peer:
             L = np.linalg.norm(w, axis=1)
             wn = np.where(ok[:, None], w, 1.0) / np.maximum(L, 1e-12)[:, None]
             ok &= np.sum(n * wn, 1) >= cmax
-            start = p + wn * 0.004
-            prays = np.concatenate([start, wn], 1).astype(np.float32)
-            occl = self.scene.test_occlusions(self.o3d.core.Tensor(prays), tfar=np.float32(1e3)).numpy()  # segment ~ to projector
-            ok &= ~occl
+            # Projector rays for the still-counted rays only, from 2 voxels off the hit (as nbvjax's
+            # projector_offset) to the projector: direction scaled to the remaining length, tfar = 1.
+            sel = np.nonzero(ok)[0]
+            start = p[sel] + wn[sel] * 0.004
+            seg = wn[sel] * np.maximum(L[sel] - 0.004, 1e-6)[:, None]
+            prays = np.concatenate([start, seg], 1).astype(np.float32)
+            occl = self.scene.test_occlusions(self.o3d.core.Tensor(prays), tfar=np.float32(1.0)).numpy()
+            ok[sel] &= ~occl
             f = self.faces[np.where(ok, prim, 0)]
             b0 = 1 - uv[:, 0] - uv[:, 1]
             var = b0 * self.var[f[:, 0]] + uv[:, 0] * self.var[f[:, 1]] + uv[:, 1] * self.var[f[:, 2]]

@@ -10,11 +10,14 @@ marches exactly the grid ``surface.extract_mesh`` meshes, which is open at the b
 
 A ray's hit is the first sample on the lattice ``t_k = t_0 + k h`` (``t_0``: entry into the grid's box,
 ``h = step`` voxels) where the field goes from > 0 to <= 0, refined by ``n_bisect`` bisections and one
-secant step. Skipping never changes which lattice sample is first: a ``SurfaceField`` marks the bricks
-(``brick``^3 cells) holding any trilinear cell with a corner <= 0 and stores each brick's Chebyshev
-distance (in bricks) to the nearest such brick; a ray in a brick at distance d >= 1 jumps to the exit of
-the (2d - 1)^3-brick box around it, where the field is provably positive. Rays are also clipped to the
-bounding box of those cells. ``tests/raycast_reference.py`` is a plain per-ray loop with the same rule.
+secant step. Skipping never changes which lattice sample is first: a ``SurfaceField`` stores, per
+trilinear cell, its Chebyshev distance d (in cells, capped at ``skip_cap``) to the nearest cell with a
+corner <= 0, and per brick (``brick``^3 cells) the same distance in bricks; a ray whose sample lies in a
+cell (brick) at distance d >= 1 jumps to the last lattice sample inside the (2d - 1)^3 box around it,
+where the field is provably positive. Rays are also clipped to the bounding box of those cells. The
+batch is marched in levels of shrinking static size (stream compaction of the still-active rays), so
+few lanes pay the slowest ray's iteration count. ``tests/raycast_reference.py`` is a plain per-ray loop
+with the same rule.
 
 Frames and units: rays, points and normals in the object frame (metres); normals are unit gradients of
 the field (outward, towards empty space); variance in m^2.
