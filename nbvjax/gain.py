@@ -44,6 +44,7 @@ from nbvjax.sensor import DepthSensor
 COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
 REASONS = ("counted", "no_hit", "hand_first", "near_hand", "grazing", "projector")
 DEFAULT_T_HAND = 0.01  # m
+RAYS_PER_CHUNK = 1 << 16  # view_gains marches at most this many rays (or ``chunk`` views) at once
 
 
 class RayTerms(eqx.Module):
@@ -271,7 +272,8 @@ def view_gains(
 
     ``occluders``: None, one ``Occluder`` for all views, or one per view (leading axis V), in the object
     frame. ``window``: "auto" (the smallest static window covering the surface in every view), None (the
-    full ray grid) or explicit (rows, cols). ``chunk`` views are evaluated at once (memory bound).
+    full ray grid) or explicit (rows, cols). At most ``chunk`` views and at most ``RAYS_PER_CHUNK`` rays
+(but >= 1 view) are evaluated at once (memory bound; smaller batches stay in cache at 640x480).
     Returns (V,) gains; an empty pose set gives an empty array, a field with no surface zeros.
     """
     _check_common(sf, sensor, stride, t_hand)
@@ -287,6 +289,7 @@ def view_gains(
     elif window is None:
         window = (rows, cols)
     window = (min(int(window[0]), rows), min(int(window[1]), cols))
+    chunk = max(1, min(int(chunk), RAYS_PER_CHUNK // (window[0] * window[1])))
     batched = _occluder_batched(occluders)
     if batched:
         lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
