@@ -15,14 +15,8 @@ from jaxtyping import Array, Float
 from nbvjax.geometry.primitives import Boxes, Capsules, Occluder
 from nbvjax.kinematics.fk import check_q, fk_se3
 from nbvjax.kinematics.robot import Robot
+from nbvjax.robots import HAND_LINKS, WRIST_LINKS
 
-HAND_LINKS = (
-    "bhand_palm",
-    "bhand_f1_link1", "bhand_f1_link2", "bhand_f1_link3",
-    "bhand_f2_link1", "bhand_f2_link2", "bhand_f2_link3",
-    "bhand_f3_link2", "bhand_f3_link3",
-)  # fmt: skip
-WRIST_LINKS = ("wam_link5", "wam_link6", "wam_link7")
 HAND_AND_WRIST_LINKS = HAND_LINKS + WRIST_LINKS
 
 
