@@ -28,7 +28,6 @@ def one_side_sphere():
     return vol
 
 
-@pytest.mark.slow
 def test_best_view_looks_at_the_unscanned_side():
     sf = surface_field(one_side_sphere(), brick=4)
     res = select_view(sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,))
@@ -71,3 +70,30 @@ def test_sharding_over_two_host_devices_gives_the_same_choice():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)), timeout=900)
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
+
+
+def test_select_view_with_the_wam_is_consistent_with_its_kinematics():
+    """Alg. 1 on the bundled WAM: the chosen joints put the hand where the chosen camera pose needs it
+    (checked with forward kinematics), and the cost is the trajectory time from the current joints."""
+    import jax.numpy as jnp
+
+    from nbvjax.kinematics import Robot, link_poses, trajectory_time
+    from nbvjax.robots import SCAN_OBJECT_OFFSET, wam_bhand_urdf_path, wam_default_configuration
+
+    robot = Robot.from_urdf(wam_bhand_urdf_path())
+    q0 = wam_default_configuration(robot)
+    T_obj_hand = np.eye(4)
+    T_obj_hand[2, 3] = -SCAN_OBJECT_OFFSET  # the object centre sits SCAN_OBJECT_OFFSET along grasp z
+    sf = surface_field(one_side_sphere(), brick=4)
+    res = select_view(sf, SENSOR, robot, q0, T_obj_hand, directions=fibonacci_directions(24), n_rolls=4, ranges=(0.7, 0.8))
+    table = res.table
+    assert bool(np.any(np.asarray(table.reachable)))
+    assert bool(res.found) and int(res.index) >= 0
+    q = jnp.asarray(res.q)
+    poses = link_poses(robot, q, ("camera_optical_frame", "bhand_grasp"))
+    T_root_cam, T_root_hand = (np.asarray(p) for p in poses)
+    expected = T_root_cam @ np.linalg.inv(np.asarray(res.T_obj_cam)) @ T_obj_hand
+    np.testing.assert_allclose(T_root_hand[:3, 3], expected[:3, 3], atol=2e-3)
+    np.testing.assert_allclose(T_root_hand[:3, :3], expected[:3, :3], atol=2e-2)
+    assert float(res.cost) == pytest.approx(float(trajectory_time(robot, q0, q)), rel=1e-3, abs=1e-3)
+    assert float(res.score) == pytest.approx(float(res.quality) - 0.0005 * float(res.cost), rel=1e-5, abs=1e-9)
