@@ -49,9 +49,10 @@ def _check(robot, n, seed):
     return ok.mean()
 
 
-def test_ik_1000_reachable_targets(wam):
+@pytest.mark.parametrize("seed", [11, 3])  # seed 3: an unlucky set of 8 shared seeds (95% before rescue)
+def test_ik_1000_reachable_targets(wam, seed):
     # The criterion: >= 99.5% of 1,000 random reachable targets within 1 mm / 0.01 rad, all in limits.
-    assert _check(wam, 1000, seed=11) >= 0.995
+    assert _check(wam, 1000, seed=seed) >= 0.995
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ rotation vector) carries an analytic Jacobian (geometric Jacobian from one unrol
 ``_chain``) through a ``custom_jvp``, and the damped step is solved by normal equations with an unrolled
 Cholesky (``_linsolve``), so every operation is elementwise over the batch. A second flat batch then runs
 1.5 x ``max_steps`` iterations on the best 2 seeds of every target (polishing) and on 16 fresh random
-in-limit seeds for each of the worst 3% of targets (rescue; deterministic PRNG key); the best candidate per
+in-limit seeds for each of the worst 10% of targets (rescue; deterministic PRNG key); the best candidate per
 target wins.
 
 The target is ``T_root_link`` of one link (root frame, metres). Only the ``free`` actuated joints move
@@ -54,7 +54,7 @@ def _errors(R, p, target_R, target_p):
 
 @eqx.filter_jit
 def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol, atol,
-           polish_seeds=2, polish_steps=None, rescue_fraction=0.03, rescue_seeds=16):
+           polish_seeds=2, polish_steps=None, rescue_fraction=0.1, rescue_seeds=16):
     # T_target: (B, 4, 4); seeds: (B, S, dof); q_fixed: (B, dof); q_reference: (B, dof) or None.
     dtype = seeds.dtype
     B, S, dof = seeds.shape
@@ -197,7 +197,7 @@ def solve_ik(
             wins, else the one with the smallest normalised pose error.
         max_steps: Levenberg-Marquardt iterations over all seeds (fixed; static); the polishing stage runs
             ``3 * max_steps // 2`` on the best 2 seeds per target and on 16 fresh seeds for each of the
-            worst 3% of targets.
+            worst 10% of targets.
         position_tolerance, rotation_tolerance: success thresholds (m, rad).
         rotation_weight: metres per radian weighting the rotation residual against the position residual.
         rtol, atol: optimistix convergence tolerances.
