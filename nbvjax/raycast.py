@@ -468,12 +468,7 @@ def _blocked_soa(sf: SurfaceField, s_m, e_m, offset, step):
     o = tuple((s_m[a] - sf.origin[a]) * (1.0 / vs) for a in range(3))
     v = tuple((e_m[a] - s_m[a]) * (1.0 / vs) for a in range(3))
     length = jnp.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-    ok = jnp.isfinite(length) & (length > 0)
-    for a in range(3):
-        ok = ok & jnp.isfinite(o[a])
-    safe = jnp.where(ok, length, 1.0)
-    d = tuple(jnp.where(ok, v[a] / safe, 1.0 if a == 2 else 0.0) for a in range(3))
-    o = tuple(jnp.where(ok, o[a], 0.0) for a in range(3))
+    o, d, ok = _normalized_rays(o, v)
     upper = [n - 1.0 for n in sf.shape]
     h = jnp.float32(step)
     t0 = jnp.full_like(length, offset)
