@@ -141,10 +141,26 @@ def window_shape(sf: SurfaceField, T_obj_cams, intrinsics: Intrinsics, stride: i
         s = np.sqrt(np.maximum(X * X + Z * Z - r2, 0.0))
         return f * 2 * r * s / (Z * Z - r2)
 
-    need_c = int(np.ceil(np.max(extent(c[:, 0], intrinsics.fx)) / stride)) + 2
-    need_r = int(np.ceil(np.max(extent(c[:, 1], intrinsics.fy)) / stride)) + 2
-    up4 = lambda n: int(4 * math.ceil(n / 4))
+    return _window_from_extent(np.max(extent(c[:, 1], intrinsics.fy)), np.max(extent(c[:, 0], intrinsics.fx)), intrinsics, stride)
+
+
+def _window_from_extent(rows_px: float, cols_px: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
+    rows, cols = intrinsics.strided_shape(stride)
+    up4 = lambda n: int(4 * math.ceil(n / 4))  # noqa: E731
+    need_r = int(np.ceil(rows_px / stride)) + 2
+    need_c = int(np.ceil(cols_px / stride)) + 2
     return min(rows, up4(need_r)), min(cols, up4(need_c))
+
+
+def sphere_window(radius: float, distance: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
+    """Static (rows, cols) of strided rays covering a sphere of ``radius`` (m) centred on the optical
+    axis at ``distance`` (m): a window that stays fixed while a scan's surface grows inside that sphere."""
+    require(np.isfinite(radius) and radius > 0 and np.isfinite(distance), f"need radius > 0 and a finite distance, got {radius}, {distance}")
+    rows, cols = intrinsics.strided_shape(stride)
+    if distance <= radius * 1.0001:
+        return rows, cols
+    span = 2.0 * radius / math.sqrt(distance * distance - radius * radius)  # tan-extent of the sphere
+    return _window_from_extent(intrinsics.fy * span, intrinsics.fx * span, intrinsics, stride)
 
 
 def _window_offset(sf: SurfaceField, T_obj_cam: jaxlie.SE3, intr: Intrinsics, stride: int, window):

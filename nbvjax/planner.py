@@ -17,6 +17,7 @@ Frames: object frame for views and the volume, the robot's root frame for IK; me
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable
 
 import equinox as eqx
@@ -106,6 +107,8 @@ def select_view(
     chunk: int = 64,
     devices=None,
     key=None,
+    window: tuple[int, int] | str | None = "auto",
+    timings: dict | None = None,
 ) -> ViewSelection:
     """Choose the next best view (Alg. 1) over every direction x roll x range at once.
 
@@ -127,9 +130,22 @@ def select_view(
         used_directions: (M, 3) viewing directions already used (t_theta filter).
         reach: instead of IK, a callable ``T_root_grasp (N,) SE3 -> (feasible (N,), cost (N,), q (N, dof))``.
         devices: devices to shard the candidate directions over (default: all local devices).
+        window: the static ray window: "auto" (covering the surface's bounding sphere from the nearest
+            range; its size may change as the surface grows, which recompiles), None (every strided pixel)
+            or (rows, cols) of strided rays (fixed: one compilation for a whole scan).
+        timings: a dict to which the seconds spent in IK (``"ik"``) and in view quality (``"planning"``)
+            are added (the two stages then block until done).
 
     Raises ValueError for bad inputs (no directions, non-finite or non-rigid poses, unknown links).
     """
+    return _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls,
+                   ranges, used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds,
+                   ik_steps, reach, chunk, devices, key, window, timings, batch_grasps=False)  # fmt: skip
+
+
+def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls, ranges,
+            used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds, ik_steps, reach,
+            chunk, devices, key, window, timings, batch_grasps: bool):  # fmt: skip
     if isinstance(field, Volume):
         field = surface_field(field)
     require(isinstance(field, SurfaceField), f"field must be a SurfaceField or Volume, got {type(field).__name__}")
@@ -147,66 +163,118 @@ def select_view(
     if occluder is not None:
         require(isinstance(occluder, Occluder) and not _occluder_batched(occluder), "occluder must be one unbatched Occluder")
     fn = resolve_gain(gain)
-    D = dirs.shape[0]
 
     # --- reachability: IK (robot), a user callable, or everything ---------------------------------------
     if robot is not None:
-        from nbvjax.kinematics import Robot, forward_kinematics, solve_ik, trajectory_time
+        from nbvjax.kinematics import Robot, forward_kinematics
 
         require(isinstance(robot, Robot), f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
         require(q_current is not None and T_obj_hand is not None, "with a robot, q_current and T_obj_hand are required")
-        q0 = jnp.asarray(as_float_array(q_current, "q_current", (robot.num_joints,)), jnp.float32)
+        q0 = jnp.asarray(as_float_array(q_current, "q_current", (-1, robot.num_joints) if batch_grasps else (robot.num_joints,)), jnp.float32)
         require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
-        T_oh = check_rigid(T_obj_hand, "T_obj_hand")
-        T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(camera_link)])
+        T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0.reshape(-1, robot.num_joints)[0])[robot.link_index(camera_link)])
         robot.link_index(hand_link)
-        seeds = q0[None] if ik_seeds is None else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
+        seeds = None if ik_seeds is None else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
         if occluder_fn == "auto":
-            from nbvjax.geometry.manipulator import manipulator_occluder
-
-            occluder_fn = lambda q: manipulator_occluder(robot, q)
-        free = robot.chain_joints(hand_link)
-
-        def reach_fn(T_root_grasp):
-            res = solve_ik(robot, hand_link, T_root_grasp, seeds, q_fixed=q0, free_joints=free, q_reference=q0, max_steps=ik_steps)
-            cost = trajectory_time(robot, jnp.broadcast_to(q0, res.q.shape), res.q, joints=free)
-            return res.success, cost, res.q
-        dof = robot.num_joints
+            occluder_fn = ManipulatorOccluder(robot)
+        reach_fn = IKReach(robot, seeds, hand_link, robot.chain_joints(hand_link), int(ik_steps))
     else:
         T_root_cam = jaxlie.SE3.identity()
-        T_oh = jaxlie.SE3.identity() if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
         q0 = jnp.zeros((0,), jnp.float32)
         occluder_fn = None if occluder_fn == "auto" else occluder_fn
-        if reach is None:
-            reach_fn = lambda T: (jnp.ones(T.get_batch_axes(), bool), jnp.zeros(T.get_batch_axes(), jnp.float32), jnp.zeros(T.get_batch_axes() + (0,), jnp.float32))
-            dof = 0
-        else:
-            reach_fn = reach
-            dof = None
-    if reach is not None and robot is not None:
-        reach_fn = reach
+        reach_fn = _Everywhere()
+    if T_obj_hand is None:
+        T_oh = jaxlie.SE3.identity()
+    else:
+        T_oh = check_rigid(T_obj_hand, "T_obj_hand", batch_ndim=1) if batch_grasps else check_rigid(T_obj_hand, "T_obj_hand")
+    if batch_grasps:
+        K = T_oh.get_batch_axes()[0] if T_oh.get_batch_axes() else 1
+        require(K >= 1, "no candidate grasps (T_obj_hand is empty)")
+        T_oh = jaxlie.SE3(jnp.broadcast_to(T_oh.wxyz_xyz, (K, 7)))
+        q0 = jnp.broadcast_to(q0, (K,) + q0.shape[-1:])
+    if reach is not None:
+        reach_fn = _UserReach(reach)
 
     # --- static window for the gains (host side, from the field's bounding sphere and the ranges) --------
     center = field.center
-    probe = candidate_poses(dirs[:1], jnp.zeros(1), jnp.min(ranges)[None], center).as_matrix().reshape(-1, 4, 4)
-    window = window_shape(field, probe, sensor.intrinsics, stride)
     rows, cols = sensor.intrinsics.strided_shape(stride)
-    if not bool(field.has_surface):
-        window = (min(rows, 4), min(cols, 4))
-
-    if devices is None:
-        devices = jax.devices()
-    devices = list(devices)
+    if window == "auto":
+        probe = candidate_poses(dirs[:1], jnp.zeros(1), jnp.min(ranges)[None], center).as_matrix().reshape(-1, 4, 4)
+        window = window_shape(field, probe, sensor.intrinsics, stride)
+        if not bool(field.has_surface):
+            window = (min(rows, 4), min(cols, 4))
+    elif window is None:
+        window = (rows, cols)
+    else:
+        require(len(window) == 2 and all(int(w) >= 1 for w in window), f"window must be 'auto', None or (rows, cols), got {window!r}")
+        window = (min(int(window[0]), rows), min(int(window[1]), cols))
+    devices = tuple(jax.devices() if devices is None else devices)
     key = jax.random.PRNGKey(0) if key is None else key
+    st = _Static(occluder_fn, fn, stride, window, int(chunk), devices)
+    consts = (jnp.float32(t_q), jnp.float32(alpha_cost), jnp.float32(t_hand))
 
-    return _select_jit(field, sensor, dirs, roll_values, ranges, allowed, T_root_cam.wxyz_xyz, T_oh.wxyz_xyz, q0,
-                       occluder, key, jnp.float32(t_q), jnp.float32(alpha_cost), jnp.float32(t_hand),
-                       _Static(reach_fn, occluder_fn, fn, stride, window, int(chunk), tuple(devices)))  # fmt: skip
+    # Two jitted stages, so that callers can time IK and view quality apart (``timings``).
+    clock = time.perf_counter()
+    reach_out = _reach_jit(dirs, roll_values, ranges, center, T_root_cam.wxyz_xyz, T_oh.wxyz_xyz, q0, reach_fn)
+    if timings is not None:
+        jax.block_until_ready(reach_out)
+        timings["ik"] = timings.get("ik", 0.0) + time.perf_counter() - clock
+        clock = time.perf_counter()
+    out = _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, key, reach_out, consts, st)
+    if timings is not None:
+        jax.block_until_ready(out)
+        timings["planning"] = timings.get("planning", 0.0) + time.perf_counter() - clock
+    return out
+
+
+class IKReach(eqx.Module):
+    """Reachability by batched IK of ``hand_link`` on the arm chain, cost = trajectory time from ``q0``.
+
+    Called with grasp-frame targets in the root frame (N,) and the current joints ``q0`` (dof,); seeds
+    default to ``q0`` itself. Returns (feasible (N,), cost (N,) s, q (N, dof))."""
+
+    robot: object
+    seeds: Array | None
+    hand_link: str = eqx.field(static=True)
+    free: tuple[str, ...] = eqx.field(static=True)
+    steps: int = eqx.field(static=True)
+
+    def __call__(self, T_root_grasp: jaxlie.SE3, q0):
+        from nbvjax.kinematics import solve_ik, trajectory_time
+
+        seeds = q0[None] if self.seeds is None else self.seeds
+        res = solve_ik(self.robot, self.hand_link, T_root_grasp, seeds, q_fixed=q0, free_joints=self.free, q_reference=q0,
+                       max_steps=self.steps)  # fmt: skip
+        cost = trajectory_time(self.robot, jnp.broadcast_to(q0, res.q.shape), res.q, joints=self.free)
+        return res.success, cost, res.q
+
+
+class ManipulatorOccluder(eqx.Module):
+    """q -> the hand and wrist of ``robot`` at q (root frame), for per-candidate occlusion."""
+
+    robot: object
+
+    def __call__(self, q):
+        from nbvjax.geometry.manipulator import manipulator_occluder
+
+        return manipulator_occluder(self.robot, q)
+
+
+class _Everywhere(eqx.Module):
+    def __call__(self, T, q0):
+        n = T.get_batch_axes()
+        return jnp.ones(n, bool), jnp.zeros(n, jnp.float32), jnp.zeros(n + (0,), jnp.float32)
+
+
+class _UserReach(eqx.Module):
+    fn: Callable = eqx.field(static=True)
+
+    def __call__(self, T, q0):
+        return self.fn(T)
 
 
 class _Static(eqx.Module):
-    reach_fn: Callable = eqx.field(static=True)
-    occluder_fn: Callable | None = eqx.field(static=True)
+    occluder_fn: Callable | None
     gain_fn: Callable = eqx.field(static=True)
     stride: int = eqx.field(static=True)
     window: tuple = eqx.field(static=True)
@@ -214,18 +282,26 @@ class _Static(eqx.Module):
     devices: tuple = eqx.field(static=True)
 
 
-@eqx.filter_jit
-def _select_jit(field, sensor, dirs, roll_values, ranges, allowed, T_root_cam7, T_obj_hand7, q0, occluder, key,
-                t_q, alpha_cost, t_hand, st: _Static):  # fmt: skip
+class _Reached(eqx.Module):
+    """Per (grasp,) direction: the chosen roll/range, its pose, joints, cost; plus the full IK table."""
+
+    T_obj_cam: Array  # (..., D, R, G, 7)
+    T_root_obj: Array  # (..., D, R, G, 7)
+    feasible: Array
+    cost: Array
+    q_ik: Array
+    r_idx: Array
+    g_idx: Array
+    reachable: Array
+
+
+def _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn):
     D, R, G = dirs.shape[0], roll_values.shape[0], ranges.shape[0]
-    T_obj_cam = candidate_poses(dirs, roll_values, ranges, field.center)  # (D, R, G)
-    T_root_cam = jaxlie.SE3(T_root_cam7)
-    T_obj_hand = jaxlie.SE3(T_obj_hand7)
+    T_obj_cam = candidate_poses(dirs, roll_values, ranges, center)  # (D, R, G)
     # The object moves with the hand; the camera stays: T_root_obj = T_root_cam . T_cam_obj.
-    T_root_obj = T_root_cam @ T_obj_cam.inverse()
-    T_root_grasp = T_root_obj @ T_obj_hand
-    flat = jaxlie.SE3(T_root_grasp.wxyz_xyz.reshape(-1, 7))
-    feasible, cost, q_ik = st.reach_fn(flat)
+    T_root_obj = jaxlie.SE3(T_root_cam7) @ T_obj_cam.inverse()
+    T_root_grasp = T_root_obj @ jaxlie.SE3(T_obj_hand7)
+    feasible, cost, q_ik = reach_fn(jaxlie.SE3(T_root_grasp.wxyz_xyz.reshape(-1, 7)), q0)
     feasible = feasible.reshape(D, R, G)
     cost = jnp.where(feasible, cost.reshape(D, R, G), jnp.inf)
     q_ik = q_ik.reshape(D, R, G, -1)
@@ -235,35 +311,68 @@ def _select_jit(field, sensor, dirs, roll_values, ranges, allowed, T_root_cam7, 
     reachable = jnp.any(any_at_range, axis=1)
     cost_at = jnp.take_along_axis(cost, g_idx[:, None, None], axis=2)[:, :, 0]  # (D, R)
     r_idx = jnp.argmin(cost_at, axis=1)
-    pick = lambda x: x[jnp.arange(D), r_idx, g_idx]
-    chosen7 = pick(T_obj_cam.wxyz_xyz)
-    chosen_q = pick(q_ik)
-    chosen_cost = jnp.where(reachable, pick(cost), jnp.inf)
+    return _Reached(T_obj_cam.wxyz_xyz, T_root_obj.wxyz_xyz, feasible, cost, q_ik, r_idx, g_idx, reachable)
+
+
+@eqx.filter_jit
+def _reach_jit(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn):
+    one = lambda T7, q: _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T7, q, reach_fn)  # noqa: E731
+    if T_obj_hand7.ndim == 2:  # candidate grasps: one Alg. 1 per grasp, batched
+        return jax.vmap(one)(T_obj_hand7, q0)
+    return one(T_obj_hand7, q0)
+
+
+@eqx.filter_jit
+def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, key, reached: _Reached, consts, st: _Static):
+    t_q, alpha_cost, t_hand = consts
+    D = dirs.shape[0]
+    grasp_batch = reached.reachable.shape[:-1]  # () or (K,)
+    lead = len(grasp_batch)
+    ar = jnp.arange(D)
+
+    def pick(x):  # (..., D, R, G, ...) -> (..., D, ...) at each direction's chosen roll and range
+        take = lambda a, r, g: a[ar, r, g]  # noqa: E731
+        for _ in range(lead):
+            take = jax.vmap(take)
+        return take(x, reached.r_idx, reached.g_idx)
+
+    reachable = reached.reachable
+    chosen7 = pick(reached.T_obj_cam)
+    chosen_q = pick(reached.q_ik)
+    chosen_cost = jnp.where(reachable, pick(reached.cost), jnp.inf)
+    flat7 = chosen7.reshape(-1, 7)
     # Occluder per candidate (hand and wrist at its own IK joints), in the object frame.
     if st.occluder_fn is not None:
-        T_obj_root = jaxlie.SE3(pick(T_root_obj.wxyz_xyz)).inverse()
-        occ = jax.vmap(lambda T, q: transform_occluder(jaxlie.SE3(T), st.occluder_fn(q)))(T_obj_root.wxyz_xyz, chosen_q)
+        T_obj_root = jaxlie.SE3(pick(reached.T_root_obj).reshape(-1, 7)).inverse()
+        occ = jax.vmap(lambda T, q: transform_occluder(jaxlie.SE3(T), st.occluder_fn(q)))(T_obj_root.wxyz_xyz, chosen_q.reshape(flat7.shape[0], -1))
         batched = True
     else:
         occ, batched = occluder, False
     eligible = allowed & reachable
-    quality = _sharded_gains(field, chosen7, sensor, occ, batched, t_hand, key, st)
+    quality = _sharded_gains(field, flat7, sensor, occ, batched, t_hand, key, st).reshape(eligible.shape)
     quality = jnp.where(eligible, quality, 0.0)
     motion = jnp.where(reachable, chosen_cost, 0.0)
     score = jnp.where(eligible & (quality >= t_q), quality - alpha_cost * motion, -jnp.inf)
-    best = jnp.argmax(score)
-    found = jnp.isfinite(score[best])
-    fallback = jnp.argmax(jnp.where(eligible, quality, -1.0))
-    index = jnp.where(found, best, jnp.where(jnp.any(eligible), fallback, -1))
-    safe = jnp.maximum(index, 0)
-    T_mats = jaxlie.SE3(chosen7).as_matrix()
-    table = CandidateTable(
-        directions=dirs, rolls=roll_values, ranges=ranges, feasible=feasible, cost=cost, q_ik=q_ik,
-        allowed=allowed, reachable=reachable, roll=roll_values[r_idx], range=ranges[g_idx], T_obj_cam=T_mats,
-        q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
-    )  # fmt: skip
-    return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
-                         score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
+
+    def summarize(quality, score, eligible, chosen7, chosen_q, chosen_cost, reachable, r_idx, g_idx, feasible, cost, q_ik):
+        best = jnp.argmax(score)
+        found = jnp.isfinite(score[best])
+        fallback = jnp.argmax(jnp.where(eligible, quality, -1.0))
+        index = jnp.where(found, best, jnp.where(jnp.any(eligible), fallback, -1))
+        safe = jnp.maximum(index, 0)
+        T_mats = jaxlie.SE3(chosen7).as_matrix()
+        table = CandidateTable(
+            directions=dirs, rolls=roll_values, ranges=ranges, feasible=feasible, cost=cost, q_ik=q_ik,
+            allowed=allowed, reachable=reachable, roll=roll_values[r_idx], range=ranges[g_idx], T_obj_cam=T_mats,
+            q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
+        )  # fmt: skip
+        return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
+                             score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
+
+    for _ in range(lead):
+        summarize = jax.vmap(summarize)
+    return summarize(quality, score, eligible, chosen7, chosen_q, chosen_cost, reachable, reached.r_idx, reached.g_idx,
+                     reached.feasible, reached.cost, reached.q_ik)  # fmt: skip
 
 
 def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static):

@@ -106,3 +106,36 @@ class RobotRig:
         held = T_hand_obj is not None
         return make_scene(obj, st.T_world_cam if T_world_cam is None else T_world_cam, T_world_obj=T_world_obj, T_world_hand=st.T_world_hand if held else None,
                           T_hand_obj=T_hand_obj, hand=st.hand, arm=st.arm, robot_bodies=st.bodies, table=table, room=room)
+
+    def aim_camera(self, q, target, *, pan_joint: str = "ptu_pan", tilt_joint: str = "ptu_tilt") -> np.ndarray:
+        """``q`` with the pan and tilt joints set so that the optical axis passes through ``target``
+        (world frame, m). Raises ValueError when the pan-tilt limits cannot reach that direction."""
+        q = np.asarray(self.state(q).q, np.float64).copy()
+        target = np.asarray(target, np.float64)
+        require(target.shape == (3,) and np.all(np.isfinite(target)), f"target must be a finite 3-vector, got {target}")
+        idx = [self.robot.joint_index(pan_joint), self.robot.joint_index(tilt_joint)]
+        lower = np.asarray(self.robot.lower, np.float64)[idx]
+        upper = np.asarray(self.robot.upper, np.float64)[idx]
+
+        def miss(angles):  # optical axis x unit direction to the target (0 when aimed)
+            qq = q.copy()
+            qq[idx] = angles
+            T = self.link_poses(qq)[self.camera_index]
+            to_target = target - T[:3, 3]
+            return np.cross(T[:3, 2], to_target / np.linalg.norm(to_target))
+
+        # Gauss-Newton on two angles with central differences (forward kinematics runs in float32).
+        angles, h = np.clip(q[idx], lower, upper), 1e-3
+        for _ in range(30):
+            r = miss(angles)
+            J = np.stack([(miss(angles + h * e) - miss(angles - h * e)) / (2 * h) for e in np.eye(2)], axis=1)
+            step = np.linalg.lstsq(J, -r, rcond=None)[0]
+            angles = np.clip(angles + step, lower, upper)
+            if np.linalg.norm(step) < 1e-7:
+                break
+        q[idx] = angles
+        T = self.link_poses(q)[self.camera_index]
+        to_target = target - T[:3, 3]
+        require(float(T[:3, 2] @ to_target) > 0 and np.linalg.norm(miss(angles)) < 1e-3,
+                f"the camera cannot be aimed at {target.tolist()} within the pan-tilt limits")
+        return q
