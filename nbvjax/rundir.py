@@ -110,7 +110,7 @@ class Run:
         """Candidates of view ``index``: T_obj_cam (D, 4, 4), quality (D,), reachable (D,), chosen (-1: none)."""
         c = self.view(index)["candidates"]
         T = np.asarray(c["T_obj_cam"], np.float64).reshape(-1, 4, 4)
-        quality = np.asarray(c["quality"], np.float64).reshape(-1)
+        quality = np.asarray([np.nan if v is None else v for v in c["quality"]], np.float64).reshape(-1)
         reachable = np.asarray(c["reachable"], bool).reshape(-1)
         chosen = c.get("chosen")
         return {"T_obj_cam": T, "quality": quality, "reachable": reachable, "chosen": -1 if chosen is None else int(chosen)}

@@ -30,7 +30,9 @@ def _camera(direction) -> np.ndarray:
 
 def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
     """Write the synthetic run into ``root`` (created) and return it."""
-    from nbvjax.kinematics import Robot, link_poses
+    import yourdfpy
+
+    from nbvjax.kinematics import Robot
     from nbvjax.robots import wam_bhand_urdf_path, wam_default_configuration
 
     root = Path(root)
@@ -42,7 +44,11 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
     j7 = robot.joint_names.index("wam_j7")
     qs = np.stack([q0] * n_views)
     qs[:, j7] += np.linspace(0.0, 1.2, n_views)
-    T_world_hand = np.asarray(link_poses(robot, qs.astype(np.float32), ["bhand_grasp"]), np.float64)[:, 0]
+    urdf = yourdfpy.URDF.load(str(wam_bhand_urdf_path()), build_scene_graph=True, load_meshes=False)
+    T_world_hand = []
+    for q in qs:  # yourdfpy's forward kinematics (matches nbvjax's to 1e-6; no jit compile in a fixture)
+        urdf.update_cfg({n: float(v) for n, v in zip(robot.joint_names, q)})
+        T_world_hand.append(np.asarray(urdf.get_transform("bhand_grasp"), np.float64))
     T_hand_obj = np.eye(4)
     T_hand_obj[:3, 3] = (0.0, 0.0, 0.02)
 
@@ -97,3 +103,13 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
     (root / HISTORY).write_text(json.dumps(history))
     (root / SUMMARY).write_text(json.dumps(summary))
     return root
+
+
+_BUILT: dict[str, Path] = {}
+
+
+def cached_run_dir(tmp_path_factory) -> Path:
+    """The synthetic run, built once per test session (tests that change it copy it first)."""
+    if "run" not in _BUILT:
+        _BUILT["run"] = write_run_dir(tmp_path_factory.mktemp("run"))
+    return _BUILT["run"]
