@@ -81,6 +81,7 @@ class Body:
         self.face_normals = normals / np.where(norm > 0, norm, 1.0)  # unit, body frame (sign arbitrary)
         vertices = np.asarray(mesh.vertices, np.float64)
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+        self.box = (lo, hi)  # axis-aligned bounds, body frame
         self.center = 0.5 * (lo + hi)  # bounding sphere about the box centre, body frame
         self.radius = float(np.max(np.linalg.norm(vertices - self.center, axis=1))) + 1e-6
         self._scene = None

@@ -4,11 +4,13 @@ Per pixel (OpenCV camera frame, z-depth in metres):
 
 1. A camera ray through the pixel centre is cast against every body (object, hand, arm, table, room);
    the nearest hit is kept. Bodies with ``Primitives`` (robot links, table, room) are intersected in
-   closed form in float64 (ray-capsule quadratics, box slabs; from inside a box, 1/t is the maximum of
-   three functions linear in the ray), each part only over the pixel window its bounds project to.
+   closed form (ray-capsule quadratics with the discriminant from a cross product, box slabs; from
+   inside a box, 1/t is the maximum of three functions linear in the ray), each part only over the
+   pixel windows its bounds project to (a long capsule over one window per piece of its segment).
    Mesh bodies (the object) are cast with Embree over their window and the hit is re-intersected with
-   its triangle's plane in float64 (Embree works in float32). The noise model (sigma_L, sigma_z, the
-   incidence output) is evaluated in float32; depth, normals and the dropout decisions stay float64.
+   its triangle's plane in float64 (Embree works in float32). Per-pixel arrays are float32: depth
+   (the output type) keeps ~1e-7 relative precision, incidence angles come from |n + r^|, which stays
+   accurate at small angles, and the projector tests form closest-point offsets explicitly (~0.1 um).
 2. Dropouts: no hit; incidence angle theta (ray vs surface normal) above ``sensor.max_incidence``; the
    hit point not lit by the projector (it sits ``sensor.baseline`` m along camera +x): a ray from the
    projector centre to the point is blocked, or meets the surface beyond ``max_incidence``; the measured
@@ -69,38 +71,41 @@ def _as_rng(rng) -> np.random.Generator:
 
 
 _EPS_Z = 1e-6
-
-
-def _rect_points(points, intr, margin):
-    """Pixel window (r0, r1, c0, c1) holding the projections of ``points`` (K, 3, camera frame), widened
-    by ``margin``; the whole image if a point is at or behind the camera plane, None if the window is empty.
-    Conservative for the convex hull of the points when all are in front."""
-    h, w = intr.height, intr.width
-    z = points[:, 2]
-    if np.all(z <= _EPS_Z):
-        return None
-    if np.any(z <= _EPS_Z):
-        return 0, h, 0, w
-    u = intr.fx * points[:, 0] / z + intr.cx
-    v = intr.fy * points[:, 1] / z + intr.cy
-    r0, r1 = max(0, int(math.floor(v.min())) - margin), min(h, int(math.ceil(v.max())) + margin + 1)
-    c0, c1 = max(0, int(math.floor(u.min())) - margin), min(w, int(math.ceil(u.max())) + margin + 1)
-    if r0 >= r1 or c0 >= c1:
-        return None
-    return r0, r1, c0, c1
-
-
+_F32 = np.float32
 _CUBE = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
 
 
-def _rect(center, radius, intr, margin):
-    """Conservative pixel window (r0, r1, c0, c1) of a sphere (camera frame); None if it is all behind."""
+def _rects(points, intr, margin):
+    """Pixel windows (r0, r1, c0, c1) holding the projections of each point set ``points`` (K, P, 3,
+    camera frame), widened by ``margin``: the whole image if a set has a point at or behind the camera
+    plane, None if all its points are behind or its window is empty. Conservative for the convex hull
+    of each set when all its points are in front."""
     h, w = intr.height, intr.width
-    if center[2] + radius <= _EPS_Z:
-        return None
-    if center[2] - radius <= _EPS_Z:
-        return 0, h, 0, w
-    return _rect_points(center + radius * _CUBE, intr, margin)
+    z = points[..., 2]
+    front = z > _EPS_Z
+    zs = np.where(front, z, 1.0)
+    u = intr.fx * points[..., 0] / zs + intr.cx
+    v = intr.fy * points[..., 1] / zs + intr.cy
+    r0 = np.maximum(0, np.floor(v.min(axis=1)).astype(np.int64) - margin)
+    r1 = np.minimum(h, np.ceil(v.max(axis=1)).astype(np.int64) + margin + 1)
+    c0 = np.maximum(0, np.floor(u.min(axis=1)).astype(np.int64) - margin)
+    c1 = np.minimum(w, np.ceil(u.max(axis=1)).astype(np.int64) + margin + 1)
+    out = []
+    for k in range(len(points)):
+        if not front[k].any():
+            out.append(None)
+        elif not front[k].all():
+            out.append((0, h, 0, w))
+        elif r0[k] >= r1[k] or c0[k] >= c1[k]:
+            out.append(None)
+        else:
+            out.append((int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k])))
+    return out
+
+
+def _sphere_rects(centers, radius, intr, margin):
+    """Conservative pixel windows of spheres ``centers`` (K, 3, camera frame) of ``radius`` (K,)."""
+    return _rects(centers[:, None, :] + np.asarray(radius, np.float64).reshape(-1, 1, 1) * _CUBE, intr, margin)
 
 
 def _union(a, b):
@@ -109,69 +114,40 @@ def _union(a, b):
     return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
 
 
-def _sphere_interval(o, d, c, radius):
-    """Entry and exit parameters of the lines o + t d (component arrays) through a solid sphere; NaN on a miss."""
-    w = [o[k] - c[k] for k in range(3)]
-    A = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-    B = d[0] * w[0] + d[1] * w[1] + d[2] * w[2]
-    C = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - radius * radius
-    sq = np.sqrt(B * B - A * C)  # NaN where the line misses
-    return (-B - sq) / A, (-B + sq) / A
+def _intersect(a, b):
+    if a is None or b is None:
+        return None
+    r = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
+    return r if r[0] < r[1] and r[2] < r[3] else None
 
 
-def _capsule_interval(o, d, a, b, radius):
-    """Parameter interval [t_in, t_out] of the lines o + t d inside the solid capsule a–b (convex: the hull
-    of its two end spheres' and its cylinder's intervals); NaN where a line misses it."""
-    axis = b - a
-    length = float(np.linalg.norm(axis))
-    t0, t1 = _sphere_interval(o, d, a, radius)
-    if length > 0:
-        u = axis / length
-        s0, s1 = _sphere_interval(o, d, b, radius)
-        t0, t1 = np.fmin(t0, s0), np.fmax(t1, s1)
-        w = [o[k] - a[k] for k in range(3)]
-        du = d[0] * u[0] + d[1] * u[1] + d[2] * u[2]
-        wu = w[0] * u[0] + w[1] * u[1] + w[2] * u[2]
-        A = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - du * du
-        B = d[0] * w[0] + d[1] * w[1] + d[2] * w[2] - du * wu
-        C = w[0] * w[0] + w[1] * w[1] + w[2] * w[2] - wu * wu - radius * radius
-        sq = np.sqrt(B * B - A * C)
-        c_in, c_out = (-B - sq) / A, (-B + sq) / A  # infinite cylinder
-        y0, y1 = -wu / du, (length - wu) / du  # the slab 0 <= axial coordinate <= length
-        # NaN-propagating maximum/minimum: a line missing the infinite cylinder misses the finite one.
-        lo, hi = np.maximum(c_in, np.fmin(y0, y1)), np.minimum(c_out, np.fmax(y0, y1))
-        inside = lo <= hi
-        t0 = np.where(inside, np.fmin(t0, lo), t0)
-        t1 = np.where(inside, np.fmax(t1, hi), t1)
-    return t0, t1
+def _area(r):
+    return 0 if r is None else (r[1] - r[0]) * (r[3] - r[2])
 
 
-def _box_slabs(o, d, Rc, oc, half):
-    """Slab test of the lines o + t d (``o`` a fixed point (3,), ``d`` component arrays) against the box
-    with axes the columns of ``Rc``, centre ``oc`` and ``half`` extents (all in one frame).
+def _lin(x, y, a, b, c):
+    """a x + b y + c (float32 arrays ``x``, ``y``; scalars)."""
+    out = x * _F32(a)
+    out += y * _F32(b)
+    out += _F32(c)
+    return out
 
-    Returns t_near, t_far and the face code of t_near (2 k + [d . e_k > 0], see ``_BoxPart._normals``)."""
-    t_near = t_far = code = None
-    q = Rc.T @ (np.asarray(o, np.float64) - oc)  # box coordinates of o
-    for k in range(3):
-        e = Rc[:, k]
-        dk = d[0] * e[0] + d[1] * e[1] + d[2] * e[2]
-        inv = 1.0 / dk
-        s1 = (-half[k] - q[k]) * inv
-        s2 = (half[k] - q[k]) * inv
-        lo, hi = np.fmin(s1, s2), np.fmax(s1, s2)
-        face = (dk > 0).astype(np.int8) + np.int8(2 * k)
-        if t_near is None:
-            t_near, t_far, code = lo, hi, face
-        else:
-            code = np.where(lo > t_near, face, code)
-            t_near = np.fmax(t_near, lo)
-            t_far = np.fmin(t_far, hi)
-    return t_near, t_far, code
+
+def _dot3(sx, sy, sz, v):
+    out = sx * _F32(v[0])
+    out += sy * _F32(v[1])
+    out += sz * _F32(v[2])
+    return out
 
 
 class _Part:
-    """One thing the renderer intersects, in the camera frame of the current frame."""
+    """One thing the renderer intersects, in the camera frame of the current frame.
+
+    ``cast(x, y, A)`` gives the z-depth of the first hit of the camera rays (x, y, 1) (``A`` = x^2 + y^2 + 1)
+    over a window, inf on a miss, float32; ``normals(mask, t, x, y)`` the camera-facing unit normals of
+    the hits selected by ``mask`` (of the last ``cast``), whose t, x and y are given; ``blocks`` whether
+    segments from a point cross the part.
+    """
 
     convex = True  # a convex part cannot shadow the points on its own surface from the projector
 
@@ -179,33 +155,173 @@ class _Part:
         self.index, self.label = index, label
 
 
+def _sphere_entry(x, y, A, c, r2):
+    """Entry parameter t (z-depth) of the camera rays (x, y, 1) into the sphere (centre ``c``, radius^2
+    ``r2``), NaN on a miss, and d . c. The discriminant is A r^2 - |d x c|^2 (Lagrange's identity), which
+    keeps float32 accurate where (d . c)^2 - A (|c|^2 - r^2) would cancel."""
+    dc = _lin(x, y, c[0], c[1], c[2])
+    k = y * _F32(c[2])
+    k -= _F32(c[1])
+    k *= k
+    m = x * _F32(c[2])
+    m -= _F32(c[0])
+    m *= m
+    k += m
+    m = _lin(x, y, c[1], -c[0], 0.0)
+    m *= m
+    k += m
+    np.multiply(A, _F32(r2), out=m)
+    m -= k
+    np.sqrt(m, out=m)
+    t = dc - m
+    t /= A
+    return t, dc
+
+
+def _closest_offset(sx, sy, sz, s, w):
+    """w + s d: the point at parameter s of the segments, relative to a reference point (float32)."""
+    return [sx * s + _F32(w[0]), sy * s + _F32(w[1]), sz * s + _F32(w[2])]
+
+
+def _norm2(q):
+    out = q[0] * q[0]
+    out += q[1] * q[1]
+    out += q[2] * q[2]
+    return out
+
+
+def _segment_meets_sphere(sx, sy, sz, A, smax, w, r2):
+    """Does the segment w + s d, s in [0, smax], meet the ball of radius^2 ``r2`` about the origin?
+    (d = (sx, sy, sz), A = |d|^2; w the start relative to the centre.) The closest point's offset is
+    formed explicitly, so float32 resolves the distance to ~0.1 um."""
+    s = _dot3(sx, sy, sz, w)
+    s /= A
+    np.negative(s, out=s)
+    np.maximum(s, 0.0, out=s)
+    np.minimum(s, smax, out=s)
+    return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _F32(r2)
+
+
 class _CapsulePart(_Part):
     def __init__(self, index, label, a, b, radius):
         super().__init__(index, label)
         self.a, self.b, self.radius = a, b, radius
+        self.r2 = radius * radius
+        axis = b - a
+        self.axis = axis
+        self.length = float(np.linalg.norm(axis))
+        self.L2 = float(axis @ axis)
+        if self.length > 0:
+            self.u = axis / self.length
+            self.au = float(a @ self.u)  # the axial coordinate of the camera centre is -au
+            self.v = np.cross(a, self.u)  # (d x a) . u = d . (a x u)
+        self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
 
-    def window(self, intr, margin, shift=None):
+    def windows(self, intr, margin, shift=None):
+        """Windows covering the capsule's image: one, or one per piece of a long capsule's segment when
+        that covers fewer pixels (the whole capsule is cast in each)."""
         a, b = (self.a, self.b) if shift is None else (self.a - shift, self.b - shift)
-        return _union(_rect(a, self.radius, intr, margin), _rect(b, self.radius, intr, margin))
+        n = self.pieces
+        points = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        rects = _sphere_rects(points, np.full(n + 1, self.radius), intr, margin)
+        whole = None
+        for r in rects:
+            whole = _union(whole, r)
+        if n == 1 or whole is None:
+            return [whole] if whole is not None else []
+        pieces = [_union(rects[i], rects[i + 1]) for i in range(n)]
+        pieces = [p for p in pieces if p is not None]
+        if sum(_area(p) for p in pieces) >= 0.8 * _area(whole):
+            return [whole]
+        return pieces
 
-    def cast(self, x, y):
-        d = (x, y, 1.0)
-        t0, _ = _capsule_interval((0.0, 0.0, 0.0), d, self.a, self.b, self.radius)
-        hit = t0 > 0
-        t = np.where(hit, t0, np.inf)
-        # Outward normal at p = t d: from the nearest point of the segment.
-        axis = self.b - self.a
-        L2 = float(axis @ axis)
-        p = [t * x - self.a[0], t * y - self.a[1], t - self.a[2]]
-        s = np.clip((p[0] * axis[0] + p[1] * axis[1] + p[2] * axis[2]) / L2, 0.0, 1.0) if L2 > 0 else 0.0
-        n = [p[k] - s * axis[k] for k in range(3)]
-        norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-        norm = np.where(hit, norm, 1.0)
-        return t, n[0] / norm, n[1] / norm, n[2] / norm
+    def z_min(self):
+        return min(self.a[2], self.b[2]) - self.radius
 
-    def blocks(self, o, d, smax):
-        t0, t1 = _capsule_interval(o, d, self.a, self.b, self.radius)
-        return (t0 <= smax) & (t1 >= 0)
+    def cast(self, x, y, A):
+        t, dca = _sphere_entry(x, y, A, self.a, self.r2)
+        if self.length > 0:
+            tb, _ = _sphere_entry(x, y, A, self.b, self.r2)
+            np.fmin(t, tb, out=t)
+            # Infinite cylinder: |d_perp|^2 t^2 - 2 (d_perp . a_perp) t + ... ; discriminant from d . (a x u).
+            du = _lin(x, y, self.u[0], self.u[1], self.u[2])
+            Ac = A - du * du
+            lin = _lin(x, y, self.v[0], self.v[1], self.v[2])
+            lin *= lin
+            disc = Ac * _F32(self.r2)
+            disc -= lin
+            np.sqrt(disc, out=disc)
+            tc = du * _F32(self.au)
+            np.subtract(dca, tc, out=tc)
+            tc -= disc
+            tc /= Ac
+            axial = tc * du
+            axial -= _F32(self.au)  # axial coordinate of the hit point from a
+            outside = ~((axial >= 0) & (axial <= _F32(self.length)))
+            np.copyto(tc, np.nan, where=outside)
+            np.fmin(t, tc, out=t)
+        np.copyto(t, np.inf, where=~(t > 0))
+        return t
+
+    def normals(self, mask, t, x, y):
+        """Outward normal at p = t d: from the nearest point of the segment."""
+        a, axis = self.a, self.axis
+        p = [t * x - _F32(a[0]), t * y - _F32(a[1]), t - _F32(a[2])]
+        if self.L2 > 0:
+            s = _dot3(p[0], p[1], p[2], axis / self.L2)
+            np.clip(s, 0.0, 1.0, out=s)
+            for k in range(3):
+                p[k] -= s * _F32(axis[k])
+        inv = p[0] * p[0]
+        inv += p[1] * p[1]
+        inv += p[2] * p[2]
+        np.sqrt(inv, out=inv)
+        np.divide(1.0, inv, out=inv)
+        return p[0] * inv, p[1] * inv, p[2] * inv
+
+    def blocks(self, o, sx, sy, sz, A, smax):
+        """Do the segments o + s (sx, sy, sz), s in [0, smax], meet the capsule? (the union of its end balls
+        and its finite cylinder; each test minimises the squared distance along the segment)."""
+        wa = o - self.a
+        hit = _segment_meets_sphere(sx, sy, sz, A, smax, wa, self.r2)
+        if self.length > 0:
+            hit |= _segment_meets_sphere(sx, sy, sz, A, smax, o - self.b, self.r2)
+            # The finite cylinder: the segment's part inside the slab 0 <= axial coordinate <= length,
+            # and on it the point nearest the axis (minimising the squared distance to the axis).
+            u, wu = self.u, float(wa @ self.u)
+            du = _dot3(sx, sy, sz, u)
+            inv = np.divide(1.0, du)
+            s0 = inv * _F32(-wu)
+            s1 = inv * _F32(self.length - wu)
+            lo = np.fmin(s0, s1)
+            hi = np.fmax(s1, s0, out=s1)
+            np.maximum(lo, 0.0, out=lo)
+            np.minimum(hi, smax, out=hi)
+            Ac = du * du
+            np.subtract(A, Ac, out=Ac)
+            np.maximum(Ac, 1e-30, out=Ac)
+            s = _dot3(sx, sy, sz, wa)
+            s -= du * _F32(wu)  # d_perp . w_perp
+            s /= Ac
+            np.negative(s, out=s)
+            np.maximum(s, lo, out=s)
+            np.minimum(s, hi, out=s)
+            q = _closest_offset(sx, sy, sz, s, wa)
+            qu = _dot3(q[0], q[1], q[2], u)
+            for k in range(3):
+                q[k] -= qu * _F32(u[k])
+            cyl = _norm2(q) <= _F32(self.r2)
+            cyl &= lo <= hi
+            hit |= cyl
+        return hit
+
+
+def _box_normal_table(Rc):
+    """Camera-facing unit normals of faces ``code`` = 2 k + [d . e_k > 0]: -e_k if d . e_k > 0, else e_k."""
+    table = np.empty((6, 3), np.float32)
+    for k in range(3):
+        table[2 * k], table[2 * k + 1] = Rc[:, k], -Rc[:, k]
+    return table
 
 
 class _BoxPart(_Part):
@@ -213,24 +329,44 @@ class _BoxPart(_Part):
         super().__init__(index, label)
         self.Rc, self.oc, self.half = Rc, oc, half
         self.inside = bool(np.all(np.abs(Rc.T @ (-oc)) < half))
+        self.table = _box_normal_table(Rc)
+        self.code = None
 
     def corners(self):
         return self.oc + (_CUBE * self.half) @ self.Rc.T
 
-    def window(self, intr, margin, shift=None):
+    def windows(self, intr, margin, shift=None):
         if shift is None and self.inside:
-            return 0, intr.height, 0, intr.width
+            return [(0, intr.height, 0, intr.width)]
         c = self.corners() if shift is None else self.corners() - shift
-        return _rect_points(c, intr, margin)
+        r = _rects(c[None], intr, margin)[0]
+        return [] if r is None else [r]
 
-    def cast(self, x, y):
+    def z_min(self):
+        return float(self.corners()[:, 2].min())
+
+    def cast(self, x, y, A):
         if self.inside:
             return self._cast_inside(x, y)
-        d = (x, y, 1.0)
-        t_near, t_far, code = _box_slabs(np.zeros(3), d, self.Rc, self.oc, self.half)
-        hit = (t_near <= t_far) & (t_near > 0)
-        t = np.where(hit, t_near, np.inf)
-        return (t, *self._normals(code))
+        q = -(self.Rc.T @ self.oc)  # box coordinates of the camera centre
+        t_near = t_far = code = None
+        for k in range(3):
+            e = self.Rc[:, k]
+            dk = _lin(x, y, e[0], e[1], e[2])
+            inv = np.divide(1.0, dk)
+            s1 = inv * _F32(-self.half[k] - q[k])
+            s2 = inv * _F32(self.half[k] - q[k])
+            lo, hi = np.fmin(s1, s2), np.fmax(s1, s2)
+            face = (dk > 0).view(np.int8)
+            if t_near is None:
+                t_near, t_far, code = lo, hi, face.copy()
+            else:
+                np.copyto(code, face + np.int8(2 * k), where=lo > t_near)
+                np.fmax(t_near, lo, out=t_near)
+                np.fmin(t_far, hi, out=t_far)
+        self.code = code
+        np.copyto(t_near, np.inf, where=~((t_near <= t_far) & (t_near > 0)))
+        return t_near
 
     def _cast_inside(self, x, y):
         """Camera inside the box: the exit face. 1 / t is linear in the ray: 1/t = max_k d_k / (m_k +- h_k)."""
@@ -238,30 +374,40 @@ class _BoxPart(_Part):
         m = self.Rc.T @ self.oc
         for k in range(3):
             e = self.Rc[:, k]
-            dk = e[0] * x
-            dk += e[1] * y
-            dk += e[2]
+            dk = _lin(x, y, e[0], e[1], e[2])
             pos, neg = 1.0 / (m[k] + self.half[k]), 1.0 / (m[k] - self.half[k])  # > 0 and < 0
-            wk = np.maximum(dk * pos, dk * neg)
-            face = (dk > 0).astype(np.int8) + np.int8(2 * k)
+            wk = dk * _F32(pos)
+            np.maximum(wk, dk * _F32(neg), out=wk)
+            face = (dk > 0).view(np.int8)
             if best is None:
-                best, code = wk, face
+                best, code = wk, face.copy()
             else:
-                code = np.where(wk > best, face, code)
+                np.copyto(code, face + np.int8(2 * k), where=wk > best)
                 np.maximum(best, wk, out=best)
-        t = np.where(best > 0, 1.0 / best, np.inf)
-        return (t, *self._normals(code))
+        self.code = code
+        t = np.divide(1.0, best, out=best)
+        np.copyto(t, np.inf, where=~(t > 0))
+        return t
 
-    def _normals(self, code):
-        """Camera-facing unit normals of faces ``code`` = 2 k + [d . e_k > 0]: -e_k if d . e_k > 0, else e_k."""
-        table = np.empty((6, 3))
+    def normals(self, mask, t, x, y):
+        code = self.code if mask is None else self.code[mask]
+        return tuple(np.take(self.table[:, j], code) for j in range(3))
+
+    def blocks(self, o, sx, sy, sz, A, smax):
+        """Slab test of the segments o + s (sx, sy, sz), s in [0, smax]."""
+        q = self.Rc.T @ (np.asarray(o, np.float64) - self.oc)  # box coordinates of o
+        t_near = t_far = None
         for k in range(3):
-            table[2 * k], table[2 * k + 1] = self.Rc[:, k], -self.Rc[:, k]
-        return tuple(np.take(table[:, j], code) for j in range(3))
-
-    def blocks(self, o, d, smax):
-        t_near, t_far, _ = _box_slabs(o, d, self.Rc, self.oc, self.half)
-        return (t_near <= t_far) & (t_far >= 0) & (t_near <= smax)
+            inv = np.divide(1.0, _dot3(sx, sy, sz, self.Rc[:, k]))
+            s1 = inv * _F32(-self.half[k] - q[k])
+            s2 = inv * _F32(self.half[k] - q[k])
+            lo, hi = np.fmin(s1, s2), np.fmax(s1, s2)
+            if t_near is None:
+                t_near, t_far = np.maximum(lo, 0.0, out=lo), np.minimum(hi, smax, out=hi)
+            else:
+                np.fmax(t_near, lo, out=t_near)
+                np.fmin(t_far, hi, out=t_far)
+        return t_near <= t_far
 
 
 class _MeshPart(_Part):
@@ -270,29 +416,43 @@ class _MeshPart(_Part):
     def __init__(self, index, label, body, T_cam_body):
         super().__init__(index, label)
         self.body = body
+        self.T_cam_body = T_cam_body
         self.T_body_cam = np.linalg.inv(T_cam_body)
         self.center = T_cam_body[:3, :3] @ body.center + T_cam_body[:3, 3]
+        lo, hi = body.box
+        corners = 0.5 * (lo + hi) + 0.5 * (hi - lo) * _CUBE
+        self.corners = corners @ T_cam_body[:3, :3].T + T_cam_body[:3, 3]
+        self.prim = None
 
-    def window(self, intr, margin, shift=None):
-        return _rect(self.center if shift is None else self.center - shift, self.body.radius, intr, margin)
+    def windows(self, intr, margin, shift=None):
+        c, p = (self.center, self.corners) if shift is None else (self.center - shift, self.corners - shift)
+        s = _sphere_rects(c[None], [self.body.radius], intr, margin)[0]
+        b = _rects(p[None], intr, margin)[0]
+        r = _intersect(s, b)
+        return [] if r is None else [r]
 
-    def cast(self, x, y):
+    def z_min(self):
+        return min(float(self.corners[:, 2].min()), self.center[2] - self.body.radius)
+
+    def cast(self, x, y, A):
         body, T = self.body, self.T_body_cam
         R, o = T[:3, :3], T[:3, 3]
-        x, y = np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel()
+        shape = x.shape
+        x, y = x.ravel(), y.ravel()
         dirs = np.empty((len(x), 3), np.float32)
         for k in range(3):
-            dirs[:, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2]
+            dirs[:, k] = _lin(x, y, R[k, 0], R[k, 1], R[k, 2])
         res = body.embree.run(np.broadcast_to(o.astype(np.float32), dirs.shape).copy(), dirs, output=1)
-        t = np.full(len(x), np.inf)
-        nx, ny, nz = np.zeros(len(x)), np.zeros(len(x)), np.zeros(len(x))
+        t = np.full(len(x), np.inf, np.float32)
+        prim = res["primID"]
         idx = np.nonzero(res["geomID"] >= 0)[0]
         if idx.size:
-            prim = res["primID"][idx]
+            # Re-intersect the hit triangle's plane in float64 (Embree works in float32).
+            p = prim[idx]
             t_embree = res["tfar"][idx].astype(np.float64)
-            n_body = body.face_normals[prim].T  # (3, m)
-            v0 = body.triangles[prim, 0].T
-            xi, yi = x[idx], y[idx]
+            n_body = body.face_normals[p].T  # (3, m)
+            v0 = body.triangles[p, 0].T
+            xi, yi = x[idx].astype(np.float64), y[idx].astype(np.float64)
             d = [R[k, 0] * xi + R[k, 1] * yi + R[k, 2] for k in range(3)]
             denom = d[0] * n_body[0] + d[1] * n_body[1] + d[2] * n_body[2]
             num = (v0[0] - o[0]) * n_body[0] + (v0[1] - o[1]) * n_body[1] + (v0[2] - o[2]) * n_body[2]
@@ -301,17 +461,22 @@ class _MeshPart(_Part):
             # Keep Embree's value if the float64 plane hit disagrees by more than float32 could explain.
             good = ok & (np.abs(t_refined - t_embree) <= 1e-4 * np.maximum(1.0, t_embree))
             t[idx] = np.where(good, t_refined, t_embree)
-            n_cam = [R[0, k] * n_body[0] + R[1, k] * n_body[1] + R[2, k] * n_body[2] for k in range(3)]  # R^T n
-            sign = np.where(n_cam[0] * xi + n_cam[1] * yi + n_cam[2] > 0, -1.0, 1.0)
-            nx[idx], ny[idx], nz[idx] = sign * n_cam[0], sign * n_cam[1], sign * n_cam[2]
-        return t, nx, ny, nz
+        self.prim = prim.reshape(shape)
+        return t.reshape(shape)
+
+    def normals(self, mask, t, x, y):
+        R = self.T_body_cam[:3, :3]
+        n_body = np.moveaxis(self.body.face_normals[self.prim if mask is None else self.prim[mask]], -1, 0)
+        n_cam = [R[0, k] * n_body[0] + R[1, k] * n_body[1] + R[2, k] * n_body[2] for k in range(3)]  # R^T n
+        sign = np.where(n_cam[0] * x + n_cam[1] * y + n_cam[2] > 0, -1.0, 1.0)
+        return tuple((sign * n).astype(np.float32) for n in n_cam)
 
     def blocks_points(self, o, sx, sy, sz, smax):
         """Embree segment test for gathered segments (1-D arrays)."""
         R, T = self.T_body_cam[:3, :3], self.T_body_cam[:3, 3]
         dirs = np.empty((len(sx), 3), np.float32)
         for k in range(3):
-            dirs[:, k] = R[k, 0] * sx + R[k, 1] * sy + R[k, 2] * sz
+            dirs[:, k] = _dot3(sx, sy, sz, R[k])
         origin = (R @ o + T).astype(np.float32)
         res = self.body.embree.run(np.broadcast_to(origin, dirs.shape).copy(), dirs, dists=smax.astype(np.float32), output=1)
         return res["geomID"] >= 0
@@ -337,38 +502,56 @@ def _parts(scene: Scene):
     return parts
 
 
-def _cast_camera(parts, X, Y, intr, margin):
+def _cast_camera(parts, X, Y, A, intr, margin):
     """Nearest hit of the rays (x, y, 1) (camera frame, so the ray parameter t is the z-depth).
 
-    Returns t (H, W) float64 (inf on a miss), part index (H, W) int16 (-1 on a miss), and the unit
-    camera-facing normal components (H, W) each, in the camera frame (0 on a miss).
+    Returns t (H, W) float32 (inf on a miss), part index (H, W) int16 (-1 on a miss), and the unit
+    camera-facing normal components (H, W) each, float32, in the camera frame (0 on a miss).
     """
     h, w = X.shape
-    best_t = np.full((h, w), np.inf)
-    best = np.full((h, w), -1, np.int16)
-    normals = np.zeros((3, h, w))
-    for part in parts:
-        window = part.window(intr, margin)
-        if window is None:
-            continue
-        r0, r1, c0, c1 = window
-        sl = (slice(r0, r1), slice(c0, c1))
-        t, nx, ny, nz = part.cast(X[sl], Y[sl])
-        t = np.reshape(t, (r1 - r0, c1 - c0))
-        bt = best_t[sl]
-        closer = t < bt
-        np.copyto(bt, t, where=closer)
-        np.copyto(best[sl], part.index, where=closer)
-        for k, n in enumerate((nx, ny, nz)):
-            np.copyto(normals[k][sl], np.reshape(n, t.shape), where=closer)
+    best_t = best = normals = None
+    # A box holding the camera (the room) covers the image: cast it first, as the background.
+    order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
+    for part in order:
+        for r0, r1, c0, c1 in part.windows(intr, margin):
+            sl = (slice(r0, r1), slice(c0, c1))
+            x, y = X[sl], Y[sl]
+            t = part.cast(x, y, A[sl])
+            if best_t is None and (r1 - r0, c1 - c0) == (h, w):
+                best_t = t
+                hit = t < np.inf
+                best = np.where(hit, np.int16(part.index), np.int16(-1))
+                normals = [n.astype(np.float32, copy=False) for n in part.normals(None, t, x, y)]
+                if not hit.all():
+                    for n in normals:
+                        n[~hit] = 0.0
+                continue
+            if best_t is None:
+                best_t = np.full((h, w), np.inf, np.float32)
+                best = np.full((h, w), -1, np.int16)
+                normals = [np.zeros((h, w), np.float32) for _ in range(3)]
+            bt = best_t[sl]
+            closer = t < bt
+            if not closer.any():
+                continue
+            np.copyto(bt, t, where=closer)
+            best[sl][closer] = part.index
+            for n, v in zip(normals, part.normals(closer, t[closer], x[closer], y[closer])):
+                n[sl][closer] = v
+    if best_t is None:
+        best_t = np.full((h, w), np.inf, np.float32)
+        best = np.full((h, w), -1, np.int16)
+        normals = [np.zeros((h, w), np.float32) for _ in range(3)]
     return best_t, best, normals
 
 
-def _projector_blocked(parts, lit, part_of, sx, sy, sz, length, baseline, intr, margin):
+def _projector_blocked(parts, lit, part_of, sx, sy, sz, A, length, baseline, intr, margin):
     """Is the segment from the projector centre (``baseline`` m along camera x) to each lit point blocked?
 
-    ``sx, sy, sz`` (H, W) are the segments (point - projector) in the camera frame, ``length`` their norms;
-    a segment counts as blocked only by geometry more than ``SHADOW_MARGIN`` before its point.
+    ``sx, sy, sz`` (H, W) are the segments (point - projector) in the camera frame, ``A`` and ``length``
+    their squared norms and norms; a segment counts as blocked only by geometry more than
+    ``SHADOW_MARGIN`` before its point. A part is tested only on the lit pixels whose point projects
+    into the part's window in the projector image and lies beyond the part's nearest depth.
     """
     h, w = lit.shape
     blocked = np.zeros((h, w), bool)
@@ -377,34 +560,41 @@ def _projector_blocked(parts, lit, part_of, sx, sy, sz, length, baseline, intr, 
     projector = np.array([baseline, 0.0, 0.0])
     disparities = intr.fx * baseline / np.array([np.min(sz, where=lit, initial=np.inf), np.max(sz, where=lit, initial=0.0)])
     d_lo, d_hi = float(disparities.min()), float(disparities.max())
-    smax = 1.0 - SHADOW_MARGIN / length
+    smax = np.float32(1.0) - np.float32(SHADOW_MARGIN) / length
+    u_proj = sx / sz  # column of each point in the projector image: fx u_proj + cx
+    u_proj *= np.float32(intr.fx)
+    u_proj += np.float32(intr.cx)
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
             continue  # a convex box holding the projector and every lit point cannot block a segment between them
-        window = part.window(intr, 1, shift=projector)
-        if window is None:
-            continue
-        # Projector-image window -> camera pixels: same rows (the projector is offset along x), columns
-        # shifted by the disparity fx b / z; plus the rays' lateral jitter.
-        r0, r1, c0, c1 = window
-        r0, r1 = max(0, r0 - margin), min(h, r1 + margin)
-        c0, c1 = max(0, int(math.floor(c0 + d_lo)) - margin - 1), min(w, int(math.ceil(c1 + d_hi)) + margin + 1)
-        if r0 >= r1 or c0 >= c1:
-            continue
-        sl = (slice(r0, r1), slice(c0, c1))
-        cand = lit[sl] & ~blocked[sl]
-        if part.convex:
-            cand &= part_of[sl] != part.index
-        if not cand.any():
-            continue
-        if isinstance(part, _MeshPart):
+        z_min = part.z_min()
+        for pr0, pr1, pc0, pc1 in part.windows(intr, 1, shift=projector):
+            # Projector-image window -> camera pixels: same rows (the projector is offset along x) plus the
+            # rays' lateral jitter, columns shifted by the disparity fx b / z.
+            r0, r1 = max(0, pr0 - margin), min(h, pr1 + margin)
+            c0, c1 = max(0, int(math.floor(pc0 + d_lo)) - margin - 1), min(w, int(math.ceil(pc1 + d_hi)) + margin + 1)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            sl = (slice(r0, r1), slice(c0, c1))
+            cand = lit[sl] & ~blocked[sl]
+            if part.convex:
+                cand &= part_of[sl] != part.index
+            up = u_proj[sl]
+            if pc0 > 0:  # (a window clipped at the image border extends beyond it)
+                cand &= up >= pc0 - 1
+            if pc1 < w:
+                cand &= up <= pc1 + 1
+            cand &= sz[sl] >= z_min
             rows, cols = np.nonzero(cand)
-            rows, cols = rows + r0, cols + c0
-            hit = part.blocks_points(projector, sx[rows, cols], sy[rows, cols], sz[rows, cols], smax[rows, cols])
+            if not rows.size:
+                continue
+            rows += r0
+            cols += c0
+            if isinstance(part, _MeshPart):
+                hit = part.blocks_points(projector, sx[rows, cols], sy[rows, cols], sz[rows, cols], smax[rows, cols])
+            else:
+                hit = part.blocks(projector, sx[rows, cols], sy[rows, cols], sz[rows, cols], A[rows, cols], smax[rows, cols])
             blocked[rows[hit], cols[hit]] = True
-        else:
-            hit = part.blocks(projector, (sx[sl], sy[sl], sz[sl]), smax[sl])
-            blocked[sl] |= cand & hit
     return blocked
 
 
@@ -413,14 +603,14 @@ _ACOS = tuple(np.float32(c) for c in (1.5707963050, -0.2145988016, 0.0889789874,
                                          0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911))
 
 
-def _acos32(cos):
-    """arccos(clip(cos, 0, 1)) as float32; 1 - cos is taken in float64, so small angles keep their precision."""
+def _acos32(cos, one_minus_cos):
+    """arccos(clip(cos, 0, 1)) (float32), given 1 - cos separately so that small angles keep their precision."""
     c = np.clip(cos, 0.0, 1.0)
-    root = np.sqrt((1.0 - c).astype(np.float32))
-    x = c.astype(np.float32)
-    p = np.full_like(x, _ACOS[7])
+    root = np.clip(one_minus_cos, 0.0, 1.0)
+    np.sqrt(root, out=root)
+    p = np.full_like(c, _ACOS[7])
     for coef in _ACOS[6::-1]:
-        p *= x
+        p *= c
         p += coef
     p *= root
     return p
@@ -429,7 +619,7 @@ def _acos32(cos):
 def _grid(intr):
     u = np.arange(intr.width, dtype=np.float64)
     v = np.arange(intr.height, dtype=np.float64)
-    return (u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy
+    return ((u - intr.cx) / intr.fx).astype(np.float32), ((v - intr.cy) / intr.fy).astype(np.float32)
 
 
 def render(
@@ -467,69 +657,92 @@ def _render(scene, sensor, noise, rng, axial, lateral):
     if noise and lateral:
         jitter = rng.standard_normal((2, h, w), dtype=np.float32)
         np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
-        s0 = float(sensor.lateral_sigma_px(0.0))
-        X = X0[None, :] + (s0 / intr.fx) * jitter[0]
-        Y = Y0[:, None] + (s0 / intr.fy) * jitter[1]
+        jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
+        jitter[1] *= np.float32(1.0 / intr.fy)
+        s0 = np.float32(sensor.lateral_sigma_px(0.0))
+        X = jitter[0] * s0
+        X += X0[None, :]
+        Y = jitter[1] * s0
+        Y += Y0[:, None]
         margin = int(math.ceil(_JITTER_CLIP * float(sensor.lateral_sigma_px(sensor.max_incidence)))) + 1
     else:
         X = np.broadcast_to(X0[None, :], (h, w))
         Y = np.broadcast_to(Y0[:, None], (h, w))
+    A = X * X
+    A += Y * Y
+    A += np.float32(1.0)
     parts = _parts(scene)
-    z, part_of, (nx, ny, nz) = _cast_camera(parts, X, Y, intr, margin)
-    z_cast = z
+    z, part_of, (nx, ny, nz) = _cast_camera(parts, X, Y, A, intr, margin)
     hit = part_of >= 0
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
-    labels = part_labels[part_of + 1]
+    labels = np.take(part_labels, part_of + 1)
 
-    # Geometry stays float64 (depth, normals, the grazing/range decisions); the noise model is float32.
     ndr = nx * X
     ndr += ny * Y
     ndr += nz  # n . r with r = (x, y, 1): negative on a hit (normals face the camera)
-    rr = X * X
-    rr += Y * Y
-    rr += 1.0
-    cos_theta = -ndr / np.sqrt(rr)
     if jitter is not None:
         # Re-intersect the hit's plane with the ray jittered by sigma_L(theta) instead of sigma_L(0).
-        s = sensor.lateral_sigma_px(_acos32(cos_theta))
-        X2 = X0[None, :] + (s * np.float32(1.0 / intr.fx)) * jitter[0]
-        Y2 = Y0[:, None] + (s * np.float32(1.0 / intr.fy)) * jitter[1]
+        cos = np.sqrt(A)
+        np.divide(ndr, cos, out=cos)
+        np.negative(cos, out=cos)
+        s = sensor.lateral_sigma_px(_acos32(cos, np.float32(1.0) - cos))
+        s -= s0
+        X2 = jitter[0] * s
+        X2 += X
+        s *= jitter[1]
+        Y2 = np.add(Y, s, out=s)
         denom = nx * X2
         denom += ny * Y2
         denom += nz
-        ok = denom < -1e-9
-        z = z * ndr / denom
-        keep = ~ok
-        np.copyto(z, z_cast, where=keep)
-        np.copyto(X2, X, where=keep)
-        np.copyto(Y2, Y, where=keep)
-        np.copyto(denom, ndr, where=keep)
-        X, Y, ndr = X2, Y2, denom
-        rr = X * X
-        rr += Y * Y
-        rr += 1.0
-        cos_theta = -ndr / np.sqrt(rr)
-    theta = _acos32(cos_theta)
-    cos_max = math.cos(sensor.max_incidence)
+        bad = hit & ~(denom < np.float32(-1e-9))
+        ratio = ndr / denom
+        z2 = z * ratio
+        if bad.any():  # keep the first cast where the jittered ray is parallel to the plane
+            np.copyto(z2, z, where=bad)
+            np.copyto(X2, X, where=bad)
+            np.copyto(Y2, Y, where=bad)
+            np.copyto(denom, ndr, where=bad)
+        z, X, Y, ndr = z2, X2, Y2, denom
+        A = X * X
+        A += Y * Y
+        A += np.float32(1.0)
+    # Incidence: with r^ = r / |r| and n facing the camera, |n + r^|^2 = 2 (1 - cos theta), accurate for small theta.
+    inv_r = np.sqrt(A)
+    np.divide(np.float32(1.0), inv_r, out=inv_r)
+    half = nx + X * inv_r
+    half *= half
+    v = ny + Y * inv_r
+    v *= v
+    half += v
+    np.add(nz, inv_r, out=v)
+    v *= v
+    half += v
+    half *= np.float32(0.5)  # 1 - cos theta
+    cos_theta = np.subtract(np.float32(1.0), half, out=v)
+    theta = _acos32(cos_theta, half)
+    cos_max = np.float32(math.cos(sensor.max_incidence))
     grazing = hit & (cos_theta < cos_max)  # theta > max_incidence
     # Projector -> point s = z r - (b, 0, 0): n . s = z (n . r) - b n_x; cos = -(n . s) / |s|.
+    baseline = np.float32(sensor.baseline)
     sx = z * X
-    sx -= sensor.baseline
+    sx -= baseline
     sy = z * Y
-    dist = sx * sx
-    dist += sy * sy
-    dist += z * z
-    np.sqrt(dist, out=dist)
+    dist2 = sx * sx
+    dist2 += sy * sy
+    dist2 += z * z
+    dist = np.sqrt(dist2)
     ns = z * ndr
-    ns -= sensor.baseline * nx
+    ns -= baseline * nx
+    np.negative(ns, out=ns)
     ok = hit & ~grazing
-    projector_grazing = ok & (-ns < cos_max * dist)
+    projector_grazing = ok & (ns < cos_max * dist)
     lit = ok & ~projector_grazing
-    shadow = _projector_blocked(parts, lit, part_of, sx, sy, z, dist, sensor.baseline, intr, margin)
+    shadow = _projector_blocked(parts, lit, part_of, sx, sy, z, dist2, dist, sensor.baseline, intr, margin)
+    valid = lit & ~shadow
     if noise and axial:
         gauss = rng.standard_normal((h, w), dtype=np.float32)
-        z = z + sensor.axial_sigma(z.astype(np.float32), theta) * gauss
-    valid = lit & ~shadow
+        gauss *= sensor.axial_sigma(z, theta)
+        z = z + gauss
     out_of_range = valid & ((z < sensor.min_range) | (z > sensor.max_range))
     valid &= ~out_of_range
     status = np.full((h, w), VALID, np.int8)
@@ -537,6 +750,6 @@ def _render(scene, sensor, noise, rng, axial, lateral):
                        (shadow, SHADOW), (out_of_range, OUT_OF_RANGE)):
         np.copyto(status, code, where=mask)
     depth = np.zeros((h, w), np.float32)
-    np.copyto(depth, z, where=valid, casting="same_kind")
+    np.copyto(depth, z, where=valid)
     incidence = np.where(hit, theta, np.float32(np.nan))
     return Frame(depth, labels, status, incidence, scene.T_world_cam.copy())
