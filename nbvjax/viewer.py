@@ -79,12 +79,23 @@ def _frame_camera(server, center: np.ndarray, radius: float, direction: np.ndarr
     cam.look_at = tuple(center)
     cam.position = tuple(position)
     for client in (clients if clients is not None else server.get_clients().values()):
+        if not _camera_ready(client):
+            continue  # its camera opens at the initial camera
         with client.atomic():
             client.camera.fov = float(VIEW_FOV)
             client.camera.up_direction = up
+            client.camera.position = tuple(position)  # moves look_at along; so set look_at after it
             client.camera.look_at = tuple(center)
-            client.camera.position = tuple(position)
     return position, np.asarray(center, np.float64)
+
+
+def _camera_ready(client) -> bool:
+    """Whether ``client`` has reported its camera yet (viser's camera getters need that)."""
+    try:
+        client.camera.position
+    except AssertionError:
+        return False
+    return True
 
 
 def _bounds(vertices: np.ndarray) -> tuple[np.ndarray, float]:
@@ -174,6 +185,7 @@ class RunViewer:
         self.next_selection = None
         self.view_index = -1
         self._T_world_obj = np.eye(4)
+        self._camera = None
         self._build_scene()
         self._build_gui()
         self.set_view(max(last, 0), frame=True)
@@ -353,12 +365,13 @@ class RunViewer:
         if not np.any(delta):
             return
         for client in self.server.get_clients().values():
-            with client.atomic():
-                client.camera.look_at = tuple(np.asarray(client.camera.look_at) + delta)
+            if _camera_ready(client):  # viser moves look_at with the position
                 client.camera.position = tuple(np.asarray(client.camera.position) + delta)
         cam = self.server.initial_camera
         cam.look_at = tuple(np.asarray(cam.look_at) + delta)
         cam.position = tuple(np.asarray(cam.position) + delta)
+        if self._camera is not None:
+            self._camera = (self._camera[0] + delta, self._camera[1] + delta)
 
     # --- live planning ---------------------------------------------------------------------------------------
     def compute_next_view(self, n_directions: int = 64, stride: int = 8):

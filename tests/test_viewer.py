@@ -99,37 +99,57 @@ def test_paper_colours_mask_on_reference_colours():
     assert grey[0].tolist() == [True, False, True, False, False, False]
 
 
+def _mesh_in_screenshot(img: np.ndarray):
+    """(red pixels of the largest red patch, grey pixels about it, rows the two span) or None."""
+    from scipy import ndimage
+
+    red, grey = _paper_colour_masks(img)
+    labels, n = ndimage.label(red)
+    if not n:
+        return None
+    largest = 1 + int(np.argmax(ndimage.sum(red, labels, range(1, n + 1))))
+    patch = labels == largest
+    ys, xs = np.nonzero(patch)
+    pad_y, pad_x = (ys.max() - ys.min()) // 2 + 20, (xs.max() - xs.min()) // 2 + 20
+    box = np.zeros_like(red)
+    box[max(0, ys.min() - pad_y): ys.max() + pad_y, max(0, xs.min() - pad_x): xs.max() + pad_x] = True
+    rows = np.nonzero((patch | (grey & box)).any(axis=1))[0]
+    return int(patch.sum()), int((grey & box).sum()), int(rows.max() - rows.min())
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)")
 def test_browser_screenshot_shows_confident_and_hole_filled_colours(run_dir, tmp_path):
+    """The page as a browser renders it (WebGL in software): the framed mesh shows both paper colours;
+    moving the timeline from the server re-renders the scene in the browser."""
     from PIL import Image
 
     server = view_run(run_dir)
-    url = server.nbvjax_viewer.url
+    viewer = server.nbvjax_viewer
     W, H = 800, 600
+    enough = 0.01 * W * H
+    found, first, changed = None, None, 0.0
     try:
-        best = None
-        for png in _screenshots(url, W, H, timeout=90.0):
+        for png in _screenshots(viewer.url, W, H, timeout=120.0):
             img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-            red, grey = _paper_colour_masks(img)
-            if red.sum() > 0:  # the mesh is drawn: look for grey on it, near the red part
-                ys, xs = np.nonzero(red)
-                y0, y1, x0, x1 = ys.min(), ys.max(), xs.min(), xs.max()
-                pad_y, pad_x = (y1 - y0) // 2 + 20, (x1 - x0) // 2 + 20
-                box = (slice(max(0, y0 - pad_y), y1 + pad_y), slice(max(0, x0 - pad_x), x1 + pad_x))
-                best = (int(red.sum()), int(grey[box].sum()), img)
-                if best[0] > 0.01 * W * H and best[1] > 0.01 * W * H:
+            if first is None:
+                found = _mesh_in_screenshot(img)
+                if found and found[0] > enough and found[1] > enough:
+                    first = img
+                    Image.fromarray(img).save(tmp_path / "view_2.png")
+                    viewer.timeline.value = 0  # as the browser's slider would
+            else:
+                changed = float((np.abs(img.astype(int) - first.astype(int)).max(axis=-1) > 30).mean())
+                if changed > 0.03:
+                    Image.fromarray(img).save(tmp_path / "view_0.png")
                     break
     finally:
         server.stop()
-    assert best is not None, "no red (hole-filled) pixels rendered: did WebGL draw the mesh?"
-    Image.fromarray(best[2]).save(tmp_path / "viewer.png")
-    n_red, n_grey, img = best
-    assert n_red > 0.01 * W * H, f"too few hole-filled (red) pixels: {n_red} (screenshot {tmp_path / 'viewer.png'})"
-    assert n_grey > 0.01 * W * H, f"too few confident (grey) pixels on the mesh: {n_grey} (screenshot {tmp_path / 'viewer.png'})"
-    # framed: the mesh (red + grey about it) spans a good part of the view
-    red, grey = _paper_colour_masks(img)
-    rows = np.nonzero((red | grey).any(axis=1))[0]
-    assert rows.max() - rows.min() > 0.25 * H
+    assert found is not None, "no red (hole-filled) pixels rendered: did WebGL draw the mesh?"
+    n_red, n_grey, span = found
+    assert n_red > enough, f"too few hole-filled (red) pixels: {n_red} (screenshots in {tmp_path})"
+    assert n_grey > enough, f"too few confident (grey) pixels on the mesh: {n_grey} (screenshots in {tmp_path})"
+    assert span > 0.3 * H, f"the mesh spans only {span} of {H} rows: the camera does not frame it"
+    assert changed > 0.03, f"moving the timeline changed only {changed:.1%} of the rendered pixels"
 
 
 def test_timeline_slider_changes_scene(run_dir):
@@ -203,6 +223,24 @@ def test_next_view_button_plans_on_saved_volume(run_dir):
         used = load_run(run_dir).used_directions()  # the chosen direction keeps t_theta from the views taken
         d = np.asarray(sel.table.directions)[int(sel.index)]
         assert np.all(used @ d / np.linalg.norm(d) < np.cos(np.deg2rad(10.0)))
+    finally:
+        viewer.stop()
+
+
+def test_reload_extends_the_timeline(run_dir, tmp_path):
+    """While a scan writes the run directory, reload() picks up new views (for `nbvjax scan --view`)."""
+    d = tmp_path / "growing"
+    shutil.copytree(run_dir, d)
+    full = (d / HISTORY).read_text()
+    h = json.loads(full)
+    h["views"] = h["views"][:2]
+    (d / HISTORY).write_text(json.dumps(h))
+    viewer = RunViewer(d)
+    try:
+        assert viewer.timeline.max == 1 and viewer.view_index == 1
+        (d / HISTORY).write_text(full)
+        viewer.reload()
+        assert viewer.timeline.max == 2 and viewer.timeline.value == 2 and viewer.view_index == 2
     finally:
         viewer.stop()
 
