@@ -709,6 +709,7 @@ def initial_grasp(
     ransac_iterations: int = 300,
     proxy_radius: float = 0.004,
     seed: int = 0,
+    max_backoff: float = 0.06,
     ik: bool = True,
     ik_seeds: int = 8,
     ik_batch: int = 32,
@@ -732,13 +733,16 @@ def initial_grasp(
         horizontal_threshold: the principal axis counts as near-horizontal when its angle to the table
             plane is below this; the hand then comes from above (approach = down, made perpendicular to
             the axis), else horizontally along the robot-to-object direction (made perpendicular to it).
+        max_backoff: after the hand touches, it backs off along the approach in 5 mm steps up to this
+            (m) until the closed fingers stay above the table with at least two touching the object.
         ik: solve the arm's IK (``ik_seeds`` seeds, targets padded to ``ik_batch`` so the compiled solver
             is shared with :func:`candidate_grasps`); False skips it (``q_arm`` None, validity ignores IK).
 
     The hand's closing direction (its y axis) is perpendicular to both the approach and the principal
     axis, so the fingers close across the object. The target is the centre of the points' principal-axes
     bounding box; the open hand slides along the approach line towards it until it touches the object
-    (``sdf``) or the table plane, then the fingers close against ``sdf``. Both rolls (0, pi: F3 on either
+    (``sdf``) or the table plane, then the fingers close against ``sdf`` (backing off if they would reach
+    below the table). Both rolls (0, pi: F3 on either
     side) are tried; the valid one (IK success, >= 2 fingers touching, nothing below the table) nearest
     to ``q_rest`` wins. Returns an :class:`InitialGrasp` (world frame). Raises ValueError naming the
     argument for an empty depth image, no table plane, no points above the table, a non-rigid pose or a
@@ -797,10 +801,19 @@ def initial_grasp(
         rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
         s, ok = _approach(_host_field(env), pts_open, rad, Rj, jnp.asarray(centre, jnp.float32), jnp.asarray(a, jnp.float32),
                           float(s_max), 128, 12)  # fmt: skip
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, centre - float(s) * a
-        hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread)
-        cands.append((T, hq, bool(ok)))
+        # Back the palm off in 5 mm steps (up to max_backoff) until the closed fingers clear the table
+        # (a low object would otherwise have the fingertips closing into the table).
+        first = None
+        for extra in np.arange(0.0, max_backoff + 1e-9, 0.005):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, centre - (float(s) + extra) * a
+            hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread)
+            _, touch, z_low = _contacts_host(model, T, hq, obj_sdf)
+            first = first or (T, hq)
+            if touch.sum() >= 2 and z_low >= table_at - 1e-3:
+                first = (T, hq)
+                break
+        cands.append((first[0], first[1], bool(ok)))
     Ts = np.stack([c[0] for c in cands])
     hqs = np.stack([c[1] for c in cands])
     if ik:
