@@ -103,11 +103,6 @@ def _rects(points, intr, margin):
     return out
 
 
-def _sphere_rects(centers, radius, intr, margin):
-    """Conservative pixel windows of spheres ``centers`` (K, 3, camera frame) of ``radius`` (K,)."""
-    return _rects(centers[:, None, :] + np.asarray(radius, np.float64).reshape(-1, 1, 1) * _CUBE, intr, margin)
-
-
 def _union(a, b):
     if a is None or b is None:
         return a if b is None else b
@@ -214,19 +209,25 @@ class _CapsulePart(_Part):
         if self.length > 0:
             self.u = axis / self.length
             self.au = float(a @ self.u)  # the axial coordinate of the camera centre is -au
-            self.v = np.cross(a, self.u)  # (d x a) . u = d . (a x u)
+            u = self.u
+            self.v = np.array([a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]])  # a x u
         self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
+        self._steps = np.linspace(0.0, 1.0, self.pieces + 1)[:, None]
 
-    def windows(self, intr, margin, shift=None):
+    def hull_sets(self, shift):
+        """Point sets (8, 3) whose hulls cover the part (see ``_windows``): the cubes around the balls at
+        n + 1 points along the segment."""
+        a, b = (self.a, self.b) if shift is None else (self.a - shift, self.b - shift)
+        points = a + self._steps * (b - a)
+        return points[:, None, :] + self.radius * _CUBE
+
+    def combine(self, rects, intr):
         """Windows covering the capsule's image: one, or one per piece of a long capsule's segment when
         that covers fewer pixels (the whole capsule is cast in each)."""
-        a, b = (self.a, self.b) if shift is None else (self.a - shift, self.b - shift)
-        n = self.pieces
-        points = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
-        rects = _sphere_rects(points, np.full(n + 1, self.radius), intr, margin)
         whole = None
         for r in rects:
             whole = _union(whole, r)
+        n = self.pieces
         if n == 1 or whole is None:
             return [whole] if whole is not None else []
         pieces = [_union(rects[i], rects[i + 1]) for i in range(n)]
@@ -335,12 +336,16 @@ class _BoxPart(_Part):
     def corners(self):
         return self.oc + (_CUBE * self.half) @ self.Rc.T
 
-    def windows(self, intr, margin, shift=None):
+    def hull_sets(self, shift):
         if shift is None and self.inside:
-            return [(0, intr.height, 0, intr.width)]
+            return np.empty((0, 8, 3))
         c = self.corners() if shift is None else self.corners() - shift
-        r = _rects(c[None], intr, margin)[0]
-        return [] if r is None else [r]
+        return c[None]
+
+    def combine(self, rects, intr):
+        if not len(rects):  # the camera is inside
+            return [(0, intr.height, 0, intr.width)]
+        return [] if rects[0] is None else [rects[0]]
 
     def z_min(self):
         return float(self.corners()[:, 2].min())
@@ -424,11 +429,12 @@ class _MeshPart(_Part):
         self.corners = corners @ T_cam_body[:3, :3].T + T_cam_body[:3, 3]
         self.prim = None
 
-    def windows(self, intr, margin, shift=None):
+    def hull_sets(self, shift):
         c, p = (self.center, self.corners) if shift is None else (self.center - shift, self.corners - shift)
-        s = _sphere_rects(c[None], [self.body.radius], intr, margin)[0]
-        b = _rects(p[None], intr, margin)[0]
-        r = _intersect(s, b)
+        return np.stack([c + self.body.radius * _CUBE, p])
+
+    def combine(self, rects, intr):
+        r = _intersect(rects[0], rects[1])  # bounding sphere and bounding box
         return [] if r is None else [r]
 
     def z_min(self):
@@ -482,6 +488,18 @@ class _MeshPart(_Part):
         return res["geomID"] >= 0
 
 
+def _windows(parts, intr, margin, shift=None):
+    """Each part's pixel windows (a list per part), from one projection of all their hull point sets."""
+    sets = [p.hull_sets(shift) for p in parts]
+    counts = [len(q) for q in sets]
+    rects = _rects(np.concatenate(sets), intr, margin) if sum(counts) else []
+    out, i = [], 0
+    for p, n in zip(parts, counts):
+        out.append(p.combine(rects[i:i + n], intr))
+        i += n
+    return out
+
+
 def _parts(scene: Scene):
     """Every intersectable part of the scene in the camera frame: capsules, boxes and meshes."""
     T_cam_world = np.linalg.inv(scene.T_world_cam)
@@ -502,18 +520,23 @@ def _parts(scene: Scene):
     return parts
 
 
-def _cast_camera(parts, X, Y, A, intr, margin):
-    """Nearest hit of the rays (x, y, 1) (camera frame, so the ray parameter t is the z-depth).
+def _cast_camera(parts, windows, X, Y, A, b0):
+    """Nearest hit of the rays (x, y, 1) (camera frame, so the ray parameter t is the z-depth) for the
+    image rows b0 .. b0 + len(X) (``windows``: each part's pixel windows in the image).
 
-    Returns t (H, W) float32 (inf on a miss), part index (H, W) int16 (-1 on a miss), and the unit
-    camera-facing normal components (H, W) each, float32, in the camera frame (0 on a miss).
+    Returns t float32 (inf on a miss), part index int16 (-1 on a miss), and the unit camera-facing
+    normal components float32, in the camera frame (0 on a miss), each of the band's shape.
     """
     h, w = X.shape
+    b1 = b0 + h
     best_t = best = normals = None
     # A box holding the camera (the room) covers the image: cast it first, as the background.
     order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
     for part in order:
-        for r0, r1, c0, c1 in part.windows(intr, margin):
+        for r0, r1, c0, c1 in windows[part.index]:
+            r0, r1 = max(r0, b0) - b0, min(r1, b1) - b0
+            if r0 >= r1:
+                continue
             sl = (slice(r0, r1), slice(c0, c1))
             x, y = X[sl], Y[sl]
             t = part.cast(x, y, A[sl])
@@ -545,15 +568,17 @@ def _cast_camera(parts, X, Y, A, intr, margin):
     return best_t, best, normals
 
 
-def _projector_blocked(parts, lit, part_of, sx, sy, sz, A, length, baseline, intr, margin):
+def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, baseline, intr, margin, b0):
     """Is the segment from the projector centre (``baseline`` m along camera x) to each lit point blocked?
 
-    ``sx, sy, sz`` (H, W) are the segments (point - projector) in the camera frame, ``A`` and ``length``
-    their squared norms and norms; a segment counts as blocked only by geometry more than
-    ``SHADOW_MARGIN`` before its point. A part is tested only on the lit pixels whose point projects
-    into the part's window in the projector image and lies beyond the part's nearest depth.
+    For the image rows b0 .. b0 + len(lit); ``windows``: each part's pixel windows in the projector image.
+    ``sx, sy, sz`` are the segments (point - projector) in the camera frame, ``A`` and ``length`` their
+    squared norms and norms; a segment counts as blocked only by geometry more than ``SHADOW_MARGIN``
+    before its point. A part is tested only on the lit pixels whose point projects into the part's
+    window in the projector image and lies beyond the part's nearest depth.
     """
     h, w = lit.shape
+    b1 = b0 + h
     blocked = np.zeros((h, w), bool)
     if not lit.any():
         return blocked
@@ -567,12 +592,14 @@ def _projector_blocked(parts, lit, part_of, sx, sy, sz, A, length, baseline, int
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
             continue  # a convex box holding the projector and every lit point cannot block a segment between them
-        z_min = part.z_min()
-        for pr0, pr1, pc0, pc1 in part.windows(intr, 1, shift=projector):
+        z_min = None
+        for pr0, pr1, pc0, pc1 in windows[part.index]:
             # Projector-image window -> camera pixels: same rows (the projector is offset along x) plus the
             # rays' lateral jitter, columns shifted by the disparity fx b / z.
-            r0, r1 = max(0, pr0 - margin), min(h, pr1 + margin)
-            c0, c1 = max(0, int(math.floor(pc0 + d_lo)) - margin - 1), min(w, int(math.ceil(pc1 + d_hi)) + margin + 1)
+            r0, r1 = max(b0, pr0 - margin) - b0, min(b1, pr1 + margin) - b0
+            # (a window clipped at the image border extends beyond it)
+            c0 = max(0, int(math.floor(pc0 + d_lo)) - margin - 1) if pc0 > 0 else 0
+            c1 = min(w, int(math.ceil(pc1 + d_hi)) + margin + 1) if pc1 < w else w
             if r0 >= r1 or c0 >= c1:
                 continue
             sl = (slice(r0, r1), slice(c0, c1))
@@ -580,10 +607,12 @@ def _projector_blocked(parts, lit, part_of, sx, sy, sz, A, length, baseline, int
             if part.convex:
                 cand &= part_of[sl] != part.index
             up = u_proj[sl]
-            if pc0 > 0:  # (a window clipped at the image border extends beyond it)
+            if pc0 > 0:
                 cand &= up >= pc0 - 1
             if pc1 < w:
                 cand &= up <= pc1 + 1
+            if z_min is None:
+                z_min = part.z_min()
             cand &= sz[sl] >= z_min
             rows, cols = np.nonzero(cand)
             if not rows.size:
@@ -648,34 +677,56 @@ def render(
         return _render(scene, sensor, noise, rng, axial, lateral)
 
 
+BAND_ROWS = 160  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
+
+
 def _render(scene, sensor, noise, rng, axial, lateral):
     intr = sensor.intrinsics
     h, w = intr.height, intr.width
-    X0, Y0 = _grid(intr)
-    jitter = None
+    jitter = gauss = None
     margin = 1
     if noise and lateral:
         jitter = rng.standard_normal((2, h, w), dtype=np.float32)
         np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
         jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
         jitter[1] *= np.float32(1.0 / intr.fy)
+        margin = int(math.ceil(_JITTER_CLIP * float(sensor.lateral_sigma_px(sensor.max_incidence)))) + 1
+    if noise and axial:
+        gauss = rng.standard_normal((h, w), dtype=np.float32)
+    parts = _parts(scene)
+    windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([sensor.baseline, 0.0, 0.0]))
+    part_labels = np.array([0] + [p.label for p in parts], np.int8)
+    frame = Frame(np.zeros((h, w), np.float32), np.zeros((h, w), np.int8), np.zeros((h, w), np.int8),
+                  np.zeros((h, w), np.float32), scene.T_world_cam.copy())
+    X0, Y0 = _grid(intr)
+    for b0 in range(0, h, BAND_ROWS):
+        b1 = min(h, b0 + BAND_ROWS)
+        band = slice(b0, b1)
+        _render_band(parts, windows, part_labels, sensor, margin, X0, Y0[band], b0,
+                     None if jitter is None else jitter[:, band], None if gauss is None else gauss[band],
+                     frame.depth[band], frame.labels[band], frame.status[band], frame.incidence[band])
+    return frame
+
+
+def _render_band(parts, windows, part_labels, sensor, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
+    """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``."""
+    intr = sensor.intrinsics
+    h, w = len(Y0), len(X0)
+    if jitter is not None:
         s0 = np.float32(sensor.lateral_sigma_px(0.0))
         X = jitter[0] * s0
         X += X0[None, :]
         Y = jitter[1] * s0
         Y += Y0[:, None]
-        margin = int(math.ceil(_JITTER_CLIP * float(sensor.lateral_sigma_px(sensor.max_incidence)))) + 1
     else:
         X = np.broadcast_to(X0[None, :], (h, w))
         Y = np.broadcast_to(Y0[:, None], (h, w))
     A = X * X
     A += Y * Y
     A += np.float32(1.0)
-    parts = _parts(scene)
-    z, part_of, (nx, ny, nz) = _cast_camera(parts, X, Y, A, intr, margin)
+    z, part_of, (nx, ny, nz) = _cast_camera(parts, windows[0], X, Y, A, b0)
     hit = part_of >= 0
-    part_labels = np.array([0] + [p.label for p in parts], np.int8)
-    labels = np.take(part_labels, part_of + 1)
+    np.take(part_labels, part_of + 1, out=labels)
 
     ndr = nx * X
     ndr += ny * Y
@@ -737,19 +788,17 @@ def _render(scene, sensor, noise, rng, axial, lateral):
     ok = hit & ~grazing
     projector_grazing = ok & (ns < cos_max * dist)
     lit = ok & ~projector_grazing
-    shadow = _projector_blocked(parts, lit, part_of, sx, sy, z, dist2, dist, sensor.baseline, intr, margin)
+    shadow = _projector_blocked(parts, windows[1], lit, part_of, sx, sy, z, dist2, dist, sensor.baseline, intr, margin, b0)
     valid = lit & ~shadow
-    if noise and axial:
-        gauss = rng.standard_normal((h, w), dtype=np.float32)
-        gauss *= sensor.axial_sigma(z, theta)
-        z = z + gauss
+    if gauss is not None:
+        noise = sensor.axial_sigma(z, theta)
+        noise *= gauss
+        z = z + noise
     out_of_range = valid & ((z < sensor.min_range) | (z > sensor.max_range))
     valid &= ~out_of_range
-    status = np.full((h, w), VALID, np.int8)
     for mask, code in ((~hit, MISS), (grazing, GRAZING), (projector_grazing, PROJECTOR_GRAZING),
                        (shadow, SHADOW), (out_of_range, OUT_OF_RANGE)):
         np.copyto(status, code, where=mask)
-    depth = np.zeros((h, w), np.float32)
     np.copyto(depth, z, where=valid)
-    incidence = np.where(hit, theta, np.float32(np.nan))
-    return Frame(depth, labels, status, incidence, scene.T_world_cam.copy())
+    np.copyto(incidence, theta)
+    np.copyto(incidence, np.nan, where=~hit)
