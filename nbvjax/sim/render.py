@@ -632,17 +632,55 @@ _ACOS = tuple(np.float32(c) for c in (1.5707963050, -0.2145988016, 0.0889789874,
                                          0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911))
 
 
-def _acos32(cos, one_minus_cos):
-    """arccos(clip(cos, 0, 1)) (float32), given 1 - cos separately so that small angles keep their precision."""
+def _acos32(cos, one_minus_cos=None):
+    """arccos(clip(cos, 0, 1)) (float32); ``one_minus_cos`` (>= 0), if given, is 1 - cos formed separately so
+    that small angles keep their precision."""
     c = np.clip(cos, 0.0, 1.0)
-    root = np.clip(one_minus_cos, 0.0, 1.0)
+    root = np.subtract(np.float32(1.0), c) if one_minus_cos is None else one_minus_cos.copy()
     np.sqrt(root, out=root)
-    p = np.full_like(c, _ACOS[7])
-    for coef in _ACOS[6::-1]:
+    p = c * _ACOS[7]
+    p += _ACOS[6]
+    for coef in _ACOS[5::-1]:
         p *= c
         p += coef
     p *= root
     return p
+
+
+def _gaussian_pairs(rng, shape):
+    """Independent standard normal pairs (2, *shape) float32 by Box-Muller from float32 uniforms (radius
+    sqrt(-2 ln u) with u in (0, 1], exact up to the 2^-24 grid of the uniforms: |e| < 5.8)."""
+    u = rng.random((2, *shape), dtype=np.float32)
+    r = np.subtract(np.float32(1.0), u[0], out=u[0])
+    np.log(r, out=r)
+    r *= np.float32(-2.0)
+    np.sqrt(r, out=r)
+    angle = u[1]
+    angle *= np.float32(2.0 * np.pi)
+    out = np.empty_like(u)
+    np.cos(angle, out=out[0])
+    sin = np.multiply(out[0], out[0], out=out[1])
+    np.subtract(np.float32(1.0), sin, out=sin)
+    np.maximum(sin, 0.0, out=sin)
+    np.sqrt(sin, out=sin)
+    np.subtract(np.float32(np.pi), angle, out=angle)  # sin(angle) > 0 for angle < pi
+    np.copysign(sin, angle, out=sin)
+    out *= r
+    return out
+
+
+class _Consts:
+    """What the per-band stages need from the sensor, looked up once per frame."""
+
+    def __init__(self, sensor: DepthSensor):
+        self.intr = sensor.intrinsics
+        self.lateral_sigma_px = sensor.lateral_sigma_px
+        self.axial_sigma = sensor.axial_sigma
+        self.s0 = np.float32(self.lateral_sigma_px(0.0))
+        self.cos_max = np.float32(math.cos(sensor.max_incidence))
+        self.baseline = float(sensor.baseline)
+        self.min_range, self.max_range = float(sensor.min_range), float(sensor.max_range)
+        self.margin = int(math.ceil(_JITTER_CLIP * float(self.lateral_sigma_px(sensor.max_incidence)))) + 1
 
 
 def _grid(intr):
@@ -681,39 +719,40 @@ BAND_ROWS = 160  # rows rendered together: every per-pixel stage runs band by ba
 
 
 def _render(scene, sensor, noise, rng, axial, lateral):
-    intr = sensor.intrinsics
+    consts = _Consts(sensor)
+    intr = consts.intr
     h, w = intr.height, intr.width
     jitter = gauss = None
     margin = 1
     if noise and lateral:
-        jitter = rng.standard_normal((2, h, w), dtype=np.float32)
+        jitter = _gaussian_pairs(rng, (h, w))
         np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
         jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
         jitter[1] *= np.float32(1.0 / intr.fy)
-        margin = int(math.ceil(_JITTER_CLIP * float(sensor.lateral_sigma_px(sensor.max_incidence)))) + 1
+        margin = consts.margin
     if noise and axial:
         gauss = rng.standard_normal((h, w), dtype=np.float32)
     parts = _parts(scene)
-    windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([sensor.baseline, 0.0, 0.0]))
+    windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([consts.baseline, 0.0, 0.0]))
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
     frame = Frame(np.zeros((h, w), np.float32), np.zeros((h, w), np.int8), np.zeros((h, w), np.int8),
-                  np.zeros((h, w), np.float32), scene.T_world_cam.copy())
+                  np.empty((h, w), np.float32), scene.T_world_cam.copy())
     X0, Y0 = _grid(intr)
     for b0 in range(0, h, BAND_ROWS):
         b1 = min(h, b0 + BAND_ROWS)
         band = slice(b0, b1)
-        _render_band(parts, windows, part_labels, sensor, margin, X0, Y0[band], b0,
+        _render_band(parts, windows, part_labels, consts, margin, X0, Y0[band], b0,
                      None if jitter is None else jitter[:, band], None if gauss is None else gauss[band],
                      frame.depth[band], frame.labels[band], frame.status[band], frame.incidence[band])
     return frame
 
 
-def _render_band(parts, windows, part_labels, sensor, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
+def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
     """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``."""
-    intr = sensor.intrinsics
+    intr = consts.intr
     h, w = len(Y0), len(X0)
     if jitter is not None:
-        s0 = np.float32(sensor.lateral_sigma_px(0.0))
+        s0 = consts.s0
         X = jitter[0] * s0
         X += X0[None, :]
         Y = jitter[1] * s0
@@ -736,7 +775,7 @@ def _render_band(parts, windows, part_labels, sensor, margin, X0, Y0, b0, jitter
         cos = np.sqrt(A)
         np.divide(ndr, cos, out=cos)
         np.negative(cos, out=cos)
-        s = sensor.lateral_sigma_px(_acos32(cos, np.float32(1.0) - cos))
+        s = consts.lateral_sigma_px(_acos32(cos))
         s -= s0
         X2 = jitter[0] * s
         X2 += X
@@ -771,10 +810,10 @@ def _render_band(parts, windows, part_labels, sensor, margin, X0, Y0, b0, jitter
     half *= np.float32(0.5)  # 1 - cos theta
     cos_theta = np.subtract(np.float32(1.0), half, out=v)
     theta = _acos32(cos_theta, half)
-    cos_max = np.float32(math.cos(sensor.max_incidence))
+    cos_max = consts.cos_max
     grazing = hit & (cos_theta < cos_max)  # theta > max_incidence
     # Projector -> point s = z r - (b, 0, 0): n . s = z (n . r) - b n_x; cos = -(n . s) / |s|.
-    baseline = np.float32(sensor.baseline)
+    baseline = np.float32(consts.baseline)
     sx = z * X
     sx -= baseline
     sy = z * Y
@@ -788,13 +827,13 @@ def _render_band(parts, windows, part_labels, sensor, margin, X0, Y0, b0, jitter
     ok = hit & ~grazing
     projector_grazing = ok & (ns < cos_max * dist)
     lit = ok & ~projector_grazing
-    shadow = _projector_blocked(parts, windows[1], lit, part_of, sx, sy, z, dist2, dist, sensor.baseline, intr, margin, b0)
+    shadow = _projector_blocked(parts, windows[1], lit, part_of, sx, sy, z, dist2, dist, consts.baseline, intr, margin, b0)
     valid = lit & ~shadow
     if gauss is not None:
-        noise = sensor.axial_sigma(z, theta)
+        noise = consts.axial_sigma(z, theta)
         noise *= gauss
         z = z + noise
-    out_of_range = valid & ((z < sensor.min_range) | (z > sensor.max_range))
+    out_of_range = valid & ((z < consts.min_range) | (z > consts.max_range))
     valid &= ~out_of_range
     for mask, code in ((~hit, MISS), (grazing, GRAZING), (projector_grazing, PROJECTOR_GRAZING),
                        (shadow, SHADOW), (out_of_range, OUT_OF_RANGE)):
