@@ -270,9 +270,12 @@ def hand_in_frame_finger(robot, T_frame_hand, hand_q, k):
 def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     few = grasps.candidate_grasps(box_volume, box_pose, wam, None, n_approaches=32, n_rolls=4, top_k=3)
     assert len(few) == 3
-    # A table raised to the box's mid-height: every grasp reaching below it is rejected.
-    high = Table(top_z=box_pose[2, 3])
+    # A table 4 cm higher (the box sinks into it): every grasp reaching below it is rejected; at its
+    # mid-height none is left (the fingers are longer than the 7 cm that stick out).
+    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3]), n_approaches=32, n_rolls=4) == []
+    high = Table(top_z=Table().top_z + 0.04)
     gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, table=high, n_approaches=32, n_rolls=4)
+    assert len(gs) >= 1  # grasps on the box's upper half survive
     for g in gs:
         caps, corners, _ = hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)
         assert corners[:, 2].min() >= high.top_z - 1.5e-3
