@@ -589,6 +589,8 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
     u_proj = sx / sz  # column of each point in the projector image: fx u_proj + cx
     u_proj *= np.float32(intr.fx)
     u_proj += np.float32(intr.cx)
+    lit_z = np.where(lit, sz, np.float32(np.nan))  # depth of the lit points, NaN elsewhere
+    flat = [a.reshape(-1) for a in (sx, sy, sz, A, smax)]
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
             continue  # a convex box holding the projector and every lit point cannot block a segment between them
@@ -603,7 +605,9 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
             if r0 >= r1 or c0 >= c1:
                 continue
             sl = (slice(r0, r1), slice(c0, c1))
-            cand = lit[sl] & ~blocked[sl]
+            if z_min is None:
+                z_min = part.z_min()
+            cand = lit_z[sl] >= z_min
             if part.convex:
                 cand &= part_of[sl] != part.index
             up = u_proj[sl]
@@ -611,19 +615,20 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
                 cand &= up >= pc0 - 1
             if pc1 < w:
                 cand &= up <= pc1 + 1
-            if z_min is None:
-                z_min = part.z_min()
-            cand &= sz[sl] >= z_min
+            cand &= ~blocked[sl]
             rows, cols = np.nonzero(cand)
             if not rows.size:
                 continue
             rows += r0
-            cols += c0
+            rows *= w
+            rows += cols
+            rows += c0  # flat indices into the band
+            g = [np.take(a, rows) for a in flat]
             if isinstance(part, _MeshPart):
-                hit = part.blocks_points(projector, sx[rows, cols], sy[rows, cols], sz[rows, cols], smax[rows, cols])
+                hit = part.blocks_points(projector, g[0], g[1], g[2], g[4])
             else:
-                hit = part.blocks(projector, sx[rows, cols], sy[rows, cols], sz[rows, cols], A[rows, cols], smax[rows, cols])
-            blocked[rows[hit], cols[hit]] = True
+                hit = part.blocks(projector, *g)
+            blocked.reshape(-1)[rows[hit]] = True
     return blocked
 
 
