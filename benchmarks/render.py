@@ -1,6 +1,7 @@
 """Depth rendering speed of the simulated rig: frames/s at 640x480 for object + hand + arm + table + room.
 
-Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s``.
+Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s`` (wall clock) and
+``cpu_ms_per_frame`` (process time, steadier on a shared machine).
 Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH]
 """
 
@@ -55,19 +56,21 @@ def main(argv=None):
     counts = {name: int(np.sum(frame.labels == lab)) for name, lab in
               (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))}
     print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
-    results = {}
+    results, cpu_ms = {}, {}
     for noise in (False, True):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _ in range(n):
             render(scene, sensor, noise=noise, rng=rng)
         results[noise] = n / (time.perf_counter() - start)
-        print(f"noise={noise}: {results[noise]:.2f} frames/s over {n} frames (640x480)")
+        cpu_ms[noise] = (time.process_time() - cpu) / n * 1000
+        print(f"noise={noise}: {results[noise]:.2f} frames/s over {n} frames (640x480), {cpu_ms[noise]:.1f} ms CPU per frame")
     start = time.perf_counter()
     for _ in range(max(2, n // 4)):
         rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target))
     scene_s = (time.perf_counter() - start) / max(2, n // 4)
     print(f"scene assembly (FK + occluders): {scene_s * 1000:.1f} ms")
     print(json.dumps({"frames_per_s": round(results[True], 3), "frames_per_s_noise_free": round(results[False], 3),
+                      "cpu_ms_per_frame": round(cpu_ms[True], 2), "cpu_ms_per_frame_noise_free": round(cpu_ms[False], 2),
                       "width": 640, "height": 480, "frames": n, "scene_ms": round(scene_s * 1000, 2), "labels": counts}))
 
 

@@ -637,15 +637,19 @@ _ACOS = tuple(np.float32(c) for c in (1.5707963050, -0.2145988016, 0.0889789874,
                                          0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911))
 
 
-def _acos32(cos, one_minus_cos=None):
+# The same to |error| <= 6.7e-5 rad (A&S 4.4.45).
+_ACOS_SHORT = tuple(np.float32(c) for c in (1.5707288, -0.2121144, 0.0742610, -0.0187293))
+
+
+def _acos32(cos, one_minus_cos=None, coefs=_ACOS):
     """arccos(clip(cos, 0, 1)) (float32); ``one_minus_cos`` (>= 0), if given, is 1 - cos formed separately so
     that small angles keep their precision."""
     c = np.clip(cos, 0.0, 1.0)
     root = np.subtract(np.float32(1.0), c) if one_minus_cos is None else one_minus_cos.copy()
     np.sqrt(root, out=root)
-    p = c * _ACOS[7]
-    p += _ACOS[6]
-    for coef in _ACOS[5::-1]:
+    p = c * coefs[-1]
+    p += coefs[-2]
+    for coef in coefs[-3::-1]:
         p *= c
         p += coef
     p *= root
@@ -736,7 +740,7 @@ def _render(scene, sensor, noise, rng, axial, lateral):
         jitter[1] *= np.float32(1.0 / intr.fy)
         margin = consts.margin
     if noise and axial:
-        gauss = rng.standard_normal((h, w), dtype=np.float32)
+        gauss = _gaussian_pairs(rng, ((h * w + 1) // 2,)).reshape(-1)[:h * w].reshape(h, w)
     parts = _parts(scene)
     windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([consts.baseline, 0.0, 0.0]))
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
@@ -780,7 +784,7 @@ def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter
         cos = np.sqrt(A)
         np.divide(ndr, cos, out=cos)
         np.negative(cos, out=cos)
-        s = consts.lateral_sigma_px(_acos32(cos))
+        s = consts.lateral_sigma_px(_acos32(cos, coefs=_ACOS_SHORT))  # (an error of 7e-5 rad moves sigma_L by < 1e-4 px)
         s -= s0
         X2 = jitter[0] * s
         X2 += X
