@@ -64,8 +64,13 @@ def test_fused_ycb_model_within_2mm(name):
     _check(name)
 
 
-THIN = {"024_bowl": "thin wall (~3 mm) is not resolved by a 2 mm-voxel volume under 1.4 mm noise: measured 3.3 mm "
-                    "(2.2 mm at 1.5 mm voxels, 4.5 mm truncation)"}
+# The bowl's wall is ~0.9 mm thick (median; 0.7-2.5 mm), far inside the symmetric +-mu (8 mm) band in which
+# every measurement updates voxels: the outside views' behind-the-surface updates and the inside views'
+# ones overlap with opposite signs, their mean is negative across the wall, and the zero crossings move
+# out to ~mu from it (model -> truth 4.5 mm, model area 2.5x the truth). Limiting the update behind the
+# measured surface to max(voxel, sigma of the pixel) (<= mu) in the volume update gives 0.94 mm.
+THIN = {"024_bowl": "two-sided 0.9 mm wall inside the symmetric +-mu update band: 3.3 mm; needs the behind-surface "
+                    "band limited to max(voxel, sigma) in the volume update (0.94 mm measured)"}
 
 
 @needs_data
