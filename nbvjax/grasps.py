@@ -401,6 +401,39 @@ def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, tab
                 penetration=penetration, z_low=z_low)
 
 
+def metric_distance(volume: Volume) -> np.ndarray:
+    """Signed distance (m, positive outside, float32) to the partial model's surface at every voxel centre.
+
+    The model is what the confidence mesh encloses: voxels whose combined field is <= 0 (observed inside
+    or unknown). Observed voxels near the surface keep their fused distance D (sub-voxel accurate);
+    elsewhere the Euclidean distance transform of that occupancy gives the distance, so hole-filled
+    surfaces (a jump from +1 to -1 in the combined field) get metric distances too rather than a
+    field whose slope is mu per voxel."""
+    from scipy.ndimage import distance_transform_edt
+
+    occ = np.asarray(volume.combined_field()) <= 0
+    vox = float(volume.voxel_size)
+    if occ.all() or not occ.any():
+        return np.where(occ, -vox, vox).astype(np.float32) * np.ones(occ.shape, np.float32)
+    outside = distance_transform_edt(~occ) * vox  # free voxels: distance to the nearest occupied centre
+    inside = distance_transform_edt(occ) * vox
+    edt = np.where(occ, 0.5 * vox - inside, outside - 0.5 * vox)
+    D = np.asarray(volume.sdf)
+    fused = np.asarray(volume.observed) & (np.abs(D) < volume.truncation)
+    return np.where(fused, D, edt).astype(np.float32)
+
+
+def metric_field(volume: Volume):
+    """``surface_field(volume)`` whose sampled field times the truncation is :func:`metric_distance` (m;
+    1 m outside the grid)."""
+    import equinox as eqx
+
+    sf = surface_field(volume)
+    # Outside the grid is free space: a far distance (sampling clamps to the padded layer).
+    scaled = jnp.pad(jnp.asarray(metric_distance(volume) / volume.truncation), 1, constant_values=1.0 / volume.truncation)
+    return eqx.tree_at(lambda s: s.field, sf, scaled)
+
+
 @eqx.filter_jit
 def _evaluate_batch(model, n_approach, n_close, n_bisect, chunk, truncation, sf, R, c, spread_index, tables, statics,
                     T_world_obj, table_z, s_max, h_normal, contact_tol):
@@ -565,8 +598,10 @@ def candidate_grasps(
     F = np.asarray(volume.combined_field())
     occ = F <= 0
     require(np.any(occ), "volume has no occupied (observed-inside or unknown) voxel: nothing to grasp")
-    centers = np.asarray(volume.centers(), np.float64)[occ]
-    c = centers.mean(axis=0)
+    all_centers = np.asarray(volume.centers(), np.float64)
+    centers = all_centers[occ]
+    surface = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    c = all_centers[surface].mean(axis=0) if surface.any() else centers.mean(axis=0)  # the seen object, not unknown space
     radius = float(np.max(np.linalg.norm(centers - c, axis=1))) + vox
     s_max = radius + 0.07  # the open hand reaches 5 cm in front of its palm: start clear of the object
     n_approach = int(np.clip(math.ceil(s_max / vox), 32, 160))
@@ -582,7 +617,7 @@ def candidate_grasps(
     sp_index = np.repeat(np.arange(len(spreads), dtype=np.int32), n_base)
     tabs = [_hand_tables(model, jnp.float32(v)) for v in spreads]
     tables, statics = jnp.stack([t[0] for t in tabs]), jnp.stack([t[1] for t in tabs])
-    sf = surface_field(volume)
+    sf = metric_field(volume)
     out = _evaluate_batch(model, n_approach, 48, 10, int(chunk), float(volume.truncation), sf,
                           jnp.asarray(Rs, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(sp_index), tables, statics,
                           jnp.asarray(T_wo, jnp.float32),

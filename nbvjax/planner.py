@@ -402,3 +402,71 @@ def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static
 
     out = jax.shard_map(shard_fn, mesh=mesh, in_specs=(P("c"), occ_spec, P("c")), out_specs=P("c"), check_vma=False)(poses7, occ, keys)
     return out[:D]
+
+
+class GraspSelection(eqx.Module):
+    """The result of Sec. IV's re-grasp choice over K candidate grasps.
+
+    ``views`` is Alg. 1's ``ViewSelection`` for every grasp (leading axis K): the best view each grasp
+    allows with its own hand model. ``quality``/``score`` (K,) are those views' q and q - alpha cost
+    (score -inf where no view reaches t_q). ``found`` is False when no grasp reaches t_q (modeling is
+    complete); ``index`` is the best grasp by score (-1 then)."""
+
+    found: Bool[Array, ""]
+    index: Int[Array, ""]
+    quality: Float[Array, " k"]
+    score: Float[Array, " k"]
+    views: ViewSelection
+
+
+def select_grasp(
+    field: SurfaceField | Volume,
+    sensor: DepthSensor,
+    robot,
+    q_grasps,
+    T_obj_hands,
+    *,
+    occluder: Occluder | None = None,
+    occluder_fn: Callable | str | None = "auto",
+    directions=None,
+    n_directions: int = 256,
+    n_rolls: int = 8,
+    ranges=DEFAULT_RANGES,
+    used_directions=None,
+    t_theta: float = T_THETA,
+    t_q: float = T_Q,
+    alpha_cost: float = ALPHA_COST,
+    stride: int = 8,
+    t_hand: float = DEFAULT_T_HAND,
+    gain="information",
+    hand_link: str = "bhand_grasp",
+    camera_link: str = "camera_optical_frame",
+    ik_seeds=None,
+    ik_steps: int = 30,
+    reach: Callable | None = None,
+    chunk: int = 64,
+    devices=None,
+    key=None,
+    window: tuple[int, int] | str | None = "auto",
+    timings: dict | None = None,
+) -> GraspSelection:
+    """Score K candidate grasps by running Alg. 1 with each grasp's hand model, all in one batched call.
+
+    Args:
+        q_grasps: (K, dof) the robot's joints holding the object with each grasp (arm where the grasp
+            was taken, fingers closed on the object); the camera joints are taken from the first.
+        T_obj_hands: (K, 4, 4) each grasp's ``hand_link`` pose in the object frame.
+        Everything else as in :func:`select_view`; with ``occluder_fn="auto"`` each candidate view's
+        occluder is that grasp's hand and wrist at the view's own IK joints (Sec. IV: the hand hides
+        different parts of the object for each grasp, so surface left uncertain under the old fingers
+        scores high only for grasps that leave it visible).
+    """
+    require(robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
+            "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart")
+    views = _select(field, sensor, robot, q_grasps, T_obj_hands, occluder, occluder_fn, directions, n_directions, n_rolls,
+                    ranges, used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds,
+                    ik_steps, reach, chunk, devices, key, window, timings, batch_grasps=True)  # fmt: skip
+    score = jnp.where(views.found, views.score, -jnp.inf)
+    best = jnp.argmax(score)
+    found = jnp.isfinite(score[best])
+    return GraspSelection(found=found, index=jnp.where(found, best, -1), quality=views.quality, score=score, views=views)

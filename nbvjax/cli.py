@@ -1,0 +1,112 @@
+"""Command line: ``nbvjax scan`` (the whole autonomous loop in simulation) and ``nbvjax view RUN_DIR``.
+
+Exit codes: 0 success; 1 the scan could not go on (e.g. no feasible view; what was done is saved);
+2 bad input (object path missing or not a mesh, object too large to hold, bad RUN_DIR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def _enable_compilation_cache() -> None:
+    """Persist XLA compilations across runs (``NBVJAX_JAX_CACHE``, default ~/.cache/nbvjax/jax; set it
+    to an empty string to disable)."""
+    path = os.environ.get("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
+    if not path:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _summary_table(result) -> str:
+    s, m = result.state, result.metrics
+    t = s.timings
+    rows = [
+        ("object", s.object_name), ("gain", s.config.gain), ("seed", s.config.seed),
+        ("grasps", len(s.grasps)), ("views", len(s.views)), ("stopped", s.stop_reason),
+        ("coverage", f"{100 * m['coverage']:.2f} %"), ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
+        ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"), ("Chamfer", f"{m['chamfer_mm']:.2f} mm"),
+        ("mean entropy", f"{m['mean_entropy']:.3f} nats"), ("seconds", f"{s.seconds:.1f}"),
+    ] + [(f"  {k}", f"{v:.1f} s") for k, v in t.items()]  # fmt: skip
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    if result.out is not None:
+        lines.append(f"{'run directory':<{width}}  {result.out}")
+    return "\n".join(lines)
+
+
+def _scan(args) -> int:
+    from nbvjax.scan import GAINS, ScanConfig, ScanError, run_scan
+
+    if args.gain not in GAINS:
+        print(f"nbvjax scan: --gain must be one of {', '.join(GAINS)}, got {args.gain!r}", file=sys.stderr)
+        return 2
+    obj = args.object or "box"
+    out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{Path(obj).stem}-{args.gain}-seed{args.seed}"
+    try:
+        config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=args.gain, seed=args.seed,
+                            evaluate_views=not args.no_eval_views)  # fmt: skip
+    except ValueError as e:
+        print(f"nbvjax scan: {e}", file=sys.stderr)
+        return 2
+    _enable_compilation_cache()
+    try:
+        result = run_scan(obj, config, out=out, resume=args.resume, progress=not args.quiet)
+    except ScanError as e:
+        print(f"nbvjax scan: the scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        print(f"nbvjax scan: {e}", file=sys.stderr)
+        return 2
+    print(_summary_table(result))
+    if args.view:
+        from nbvjax.viewer import cli_view
+
+        return cli_view(out, port=args.port)
+    return 0
+
+
+def _view(args) -> int:
+    from nbvjax.viewer import cli_view
+
+    return cli_view(args.run_dir, port=args.port)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011).")
+    sub = parser.add_subparsers(dest="command", required=True)
+    scan = sub.add_parser("scan", help="run the autonomous modeling loop in simulation")
+    scan.add_argument("--object", default=None, metavar="PATH_OR_NAME",
+                      help="mesh file or built-in object (box, pill_bottle, bottle, mug); default: box")
+    scan.add_argument("--grasps", type=int, default=3, metavar="N", help="grasps in all, the first included (default 3)")
+    scan.add_argument("--max-views", type=int, default=30, metavar="N", help="views in all (default 30)")
+    scan.add_argument("--gain", default="information", metavar="NAME",
+                      help="information (eq. 9), unknown_area, average_entropy, random or planetarium")
+    scan.add_argument("--seed", type=int, default=0, metavar="S")
+    scan.add_argument("--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)")
+    scan.add_argument("--resume", action="store_true", help="continue the scan saved in --out")
+    scan.add_argument("--no-eval-views", action="store_true", help="measure coverage only at the end, not after every view")
+    scan.add_argument("--view", action="store_true", help="open the result in the browser viewer afterwards")
+    scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")
+    scan.add_argument("--quiet", action="store_true", help="no progress bar")
+    scan.set_defaults(func=_scan)
+    view = sub.add_parser("view", help="open a run directory in the browser viewer")
+    view.add_argument("run_dir", metavar="RUN_DIR")
+    view.add_argument("--port", type=int, default=None)
+    view.set_defaults(func=_view)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

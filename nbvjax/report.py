@@ -1,0 +1,109 @@
+"""Writing a scan's run directory (the layout of :mod:`nbvjax.rundir`): summary, history, meshes, plots.
+
+``summary.json`` holds the final figures (coverage, F-scores, Chamfer in mm, views, grasps, seconds and
+the time split); ``history.json`` every grasp and view (poses 4x4 ``T_a_b`` in metres, joints in
+radians, qualities, costs in seconds, mean per-vertex entropy in nats, coverage 0..1); ``mesh.ply`` the
+final confidence mesh; ``meshes/view_XXX.ply`` the mesh after each view; ``entropy.png`` and
+``coverage.png`` the curves of the paper's Fig. 5.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from nbvjax.rundir import COVERAGE_PLOT, ENTROPY_PLOT, HISTORY, HISTORY_VERSION, MESH, STATE_DIR, SUMMARY, view_mesh_name
+from nbvjax.surface import ConfidenceMesh
+
+
+def _json_safe(x):
+    """NaN/inf -> None (JSON has no such numbers), recursively."""
+    if isinstance(x, float):
+        return x if np.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(doc), indent=1))
+    tmp.replace(path)
+
+
+def history_document(state, joint_names) -> dict:
+    """The ``history.json`` document of a scan state."""
+    vol = state.volume
+    views = [dict(v, mesh=view_mesh_name(v["index"])) for v in state.views]
+    volume = None if vol is None else dict(lower=np.asarray(vol.lower, np.float64).tolist(), upper=np.asarray(vol.upper, np.float64).tolist(),
+                                           voxel_size=float(vol.voxel_size))  # fmt: skip
+    return dict(version=HISTORY_VERSION, object=state.object_name, joint_names=list(joint_names), urdf=None, volume=volume,
+                grasps=state.grasps, views=views, stop_reason=state.stop_reason)  # fmt: skip
+
+
+def summary_document(state, metrics: dict | None, seconds: float) -> dict:
+    """The ``summary.json`` document: final metrics (None before the final evaluation)."""
+    metrics = metrics or {}
+    return dict(object=state.object_name, gain=state.config.gain, seed=state.config.seed,
+                coverage=metrics.get("coverage"), fscore_2mm=metrics.get("fscore_2mm"), fscore_5mm=metrics.get("fscore_5mm"),
+                chamfer_mm=metrics.get("chamfer_mm"), mean_entropy=metrics.get("mean_entropy"),
+                precision_2mm=metrics.get("precision_2mm"), recall_2mm=metrics.get("recall_2mm"),
+                views=len(state.views), grasps=len(state.grasps), seconds=float(seconds),
+                timings={k: float(v) for k, v in state.timings.items()}, complete=bool(state.done), stop_reason=state.stop_reason,
+                views_to_95=views_to(state.views, 0.95))  # fmt: skip
+
+
+def views_to(views: list, target: float) -> int | None:
+    """Number of views after which coverage first reached ``target`` (None if never / not evaluated)."""
+    for k, v in enumerate(views):
+        if v.get("coverage") is not None and v["coverage"] >= target:
+            return k + 1
+    return None
+
+
+def plot_curves(views: list, out_dir: Path) -> None:
+    """``entropy.png`` and ``coverage.png``: mean per-vertex entropy and coverage against views (Fig. 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not views:
+        return
+    x = np.arange(1, len(views) + 1)
+    grasp_starts = [k + 1 for k in range(1, len(views)) if views[k]["grasp"] != views[k - 1]["grasp"]]
+    for key, name, label in (("mean_entropy", ENTROPY_PLOT, "mean per-vertex entropy (nats)"), ("coverage", COVERAGE_PLOT, "coverage")):
+        y = np.array([np.nan if v.get(key) is None else v[key] for v in views], np.float64)
+        fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+        ax.plot(x, y, "o-", color="tab:red" if key == "mean_entropy" else "tab:blue")
+        for s in grasp_starts:
+            ax.axvline(s - 0.5, color="grey", ls="--", lw=0.8)
+        ax.set_xlabel("view")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out_dir / name)
+        plt.close(fig)
+
+
+def write_run(out_dir, state, joint_names, *, mesh: ConfidenceMesh | None = None, metrics: dict | None = None,
+              seconds: float = 0.0, plots: bool = False) -> None:  # fmt: skip
+    """Write (or update) ``out_dir`` from ``state``: the scan state (for resuming), the history, the
+    summary, the newest view's mesh (``mesh``, also as ``mesh.ply``) and, with ``plots``, the curves."""
+    from nbvjax.scan import save_state
+
+    out = Path(out_dir)
+    (out / "meshes").mkdir(parents=True, exist_ok=True)
+    save_state(state, out / STATE_DIR)
+    if mesh is not None:
+        if state.views:
+            mesh.save_ply(out / view_mesh_name(state.views[-1]["index"]))
+        mesh.save_ply(out / MESH)
+    _write_json(out / HISTORY, history_document(state, joint_names))
+    _write_json(out / SUMMARY, summary_document(state, metrics, seconds))
+    if plots:
+        plot_curves(state.views, out)

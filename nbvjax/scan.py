@@ -1,0 +1,589 @@
+"""The autonomous modeling loop (paper Sec. III-V), run on the simulated rig.
+
+One scan: look at the object on the table and take the initial grasp (Sec. V: table removal, PCA,
+approach perpendicular to the principal axis), lift it, then repeat Alg. 1 (``select_view``): move along
+the joint-space path to the chosen view, rendering and fusing frames all along the way, until no view
+reaches ``t_q`` (or a view budget); put the object back where it was taken, plan candidate grasps on the
+partial model and score every grasp's hand model with Alg. 1 at once (``select_grasp``); take the best
+grasp that reaches ``t_q`` and repeat, until none does or the grasp limit is reached.
+
+The state advances in *steps* (the initial grasp, one view, one re-grasp). After every step the whole
+state (volume bit for bit, the history, joints, the sensor-noise generator's state) can be written to a
+run directory and read back, so that a resumed scan continues exactly as an uninterrupted one.
+Frames: world = robot base (z up, metres); the volume and every view pose live in the object frame (the
+mesh's frame in the simulator, reported by the simulated tracker); radians, seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import trimesh
+
+from nbvjax._checks import require
+from nbvjax.gain import sphere_window
+from nbvjax.planner import ALPHA_COST, T_Q, select_grasp, select_view
+from nbvjax.raycast import surface_field
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim.bodies import ARM, HAND
+from nbvjax.sim.objects import bounding_radius, check_holdable, make_object
+from nbvjax.sim.render import render
+from nbvjax.sim.rig import RobotRig
+from nbvjax.sim.scene import Table, object_body, resting_pose
+from nbvjax.sim.trajectory import capture_trajectory
+from nbvjax.surface import ConfidenceMesh, extract_mesh
+from nbvjax.views import T_THETA, fibonacci_directions
+from nbvjax.volume import Volume, integrate_frames
+
+GAINS = ("information", "unknown_area", "average_entropy", "random", "planetarium")
+"""View strategies: the gain functions of ``nbvjax.gain`` and ``planetarium`` (a fixed order of
+directions on the sphere, the next reachable unused one each time, ignoring the data)."""
+
+TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "other")
+STATE_VERSION = 1
+
+
+class ScanError(RuntimeError):
+    """The scan cannot go on (e.g. no feasible view); what was done so far has been saved."""
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Settings of one scan (defaults: the paper's thresholds, sized for a CPU).
+
+    Attributes:
+        max_grasps: grasps in all (the initial one included).
+        max_views: views in all; max_views_per_grasp: views with one grasp.
+        gain: one of ``GAINS``.
+        seed: seeds the sensor noise, the random gain and the grasp sampler.
+        voxel_size: m; margin: m of free space around the estimated object in the volume.
+        n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
+            ``select_view``).
+        rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
+        noise: sensor noise on; object_xy, object_yaw: where the object stands on the table (world m, rad).
+        lift_height: m the hand rises from the table before the first view of a grasp.
+        n_grasp_approaches, n_grasp_rolls, top_grasps: candidate re-grasps (``nbvjax.grasps``).
+        evaluate_views: compute coverage against the ground truth after every view (else only at the end).
+        n_eval_samples: surface samples of the metrics.
+    """
+
+    max_grasps: int = 3
+    max_views: int = 30
+    max_views_per_grasp: int = 12
+    gain: str = "information"
+    seed: int = 0
+    voxel_size: float = 0.002
+    margin: float = 0.02
+    n_directions: int = 96
+    n_rolls: int = 4
+    ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
+    stride: int = 8
+    t_q: float = T_Q
+    t_theta: float = T_THETA
+    alpha_cost: float = ALPHA_COST
+    ik_steps: int = 30
+    rate_hz: float = 2.0
+    noise: bool = True
+    object_xy: tuple[float, float] = (0.6, 0.15)
+    object_yaw: float = 0.0
+    lift_height: float = 0.25
+    n_grasp_approaches: int = 48
+    n_grasp_rolls: int = 4
+    top_grasps: int = 10
+    evaluate_views: bool = True
+    n_eval_samples: int = 20000
+
+    def __post_init__(self):
+        require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
+        for name in ("max_grasps", "max_views", "max_views_per_grasp", "n_directions", "n_rolls", "stride", "top_grasps"):
+            v = getattr(self, name)
+            require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        for name in ("voxel_size", "rate_hz", "lift_height"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
+        require(len(self.ranges) >= 1 and all(r > 0 for r in self.ranges), f"ranges must be positive distances, got {self.ranges}")
+
+
+@dataclass
+class ScanState:
+    """Everything a scan needs to go on (see ``save_state``/``load_state``)."""
+
+    config: ScanConfig
+    object_name: str
+    object_spec: str | None = None  # procedural name or mesh path (to resume), None for an in-memory mesh
+    volume: Volume | None = None
+    phase: str = "start"  # start -> views <-> regrasp -> done
+    q: list | None = None  # current full configuration (robot.joint_names order)
+    T_hand_obj: list | None = None  # the current grasp (object in the bhand_grasp frame)
+    T_world_obj_rest: list | None = None  # where the object stands on the table
+    window: list | None = None  # static ray window of the planner
+    views: list = field(default_factory=list)
+    grasps: list = field(default_factory=list)
+    rng_state: dict | None = None
+    timings: dict = field(default_factory=lambda: {k: 0.0 for k in TIMING_KEYS})
+    stop_reason: str = ""
+    seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    def grasp_views(self) -> list:
+        """The views taken with the current grasp."""
+        return [v for v in self.views if v["grasp"] == len(self.grasps) - 1]
+
+
+class _Clock:
+    """Adds elapsed seconds to ``timings[key]``."""
+
+    def __init__(self, timings: dict):
+        self.timings = timings
+
+    @contextmanager
+    def __call__(self, key: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - start
+
+
+def _matrix_list(T) -> list:
+    return np.asarray(T, np.float64).tolist()
+
+
+def _object_name(spec) -> str:
+    if isinstance(spec, (str, Path)):
+        return Path(str(spec)).stem if str(spec).endswith((".stl", ".obj", ".ply", ".off", ".glb")) or "/" in str(spec) else str(spec)
+    return "mesh"
+
+
+def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray):
+    """World points -> signed distance (m, positive outside) to the true object at ``T_world_obj``."""
+    query = trimesh.proximity.ProximityQuery(mesh)
+    T_obj_world = np.linalg.inv(T_world_obj)
+
+    def sdf(points):
+        p = np.asarray(points, np.float64) @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+        return -query.signed_distance(p)  # trimesh: positive inside
+
+    return sdf
+
+
+FRAME_BATCH = 4  # frames fused per integrate_frames call: one compiled shape for every trajectory
+
+
+def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds) -> Volume:
+    """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
+    all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
+    wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
+    measurements only carve and their volume is marked empty, so the space the wrist fills right behind
+    the palm does not stay unknown."""
+    n = len(depths)
+    for start in range(0, n, FRAME_BATCH):
+        idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
+        d = np.asarray(depths[idx], np.float32)
+        d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
+        occ = _posed_manipulator(robot, jnp.asarray(np.asarray(qs)[idx], jnp.float32), jnp.asarray(np.asarray(T_obj_worlds)[idx], jnp.float32))
+        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(np.asarray(T_obj_cams)[idx]), sensor, occ)
+    return jax.block_until_ready(volume)
+
+
+@jax.jit
+def _posed_manipulator(robot, qs, T_obj_worlds):
+    from nbvjax.geometry import transform_occluder
+    from nbvjax.geometry.manipulator import manipulator_occluder
+
+    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(qs, T_obj_worlds)
+
+
+class Scanner:
+    """The simulated rig and the ground truth for one object; advances a :class:`ScanState`.
+
+    ``obj``: a procedural name, mesh path or Trimesh (object frame: z up, base at z = 0). Raises
+    ValueError for an unreadable or empty mesh or an object the hand cannot hold.
+    """
+
+    def __init__(self, obj, config: ScanConfig = ScanConfig(), *, rig: RobotRig | None = None,
+                 sensor: DepthSensor | None = None, table: Table = Table(), progress=None):  # fmt: skip
+        require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
+        self.config = config
+        self.mesh = make_object(obj)
+        check_holdable(self.mesh, name=f"object {_object_name(obj)!r}")
+        self.object_name = _object_name(obj)
+        self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
+        self.last_mesh: ConfidenceMesh | None = None
+        self.body = object_body(self.mesh)
+        self.rig = rig if rig is not None else RobotRig()
+        self.robot = self.rig.robot
+        self.sensor = sensor if sensor is not None else DepthSensor.primesense()
+        self.table = table
+        self.progress = progress
+        from nbvjax.robots import PTU_DEFAULT, wam_default_configuration
+
+        self.q_home = np.asarray(wam_default_configuration(self.robot, scan=False), np.float64)
+        self.ptu_index = [self.robot.joint_index("ptu_pan"), self.robot.joint_index("ptu_tilt")]
+        self.q_home[self.ptu_index] = PTU_DEFAULT
+        self.T_world_obj_rest = resting_pose(self.mesh, table, xy=config.object_xy, yaw=config.object_yaw)
+        self.truth_sdf_rest = _signed_distance(self.mesh, self.T_world_obj_rest)
+        self.directions = np.asarray(fibonacci_directions(config.n_directions), np.float64)
+
+    # --- state ----------------------------------------------------------------------------------------
+    def new_state(self) -> ScanState:
+        rng = np.random.default_rng(self.config.seed)
+        return ScanState(self.config, self.object_name, self.object_spec, q=self.q_home.tolist(), T_world_obj_rest=_matrix_list(self.T_world_obj_rest),
+                         rng_state=rng.bit_generator.state)  # fmt: skip
+
+    def step(self, state: ScanState) -> ScanState:
+        """Advance by one step: the initial grasp, one view, or one re-grasp."""
+        require(state.config == self.config, "the state was made with another ScanConfig")
+        if state.phase == "start":
+            self._initial_grasp(state)
+        elif state.phase == "views":
+            self._view(state)
+        elif state.phase == "regrasp":
+            self._regrasp(state)
+        return state
+
+    def run(self, state: ScanState | None = None, *, on_step=None) -> ScanState:
+        """Step until done; ``on_step(state)`` after every step (e.g. to save a checkpoint)."""
+        state = self.new_state() if state is None else state
+        while not state.done:
+            start = time.perf_counter()
+            self.step(state)
+            state.seconds += time.perf_counter() - start
+            if on_step is not None:
+                on_step(state)
+        return state
+
+    # --- helpers --------------------------------------------------------------------------------------
+    def _rng(self, state: ScanState) -> np.random.Generator:
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state.rng_state
+        return rng
+
+    def _finish(self, state: ScanState, reason: str) -> None:
+        state.phase = "done"
+        state.stop_reason = reason
+
+    def _capture(self, state: ScanState, q_from, q_to, clock) -> tuple[int, float]:
+        """Move with the object in the hand, rendering and fusing frames along the way."""
+        rng = self._rng(state)
+        with clock("rendering"):
+            cap = capture_trajectory(self.rig, self.body, np.asarray(q_from), np.asarray(q_to), T_hand_obj=np.asarray(state.T_hand_obj),
+                                     sensor=self.sensor, rate_hz=self.config.rate_hz, noise=self.config.noise, rng=rng)  # fmt: skip
+        state.rng_state = rng.bit_generator.state
+        with clock("integration"):
+            state.volume = _integrate_padded(state.volume, cap.depths, cap.T_obj_cams, self.sensor, self.robot, cap.q,
+                                             self._object_from_world(cap))  # fmt: skip
+        return len(cap.times), float(cap.times[-1])
+
+    def _object_from_world(self, cap) -> np.ndarray:
+        """T_obj_world (N, 4, 4) per frame as the robot knows it: tracked camera pose, kinematic camera."""
+        return np.stack([T_oc @ np.linalg.inv(f.T_world_cam) for T_oc, f in zip(np.asarray(cap.T_obj_cams, np.float64), cap.frames)])
+
+    def _record_model(self, state: ScanState, record: dict, clock) -> ConfidenceMesh:
+        with clock("evaluation"):
+            mesh = extract_mesh(state.volume)
+            self.last_mesh = mesh
+            record["mean_entropy"] = float(np.mean(mesh.entropy)) if not mesh.is_empty else float("nan")
+            record["hole_fraction"] = float(np.mean(mesh.hole_filled)) if not mesh.is_empty else 1.0
+            record["coverage"] = None
+            if self.config.evaluate_views:
+                from nbvjax.metrics import coverage
+
+                record["coverage"] = coverage(self.mesh, mesh, self.config.voxel_size, n_samples=self.config.n_eval_samples)
+        return mesh
+
+    def _plan_kwargs(self, state: ScanState) -> dict:
+        cfg = self.config
+        return dict(directions=self.directions, n_rolls=cfg.n_rolls, ranges=cfg.ranges, t_theta=cfg.t_theta, t_q=cfg.t_q,
+                    alpha_cost=cfg.alpha_cost, stride=cfg.stride, gain="information" if cfg.gain == "planetarium" else cfg.gain,
+                    ik_steps=cfg.ik_steps, window=tuple(state.window), key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)))  # fmt: skip
+
+    def _lift(self, q_grasp: np.ndarray, clock) -> np.ndarray:
+        """Joints that raise the hand ``lift_height`` straight up from ``q_grasp``."""
+        from nbvjax.kinematics import link_poses, solve_ik
+
+        T = np.asarray(link_poses(self.robot, jnp.asarray(q_grasp, jnp.float32), ("bhand_grasp",))[0], np.float64)
+        T[2, 3] += self.config.lift_height
+        with clock("ik"):
+            res = solve_ik(self.robot, "bhand_grasp", jnp.asarray(T, jnp.float32)[None], jnp.asarray(q_grasp, jnp.float32)[None],
+                           q_fixed=jnp.asarray(q_grasp, jnp.float32), max_steps=40)  # fmt: skip
+        if not bool(res.success[0]):
+            return np.asarray(q_grasp, np.float64)
+        q = np.asarray(res.q[0], np.float64)
+        q[self.ptu_index] = self.q_home[self.ptu_index]
+        return q
+
+    # --- steps ----------------------------------------------------------------------------------------
+    def _initial_grasp(self, state: ScanState) -> None:
+        from nbvjax.grasps import initial_grasp
+
+        clock = _Clock(state.timings)
+        cfg = self.config
+        rng = self._rng(state)
+        # Look at the object on the table (the arm folded away), plan the grasp on that one depth image.
+        centre = self.T_world_obj_rest[:3, :3] @ (0.5 * self.mesh.bounds.sum(axis=0)) + self.T_world_obj_rest[:3, 3]
+        q_look = self.rig.aim_camera(self.q_home, centre)
+        with clock("rendering"):
+            scene = self.rig.scene(q_look, self.body, T_world_obj=self.T_world_obj_rest, table=self.table)
+            frame = render(scene, self.sensor, noise=cfg.noise, rng=rng)
+        state.rng_state = rng.bit_generator.state
+        # Self-filtering, as on a real robot: pixels on the robot's own links (known from its kinematics)
+        # are dropped before planning.
+        depth = np.where(np.isin(frame.labels, (HAND, ARM)), 0.0, frame.depth).astype(np.float32)
+        with clock("grasping"):
+            grasp = initial_grasp(depth, frame.T_world_cam, self.sensor, self.robot, self.q_home, sdf=self.truth_sdf_rest,
+                                  seed=cfg.seed)  # fmt: skip
+        if grasp.q_arm is None or not grasp.valid:
+            self._finish(state, "the initial grasp is not feasible (no reachable grasp with two finger contacts)")
+            raise ScanError(state.stop_reason)
+        # The volume: a cube around the object's points seen on the table (object frame), the unseen far
+        # side allowed for by the cube's size.
+        T_obj_world = np.linalg.inv(self.T_world_obj_rest)
+        pts = grasp.points @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        side = 1.25 * float(np.max(hi - lo)) + 2 * cfg.margin
+        centre_obj = 0.5 * (lo + hi)
+        lower = centre_obj - side / 2
+        n = int(math.ceil(side / cfg.voxel_size))
+        state.volume = Volume.create(lower, lower + n * cfg.voxel_size, cfg.voxel_size)
+        radius = 0.5 * math.sqrt(3) * 0.8 * side  # the object's bounding sphere lies well inside the cube's
+        state.window = list(sphere_window(radius, min(cfg.ranges), self.sensor.intrinsics, cfg.stride))
+        T_world_hand = np.asarray(grasp.T_world_hand, np.float64)
+        state.T_hand_obj = _matrix_list(np.linalg.inv(T_world_hand) @ self.T_world_obj_rest)
+        q_grasp = np.asarray(grasp.q_arm, np.float64)
+        q_grasp[self.ptu_index] = self.q_home[self.ptu_index]
+        state.grasps.append(dict(index=0, T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(np.linalg.inv(state.T_hand_obj)),
+                                 hand_q=np.asarray(grasp.hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
+                                 q_grasp=q_grasp.tolist(), quality=None, score=None, first_view=len(state.views), candidates=[],
+                                 mode=grasp.mode))  # fmt: skip
+        state.q = self._lift(q_grasp, clock).tolist()
+        state.phase = "views"
+
+    def _choose(self, state: ScanState, sel) -> int:
+        """Index of the direction to take (-1: this grasp is done)."""
+        table = sel.table
+        eligible = np.asarray(table.allowed) & np.asarray(table.reachable)
+        if not eligible.any():
+            return -1
+        if not state.grasp_views() and not bool(np.asarray(state.volume.observed).any() | np.asarray(state.volume.empty).any()):
+            # Nothing seen yet: every view is equally informative; take the cheapest (Alg. 1's cost term).
+            return int(np.argmin(np.where(eligible, np.asarray(table.motion_cost), np.inf)))
+        if self.config.gain == "planetarium":
+            return int(np.argmax(eligible))  # the first unused reachable direction of the fixed order
+        return int(sel.index) if bool(sel.found) else -1
+
+    def _view(self, state: ScanState) -> None:
+        cfg = self.config
+        clock = _Clock(state.timings)
+        if len(state.views) >= cfg.max_views:
+            return self._finish(state, f"view limit ({cfg.max_views}) reached")
+        if len(state.grasp_views()) >= cfg.max_views_per_grasp:
+            state.phase = "regrasp"
+            return None
+        with clock("planning"):
+            field_ = jax.block_until_ready(surface_field(state.volume))
+        used = np.array([v["direction"] for v in state.grasp_views()], np.float64).reshape(-1, 3)
+        T_obj_hand = np.linalg.inv(np.asarray(state.T_hand_obj))
+        sel = select_view(field_, self.sensor, self.robot, np.asarray(state.q, np.float32), T_obj_hand, used_directions=used,
+                          timings=state.timings, **self._plan_kwargs(state))  # fmt: skip
+        index = self._choose(state, sel)
+        if index < 0:
+            if not state.grasp_views():
+                self._finish(state, "no feasible view: no candidate camera pose is reachable with this grasp")
+                raise ScanError(state.stop_reason)
+            state.phase = "regrasp"
+            return None
+        table = sel.table
+        q_to = np.asarray(table.q[index], np.float64)
+        q_from = np.asarray(state.q, np.float64)
+        frames, duration = self._capture(state, q_from, q_to, clock)
+        state.q = q_to.tolist()
+        T_obj_cam = np.asarray(table.T_obj_cam[index], np.float64)
+        quality = np.asarray(table.quality)
+        record = dict(index=len(state.views), grasp=len(state.grasps) - 1, direction=np.asarray(table.directions[index], np.float64).tolist(),
+                      T_obj_cam=_matrix_list(T_obj_cam), T_world_cam=_matrix_list(self.rig.state(q_to).T_world_cam), q=state.q,
+                      quality=float(quality[index]), cost=float(table.motion_cost[index]), score=float(table.score[index]),
+                      trajectory_time=duration, frames=frames,
+                      candidates=dict(T_obj_cam=np.asarray(table.T_obj_cam, np.float64).tolist(), quality=quality.astype(np.float64).tolist(),
+                                      reachable=np.asarray(table.reachable).tolist(), chosen=index))  # fmt: skip
+        self._record_model(state, record, clock)
+        record["timings"] = {k: float(v) for k, v in state.timings.items()}
+        state.views.append(record)
+
+    def _regrasp(self, state: ScanState) -> None:
+        from nbvjax.grasps import candidate_grasps, close_fingers
+        from nbvjax.kinematics import set_joints
+        from nbvjax.robots import HAND_FINGER_JOINTS
+
+        cfg = self.config
+        clock = _Clock(state.timings)
+        if len(state.grasps) >= cfg.max_grasps:
+            return self._finish(state, f"grasp limit ({cfg.max_grasps}) reached")
+        # Put the object back where it was taken: the hand returns to the pose it grasped from.
+        current = state.grasps[-1]
+        q_place = np.asarray(current["q_grasp"], np.float64)
+        state.q = q_place.tolist()
+        q_open = np.asarray(set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4)), np.float64)
+        with clock("grasping"):
+            grasps = candidate_grasps(state.volume, self.T_world_obj_rest, self.robot, q_open, table=self.table,
+                                      n_approaches=cfg.n_grasp_approaches, n_rolls=cfg.n_grasp_rolls, top_k=cfg.top_grasps,
+                                      seed=cfg.seed + len(state.grasps))  # fmt: skip
+        if not grasps:
+            return self._finish(state, "no legal re-grasp on the partial model")
+        q_grasps = np.stack([np.asarray(g.q_arm, np.float64) for g in grasps])
+        q_grasps[:, self.ptu_index] = self.q_home[self.ptu_index]
+        T_obj_hands = np.stack([np.asarray(g.T_obj_hand, np.float64) for g in grasps])
+        with clock("planning"):
+            field_ = jax.block_until_ready(surface_field(state.volume))
+        choice = select_grasp(field_, self.sensor, self.robot, q_grasps.astype(np.float32), T_obj_hands, timings=state.timings,
+                              **self._plan_kwargs(state))  # fmt: skip
+        quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
+        candidates = [dict(T_obj_hand=_matrix_list(g.T_obj_hand), hand_q=np.asarray(g.hand_q).tolist(), stability=float(g.score),
+                           quality=float(quality[k]), score=float(score[k]) if np.isfinite(score[k]) else None)
+                      for k, g in enumerate(grasps)]  # fmt: skip
+        if not bool(choice.found):
+            state.grasps[-1]["next_candidates"] = candidates
+            return self._finish(state, "no candidate grasp reaches t_q: the model is complete")
+        k = int(choice.index)
+        g = grasps[k]
+        # Execute: the real fingers close on the true object (they may stop elsewhere than planned).
+        T_world_hand = self.T_world_obj_rest @ np.asarray(g.T_obj_hand, np.float64)
+        with clock("grasping"):
+            hand_q = close_fingers(self.robot, q_grasps[k], T_world_hand, self.truth_sdf_rest, spread=float(g.hand_q[0]))
+        q_grasp = np.asarray(set_joints(self.robot, jnp.asarray(q_grasps[k], jnp.float32), HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)), np.float64)
+        state.T_hand_obj = _matrix_list(np.linalg.inv(np.asarray(g.T_obj_hand, np.float64)))
+        state.grasps.append(dict(index=len(state.grasps), T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(g.T_obj_hand),
+                                 hand_q=np.asarray(hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
+                                 q_grasp=q_grasp.tolist(), quality=float(quality[k]), score=float(score[k]), first_view=len(state.views),
+                                 candidates=candidates, chosen=k, mode="regrasp"))  # fmt: skip
+        state.q = self._lift(q_grasp, clock).tolist()
+        state.phase = "views"
+
+
+# --- saving and resuming --------------------------------------------------------------------------------
+def _config_dict(config: ScanConfig) -> dict:
+    d = asdict(config)
+    d["ranges"] = list(config.ranges)
+    d["object_xy"] = list(config.object_xy)
+    return d
+
+
+def _config_from(d: dict) -> ScanConfig:
+    d = dict(d)
+    d["ranges"] = tuple(d["ranges"])
+    d["object_xy"] = tuple(d["object_xy"])
+    return ScanConfig(**d)
+
+
+def save_state(state: ScanState, state_dir) -> None:
+    """Write ``state`` to ``state_dir`` (``volume.npz`` bit for bit and ``scan_state.json``)."""
+    state_dir = Path(state_dir)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    if state.volume is not None:
+        state.volume.save(state_dir / "volume.npz")
+    doc = {k: v for k, v in vars(state).items() if k not in ("volume", "config")}
+    doc["config"] = _config_dict(state.config)
+    doc["version"] = STATE_VERSION
+    doc["has_volume"] = state.volume is not None
+    tmp = state_dir / "scan_state.json.tmp"
+    tmp.write_text(json.dumps(doc))
+    tmp.replace(state_dir / "scan_state.json")
+
+
+def load_state(state_dir) -> ScanState:
+    """Read a state written by :func:`save_state` (ValueError if missing or malformed)."""
+    state_dir = Path(state_dir)
+    path = state_dir / "scan_state.json"
+    require(path.is_file(), f"no saved scan state at {str(path)!r}")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{str(path)!r} is not valid JSON: {error}") from error
+    require(doc.get("version") == STATE_VERSION, f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}")
+    volume = Volume.load(state_dir / "volume.npz") if doc.pop("has_volume") else None
+    doc.pop("version")
+    config = _config_from(doc.pop("config"))
+    return ScanState(config=config, volume=volume, **doc)
+
+
+# --- one call: a whole scan, written to a run directory ---------------------------------------------------
+@dataclass
+class ScanResult:
+    """A finished scan: its state (history inside), the final mesh, metrics against the ground truth
+    (``nbvjax.metrics.evaluate``: coverage, chamfer_mm, fscore_2mm, ...) and the run directory (or None)."""
+
+    state: ScanState
+    mesh: ConfidenceMesh
+    metrics: dict
+    out: Path | None
+
+
+def run_scan(obj="box", config: ScanConfig = ScanConfig(), *, out=None, resume: bool = False, progress: bool = False,
+             scanner: Scanner | None = None) -> ScanResult:  # fmt: skip
+    """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
+
+    With ``out`` the run directory (``nbvjax.rundir`` layout) is written after every step, so an
+    interrupted scan keeps what it did; ``resume=True`` continues the scan saved there (same settings
+    required) and gives the same result as an uninterrupted one. ``progress`` shows a tqdm bar over views.
+    Raises ValueError for a bad object (missing, not a mesh, too large to hold) and :class:`ScanError`
+    when the scan cannot go on (after saving).
+    """
+    from nbvjax.metrics import evaluate
+    from nbvjax.report import write_run
+
+    out = None if out is None else Path(out)
+    if resume:
+        require(out is not None, "resume needs the run directory (out)")
+        state = load_state(out / "state")
+        require(state.config == config, f"the scan saved in {str(out)!r} used other settings: {state.config}")
+        require(state.object_spec is None or obj is None or str(obj) == state.object_spec or _object_name(obj) == state.object_name,
+                f"the scan saved in {str(out)!r} is of {state.object_spec!r}, not {obj!r}")  # fmt: skip
+        obj = state.object_spec if obj is None else obj
+    scanner = Scanner(obj, config) if scanner is None else scanner
+    state = scanner.new_state() if not resume else state
+    names = scanner.robot.joint_names
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=config.max_views, initial=len(state.views), unit="view", desc=f"scan {scanner.object_name}")
+
+    def on_step(st: ScanState) -> None:
+        if bar is not None:
+            bar.n = len(st.views)
+            last = st.views[-1] if st.views else {}
+            bar.set_postfix(grasp=len(st.grasps), q=f"{last.get('quality', 0.0):.3f}", coverage=last.get("coverage"))
+            bar.refresh()
+        if out is not None:
+            write_run(out, st, names, mesh=scanner.last_mesh, seconds=st.seconds)
+            scanner.last_mesh = None
+
+    try:
+        state = scanner.run(state, on_step=on_step)
+    except ScanError:
+        if out is not None:
+            write_run(out, state, names, mesh=scanner.last_mesh, seconds=state.seconds, plots=True)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    clock, start = _Clock(state.timings), time.perf_counter()
+    with clock("evaluation"):
+        mesh = extract_mesh(state.volume)
+        metrics = evaluate(scanner.mesh, mesh, config.voxel_size, n_samples=config.n_eval_samples)
+    state.seconds += time.perf_counter() - start
+    if out is not None:
+        write_run(out, state, names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=True)
+    return ScanResult(state, mesh, metrics, out)

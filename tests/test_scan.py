@@ -1,0 +1,111 @@
+"""The autonomous loop end to end at small settings: determinism, save + resume, entropy falling view after
+view, the run directory, and bad input (missing / non-mesh / too large objects, no feasible view)."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from nbvjax.cli import main
+from nbvjax.rundir import load_run
+from nbvjax.scan import ScanConfig, ScanError, Scanner, load_state, run_scan
+from nbvjax.report import write_run
+
+SMALL = ScanConfig(max_grasps=2, max_views=4, max_views_per_grasp=2, voxel_size=0.004, n_directions=24, n_rolls=2,
+                   ranges=(0.7, 0.8), rate_hz=1.0, n_grasp_approaches=12, n_grasp_rolls=2, top_grasps=3,
+                   n_eval_samples=3000)  # fmt: skip
+OBJECT = "pill_bottle"
+
+
+def _without_timings(history: dict) -> dict:
+    views = [{k: v for k, v in view.items() if k != "timings"} for view in history["views"]]
+    return dict(history, views=views)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scan") / "run"
+    return run_scan(OBJECT, SMALL, out=out)
+
+
+def test_scan_runs_the_whole_loop_and_writes_the_run_directory(uninterrupted):
+    res = uninterrupted
+    st = res.state
+    assert st.done and st.stop_reason
+    assert 1 <= len(st.grasps) <= SMALL.max_grasps and 1 <= len(st.views) <= SMALL.max_views
+    run = load_run(res.out)  # the viewer's reader accepts it
+    assert run.num_views == len(st.views)
+    summary = json.loads((res.out / "summary.json").read_text())
+    for key in ("coverage", "fscore_2mm", "fscore_5mm", "chamfer_mm", "views", "grasps", "seconds"):
+        assert key in summary
+    assert summary["views"] == len(st.views) and summary["grasps"] == len(st.grasps)
+    assert 0.0 < summary["coverage"] <= 1.0 and summary["chamfer_mm"] > 0
+    assert (res.out / "mesh.ply").is_file() and (res.out / "entropy.png").is_file() and (res.out / "coverage.png").is_file()
+    # Every view's camera pose is where the arm's joints put the camera relative to the held object.
+    scanner = Scanner(OBJECT, SMALL)
+    for view in st.views:
+        grasp = st.grasps[view["grasp"]]
+        rig_state = scanner.rig.state(np.asarray(view["q"]))
+        T_world_obj = rig_state.T_world_hand @ np.asarray(grasp["T_hand_obj"])
+        np.testing.assert_allclose(np.linalg.inv(T_world_obj) @ rig_state.T_world_cam, np.asarray(view["T_obj_cam"]), atol=5e-3)
+
+
+def test_mean_entropy_falls_view_after_view(uninterrupted):
+    entropy = np.array([v["mean_entropy"] for v in uninterrupted.state.views])
+    assert entropy[-1] < entropy[0] - 0.3
+    assert np.all(np.diff(entropy) < 0.05), entropy
+
+
+def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
+    # Interrupt after the initial grasp and one view, save, and resume in a fresh scanner.
+    scanner = Scanner(OBJECT, SMALL)
+    state = scanner.new_state()
+    for _ in range(2):
+        scanner.step(state)
+    out = tmp_path / "resumed"
+    write_run(out, state, scanner.robot.joint_names, mesh=scanner.last_mesh)
+    reloaded = load_state(out / "state")
+    assert reloaded.rng_state == state.rng_state and reloaded.q == state.q
+    np.testing.assert_array_equal(np.asarray(reloaded.volume.sdf), np.asarray(state.volume.sdf))
+    resumed = run_scan(OBJECT, SMALL, out=out, resume=True)
+    a = json.loads((uninterrupted.out / "history.json").read_text())
+    b = json.loads((out / "history.json").read_text())
+    assert _without_timings(a) == _without_timings(b)
+    for name in ("sdf", "weight", "empty"):
+        np.testing.assert_array_equal(np.asarray(getattr(resumed.state.volume, name)), np.asarray(getattr(uninterrupted.state.volume, name)))
+    assert resumed.metrics == uninterrupted.metrics
+
+
+def test_another_seed_gives_another_history(uninterrupted):
+    other = Scanner(OBJECT, ScanConfig(**{**SMALL.__dict__, "seed": 1, "max_views": 1}))
+    state = other.new_state()
+    for _ in range(2):
+        other.step(state)
+    assert state.views[0]["T_obj_cam"] != uninterrupted.state.views[0]["T_obj_cam"] or state.views[0]["quality"] != uninterrupted.state.views[0]["quality"]
+
+
+def test_no_feasible_view_stops_with_a_clear_error_and_saves(tmp_path):
+    far = ScanConfig(**{**SMALL.__dict__, "ranges": (3.0,)})  # no camera pose 3 m from the object is reachable
+    out = tmp_path / "far"
+    with pytest.raises(ScanError, match="no feasible view"):
+        run_scan(OBJECT, far, out=out)
+    saved = load_state(out / "state")
+    assert saved.done and "no feasible view" in saved.stop_reason and len(saved.grasps) == 1
+    assert (out / "history.json").is_file() and (out / "summary.json").is_file()
+
+
+def test_cli_bad_objects_exit_non_zero_with_a_message(tmp_path, capsys):
+    missing = tmp_path / "missing.stl"
+    assert main(["scan", "--object", str(missing), "--out", str(tmp_path / "a"), "--quiet"]) == 2
+    assert "not a readable file" in capsys.readouterr().err
+    garbage = tmp_path / "garbage.stl"
+    garbage.write_text("this is not a mesh")
+    assert main(["scan", "--object", str(garbage), "--out", str(tmp_path / "b"), "--quiet"]) == 2
+    assert "garbage.stl" in capsys.readouterr().err
+    big = tmp_path / "big.stl"
+    trimesh.creation.box(extents=(0.8, 0.6, 0.5)).export(big)
+    assert main(["scan", "--object", str(big), "--out", str(tmp_path / "c"), "--quiet"]) == 2
+    assert "too large" in capsys.readouterr().err
+    assert main(["scan", "--gain", "nonsense", "--quiet"]) == 2
+    assert "--gain" in capsys.readouterr().err
