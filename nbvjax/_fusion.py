@@ -6,7 +6,9 @@ sight (z difference times the ray's length per unit z, s = |ray| / z >= 1), posi
 
 Per voxel with a valid measurement m at the pixel it projects to:
 * d > mu (or d > 0 for a carve-only measurement near the hand): carved (empty);
-* |d| <= mu and not carve-only: D <- (W D + w d) / (W + w), W <- W + w, w = 1/sigma^2;
+* -b <= d <= mu and not carve-only, with b = sigma clipped to [one voxel, mu] (one standard deviation
+  behind the measurement, so thin walls seen from both sides keep their sign): D <- (W D + w d) / (W + w),
+  W <- W + w, w = 1/sigma^2;
 * otherwise nothing changes.
 
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
@@ -27,6 +29,7 @@ import jaxlie
 
 BRICK = 8
 _NEAR = 1e-6
+BEHIND_VOXELS = 2.0  # the band behind a measurement is at least this many voxels (real noise needs both signs)
 
 
 class FrameTables(eqx.Module):
@@ -59,7 +62,7 @@ def _affine(volume, T_obj_cam: jaxlie.SE3):
     return origin, R
 
 
-def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu):
+def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu, voxel_size):
     """The per-voxel rule (module docstring) for voxels at camera-frame coordinates x, y, z (m)."""
     h, w = tables.height, tables.width
     inv_z = 1.0 / jnp.where(z > _NEAR, z, 1.0)
@@ -74,7 +77,10 @@ def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu):
     ray_scale = jnp.sqrt(1.0 + (x * x + y * y) * inv_z * inv_z)
     d = (measured - z) * ray_scale
     carved = has_data & ((d > mu) | (only_carve & (d > 0)))
-    update = has_data & ~only_carve & (jnp.abs(d) <= mu)
+    # Behind the surface only within one sigma of the measurement (at least a voxel, at most mu): thin
+    # walls seen from both sides (a bowl) are not averaged away by each side's far band.
+    behind = jnp.clip(1.0 / jnp.sqrt(jnp.maximum(precision, 1e-12)), BEHIND_VOXELS * voxel_size, mu)
+    update = has_data & ~only_carve & (d <= mu) & (d >= -behind)
     w_new = jnp.where(update, precision, 0.0)
     total = weight + w_new
     new_sdf = jnp.where(update, sdf + (d - sdf) * w_new / jnp.where(update, total, 1.0), sdf)
@@ -87,7 +93,7 @@ def fuse_dense(volume, intr, T_obj_cam, tables: FrameTables):
     steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
     ii, jj, kk = steps[0][:, None, None], steps[1][None, :, None], steps[2][None, None, :]
     x, y, z = (origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
-    return update_voxels(x, y, z, volume.sdf, volume.weight, volume.empty, tables, intr, volume.truncation)
+    return update_voxels(x, y, z, volume.sdf, volume.weight, volume.empty, tables, intr, volume.truncation, volume.voxel_size)
 
 
 def brick_sparse_supported(shape) -> bool:
@@ -238,7 +244,7 @@ def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128, 
 
     def rule(i, j, k, sdf, weight, empty):
         x, y, z = (origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
-        return update_voxels(x, y, z, sdf, weight, empty, tables, intr, volume.truncation)
+        return update_voxels(x, y, z, sdf, weight, empty, tables, intr, volume.truncation, volume.voxel_size)
 
     carved = volume.empty.reshape(carve_whole.shape[0], BRICK, carve_whole.shape[1], BRICK, carve_whole.shape[2], BRICK)
     carved = (carved | carve_whole[:, None, :, None, :, None]).reshape(volume.shape)

@@ -167,14 +167,26 @@ def _object_name(spec) -> str:
     return "mesh"
 
 
-def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray):
-    """World points -> signed distance (m, positive outside) to the true object at ``T_world_obj``."""
-    query = trimesh.proximity.ProximityQuery(mesh)
+def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float = 0.03):
+    """World points -> signed distance (m, positive outside) to the true object at ``T_world_obj``.
+
+    Exact point-to-triangle distance (``nbvjax.metrics.point_mesh_distance``) within ``near`` of the
+    object's bounding box, signed by a ray-parity inside test; farther away the distance to the box (a
+    lower bound, all that contact tests need there)."""
+    from nbvjax.metrics import point_mesh_distance
+
     T_obj_world = np.linalg.inv(T_world_obj)
+    lo, hi = mesh.bounds
 
     def sdf(points):
-        p = np.asarray(points, np.float64) @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
-        return -query.signed_distance(p)  # trimesh: positive inside
+        p = np.asarray(points, np.float64).reshape(-1, 3) @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+        out = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
+        close = out < near
+        if close.any():
+            d = point_mesh_distance(p[close], mesh)
+            inside = mesh.contains(p[close])
+            out[close] = np.where(inside, -d, d)
+        return out
 
     return sdf
 

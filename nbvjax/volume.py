@@ -5,7 +5,9 @@ voxel_size`` (metres). Per voxel the volume stores
 
 * ``sdf``: the weighted mean D = sum(w_i d_i) / sum(w_i) of signed distances d_i (metres, positive in
   front of the surface, i.e. towards the sensor) measured along each pixel's line of sight and kept
-  only within the truncation band |d| <= mu;
+  only within the band -b <= d <= mu, b = the measurement's sigma clipped to [one voxel, mu] (a
+  deviation from Curless-Levoy's symmetric |d| <= mu: a thin wall seen from both sides would otherwise
+  be averaged to one sign across its whole thickness);
 * ``weight``: W = sum(w_i) with w_i = 1 / sigma_i^2 (1/m^2), the accumulated precision;
 * ``empty``: carved, i.e. seen to lie more than mu in front of some measurement (or inside the hand).
 

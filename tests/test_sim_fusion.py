@@ -64,18 +64,18 @@ def test_fused_ycb_model_within_2mm(name):
     _check(name)
 
 
-# The bowl's wall is ~0.9 mm thick (median; 0.7-2.5 mm), far inside the symmetric +-mu (8 mm) band in which
-# every measurement updates voxels: the outside views' behind-the-surface updates and the inside views'
-# ones overlap with opposite signs, their mean is negative across the wall, and the zero crossings move
-# out to ~mu from it (model -> truth 4.5 mm, model area 2.5x the truth). Limiting the update behind the
-# measured surface to max(voxel, sigma of the pixel) (<= mu) in the volume update gives 0.94 mm.
-THIN = {"024_bowl": "two-sided 0.9 mm wall inside the symmetric +-mu update band: 3.3 mm; needs the behind-surface "
-                    "band limited to max(voxel, sigma) in the volume update (0.94 mm measured)"}
+# The bowl's wall is ~0.9 mm thick: under Curless-Levoy's symmetric +-mu band the outside and inside views'
+# behind-the-surface updates overlap with opposite signs and the wall vanishes (3.3 mm); the volume update
+# keeps the band behind a measurement to its sigma (at least 2 voxels), which gives ~1.3 mm. The bowl is in
+# the default suite for that reason.
+@needs_data
+@pytest.mark.parametrize("name", ["024_bowl"])
+def test_thin_walled_bowl_within_2mm(name):
+    _check(name)
 
 
 @needs_data
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=THIN[n], strict=True)) if n in THIN else n
-                                  for n in (OBJECTS or ["none"])])
+@pytest.mark.parametrize("name", OBJECTS or ["none"])
 def test_fused_ycb_model_within_2mm_all(name):
     _check(name)
