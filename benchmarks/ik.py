@@ -2,7 +2,7 @@
 
 Targets: FK of random in-limit WAM configurations (bhand_grasp frame); seeds: the same S random in-limit
 configurations for every target in both solvers. Success: <= 1 mm and <= 0.01 rad. Compile time is
-reported separately; the last line is JSON. pk runs with 1 torch thread by default (--pk-threads): with
+reported separately; each library's time is the median of ``--repeats`` warm runs; the last line is JSON. pk runs with 1 torch thread by default (--pk-threads): with
 torch's default 2 OpenMP threads on this shared 2-core machine pk was 10-40x slower (oversubscription), which
 made earlier ratios look far better than they are.
 """
@@ -16,15 +16,17 @@ import numpy as np
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="a smaller run (fewer targets)")
-    ap.add_argument("--targets", type=int, default=None)
+    ap.add_argument("--quick", action="store_true", help="one timed run per library (default: median of 3)")
+    ap.add_argument("--targets", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=8)
-    ap.add_argument("--max-steps", type=int, default=40)
+    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--max-steps", type=int, default=None, help="LM steps per attempt (default: solve_ik's)")
     ap.add_argument("--pk-threads", type=int, default=1,
                     help="torch threads for pk (0: torch default). On this shared 2-core machine the default (2) "
                          "OpenMP threads oversubscribe and pk runs ~10-40x slower, so 1 is the fair setting")
     args = ap.parse_args()
-    n = args.targets or (200 if args.quick else 1000)
+    n = args.targets
+    reps = args.repeats or (1 if args.quick else 3)
 
     t_start = time.perf_counter()
     import jax
@@ -40,16 +42,24 @@ def main():
     seeds = (lo + (hi - lo) * rng.uniform(size=(args.seeds, robot.num_joints))).astype(np.float32)
     T = np.asarray(forward_kinematics(robot, q))[:, robot.link_index("bhand_grasp")]
 
+    kw = {} if args.max_steps is None else {"max_steps": args.max_steps}
+
+    def timed(f):
+        runs = []
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = f()
+            runs.append((time.perf_counter() - t0, time.process_time() - c0))
+        wall, cpu = sorted(runs)[len(runs) // 2]
+        return out, wall, cpu
+
     t0 = time.perf_counter()
-    res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
+    res = solve_ik(robot, "bhand_grasp", T, seeds, **kw)
     jax.block_until_ready(res)
     first = time.perf_counter() - t0
-    t0, c0 = time.perf_counter(), time.process_time()
-    res = solve_ik(robot, "bhand_grasp", T, seeds, max_steps=args.max_steps)
-    jax.block_until_ready(res)
-    run, cpu = time.perf_counter() - t0, time.process_time() - c0
+    res, run, cpu = timed(lambda: jax.block_until_ready(solve_ik(robot, "bhand_grasp", T, seeds, **kw)))
     ok = float(np.mean(np.asarray(res.success)))
-    print(f"nbvjax  : {n} targets x {args.seeds} seeds, {args.max_steps} LM steps (+ polish/rescue): {run:.3f} s "
+    print(f"nbvjax  : {n} targets x {args.seeds} seeds (+ rescue seeds), median of {reps}: {run:.3f} s "
           f"({n / run:.0f} solutions/s; CPU time {cpu:.3f} s), compile {first - run:.1f} s, success {ok:.4f}")
 
     import pytorch_kinematics as pk
@@ -68,9 +78,7 @@ def main():
     t0 = time.perf_counter()
     ik.solve(Tt)
     pk_first = time.perf_counter() - t0
-    t0, c0 = time.perf_counter(), time.process_time()
-    sol = ik.solve(Tt)
-    pk_run, pk_cpu = time.perf_counter() - t0, time.process_time() - c0
+    sol, pk_run, pk_cpu = timed(lambda: ik.solve(Tt))
     # Score pk with the same criterion, from FK of its best retry.
     qs = sol.solutions.numpy()  # (n, S, 7)
     # pk's own FK of its solutions (same bhand_grasp frame; FK agreement is tested in test_kinematics_fk).
@@ -82,7 +90,7 @@ def main():
     print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), compile/warm-up "
           f"{pk_first - pk_run:.1f} s, success {pk_ok:.4f} (in limits, same criterion)")
     out = {
-        "targets": n, "seeds": args.seeds, "solutions_per_s": n / run, "success_rate": ok,
+        "targets": n, "seeds": args.seeds, "repeats": reps, "solutions_per_s": n / run, "success_rate": ok,
         "compile_s": first - run, "pk_solutions_per_s": n / pk_run, "pk_success_rate": pk_ok,
         "ratio_vs_pk": pk_run / run, "pk_compile_s": pk_first - pk_run, "cpu_s": cpu, "pk_cpu_s": pk_cpu, "ratio_vs_pk_cpu": pk_cpu / cpu,
         "total_wall_s": time.perf_counter() - t_start, "device": str(jax.devices()[0]), "torch_threads": torch.get_num_threads(),

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from nbvjax import Robot, forward_kinematics
 from nbvjax.kinematics import jacobian, solve_ik, trajectory_time
+from nbvjax.kinematics.ik import IKLevenbergMarquardt
 from nbvjax.kinematics._chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
 from nbvjax.kinematics._linsolve import cholesky_solve
 from nbvjax.robots import WAM_ARM_JOINTS, wam_bhand_urdf_path
@@ -49,7 +50,7 @@ def _check(robot, n, seed):
     return ok.mean()
 
 
-@pytest.mark.parametrize("seed", [11, 3])  # seed 3: an unlucky set of 8 shared seeds (95% before rescue)
+@pytest.mark.parametrize("seed", [11, 3, 0])  # seed 3: an unlucky set of 8 shared seeds (95% with 8 seeds alone)
 def test_ik_1000_reachable_targets(wam, seed):
     # The issue's criterion: >= 99.5% of 1,000 random reachable targets within 1 mm / 0.01 rad, all in limits.
     assert _check(wam, 1000, seed=seed) >= 0.995
@@ -95,6 +96,31 @@ def test_so3_log_jacobian_and_cholesky():
     M, b = A.T @ A + 0.1 * np.eye(7), np.arange(7.0)
     x = cholesky_solve(jnp.asarray(M, jnp.float32), jnp.asarray(b, jnp.float32))
     np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=1e-4, atol=1e-4)
+
+
+def test_ik_solver_is_an_optimistix_least_squares_solver(wam):
+    """IKLevenbergMarquardt runs under optimistix.least_squares on its own (residual returns its Jacobian
+    as aux) and converges from a nearby start."""
+    import optimistix as optx
+
+    A = jnp.asarray(np.random.default_rng(0).normal(size=(6, 3)), jnp.float32)
+    fn = lambda y, args: (jnp.tanh(A @ y) - args, A * (1 - jnp.tanh(A @ y) ** 2)[:, None])
+    y_true = jnp.asarray([0.3, -0.2, 0.1], jnp.float32)
+    sol = optx.least_squares(fn, IKLevenbergMarquardt(rtol=1e-7, atol=1e-6), jnp.zeros(3), args=jnp.tanh(A @ y_true),
+                             has_aux=True, max_steps=50)  # fmt: skip
+    np.testing.assert_allclose(sol.value, y_true, atol=1e-4)
+
+
+def test_ik_per_target_seeds_and_reference(wam):
+    # Per-target seeds (B, S, dof) and q_reference: every seed is tried and the nearest success wins.
+    q, seeds = _targets(wam, 50, 21)
+    T = np.asarray(forward_kinematics(wam, q))[:, wam.link_index("bhand_grasp")]
+    per = np.broadcast_to(seeds, (50,) + seeds.shape).copy()
+    per[:, 0] = q  # the exact solution as one seed: with q_reference = q it must win
+    res = solve_ik(wam, "bhand_grasp", T, per, q_reference=q)
+    assert np.all(np.asarray(res.success))
+    arm = [wam.joint_index(j) for j in WAM_ARM_JOINTS]
+    np.testing.assert_allclose(np.asarray(res.q)[:, arm], q[:, arm], atol=2e-3)
 
 
 def test_ik_unreachable_targets_fail_without_raising(wam):

@@ -3,14 +3,15 @@
 The chain from the root to one link is static, so it is unrolled: fixed joints are folded into the
 origin of the next moving joint (and into a final tool transform), and each revolute joint's local
 rotation ``O_R @ Rodrigues(axis, v)`` is written as ``M0 + sin(v) M1 + cos(v) M2`` with constant 3x3
-matrices. One FK pass (one small matrix product per joint) gives the tool pose and, from the joint origins
-and world axes, the geometric Jacobian ``J_i = [z_i x (p_tool - p_i); z_i]`` (revolute) or ``[z_i; 0]``
-(prismatic); mimic joints add ``multiplier`` times their column to their source joint. Everything here is
+matrices. One FK pass (a ``lax.scan`` over the moving joints, one small product each) gives the tool pose
+and, from the joint origins and world axes, the geometric Jacobian ``J_i = [z_i x (p_tool - p_i); z_i]``
+(revolute) or ``[z_i; 0]`` (prismatic); mimic joints add ``multiplier`` times their column to their source joint. Everything here is
 written for one configuration (no batch axes): callers ``vmap``.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -63,38 +64,44 @@ def chain_constants(robot: Robot, chain: tuple[int, ...], dtype):
 
 def chain_fk_jacobian(consts, spec, q, dof: int):
     """Tool rotation ``(3, 3)``, position ``(3,)`` and geometric Jacobian ``(6, dof)`` (rows: linear, angular;
-    root frame) of the chain at the full actuated configuration ``q`` ``(dof,)``."""
+    root frame) of the chain at the full actuated configuration ``q`` ``(dof,)``.
+
+    The joints run in a ``lax.scan`` whose body is written entry by entry: under ``vmap`` each entry is one
+    elementwise op over the batch, and the scan's loop boundary keeps XLA from fusing (and so recomputing)
+    the whole chain upstream of every consumer, which an unrolled chain suffers on CPU."""
     dtype = q.dtype
-    R = jnp.eye(3, dtype=dtype)
-    p = jnp.zeros(3, dtype)
-    origins, axes = [], []
-    for k, (t, qi) in enumerate(spec):
-        v = consts["mult"][k] * q[qi] + consts["offset"][k]
-        RP = R @ consts["P"][k]  # (3, 11): one product per joint
-        pj, z = p + RP[:, 9], RP[:, 10]
-        if t == REVOLUTE:
-            R = RP[:, 0:3] + jnp.sin(v) * RP[:, 3:6] + jnp.cos(v) * RP[:, 6:9]
-            p = pj
-        else:
-            R = RP[:, 0:3]
-            p = pj + z * v
-        origins.append(pj)
-        axes.append(z)
+    n = len(spec)
+    if n == 0:
+        tool = consts["tool"]
+        return tool[:3, :3], tool[:3, 3], jnp.zeros((6, dof), dtype)
+    qi = np.array([i for _, i in spec], dtype=np.int32)
+    prism = np.array([t == PRISMATIC for t, _ in spec])
+    v = consts["mult"] * q[qi] + consts["offset"]  # (n,) joint values
+    sc = jnp.stack([jnp.sin(v), jnp.cos(v), jnp.where(prism, v, 0.0)], axis=1)  # (n, 3)
+
+    def body(carry, x):
+        R, p = carry
+        P, (s, c, d) = x[0], x[1]
+        RP = [[R[r, 0] * P[0, k] + R[r, 1] * P[1, k] + R[r, 2] * P[2, k] for k in range(11)] for r in range(3)]
+        pj = [p[r] + RP[r][9] for r in range(3)]
+        z = [RP[r][10] for r in range(3)]
+        # Prismatic: M1 = M2 = 0, so R = M0 terms only; the slide d = v moves p along z.
+        Rn = jnp.stack([jnp.stack([RP[r][j] + s * RP[r][3 + j] + c * RP[r][6 + j] for j in range(3)]) for r in range(3)])
+        pn = jnp.stack([pj[r] + d * z[r] for r in range(3)])
+        return (Rn, pn), (jnp.stack(pj), jnp.stack(z))
+
+    (R, p), (O, Z) = jax.lax.scan(body, (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)), (consts["P"], (sc[:, 0], sc[:, 1], sc[:, 2])))
     tool = consts["tool"]
     p_tool = p + R @ tool[:3, 3]
     R_tool = R @ tool[:3, :3]
-    cols = [None] * dof
-    for k, (t, qi) in enumerate(spec):
-        z = axes[k]
-        if t == REVOLUTE:
-            col = jnp.concatenate([jnp.cross(z, p_tool - origins[k]), z])
-        else:
-            col = jnp.concatenate([z, jnp.zeros(3, dtype)])
-        col = consts["mult"][k] * col
-        cols[qi] = col if cols[qi] is None else cols[qi] + col
+    lin = jnp.where(prism[:, None], Z, jnp.cross(Z, p_tool[None, :] - O))  # (n, 3)
+    ang = jnp.where(prism[:, None], 0.0, Z)
+    cols = consts["mult"][:, None] * jnp.concatenate([lin, ang], axis=1)  # (n, 6)
+    J = [None] * dof
+    for k, i in enumerate(qi.tolist()):
+        J[i] = cols[k] if J[i] is None else J[i] + cols[k]
     zero = jnp.zeros(6, dtype)
-    J = jnp.stack([zero if c is None else c for c in cols], axis=1) if dof else jnp.zeros((6, 0), dtype)
-    return R_tool, p_tool, J
+    return R_tool, p_tool, jnp.stack([zero if c is None else c for c in J], axis=1)
 
 
 def so3_log(R):
