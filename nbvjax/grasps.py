@@ -30,6 +30,7 @@ positive outside the object.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -808,25 +809,22 @@ def initial_grasp(
     if abs(axis @ n_tab) < math.sin(horizontal_threshold):
         mode, a = "top", -(n_tab - (n_tab @ axis) * axis)
     else:
-        mode = "side"
-        hdir = np.array([centre[0], centre[1], 0.0])
-        hdir = hdir / np.linalg.norm(hdir) if np.linalg.norm(hdir) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        a = hdir - (hdir @ axis) * axis
-        if np.linalg.norm(a) < 1e-6:
-            a = np.cross(axis, up)
-    a /= np.linalg.norm(a)
+        # Standing object: a one-sided view tilts the principal axis towards the camera (the near faces
+        # dominate the points), so the grasp takes the table normal as the axis it closes around.
+        mode, axis = "side", n_tab.copy()
+    approaches = [a] if mode == "top" else _side_approaches(pts, centre, axis, n_tab)
+    approaches = [v / np.linalg.norm(v) for v in approaches]
     table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])  # plane height below the centre
     table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab  # noqa: E731
     env = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))  # noqa: E731
 
     model = _hand_model(robot)
-    y = np.cross(a, axis)
-    y /= np.linalg.norm(y)
     extent = float(np.max(np.linalg.norm(pts - centre, axis=1)))
     s_max = extent + 0.07
-    best = None
     cands = []
-    for roll_sign in (1.0, -1.0):
+    for a, roll_sign in [(a, s) for a in approaches for s in (1.0, -1.0)]:
+        y = np.cross(a, axis)
+        y /= np.linalg.norm(y)
         yy = roll_sign * y
         R = np.stack([np.cross(yy, a), yy, a], axis=1)
         Rj = jnp.asarray(R, jnp.float32)
@@ -848,24 +846,49 @@ def initial_grasp(
             if touch.sum() >= 2 and z_low >= table_at - 1e-3:
                 first = (T, hq)
                 break
-        cands.append((first[0], first[1], bool(ok)))
+        cands.append((first[0], first[1], bool(ok), a))
     Ts = np.stack([c[0] for c in cands])
     hqs = np.stack([c[1] for c in cands])
     if ik:
         q, ik_ok = _solve_arm(robot, q_rest, Ts, hqs, table_at, int(ik_batch), int(ik_seeds), seed)
     else:
-        q, ik_ok = np.broadcast_to(q_rest, (2, len(q_rest))).copy(), np.ones(2, bool)
+        q, ik_ok = np.broadcast_to(q_rest, (len(cands), len(q_rest))).copy(), np.ones(len(cands), bool)
     infos = []
-    for i, (T, hq, ok) in enumerate(cands):
+    for i, (T, hq, ok, _) in enumerate(cands):
         contacts, touch, z_low = _contacts_host(model, T, hq, obj_sdf)
         valid = bool(ok and ik_ok[i] and touch.sum() >= 2 and z_low >= table_at - 1e-3)
+        width = float(np.ptp((pts - centre) @ T[:3, 1]))  # the object's extent across the closing fingers
         dist = float(np.max(np.abs(q[i] - q_rest)))
-        infos.append((not valid, dist, i, contacts))
-    infos.sort(key=lambda t: (t[0], t[1]))
-    invalid, _, i, contacts = infos[0]
-    T, hq, _ = cands[i]
+        infos.append((not valid, round(width, 2), dist, i, contacts))
+        if os.environ.get("NBVJAX_DEBUG_GRASP"):
+            print("initial grasp candidate", i, "approach", cands[i][3].round(2), "slide ok", ok, "ik", bool(ik_ok[i]), "touch", touch, "z_low", round(z_low - table_at, 4), "width", round(width, 3), "hand_q", hq.round(2))
+    infos.sort(key=lambda t: t[:3])  # valid first, then the narrowest grip, then the least motion
+    invalid, _, _, i, contacts = infos[0]
+    T, hq, _, a = cands[i]
     return InitialGrasp(T, hq, pts, centre, axis * np.sign(axis @ np.array([1.0, 1.0, 1.0]) + 1e-12), a, mode, table_at,
                         contacts, q[i] if (ik and ik_ok[i]) else None, not invalid)  # fmt: skip
+
+
+def _side_approaches(pts: np.ndarray, centre: np.ndarray, axis: np.ndarray, n_tab: np.ndarray) -> list[np.ndarray]:
+    """Horizontal approach directions for a standing object, perpendicular to the principal axis: from the
+    robot (the world origin) towards the object, and along the two principal directions of the points
+    in the table plane (so that one candidate closes across the object's narrowest horizontal extent),
+    each from the side facing the robot (never from behind the object)."""
+    hdir = np.array([centre[0], centre[1], 0.0])
+    hdir = hdir / np.linalg.norm(hdir) if np.linalg.norm(hdir) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    flat = (pts - centre) - np.outer((pts - centre) @ n_tab, n_tab)
+    _, V = np.linalg.eigh(np.cov(flat.T))
+    out = []
+    for v in (hdir, V[:, 2], V[:, 1]):
+        a = v - (v @ axis) * axis
+        a = a - (a @ n_tab) * n_tab if abs(axis @ n_tab) > 0.99 else a
+        if np.linalg.norm(a) < 1e-6:
+            continue
+        a = a / np.linalg.norm(a)
+        a = a if a @ hdir >= 0 else -a
+        if a @ hdir > -0.1 and all(abs(a @ b) < 0.98 for b in out):
+            out.append(a)
+    return out or [np.cross(axis, np.array([0.0, 0.0, 1.0]))]
 
 
 def _contacts_host(model: _HandModel, T: np.ndarray, hand_q: np.ndarray, sdf, tol: float = 0.003):

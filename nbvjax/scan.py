@@ -65,7 +65,10 @@ class ScanConfig:
         max_views: views in all; max_views_per_grasp: views with one grasp.
         gain: one of ``GAINS``.
         seed: seeds the sensor noise, the random gain and the grasp sampler.
-        voxel_size: m; margin: m of free space around the estimated object in the volume.
+        grid: voxels per side of the (cubic) volume, whose side is 1.25 x the largest extent of the object
+            seen on the table plus 2 margins; the voxel size follows (side / grid), unless ``voxel_size``
+            (m) is given. A fixed grid keeps one compiled shape for every object.
+        margin: m of free space around the estimated object in the volume.
         n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
             ``select_view``).
         rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
@@ -81,9 +84,10 @@ class ScanConfig:
     max_views_per_grasp: int = 12
     gain: str = "information"
     seed: int = 0
-    voxel_size: float = 0.002
+    grid: int = 128
+    voxel_size: float | None = None
     margin: float = 0.02
-    n_directions: int = 96
+    n_directions: int = 64
     n_rolls: int = 4
     ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
     stride: int = 8
@@ -107,7 +111,10 @@ class ScanConfig:
         for name in ("max_grasps", "max_views", "max_views_per_grasp", "n_directions", "n_rolls", "stride", "top_grasps"):
             v = getattr(self, name)
             require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive integer, got {v!r}")
-        for name in ("voxel_size", "rate_hz", "lift_height"):
+        require(self.voxel_size is None or (np.isfinite(self.voxel_size) and self.voxel_size > 0),
+                f"voxel_size must be positive or None, got {self.voxel_size!r}")
+        require(isinstance(self.grid, (int, np.integer)) and self.grid >= 8, f"grid must be an integer >= 8, got {self.grid!r}")
+        for name in ("rate_hz", "lift_height"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
         require(len(self.ranges) >= 1 and all(r > 0 for r in self.ranges), f"ranges must be positive distances, got {self.ranges}")
@@ -191,7 +198,7 @@ def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float
     return sdf
 
 
-FRAME_BATCH = 4  # frames fused per integrate_frames call: one compiled shape for every trajectory
+FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
 
 def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds) -> Volume:
@@ -313,7 +320,7 @@ class Scanner:
             if self.config.evaluate_views:
                 from nbvjax.metrics import coverage
 
-                record["coverage"] = coverage(self.mesh, mesh, self.config.voxel_size, n_samples=self.config.n_eval_samples)
+                record["coverage"] = coverage(self.mesh, mesh, float(state.volume.voxel_size), n_samples=self.config.n_eval_samples)
         return mesh
 
     def _plan_kwargs(self, state: ScanState) -> dict:
@@ -367,9 +374,10 @@ class Scanner:
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         side = 1.25 * float(np.max(hi - lo)) + 2 * cfg.margin
         centre_obj = 0.5 * (lo + hi)
-        lower = centre_obj - side / 2
-        n = int(math.ceil(side / cfg.voxel_size))
-        state.volume = Volume.create(lower, lower + n * cfg.voxel_size, cfg.voxel_size)
+        voxel = side / cfg.grid if cfg.voxel_size is None else cfg.voxel_size
+        n = cfg.grid if cfg.voxel_size is None else int(math.ceil(side / voxel))
+        lower = centre_obj - n * voxel / 2
+        state.volume = Volume.create(lower, lower + n * voxel, voxel)
         radius = 0.5 * math.sqrt(3) * 0.8 * side  # the object's bounding sphere lies well inside the cube's
         state.window = list(sphere_window(radius, min(cfg.ranges), self.sensor.intrinsics, cfg.stride))
         T_world_hand = np.asarray(grasp.T_world_hand, np.float64)
@@ -594,7 +602,7 @@ def run_scan(obj="box", config: ScanConfig = ScanConfig(), *, out=None, resume: 
     clock, start = _Clock(state.timings), time.perf_counter()
     with clock("evaluation"):
         mesh = extract_mesh(state.volume)
-        metrics = evaluate(scanner.mesh, mesh, config.voxel_size, n_samples=config.n_eval_samples)
+        metrics = evaluate(scanner.mesh, mesh, float(state.volume.voxel_size), n_samples=config.n_eval_samples)
     state.seconds += time.perf_counter() - start
     if out is not None:
         write_run(out, state, names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=True)
