@@ -25,7 +25,7 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ycb"
 def run_one(mesh_path: Path, gain: str, args) -> dict:
     from nbvjax.scan import ScanConfig, ScanError, run_scan
 
-    config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=args.seed)
+    config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=args.seed, stop_coverage=args.stop_coverage)
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}"
     start = time.perf_counter()
     try:
@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="/tmp/nbvjax_ycb_runs")
     parser.add_argument("--quick", action="store_true", help="one object (the cracker box), the information gain")
+    parser.add_argument("--stop-coverage", type=float, default=None, help="end each scan at this coverage (view-count comparisons)")
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = parser.parse_args(argv)
     if not DATA.is_dir():

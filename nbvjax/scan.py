@@ -45,8 +45,11 @@ from nbvjax.views import T_THETA, fibonacci_directions
 from nbvjax.volume import Volume, integrate_frames
 
 GAINS = ("information", "unknown_area", "average_entropy", "random", "planetarium")
-"""View strategies: the gain functions of ``nbvjax.gain`` and ``planetarium`` (a fixed order of
-directions on the sphere, the next reachable unused one each time, ignoring the data)."""
+"""View strategies: the gain functions of ``nbvjax.gain``; ``planetarium`` is Connolly's (1985) planetarium
+criterion, the view that sees the most unknown (hole-filled) surface area (``gain.unknown_area``).
+Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything
+and end a grasp on the view budget."""
+GAIN_OF_STRATEGY = {"planetarium": "unknown_area"}
 
 TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "other")
 STATE_VERSION = 1
@@ -76,6 +79,8 @@ class ScanConfig:
         lift_height: m the hand rises from the table before the first view of a grasp.
         n_grasp_approaches, n_grasp_rolls, top_grasps: candidate re-grasps (``nbvjax.grasps``).
         evaluate_views: compute coverage against the ground truth after every view (else only at the end).
+        stop_coverage: end the scan once the coverage reaches this fraction (benchmarks comparing how many
+            views strategies need; None: the paper's termination only).
         n_eval_samples: surface samples of the metrics.
     """
 
@@ -104,6 +109,7 @@ class ScanConfig:
     n_grasp_rolls: int = 4
     top_grasps: int = 10
     evaluate_views: bool = True
+    stop_coverage: float | None = None
     n_eval_samples: int = 20000
 
     def __post_init__(self):
@@ -326,7 +332,7 @@ class Scanner:
     def _plan_kwargs(self, state: ScanState) -> dict:
         cfg = self.config
         return dict(directions=self.directions, n_rolls=cfg.n_rolls, ranges=cfg.ranges, t_theta=cfg.t_theta, t_q=cfg.t_q,
-                    alpha_cost=cfg.alpha_cost, stride=cfg.stride, gain="information" if cfg.gain == "planetarium" else cfg.gain,
+                    alpha_cost=cfg.alpha_cost, stride=cfg.stride, gain=GAIN_OF_STRATEGY.get(cfg.gain, cfg.gain),
                     ik_steps=cfg.ik_steps, window=tuple(state.window), key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)))  # fmt: skip
 
     def _lift(self, q_grasp: np.ndarray, clock) -> np.ndarray:
@@ -400,8 +406,9 @@ class Scanner:
         if not state.grasp_views() and not bool(np.asarray(state.volume.observed).any() | np.asarray(state.volume.empty).any()):
             # Nothing seen yet: every view is equally informative; take the cheapest (Alg. 1's cost term).
             return int(np.argmin(np.where(eligible, np.asarray(table.motion_cost), np.inf)))
-        if self.config.gain == "planetarium":
-            return int(np.argmax(eligible))  # the first unused reachable direction of the fixed order
+        if self.config.gain != "information":  # no t_q on this gain's scale: take the best while it sees anything
+            index = int(sel.index)
+            return index if index >= 0 and float(np.asarray(table.quality)[index]) > 0 else -1
         return int(sel.index) if bool(sel.found) else -1
 
     def _view(self, state: ScanState) -> None:
@@ -441,6 +448,8 @@ class Scanner:
         self._record_model(state, record, clock)
         record["timings"] = {k: float(v) for k, v in state.timings.items()}
         state.views.append(record)
+        if cfg.stop_coverage is not None and record["coverage"] is not None and record["coverage"] >= cfg.stop_coverage:
+            self._finish(state, f"coverage {record['coverage']:.3f} reached the target {cfg.stop_coverage}")
 
     def _regrasp(self, state: ScanState) -> None:
         from nbvjax.grasps import candidate_grasps, close_fingers

@@ -17,7 +17,7 @@ from nbvjax.robots import HAND_FINGER_JOINTS, wam_bhand_urdf_path, wam_default_c
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.scene import Table
 from nbvjax.volume import Volume
-from tests.analytic import look_at_matrix
+from analytic import look_at_matrix
 
 FINGER_LINKS = {1: ("bhand_f1_link2", "bhand_f1_link3"), 2: ("bhand_f2_link2", "bhand_f2_link3"), 3: ("bhand_f3_link2", "bhand_f3_link3")}
 
