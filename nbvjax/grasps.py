@@ -30,7 +30,6 @@ positive outside the object.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -415,7 +414,7 @@ def metric_distance(volume: Volume) -> np.ndarray:
     occ = np.asarray(volume.combined_field()) <= 0
     vox = float(volume.voxel_size)
     if occ.all() or not occ.any():
-        return np.where(occ, -vox, vox).astype(np.float32) * np.ones(occ.shape, np.float32)
+        return np.where(occ, -vox, vox).astype(np.float32)
     outside = distance_transform_edt(~occ) * vox  # free voxels: distance to the nearest occupied centre
     inside = distance_transform_edt(occ) * vox
     edt = np.where(occ, 0.5 * vox - inside, outside - 0.5 * vox)
@@ -805,7 +804,6 @@ def initial_grasp(
     axis = V[:, 2]
     proj = (pts - m) @ V
     centre = m + V @ (0.5 * (proj.min(axis=0) + proj.max(axis=0)))
-    up = np.array([0.0, 0.0, 1.0])
     if abs(axis @ n_tab) < math.sin(horizontal_threshold):
         mode, a = "top", -(n_tab - (n_tab @ axis) * axis)
     else:
@@ -860,8 +858,6 @@ def initial_grasp(
         width = float(np.ptp((pts - centre) @ T[:3, 1]))  # the object's extent across the closing fingers
         dist = float(np.max(np.abs(q[i] - q_rest)))
         infos.append((not valid, round(width, 2), dist, i, contacts))
-        if os.environ.get("NBVJAX_DEBUG_GRASP"):
-            print("initial grasp candidate", i, "approach", cands[i][3].round(2), "slide ok", ok, "ik", bool(ik_ok[i]), "touch", touch, "z_low", round(z_low - table_at, 4), "width", round(width, 3), "hand_q", hq.round(2))
     infos.sort(key=lambda t: t[:3])  # valid first, then the narrowest grip, then the least motion
     invalid, _, _, i, contacts = infos[0]
     T, hq, _, a = cands[i]

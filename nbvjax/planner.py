@@ -16,7 +16,6 @@ Frames: object frame for views and the volume, the robot's root frame for IK; me
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Callable
 

@@ -20,7 +20,7 @@ import json
 import math
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import jax
@@ -35,7 +35,7 @@ from nbvjax.planner import ALPHA_COST, T_Q, select_grasp, select_view
 from nbvjax.raycast import surface_field
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.bodies import ARM, HAND
-from nbvjax.sim.objects import bounding_radius, check_holdable, make_object
+from nbvjax.sim.objects import check_holdable, make_object
 from nbvjax.sim.render import render
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import Table, object_body, resting_pose
@@ -214,12 +214,13 @@ def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, r
     measurements only carve and their volume is marked empty, so the space the wrist fills right behind
     the palm does not stay unknown."""
     n = len(depths)
+    qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
         idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
-        occ = _posed_manipulator(robot, jnp.asarray(np.asarray(qs)[idx], jnp.float32), jnp.asarray(np.asarray(T_obj_worlds)[idx], jnp.float32))
-        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(np.asarray(T_obj_cams)[idx]), sensor, occ)
+        occ = _posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
+        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ)
     return jax.block_until_ready(volume)
 
 
