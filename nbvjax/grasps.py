@@ -50,6 +50,8 @@ from nbvjax.sim.scene import Table
 from nbvjax.volume import Volume
 
 HAND_FRAME = "bhand_grasp"
+IK_BATCH = 32  # arm IK targets per solver call (padded: one compilation for every grasp-planning call)
+IK_SEEDS = 8  # seeds per target: the rest pose first, then random in-limit configurations
 _MOVING_LINKS = ("bhand_f1_link2", "bhand_f1_link3", "bhand_f2_link2", "bhand_f2_link3", "bhand_f3_link2", "bhand_f3_link3")
 _STATIC_LINKS = ("bhand_palm", "bhand_f1_link1", "bhand_f2_link1")
 _CHECK_LINKS = ("wam_link3", "wam_link4") + WRIST_LINKS  # arm links that must stay above the table
@@ -516,7 +518,9 @@ def _arm_lowest(robot: Robot, q):
 
 
 def _arm_above(robot: Robot, q: np.ndarray, table_z: float, tol: float = 1e-3) -> np.ndarray:
-    return np.asarray(_arm_lowest(robot, jnp.asarray(q, jnp.float32))) >= table_z - tol
+    m = len(q)
+    padded = np.concatenate([q, np.broadcast_to(q[:1], ((-m) % IK_BATCH,) + q.shape[1:])])  # few distinct shapes
+    return np.asarray(_arm_lowest(robot, jnp.asarray(padded, jnp.float32)))[:m] >= table_z - tol
 
 
 def candidate_grasps(
@@ -536,8 +540,8 @@ def candidate_grasps(
     torsion: float = 0.005,
     penetration_tolerance: float | None = None,
     contact_tolerance: float | None = None,
-    ik_batch: int = 32,
-    ik_seeds: int = 8,
+    ik_batch: int = IK_BATCH,
+    ik_seeds: int = IK_SEEDS,
     chunk: int = 64,
 ) -> list[Grasp]:
     """The best ``top_k`` legal BarrettHand grasps on the partial model ``volume``, best first.
@@ -604,7 +608,7 @@ def candidate_grasps(
     c = all_centers[surface].mean(axis=0) if surface.any() else centers.mean(axis=0)  # the seen object, not unknown space
     radius = float(np.max(np.linalg.norm(centers - c, axis=1))) + vox
     s_max = radius + 0.07  # the open hand reaches 5 cm in front of its palm: start clear of the object
-    n_approach = int(np.clip(math.ceil(s_max / vox), 32, 160))
+    n_approach = int(np.clip(32 * math.ceil(s_max / vox / 32), 32, 160))  # ~1 voxel steps, in a few sizes (compilations)
 
     R_ow = T_wo[:3, :3].T
     dirs = fibonacci_directions(int(n_approaches), max_upward) @ R_ow.T  # approach directions, object frame
@@ -746,8 +750,8 @@ def initial_grasp(
     seed: int = 0,
     max_backoff: float = 0.06,
     ik: bool = True,
-    ik_seeds: int = 8,
-    ik_batch: int = 32,
+    ik_seeds: int = IK_SEEDS,
+    ik_batch: int = IK_BATCH,
 ) -> InitialGrasp:
     """The paper's initial grasp (Sec. V) from one depth image of the object standing on the table.
 

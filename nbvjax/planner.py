@@ -139,12 +139,12 @@ def select_view(
     """
     return _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls,
                    ranges, used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds,
-                   ik_steps, reach, chunk, devices, key, window, timings, batch_grasps=False)  # fmt: skip
+                   ik_steps, reach, chunk, devices, key, window, timings)  # fmt: skip
 
 
 def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls, ranges,
             used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds, ik_steps, reach,
-            chunk, devices, key, window, timings, batch_grasps: bool):  # fmt: skip
+            chunk, devices, key, window, timings):  # fmt: skip
     if isinstance(field, Volume):
         field = surface_field(field)
     require(isinstance(field, SurfaceField), f"field must be a SurfaceField or Volume, got {type(field).__name__}")
@@ -169,9 +169,9 @@ def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, 
 
         require(isinstance(robot, Robot), f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
         require(q_current is not None and T_obj_hand is not None, "with a robot, q_current and T_obj_hand are required")
-        q0 = jnp.asarray(as_float_array(q_current, "q_current", (-1, robot.num_joints) if batch_grasps else (robot.num_joints,)), jnp.float32)
+        q0 = jnp.asarray(as_float_array(q_current, "q_current", (robot.num_joints,)), jnp.float32)
         require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
-        T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0.reshape(-1, robot.num_joints)[0])[robot.link_index(camera_link)])
+        T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(camera_link)])
         robot.link_index(hand_link)
         seeds = None if ik_seeds is None else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
         if occluder_fn == "auto":
@@ -185,12 +185,7 @@ def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, 
     if T_obj_hand is None:
         T_oh = jaxlie.SE3.identity()
     else:
-        T_oh = check_rigid(T_obj_hand, "T_obj_hand", batch_ndim=1) if batch_grasps else check_rigid(T_obj_hand, "T_obj_hand")
-    if batch_grasps:
-        K = T_oh.get_batch_axes()[0] if T_oh.get_batch_axes() else 1
-        require(K >= 1, "no candidate grasps (T_obj_hand is empty)")
-        T_oh = jaxlie.SE3(jnp.broadcast_to(T_oh.wxyz_xyz, (K, 7)))
-        q0 = jnp.broadcast_to(q0, (K,) + q0.shape[-1:])
+        T_oh = check_rigid(T_obj_hand, "T_obj_hand")
     if reach is not None:
         reach_fn = _UserReach(reach)
 
@@ -315,25 +310,16 @@ def _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, 
 
 @eqx.filter_jit
 def _reach_jit(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn):
-    one = lambda T7, q: _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T7, q, reach_fn)  # noqa: E731
-    if T_obj_hand7.ndim == 2:  # candidate grasps: one Alg. 1 per grasp, batched
-        return jax.vmap(one)(T_obj_hand7, q0)
-    return one(T_obj_hand7, q0)
+    return _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn)
 
 
 @eqx.filter_jit
 def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, key, reached: _Reached, consts, st: _Static):
     t_q, alpha_cost, t_hand = consts
-    D = dirs.shape[0]
-    grasp_batch = reached.reachable.shape[:-1]  # () or (K,)
-    lead = len(grasp_batch)
-    ar = jnp.arange(D)
+    ar = jnp.arange(dirs.shape[0])
 
-    def pick(x):  # (..., D, R, G, ...) -> (..., D, ...) at each direction's chosen roll and range
-        take = lambda a, r, g: a[ar, r, g]  # noqa: E731
-        for _ in range(lead):
-            take = jax.vmap(take)
-        return take(x, reached.r_idx, reached.g_idx)
+    def pick(x):  # (D, R, G, ...) -> (D, ...) at each direction's chosen roll and range
+        return x[ar, reached.r_idx, reached.g_idx]
 
     reachable = reached.reachable
     chosen7 = pick(reached.T_obj_cam)
@@ -348,30 +334,24 @@ def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, ke
     else:
         occ, batched = occluder, False
     eligible = allowed & reachable
-    quality = _sharded_gains(field, flat7, sensor, occ, batched, t_hand, key, st).reshape(eligible.shape)
+    quality = _sharded_gains(field, flat7, sensor, occ, batched, t_hand, key, st)
     quality = jnp.where(eligible, quality, 0.0)
     motion = jnp.where(reachable, chosen_cost, 0.0)
     score = jnp.where(eligible & (quality >= t_q), quality - alpha_cost * motion, -jnp.inf)
 
-    def summarize(quality, score, eligible, chosen7, chosen_q, chosen_cost, reachable, r_idx, g_idx, feasible, cost, q_ik):
-        best = jnp.argmax(score)
-        found = jnp.isfinite(score[best])
-        fallback = jnp.argmax(jnp.where(eligible, quality, -1.0))
-        index = jnp.where(found, best, jnp.where(jnp.any(eligible), fallback, -1))
-        safe = jnp.maximum(index, 0)
-        T_mats = jaxlie.SE3(chosen7).as_matrix()
-        table = CandidateTable(
-            directions=dirs, rolls=roll_values, ranges=ranges, feasible=feasible, cost=cost, q_ik=q_ik,
-            allowed=allowed, reachable=reachable, roll=roll_values[r_idx], range=ranges[g_idx], T_obj_cam=T_mats,
-            q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
-        )  # fmt: skip
-        return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
-                             score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
-
-    for _ in range(lead):
-        summarize = jax.vmap(summarize)
-    return summarize(quality, score, eligible, chosen7, chosen_q, chosen_cost, reachable, reached.r_idx, reached.g_idx,
-                     reached.feasible, reached.cost, reached.q_ik)  # fmt: skip
+    best = jnp.argmax(score)
+    found = jnp.isfinite(score[best])
+    fallback = jnp.argmax(jnp.where(eligible, quality, -1.0))
+    index = jnp.where(found, best, jnp.where(jnp.any(eligible), fallback, -1))
+    safe = jnp.maximum(index, 0)
+    T_mats = jaxlie.SE3(chosen7).as_matrix()
+    table = CandidateTable(
+        directions=dirs, rolls=roll_values, ranges=ranges, feasible=reached.feasible, cost=reached.cost, q_ik=reached.q_ik,
+        allowed=allowed, reachable=reachable, roll=roll_values[reached.r_idx], range=ranges[reached.g_idx], T_obj_cam=T_mats,
+        q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
+    )  # fmt: skip
+    return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
+                         score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
 
 
 def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static):
@@ -449,22 +429,40 @@ def select_grasp(
     window: tuple[int, int] | str | None = "auto",
     timings: dict | None = None,
 ) -> GraspSelection:
-    """Score K candidate grasps by running Alg. 1 with each grasp's hand model, all in one batched call.
+    """Score K candidate grasps by running Alg. 1 with each grasp's hand model.
 
     Args:
         q_grasps: (K, dof) the robot's joints holding the object with each grasp (arm where the grasp
-            was taken, fingers closed on the object); the camera joints are taken from the first.
+            was taken, fingers closed on the object); the camera joints of the first are used for all.
         T_obj_hands: (K, 4, 4) each grasp's ``hand_link`` pose in the object frame.
         Everything else as in :func:`select_view`; with ``occluder_fn="auto"`` each candidate view's
         occluder is that grasp's hand and wrist at the view's own IK joints (Sec. IV: the hand hides
         different parts of the object for each grasp, so surface left uncertain under the old fingers
         scores high only for grasps that leave it visible).
+
+    Each grasp runs the same compiled program as ``select_view`` (one grasp after the other, every
+    view candidate of a grasp at once), so a scan compiles Alg. 1 once for its views and its re-grasps.
     """
     require(robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
             "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart")
-    views = _select(field, sensor, robot, q_grasps, T_obj_hands, occluder, occluder_fn, directions, n_directions, n_rolls,
-                    ranges, used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds,
-                    ik_steps, reach, chunk, devices, key, window, timings, batch_grasps=True)  # fmt: skip
+    T_oh = check_rigid(T_obj_hands, "T_obj_hands", batch_ndim=1).as_matrix()
+    K = T_oh.shape[0]
+    require(K >= 1, "no candidate grasps (T_obj_hands is empty)")
+    if robot is not None:
+        q_all = as_float_array(q_grasps, "q_grasps", (-1, robot.num_joints)).astype(np.float32)
+        require(q_all.shape[0] in (1, K), f"q_grasps must have one row per grasp ({K}), got {q_all.shape[0]}")
+        q_all = np.array(np.broadcast_to(q_all, (K, robot.num_joints)))
+        camera = [robot.joint_index(j) for j in robot.chain_joints(camera_link)]
+        q_all[:, camera] = q_all[0, camera]
+    else:
+        q_all = [None] * K
+    per_grasp = [
+        _select(field, sensor, robot, q_all[k], T_oh[k], occluder, occluder_fn, directions, n_directions, n_rolls, ranges,
+                used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds, ik_steps,
+                reach, chunk, devices, key, window, timings)
+        for k in range(K)
+    ]  # fmt: skip
+    views = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_grasp)
     score = jnp.where(views.found, views.score, -jnp.inf)
     best = jnp.argmax(score)
     found = jnp.isfinite(score[best])

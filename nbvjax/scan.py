@@ -337,17 +337,21 @@ class Scanner:
                     ik_steps=cfg.ik_steps, window=tuple(state.window), key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)))  # fmt: skip
 
     def _lift(self, q_grasp: np.ndarray, clock) -> np.ndarray:
-        """Joints that raise the hand ``lift_height`` straight up from ``q_grasp``."""
-        from nbvjax.kinematics import link_poses, solve_ik
+        """Joints that raise the hand ``lift_height`` straight up from ``q_grasp`` (the IK solution nearest
+        to ``q_grasp``; solved with the grasp planner's IK batch, so no extra compilation)."""
+        from nbvjax.grasps import IK_BATCH, IK_SEEDS, _solve_arm
+        from nbvjax.kinematics import link_poses
+        from nbvjax.robots import HAND_FINGER_JOINTS
 
         T = np.asarray(link_poses(self.robot, jnp.asarray(q_grasp, jnp.float32), ("bhand_grasp",))[0], np.float64)
         T[2, 3] += self.config.lift_height
+        fingers = np.asarray(q_grasp, np.float64)[[self.robot.joint_index(j) for j in HAND_FINGER_JOINTS]]
         with clock("ik"):
-            res = solve_ik(self.robot, "bhand_grasp", jnp.asarray(T, jnp.float32)[None], jnp.asarray(q_grasp, jnp.float32)[None],
-                           q_fixed=jnp.asarray(q_grasp, jnp.float32), max_steps=40)  # fmt: skip
-        if not bool(res.success[0]):
+            q, ok = _solve_arm(self.robot, np.asarray(q_grasp, np.float32), T[None], fingers[None], float(self.table.top_z),
+                               IK_BATCH, IK_SEEDS, self.config.seed)  # fmt: skip
+        if not bool(ok[0]):
             return np.asarray(q_grasp, np.float64)
-        q = np.asarray(res.q[0], np.float64)
+        q = np.asarray(q[0], np.float64)
         q[self.ptu_index] = self.q_home[self.ptu_index]
         return q
 
