@@ -1,8 +1,10 @@
 """Depth rendering speed of the simulated rig: frames/s at 640x480 for object + hand + arm + table + room.
 
 Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s`` (wall clock) and
-``cpu_ms_per_frame`` (process time, steadier on a shared machine).
-Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH]
+``cpu_ms_per_frame`` (process time summed over the render threads, steadier on a shared machine), with
+``threads`` (bands rendered concurrently; default ``nbvjax.sim.render.default_threads()``) and, for
+comparison, the same with noise on one thread (``frames_per_s_1_thread``, ``cpu_ms_per_frame_1_thread``).
+Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH] [--threads N]
 """
 
 from __future__ import annotations
@@ -34,10 +36,15 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="few frames (well under a minute)")
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--object", default="mug")
+    parser.add_argument("--threads", type=int, default=None, help="render threads (default: default_threads())")
     args = parser.parse_args(argv)
     n = args.frames or (8 if args.quick else 40)
 
+    import importlib
+
     from nbvjax.robots import wam_default_configuration
+
+    threads = args.threads or importlib.import_module("nbvjax.sim.render").default_threads()
 
     sensor = DepthSensor.primesense()
     rig = RobotRig()
@@ -57,13 +64,14 @@ def main(argv=None):
               (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))}
     print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
     results, cpu_ms = {}, {}
-    for noise in (False, True):
+    for key, noise, n_threads in ((False, False, threads), (True, True, threads), ("1", True, 1)):
         start, cpu = time.perf_counter(), time.process_time()
         for _ in range(n):
-            render(scene, sensor, noise=noise, rng=rng)
-        results[noise] = n / (time.perf_counter() - start)
-        cpu_ms[noise] = (time.process_time() - cpu) / n * 1000
-        print(f"noise={noise}: {results[noise]:.2f} frames/s over {n} frames (640x480), {cpu_ms[noise]:.1f} ms CPU per frame")
+            render(scene, sensor, noise=noise, rng=rng, threads=n_threads)
+        results[key] = n / (time.perf_counter() - start)
+        cpu_ms[key] = (time.process_time() - cpu) / n * 1000
+        print(f"noise={noise}, {n_threads} thread(s): {results[key]:.2f} frames/s over {n} frames (640x480), "
+              f"{cpu_ms[key]:.1f} ms CPU per frame")
     start = time.perf_counter()
     for _ in range(max(2, n // 4)):
         rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target))
@@ -71,6 +79,7 @@ def main(argv=None):
     print(f"scene assembly (FK + occluders): {scene_s * 1000:.1f} ms")
     print(json.dumps({"frames_per_s": round(results[True], 3), "frames_per_s_noise_free": round(results[False], 3),
                       "cpu_ms_per_frame": round(cpu_ms[True], 2), "cpu_ms_per_frame_noise_free": round(cpu_ms[False], 2),
+                      "threads": threads, "frames_per_s_1_thread": round(results["1"], 3), "cpu_ms_per_frame_1_thread": round(cpu_ms["1"], 2),
                       "width": 640, "height": 480, "frames": n, "scene_ms": round(scene_s * 1000, 2), "labels": counts}))
 
 

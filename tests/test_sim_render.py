@@ -120,3 +120,59 @@ def test_labels_object_hand_table_room():
     # Object pixels lie on the bottle: depth between its nearest and farthest extent.
     obj_depth = frame.depth[(frame.labels == OBJECT) & (frame.depth > 0)]
     assert obj_depth.min() > 0.8 - 0.04 - 0.01 and obj_depth.max() < 0.9
+
+
+def _busy_scene():
+    """Object, hand box, table and room: every kind of part, spread over several bands of rows."""
+    T_box = trimesh.transformations.translation_matrix([0.0, -0.2, 0.22])
+    hand = Occluder.from_parts(boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32)))
+    return make_scene("bottle", look_at_matrix([0.0, -0.8, 0.3], [0.0, 0.0, 0.1]), T_world_obj=np.eye(4), hand=hand,
+                      table=Table(top_z=0.0, center_xy=(0.0, 0.0), size=(1.0, 1.0)), room=Room(center=(0, 0, 1), half_extents=(2.5, 2.5, 1.5)))
+
+
+def _assert_same_frame(a, b):
+    for name in ("depth", "labels", "status", "incidence"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_frame_does_not_depend_on_thread_count(noise):
+    scene = _busy_scene()
+    one = render(scene, SENSOR, noise=noise, rng=21, threads=1)
+    for threads in (2, 3, 8):
+        _assert_same_frame(one, render(scene, SENSOR, noise=noise, rng=21, threads=threads))
+    # A Generator is advanced by the same single draw whatever the thread count.
+    g1, g2 = np.random.default_rng(5), np.random.default_rng(5)
+    render(scene, SENSOR, rng=g1, threads=1)
+    render(scene, SENSOR, rng=g2, threads=2)
+    assert g1.integers(1 << 30) == g2.integers(1 << 30)
+
+
+def test_concurrent_renders_match_serial():
+    """Frames rendered from several caller threads at once (sharing the scene and the band pool) equal
+    the ones rendered one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    scene = _busy_scene()
+    serial = [render(scene, SENSOR, rng=seed, threads=1) for seed in range(4)]
+    with ThreadPoolExecutor(4) as pool:
+        concurrent = list(pool.map(lambda seed: render(scene, SENSOR, rng=seed, threads=2), range(4)))
+    for a, b in zip(serial, concurrent):
+        _assert_same_frame(a, b)
+
+
+def test_threads_argument_and_default(monkeypatch):
+    import importlib
+
+    render_module = importlib.import_module("nbvjax.sim.render")
+    scene = _busy_scene()
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads"):
+            render(scene, SENSOR, noise=False, threads=bad)
+    monkeypatch.setenv("NBVJAX_RENDER_THREADS", "3")
+    assert render_module.default_threads() == 3
+    monkeypatch.setenv("NBVJAX_RENDER_THREADS", "zero")
+    with pytest.raises(ValueError, match="NBVJAX_RENDER_THREADS"):
+        render(scene, SENSOR, noise=False)
+    monkeypatch.delenv("NBVJAX_RENDER_THREADS")
+    assert 1 <= render_module.default_threads() <= render_module.MAX_DEFAULT_THREADS

@@ -30,7 +30,12 @@ not a depth came back; ``status`` says why a pixel has no depth.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,9 +144,10 @@ class _Part:
     """One thing the renderer intersects, in the camera frame of the current frame.
 
     ``cast(x, y, A)`` gives the z-depth of the first hit of the camera rays (x, y, 1) (``A`` = x^2 + y^2 + 1)
-    over a window, inf on a miss, float32; ``normals(mask, t, x, y)`` the camera-facing unit normals of
-    the hits selected by ``mask`` (of the last ``cast``), whose t, x and y are given; ``blocks`` whether
-    segments from a point cross the part.
+    over a window, inf on a miss, float32, and what ``normals`` needs about the hits (face codes, triangle
+    ids or None); ``normals(hits, mask, t, x, y)`` the camera-facing unit normals of the hits selected by
+    ``mask`` (None: all) of that ``cast``, whose t, x and y are given; ``blocks`` whether segments from a
+    point cross the part. Parts keep no per-cast state, so bands of one frame can be cast concurrently.
     """
 
     convex = True  # a convex part cannot shadow the points on its own surface from the projector
@@ -262,9 +268,9 @@ class _CapsulePart(_Part):
             np.copyto(tc, np.nan, where=outside)
             np.fmin(t, tc, out=t)
         np.copyto(t, np.inf, where=~(t > 0))
-        return t
+        return t, None
 
-    def normals(self, mask, t, x, y):
+    def normals(self, hits, mask, t, x, y):
         """Outward normal at p = t d: from the nearest point of the segment."""
         a, axis = self.a, self.axis
         p = [t * x - _F32(a[0]), t * y - _F32(a[1]), t - _F32(a[2])]
@@ -331,7 +337,6 @@ class _BoxPart(_Part):
         self.Rc, self.oc, self.half = Rc, oc, half
         self.inside = bool(np.all(np.abs(Rc.T @ (-oc)) < half))
         self.table = _box_normal_table(Rc)
-        self.code = None
 
     def corners(self):
         return self.oc + (_CUBE * self.half) @ self.Rc.T
@@ -369,9 +374,8 @@ class _BoxPart(_Part):
                 np.copyto(code, face + np.int8(2 * k), where=lo > t_near)
                 np.fmax(t_near, lo, out=t_near)
                 np.fmin(t_far, hi, out=t_far)
-        self.code = code
         np.copyto(t_near, np.inf, where=~((t_near <= t_far) & (t_near > 0)))
-        return t_near
+        return t_near, code
 
     def _cast_inside(self, x, y):
         """Camera inside the box: the exit face. 1 / t is linear in the ray: 1/t = max_k d_k / (m_k +- h_k)."""
@@ -389,13 +393,12 @@ class _BoxPart(_Part):
             else:
                 np.copyto(code, face + np.int8(2 * k), where=wk > best)
                 np.maximum(best, wk, out=best)
-        self.code = code
         t = np.divide(1.0, best, out=best)
         np.copyto(t, np.inf, where=~(t > 0))
-        return t
+        return t, code
 
-    def normals(self, mask, t, x, y):
-        code = self.code if mask is None else self.code[mask]
+    def normals(self, hits, mask, t, x, y):
+        code = hits if mask is None else hits[mask]
         return tuple(np.take(self.table[:, j], code) for j in range(3))
 
     def blocks(self, o, sx, sy, sz, A, smax):
@@ -427,7 +430,6 @@ class _MeshPart(_Part):
         lo, hi = body.box
         corners = 0.5 * (lo + hi) + 0.5 * (hi - lo) * _CUBE
         self.corners = corners @ T_cam_body[:3, :3].T + T_cam_body[:3, 3]
-        self.prim = None
 
     def hull_sets(self, shift):
         c, p = (self.center, self.corners) if shift is None else (self.center - shift, self.corners - shift)
@@ -467,12 +469,11 @@ class _MeshPart(_Part):
             # Keep Embree's value if the float64 plane hit disagrees by more than float32 could explain.
             good = ok & (np.abs(t_refined - t_embree) <= 1e-4 * np.maximum(1.0, t_embree))
             t[idx] = np.where(good, t_refined, t_embree)
-        self.prim = prim.reshape(shape)
-        return t.reshape(shape)
+        return t.reshape(shape), prim.reshape(shape)
 
-    def normals(self, mask, t, x, y):
+    def normals(self, hits, mask, t, x, y):
         R = self.T_body_cam[:3, :3]
-        n_body = np.moveaxis(self.body.face_normals[self.prim if mask is None else self.prim[mask]], -1, 0)
+        n_body = np.moveaxis(self.body.face_normals[hits if mask is None else hits[mask]], -1, 0)
         n_cam = [R[0, k] * n_body[0] + R[1, k] * n_body[1] + R[2, k] * n_body[2] for k in range(3)]  # R^T n
         sign = np.where(n_cam[0] * x + n_cam[1] * y + n_cam[2] > 0, -1.0, 1.0)
         return tuple((sign * n).astype(np.float32) for n in n_cam)
@@ -539,12 +540,12 @@ def _cast_camera(parts, windows, X, Y, A, b0):
                 continue
             sl = (slice(r0, r1), slice(c0, c1))
             x, y = X[sl], Y[sl]
-            t = part.cast(x, y, A[sl])
+            t, hits = part.cast(x, y, A[sl])
             if best_t is None and (r1 - r0, c1 - c0) == (h, w):
                 best_t = t
                 hit = t < np.inf
                 best = np.where(hit, np.int16(part.index), np.int16(-1))
-                normals = [n.astype(np.float32, copy=False) for n in part.normals(None, t, x, y)]
+                normals = [n.astype(np.float32, copy=False) for n in part.normals(hits, None, t, x, y)]
                 if not hit.all():
                     for n in normals:
                         n[~hit] = 0.0
@@ -559,7 +560,7 @@ def _cast_camera(parts, windows, X, Y, A, b0):
                 continue
             np.copyto(bt, t, where=closer)
             best[sl][closer] = part.index
-            for n, v in zip(normals, part.normals(closer, t[closer], x[closer], y[closer])):
+            for n, v in zip(normals, part.normals(hits, closer, t[closer], x[closer], y[closer])):
                 n[sl][closer] = v
     if best_t is None:
         best_t = np.full((h, w), np.inf, np.float32)
@@ -583,13 +584,14 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
     if not lit.any():
         return blocked
     projector = np.array([baseline, 0.0, 0.0])
-    disparities = intr.fx * baseline / np.array([np.min(sz, where=lit, initial=np.inf), np.max(sz, where=lit, initial=0.0)])
+    lit_z = np.where(lit, sz, np.float32(np.nan))  # depth of the lit points, NaN elsewhere
+    # (fmin/fmax skip NaN: the depth range of the lit points, far cheaper than a min with where=)
+    disparities = intr.fx * baseline / np.array([np.fmin.reduce(lit_z, axis=None), np.fmax.reduce(lit_z, axis=None)])
     d_lo, d_hi = float(disparities.min()), float(disparities.max())
     smax = np.float32(1.0) - np.float32(SHADOW_MARGIN) / length
     u_proj = sx / sz  # column of each point in the projector image: fx u_proj + cx
     u_proj *= np.float32(intr.fx)
     u_proj += np.float32(intr.cx)
-    lit_z = np.where(lit, sz, np.float32(np.nan))  # depth of the lit points, NaN elsewhere
     flat = [a.reshape(-1) for a in (sx, sy, sz, A, smax)]
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
@@ -616,13 +618,12 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
             if pc1 < w:
                 cand &= up <= pc1 + 1
             cand &= ~blocked[sl]
-            rows, cols = np.nonzero(cand)
+            rows = np.flatnonzero(cand)  # flat indices into the window (cheaper than a 2-D nonzero) ...
             if not rows.size:
                 continue
-            rows += r0
-            rows *= w
-            rows += cols
-            rows += c0  # flat indices into the band
+            if c1 - c0 != w:
+                rows += (rows // (c1 - c0)) * (w - (c1 - c0))
+            rows += r0 * w + c0  # ... and into the band
             g = [np.take(a, rows) for a in flat]
             if isinstance(part, _MeshPart):
                 hit = part.blocks_points(projector, g[0], g[1], g[2], g[4])
@@ -692,10 +693,36 @@ class _Consts:
         self.margin = int(math.ceil(_JITTER_CLIP * float(self.lateral_sigma_px(sensor.max_incidence)))) + 1
 
 
+@functools.lru_cache(maxsize=16)
+def _grid_cached(width, height, fx, fy, cx, cy):
+    u = np.arange(width, dtype=np.float64)
+    v = np.arange(height, dtype=np.float64)
+    x, y = ((u - cx) / fx).astype(np.float32), ((v - cy) / fy).astype(np.float32)
+    x.flags.writeable = y.flags.writeable = False  # shared between frames
+    return x, y
+
+
 def _grid(intr):
-    u = np.arange(intr.width, dtype=np.float64)
-    v = np.arange(intr.height, dtype=np.float64)
-    return ((u - intr.cx) / intr.fx).astype(np.float32), ((v - intr.cy) / intr.fy).astype(np.float32)
+    """Normalised image coordinates (x of each column (W,), y of each row (H,), float32) of the pixel
+    centres: the camera ray through pixel (row, col) is (x[col], y[row], 1). Cached per intrinsics."""
+    return _grid_cached(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy))
+
+
+MAX_DEFAULT_THREADS = 4
+
+
+def default_threads() -> int:
+    """Threads ``render`` uses when not told: ``NBVJAX_RENDER_THREADS`` if set, else the CPUs this process
+    may run on, at most ``MAX_DEFAULT_THREADS``."""
+    env = os.environ.get("NBVJAX_RENDER_THREADS", "").strip()
+    if env:
+        require(env.isdigit() and int(env) >= 1, f"NBVJAX_RENDER_THREADS must be a positive integer, got {env!r}")
+        return int(env)
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(MAX_DEFAULT_THREADS, n))
 
 
 def render(
@@ -706,6 +733,7 @@ def render(
     rng=None,
     axial: bool = True,
     lateral: bool = True,
+    threads: int | None = None,
 ) -> Frame:
     """Render one depth frame of ``scene`` from ``scene.T_world_cam``.
 
@@ -713,55 +741,168 @@ def render(
         scene: the scene (``scene.make_scene``).
         sensor: the depth sensor (default ``DepthSensor.primesense()``).
         noise: add sensor noise; ``axial`` and ``lateral`` switch its two parts.
-        rng: numpy Generator or int seed for the noise (None: fresh entropy).
+        rng: numpy Generator or int seed for the noise (None: fresh entropy). The frame depends only on
+            the seed (or the Generator's state), not on ``threads``; a Generator is advanced by one draw.
+        threads: bands of rows rendered concurrently (NumPy and Embree release the GIL); None:
+            ``default_threads()``; 1: all in the calling thread.
     """
     require(isinstance(scene, Scene), f"scene must be a Scene, got {type(scene).__name__}")
     sensor = DepthSensor.primesense() if sensor is None else sensor
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    if noise:
-        rng = _as_rng(rng)
+    threads = _check_threads(threads)
+    seeds = None
+    if noise and (axial or lateral):
+        seeds = _band_seeds(_as_rng(rng), _band_count(sensor.intrinsics.height))
     with np.errstate(all="ignore"):  # misses and degenerate rays carry inf/NaN until they are masked
-        return _render(scene, sensor, noise, rng, axial, lateral)
+        return _render(scene, sensor, seeds, axial and noise, lateral and noise, threads)
 
 
-BAND_ROWS = 160  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
+def _check_threads(threads):
+    if threads is None:
+        return default_threads()
+    require(isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1,
+            f"threads must be a positive integer or None, got {threads!r}")
+    return int(threads)
 
 
-def _render(scene, sensor, noise, rng, axial, lateral):
+BAND_ROWS = 80  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
+
+
+def _band_count(height):
+    return -(-int(height) // BAND_ROWS)
+
+
+def _band_seeds(rng, n_bands):
+    """One seed sequence per band of rows, from a single draw of ``rng``: the noise of a frame is a function
+    of the seed and the (fixed) band layout, whatever the number of threads."""
+    entropy = rng.integers(0, 2**63, size=2, dtype=np.int64)
+    return np.random.SeedSequence([int(e) for e in entropy]).spawn(n_bands)
+
+
+def _band_noise(seed, h, w, lateral, axial):
+    """Standard normals for one band (h, w): the lateral jitter (2, h, w) (clipped to ``_JITTER_CLIP``)
+    and the axial draws (h, w), either None when off. SFC64 streams (the fastest NumPy bit generator here)."""
+    n = (2 * lateral + axial) * h * w
+    g = _gaussian_pairs(np.random.Generator(np.random.SFC64(seed)), ((n + 1) // 2,)).reshape(-1)
+    jitter = gauss = None
+    if lateral:
+        jitter = g[:2 * h * w].reshape(2, h, w)
+        np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
+    if axial:
+        gauss = g[2 * h * w * lateral:][:h * w].reshape(h, w)
+    return jitter, gauss
+
+
+_POOLS: dict = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _reset_pools():
+    global _POOLS, _POOLS_LOCK
+    _POOLS, _POOLS_LOCK = {}, threading.Lock()  # a forked child has none of the parent's threads
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_reset_pools)
+
+
+def _pool(workers):
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="nbvjax-render")
+        return pool
+
+
+def _band_order(windows, parts, height, width):
+    """Band indices, the most expensive first (estimated: the band's pixels plus the pixels of each part's
+    camera windows in it, a mesh's counting 4 times for Embree), so that threads finish close together."""
+    cost = []
+    for b0 in range(0, height, BAND_ROWS):
+        b1 = min(height, b0 + BAND_ROWS)
+        c = (b1 - b0) * width
+        for part in parts:
+            weight = 4 if isinstance(part, _MeshPart) else 1
+            for r0, r1, c0, c1 in windows[part.index]:
+                c += weight * max(0, min(r1, b1) - max(r0, b0)) * (c1 - c0)
+        cost.append(c)
+    return sorted(range(len(cost)), key=lambda i: -cost[i])
+
+
+def _run_bands(task, order, threads):
+    """Call ``task(i)`` for each band index i in ``order``, spread over ``threads`` threads, the calling one
+    among them (results must not depend on which thread runs a band or when).
+
+    Bands are handed out one by one from a shared counter; the calling thread takes bands too, so the work
+    finishes even when the pool's threads are busy elsewhere (no deadlock when renders nest or overlap).
+    The first exception is re-raised once every thread has stopped."""
+    n_bands = len(order)
+    helpers = min(threads, n_bands) - 1
+    if helpers <= 0:
+        for i in order:
+            task(i)
+        return
+    counter = itertools.count()
+    failed = []
+
+    def work():
+        while not failed:
+            k = next(counter)  # atomic under the GIL
+            if k >= n_bands:
+                return
+            try:
+                task(order[k])
+            except BaseException as e:  # noqa: BLE001 - re-raised by the caller below
+                failed.append(e)
+                return
+
+    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    work()
+    wait(futures)
+    if failed:
+        raise failed[0]
+
+
+def _render(scene, sensor, seeds, axial, lateral, threads):
     consts = _Consts(sensor)
     intr = consts.intr
     h, w = intr.height, intr.width
-    jitter = gauss = None
-    margin = 1
-    if noise and lateral:
-        jitter = _gaussian_pairs(rng, (h, w))
-        np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
-        jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
-        jitter[1] *= np.float32(1.0 / intr.fy)
-        margin = consts.margin
-    if noise and axial:
-        gauss = _gaussian_pairs(rng, ((h * w + 1) // 2,)).reshape(-1)[:h * w].reshape(h, w)
+    margin = consts.margin if lateral else 1
     parts = _parts(scene)
+    for part in parts:
+        if isinstance(part, _MeshPart):
+            part.body.embree  # build the Embree scene here, not in a band's thread
     windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([consts.baseline, 0.0, 0.0]))
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
     frame = Frame(np.zeros((h, w), np.float32), np.zeros((h, w), np.int8), np.zeros((h, w), np.int8),
                   np.empty((h, w), np.float32), scene.T_world_cam.copy())
     X0, Y0 = _grid(intr)
-    for b0 in range(0, h, BAND_ROWS):
-        b1 = min(h, b0 + BAND_ROWS)
-        band = slice(b0, b1)
-        _render_band(parts, windows, part_labels, consts, margin, X0, Y0[band], b0,
-                     None if jitter is None else jitter[:, band], None if gauss is None else gauss[band],
-                     frame.depth[band], frame.labels[band], frame.status[band], frame.incidence[band])
+
+    def band(i):
+        b0 = i * BAND_ROWS
+        rows = slice(b0, min(h, b0 + BAND_ROWS))
+        jitter = gauss = None
+        if seeds is not None:
+            jitter, gauss = _band_noise(seeds[i], rows.stop - b0, w, lateral, axial)
+        with np.errstate(all="ignore"):  # per thread: misses and degenerate rays carry inf/NaN until masked
+            _render_band(parts, windows, part_labels, consts, margin, X0, Y0[rows], b0, jitter, gauss,
+                         frame.depth[rows], frame.labels[rows], frame.status[rows], frame.incidence[rows])
+
+    _run_bands(band, _band_order(windows[0], parts, h, w) if threads > 1 else range(_band_count(h)), threads)
     return frame
 
 
 def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
-    """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``."""
+    """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``.
+
+    ``jitter`` (2, h, w): the band's unit lateral jitter draws (clipped), ``gauss`` (h, w) its axial
+    draws; None when that noise is off."""
     intr = consts.intr
     h, w = len(Y0), len(X0)
     if jitter is not None:
         s0 = consts.s0
+        jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
+        jitter[1] *= np.float32(1.0 / intr.fy)
         X = jitter[0] * s0
         X += X0[None, :]
         Y = jitter[1] * s0
