@@ -133,10 +133,16 @@ def _lin(x, y, a, b, c):
     return out
 
 
+def _c32(v):
+    """A constant as float32: scalars converted, arrays (already float32, one value per element) as they are."""
+    return v if isinstance(v, np.ndarray) else _F32(v)
+
+
 def _dot3(sx, sy, sz, v):
-    out = sx * _F32(v[0])
-    out += sy * _F32(v[1])
-    out += sz * _F32(v[2])
+    """sx v0 + sy v1 + sz v2 (float32; ``v`` scalars or per-element arrays)."""
+    out = sx * _c32(v[0])
+    out += sy * _c32(v[1])
+    out += sz * _c32(v[2])
     return out
 
 
@@ -181,7 +187,7 @@ def _sphere_entry(x, y, A, c, r2):
 
 def _closest_offset(sx, sy, sz, s, w):
     """w + s d: the point at parameter s of the segments, relative to a reference point (float32)."""
-    return [sx * s + _F32(w[0]), sy * s + _F32(w[1]), sz * s + _F32(w[2])]
+    return [sx * s + _c32(w[0]), sy * s + _c32(w[1]), sz * s + _c32(w[2])]
 
 
 def _norm2(q):
@@ -200,7 +206,7 @@ def _segment_meets_sphere(sx, sy, sz, A, smax, w, r2):
     np.negative(s, out=s)
     np.maximum(s, 0.0, out=s)
     np.minimum(s, smax, out=s)
-    return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _F32(r2)
+    return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _c32(r2)
 
 
 class _CapsulePart(_Part):
@@ -218,6 +224,7 @@ class _CapsulePart(_Part):
             u = self.u
             self.v = np.array([a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]])  # a x u
         self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
+        self._table = None
         self._steps = np.linspace(0.0, 1.0, self.pieces + 1)[:, None]
 
     def hull_sets(self, shift):
@@ -286,41 +293,82 @@ class _CapsulePart(_Part):
         np.divide(1.0, inv, out=inv)
         return p[0] * inv, p[1] * inv, p[2] * inv
 
+    def segment_params(self, o):
+        """The float32 constants of ``_capsule_segments_hit`` for segments starting at ``o`` (camera frame):
+        o - a, o - b (None for a ball), the axis u, -w.u, length - w.u, w.u (w = o - a) and radius^2."""
+        wa = np.asarray(o, np.float64) - self.a
+        if self.length == 0:
+            return wa.astype(np.float32), None, None, None, None, None, _F32(self.r2)
+        wu = float(wa @ self.u)
+        return (wa.astype(np.float32), (np.asarray(o, np.float64) - self.b).astype(np.float32), self.u.astype(np.float32),
+                _F32(-wu), _F32(self.length - wu), _F32(wu), _F32(self.r2))
+
+    def segment_table(self, o):
+        """``segment_params`` of a capsule with a segment (length > 0) as one float32 column (13,), cached
+        for the last ``o`` (the projector: the same for every band of a frame)."""
+        key = tuple(np.asarray(o, np.float64))
+        cached = self._table
+        if cached is None or cached[0] != key:
+            wa, wb, u, *rest = self.segment_params(o)
+            cached = self._table = key, np.concatenate([wa, wb, u, np.array(rest, np.float32)])
+        return cached[1]
+
     def blocks(self, o, sx, sy, sz, A, smax):
-        """Do the segments o + s (sx, sy, sz), s in [0, smax], meet the capsule? (the union of its end balls
-        and its finite cylinder; each test minimises the squared distance along the segment)."""
-        wa = o - self.a
-        hit = _segment_meets_sphere(sx, sy, sz, A, smax, wa, self.r2)
-        if self.length > 0:
-            hit |= _segment_meets_sphere(sx, sy, sz, A, smax, o - self.b, self.r2)
-            # The finite cylinder: the segment's part inside the slab 0 <= axial coordinate <= length,
-            # and on it the point nearest the axis (minimising the squared distance to the axis).
-            u, wu = self.u, float(wa @ self.u)
-            du = _dot3(sx, sy, sz, u)
-            inv = np.divide(1.0, du)
-            s0 = inv * _F32(-wu)
-            s1 = inv * _F32(self.length - wu)
-            lo = np.fmin(s0, s1)
-            hi = np.fmax(s1, s0, out=s1)
-            np.maximum(lo, 0.0, out=lo)
-            np.minimum(hi, smax, out=hi)
-            Ac = du * du
-            np.subtract(A, Ac, out=Ac)
-            np.maximum(Ac, 1e-30, out=Ac)
-            s = _dot3(sx, sy, sz, wa)
-            s -= du * _F32(wu)  # d_perp . w_perp
-            s /= Ac
-            np.negative(s, out=s)
-            np.maximum(s, lo, out=s)
-            np.minimum(s, hi, out=s)
-            q = _closest_offset(sx, sy, sz, s, wa)
-            qu = _dot3(q[0], q[1], q[2], u)
-            for k in range(3):
-                q[k] -= qu * _F32(u[k])
-            cyl = _norm2(q) <= _F32(self.r2)
-            cyl &= lo <= hi
-            hit |= cyl
+        """Do the segments o + s (sx, sy, sz), s in [0, smax], meet the capsule?"""
+        return _capsule_segments_hit(sx, sy, sz, A, smax, *self.segment_params(o))
+
+
+def _capsule_segments_hit(sx, sy, sz, A, smax, wa, wb, u, m_wu, l_wu, wu, r2):
+    """Do the segments o + s d, s in [0, smax] (d = (sx, sy, sz), A = |d|^2), meet a capsule: the union of
+    its end balls and its finite cylinder (each test minimises the squared distance along the segment)?
+
+    Capsule constants from ``_CapsulePart.segment_params`` (float32), either scalars (one capsule) or
+    arrays aligned with the segments (several capsules at once; the same arithmetic element by element):
+    ``wa``, ``wb`` the start relative to the end points a, b ((3,) or (3, n); ``wb`` None for a ball), ``u``
+    the unit axis, ``m_wu``, ``l_wu``, ``wu`` = -w.u, length - w.u, w.u with w = wa, ``r2`` the radius^2.
+    """
+    hit = _segment_meets_sphere(sx, sy, sz, A, smax, wa, r2)
+    if wb is None:
         return hit
+    hit |= _segment_meets_sphere(sx, sy, sz, A, smax, wb, r2)
+    # The finite cylinder: the segment's part inside the slab 0 <= axial coordinate <= length,
+    # and on it the point nearest the axis (minimising the squared distance to the axis).
+    du = _dot3(sx, sy, sz, u)
+    inv = np.divide(1.0, du)
+    s0 = inv * m_wu
+    s1 = inv * l_wu
+    lo = np.fmin(s0, s1)
+    hi = np.fmax(s1, s0, out=s1)
+    np.maximum(lo, 0.0, out=lo)
+    np.minimum(hi, smax, out=hi)
+    Ac = du * du
+    np.subtract(A, Ac, out=Ac)
+    np.maximum(Ac, 1e-30, out=Ac)
+    s = _dot3(sx, sy, sz, wa)
+    s -= du * wu  # d_perp . w_perp
+    s /= Ac
+    np.negative(s, out=s)
+    np.maximum(s, lo, out=s)
+    np.minimum(s, hi, out=s)
+    q = _closest_offset(sx, sy, sz, s, wa)
+    qu = _dot3(q[0], q[1], q[2], u)
+    for k in range(3):
+        q[k] -= qu * u[k]
+    cyl = _norm2(q) <= r2
+    cyl &= lo <= hi
+    hit |= cyl
+    return hit
+
+
+def _capsules_segments_hit(o, capsules, index_lists, flat):
+    """``_capsule_segments_hit`` for several capsules in one vectorised pass: capsule k is tested on the
+    segments at the flat band indices ``index_lists[k]`` (``flat``: the band's sx, sy, sz, A, smax
+    flattened). Returns the indices and whether each segment is blocked."""
+    rows = np.concatenate(index_lists)
+    g = [np.take(a, rows) for a in flat]
+    table = np.stack([c.segment_table(o) for c in capsules], axis=1)  # (13, capsules)
+    p = np.repeat(table, [len(r) for r in index_lists], axis=1)  # (13, segments): each segment's capsule constants
+    return rows, _capsule_segments_hit(*g, p[0:3], p[3:6], p[6:9], p[9], p[10], p[11], p[12])
 
 
 def _box_normal_table(Rc):
@@ -593,6 +641,7 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
     u_proj *= np.float32(intr.fx)
     u_proj += np.float32(intr.cx)
     flat = [a.reshape(-1) for a in (sx, sy, sz, A, smax)]
+    capsules, capsule_rows = [], []  # capsules are tested together at the end (one vectorised pass)
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
             continue  # a convex box holding the projector and every lit point cannot block a segment between them
@@ -624,12 +673,19 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
             if c1 - c0 != w:
                 rows += (rows // (c1 - c0)) * (w - (c1 - c0))
             rows += r0 * w + c0  # ... and into the band
+            if isinstance(part, _CapsulePart) and part.length > 0:
+                capsules.append(part)
+                capsule_rows.append(rows)
+                continue
             g = [np.take(a, rows) for a in flat]
             if isinstance(part, _MeshPart):
                 hit = part.blocks_points(projector, g[0], g[1], g[2], g[4])
             else:
                 hit = part.blocks(projector, *g)
             blocked.reshape(-1)[rows[hit]] = True
+    if capsules:
+        rows, hit = _capsules_segments_hit(projector, capsules, capsule_rows, flat)
+        blocked.reshape(-1)[rows[hit]] = True
     return blocked
 
 
