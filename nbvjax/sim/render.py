@@ -151,8 +151,8 @@ class _Part:
 
     ``cast(x, y, A)`` gives the z-depth of the first hit of the camera rays (x, y, 1) (``A`` = x^2 + y^2 + 1)
     over a window, inf on a miss, float32, and what ``normals`` needs about the hits (face codes, triangle
-    ids or None); ``normals(hits, mask, t, x, y)`` the camera-facing unit normals of the hits selected by
-    ``mask`` (None: all) of that ``cast``, whose t, x and y are given; ``blocks`` whether segments from a
+    ids or None); ``normals(hits, index, t, x, y)`` the camera-facing unit normals of the hits at the flat
+    window indices ``index`` (None: all) of that ``cast``, whose t, x and y are given; ``blocks`` whether segments from a
     point cross the part. Parts keep no per-cast state, so bands of one frame can be cast concurrently.
     """
 
@@ -277,7 +277,7 @@ class _CapsulePart(_Part):
         np.copyto(t, np.inf, where=~(t > 0))
         return t, None
 
-    def normals(self, hits, mask, t, x, y):
+    def normals(self, hits, index, t, x, y):
         """Outward normal at p = t d: from the nearest point of the segment."""
         a, axis = self.a, self.axis
         p = [t * x - _F32(a[0]), t * y - _F32(a[1]), t - _F32(a[2])]
@@ -445,8 +445,8 @@ class _BoxPart(_Part):
         np.copyto(t, np.inf, where=~(t > 0))
         return t, code
 
-    def normals(self, hits, mask, t, x, y):
-        code = hits if mask is None else hits[mask]
+    def normals(self, hits, index, t, x, y):
+        code = hits if index is None else np.take(hits, index)
         return tuple(np.take(self.table[:, j], code) for j in range(3))
 
     def blocks(self, o, sx, sy, sz, A, smax):
@@ -519,9 +519,9 @@ class _MeshPart(_Part):
             t[idx] = np.where(good, t_refined, t_embree)
         return t.reshape(shape), prim.reshape(shape)
 
-    def normals(self, hits, mask, t, x, y):
+    def normals(self, hits, index, t, x, y):
         R = self.T_body_cam[:3, :3]
-        n_body = np.moveaxis(self.body.face_normals[hits if mask is None else hits[mask]], -1, 0)
+        n_body = np.moveaxis(self.body.face_normals[hits if index is None else np.take(hits, index)], -1, 0)
         n_cam = [R[0, k] * n_body[0] + R[1, k] * n_body[1] + R[2, k] * n_body[2] for k in range(3)]  # R^T n
         sign = np.where(n_cam[0] * x + n_cam[1] * y + n_cam[2] > 0, -1.0, 1.0)
         return tuple((sign * n).astype(np.float32) for n in n_cam)
@@ -578,7 +578,7 @@ def _cast_camera(parts, windows, X, Y, A, b0):
     """
     h, w = X.shape
     b1 = b0 + h
-    best_t = best = normals = None
+    best_t = best = normals = flat_xy = None
     # A box holding the camera (the room) covers the image: cast it first, as the background.
     order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
     for part in order:
@@ -602,14 +602,20 @@ def _cast_camera(parts, windows, X, Y, A, b0):
                 best_t = np.full((h, w), np.inf, np.float32)
                 best = np.full((h, w), -1, np.int16)
                 normals = [np.zeros((h, w), np.float32) for _ in range(3)]
-            bt = best_t[sl]
-            closer = t < bt
-            if not closer.any():
+            closer = np.flatnonzero(t < best_t[sl])  # flat indices into the window ...
+            if not closer.size:
                 continue
-            np.copyto(bt, t, where=closer)
-            best[sl][closer] = part.index
-            for n, v in zip(normals, part.normals(hits, closer, t[closer], x[closer], y[closer])):
-                n[sl][closer] = v
+            rows = closer + (r0 * w + c0)  # ... and into the band
+            if c1 - c0 != w:
+                rows += (closer // (c1 - c0)) * (w - (c1 - c0))
+            if flat_xy is None:
+                flat_xy = [np.ascontiguousarray(a).reshape(-1) for a in (X, Y)]
+            tc = np.take(t, closer)
+            best_t.reshape(-1)[rows] = tc
+            best.reshape(-1)[rows] = part.index
+            vals = part.normals(hits, closer, tc, np.take(flat_xy[0], rows), np.take(flat_xy[1], rows))
+            for n, v in zip(normals, vals):
+                n.reshape(-1)[rows] = v
     if best_t is None:
         best_t = np.full((h, w), np.inf, np.float32)
         best = np.full((h, w), -1, np.int16)
