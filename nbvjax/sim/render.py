@@ -96,15 +96,16 @@ def _rects(points, intr, margin):
     c0 = np.maximum(0, np.floor(u.min(axis=1)).astype(np.int64) - margin)
     c1 = np.minimum(w, np.ceil(u.max(axis=1)).astype(np.int64) + margin + 1)
     out = []
-    for k in range(len(points)):
-        if not front[k].any():
+    for some, every, a, b, c, d in zip(front.any(axis=1).tolist(), front.all(axis=1).tolist(), r0.tolist(), r1.tolist(),
+                                       c0.tolist(), c1.tolist()):
+        if not some:
             out.append(None)
-        elif not front[k].all():
+        elif not every:
             out.append((0, h, 0, w))
-        elif r0[k] >= r1[k] or c0[k] >= c1[k]:
+        elif a >= b or c >= d:
             out.append(None)
         else:
-            out.append((int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k])))
+            out.append((a, b, c, d))
     return out
 
 
@@ -209,6 +210,14 @@ def _segment_meets_sphere(sx, sy, sz, A, smax, w, r2):
     return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _c32(r2)
 
 
+@functools.lru_cache(maxsize=8)
+def _steps(pieces):
+    """(pieces + 1, 1) parameters 0 .. 1 of the points splitting a segment into ``pieces`` (read-only)."""
+    steps = np.linspace(0.0, 1.0, pieces + 1)[:, None]
+    steps.flags.writeable = False
+    return steps
+
+
 class _CapsulePart(_Part):
     def __init__(self, index, label, a, b, radius):
         super().__init__(index, label)
@@ -225,7 +234,7 @@ class _CapsulePart(_Part):
             self.v = np.array([a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]])  # a x u
         self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
         self._table = None
-        self._steps = np.linspace(0.0, 1.0, self.pieces + 1)[:, None]
+        self._steps = _steps(self.pieces)
 
     def hull_sets(self, shift):
         """Point sets (8, 3) whose hulls cover the part (see ``_windows``): the cubes around the balls at
