@@ -728,17 +728,23 @@ def _acos32(cos, one_minus_cos=None, coefs=_ACOS):
     return p
 
 
-def _gaussian_pairs(rng, shape):
-    """Independent standard normal pairs (2, *shape) float32 by Box-Muller from float32 uniforms (radius
-    sqrt(-2 ln u) with u in (0, 1], exact up to the 2^-24 grid of the uniforms: |e| < 5.8)."""
-    u = rng.random((2, *shape), dtype=np.float32)
-    r = np.subtract(np.float32(1.0), u[0], out=u[0])
+def _gaussian_pairs(bitgen, n):
+    """n independent standard normal pairs, (2, n) float32, by Box-Muller from 24-bit uniforms: each raw
+    64-bit output of ``bitgen`` (a NumPy BitGenerator) gives two 32-bit words, whose top 24 bits k give
+    u = (k + 1) 2^-24 in (0, 1] for the radius sqrt(-2 ln u) and k 2^-24 in [0, 1) for the angle (the
+    uniforms NumPy's float32 ``random`` makes, without its per-number overhead). Exact up to that 2^-24
+    grid: |e| < 5.8."""
+    bits = bitgen.random_raw(n).view(np.uint32)
+    bits >>= np.uint32(8)
+    u = bits.view(np.int32).astype(np.float32)  # k in [0, 2^24), exact in float32
+    r, angle = u[:n], u[n:]
+    r += np.float32(1.0)
+    r *= np.float32(2.0**-24)
     np.log(r, out=r)
     r *= np.float32(-2.0)
     np.sqrt(r, out=r)
-    angle = u[1]
-    angle *= np.float32(2.0 * np.pi)
-    out = np.empty_like(u)
+    angle *= np.float32(2.0 * np.pi * 2.0**-24)
+    out = bits.view(np.float32).reshape(2, n)  # the raw words are spent: reuse their memory
     np.cos(angle, out=out[0])
     sin = np.multiply(out[0], out[0], out=out[1])
     np.subtract(np.float32(1.0), sin, out=sin)
@@ -780,6 +786,39 @@ def _grid(intr):
 
 
 MAX_DEFAULT_THREADS = 4
+HEAP_TOP_PAD = 64 << 20  # bytes glibc keeps at the top of each malloc heap once ``render`` has run (see ``_keep_heap``)
+_MMAP_THRESHOLD = 32 << 20  # glibc's own ceiling for its dynamic mmap threshold
+_heap_kept = False
+
+
+def _keep_heap():
+    """Once per process, on glibc: ask malloc to keep ``HEAP_TOP_PAD`` bytes when it trims its heaps
+    (mallopt M_TOP_PAD) and to serve blocks under 32 MiB from them (M_MMAP_THRESHOLD; setting the pad
+    freezes glibc's dynamic threshold, so it is set to the ceiling that dynamic rule climbs to).
+
+    A frame allocates and frees ~25 MB of band-sized temporaries (~0.2 MB each); with glibc's defaults
+    they go back to the OS between uses and are faulted in again (~6000 page faults, ~15 % of the CPU
+    time of a frame). The pad bounds the memory kept. ``NBVJAX_RENDER_HEAP_PAD`` (bytes) overrides the
+    pad, 0 leaves malloc alone, as do glibc's own ``MALLOC_TOP_PAD_`` / ``MALLOC_MMAP_THRESHOLD_``."""
+    global _heap_kept
+    if _heap_kept:
+        return
+    _heap_kept = True
+    env = os.environ.get("NBVJAX_RENDER_HEAP_PAD", "").strip()
+    pad = int(env) if env.isdigit() else HEAP_TOP_PAD
+    if pad <= 0 or "MALLOC_TOP_PAD_" in os.environ or "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
+            return  # not glibc
+        M_TOP_PAD, M_MMAP_THRESHOLD = -2, -3
+        libc.mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(_MMAP_THRESHOLD))
+        libc.mallopt(ctypes.c_int(M_TOP_PAD), ctypes.c_int(min(pad, 2**31 - 1)))
+    except (OSError, AttributeError, ValueError):
+        return
 
 
 def default_threads() -> int:
@@ -821,6 +860,7 @@ def render(
     sensor = DepthSensor.primesense() if sensor is None else sensor
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
     threads = _check_threads(threads)
+    _keep_heap()
     seeds = None
     if noise and (axial or lateral):
         seeds = _band_seeds(_as_rng(rng), _band_count(sensor.intrinsics.height))
@@ -854,7 +894,7 @@ def _band_noise(seed, h, w, lateral, axial):
     """Standard normals for one band (h, w): the lateral jitter (2, h, w) (clipped to ``_JITTER_CLIP``)
     and the axial draws (h, w), either None when off. SFC64 streams (the fastest NumPy bit generator here)."""
     n = (2 * lateral + axial) * h * w
-    g = _gaussian_pairs(np.random.Generator(np.random.SFC64(seed)), ((n + 1) // 2,)).reshape(-1)
+    g = _gaussian_pairs(np.random.SFC64(seed), (n + 1) // 2).reshape(-1)
     jitter = gauss = None
     if lateral:
         jitter = g[:2 * h * w].reshape(2, h, w)
