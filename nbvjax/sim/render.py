@@ -876,7 +876,7 @@ def _check_threads(threads):
     return int(threads)
 
 
-BAND_ROWS = 80  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
+BAND_ROWS = 160  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
 
 
 def _band_count(height):
