@@ -588,6 +588,7 @@ def _cast_camera(parts, windows, X, Y, A, b0):
     h, w = X.shape
     b1 = b0 + h
     best_t = best = normals = flat_xy = None
+    capsules = False
     # A box holding the camera (the room) covers the image: cast it first, as the background.
     order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
     for part in order:
@@ -622,6 +623,9 @@ def _cast_camera(parts, windows, X, Y, A, b0):
             tc = np.take(t, closer)
             best_t.reshape(-1)[rows] = tc
             best.reshape(-1)[rows] = part.index
+            if isinstance(part, _CapsulePart):
+                capsules = True  # normals once at the end, for the pixels the capsules keep
+                continue
             vals = part.normals(hits, closer, tc, np.take(flat_xy[0], rows), np.take(flat_xy[1], rows))
             for n, v in zip(normals, vals):
                 n.reshape(-1)[rows] = v
@@ -629,7 +633,38 @@ def _cast_camera(parts, windows, X, Y, A, b0):
         best_t = np.full((h, w), np.inf, np.float32)
         best = np.full((h, w), -1, np.int16)
         normals = [np.zeros((h, w), np.float32) for _ in range(3)]
+    if capsules:
+        _capsule_normals(parts, best_t, best, X, Y, normals)
     return best_t, best, normals
+
+
+def _capsule_normals(parts, best_t, best, X, Y, normals):
+    """Write the outward unit normals of the pixels whose nearest hit ``best`` is a capsule into ``normals``
+    (all capsules in one pass, each pixel with its capsule's constants; the arithmetic of
+    ``_CapsulePart.normals``, a ball's projection onto its segment being a no-op)."""
+    is_capsule = np.array([False] + [isinstance(p, _CapsulePart) for p in parts])
+    rows = np.flatnonzero(np.take(is_capsule, best.reshape(-1) + 1))
+    if not rows.size:
+        return
+    table = np.zeros((9, len(parts)), np.float32)  # a, axis / |axis|^2, axis per part (0 for balls)
+    for p in parts:
+        if isinstance(p, _CapsulePart):
+            table[0:3, p.index] = p.a
+            if p.L2 > 0:
+                table[3:6, p.index] = p.axis / p.L2
+                table[6:9, p.index] = p.axis
+    c = np.take(table, np.take(best, rows), axis=1)
+    t = np.take(best_t, rows)
+    p = [t * np.take(X, rows) - c[0], t * np.take(Y, rows) - c[1], t - c[2]]
+    s = _dot3(p[0], p[1], p[2], c[3:6])
+    np.clip(s, 0.0, 1.0, out=s)
+    for k in range(3):
+        p[k] -= s * c[6 + k]
+    inv = _norm2(p)
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    for n, v in zip(normals, p):
+        n.reshape(-1)[rows] = v * inv
 
 
 def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, baseline, intr, margin, b0):
