@@ -3,7 +3,8 @@
 Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s`` (wall clock) and
 ``cpu_ms_per_frame`` (process time summed over the render threads, steadier on a shared machine), with
 ``threads`` (bands rendered concurrently; default ``nbvjax.sim.render.default_threads()``) and, for
-comparison, the same with noise on one thread (``frames_per_s_1_thread``, ``cpu_ms_per_frame_1_thread``).
+comparison, the same with noise on one thread (``frames_per_s_1_thread``, ``cpu_ms_per_frame_1_thread``),
+and the minor page faults per noisy frame (``page_faults_per_frame``).
 Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH] [--threads N]
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import time
 
 import numpy as np
@@ -63,13 +65,15 @@ def main(argv=None):
     counts = {name: int(np.sum(frame.labels == lab)) for name, lab in
               (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))}
     print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
-    results, cpu_ms = {}, {}
+    results, cpu_ms, faults = {}, {}, {}
     for key, noise, n_threads in ((False, False, threads), (True, True, threads), ("1", True, 1)):
         start, cpu = time.perf_counter(), time.process_time()
+        minflt = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         for _ in range(n):
             render(scene, sensor, noise=noise, rng=rng, threads=n_threads)
         results[key] = n / (time.perf_counter() - start)
         cpu_ms[key] = (time.process_time() - cpu) / n * 1000
+        faults[key] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - minflt) / n
         print(f"noise={noise}, {n_threads} thread(s): {results[key]:.2f} frames/s over {n} frames (640x480), "
               f"{cpu_ms[key]:.1f} ms CPU per frame")
     start = time.perf_counter()
@@ -80,6 +84,7 @@ def main(argv=None):
     print(json.dumps({"frames_per_s": round(results[True], 3), "frames_per_s_noise_free": round(results[False], 3),
                       "cpu_ms_per_frame": round(cpu_ms[True], 2), "cpu_ms_per_frame_noise_free": round(cpu_ms[False], 2),
                       "threads": threads, "frames_per_s_1_thread": round(results["1"], 3), "cpu_ms_per_frame_1_thread": round(cpu_ms["1"], 2),
+                      "page_faults_per_frame": round(faults[True], 1),
                       "width": 640, "height": 480, "frames": n, "scene_ms": round(scene_s * 1000, 2), "labels": counts}))
 
 

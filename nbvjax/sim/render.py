@@ -26,6 +26,13 @@ Per pixel (OpenCV camera frame, z-depth in metres):
 
 Labels (``bodies.NONE/OBJECT/HAND/ARM/TABLE/ROOM``) name what the camera ray hit first, whether or
 not a depth came back; ``status`` says why a pixel has no depth.
+
+Every per-pixel stage runs over bands of ``BAND_ROWS`` image rows, which a small thread pool renders
+concurrently (``render(threads=...)``, default ``default_threads()``; NumPy and Embree release the GIL).
+Each band draws its noise from its own SFC64 stream, spawned from one draw of the caller's seed or
+Generator, so a frame depends on the seed only, not on the thread count. On glibc the first ``render``
+asks malloc to keep freed memory in its heaps (``_keep_heap``), which saves the page faults of
+re-touching the per-band temporaries every frame.
 """
 
 from __future__ import annotations
@@ -634,14 +641,15 @@ def _cast_camera(parts, windows, X, Y, A, b0):
         best = np.full((h, w), -1, np.int16)
         normals = [np.zeros((h, w), np.float32) for _ in range(3)]
     if capsules:
-        _capsule_normals(parts, best_t, best, X, Y, normals)
+        _capsule_normals(parts, best_t, best, flat_xy[0], flat_xy[1], normals)
     return best_t, best, normals
 
 
-def _capsule_normals(parts, best_t, best, X, Y, normals):
+def _capsule_normals(parts, best_t, best, x, y, normals):
     """Write the outward unit normals of the pixels whose nearest hit ``best`` is a capsule into ``normals``
     (all capsules in one pass, each pixel with its capsule's constants; the arithmetic of
-    ``_CapsulePart.normals``, a ball's projection onto its segment being a no-op)."""
+    ``_CapsulePart.normals``, a ball's projection onto its segment being a no-op). ``x``, ``y``: the band's
+    ray coordinates, flattened."""
     is_capsule = np.array([False] + [isinstance(p, _CapsulePart) for p in parts])
     rows = np.flatnonzero(np.take(is_capsule, best.reshape(-1) + 1))
     if not rows.size:
@@ -655,7 +663,7 @@ def _capsule_normals(parts, best_t, best, X, Y, normals):
                 table[6:9, p.index] = p.axis
     c = np.take(table, np.take(best, rows), axis=1)
     t = np.take(best_t, rows)
-    p = [t * np.take(X, rows) - c[0], t * np.take(Y, rows) - c[1], t - c[2]]
+    p = [t * np.take(x, rows) - c[0], t * np.take(y, rows) - c[1], t - c[2]]
     s = _dot3(p[0], p[1], p[2], c[3:6])
     np.clip(s, 0.0, 1.0, out=s)
     for k in range(3):
