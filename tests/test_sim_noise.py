@@ -63,3 +63,23 @@ def test_noise_is_seedable_and_noise_free_is_exact():
     assert np.mean(a.depth != c.depth) > 0.9
     clean = render(scene, SENSOR, noise=False)
     assert np.abs(clean.depth[clean.depth > 0] - ref[clean.depth > 0]).max() < 1e-4
+
+
+def test_noise_of_different_row_bands_is_independent():
+    """Each band of rows has its own stream: the axial residuals of rows one band apart are uncorrelated,
+    and a band's noise does not repeat in the next frame with another seed."""
+    import importlib
+
+    band = importlib.import_module("nbvjax.sim.render").BAND_ROWS
+    scene, ref, theta, _ = _plane(1.0, 0.0)
+    residual = []
+    for seed in (4, 5):
+        frame = render(scene, SENSOR, noise=True, lateral=False, rng=seed)
+        ok = (frame.depth > 0) & (ref > 0)
+        assert ok.all()
+        residual.append((frame.depth - ref) / np.asarray(SENSOR.axial_sigma(ref, theta)))
+    r = residual[0]
+    for r0 in range(0, INTR.height - band, band):
+        a, b = r[r0:r0 + band].ravel(), r[r0 + band:r0 + 2 * band].ravel()
+        assert abs(np.corrcoef(a, b)[0, 1]) < 0.02
+    assert abs(np.corrcoef(residual[0].ravel(), residual[1].ravel())[0, 1]) < 0.02
