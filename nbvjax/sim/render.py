@@ -462,7 +462,7 @@ class _BoxPart(_Part):
         return t, code
 
     def normals(self, hits, index, t, x, y):
-        code = hits if index is None else np.take(hits, index)
+        code = (hits if index is None else np.take(hits, index)).astype(np.intp)  # converted once, not per take
         return tuple(np.take(self.table[:, j], code) for j in range(3))
 
     def blocks(self, o, sx, sy, sz, A, smax):
@@ -595,7 +595,7 @@ def _cast_camera(parts, windows, X, Y, A, b0):
     h, w = X.shape
     b1 = b0 + h
     best_t = best = normals = flat_xy = None
-    capsules = False
+    capsule_rows = []
     # A box holding the camera (the room) covers the image: cast it first, as the background.
     order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
     for part in order:
@@ -631,7 +631,7 @@ def _cast_camera(parts, windows, X, Y, A, b0):
             best_t.reshape(-1)[rows] = tc
             best.reshape(-1)[rows] = part.index
             if isinstance(part, _CapsulePart):
-                capsules = True  # normals once at the end, for the pixels the capsules keep
+                capsule_rows.append(rows)  # normals once at the end, for the pixels the capsules keep
                 continue
             vals = part.normals(hits, closer, tc, np.take(flat_xy[0], rows), np.take(flat_xy[1], rows))
             for n, v in zip(normals, vals):
@@ -640,18 +640,18 @@ def _cast_camera(parts, windows, X, Y, A, b0):
         best_t = np.full((h, w), np.inf, np.float32)
         best = np.full((h, w), -1, np.int16)
         normals = [np.zeros((h, w), np.float32) for _ in range(3)]
-    if capsules:
-        _capsule_normals(parts, best_t, best, flat_xy[0], flat_xy[1], normals)
+    if capsule_rows:
+        _capsule_normals(parts, best_t, best, flat_xy[0], flat_xy[1], normals, np.concatenate(capsule_rows))
     return best_t, best, normals
 
 
-def _capsule_normals(parts, best_t, best, x, y, normals):
-    """Write the outward unit normals of the pixels whose nearest hit ``best`` is a capsule into ``normals``
-    (all capsules in one pass, each pixel with its capsule's constants; the arithmetic of
-    ``_CapsulePart.normals``, a ball's projection onto its segment being a no-op). ``x``, ``y``: the band's
-    ray coordinates, flattened."""
+def _capsule_normals(parts, best_t, best, x, y, normals, rows):
+    """Write the outward unit normals of the pixels among the flat band indices ``rows`` (repeats allowed)
+    whose nearest hit ``best`` is a capsule into ``normals`` (all capsules in one pass, each pixel with its
+    capsule's constants; the arithmetic of ``_CapsulePart.normals``, a ball's projection onto its segment
+    being a no-op). ``x``, ``y``: the band's ray coordinates, flattened."""
     is_capsule = np.array([False] + [isinstance(p, _CapsulePart) for p in parts])
-    rows = np.flatnonzero(np.take(is_capsule, best.reshape(-1) + 1))
+    rows = rows[np.take(is_capsule, np.take(best, rows).astype(np.intp) + 1)]
     if not rows.size:
         return
     table = np.zeros((9, len(parts)), np.float32)  # a, axis / |axis|^2, axis per part (0 for balls)
