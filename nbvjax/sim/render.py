@@ -26,11 +26,23 @@ Per pixel (OpenCV camera frame, z-depth in metres):
 
 Labels (``bodies.NONE/OBJECT/HAND/ARM/TABLE/ROOM``) name what the camera ray hit first, whether or
 not a depth came back; ``status`` says why a pixel has no depth.
+
+Every per-pixel stage runs over bands of ``BAND_ROWS`` image rows, which a small thread pool renders
+concurrently (``render(threads=...)``, default ``default_threads()``; NumPy and Embree release the GIL).
+Each band draws its noise from its own SFC64 stream, spawned from one draw of the caller's seed or
+Generator, so a frame depends on the seed only, not on the thread count. On glibc the first ``render``
+asks malloc to keep freed memory in its heaps (``_keep_heap``), which saves the page faults of
+re-touching the per-band temporaries every frame.
 """
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,15 +103,16 @@ def _rects(points, intr, margin):
     c0 = np.maximum(0, np.floor(u.min(axis=1)).astype(np.int64) - margin)
     c1 = np.minimum(w, np.ceil(u.max(axis=1)).astype(np.int64) + margin + 1)
     out = []
-    for k in range(len(points)):
-        if not front[k].any():
+    for some, every, a, b, c, d in zip(front.any(axis=1).tolist(), front.all(axis=1).tolist(), r0.tolist(), r1.tolist(),
+                                       c0.tolist(), c1.tolist()):
+        if not some:
             out.append(None)
-        elif not front[k].all():
+        elif not every:
             out.append((0, h, 0, w))
-        elif r0[k] >= r1[k] or c0[k] >= c1[k]:
+        elif a >= b or c >= d:
             out.append(None)
         else:
-            out.append((int(r0[k]), int(r1[k]), int(c0[k]), int(c1[k])))
+            out.append((a, b, c, d))
     return out
 
 
@@ -128,10 +141,16 @@ def _lin(x, y, a, b, c):
     return out
 
 
+def _c32(v):
+    """A constant as float32: scalars converted, arrays (already float32, one value per element) as they are."""
+    return v if isinstance(v, np.ndarray) else _F32(v)
+
+
 def _dot3(sx, sy, sz, v):
-    out = sx * _F32(v[0])
-    out += sy * _F32(v[1])
-    out += sz * _F32(v[2])
+    """sx v0 + sy v1 + sz v2 (float32; ``v`` scalars or per-element arrays)."""
+    out = sx * _c32(v[0])
+    out += sy * _c32(v[1])
+    out += sz * _c32(v[2])
     return out
 
 
@@ -139,9 +158,10 @@ class _Part:
     """One thing the renderer intersects, in the camera frame of the current frame.
 
     ``cast(x, y, A)`` gives the z-depth of the first hit of the camera rays (x, y, 1) (``A`` = x^2 + y^2 + 1)
-    over a window, inf on a miss, float32; ``normals(mask, t, x, y)`` the camera-facing unit normals of
-    the hits selected by ``mask`` (of the last ``cast``), whose t, x and y are given; ``blocks`` whether
-    segments from a point cross the part.
+    over a window, inf on a miss, float32, and what ``normals`` needs about the hits (face codes, triangle
+    ids or None); ``normals(hits, index, t, x, y)`` the camera-facing unit normals of the hits at the flat
+    window indices ``index`` (None: all) of that ``cast``, whose t, x and y are given; ``blocks`` whether segments from a
+    point cross the part. Parts keep no per-cast state, so bands of one frame can be cast concurrently.
     """
 
     convex = True  # a convex part cannot shadow the points on its own surface from the projector
@@ -175,7 +195,7 @@ def _sphere_entry(x, y, A, c, r2):
 
 def _closest_offset(sx, sy, sz, s, w):
     """w + s d: the point at parameter s of the segments, relative to a reference point (float32)."""
-    return [sx * s + _F32(w[0]), sy * s + _F32(w[1]), sz * s + _F32(w[2])]
+    return [sx * s + _c32(w[0]), sy * s + _c32(w[1]), sz * s + _c32(w[2])]
 
 
 def _norm2(q):
@@ -194,7 +214,15 @@ def _segment_meets_sphere(sx, sy, sz, A, smax, w, r2):
     np.negative(s, out=s)
     np.maximum(s, 0.0, out=s)
     np.minimum(s, smax, out=s)
-    return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _F32(r2)
+    return _norm2(_closest_offset(sx, sy, sz, s, w)) <= _c32(r2)
+
+
+@functools.lru_cache(maxsize=8)
+def _steps(pieces):
+    """(pieces + 1, 1) parameters 0 .. 1 of the points splitting a segment into ``pieces`` (read-only)."""
+    steps = np.linspace(0.0, 1.0, pieces + 1)[:, None]
+    steps.flags.writeable = False
+    return steps
 
 
 class _CapsulePart(_Part):
@@ -212,7 +240,8 @@ class _CapsulePart(_Part):
             u = self.u
             self.v = np.array([a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]])  # a x u
         self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
-        self._steps = np.linspace(0.0, 1.0, self.pieces + 1)[:, None]
+        self._table = None
+        self._steps = _steps(self.pieces)
 
     def hull_sets(self, shift):
         """Point sets (8, 3) whose hulls cover the part (see ``_windows``): the cubes around the balls at
@@ -262,9 +291,9 @@ class _CapsulePart(_Part):
             np.copyto(tc, np.nan, where=outside)
             np.fmin(t, tc, out=t)
         np.copyto(t, np.inf, where=~(t > 0))
-        return t
+        return t, None
 
-    def normals(self, mask, t, x, y):
+    def normals(self, hits, index, t, x, y):
         """Outward normal at p = t d: from the nearest point of the segment."""
         a, axis = self.a, self.axis
         p = [t * x - _F32(a[0]), t * y - _F32(a[1]), t - _F32(a[2])]
@@ -280,41 +309,82 @@ class _CapsulePart(_Part):
         np.divide(1.0, inv, out=inv)
         return p[0] * inv, p[1] * inv, p[2] * inv
 
+    def segment_params(self, o):
+        """The float32 constants of ``_capsule_segments_hit`` for segments starting at ``o`` (camera frame):
+        o - a, o - b (None for a ball), the axis u, -w.u, length - w.u, w.u (w = o - a) and radius^2."""
+        wa = np.asarray(o, np.float64) - self.a
+        if self.length == 0:
+            return wa.astype(np.float32), None, None, None, None, None, _F32(self.r2)
+        wu = float(wa @ self.u)
+        return (wa.astype(np.float32), (np.asarray(o, np.float64) - self.b).astype(np.float32), self.u.astype(np.float32),
+                _F32(-wu), _F32(self.length - wu), _F32(wu), _F32(self.r2))
+
+    def segment_table(self, o):
+        """``segment_params`` of a capsule with a segment (length > 0) as one float32 column (13,), cached
+        for the last ``o`` (the projector: the same for every band of a frame)."""
+        key = tuple(np.asarray(o, np.float64))
+        cached = self._table
+        if cached is None or cached[0] != key:
+            wa, wb, u, *rest = self.segment_params(o)
+            cached = self._table = key, np.concatenate([wa, wb, u, np.array(rest, np.float32)])
+        return cached[1]
+
     def blocks(self, o, sx, sy, sz, A, smax):
-        """Do the segments o + s (sx, sy, sz), s in [0, smax], meet the capsule? (the union of its end balls
-        and its finite cylinder; each test minimises the squared distance along the segment)."""
-        wa = o - self.a
-        hit = _segment_meets_sphere(sx, sy, sz, A, smax, wa, self.r2)
-        if self.length > 0:
-            hit |= _segment_meets_sphere(sx, sy, sz, A, smax, o - self.b, self.r2)
-            # The finite cylinder: the segment's part inside the slab 0 <= axial coordinate <= length,
-            # and on it the point nearest the axis (minimising the squared distance to the axis).
-            u, wu = self.u, float(wa @ self.u)
-            du = _dot3(sx, sy, sz, u)
-            inv = np.divide(1.0, du)
-            s0 = inv * _F32(-wu)
-            s1 = inv * _F32(self.length - wu)
-            lo = np.fmin(s0, s1)
-            hi = np.fmax(s1, s0, out=s1)
-            np.maximum(lo, 0.0, out=lo)
-            np.minimum(hi, smax, out=hi)
-            Ac = du * du
-            np.subtract(A, Ac, out=Ac)
-            np.maximum(Ac, 1e-30, out=Ac)
-            s = _dot3(sx, sy, sz, wa)
-            s -= du * _F32(wu)  # d_perp . w_perp
-            s /= Ac
-            np.negative(s, out=s)
-            np.maximum(s, lo, out=s)
-            np.minimum(s, hi, out=s)
-            q = _closest_offset(sx, sy, sz, s, wa)
-            qu = _dot3(q[0], q[1], q[2], u)
-            for k in range(3):
-                q[k] -= qu * _F32(u[k])
-            cyl = _norm2(q) <= _F32(self.r2)
-            cyl &= lo <= hi
-            hit |= cyl
+        """Do the segments o + s (sx, sy, sz), s in [0, smax], meet the capsule?"""
+        return _capsule_segments_hit(sx, sy, sz, A, smax, *self.segment_params(o))
+
+
+def _capsule_segments_hit(sx, sy, sz, A, smax, wa, wb, u, m_wu, l_wu, wu, r2):
+    """Do the segments o + s d, s in [0, smax] (d = (sx, sy, sz), A = |d|^2), meet a capsule: the union of
+    its end balls and its finite cylinder (each test minimises the squared distance along the segment)?
+
+    Capsule constants from ``_CapsulePart.segment_params`` (float32), either scalars (one capsule) or
+    arrays aligned with the segments (several capsules at once; the same arithmetic element by element):
+    ``wa``, ``wb`` the start relative to the end points a, b ((3,) or (3, n); ``wb`` None for a ball), ``u``
+    the unit axis, ``m_wu``, ``l_wu``, ``wu`` = -w.u, length - w.u, w.u with w = wa, ``r2`` the radius^2.
+    """
+    hit = _segment_meets_sphere(sx, sy, sz, A, smax, wa, r2)
+    if wb is None:
         return hit
+    hit |= _segment_meets_sphere(sx, sy, sz, A, smax, wb, r2)
+    # The finite cylinder: the segment's part inside the slab 0 <= axial coordinate <= length,
+    # and on it the point nearest the axis (minimising the squared distance to the axis).
+    du = _dot3(sx, sy, sz, u)
+    inv = np.divide(1.0, du)
+    s0 = inv * m_wu
+    s1 = inv * l_wu
+    lo = np.fmin(s0, s1)
+    hi = np.fmax(s1, s0, out=s1)
+    np.maximum(lo, 0.0, out=lo)
+    np.minimum(hi, smax, out=hi)
+    Ac = du * du
+    np.subtract(A, Ac, out=Ac)
+    np.maximum(Ac, 1e-30, out=Ac)
+    s = _dot3(sx, sy, sz, wa)
+    s -= du * wu  # d_perp . w_perp
+    s /= Ac
+    np.negative(s, out=s)
+    np.maximum(s, lo, out=s)
+    np.minimum(s, hi, out=s)
+    q = _closest_offset(sx, sy, sz, s, wa)
+    qu = _dot3(q[0], q[1], q[2], u)
+    for k in range(3):
+        q[k] -= qu * u[k]
+    cyl = _norm2(q) <= r2
+    cyl &= lo <= hi
+    hit |= cyl
+    return hit
+
+
+def _capsules_segments_hit(o, capsules, index_lists, flat):
+    """``_capsule_segments_hit`` for several capsules in one vectorised pass: capsule k is tested on the
+    segments at the flat band indices ``index_lists[k]`` (``flat``: the band's sx, sy, sz, A, smax
+    flattened). Returns the indices and whether each segment is blocked."""
+    rows = np.concatenate(index_lists)
+    g = [np.take(a, rows) for a in flat]
+    table = np.stack([c.segment_table(o) for c in capsules], axis=1)  # (13, capsules)
+    p = np.repeat(table, [len(r) for r in index_lists], axis=1)  # (13, segments): each segment's capsule constants
+    return rows, _capsule_segments_hit(*g, p[0:3], p[3:6], p[6:9], p[9], p[10], p[11], p[12])
 
 
 def _box_normal_table(Rc):
@@ -331,7 +401,6 @@ class _BoxPart(_Part):
         self.Rc, self.oc, self.half = Rc, oc, half
         self.inside = bool(np.all(np.abs(Rc.T @ (-oc)) < half))
         self.table = _box_normal_table(Rc)
-        self.code = None
 
     def corners(self):
         return self.oc + (_CUBE * self.half) @ self.Rc.T
@@ -369,9 +438,8 @@ class _BoxPart(_Part):
                 np.copyto(code, face + np.int8(2 * k), where=lo > t_near)
                 np.fmax(t_near, lo, out=t_near)
                 np.fmin(t_far, hi, out=t_far)
-        self.code = code
         np.copyto(t_near, np.inf, where=~((t_near <= t_far) & (t_near > 0)))
-        return t_near
+        return t_near, code
 
     def _cast_inside(self, x, y):
         """Camera inside the box: the exit face. 1 / t is linear in the ray: 1/t = max_k d_k / (m_k +- h_k)."""
@@ -389,13 +457,12 @@ class _BoxPart(_Part):
             else:
                 np.copyto(code, face + np.int8(2 * k), where=wk > best)
                 np.maximum(best, wk, out=best)
-        self.code = code
         t = np.divide(1.0, best, out=best)
         np.copyto(t, np.inf, where=~(t > 0))
-        return t
+        return t, code
 
-    def normals(self, mask, t, x, y):
-        code = self.code if mask is None else self.code[mask]
+    def normals(self, hits, index, t, x, y):
+        code = (hits if index is None else np.take(hits, index)).astype(np.intp)  # converted once, not per take
         return tuple(np.take(self.table[:, j], code) for j in range(3))
 
     def blocks(self, o, sx, sy, sz, A, smax):
@@ -427,7 +494,6 @@ class _MeshPart(_Part):
         lo, hi = body.box
         corners = 0.5 * (lo + hi) + 0.5 * (hi - lo) * _CUBE
         self.corners = corners @ T_cam_body[:3, :3].T + T_cam_body[:3, 3]
-        self.prim = None
 
     def hull_sets(self, shift):
         c, p = (self.center, self.corners) if shift is None else (self.center - shift, self.corners - shift)
@@ -467,12 +533,11 @@ class _MeshPart(_Part):
             # Keep Embree's value if the float64 plane hit disagrees by more than float32 could explain.
             good = ok & (np.abs(t_refined - t_embree) <= 1e-4 * np.maximum(1.0, t_embree))
             t[idx] = np.where(good, t_refined, t_embree)
-        self.prim = prim.reshape(shape)
-        return t.reshape(shape)
+        return t.reshape(shape), prim.reshape(shape)
 
-    def normals(self, mask, t, x, y):
+    def normals(self, hits, index, t, x, y):
         R = self.T_body_cam[:3, :3]
-        n_body = np.moveaxis(self.body.face_normals[self.prim if mask is None else self.prim[mask]], -1, 0)
+        n_body = np.moveaxis(self.body.face_normals[hits if index is None else np.take(hits, index)], -1, 0)
         n_cam = [R[0, k] * n_body[0] + R[1, k] * n_body[1] + R[2, k] * n_body[2] for k in range(3)]  # R^T n
         sign = np.where(n_cam[0] * x + n_cam[1] * y + n_cam[2] > 0, -1.0, 1.0)
         return tuple((sign * n).astype(np.float32) for n in n_cam)
@@ -529,7 +594,8 @@ def _cast_camera(parts, windows, X, Y, A, b0):
     """
     h, w = X.shape
     b1 = b0 + h
-    best_t = best = normals = None
+    best_t = best = normals = flat_xy = None
+    capsule_rows = []
     # A box holding the camera (the room) covers the image: cast it first, as the background.
     order = sorted(parts, key=lambda p: not (isinstance(p, _BoxPart) and p.inside))
     for part in order:
@@ -539,12 +605,12 @@ def _cast_camera(parts, windows, X, Y, A, b0):
                 continue
             sl = (slice(r0, r1), slice(c0, c1))
             x, y = X[sl], Y[sl]
-            t = part.cast(x, y, A[sl])
+            t, hits = part.cast(x, y, A[sl])
             if best_t is None and (r1 - r0, c1 - c0) == (h, w):
                 best_t = t
                 hit = t < np.inf
                 best = np.where(hit, np.int16(part.index), np.int16(-1))
-                normals = [n.astype(np.float32, copy=False) for n in part.normals(None, t, x, y)]
+                normals = [n.astype(np.float32, copy=False) for n in part.normals(hits, None, t, x, y)]
                 if not hit.all():
                     for n in normals:
                         n[~hit] = 0.0
@@ -553,19 +619,60 @@ def _cast_camera(parts, windows, X, Y, A, b0):
                 best_t = np.full((h, w), np.inf, np.float32)
                 best = np.full((h, w), -1, np.int16)
                 normals = [np.zeros((h, w), np.float32) for _ in range(3)]
-            bt = best_t[sl]
-            closer = t < bt
-            if not closer.any():
+            closer = np.flatnonzero(t < best_t[sl])  # flat indices into the window ...
+            if not closer.size:
                 continue
-            np.copyto(bt, t, where=closer)
-            best[sl][closer] = part.index
-            for n, v in zip(normals, part.normals(closer, t[closer], x[closer], y[closer])):
-                n[sl][closer] = v
+            rows = closer + (r0 * w + c0)  # ... and into the band
+            if c1 - c0 != w:
+                rows += (closer // (c1 - c0)) * (w - (c1 - c0))
+            if flat_xy is None:
+                flat_xy = [np.ascontiguousarray(a).reshape(-1) for a in (X, Y)]
+            tc = np.take(t, closer)
+            best_t.reshape(-1)[rows] = tc
+            best.reshape(-1)[rows] = part.index
+            if isinstance(part, _CapsulePart):
+                capsule_rows.append(rows)  # normals once at the end, for the pixels the capsules keep
+                continue
+            vals = part.normals(hits, closer, tc, np.take(flat_xy[0], rows), np.take(flat_xy[1], rows))
+            for n, v in zip(normals, vals):
+                n.reshape(-1)[rows] = v
     if best_t is None:
         best_t = np.full((h, w), np.inf, np.float32)
         best = np.full((h, w), -1, np.int16)
         normals = [np.zeros((h, w), np.float32) for _ in range(3)]
+    if capsule_rows:
+        _capsule_normals(parts, best_t, best, flat_xy[0], flat_xy[1], normals, np.concatenate(capsule_rows))
     return best_t, best, normals
+
+
+def _capsule_normals(parts, best_t, best, x, y, normals, rows):
+    """Write the outward unit normals of the pixels among the flat band indices ``rows`` (repeats allowed)
+    whose nearest hit ``best`` is a capsule into ``normals`` (all capsules in one pass, each pixel with its
+    capsule's constants; the arithmetic of ``_CapsulePart.normals``, a ball's projection onto its segment
+    being a no-op). ``x``, ``y``: the band's ray coordinates, flattened."""
+    is_capsule = np.array([False] + [isinstance(p, _CapsulePart) for p in parts])
+    rows = rows[np.take(is_capsule, np.take(best, rows).astype(np.intp) + 1)]
+    if not rows.size:
+        return
+    table = np.zeros((9, len(parts)), np.float32)  # a, axis / |axis|^2, axis per part (0 for balls)
+    for p in parts:
+        if isinstance(p, _CapsulePart):
+            table[0:3, p.index] = p.a
+            if p.L2 > 0:
+                table[3:6, p.index] = p.axis / p.L2
+                table[6:9, p.index] = p.axis
+    c = np.take(table, np.take(best, rows), axis=1)
+    t = np.take(best_t, rows)
+    p = [t * np.take(x, rows) - c[0], t * np.take(y, rows) - c[1], t - c[2]]
+    s = _dot3(p[0], p[1], p[2], c[3:6])
+    np.clip(s, 0.0, 1.0, out=s)
+    for k in range(3):
+        p[k] -= s * c[6 + k]
+    inv = _norm2(p)
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    for n, v in zip(normals, p):
+        n.reshape(-1)[rows] = v * inv
 
 
 def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, baseline, intr, margin, b0):
@@ -583,14 +690,16 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
     if not lit.any():
         return blocked
     projector = np.array([baseline, 0.0, 0.0])
-    disparities = intr.fx * baseline / np.array([np.min(sz, where=lit, initial=np.inf), np.max(sz, where=lit, initial=0.0)])
+    lit_z = np.where(lit, sz, np.float32(np.nan))  # depth of the lit points, NaN elsewhere
+    # (fmin/fmax skip NaN: the depth range of the lit points, far cheaper than a min with where=)
+    disparities = intr.fx * baseline / np.array([np.fmin.reduce(lit_z, axis=None), np.fmax.reduce(lit_z, axis=None)])
     d_lo, d_hi = float(disparities.min()), float(disparities.max())
     smax = np.float32(1.0) - np.float32(SHADOW_MARGIN) / length
     u_proj = sx / sz  # column of each point in the projector image: fx u_proj + cx
     u_proj *= np.float32(intr.fx)
     u_proj += np.float32(intr.cx)
-    lit_z = np.where(lit, sz, np.float32(np.nan))  # depth of the lit points, NaN elsewhere
     flat = [a.reshape(-1) for a in (sx, sy, sz, A, smax)]
+    capsules, capsule_rows = [], []  # capsules are tested together at the end (one vectorised pass)
     for part in parts:
         if isinstance(part, _BoxPart) and part.inside and np.all(np.abs(part.Rc.T @ (projector - part.oc)) < part.half):
             continue  # a convex box holding the projector and every lit point cannot block a segment between them
@@ -616,19 +725,25 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
             if pc1 < w:
                 cand &= up <= pc1 + 1
             cand &= ~blocked[sl]
-            rows, cols = np.nonzero(cand)
+            rows = np.flatnonzero(cand)  # flat indices into the window (cheaper than a 2-D nonzero) ...
             if not rows.size:
                 continue
-            rows += r0
-            rows *= w
-            rows += cols
-            rows += c0  # flat indices into the band
+            if c1 - c0 != w:
+                rows += (rows // (c1 - c0)) * (w - (c1 - c0))
+            rows += r0 * w + c0  # ... and into the band
+            if isinstance(part, _CapsulePart) and part.length > 0:
+                capsules.append(part)
+                capsule_rows.append(rows)
+                continue
             g = [np.take(a, rows) for a in flat]
             if isinstance(part, _MeshPart):
                 hit = part.blocks_points(projector, g[0], g[1], g[2], g[4])
             else:
                 hit = part.blocks(projector, *g)
             blocked.reshape(-1)[rows[hit]] = True
+    if capsules:
+        rows, hit = _capsules_segments_hit(projector, capsules, capsule_rows, flat)
+        blocked.reshape(-1)[rows[hit]] = True
     return blocked
 
 
@@ -656,17 +771,23 @@ def _acos32(cos, one_minus_cos=None, coefs=_ACOS):
     return p
 
 
-def _gaussian_pairs(rng, shape):
-    """Independent standard normal pairs (2, *shape) float32 by Box-Muller from float32 uniforms (radius
-    sqrt(-2 ln u) with u in (0, 1], exact up to the 2^-24 grid of the uniforms: |e| < 5.8)."""
-    u = rng.random((2, *shape), dtype=np.float32)
-    r = np.subtract(np.float32(1.0), u[0], out=u[0])
+def _gaussian_pairs(bitgen, n):
+    """n independent standard normal pairs, (2, n) float32, by Box-Muller from 24-bit uniforms: each raw
+    64-bit output of ``bitgen`` (a NumPy BitGenerator) gives two 32-bit words, whose top 24 bits k give
+    u = (k + 1) 2^-24 in (0, 1] for the radius sqrt(-2 ln u) and k 2^-24 in [0, 1) for the angle (the
+    uniforms NumPy's float32 ``random`` makes, without its per-number overhead). Exact up to that 2^-24
+    grid: |e| < 5.8."""
+    bits = bitgen.random_raw(n).view(np.uint32)
+    bits >>= np.uint32(8)
+    u = bits.view(np.int32).astype(np.float32)  # k in [0, 2^24), exact in float32
+    r, angle = u[:n], u[n:]
+    r += np.float32(1.0)
+    r *= np.float32(2.0**-24)
     np.log(r, out=r)
     r *= np.float32(-2.0)
     np.sqrt(r, out=r)
-    angle = u[1]
-    angle *= np.float32(2.0 * np.pi)
-    out = np.empty_like(u)
+    angle *= np.float32(2.0 * np.pi * 2.0**-24)
+    out = bits.view(np.float32).reshape(2, n)  # the raw words are spent: reuse their memory
     np.cos(angle, out=out[0])
     sin = np.multiply(out[0], out[0], out=out[1])
     np.subtract(np.float32(1.0), sin, out=sin)
@@ -692,10 +813,69 @@ class _Consts:
         self.margin = int(math.ceil(_JITTER_CLIP * float(self.lateral_sigma_px(sensor.max_incidence)))) + 1
 
 
+@functools.lru_cache(maxsize=16)
+def _grid_cached(width, height, fx, fy, cx, cy):
+    u = np.arange(width, dtype=np.float64)
+    v = np.arange(height, dtype=np.float64)
+    x, y = ((u - cx) / fx).astype(np.float32), ((v - cy) / fy).astype(np.float32)
+    x.flags.writeable = y.flags.writeable = False  # shared between frames
+    return x, y
+
+
 def _grid(intr):
-    u = np.arange(intr.width, dtype=np.float64)
-    v = np.arange(intr.height, dtype=np.float64)
-    return ((u - intr.cx) / intr.fx).astype(np.float32), ((v - intr.cy) / intr.fy).astype(np.float32)
+    """Normalised image coordinates (x of each column (W,), y of each row (H,), float32) of the pixel
+    centres: the camera ray through pixel (row, col) is (x[col], y[row], 1). Cached per intrinsics."""
+    return _grid_cached(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy))
+
+
+MAX_DEFAULT_THREADS = 4
+HEAP_TOP_PAD = 64 << 20  # bytes glibc keeps at the top of each malloc heap once ``render`` has run (see ``_keep_heap``)
+_MMAP_THRESHOLD = 32 << 20  # glibc's own ceiling for its dynamic mmap threshold
+_heap_kept = False
+
+
+def _keep_heap():
+    """Once per process, on glibc: ask malloc to keep ``HEAP_TOP_PAD`` bytes when it trims its heaps
+    (mallopt M_TOP_PAD) and to serve blocks under 32 MiB from them (M_MMAP_THRESHOLD; setting the pad
+    freezes glibc's dynamic threshold, so it is set to the ceiling that dynamic rule climbs to).
+
+    A frame allocates and frees ~25 MB of band-sized temporaries (~0.2 MB each); with glibc's defaults
+    they go back to the OS between uses and are faulted in again (~6000 page faults, ~15 % of the CPU
+    time of a frame). The pad bounds the memory kept. ``NBVJAX_RENDER_HEAP_PAD`` (bytes) overrides the
+    pad, 0 leaves malloc alone, as do glibc's own ``MALLOC_TOP_PAD_`` / ``MALLOC_MMAP_THRESHOLD_``."""
+    global _heap_kept
+    if _heap_kept:
+        return
+    _heap_kept = True
+    env = os.environ.get("NBVJAX_RENDER_HEAP_PAD", "").strip()
+    pad = int(env) if env.isdigit() else HEAP_TOP_PAD
+    if pad <= 0 or "MALLOC_TOP_PAD_" in os.environ or "MALLOC_MMAP_THRESHOLD_" in os.environ:
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
+            return  # not glibc
+        M_TOP_PAD, M_MMAP_THRESHOLD = -2, -3
+        libc.mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(_MMAP_THRESHOLD))
+        libc.mallopt(ctypes.c_int(M_TOP_PAD), ctypes.c_int(min(pad, 2**31 - 1)))
+    except (OSError, AttributeError, ValueError):
+        return
+
+
+def default_threads() -> int:
+    """Threads ``render`` uses when not told: ``NBVJAX_RENDER_THREADS`` if set, else the CPUs this process
+    may run on, at most ``MAX_DEFAULT_THREADS``."""
+    env = os.environ.get("NBVJAX_RENDER_THREADS", "").strip()
+    if env:
+        require(env.isdigit() and int(env) >= 1, f"NBVJAX_RENDER_THREADS must be a positive integer, got {env!r}")
+        return int(env)
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(MAX_DEFAULT_THREADS, n))
 
 
 def render(
@@ -706,6 +886,7 @@ def render(
     rng=None,
     axial: bool = True,
     lateral: bool = True,
+    threads: int | None = None,
 ) -> Frame:
     """Render one depth frame of ``scene`` from ``scene.T_world_cam``.
 
@@ -713,55 +894,169 @@ def render(
         scene: the scene (``scene.make_scene``).
         sensor: the depth sensor (default ``DepthSensor.primesense()``).
         noise: add sensor noise; ``axial`` and ``lateral`` switch its two parts.
-        rng: numpy Generator or int seed for the noise (None: fresh entropy).
+        rng: numpy Generator or int seed for the noise (None: fresh entropy). The frame depends only on
+            the seed (or the Generator's state), not on ``threads``; a Generator is advanced by one draw.
+        threads: bands of rows rendered concurrently (NumPy and Embree release the GIL); None:
+            ``default_threads()``; 1: all in the calling thread.
     """
     require(isinstance(scene, Scene), f"scene must be a Scene, got {type(scene).__name__}")
     sensor = DepthSensor.primesense() if sensor is None else sensor
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    if noise:
-        rng = _as_rng(rng)
+    threads = _check_threads(threads)
+    _keep_heap()
+    seeds = None
+    if noise and (axial or lateral):
+        seeds = _band_seeds(_as_rng(rng), _band_count(sensor.intrinsics.height))
     with np.errstate(all="ignore"):  # misses and degenerate rays carry inf/NaN until they are masked
-        return _render(scene, sensor, noise, rng, axial, lateral)
+        return _render(scene, sensor, seeds, axial and noise, lateral and noise, threads)
+
+
+def _check_threads(threads):
+    if threads is None:
+        return default_threads()
+    require(isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1,
+            f"threads must be a positive integer or None, got {threads!r}")
+    return int(threads)
 
 
 BAND_ROWS = 160  # rows rendered together: every per-pixel stage runs band by band, so its arrays stay in cache
 
 
-def _render(scene, sensor, noise, rng, axial, lateral):
+def _band_count(height):
+    return -(-int(height) // BAND_ROWS)
+
+
+def _band_seeds(rng, n_bands):
+    """One seed sequence per band of rows, from a single draw of ``rng``: the noise of a frame is a function
+    of the seed and the (fixed) band layout, whatever the number of threads."""
+    entropy = rng.integers(0, 2**63, size=2, dtype=np.int64)
+    return np.random.SeedSequence([int(e) for e in entropy]).spawn(n_bands)
+
+
+def _band_noise(seed, h, w, lateral, axial):
+    """Standard normals for one band (h, w): the lateral jitter (2, h, w) (clipped to ``_JITTER_CLIP``)
+    and the axial draws (h, w), either None when off. SFC64 streams (the fastest NumPy bit generator here)."""
+    n = (2 * lateral + axial) * h * w
+    g = _gaussian_pairs(np.random.SFC64(seed), (n + 1) // 2).reshape(-1)
+    jitter = gauss = None
+    if lateral:
+        jitter = g[:2 * h * w].reshape(2, h, w)
+        np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
+    if axial:
+        gauss = g[2 * h * w * lateral:][:h * w].reshape(h, w)
+    return jitter, gauss
+
+
+_POOLS: dict = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _reset_pools():
+    global _POOLS, _POOLS_LOCK
+    _POOLS, _POOLS_LOCK = {}, threading.Lock()  # a forked child has none of the parent's threads
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_reset_pools)
+
+
+def _pool(workers):
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="nbvjax-render")
+        return pool
+
+
+def _band_order(windows, parts, height, width):
+    """Band indices, the most expensive first (estimated: the band's pixels plus the pixels of each part's
+    camera windows in it, a mesh's counting 4 times for Embree), so that threads finish close together."""
+    cost = []
+    for b0 in range(0, height, BAND_ROWS):
+        b1 = min(height, b0 + BAND_ROWS)
+        c = (b1 - b0) * width
+        for part in parts:
+            weight = 4 if isinstance(part, _MeshPart) else 1
+            for r0, r1, c0, c1 in windows[part.index]:
+                c += weight * max(0, min(r1, b1) - max(r0, b0)) * (c1 - c0)
+        cost.append(c)
+    return sorted(range(len(cost)), key=lambda i: -cost[i])
+
+
+def _run_bands(task, order, threads):
+    """Call ``task(i)`` for each band index i in ``order``, spread over ``threads`` threads, the calling one
+    among them (results must not depend on which thread runs a band or when).
+
+    Bands are handed out one by one from a shared counter; the calling thread takes bands too, so the work
+    finishes even when the pool's threads are busy elsewhere (no deadlock when renders nest or overlap).
+    The first exception is re-raised once every thread has stopped."""
+    n_bands = len(order)
+    helpers = min(threads, n_bands) - 1
+    if helpers <= 0:
+        for i in order:
+            task(i)
+        return
+    counter = itertools.count()
+    failed = []
+
+    def work():
+        while not failed:
+            k = next(counter)  # atomic under the GIL
+            if k >= n_bands:
+                return
+            try:
+                task(order[k])
+            except BaseException as e:  # noqa: BLE001 - re-raised by the caller below
+                failed.append(e)
+                return
+
+    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    work()
+    wait(futures)
+    if failed:
+        raise failed[0]
+
+
+def _render(scene, sensor, seeds, axial, lateral, threads):
     consts = _Consts(sensor)
     intr = consts.intr
     h, w = intr.height, intr.width
-    jitter = gauss = None
-    margin = 1
-    if noise and lateral:
-        jitter = _gaussian_pairs(rng, (h, w))
-        np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
-        jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
-        jitter[1] *= np.float32(1.0 / intr.fy)
-        margin = consts.margin
-    if noise and axial:
-        gauss = _gaussian_pairs(rng, ((h * w + 1) // 2,)).reshape(-1)[:h * w].reshape(h, w)
+    margin = consts.margin if lateral else 1
     parts = _parts(scene)
+    for part in parts:
+        if isinstance(part, _MeshPart):
+            part.body.embree  # build the Embree scene here, not in a band's thread
     windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([consts.baseline, 0.0, 0.0]))
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
     frame = Frame(np.zeros((h, w), np.float32), np.zeros((h, w), np.int8), np.zeros((h, w), np.int8),
                   np.empty((h, w), np.float32), scene.T_world_cam.copy())
     X0, Y0 = _grid(intr)
-    for b0 in range(0, h, BAND_ROWS):
-        b1 = min(h, b0 + BAND_ROWS)
-        band = slice(b0, b1)
-        _render_band(parts, windows, part_labels, consts, margin, X0, Y0[band], b0,
-                     None if jitter is None else jitter[:, band], None if gauss is None else gauss[band],
-                     frame.depth[band], frame.labels[band], frame.status[band], frame.incidence[band])
+
+    def band(i):
+        b0 = i * BAND_ROWS
+        rows = slice(b0, min(h, b0 + BAND_ROWS))
+        jitter = gauss = None
+        if seeds is not None:
+            jitter, gauss = _band_noise(seeds[i], rows.stop - b0, w, lateral, axial)
+        with np.errstate(all="ignore"):  # per thread: misses and degenerate rays carry inf/NaN until masked
+            _render_band(parts, windows, part_labels, consts, margin, X0, Y0[rows], b0, jitter, gauss,
+                         frame.depth[rows], frame.labels[rows], frame.status[rows], frame.incidence[rows])
+
+    _run_bands(band, _band_order(windows[0], parts, h, w) if threads > 1 else range(_band_count(h)), threads)
     return frame
 
 
 def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
-    """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``."""
+    """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``.
+
+    ``jitter`` (2, h, w): the band's unit lateral jitter draws (clipped), ``gauss`` (h, w) its axial
+    draws; None when that noise is off."""
     intr = consts.intr
     h, w = len(Y0), len(X0)
     if jitter is not None:
         s0 = consts.s0
+        jitter[0] *= np.float32(1.0 / intr.fx)  # unit jitter in normalised image coordinates
+        jitter[1] *= np.float32(1.0 / intr.fy)
         X = jitter[0] * s0
         X += X0[None, :]
         Y = jitter[1] * s0
