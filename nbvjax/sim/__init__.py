@@ -20,6 +20,7 @@ from nbvjax.sim.render import (
     STATUS_NAMES,
     VALID,
     Frame,
+    default_threads,
     render,
 )
 from nbvjax.sim.scene import Placed, Room, Scene, Table, make_scene, object_body, resting_pose
@@ -27,6 +28,6 @@ from nbvjax.sim.scene import Placed, Room, Scene, Table, make_scene, object_body
 __all__ = [
     "ARM", "Body", "Frame", "GRAZING", "HAND", "LABEL_NAMES", "MAX_HELD_RADIUS", "MISS", "NONE", "OBJECT",
     "OUT_OF_RANGE", "PROCEDURAL", "PROJECTOR_GRAZING", "Placed", "ROOM", "Room", "SHADOW", "STATUS_NAMES",
-    "Scene", "TABLE", "Table", "VALID", "bounding_radius", "check_holdable", "load_mesh", "make_object",
+    "Scene", "TABLE", "Table", "VALID", "bounding_radius", "check_holdable", "default_threads", "load_mesh", "make_object",
     "make_scene", "object_body", "render", "resting_pose", "validate_mesh",
 ]
