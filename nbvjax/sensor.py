@@ -137,22 +137,53 @@ def _one_sided(dz_f, dz_b, ok_f, ok_b):
     return jnp.where(use_f, dz_f, jnp.where(ok_b, dz_b, 0.0)), ok_f | ok_b
 
 
-def _normals_and_incidence(sensor: DepthSensor, depth):
-    """Normals from the depth gradient: with P(u, v) = z (a, b, 1), a = (u - cx)/fx, b = (v - cy)/fy,
-    dP/du x dP/dv is parallel to (-fx z_u, -fy z_v, (u - cx) z_u + (v - cy) z_v + z)."""
-    depth, valid = _clean_depth(sensor, depth)
-    intr = sensor.intrinsics
-    du = jnp.arange(intr.width, dtype=jnp.float32)[None, :] - intr.cx
-    dv = jnp.arange(intr.height, dtype=jnp.float32)[:, None] - intr.cy
+# arccos(x) = sqrt(1 - x) * poly(x) on [0, 1], |error| <= 2e-8 rad (Abramowitz & Stegun 4.4.46); XLA's
+# arccos on CPU is scalar code, about 20x slower than this polynomial over a whole image.
+_ACOS_COEFFS = (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
+                0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911)
+
+
+def _acos01(c):
+    """arccos of ``c`` in [0, 1] (rad), to float32 precision."""
+    p = _ACOS_COEFFS[-1]
+    for coef in _ACOS_COEFFS[-2::-1]:
+        p = p * c + coef
+    return jnp.sqrt(1.0 - c) * p
+
+
+def _gradients(sensor: DepthSensor, depth, valid):
+    """Shared by normals, incidence and edges, on a cleaned depth image (0 where invalid).
+
+    Returns (z_u, z_v, has_normal, edge): the per-pixel depth derivatives along columns and rows (m per
+    pixel; the smaller usable one-sided difference, a neighbour being usable when valid and within
+    ``discontinuity_jump * depth``), whether both exist, and the discontinuity mask (valid pixels with
+    an invalid 4-neighbour or a larger jump to one).
+    """
     jump = sensor.discontinuity_jump * depth
-    # Invalid neighbours (and those past the border, padded invalid) are never used.
+    # Invalid neighbours (and those past the border, padded 0) are never used: cleaned depth is > 0
+    # exactly where valid.
     zr, zl, zd, zu = _neighbours(depth, 0.0)
-    vr, vl, vd, vu = _neighbours(valid, False)
     dz_r, dz_l, dz_d, dz_u = zr - depth, depth - zl, zd - depth, depth - zu
-    ok = lambda nv, dz: valid & nv & (jnp.abs(dz) <= jump)
-    z_u, ok_u = _one_sided(dz_r, dz_l, ok(vr, dz_r), ok(vl, dz_l))
-    z_v, ok_v = _one_sided(dz_d, dz_u, ok(vd, dz_d), ok(vu, dz_u))
-    has_normal = ok_u & ok_v
+    ok = lambda nz, dz: valid & (nz > 0) & (jnp.abs(dz) <= jump)
+    ok_r, ok_l, ok_d, ok_u = ok(zr, dz_r), ok(zl, dz_l), ok(zd, dz_d), ok(zu, dz_u)
+    z_u, has_u = _one_sided(dz_r, dz_l, ok_r, ok_l)
+    z_v, has_v = _one_sided(dz_d, dz_u, ok_d, ok_u)
+    edge = valid & ~(ok_r & ok_l & ok_d & ok_u)
+    return z_u, z_v, has_u & has_v, edge
+
+
+def _normal_terms(sensor: DepthSensor, depth, z_u, z_v, has_normal):
+    """Unnormalised normals and the cosine of the incidence angle.
+
+    With P(u, v) = z (a, b, 1), a = (u - cx)/fx, b = (v - cy)/fy, dP/du x dP/dv is parallel to
+    (-fx z_u, -fy z_v, (u - cx) z_u + (v - cy) z_v + z). Returns (nx, ny, nz, a, b, inv_ray, inv_norm,
+    dot, cos_theta) where dot is the signed cosine between normal and ray and cos_theta = |dot| (1 for
+    pixels without a normal).
+    """
+    intr = sensor.intrinsics
+    h, w = depth.shape
+    du = jnp.arange(w, dtype=jnp.float32)[None, :] - intr.cx
+    dv = jnp.arange(h, dtype=jnp.float32)[:, None] - intr.cy
     nx = jnp.where(has_normal, -intr.fx * z_u, 0.0)
     ny = jnp.where(has_normal, -intr.fy * z_v, 0.0)
     nz = jnp.where(has_normal, du * z_u + dv * z_v + depth, -1.0)
@@ -160,46 +191,65 @@ def _normals_and_incidence(sensor: DepthSensor, depth):
     inv_ray = 1.0 / jnp.sqrt(1.0 + a * a + b * b)
     inv_norm = 1.0 / jnp.maximum(jnp.sqrt(nx * nx + ny * ny + nz * nz), 1e-30)
     dot = (nx * a + ny * b + nz) * inv_ray * inv_norm  # cos of the angle between normal and ray
+    cos_theta = jnp.where(has_normal, jnp.clip(jnp.abs(dot), 0.0, 1.0), 1.0)
+    return nx, ny, nz, a, b, inv_ray, inv_norm, dot, cos_theta
+
+
+def _normals_and_incidence(sensor: DepthSensor, depth):
+    """Unit normals (camera frame, towards the camera) and incidence angles (rad) from depth gradients."""
+    depth, valid = _clean_depth(sensor, depth)
+    z_u, z_v, has_normal, _ = _gradients(sensor, depth, valid)
+    nx, ny, nz, a, b, inv_ray, inv_norm, dot, cos_theta = _normal_terms(sensor, depth, z_u, z_v, has_normal)
     # Orient towards the camera; pixels without a normal fall back to facing the camera head-on.
     sign = jnp.where(dot > 0, -inv_norm, inv_norm)
     nx = jnp.where(has_normal, nx * sign, -a * inv_ray)
     ny = jnp.where(has_normal, ny * sign, -b * inv_ray)
     nz = jnp.where(has_normal, nz * sign, -inv_ray)
-    cos_theta = jnp.where(has_normal, jnp.clip(jnp.abs(dot), 0.0, 1.0), 1.0)
-    return jnp.stack([nx, ny, nz], axis=-1), jnp.arccos(cos_theta)
+    return jnp.stack([nx, ny, nz], axis=-1), _acos01(cos_theta)
 
 
 def _discontinuity_mask(sensor: DepthSensor, depth, valid):
     """Valid pixels with an invalid 4-neighbour or a depth jump larger than the threshold."""
-    jump = sensor.discontinuity_jump * depth
-    padded = jnp.pad(depth, 1, constant_values=0.0)
-    padded_valid = jnp.pad(valid, 1, constant_values=False)
-    h, w = depth.shape
-    edge = jnp.zeros_like(valid)
-    for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-        nd = padded[dy : dy + h, dx : dx + w]
-        nv = padded_valid[dy : dy + h, dx : dx + w]
-        edge = edge | ~nv | (jnp.abs(nd - depth) > jump)
-    return edge & valid
+    return _gradients(sensor, depth, valid)[3]
+
+
+def _edge_closeness(edge, ramp: int):
+    """max(0, ramp + 1 - Chebyshev distance to the nearest ``edge`` pixel), as float32.
+
+    Equals the sum over r = 0..ramp of the edge mask dilated by a (2r + 1)^2 square. Computed
+    separably: per row the best of edge(x + dx) (ramp + 1 - |dx|), then per column the best of
+    min(that, ramp + 1 - |dy|), each from shifted slices of one padded array (no nested dilations,
+    which XLA would fuse into one loop that recomputes the mask 9^ramp times per pixel).
+    """
+    h, w = edge.shape
+    top = ramp + 1
+    dtype = jnp.uint8 if top < 256 else jnp.int32
+    e = edge.astype(dtype)
+    p = jnp.pad(e, ((0, 0), (ramp, ramp)))
+    rows = e * top
+    for dx in range(1, ramp + 1):
+        side = jnp.maximum(p[:, ramp + dx:ramp + dx + w], p[:, ramp - dx:ramp - dx + w])
+        rows = jnp.maximum(rows, side * (top - dx))
+    p = jnp.pad(rows, ((ramp, ramp), (0, 0)))
+    level = rows
+    for dy in range(1, ramp + 1):
+        side = jnp.maximum(p[ramp + dy:ramp + dy + h], p[ramp - dy:ramp - dy + h])
+        level = jnp.maximum(level, jnp.minimum(side, top - dy))
+    return level.astype(jnp.float32)
 
 
 def _edge_variance_factor(sensor: DepthSensor, edge):
     """1 far from discontinuities, ``edge_variance_scale`` on them, linear over ``edge_ramp_px``."""
     ramp = sensor.edge_ramp_px
-    near = edge.astype(jnp.float32)
-    level = near
-    h, w = edge.shape
-    for _ in range(ramp):  # 3x3 dilation, separably, by max over padded slices
-        p = jnp.pad(near, 1)
-        rows = jnp.maximum(jnp.maximum(p[:, 0:w], p[:, 1:w + 1]), p[:, 2:w + 2])
-        near = jnp.maximum(jnp.maximum(rows[0:h], rows[1:h + 1]), rows[2:h + 2])
-        level = level + near
-    return 1.0 + (sensor.edge_variance_scale - 1.0) * level / (ramp + 1)
+    return 1.0 + (sensor.edge_variance_scale - 1.0) * _edge_closeness(edge, ramp) / (ramp + 1)
 
 
 def _measurement_variance(sensor: DepthSensor, depth):
+    """sigma_z(z, theta)^2 times the edge factor per pixel (m^2), inf where invalid; one pass over the
+    image for gradients, incidence and edges."""
     depth, valid = _clean_depth(sensor, depth)
-    _, theta = _normals_and_incidence(sensor, depth)
-    sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), theta)
-    factor = _edge_variance_factor(sensor, _discontinuity_mask(sensor, depth, valid))
+    z_u, z_v, has_normal, edge = _gradients(sensor, depth, valid)
+    cos_theta = _normal_terms(sensor, depth, z_u, z_v, has_normal)[-1]
+    sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), _acos01(cos_theta))
+    factor = _edge_variance_factor(sensor, edge)
     return jnp.where(valid, sigma**2 * factor, jnp.inf)

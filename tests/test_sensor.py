@@ -114,3 +114,61 @@ def test_bad_sensor_parameters():
         DepthSensor.primesense(min_range=6.0)
     with pytest.raises(ValueError, match="max_incidence"):
         DepthSensor.primesense(max_incidence=2.0)
+
+
+def reference_variance(s, depth):
+    """The variance model written out per pixel in NumPy: cleaned depth, one-sided gradients, normal,
+    np.arccos incidence, Nguyen sigma, discontinuities and the edge ramp as explicit dilations."""
+    intr = s.intrinsics
+    z = depth.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z) & (z >= s.min_range) & (z <= s.max_range)
+    z = np.where(valid, z, np.float32(0.0))
+    h, w = z.shape
+    p = np.pad(z, 1)
+    nb = {"r": p[1:-1, 2:], "l": p[1:-1, :-2], "d": p[2:, 1:-1], "u": p[:-2, 1:-1]}
+    jump = np.float32(s.discontinuity_jump) * z
+    ok = {k: valid & (v > 0) & (np.abs(v - z) <= jump) for k, v in nb.items()}
+
+    def one_sided(f, b):
+        df, db = nb[f] - z, z - nb[b]
+        use_f = ok[f] & (~ok[b] | (np.abs(df) <= np.abs(db)))
+        return np.where(use_f, df, np.where(ok[b], db, 0.0)), ok[f] | ok[b]
+
+    z_u, has_u = one_sided("r", "l")
+    z_v, has_v = one_sided("d", "u")
+    du = np.arange(w)[None, :] - intr.cx
+    dv = np.arange(h)[:, None] - intr.cy
+    n = np.stack(np.broadcast_arrays(-intr.fx * z_u, -intr.fy * z_v, du * z_u + dv * z_v + z), -1).astype(np.float64)
+    ray = np.stack(np.broadcast_arrays(du / intr.fx, dv / intr.fy, np.ones((h, w))), -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.abs(np.sum(n * ray, -1)) / np.linalg.norm(n, axis=-1) / np.linalg.norm(ray, axis=-1)
+    cos = np.where(has_u & has_v, np.clip(cos, 0, 1), 1.0)
+    theta = np.minimum(np.arccos(cos), s.max_incidence)
+    zs = np.where(valid, z, 1.0).astype(np.float64)
+    sigma = s.axial_c0 + s.axial_c1 * (zs - s.axial_z0) ** 2 + s.axial_c2 / np.sqrt(zs) * theta**2 / (np.pi / 2 - theta) ** 2
+    edge = valid & ~(ok["r"] & ok["l"] & ok["d"] & ok["u"])
+    ramp = s.edge_ramp_px
+    level = np.zeros((h, w))
+    for r in range(ramp + 1):  # edge dilated by a (2r + 1)^2 square, for r = 0..ramp
+        q = np.pad(edge, r)
+        level += np.any([q[r + dy:r + dy + h, r + dx:r + dx + w] for dy in range(-r, r + 1) for dx in range(-r, r + 1)], axis=0)
+    factor = 1.0 + (s.edge_variance_scale - 1.0) * level / (ramp + 1)
+    return np.where(valid, sigma**2 * factor, np.inf)
+
+
+@pytest.mark.parametrize("ramp", [0, 3, 5])
+def test_variance_matches_a_per_pixel_numpy_reference(ramp):
+    s = DepthSensor.primesense(edge_ramp_px=ramp)
+    T = look_at_matrix([0.1, -0.05, -0.7], [0, 0, 0])
+    depth = sphere_depth(T, np.zeros(3), 0.1, s.intrinsics, room_radius=2.5).astype(np.float32)
+    rng = np.random.default_rng(ramp)
+    depth *= 1 + 0.002 * rng.standard_normal(depth.shape).astype(np.float32)  # rough surfaces, all angles
+    depth[rng.random(depth.shape) < 0.03] = 0.0  # dropouts
+    depth[100:140, 200:260] = np.nan
+    depth[0:5, :] = 9.0  # out of range along the border
+    expected = reference_variance(s, depth)
+    got = np.asarray(s.measurement_variance(depth))
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=2e-5)
