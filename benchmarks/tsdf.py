@@ -63,20 +63,24 @@ def seven_scenes():
     return Intrinsics.from_matrix(K, 640, 480), depths, poses
 
 
-def time_nbvjax(volume, depths, poses, sensor, repeats):
+def nbvjax_runner(volume, depths, poses, sensor):
+    """(seconds for one pass over the frames, compile seconds): compiles on the first call."""
     poses32 = poses.astype(np.float32)
+    run = lambda: jax.block_until_ready(integrate_frames(volume, depths, poses32, sensor).weight)
     t0 = time.perf_counter()
-    jax.block_until_ready(integrate_frames(volume, depths, poses32, sensor).weight)
+    run()
     first_call = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
+
+    def once():
         t0 = time.perf_counter()
-        jax.block_until_ready(integrate_frames(volume, depths, poses32, sensor).weight)
-        best = min(best, time.perf_counter() - t0)
-    return 1000 * best / len(depths), max(first_call - best, 0.0)  # compile time: first call minus a run
+        run()
+        return time.perf_counter() - t0
+
+    return once, max(first_call - once(), 0.0)  # compile time: first call minus a run
 
 
-def time_open3d(make, intr, depths, poses, max_range, repeats):
+def open3d_runner(make, intr, depths, poses, max_range):
+    """Seconds for one pass of Open3D integration over the frames into a fresh ``make()`` volume."""
     K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
     colour = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
     frames = [
@@ -85,40 +89,51 @@ def time_open3d(make, intr, depths, poses, max_range, repeats):
          np.linalg.inv(T))
         for d, T in zip(depths, poses)
     ]
-    best = np.inf
-    for _ in range(repeats):
+
+    def once():
         tsdf = make()
         t0 = time.perf_counter()
         for rgbd, extrinsic in frames:
             tsdf.integrate(rgbd, K, extrinsic)
-        best = min(best, time.perf_counter() - t0)
-    return 1000 * best / len(frames)
+        return time.perf_counter() - t0
+
+    return once
 
 
 def run_case(name, intr, depths, poses, lower, resolution, voxel, trunc, repeats):
+    """ms per frame for nbvjax and both Open3D volumes. The three are timed in turn within each repeat
+    (so background load hits them alike) and each reports its best repeat."""
     sensor = DepthSensor.primesense(intr)
     volume = Volume.create(lower, lower + resolution * voxel, voxel, trunc)
-    ours, compile_s = time_nbvjax(volume, depths, poses, sensor, repeats)
+    ours_once, compile_s = nbvjax_runner(volume, depths, poses, sensor)
     no_colour = o3d.pipelines.integration.TSDFVolumeColorType.NoColor
-    uniform = time_open3d(
+    uniform_once = open3d_runner(
         lambda: o3d.pipelines.integration.UniformTSDFVolume(
             length=resolution * voxel, resolution=resolution, sdf_trunc=trunc, color_type=no_colour,
             origin=np.asarray(lower, np.float64).reshape(3, 1)),
-        intr, depths, poses, sensor.max_range, repeats)
-    scalable = time_open3d(
+        intr, depths, poses, sensor.max_range)
+    scalable_once = open3d_runner(
         lambda: o3d.pipelines.integration.ScalableTSDFVolume(voxel_length=voxel, sdf_trunc=trunc, color_type=no_colour),
-        intr, depths, poses, sensor.max_range, repeats)
+        intr, depths, poses, sensor.max_range)
+    times = {"ours": [], "uniform": [], "scalable": []}
+    for _ in range(repeats):
+        for key, once in (("ours", ours_once), ("uniform", uniform_once), ("scalable", scalable_once)):
+            times[key].append(1000 * once() / len(depths))
+    ours, uniform, scalable = (min(times[k]) for k in ("ours", "uniform", "scalable"))
+    medians = {k: float(np.median(v)) for k, v in times.items()}
     print(f"{name:<28} {resolution:>4}^3 {len(depths):>4} frames | nbvjax {ours:8.2f} ms/frame "
           f"(compile {compile_s:.1f} s) | Open3D uniform {uniform:8.2f} | scalable {scalable:8.2f} | "
-          f"ours/uniform {ours / uniform:5.2f} ours/scalable {ours / scalable:5.2f}")
-    return dict(ms=ours, uniform=uniform, scalable=scalable, compile_s=compile_s, frames=len(depths), resolution=resolution)
+          f"ours/uniform {ours / uniform:5.2f} ours/scalable {ours / scalable:5.2f} "
+          f"(medians {medians['ours']:.1f} / {medians['uniform']:.1f} / {medians['scalable']:.1f})")
+    return dict(ms=ours, uniform=uniform, scalable=scalable, compile_s=compile_s, frames=len(depths),
+                resolution=resolution, medians=medians)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="fewer frames and repeats (under a minute)")
+    parser.add_argument("--quick", action="store_true", help="fewer frames and repeats (about a minute)")
     args = parser.parse_args()
-    n_frames, repeats = (8, 1) if args.quick else (40, 3)
+    n_frames, repeats = (8, 5) if args.quick else (40, 5)
     intr = Intrinsics.primesense()
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, open3d {o3d.__version__}")
     depths, poses = sphere_in_room_frames(intr, n_frames)
@@ -127,6 +142,7 @@ def main():
         ms_per_frame=obj["ms"], open3d_uniform_ms=obj["uniform"], open3d_scalable_ms=obj["scalable"],
         ratio_vs_uniform=obj["ms"] / obj["uniform"], ratio_vs_scalable=obj["ms"] / obj["scalable"],
         compile_s=obj["compile_s"], frames=obj["frames"], grid=[128, 128, 128], voxel_m=0.002,
+        median_ratio_vs_uniform=obj["medians"]["ours"] / obj["medians"]["uniform"],
         device=jax.devices()[0].device_kind, backend=jax.default_backend(),
     )
     scenes = seven_scenes()
@@ -148,6 +164,7 @@ def main():
             seven_scenes_ms_per_frame=sev["ms"], seven_scenes_open3d_uniform_ms=sev["uniform"],
             seven_scenes_open3d_scalable_ms=sev["scalable"], seven_scenes_ratio_vs_uniform=sev["ms"] / sev["uniform"],
             seven_scenes_ratio_vs_scalable=sev["ms"] / sev["scalable"], seven_scenes_grid=[res] * 3,
+            seven_scenes_median_ratio_vs_uniform=sev["medians"]["ours"] / sev["medians"]["uniform"],
         )
     else:
         print("7-Scenes frames not found at ../shared/data/7scenes: skipped")

@@ -16,6 +16,11 @@ entirely more than mu in front of fully valid depth is carved as a whole, a bric
 mu behind all valid depth (or outside the image) is left alone, and only the remaining bricks run the
 per-voxel update, in chunks, as many as there are active bricks. It gives the dense result (the
 tests compare them) with work proportional to the active bricks.
+
+Performance notes (XLA:CPU): the per-voxel work runs as a few separate vectorised passes over
+(n, 512) arrays — projection, lookups, update — with the intermediates held in memory by
+``_in_memory``; left to itself XLA fuses the index arithmetic into every gather and every consumer
+of a gather, as scalar code, which was 3x slower.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 
 BRICK = 8
 _NEAR = 1e-6
@@ -33,17 +39,19 @@ BEHIND_VOXELS = 2.0  # the band behind a measurement is at least this many voxel
 
 
 class FrameTables(eqx.Module):
-    """Per-pixel lookup tables of one frame: depth (m, 0 = invalid) and precision (1/m^2, -1 = carve-only)."""
+    """Per-pixel lookup tables of one frame: depth (m, 0 = invalid), precision (1/m^2, -1 = carve-only),
+    reach = 1 / sqrt(precision), the measurement's sigma (m), and whether any pixel is valid."""
 
     depth: jax.Array
     precision: jax.Array
+    reach: jax.Array
+    any_valid: jax.Array
 
     @classmethod
     def from_pixels(cls, depth, valid, variance, carve_only) -> "FrameTables":
-        return cls(
-            jnp.where(valid, depth, 0.0),
-            jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0)),
-        )
+        precision = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0))
+        reach = 1.0 / jnp.sqrt(jnp.maximum(precision, 1e-12))
+        return cls(jnp.where(valid, depth, 0.0), precision, reach, jnp.any(valid))
 
     @property
     def height(self) -> int:
@@ -62,24 +70,59 @@ def _affine(volume, T_obj_cam: jaxlie.SE3):
     return origin, R
 
 
-def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu, voxel_size):
-    """The per-voxel rule (module docstring) for voxels at camera-frame coordinates x, y, z (m)."""
+def _in_memory(pred, fn):
+    """``fn()`` (a tuple of arrays) where the traced boolean ``pred`` holds, else zeros of its shapes.
+
+    A fusion boundary: the results are written to memory. XLA:CPU drops ``optimization_barrier`` and
+    would otherwise fuse the arithmetic that produces gather indices into every consumer of every
+    gather, as scalar code (about 3x slower per voxel than these separate vectorised passes).
+    """
+    zeros = lambda: tuple(jnp.zeros(a.shape, a.dtype) for a in jax.eval_shape(fn))
+    return jax.lax.cond(pred, fn, zeros)
+
+
+def project(x, y, z, tables: FrameTables, intr):
+    """Flat pixel index (row * W + col, -1 outside the image or behind the camera) and the ray's length
+    per unit z, sqrt(1 + (x^2 + y^2) / z^2), for camera-frame points x, y, z (m)."""
     h, w = tables.height, tables.width
     inv_z = 1.0 / jnp.where(z > _NEAR, z, 1.0)
     col = jnp.floor(intr.fx * x * inv_z + intr.cx + 0.5).astype(jnp.int32)
     row = jnp.floor(intr.fy * y * inv_z + intr.cy + 0.5).astype(jnp.int32)
     inside = (z > _NEAR) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = jnp.where(inside, row * w + col, 0)
-    measured = jnp.take(tables.depth.reshape(-1), flat, mode="clip")
-    precision = jnp.take(tables.precision.reshape(-1), flat, mode="clip")
-    has_data = inside & (measured > 0)
-    only_carve = precision < 0
+    flat = jnp.where(inside, row * w + col, -1)
     ray_scale = jnp.sqrt(1.0 + (x * x + y * y) * inv_z * inv_z)
+    return flat, ray_scale
+
+
+def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
+    """The per-voxel rule (module docstring).
+
+    ``points()`` gives the voxels' camera-frame coordinates x, y, z (m, broadcastable) and
+    ``current()`` their (sdf, weight, empty); returns the updated (sdf, weight, empty). Three passes:
+    projection, table and volume lookups, update.
+    """
+
+    def projected():
+        x, y, z = points()
+        flat, ray_scale = project(x, y, z, tables, intr)
+        return flat, ray_scale, jnp.broadcast_to(z, flat.shape)
+
+    flat, ray_scale, z = _in_memory(tables.any_valid, projected)
+
+    def looked_up():
+        at = jnp.maximum(flat, 0)
+        look = lambda table: jnp.take(table.reshape(-1), at, mode="clip")
+        measured = jnp.where(flat >= 0, look(tables.depth), 0.0)
+        return (measured, look(tables.precision), look(tables.reach)) + tuple(current())
+
+    measured, precision, reach, sdf, weight, empty = _in_memory(tables.any_valid, looked_up)
+    has_data = measured > 0
+    only_carve = precision < 0
     d = (measured - z) * ray_scale
     carved = has_data & ((d > mu) | (only_carve & (d > 0)))
     # Behind the surface only within one sigma of the measurement (at least a voxel, at most mu): thin
     # walls seen from both sides (a bowl) are not averaged away by each side's far band.
-    behind = jnp.clip(1.0 / jnp.sqrt(jnp.maximum(precision, 1e-12)), BEHIND_VOXELS * voxel_size, mu)
+    behind = jnp.clip(reach, BEHIND_VOXELS * voxel_size, mu)
     update = has_data & ~only_carve & (d <= mu) & (d >= -behind)
     w_new = jnp.where(update, precision, 0.0)
     total = weight + w_new
@@ -90,10 +133,14 @@ def update_voxels(x, y, z, sdf, weight, empty, tables: FrameTables, intr, mu, vo
 def fuse_dense(volume, intr, T_obj_cam, tables: FrameTables):
     """Apply the per-voxel rule to every voxel; returns (sdf, weight, empty)."""
     origin, R = _affine(volume, T_obj_cam)
-    steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
-    ii, jj, kk = steps[0][:, None, None], steps[1][None, :, None], steps[2][None, None, :]
-    x, y, z = (origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
-    return update_voxels(x, y, z, volume.sdf, volume.weight, volume.empty, tables, intr, volume.truncation, volume.voxel_size)
+
+    def points():
+        steps = [jnp.arange(n, dtype=jnp.float32) * volume.voxel_size for n in volume.shape]
+        ii, jj, kk = steps[0][:, None, None], steps[1][None, :, None], steps[2][None, None, :]
+        return tuple(origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
+
+    current = lambda: (volume.sdf, volume.weight, volume.empty)
+    return update_voxels(points, current, tables, intr, volume.truncation, volume.voxel_size)
 
 
 def brick_sparse_supported(shape) -> bool:
@@ -190,13 +237,16 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     return carve_whole, untouched
 
 
-def _over_bricks(volume, selected, voxel_fn, chunk: int, single_pass: float):
-    """Apply ``voxel_fn(i, j, k, sdf, weight, empty) -> (sdf, weight, empty)`` to the voxels of the
-    bricks flagged in ``selected`` (nbx, nby, nbz) and return the updated (sdf, weight, empty) grids.
+def _over_bricks(volume, selected, voxel_fn, chunk: int):
+    """Apply ``voxel_fn(indices, current) -> (sdf, weight, empty)`` to the voxels of the bricks flagged in
+    ``selected`` (nbx, nby, nbz) and return the updated (sdf, weight, empty) grids.
 
-    i, j, k are float voxel indices broadcastable to (n, 8, 8, 8). The selected bricks are processed in
-    one pass when they fit in ``single_pass`` × all bricks, else ``chunk`` at a time in a loop whose
-    trip count follows the number selected; unselected bricks are untouched.
+    ``indices()`` gives float voxel indices i, j, k of shape (n, 512), one row per brick (voxels in C
+    order within the brick), and ``current()`` those voxels' (sdf, weight, empty) in the same shape
+    (functions, so that the voxel rule decides where they are computed); rows of 512 keep XLA's loops
+    vectorised (an (n, 8, 8, 8) layout runs about 2x slower). The selected bricks are processed
+    ``chunk`` at a time in a loop whose trip count follows the number selected (the loop updates the
+    grids in place); unselected bricks are untouched.
     """
     nbx, nby, nbz = selected.shape
     n_bricks = nbx * nby * nbz
@@ -204,52 +254,52 @@ def _over_bricks(volume, selected, voxel_fn, chunk: int, single_pass: float):
     n_selected = jnp.sum(flags)
     n_padded = -(-n_bricks // chunk) * chunk
     order = jnp.nonzero(flags, size=n_padded, fill_value=n_bricks)[0]
-    capacity = min(n_padded, max(chunk, int(single_pass * n_bricks)))
-    local = jnp.arange(BRICK, dtype=jnp.int32)
+    local = np.indices((BRICK,) * 3).reshape(3, 1, BRICK**3).astype(np.int32)  # (3, 1, 512)
+    dnums = jax.lax.ScatterDimensionNumbers(
+        update_window_dims=(1, 2, 3), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1, 2))
 
-    def update(state, b):
-        sdf6, w6, e6 = state
-        n = b.shape[0]
+    def update(c, state):
+        b = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
         bi, rest = jnp.divmod(b, nby * nbz)  # the sentinel n_bricks gives bi = nbx: dropped below
         bj, bk = jnp.divmod(rest, nbz)
-        i, j, k = (
-            (g[:, None] * BRICK + local).astype(jnp.float32).reshape(shape)
-            for g, shape in ((bi, (n, BRICK, 1, 1)), (bj, (n, 1, BRICK, 1)), (bk, (n, 1, 1, BRICK)))
-        )
-        safe_bi = jnp.minimum(bi, nbx - 1)
-        pick = lambda a: a[safe_bi, :, bj, :, bk, :]  # (n, 8, 8, 8)
-        new = voxel_fn(i, j, k, pick(sdf6), pick(w6), pick(e6))
-        put = lambda a, vals: a.at[bi, :, bj, :, bk, :].set(vals, mode="drop")
+        indices = lambda: tuple((g[:, None] * BRICK + l).astype(jnp.float32) for g, l in zip((bi, bj, bk), local))
+        starts = (jnp.minimum(bi, nbx - 1) * BRICK, bj * BRICK, bk * BRICK)
+        brick = lambda a, x, y, z: jax.lax.dynamic_slice(a, (x, y, z), (BRICK,) * 3)
+        pick = lambda a: jax.vmap(brick, in_axes=(None, 0, 0, 0))(a, *starts).reshape(chunk, BRICK**3)
+        new = voxel_fn(indices, lambda: tuple(pick(a) for a in state))
+        corner = jnp.stack([bi * BRICK, bj * BRICK, bk * BRICK], axis=-1)
+        put = lambda a, vals: jax.lax.scatter(a, corner, vals.reshape(chunk, BRICK, BRICK, BRICK), dnums,
+                                              indices_are_sorted=True, unique_indices=True, mode="drop")
         return tuple(put(a, v) for a, v in zip(state, new))
 
-    def one_pass(state):
-        return update(state, order[:capacity])
-
-    def chunked(state):
-        step = lambda c, st: update(st, jax.lax.dynamic_slice(order, (c * chunk,), (chunk,)))
-        return jax.lax.fori_loop(0, (n_selected + chunk - 1) // chunk, step, state)
-
-    as_bricks = lambda a: a.reshape(nbx, BRICK, nby, BRICK, nbz, BRICK)
-    state = (as_bricks(volume.sdf), as_bricks(volume.weight), as_bricks(volume.empty))
-    out = jax.lax.cond(n_selected <= capacity, one_pass, chunked, state)
-    return tuple(a.reshape(volume.shape) for a in out)
+    state = (volume.sdf, volume.weight, volume.empty)
+    return jax.lax.fori_loop(0, (n_selected + chunk - 1) // chunk, update, state)
 
 
-def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 128, single_pass: float = 0.25):
+def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 64):
     """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
     active bricks only (see ``_over_bricks``)."""
-    carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
+    def classified():
+        carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
+        return carve_whole, ~carve_whole & ~untouched
+
+    # Without valid pixels nothing is carved or active; in memory, the per-brick flags are not
+    # recomputed for each of the brick's voxels by the passes that use them.
+    carve_whole, active = _in_memory(tables.any_valid, classified)
     origin, R = _affine(volume, T_obj_cam)
     vs = volume.voxel_size
 
-    def rule(i, j, k, sdf, weight, empty):
-        x, y, z = (origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
-        return update_voxels(x, y, z, sdf, weight, empty, tables, intr, volume.truncation, volume.voxel_size)
+    def rule(indices, current):
+        def points():
+            i, j, k = indices()
+            return tuple(origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
+
+        return update_voxels(points, current, tables, intr, volume.truncation, volume.voxel_size)
 
     carved = volume.empty.reshape(carve_whole.shape[0], BRICK, carve_whole.shape[1], BRICK, carve_whole.shape[2], BRICK)
     carved = (carved | carve_whole[:, None, :, None, :, None]).reshape(volume.shape)
     volume = eqx.tree_at(lambda v: v.empty, volume, carved)
-    return _over_bricks(volume, ~carve_whole & ~untouched, rule, chunk, single_pass)
+    return _over_bricks(volume, active, rule, chunk)
 
 
 def mark_inside(volume, occluder, chunk: int = 32):
@@ -259,7 +309,9 @@ def mark_inside(volume, occluder, chunk: int = 32):
     grid is visited slab by slab, so memory stays bounded either way.
     """
 
-    def rule(i, j, k, sdf, weight, empty):
+    def rule(indices, current):
+        i, j, k = indices()
+        sdf, weight, empty = current()
         vs = volume.voxel_size
         p = volume.lower + (jnp.stack(jnp.broadcast_arrays(i, j, k), axis=-1) + 0.5) * vs
         inside = occluder.signed_distance(p) < 0
@@ -271,7 +323,7 @@ def mark_inside(volume, occluder, chunk: int = 32):
         centres = volume.lower + (jnp.stack(grids, axis=-1) * BRICK + BRICK / 2) * volume.voxel_size
         radius = 0.5 * math.sqrt(3.0) * (BRICK - 1) * volume.voxel_size
         near = occluder.signed_distance(centres) < radius
-        return _over_bricks(volume, near, rule, chunk, single_pass=0.0)
+        return _over_bricks(volume, near, rule, chunk)
 
     nx, ny, nz = volume.shape
     j = jnp.arange(ny, dtype=jnp.float32)[:, None]
@@ -279,6 +331,6 @@ def mark_inside(volume, occluder, chunk: int = 32):
 
     def slab(args):
         i, sdf, weight, empty = args
-        return rule(i, j, k, sdf, weight, empty)
+        return rule(lambda: (i, j, k), lambda: (sdf, weight, empty))
 
     return jax.lax.map(slab, (jnp.arange(nx, dtype=jnp.float32), volume.sdf, volume.weight, volume.empty))

@@ -32,15 +32,12 @@ def tables_for(depth, T, carve_only_rows=None):
     return Tj, _fusion.FrameTables.from_pixels(depth, valid, variance, near)
 
 
-@pytest.mark.parametrize(
-    "chunk, single_pass",
-    [(128, 0.5), (7, 0.0)],  # one pass; and the chunked loop with a ragged last chunk
-)
-def test_brick_sparse_equals_dense(chunk, single_pass):
+@pytest.mark.parametrize("chunk", [512, 7])  # one chunk holds all active bricks; a ragged last chunk
+def test_brick_sparse_equals_dense(chunk):
     vol = Volume.create([-0.096] * 3, [0.096] * 3, 0.003)  # 64^3: 8^3 bricks
     assert _fusion.brick_sparse_supported(vol.shape)
     dense = jax.jit(lambda v, T, t: _fusion.fuse_dense(v, SENSOR.intrinsics, T, t))
-    sparse = jax.jit(lambda v, T, t: _fusion.fuse_bricks(v, SENSOR.intrinsics, T, t, chunk, single_pass))
+    sparse = jax.jit(lambda v, T, t: _fusion.fuse_bricks(v, SENSOR.intrinsics, T, t, chunk))
     cases = [
         (fibonacci_directions(5)[0], 0.6, None, None),
         (fibonacci_directions(5)[1], 0.35, 3, None),  # close: bricks behind the camera plane
