@@ -25,6 +25,7 @@ of a gather, as scalar code, which was 3x slower.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -161,12 +162,12 @@ def _shift_by(a, step: int, axis: int):
 
 
 def _cells(image, op, pad_value):
-    """``op`` over CELL x CELL blocks of ``image`` (padded with ``pad_value`` to whole cells)."""
+    """The binary elementwise ``op`` folded over CELL x CELL blocks of ``image`` (padded with
+    ``pad_value`` to whole cells), from strided slices (XLA:CPU's small-axis reductions are slower)."""
     h, w = image.shape
     ph, pw = -h % CELL, -w % CELL
     a = jnp.pad(image, ((0, ph), (0, pw)), constant_values=pad_value)
-    a = a.reshape((h + ph) // CELL, CELL, (w + pw) // CELL, CELL)
-    return op(op(a, axis=3), axis=1)
+    return functools.reduce(op, [a[r::CELL, c::CELL] for r in range(CELL) for c in range(CELL)])
 
 
 def _sparse_table(image, op):
@@ -202,21 +203,26 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     """Per brick (nbx, nby, nbz): (carve_whole, untouched) booleans, both conservative."""
     nb = tuple(n // BRICK for n in volume.shape)
     origin, R = _affine(volume, T_obj_cam)
-    span = (BRICK - 1) * volume.voxel_size  # voxel-centre extent of a brick
-    corners = jnp.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], jnp.float32) * span
-    grids = jnp.meshgrid(*[jnp.arange(n, dtype=jnp.float32) * BRICK * volume.voxel_size for n in nb], indexing="ij")
-    base = jnp.stack(grids, axis=-1)  # (nbx, nby, nbz, 3) object-frame offset of each brick's first centre
-    pts = origin + (base[..., None, :] + corners) @ R.T  # (nbx, nby, nbz, 8, 3) camera frame
-    z = pts[..., 2]
-    zmin, zmax = z.min(-1), z.max(-1)
+    vs = volume.voxel_size
+    # The 8 corner voxels of each brick, by the per-voxel rule's own formula (same rounding).
+    first = [(jnp.arange(n, dtype=jnp.float32) * BRICK).reshape([-1 if a == b else 1 for b in range(3)]) for a, n in enumerate(nb)]
+    us, vs_, zs = [], [], []
+    for ci in (0, BRICK - 1):
+        for cj in (0, BRICK - 1):
+            for ck in (0, BRICK - 1):
+                i, j, k = first[0] + ci, first[1] + cj, first[2] + ck
+                x, y, z = (origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
+                safe_z = jnp.where(z > _NEAR, z, 1.0)
+                us.append(intr.fx * x / safe_z + intr.cx)
+                vs_.append(intr.fy * y / safe_z + intr.cy)
+                zs.append(z)
+    fold = lambda op, values: functools.reduce(op, values)  # elementwise over the 8 corners
+    zmin, zmax = fold(jnp.minimum, zs), fold(jnp.maximum, zs)
     in_front = zmin > _NEAR
-    safe_z = jnp.where(z > _NEAR, z, 1.0)
-    u = intr.fx * pts[..., 0] / safe_z + intr.cx
-    v = intr.fy * pts[..., 1] / safe_z + intr.cy
-    c0 = jnp.floor(u.min(-1) + 0.5).astype(jnp.int32)
-    c1 = jnp.floor(u.max(-1) + 0.5).astype(jnp.int32)
-    r0 = jnp.floor(v.min(-1) + 0.5).astype(jnp.int32)
-    r1 = jnp.floor(v.max(-1) + 0.5).astype(jnp.int32)
+    c0 = jnp.floor(fold(jnp.minimum, us) + 0.5).astype(jnp.int32)
+    c1 = jnp.floor(fold(jnp.maximum, us) + 0.5).astype(jnp.int32)
+    r0 = jnp.floor(fold(jnp.minimum, vs_) + 0.5).astype(jnp.int32)
+    r1 = jnp.floor(fold(jnp.maximum, vs_) + 0.5).astype(jnp.int32)
     h, w = tables.height, tables.width
     fully_inside = in_front & (c0 >= 0) & (c1 < w) & (r0 >= 0) & (r1 < h)
     outside = in_front & ((c1 < 0) | (c0 >= w) | (r1 < 0) | (r0 >= h))
@@ -226,8 +232,8 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     # invalid pixel (no data) can never be touched, like one far in front of the voxel.
     # Cells are CELL x CELL pixels; padding past the image counts as invalid (depth 0).
     cells = (cr0 // CELL, cr1 // CELL, cc0 // CELL, cc1 // CELL)
-    min_table = _sparse_table(_cells(tables.depth, jnp.min, 0.0), jnp.minimum)
-    max_table = _sparse_table(_cells(tables.depth, jnp.max, 0.0), jnp.maximum)
+    min_table = _sparse_table(_cells(tables.depth, jnp.minimum, 0.0), jnp.minimum)
+    max_table = _sparse_table(_cells(tables.depth, jnp.maximum, 0.0), jnp.maximum)
     depth_min, ok_min = _rect_reduce(min_table, jnp.minimum, *cells)
     depth_max, ok_max = _rect_reduce(max_table, jnp.maximum, *cells)
     mu = volume.truncation
