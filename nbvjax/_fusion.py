@@ -95,12 +95,12 @@ def project(x, y, z, tables: FrameTables, intr):
     return flat, ray_scale
 
 
-def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
-    """The per-voxel rule (module docstring).
+def _measure(points, current, tables: FrameTables, intr, reach: bool):
+    """Per voxel: (measured depth, precision, [reach,] d, *current()) with d the signed distance along
+    the line of sight (m). Two passes held in memory: projection, then table and volume lookups.
 
     ``points()`` gives the voxels' camera-frame coordinates x, y, z (m, broadcastable) and
-    ``current()`` their (sdf, weight, empty); returns the updated (sdf, weight, empty). Three passes:
-    projection, table and volume lookups, update.
+    ``current()`` a tuple of their current grid values (looked up in the same pass).
     """
 
     def projected():
@@ -114,21 +114,44 @@ def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
         at = jnp.maximum(flat, 0)
         look = lambda table: jnp.take(table.reshape(-1), at, mode="clip")
         measured = jnp.where(flat >= 0, look(tables.depth), 0.0)
-        return (measured, look(tables.precision), look(tables.reach)) + tuple(current())
+        extra = (look(tables.reach),) if reach else ()
+        return (measured, look(tables.precision)) + extra + tuple(current())
 
-    measured, precision, reach, sdf, weight, empty = _in_memory(tables.any_valid, looked_up)
-    has_data = measured > 0
-    only_carve = precision < 0
+    values = _in_memory(tables.any_valid, looked_up)
+    measured = values[0]
     d = (measured - z) * ray_scale
-    carved = has_data & ((d > mu) | (only_carve & (d > 0)))
+    return values[:2 + reach] + (d,) + values[2 + reach:]
+
+
+def _carved(measured, precision, d, mu):
+    """Voxels the measurement carves: more than mu in front of it, or in front at all if carve-only."""
+    return (measured > 0) & ((d > mu) | ((precision < 0) & (d > 0)))
+
+
+def _in_band(measured, precision, d, mu):
+    """A superset of the voxels ``_weighted`` updates (|d| <= mu, with a rounding margin)."""
+    margin = mu * (1.0 + 1e-5)
+    return (measured > 0) & (precision >= 0) & (d <= margin) & (d >= -margin)
+
+
+def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
+    """The weighted running mean over voxels with -b <= d <= mu: (new sdf, new weight)."""
     # Behind the surface only within one sigma of the measurement (at least a voxel, at most mu): thin
     # walls seen from both sides (a bowl) are not averaged away by each side's far band.
     behind = jnp.clip(reach, BEHIND_VOXELS * voxel_size, mu)
-    update = has_data & ~only_carve & (d <= mu) & (d >= -behind)
+    update = (measured > 0) & (precision >= 0) & (d <= mu) & (d >= -behind)
     w_new = jnp.where(update, precision, 0.0)
     total = weight + w_new
     new_sdf = jnp.where(update, sdf + (d - sdf) * w_new / jnp.where(update, total, 1.0), sdf)
-    return new_sdf, total, empty | carved
+    return new_sdf, total
+
+
+def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
+    """The per-voxel rule (module docstring): ``current()`` gives (sdf, weight, empty) of the voxels at
+    ``points()`` (see ``_measure``); returns the updated (sdf, weight, empty)."""
+    measured, precision, reach, d, sdf, weight, empty = _measure(points, current, tables, intr, reach=True)
+    new_sdf, total = _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size)
+    return new_sdf, total, empty | _carved(measured, precision, d, mu)
 
 
 def fuse_dense(volume, intr, T_obj_cam, tables: FrameTables):
@@ -243,16 +266,18 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     return carve_whole, untouched
 
 
-def _over_bricks(volume, selected, voxel_fn, chunk: int):
-    """Apply ``voxel_fn(indices, current) -> (sdf, weight, empty)`` to the voxels of the bricks flagged in
-    ``selected`` (nbx, nby, nbz) and return the updated (sdf, weight, empty) grids.
+def _over_bricks(grids, selected, voxel_fn, chunk: int):
+    """Apply ``voxel_fn(indices, current) -> (new values, brick flags)`` to the voxels of the bricks
+    flagged in ``selected`` (nbx, nby, nbz) of the tuple of same-shape ``grids``; returns the updated
+    grids and the (nbx, nby, nbz) brick flags (False where not selected).
 
     ``indices()`` gives float voxel indices i, j, k of shape (n, 512), one row per brick (voxels in C
-    order within the brick), and ``current()`` those voxels' (sdf, weight, empty) in the same shape
-    (functions, so that the voxel rule decides where they are computed); rows of 512 keep XLA's loops
-    vectorised (an (n, 8, 8, 8) layout runs about 2x slower). The selected bricks are processed
-    ``chunk`` at a time in a loop whose trip count follows the number selected (the loop updates the
-    grids in place); unselected bricks are untouched.
+    order within the brick), and ``current()`` those voxels' values of each grid in the same shape
+    (functions, so that the voxel rule decides where they are computed); ``voxel_fn`` returns the new
+    values per grid and one bool per brick (n,). Rows of 512 keep XLA's loops vectorised (an
+    (n, 8, 8, 8) layout runs about 2x slower). The selected bricks are processed ``chunk`` at a time
+    in a loop whose trip count follows the number selected (the loop updates the grids in place);
+    unselected bricks are untouched.
     """
     nbx, nby, nbz = selected.shape
     n_bricks = nbx * nby * nbz
@@ -264,7 +289,8 @@ def _over_bricks(volume, selected, voxel_fn, chunk: int):
     dnums = jax.lax.ScatterDimensionNumbers(
         update_window_dims=(1, 2, 3), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1, 2))
 
-    def update(c, state):
+    def update(c, carry):
+        state, out_flags = carry
         b = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
         bi, rest = jnp.divmod(b, nby * nbz)  # the sentinel n_bricks gives bi = nbx: dropped below
         bj, bk = jnp.divmod(rest, nbz)
@@ -272,19 +298,22 @@ def _over_bricks(volume, selected, voxel_fn, chunk: int):
         starts = (jnp.minimum(bi, nbx - 1) * BRICK, bj * BRICK, bk * BRICK)
         brick = lambda a, x, y, z: jax.lax.dynamic_slice(a, (x, y, z), (BRICK,) * 3)
         pick = lambda a: jax.vmap(brick, in_axes=(None, 0, 0, 0))(a, *starts).reshape(chunk, BRICK**3)
-        new = voxel_fn(indices, lambda: tuple(pick(a) for a in state))
+        new, brick_flags = voxel_fn(indices, lambda: tuple(pick(a) for a in state))
         corner = jnp.stack([bi * BRICK, bj * BRICK, bk * BRICK], axis=-1)
         put = lambda a, vals: jax.lax.scatter(a, corner, vals.reshape(chunk, BRICK, BRICK, BRICK), dnums,
                                               indices_are_sorted=True, unique_indices=True, mode="drop")
-        return tuple(put(a, v) for a, v in zip(state, new))
+        return tuple(put(a, v) for a, v in zip(state, new)), out_flags.at[b].set(brick_flags, mode="drop")
 
-    state = (volume.sdf, volume.weight, volume.empty)
-    return jax.lax.fori_loop(0, (n_selected + chunk - 1) // chunk, update, state)
+    carry = (tuple(grids), jnp.zeros(n_bricks, bool))
+    state, out_flags = jax.lax.fori_loop(0, (n_selected + chunk - 1) // chunk, update, carry)
+    return state, out_flags.reshape(selected.shape)
 
 
 def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 64):
-    """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving, then the per-voxel rule on the
-    active bricks only (see ``_over_bricks``)."""
+    """Brick-sparse equivalent of ``fuse_dense``: whole-brick carving; then on the active bricks the
+    carving rule, which also finds the bricks with a voxel in the +-mu band; then the weighted update
+    on those bricks only (about a third of the active ones: the rest only carve or do nothing)."""
+
     def classified():
         carve_whole, untouched = classify_bricks(volume, intr, T_obj_cam, tables)
         return carve_whole, ~carve_whole & ~untouched
@@ -293,19 +322,30 @@ def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 64):
     # recomputed for each of the brick's voxels by the passes that use them.
     carve_whole, active = _in_memory(tables.any_valid, classified)
     origin, R = _affine(volume, T_obj_cam)
-    vs = volume.voxel_size
+    vs, mu = volume.voxel_size, volume.truncation
 
-    def rule(indices, current):
+    def at(indices):
         def points():
             i, j, k = indices()
             return tuple(origin[r] + R[r, 0] * (i * vs) + R[r, 1] * (j * vs) + R[r, 2] * (k * vs) for r in range(3))
 
-        return update_voxels(points, current, tables, intr, volume.truncation, volume.voxel_size)
+        return points
 
-    carved = volume.empty.reshape(carve_whole.shape[0], BRICK, carve_whole.shape[1], BRICK, carve_whole.shape[2], BRICK)
-    carved = (carved | carve_whole[:, None, :, None, :, None]).reshape(volume.shape)
-    volume = eqx.tree_at(lambda v: v.empty, volume, carved)
-    return _over_bricks(volume, active, rule, chunk)
+    def carve_rule(indices, current):
+        measured, precision, d, empty = _measure(at(indices), current, tables, intr, reach=False)
+        band = jnp.any(_in_band(measured, precision, d, mu), axis=-1)
+        return (empty | _carved(measured, precision, d, mu),), band
+
+    def weight_rule(indices, current):
+        measured, precision, reach, d, sdf, weight = _measure(at(indices), current, tables, intr, reach=True)
+        return _weighted(sdf, weight, measured, precision, reach, d, mu, vs), jnp.zeros(sdf.shape[0], bool)
+
+    nb = carve_whole.shape
+    empty = volume.empty.reshape(nb[0], BRICK, nb[1], BRICK, nb[2], BRICK)
+    empty = (empty | carve_whole[:, None, :, None, :, None]).reshape(volume.shape)
+    (empty,), band = _over_bricks((empty,), active, carve_rule, chunk)
+    (sdf, weight), _ = _over_bricks((volume.sdf, volume.weight), band, weight_rule, chunk)
+    return sdf, weight, empty
 
 
 def mark_inside(volume, occluder, chunk: int = 32):
@@ -329,7 +369,8 @@ def mark_inside(volume, occluder, chunk: int = 32):
         centres = volume.lower + (jnp.stack(grids, axis=-1) * BRICK + BRICK / 2) * volume.voxel_size
         radius = 0.5 * math.sqrt(3.0) * (BRICK - 1) * volume.voxel_size
         near = occluder.signed_distance(centres) < radius
-        return _over_bricks(volume, near, rule, chunk)
+        with_flags = lambda indices, current: (rule(indices, current), jnp.zeros(chunk, bool))
+        return _over_bricks((volume.sdf, volume.weight, volume.empty), near, with_flags, chunk)[0]
 
     nx, ny, nz = volume.shape
     j = jnp.arange(ny, dtype=jnp.float32)[:, None]
