@@ -151,18 +151,19 @@ def _acos01(c):
     return jnp.sqrt(1.0 - c) * p
 
 
-def _gradients(sensor: DepthSensor, depth, valid):
+def _gradients(sensor: DepthSensor, depth, valid, neighbours=None):
     """Shared by normals, incidence and edges, on a cleaned depth image (0 where invalid).
 
     Returns (z_u, z_v, has_normal, edge): the per-pixel depth derivatives along columns and rows (m per
     pixel; the smaller usable one-sided difference, a neighbour being usable when valid and within
     ``discontinuity_jump * depth``), whether both exist, and the discontinuity mask (valid pixels with
-    an invalid 4-neighbour or a larger jump to one).
+    an invalid 4-neighbour or a larger jump to one). ``neighbours`` (next col, prev col, next row,
+    prev row) default to ``_neighbours(depth, 0.0)``.
     """
     jump = sensor.discontinuity_jump * depth
     # Invalid neighbours (and those past the border, padded 0) are never used: cleaned depth is > 0
     # exactly where valid.
-    zr, zl, zd, zu = _neighbours(depth, 0.0)
+    zr, zl, zd, zu = _neighbours(depth, 0.0) if neighbours is None else neighbours
     dz_r, dz_l, dz_d, dz_u = zr - depth, depth - zl, zd - depth, depth - zu
     ok = lambda nz, dz: valid & (nz > 0) & (jnp.abs(dz) <= jump)
     ok_r, ok_l, ok_d, ok_u = ok(zr, dz_r), ok(zl, dz_l), ok(zd, dz_d), ok(zu, dz_u)
@@ -208,48 +209,62 @@ def _normals_and_incidence(sensor: DepthSensor, depth):
     return jnp.stack([nx, ny, nz], axis=-1), _acos01(cos_theta)
 
 
-def _discontinuity_mask(sensor: DepthSensor, depth, valid):
-    """Valid pixels with an invalid 4-neighbour or a depth jump larger than the threshold."""
-    return _gradients(sensor, depth, valid)[3]
+def _in_memory(pred, x):
+    """``x`` where the traced boolean ``pred`` holds, else zeros, returned from a conditional: a fusion
+    boundary (XLA:CPU drops ``optimization_barrier``), so that the shifted reads of ``x`` below read
+    memory instead of each recomputing ``x``."""
+    return jax.lax.cond(pred, lambda: x, lambda: jnp.zeros_like(x))
 
 
-def _edge_closeness(edge, ramp: int):
-    """max(0, ramp + 1 - Chebyshev distance to the nearest ``edge`` pixel), as float32.
+def _slice(a, row, col, h, w):
+    return jax.lax.slice(a, (row, col), (row + h, col + w))
+
+
+def _edge_closeness(edge_grown, ramp: int, any_valid):
+    """max(0, ramp + 1 - Chebyshev distance to the nearest edge pixel) on the (h, w) image, as float32,
+    from the edge mask of the image grown by ``ramp`` pixels on every side (False outside the image).
 
     Equals the sum over r = 0..ramp of the edge mask dilated by a (2r + 1)^2 square. Computed
     separably: per row the best of edge(x + dx) (ramp + 1 - |dx|), then per column the best of
-    min(that, ramp + 1 - |dy|), each from shifted slices of one padded array (no nested dilations,
-    which XLA would fuse into one loop that recomputes the mask 9^ramp times per pixel).
+    min(that, ramp + 1 - |dy|), each from shifted slices of an array held in memory (nested
+    dilations would be fused by XLA into one loop recomputing the mask 9^ramp times per pixel).
     """
-    h, w = edge.shape
+    h, w = edge_grown.shape[0] - 2 * ramp, edge_grown.shape[1] - 2 * ramp
     top = ramp + 1
     dtype = jnp.uint8 if top < 256 else jnp.int32
-    e = edge.astype(dtype)
-    p = jnp.pad(e, ((0, 0), (ramp, ramp)))
-    rows = e * top
+    e = _in_memory(any_valid, edge_grown.astype(dtype))
+    rows = _slice(e, 0, ramp, h + 2 * ramp, w) * top
     for dx in range(1, ramp + 1):
-        side = jnp.maximum(p[:, ramp + dx:ramp + dx + w], p[:, ramp - dx:ramp - dx + w])
+        side = jnp.maximum(_slice(e, 0, ramp + dx, h + 2 * ramp, w), _slice(e, 0, ramp - dx, h + 2 * ramp, w))
         rows = jnp.maximum(rows, side * (top - dx))
-    p = jnp.pad(rows, ((ramp, ramp), (0, 0)))
-    level = rows
+    rows = _in_memory(any_valid, rows)
+    level = _slice(rows, ramp, 0, h, w)
     for dy in range(1, ramp + 1):
-        side = jnp.maximum(p[ramp + dy:ramp + dy + h], p[ramp - dy:ramp - dy + h])
+        side = jnp.maximum(_slice(rows, ramp + dy, 0, h, w), _slice(rows, ramp - dy, 0, h, w))
         level = jnp.maximum(level, jnp.minimum(side, top - dy))
     return level.astype(jnp.float32)
 
 
-def _edge_variance_factor(sensor: DepthSensor, edge):
+def _ramp_factor(sensor: DepthSensor, closeness):
     """1 far from discontinuities, ``edge_variance_scale`` on them, linear over ``edge_ramp_px``."""
-    ramp = sensor.edge_ramp_px
-    return 1.0 + (sensor.edge_variance_scale - 1.0) * _edge_closeness(edge, ramp) / (ramp + 1)
+    return 1.0 + (sensor.edge_variance_scale - 1.0) * closeness / (sensor.edge_ramp_px + 1)
 
 
 def _measurement_variance(sensor: DepthSensor, depth):
-    """sigma_z(z, theta)^2 times the edge factor per pixel (m^2), inf where invalid; one pass over the
-    image for gradients, incidence and edges."""
+    """sigma_z(z, theta)^2 times the edge factor per pixel (m^2), inf where invalid.
+
+    Gradients and edges come from one pass over the image grown by ``edge_ramp_px`` pixels (invalid
+    there), reading shifted slices of a single padded copy, so the edge ramp needs no further padding.
+    """
     depth, valid = _clean_depth(sensor, depth)
-    z_u, z_v, has_normal, edge = _gradients(sensor, depth, valid)
-    cos_theta = _normal_terms(sensor, depth, z_u, z_v, has_normal)[-1]
+    h, w = depth.shape
+    ramp = sensor.edge_ramp_px
+    padded = jnp.pad(depth, ramp + 1)
+    grown = lambda dy, dx: _slice(padded, 1 + dy, 1 + dx, h + 2 * ramp, w + 2 * ramp)
+    centre = grown(0, 0)
+    z_u, z_v, has_normal, edge = _gradients(sensor, centre, centre > 0, (grown(0, 1), grown(0, -1), grown(1, 0), grown(-1, 0)))
+    inner = lambda a: _slice(a, ramp, ramp, h, w)
+    cos_theta = _normal_terms(sensor, depth, inner(z_u), inner(z_v), inner(has_normal))[-1]
     sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), _acos01(cos_theta))
-    factor = _edge_variance_factor(sensor, edge)
+    factor = _ramp_factor(sensor, _edge_closeness(edge, ramp, jnp.any(valid)))
     return jnp.where(valid, sigma**2 * factor, jnp.inf)
