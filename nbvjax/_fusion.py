@@ -13,9 +13,11 @@ Per voxel with a valid measurement m at the pixel it projects to:
 
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
 entirely more than mu in front of fully valid depth is carved as a whole, a brick entirely more than
-mu behind all valid depth (or outside the image) is left alone, and only the remaining bricks run the
-per-voxel update, in chunks, as many as there are active bricks. It gives the dense result (the
-tests compare them) with work proportional to the active bricks.
+mu behind all valid depth (or outside the image) is left alone, and only the remaining (active)
+bricks run per-voxel work, in chunks, as many as there are active bricks: first the carving rule,
+which also flags the bricks holding a voxel within +-mu of its measurement, then the weighted update
+on the flagged bricks only. It gives the dense result (the tests compare them) with work
+proportional to the active bricks.
 
 Performance notes (XLA:CPU): the per-voxel work runs as a few separate vectorised passes over
 (n, 512) arrays — projection, lookups, update — with the intermediates held in memory by
