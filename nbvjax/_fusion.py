@@ -43,18 +43,21 @@ BEHIND_VOXELS = 2.0  # the band behind a measurement is at least this many voxel
 
 class FrameTables(eqx.Module):
     """Per-pixel lookup tables of one frame: depth (m, 0 = invalid), precision (1/m^2, -1 = carve-only),
-    reach = 1 / sqrt(precision), the measurement's sigma (m), and whether any pixel is valid."""
+    reach = 1 / sqrt(precision), the measurement's sigma (m), signed depth (depth, negated where
+    carve-only: all the carving rule needs, in one lookup), and whether any pixel is valid."""
 
     depth: jax.Array
     precision: jax.Array
     reach: jax.Array
+    signed_depth: jax.Array
     any_valid: jax.Array
 
     @classmethod
     def from_pixels(cls, depth, valid, variance, carve_only) -> "FrameTables":
         precision = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0))
         reach = 1.0 / jnp.sqrt(jnp.maximum(precision, 1e-12))
-        return cls(jnp.where(valid, depth, 0.0), precision, reach, jnp.any(valid))
+        depth = jnp.where(valid, depth, 0.0)
+        return cls(depth, precision, reach, jnp.where(precision < 0, -depth, depth), jnp.any(valid))
 
     @property
     def height(self) -> int:
@@ -97,12 +100,14 @@ def project(x, y, z, tables: FrameTables, intr):
     return flat, ray_scale
 
 
-def _measure(points, current, tables: FrameTables, intr, reach: bool):
+def _measure(points, current, tables: FrameTables, intr, lookups: str):
     """Per voxel: (measured depth, precision, [reach,] d, *current()) with d the signed distance along
     the line of sight (m). Two passes held in memory: projection, then table and volume lookups.
 
     ``points()`` gives the voxels' camera-frame coordinates x, y, z (m, broadcastable) and
-    ``current()`` a tuple of their current grid values (looked up in the same pass).
+    ``current()`` a tuple of their current grid values (looked up in the same pass). ``lookups`` is
+    "all" (precision and reach) or "carve" (one lookup of the signed depth; its sign stands in for
+    the precision, which the carving rule only tests for carve-only, and there is no reach).
     """
 
     def projected():
@@ -114,19 +119,25 @@ def _measure(points, current, tables: FrameTables, intr, reach: bool):
 
     def looked_up():
         at = jnp.maximum(flat, 0)
-        look = lambda table: jnp.take(table.reshape(-1), at, mode="clip")
-        measured = jnp.where(flat >= 0, look(tables.depth), 0.0)
-        extra = (look(tables.reach),) if reach else ()
-        return (measured, look(tables.precision)) + extra + tuple(current())
+        look = lambda table: jnp.where(flat >= 0, jnp.take(table.reshape(-1), at, mode="clip"), 0.0)
+        if lookups == "carve":
+            return (look(tables.signed_depth),) + tuple(current())
+        return (look(tables.depth), look(tables.precision), look(tables.reach)) + tuple(current())
 
     values = _in_memory(tables.any_valid, looked_up)
-    measured = values[0]
+    if lookups == "carve":
+        signed, *rest = values
+        measured, precision, extra = jnp.abs(signed), signed, ()
+    else:
+        measured, precision, reach, *rest = values
+        extra = (reach,)
     d = (measured - z) * ray_scale
-    return values[:2 + reach] + (d,) + values[2 + reach:]
+    return (measured, precision, *extra, d, *rest)
 
 
 def _carved(measured, precision, d, mu):
-    """Voxels the measurement carves: more than mu in front of it, or in front at all if carve-only."""
+    """Voxels the measurement carves: more than mu in front of it, or in front at all if carve-only
+    (``precision`` < 0; only its sign is used)."""
     return (measured > 0) & ((d > mu) | ((precision < 0) & (d > 0)))
 
 
@@ -151,7 +162,7 @@ def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
 def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
     """The per-voxel rule (module docstring): ``current()`` gives (sdf, weight, empty) of the voxels at
     ``points()`` (see ``_measure``); returns the updated (sdf, weight, empty)."""
-    measured, precision, reach, d, sdf, weight, empty = _measure(points, current, tables, intr, reach=True)
+    measured, precision, reach, d, sdf, weight, empty = _measure(points, current, tables, intr, "all")
     new_sdf, total = _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size)
     return new_sdf, total, empty | _carved(measured, precision, d, mu)
 
@@ -334,12 +345,12 @@ def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 64):
         return points
 
     def carve_rule(indices, current):
-        measured, precision, d, empty = _measure(at(indices), current, tables, intr, reach=False)
+        measured, precision, d, empty = _measure(at(indices), current, tables, intr, "carve")
         band = jnp.any(_in_band(measured, precision, d, mu), axis=-1)
         return (empty | _carved(measured, precision, d, mu),), band
 
     def weight_rule(indices, current):
-        measured, precision, reach, d, sdf, weight = _measure(at(indices), current, tables, intr, reach=True)
+        measured, precision, reach, d, sdf, weight = _measure(at(indices), current, tables, intr, "all")
         return _weighted(sdf, weight, measured, precision, reach, d, mu, vs), jnp.zeros(sdf.shape[0], bool)
 
     nb = carve_whole.shape
