@@ -38,7 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import Intrinsics
 from nbvjax.geometry import Occluder, ray_occluder
-from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _cast_soa
+from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _hit_geometry, _primary_march
 from nbvjax.sensor import DepthSensor
 
 COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
@@ -179,11 +179,35 @@ def _window_offset(sf: SurfaceField, T_obj_cam: jaxlie.SE3, intr: Intrinsics, st
 
 
 # --- per-ray terms of a batch of views -------------------------------------------------------------------
+_HIT_BATCHES = 8  # hits are processed in sub-batches of 1/_HIT_BATCHES of a chunk's rays
+_MIN_HIT_BATCH = 512
+
+
+def _over_lanes(mask, size: int, fn, lanes, defaults):
+    """``fn(lanes[idx], valid)`` on the lanes where ``mask`` (N,) holds, ``size`` (static) at a time, its
+    outputs scattered into ``defaults`` (arrays of N lanes): work in proportion to the selected lanes."""
+    N = mask.shape[0]
+    n = jnp.sum(mask, dtype=jnp.int32)
+    n_batches = -(-N // size)
+    order = jnp.nonzero(mask, size=n_batches * size, fill_value=0)[0].astype(jnp.int32)
+
+    def body(j, outs):
+        idx = jax.lax.dynamic_slice(order, (j * size,), (size,))
+        valid = j * size + jnp.arange(size, dtype=jnp.int32) < n
+        res = fn(jax.tree_util.tree_map(lambda x: x.at[idx].get(mode="promise_in_bounds"), lanes), valid)
+        dest = jnp.where(valid, idx, N)
+        return jax.tree_util.tree_map(lambda o, r: o.at[dest].set(r, mode="drop"), outs, res)
+
+    return jax.lax.fori_loop(0, (n + size - 1) // size, body, defaults)
+
+
 def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occluder | None, occ_batched: bool, t_hand,
                  stride: int, window, step: float, n_bisect: int, projector_offset: float) -> RayTerms:  # fmt: skip
     """Per-ray terms, shaped (C, rows * cols), of C views given as wxyz_xyz poses (C, 7).
 
-    The rays of all C views are marched as one flat batch (vmapping the marcher over views costs ~1.7x).
+    The rays of all C views are marched as one flat batch (vmapping the marcher over views costs ~1.7x);
+    everything after the primary march (refinement, normals, the occluder tests, the projector march)
+    runs on the hitting rays only, gathered into sub-batches (stream compaction).
     """
     intr = sensor.intrinsics
     C = poses7.shape[0]
@@ -197,59 +221,73 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
     cc = (c0[:, None] + jnp.arange(wc, dtype=jnp.int32)).astype(jnp.float32) * stride + off  # (C, wc)
     x = jnp.broadcast_to(((cc - intr.cx) / intr.fx)[:, None, :], (C, wr, wc)).reshape(C, -1)
     y = jnp.broadcast_to(((rr - intr.cy) / intr.fy)[:, :, None], (C, wr, wc)).reshape(C, -1)
-    inv_len = 1.0 / jnp.sqrt(1.0 + x * x + y * y)
+    inv_len = 1.0 / jnp.sqrt(1.0 + x * x + y * y)  # z of the unit ray in the camera frame
     R = T.rotation().as_matrix()  # (C, 3, 3)
     origin = T.translation()  # (C, 3)
     d_cam = (x * inv_len, y * inv_len, inv_len)
-    d = tuple(R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2] for a in range(3))
-    o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape) for a in range(3))
-    flat = lambda v: tuple(c.reshape(-1) for c in v)
-    unflat = lambda v: tuple(c.reshape(x.shape) for c in v)
-    hit, t, point, normal, variance = _cast_soa(sf, flat(o), flat(d), step, n_bisect)
-    hit, t, variance = hit.reshape(x.shape), t.reshape(x.shape), variance.reshape(x.shape)
-    point, normal = unflat(point), unflat(normal)
-    hit = hit & finite_pose[:, None]
-    depth = jnp.where(hit, t * d_cam[2], 0.0)
-    in_range = (depth >= sensor.min_range) & (depth <= sensor.max_range)
-    cos_cam = -(normal[0] * d[0] + normal[1] * d[1] + normal[2] * d[2])
-    theta = jnp.arccos(jnp.clip(cos_cam, -1.0, 1.0))
-    n_z = normal[0] * R[:, 0, 2:3] + normal[1] * R[:, 1, 2:3] + normal[2] * R[:, 2, 2:3]
+    d = tuple((R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2]).reshape(-1) for a in range(3))
+    o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape).reshape(-1) for a in range(3))
+    o_g, d_u, found, t_a, t_b = _primary_march(sf, o, d, step)
+    n_rays = x.shape[1]
+    view = jnp.arange(C * n_rays, dtype=jnp.int32) // n_rays
+    found = found & finite_pose[view]
+    proj = origin + sensor.baseline * R[:, :, 0]  # (C, 3) projector origins
     cos_max = jnp.cos(sensor.max_incidence)
-    grazing = cos_cam < cos_max
-    point_aos, d_aos = _aos(point), _aos(d)
-    if occluder is not None:
-        occ_axis = 0 if occ_batched else None
-        t_occ = jax.vmap(ray_occluder, in_axes=(occ_axis, 0, 0))(occluder, jnp.broadcast_to(origin[:, None, :], point_aos.shape), d_aos)
-        hand_first = t_occ < t
-        near_hand = jax.vmap(lambda oc, pt: oc.signed_distance(pt), in_axes=(occ_axis, 0))(occluder, point_aos) < t_hand
-    else:
-        hand_first = near_hand = jnp.zeros_like(hit)
-    reason = jnp.where(~(hit & in_range), NO_HIT,
-             jnp.where(hand_first, HAND_FIRST,
-             jnp.where(near_hand, NEAR_HAND,
-             jnp.where(grazing, GRAZING, COUNTED))))  # fmt: skip
-    # Projector: from the hit towards the projector origin (camera origin + baseline * camera x).
-    proj = origin + sensor.baseline * R[:, :, 0]  # (C, 3)
-    u = tuple(proj[:, a : a + 1] - point[a] for a in range(3))
-    u_len = jnp.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
-    cos_proj = (normal[0] * u[0] + normal[1] * u[1] + normal[2] * u[2]) / jnp.maximum(u_len, 1e-12)
-    candidate = (reason == COUNTED) & (cos_proj >= cos_max)
-    ends = tuple(jnp.where(candidate, proj[:, a : a + 1], point[a]) for a in range(3))
-    blocked = _blocked_soa(sf, flat(point), flat(ends), projector_offset, step).reshape(x.shape)
-    if occluder is not None:
-        u_aos = _aos(u) / jnp.maximum(u_len, 1e-12)[..., None]
-        blocked = blocked | (jax.vmap(ray_occluder, in_axes=(occ_axis, 0, 0))(occluder, point_aos, u_aos) < u_len)
-    reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
-    sigma = sensor.axial_sigma(jnp.where(hit, depth, 1.0), theta)
-    area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)
-    return RayTerms(
-        reason=reason.astype(jnp.int32),
-        depth=depth,
-        variance=variance,
-        sigma_z2=sigma * sigma,
-        area=jnp.where(hit, area, 0.0),
-        hole_variance=sf.hole_variance,
-    )
+    occ_empty = occluder is None
+
+    def occ_of(v):
+        return jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if occ_batched else occluder
+
+    def ray_occ(occ, orig, dirs):
+        return jax.vmap(ray_occluder)(occ, orig, dirs) if occ_batched else ray_occluder(occ, orig, dirs)
+
+    def per_hit(lane, valid):
+        """The five criteria and the terms of (9) for hitting rays (object frame, SoA)."""
+        v, dir_ = lane["view"], lane["d"]
+        t, point, normal, variance = _hit_geometry(sf, lane["o"], dir_, lane["t_a"], lane["t_b"], n_bisect)
+        depth = t * lane["z"]
+        in_range = (depth >= sensor.min_range) & (depth <= sensor.max_range)
+        cos_cam = -(normal[0] * dir_[0] + normal[1] * dir_[1] + normal[2] * dir_[2])
+        theta = jnp.arccos(jnp.clip(cos_cam, -1.0, 1.0))
+        axis_z = R[v, :, 2]  # (M, 3) camera z axis in the object frame
+        n_z = normal[0] * axis_z[:, 0] + normal[1] * axis_z[:, 1] + normal[2] * axis_z[:, 2]
+        grazing = cos_cam < cos_max
+        point_aos, d_aos = _aos(point), _aos(dir_)
+        if not occ_empty:
+            occ = occ_of(v)
+            hand_first = ray_occ(occ, origin[v], d_aos) < t
+            sd = jax.vmap(lambda oc, pt: oc.signed_distance(pt))(occ, point_aos) if occ_batched else occ.signed_distance(point_aos)
+            near_hand = sd < t_hand
+        else:
+            hand_first = near_hand = jnp.zeros_like(valid)
+        reason = jnp.where(~in_range, NO_HIT,
+                 jnp.where(hand_first, HAND_FIRST,
+                 jnp.where(near_hand, NEAR_HAND,
+                 jnp.where(grazing, GRAZING, COUNTED))))  # fmt: skip
+        # Projector: from the hit towards the projector origin (camera origin + baseline * camera x).
+        pv = proj[v]
+        u = tuple(pv[:, a] - point[a] for a in range(3))
+        u_len = jnp.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+        cos_proj = (normal[0] * u[0] + normal[1] * u[1] + normal[2] * u[2]) / jnp.maximum(u_len, 1e-12)
+        candidate = valid & (reason == COUNTED) & (cos_proj >= cos_max)
+        ends = tuple(jnp.where(candidate, pv[:, a], point[a]) for a in range(3))
+        blocked = _blocked_soa(sf, point, ends, projector_offset, step)
+        if not occ_empty:
+            u_aos = _aos(u) / jnp.maximum(u_len, 1e-12)[..., None]
+            blocked = blocked | (ray_occ(occ, point_aos, u_aos) < u_len)
+        reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
+        sigma = sensor.axial_sigma(depth, theta)
+        area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)
+        return {"reason": reason.astype(jnp.int32), "depth": depth, "variance": variance, "sigma_z2": sigma * sigma, "area": area}
+
+    N = C * n_rays
+    lanes = {"o": o_g, "d": d_u, "t_a": t_a, "t_b": t_b, "z": inv_len.reshape(-1), "view": view}
+    zeros = jnp.zeros((N,), jnp.float32)
+    defaults = {"reason": jnp.full((N,), NO_HIT, jnp.int32), "depth": zeros, "variance": zeros, "sigma_z2": zeros, "area": zeros}
+    size = min(N, max(_MIN_HIT_BATCH, -(-N // _HIT_BATCHES)))
+    out = _over_lanes(found, size, per_hit, lanes, defaults)
+    out = {k: val.reshape(C, n_rays) for k, val in out.items()}
+    return RayTerms(**out, hole_variance=sf.hole_variance)
 
 
 # --- public API ---------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ from nbvjax.volume import Volume
 DEFAULT_STEP = 0.5  # voxels between lattice samples in surface bricks
 DEFAULT_BISECT = 6
 PROJECTOR_OFFSET = 2.0  # voxels: the projector ray starts this far off the hit, clear of its own surface
-_COMPACT = 4  # active rays shrink by this factor between compaction levels
+_COMPACT = 2  # active rays shrink by this factor between compaction levels
 _MIN_COMPACT = 256  # smallest compacted batch
 
 
@@ -59,7 +59,7 @@ class SurfaceField(eqx.Module):
     field: Float[Array, "px py pz"]
     variance: Float[Array, "px py pz"]
     brick_distance: Int[Array, "bx by bz"]
-    cell_skip: Int[Array, "cx cy cz"]
+    cell_skip: Int[Array, "px py pz"]
     origin: Float[Array, "3"]
     box_lo: Float[Array, "3"]
     box_hi: Float[Array, "3"]
@@ -146,7 +146,8 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     for a in range(3):
         db_cell = jnp.repeat(db_cell, brick, axis=a)
     db_cell = db_cell[: P[0] - 1, : P[1] - 1, : P[2] - 1]
-    cell_skip = jnp.where(cdist < cap, cdist, -db_cell).astype(jnp.int16)
+    cell_skip = jnp.where(cdist < cap, cdist, -jnp.minimum(db_cell, 127)).astype(jnp.int8)
+    cell_skip = jnp.pad(cell_skip, 1)[1:, 1:, 1:]  # indexed by the cell's lower corner, like the field
     # Bounding box of the occupied cells, in grid coordinates.
     def extent(axis):
         a = jnp.any(occupied, axis=tuple(i for i in range(3) if i != axis))
@@ -159,13 +160,26 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     box_lo = jnp.stack([l for l, _ in lo_hi])
     box_hi = jnp.stack([h for _, h in lo_hi])
     has_surface = anything & jnp.any(occupied)
-    center = origin + 0.5 * (box_lo + box_hi) * volume.voxel_size
-    radius = 0.5 * jnp.linalg.norm(box_hi - box_lo) * volume.voxel_size
+    center_g = 0.5 * (box_lo + box_hi)
+    center = origin + center_g * volume.voxel_size
+    radius = _occupied_radius(occupied, center_g) * volume.voxel_size
     return SurfaceField(
         field=F, variance=V, brick_distance=dist, cell_skip=cell_skip, origin=origin.astype(jnp.float32),
         box_lo=box_lo, box_hi=box_hi, center=center.astype(jnp.float32), radius=radius.astype(jnp.float32),
         has_surface=has_surface, voxel_size=float(volume.voxel_size), brick=brick, skip_cap=cap, hole_variance=hole,
     )  # fmt: skip
+
+
+def _occupied_radius(occupied, center_g):
+    """Radius (grid units) of the sphere about ``center_g`` (grid coordinates) holding every occupied cell
+    (cell (i, j, k) spans [i, i + 1] x [j, j + 1] x [k, k + 1]): the largest distance to a cell corner.
+    At most half the box diagonal (the centre is the box's), much less for round shapes."""
+    far2 = []
+    for a in range(3):
+        i = jnp.arange(occupied.shape[a], dtype=jnp.float32)
+        far2.append(jnp.maximum(jnp.abs(i - center_g[a]), jnp.abs(i + 1.0 - center_g[a])) ** 2)
+    d2 = far2[0][:, None, None] + far2[1][None, :, None] + far2[2][None, None, :]
+    return jnp.sqrt(jnp.max(jnp.where(occupied, d2, 0.0)))
 
 
 def padded_volume(volume: Volume) -> Volume:
@@ -261,82 +275,85 @@ def _slab(lo, hi, o, d):
 
 
 # --- the marcher ------------------------------------------------------------------------------------
+def _skip_steps(sf: SurfaceField, p, v, d, inv_d, step: float):
+    """Lattice steps (>= 1) from a sample at grid point ``p`` (SoA) whose cell has skip value ``v``: one in
+    a surface cell (v == 0), else to the last sample inside the empty box around the cell ((2v - 1)^3
+    cells for v > 0) or, farther out (v < 0), the larger of that box at ``skip_cap`` and the brick box."""
+    shape, B, cap = sf.shape, sf.brick, sf.skip_cap
+    c = [jnp.clip(jnp.floor(p[a]).astype(jnp.int32), 0, shape[a] - 2) for a in range(3)]
+    dc = jnp.where(v >= 0, v, cap)
+    db = jnp.where(v < 0, -v, 0)
+    exit_c = exit_b = None
+    for a in range(3):
+        pos = d[a] > 0
+        tc = (jnp.where(pos, c[a] + dc, c[a] - dc + 1).astype(jnp.float32) - p[a]) * inv_d[a]
+        bi = c[a] // B
+        tb = (jnp.where(pos, (bi + db) * B, (bi - db + 1) * B).astype(jnp.float32) - p[a]) * inv_d[a]
+        exit_c = tc if exit_c is None else jnp.minimum(exit_c, tc)
+        exit_b = tb if exit_b is None else jnp.minimum(exit_b, tb)
+    exit_t = jnp.where(v < 0, jnp.maximum(exit_c, exit_b), exit_c)
+    jump = jnp.floor(jnp.minimum(exit_t, 1e7) * (1.0 / step) - 1e-3).astype(jnp.int32)
+    return jnp.where(v != 0, jnp.maximum(jump, 1), 1)
+
+
 def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, step: float):
     """March rays (SoA grid units; ``d`` unit) over lattice samples ``t0 + k step``, k in [k0, kend].
 
-    Returns (found, k_lo, f_lo, k_hi, f_hi): the first sample k_hi whose field is <= 0 (and, with
-    ``need_positive_before``, whose previous lattice sample is > 0), the sample before it and both values.
+    Returns (found, k_lo, k_hi): whether a sample k_hi with field <= 0 was found (with
+    ``need_positive_before``: the first one whose previous tested sample k_lo is > 0; without, the first
+    one), and the tested sample before it (k_lo = k_hi - 1 unless k_hi is the first sample).
 
     A vectorised while loop costs every lane the slowest ray's iteration count, so the batch is marched
-    in levels of shrinking static size: once at most ``N / 4**l`` rays are still active they are gathered
+    in levels of shrinking static size: once at most ``N / 2**l`` rays are still active they are gathered
     (stream compaction) into a batch of that size and marched on, their results scattered back. Which
     lattice samples a ray tests does not depend on the batch it is in, so the results are the same.
+    The loop state is small (the candidate sample's index, position and flat cell index, three flags):
+    the 8 corners and the skip value of that cell are the only gathers of an iteration.
     """
     shape = sf.shape
     flat = sf.field.reshape(-1)
-    B = sf.brick
-    skip_cap = sf.skip_cap
-    cshape = sf.cell_skip.shape
-    cs = (cshape[1] * cshape[2], cshape[2])
     sflat = sf.cell_skip.reshape(-1)
-    h = jnp.float32(step)
+    h = float(step)
     N = t0.shape[0]
+    inv_d = tuple(1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, 1e-12, d[a]) for a in range(3))
+    rays = {"o": tuple(o), "d": tuple(d), "inv_d": inv_d, "t0": t0, "kend": kend}
 
-    def cell_of(r, k):
-        return _cell(shape, _along(r["o"], r["d"], r["t0"] + k.astype(jnp.float32) * h))
+    def position(r, k):
+        return _along(r["o"], r["d"], r["t0"] + jnp.minimum(k, r["kend"]).astype(jnp.float32) * h)
 
-    def next_candidate(r, k):
-        """The next lattice index to test from k: one step in a surface cell, else the last sample inside
-        the empty box around the sample's cell ((2d - 1)^3 cells) or, farther out, its brick."""
-        p = _along(r["o"], r["d"], r["t0"] + k.astype(jnp.float32) * h)
-        c = [jnp.clip(jnp.floor(p[a]).astype(jnp.int32), 0, shape[a] - 2) for a in range(3)]
-        v = sflat.at[c[0] * cs[0] + c[1] * cs[1] + c[2]].get(mode="promise_in_bounds").astype(jnp.int32)
-        dc = jnp.where(v >= 0, v, skip_cap)
-        db = jnp.where(v < 0, -v, 0)
-        exit_c = exit_b = None
-        for a in range(3):
-            pos = r["d"][a] > 0
-            tc = (jnp.where(pos, c[a] + dc, c[a] - dc + 1).astype(jnp.float32) - p[a]) * r["inv_d"][a]
-            bi = c[a] // B
-            tb = (jnp.where(pos, (bi + db) * B, (bi - db + 1) * B).astype(jnp.float32) - p[a]) * r["inv_d"][a]
-            exit_c = tc if exit_c is None else jnp.minimum(exit_c, tc)
-            exit_b = tb if exit_b is None else jnp.minimum(exit_b, tb)
-        exit_t = jnp.where(v < 0, jnp.maximum(exit_c, exit_b), exit_c)
-        jump = jnp.floor(jnp.minimum(exit_t, 1e7) * (1.0 / h) - 1e-3).astype(jnp.int32)
-        return jnp.where(v != 0, k + jnp.maximum(jump, 1), k + 1)
+    def fetch(base, p):
+        """Field at grid point p (lower corner flat index ``base``) and the skip value of its cell."""
+        _, frac = _cell(shape, p)
+        f = _lerp3(_corners(flat, shape, base), frac)
+        return f, sflat.at[base].get(mode="promise_in_bounds").astype(jnp.int32)
 
-    rays = {"o": tuple(o), "d": tuple(d), "t0": t0, "kend": kend,
-            "inv_d": tuple(1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, 1e-12, d[a]) for a in range(3))}  # fmt: skip
-    k_start = jnp.minimum(k0, jnp.maximum(kend, k0))
-    base0, frac0 = cell_of(rays, k_start)
-    f = _lerp3(_corners(flat, shape, base0), frac0)
     active = k0 <= kend
+    p0 = _along(o, d, t0 + jnp.minimum(k0, jnp.maximum(kend, k0)).astype(jnp.float32) * h)
+    f0, v0 = fetch(_cell(shape, p0)[0], p0)
     if need_positive_before:
         found = jnp.zeros_like(active)
     else:
-        found = active & (f <= 0)
+        found = active & (f0 <= 0)
         active = active & ~found
-    cap = int(math.ceil(math.sqrt(3.0) * max(shape) / step)) + 8
-    kn = next_candidate(rays, k0)
-    base_n, frac_n = cell_of(rays, jnp.minimum(kn, kend))
-    # Software-pipelined: the cell index of the sample to test is carried, so XLA's gathers read it
-    # from the loop state instead of re-deriving the whole index chain inside each of them.
-    state = {"k": k0, "f": f, "k_hi": k0, "f_hi": f, "found": found, "act": active, "kn": kn, "base_n": base_n,
-             "frac_n": tuple(frac_n)}  # fmt: skip
+    kn = k0 + _skip_steps(sf, p0, v0, d, inv_d, h)
+    pn = position(rays, kn)
+    state = {"k": k0, "kn": kn, "p": pn, "base": _cell(shape, pn)[0], "act": active, "found": found, "pos": f0 > 0}
 
     def body(r, s):
-        f_new = _lerp3(_corners(flat, shape, s["base_n"]), s["frac_n"])
+        f, v = fetch(s["base"], s["p"])
         in_range = s["kn"] <= r["kend"]
-        cross = s["act"] & in_range & (f_new <= 0)
+        neg = f <= 0
+        cross = s["act"] & in_range & neg
         if need_positive_before:
-            cross = cross & (s["f"] > 0)
+            cross = cross & s["pos"]
         move = s["act"] & ~cross
-        k = jnp.where(move, s["kn"], s["k"])
-        kn = next_candidate(r, k)
-        base_n, frac_n = cell_of(r, jnp.minimum(kn, r["kend"]))
-        return {"k": k, "f": jnp.where(move, f_new, s["f"]), "k_hi": jnp.where(cross, s["kn"], s["k_hi"]),
-                "f_hi": jnp.where(cross, f_new, s["f_hi"]), "found": s["found"] | cross, "act": move & in_range,
-                "kn": kn, "base_n": base_n, "frac_n": tuple(frac_n)}  # fmt: skip
+        act = move & in_range
+        kn = jnp.where(act, s["kn"] + _skip_steps(sf, s["p"], v, r["d"], r["inv_d"], h), s["kn"])
+        p = position(r, kn)
+        return {"k": jnp.where(move, s["kn"], s["k"]), "kn": kn, "p": p, "base": _cell(shape, p)[0], "act": act,
+                "found": s["found"] | cross, "pos": jnp.where(move, ~neg, s["pos"])}  # fmt: skip
+
+    cap = int(math.ceil(math.sqrt(3.0) * max(shape) / step)) + 8
 
     def run(r, s, threshold):
         def cond(c):
@@ -344,7 +361,7 @@ def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, ste
 
         return jax.lax.while_loop(cond, lambda c: (c[0] + 1, body(r, c[1])), (jnp.int32(0), s))[1]
 
-    outs = ("found", "k", "f", "k_hi", "f_hi")
+    outs = ("found", "k", "kn")
     sizes = [N]
     while sizes[-1] // _COMPACT >= _MIN_COMPACT:
         sizes.append(sizes[-1] // _COMPACT)
@@ -416,6 +433,16 @@ def cast_rays(
 
 def _cast_soa(sf: SurfaceField, o_m, d_m, step, n_bisect):
     """SoA core of :func:`cast_rays`: object-frame (x, y, z) origins/directions of N rays."""
+    o, d, found, t_a, t_b = _primary_march(sf, o_m, d_m, step)
+    t, point, normal, var = _hit_geometry(sf, o, d, t_a, t_b, n_bisect)
+    return found, jnp.where(found, t, jnp.inf), point, normal, jnp.where(found, var, 0.0)
+
+
+def _primary_march(sf: SurfaceField, o_m, d_m, step):
+    """March N rays (object-frame SoA origins, directions) to their first crossing.
+
+    Returns the rays in grid units (origins ``o``, unit directions ``d``), whether each hits, and the
+    bracket [t_a, t_b] (grid units along ``d``) of lattice samples around the crossing."""
     o_m, d, finite = _normalized_rays(o_m, d_m)
     vs = sf.voxel_size
     o = tuple((o_m[a] - sf.origin[a]) * (1.0 / vs) for a in range(3))
@@ -429,20 +456,27 @@ def _cast_soa(sf: SurfaceField, o_m, d_m, step, n_bisect):
     k0 = jnp.maximum(jnp.floor((b_in - t0) * (1.0 / h)).astype(jnp.int32) - 1, 0)
     kend = jnp.minimum(kmax, jnp.floor((b_out - t0) * (1.0 / h)).astype(jnp.int32) + 1)
     kend = jnp.where(b_in <= b_out, kend, -1)
-    found, k_lo, f_lo, k_hi, f_hi = _march(sf, o, d, t0, k0, kend, True, step)
-    t_a = t0 + k_lo.astype(jnp.float32) * h
-    t_b = t0 + k_hi.astype(jnp.float32) * h
+    found, k_lo, k_hi = _march(sf, o, d, t0, k0, kend, True, step)
+    return o, d, found, t0 + k_lo.astype(jnp.float32) * h, t0 + k_hi.astype(jnp.float32) * h
+
+
+def _hit_geometry(sf: SurfaceField, o, d, t_a, t_b, n_bisect):
+    """Refine brackets [t_a, t_b] (grid units, from :func:`_primary_march`) to the crossing: its
+    distance (m), point (object frame), outward unit normal and interpolated variance (m^2)."""
+    flat = sf.field.reshape(-1)
+    f_lo, f_hi = _field_at(flat, sf.shape, _along(o, d, t_a)), _field_at(flat, sf.shape, _along(o, d, t_b))
     t_hit = _refine(sf, o, d, t_a, t_b, f_lo, f_hi, n_bisect)
     p = _along(o, d, t_hit)
     base, f = _cell(sf.shape, p)
-    grad = _grad3(_corners(sf.field.reshape(-1), sf.shape, base), f)
+    grad = _grad3(_corners(flat, sf.shape, base), f)
     var = _lerp3(_corners(sf.variance.reshape(-1), sf.shape, base), f)
     gnorm = jnp.sqrt(grad[0] ** 2 + grad[1] ** 2 + grad[2] ** 2)
     good = gnorm > 1e-12
     inv = 1.0 / jnp.where(good, gnorm, 1.0)
     normal = tuple(jnp.where(good, grad[a] * inv, -d[a]) for a in range(3))
+    vs = sf.voxel_size
     point = tuple(sf.origin[a] + p[a] * vs for a in range(3))
-    return found, jnp.where(found, t_hit * vs, jnp.inf), point, normal, jnp.where(found, var, 0.0)
+    return t_hit * vs, point, normal, var
 
 
 def segment_blocked(
