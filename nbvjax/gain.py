@@ -37,7 +37,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import Intrinsics
-from nbvjax.geometry import Occluder, ray_occluder
+from nbvjax.geometry import Occluder
+from nbvjax.geometry.rays import ray_boxes, ray_capsules
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _hit_geometry, _primary_march
 from nbvjax.sensor import DepthSensor
 
@@ -178,6 +179,56 @@ def _window_offset(sf: SurfaceField, T_obj_cam: jaxlie.SE3, intr: Intrinsics, st
     return jnp.clip(r0, 0, rows - wr), jnp.clip(c0, 0, cols - wc)
 
 
+# --- occluder rays in SoA form (the geometry module's rule, one fused pass per capsule) ------------------
+_SOA_CAPSULES = 48  # up to this many capsules the ray test is unrolled per capsule
+
+
+def _ray_occluder_soa(occ: Occluder, o, d, per_lane: bool):
+    """First-hit distance (m) of rays (object-frame SoA origins ``o``, unit directions ``d``) to ``occ``:
+    ``geometry.ray_occluder``'s rule (0 for an origin inside a capsule, inf for a miss), written per
+    coordinate. ``per_lane``: every leaf of ``occ`` has a leading lane axis (one occluder per ray)."""
+    caps = occ.capsules
+    K = caps.radius.shape[-1]
+    if K > _SOA_CAPSULES:
+        t_caps = _vmapped(ray_capsules, per_lane)(caps, _aos(o), _aos(d))
+    else:
+        t_caps = jnp.full_like(o[0], jnp.inf)
+        for i in range(K):
+            a = tuple(caps.start[..., i, c] for c in range(3))
+            ba = tuple(caps.end[..., i, c] - a[c] for c in range(3))
+            r2 = caps.radius[..., i] ** 2
+            oa = tuple(o[c] - a[c] for c in range(3))
+            dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+            baba = jnp.maximum(dot(ba, ba), 1e-20)
+            bard, baoa, rdoa, oaoa = dot(ba, d), dot(ba, oa), dot(d, oa), dot(oa, oa)
+            # Infinite cylinder about the axis, entering root, where the foot lies within the segment.
+            qa = baba - bard * bard
+            qb = baba * rdoa - baoa * bard
+            qc = baba * oaoa - baoa * baoa - r2 * baba
+            disc = qb * qb - qa * qc
+            ok = (disc >= 0) & (qa > 1e-12 * baba)
+            t_cyl = (-qb - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(ok, qa, 1.0)
+            y = baoa + t_cyl * bard
+            t = jnp.where(ok & (t_cyl >= 0) & (y >= 0) & (y <= baba), t_cyl, jnp.inf)
+            # End spheres: entering root of |oc + t d| = r.
+            for oc in (oa, tuple(oa[c] - ba[c] for c in range(3))):
+                b, cc = dot(oc, d), dot(oc, oc) - r2
+                disc_s = b * b - cc
+                t_s = -b - jnp.sqrt(jnp.maximum(disc_s, 0.0))
+                t = jnp.minimum(t, jnp.where((disc_s >= 0) & (t_s >= 0), t_s, jnp.inf))
+            # Origin inside: distance to the segment <= r.
+            s_ = jnp.clip(baoa / baba, 0.0, 1.0)
+            e2 = sum((oa[c] - s_ * ba[c]) ** 2 for c in range(3))
+            t_caps = jnp.minimum(t_caps, jnp.where(e2 <= r2, 0.0, t))
+    if occ.boxes.half_extents.shape[-2] == 0:
+        return t_caps
+    return jnp.minimum(t_caps, _vmapped(ray_boxes, per_lane)(occ.boxes, _aos(o), _aos(d)))
+
+
+def _vmapped(fn, per_lane: bool):
+    return jax.vmap(fn) if per_lane else fn
+
+
 # --- per-ray terms of a batch of views -------------------------------------------------------------------
 _HIT_BATCHES = 8  # hits are processed in sub-batches of 1/_HIT_BATCHES of a chunk's rays
 _MIN_HIT_BATCH = 512
@@ -238,8 +289,6 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
     def occ_of(v):
         return jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if occ_batched else occluder
 
-    def ray_occ(occ, orig, dirs):
-        return jax.vmap(ray_occluder)(occ, orig, dirs) if occ_batched else ray_occluder(occ, orig, dirs)
 
     def per_hit(lane, valid):
         """The five criteria and the terms of (9) for hitting rays (object frame, SoA)."""
@@ -252,12 +301,11 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
         axis_z = R[v, :, 2]  # (M, 3) camera z axis in the object frame
         n_z = normal[0] * axis_z[:, 0] + normal[1] * axis_z[:, 1] + normal[2] * axis_z[:, 2]
         grazing = cos_cam < cos_max
-        point_aos, d_aos = _aos(point), _aos(dir_)
         if not occ_empty:
             occ = occ_of(v)
-            hand_first = ray_occ(occ, origin[v], d_aos) < t
-            sd = jax.vmap(lambda oc, pt: oc.signed_distance(pt))(occ, point_aos) if occ_batched else occ.signed_distance(point_aos)
-            near_hand = sd < t_hand
+            cam = origin[v]
+            hand_first = _ray_occluder_soa(occ, tuple(cam[:, a] for a in range(3)), dir_, occ_batched) < t
+            near_hand = _vmapped(lambda oc, pt: oc.signed_distance(pt), occ_batched)(occ, _aos(point)) < t_hand
         else:
             hand_first = near_hand = jnp.zeros_like(valid)
         reason = jnp.where(~in_range, NO_HIT,
@@ -273,8 +321,8 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
         ends = tuple(jnp.where(candidate, pv[:, a], point[a]) for a in range(3))
         blocked = _blocked_soa(sf, point, ends, projector_offset, step)
         if not occ_empty:
-            u_aos = _aos(u) / jnp.maximum(u_len, 1e-12)[..., None]
-            blocked = blocked | (ray_occ(occ, point_aos, u_aos) < u_len)
+            inv_u = 1.0 / jnp.maximum(u_len, 1e-12)
+            blocked = blocked | (_ray_occluder_soa(occ, point, tuple(u[a] * inv_u for a in range(3)), occ_batched) < u_len)
         reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
         sigma = sensor.axial_sigma(depth, theta)
         area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)

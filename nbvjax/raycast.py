@@ -274,6 +274,22 @@ def _slab(lo, hi, o, d):
     return t_near, t_far
 
 
+def _surface_span(sf: SurfaceField, o, d):
+    """Parameters (grid units) where rays (SoA, grid units, ``d`` unit) are inside both the box and the
+    bounding sphere of the surface cells (entry > exit for a ray that misses). Outside that span every
+    lattice sample lies in a cell whose corners are all > 0. The sphere gets a quarter-voxel margin for
+    rounding; its chord uses the closest-approach distance (no cancellation of large terms)."""
+    b_in, b_out = _slab(sf.box_lo, sf.box_hi, o, d)
+    c = tuple((sf.center[a] - sf.origin[a]) * (1.0 / sf.voxel_size) for a in range(3))
+    r = sf.radius * (1.0 / sf.voxel_size) + 0.25
+    oc = tuple(o[a] - c[a] for a in range(3))
+    b = oc[0] * d[0] + oc[1] * d[1] + oc[2] * d[2]
+    perp2 = sum((oc[a] - b * d[a]) ** 2 for a in range(3))
+    half = jnp.sqrt(jnp.maximum(r * r - perp2, 0.0))
+    hits = perp2 <= r * r
+    return jnp.maximum(b_in, jnp.where(hits, -b - half, jnp.inf)), jnp.minimum(b_out, jnp.where(hits, -b + half, -jnp.inf))
+
+
 # --- the marcher ------------------------------------------------------------------------------------
 def _skip_steps(sf: SurfaceField, p, v, d, inv_d, step: float):
     """Lattice steps (>= 1) from a sample at grid point ``p`` (SoA) whose cell has skip value ``v``: one in
@@ -452,7 +468,7 @@ def _primary_march(sf: SurfaceField, o_m, d_m, step):
     h = jnp.float32(step)
     kmax = jnp.floor((t_out - t0) * (1.0 / h)).astype(jnp.int32)
     kmax = jnp.where((t_in <= t_out) & (t_out >= 0) & finite & sf.has_surface, kmax, -1)
-    b_in, b_out = _slab(sf.box_lo, sf.box_hi, o, d)
+    b_in, b_out = _surface_span(sf, o, d)
     k0 = jnp.maximum(jnp.floor((b_in - t0) * (1.0 / h)).astype(jnp.int32) - 1, 0)
     kend = jnp.minimum(kmax, jnp.floor((b_out - t0) * (1.0 / h)).astype(jnp.int32) + 1)
     kend = jnp.where(b_in <= b_out, kend, -1)
@@ -510,7 +526,7 @@ def _blocked_soa(sf: SurfaceField, s_m, e_m, offset, step):
     t_stop = jnp.minimum(jnp.where(ok, length, 0.0), t_out)
     kmax = jnp.floor((t_stop - t0) * (1.0 / h)).astype(jnp.int32)
     kmax = jnp.where(ok & (t_in <= t_out) & (t_in <= t0) & sf.has_surface, kmax, -1)
-    b_in, b_out = _slab(sf.box_lo, sf.box_hi, o, d)
+    b_in, b_out = _surface_span(sf, o, d)
     k0 = jnp.maximum(jnp.floor((b_in - t0) * (1.0 / h)).astype(jnp.int32) - 1, 0)
     kend = jnp.minimum(kmax, jnp.floor((b_out - t0) * (1.0 / h)).astype(jnp.int32) + 1)
     kend = jnp.where(b_in <= b_out, kend, -1)
