@@ -173,6 +173,7 @@ def main(argv=None):
     sizes_80 = [256] if args.quick else [256, 1024, 4096]
     n_640 = 16 if args.quick else 256
     n_peer = {8: 64 if args.quick else 256, 1: 4 if args.quick else 16}
+    reps = 3  # best of 3 runs (the box is shared: single runs are noisy)
     rows = []
     result = {}
     for stride, sizes in ((8, sizes_80), (1, [n_640])):
@@ -180,7 +181,7 @@ def main(argv=None):
         for V in sizes:
             poses = np.asarray(look_at(fibonacci_directions(V), 0.0, 0.7, sf.center).as_matrix())
             window = window_shape(sf, poses, sensor.intrinsics, stride)
-            dt, g = time_ours(sf, poses, sensor, occ, stride, reps=1 if args.quick else 2)
+            dt, g = time_ours(sf, poses, sensor, occ, stride, reps)
             rays = V * window[0] * window[1]
             rows.append((label, V, "nbvjax", V / dt, rays / dt, window))
             result.setdefault(f"views_per_s_{label}", V / dt)
@@ -188,9 +189,11 @@ def main(argv=None):
         Vp = n_peer[stride]
         pp = poses[:Vp]
         peer.gains(pp[:1], stride, window=window)  # warm-up: Open3D builds its BVH on the first query
-        t = time.perf_counter()
-        gp = peer.gains(pp, stride, window=window)
-        dtp = time.perf_counter() - t
+        dtp = math.inf
+        for _ in range(reps):  # best of the same number of runs as ours
+            t = time.perf_counter()
+            gp = peer.gains(pp, stride, window=window)
+            dtp = min(dtp, time.perf_counter() - t)
         rows.append((label, Vp, "open3d", Vp / dtp, Vp * window[0] * window[1] / dtp, window))
         result[f"peer_views_per_s_{label}"] = Vp / dtp
         rel = np.abs(gp - g[:Vp]) / np.maximum(np.abs(gp), 1e-12)

@@ -364,7 +364,7 @@ def view_gains(
     t_hand: float = DEFAULT_T_HAND,
     gain: str | GainFunction = "information",
     window: tuple[int, int] | str | None = "auto",
-    chunk: int = 64,
+    chunk: int = 256,
     key=None,
     step: float = DEFAULT_STEP,
     n_bisect: int = DEFAULT_BISECT,

@@ -41,7 +41,7 @@ DEFAULT_STEP = 0.5  # voxels between lattice samples in surface bricks
 DEFAULT_BISECT = 6
 PROJECTOR_OFFSET = 2.0  # voxels: the projector ray starts this far off the hit, clear of its own surface
 _COMPACT = 2  # active rays shrink by this factor between compaction levels
-_MIN_COMPACT = 256  # smallest compacted batch
+_MIN_COMPACT = 1024  # smallest compacted batch (fewer levels compile faster)
 
 
 class SurfaceField(eqx.Module):
