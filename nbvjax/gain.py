@@ -45,7 +45,7 @@ from nbvjax.sensor import DepthSensor
 COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
 REASONS = ("counted", "no_hit", "hand_first", "near_hand", "grazing", "projector")
 DEFAULT_T_HAND = 0.01  # m
-RAYS_PER_CHUNK = 1 << 16  # view_gains marches at most this many rays (or ``chunk`` views) at once
+RAYS_PER_CHUNK = 1 << 18  # view_gains marches at most this many rays (or ``chunk`` views) at once
 
 
 class RayTerms(eqx.Module):
@@ -276,7 +276,8 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
     R = T.rotation().as_matrix()  # (C, 3, 3)
     origin = T.translation()  # (C, 3)
     d_cam = (x * inv_len, y * inv_len, inv_len)
-    d = tuple((R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2]).reshape(-1) for a in range(3))
+    d = tuple(jnp.where(finite_pose[:, None], R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2],
+                        jnp.nan).reshape(-1) for a in range(3))  # a non-finite pose's rays miss without marching
     o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape).reshape(-1) for a in range(3))
     o_g, d_u, found, t_a, t_b = _primary_march(sf, o, d, step)
     n_rays = x.shape[1]
@@ -375,7 +376,8 @@ def view_gains(
     ``occluders``: None, one ``Occluder`` for all views, or one per view (leading axis V), in the object
     frame. ``window``: "auto" (the smallest static window covering the surface in every view), None (the
     full ray grid) or explicit (rows, cols). At most ``chunk`` views and at most ``RAYS_PER_CHUNK`` rays
-(but >= 1 view) are evaluated at once (memory bound; smaller batches stay in cache at 640x480).
+    (but >= 1 view) are evaluated at once (memory bound; large batches compact better), the views split
+    into equal chunks.
     Returns (V,) gains; an empty pose set gives an empty array, a field with no surface zeros.
     """
     _check_common(sf, sensor, stride, t_hand)
@@ -410,6 +412,7 @@ def evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, strid
     V = poses.shape[0]
     chunk = max(1, min(chunk, V))
     n_chunks = -(-V // chunk)
+    chunk = -(-V // n_chunks)  # as even as possible: padding views are few
     pad = n_chunks * chunk - V
     poses_p = jnp.concatenate([poses, jnp.full((pad, 7), jnp.nan, poses.dtype)]) if pad else poses
     keys = jax.random.split(key, n_chunks * chunk)

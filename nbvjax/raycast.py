@@ -14,7 +14,8 @@ secant step. Skipping never changes which lattice sample is first: a ``SurfaceFi
 trilinear cell, its Chebyshev distance d (in cells, capped at ``skip_cap``) to the nearest cell with a
 corner <= 0, and per brick (``brick``^3 cells) the same distance in bricks; a ray whose sample lies in a
 cell (brick) at distance d >= 1 jumps to the last lattice sample inside the (2d - 1)^3 box around it,
-where the field is provably positive. Rays are also clipped to the bounding box of those cells. The
+where the field is provably positive. Rays are also clipped to the bounding box and the bounding sphere
+of those cells. The
 batch is marched in levels of shrinking static size (stream compaction of the still-active rays), so
 few lanes pay the slowest ray's iteration count. ``tests/raycast_reference.py`` is a plain per-ray loop
 with the same rule.
@@ -49,11 +50,13 @@ class SurfaceField(eqx.Module):
 
     ``field`` and ``variance`` live on the (possibly padded) voxel-centre grid whose point (0, 0, 0) is
     at ``origin`` (object frame, m). ``brick_distance[b]`` is the Chebyshev distance in bricks from brick
-    b to the nearest brick holding a cell with a corner <= 0 (0 for such bricks). ``cell_skip[c]`` (per
-    trilinear cell) is the Chebyshev distance in cells from cell c to the nearest such cell when it is
-    below ``skip_cap``, else minus the brick distance of c's brick (>= 1 there). ``box_lo``/``box_hi``
-    bound those cells (grid coordinates); ``center``/``radius`` is their bounding sphere (object frame,
-    m). ``has_surface`` is False when the volume has nothing observed or carved (all gains are then 0).
+    b to the nearest brick holding a cell with a corner <= 0 (0 for such bricks). ``cell_skip[c]`` (int8,
+    per trilinear cell, indexed by the cell's lower corner on the field's grid; the last layer is unused)
+    is the Chebyshev distance in cells from cell c to the nearest such cell when it is below
+    ``skip_cap``, else minus the brick distance of c's brick (>= 1 there, capped at 127).
+    ``box_lo``/``box_hi`` bound those cells (grid coordinates); ``center``/``radius`` is a bounding sphere
+    of them (object frame, m): centred on the box, through the farthest cell corner. ``has_surface`` is
+    False when the volume has nothing observed or carved (all gains are then 0).
     """
 
     field: Float[Array, "px py pz"]

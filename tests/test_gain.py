@@ -258,3 +258,39 @@ def test_bad_inputs():
     out = jax.jit(lambda p: evaluate_poses(sf, p, SENSOR, None, 0.01, jax.random.PRNGKey(0), information_gain, False,
                                            STRIDE, (60, 80), 2, 0.5, 6, 2.0))(poses)  # fmt: skip
     assert float(out[0]) == 0.0 and float(out[1]) > 0
+
+
+@pytest.mark.parametrize("which", ["random", "sphere"])
+def test_bounding_sphere_holds_every_surface_cell(which):
+    """The rays are windowed and clipped by the field's sphere: every cell with a corner <= 0 lies in it."""
+    vol = random_volume(3) if which == "random" else sdf_volume()
+    sf = surface_field(vol, brick=4)
+    F, _, origin = ref.padded_grids(vol)
+    cmin = np.min([F[dx : F.shape[0] - 1 + dx, dy : F.shape[1] - 1 + dy, dz : F.shape[2] - 1 + dz]
+                   for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], axis=0)  # fmt: skip
+    cells = np.argwhere(cmin <= 0)
+    corners = (cells[:, None, :] + np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])) * vol.voxel_size + origin
+    dist = np.linalg.norm(corners - np.asarray(sf.center, np.float64), axis=-1)
+    assert len(cells) > 0 and dist.max() <= float(sf.radius) * (1 + 1e-5)
+    if which == "sphere":  # much tighter than the sphere through the corners of the cells' box
+        half_diagonal = 0.5 * np.sqrt(3) * vol.voxel_size * (cells.max(0) - cells.min(0) + 1).max()
+        assert float(sf.radius) < 0.7 * half_diagonal
+
+
+def test_soa_occluder_rays_match_the_reference():
+    from nbvjax.gain import _ray_occluder_soa
+
+    rng = np.random.default_rng(7)
+    caps = [(rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.05, rng.uniform(0.01, 0.03)) for _ in range(3)]
+    occ = Occluder.from_parts(Capsules(*(jnp.asarray(np.array([c[i] for c in caps]), jnp.float32) for i in range(3))))
+    o = rng.normal(size=(300, 3)) * 0.08
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    expected = np.array([min(ref.ray_capsule(oi, di, *c) for c in caps) for oi, di in zip(o, d)])
+    soa = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
+    got = np.asarray(_ray_occluder_soa(occ, soa(o), soa(d), False))
+    per_lane = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (300,) + x.shape), occ)
+    got_lane = np.asarray(_ray_occluder_soa(per_lane, soa(o), soa(d), True))
+    hit = np.isfinite(expected)
+    assert 20 < hit.sum() < 290 and np.array_equal(np.isfinite(got), hit) and np.array_equal(got, got_lane)
+    assert np.allclose(got[hit], expected[hit], atol=1e-5)
