@@ -76,15 +76,17 @@ def _affine(volume, T_obj_cam: jaxlie.SE3):
     return origin, R
 
 
-def _in_memory(pred, fn):
-    """``fn()`` (a tuple of arrays) where the traced boolean ``pred`` holds, else zeros of its shapes.
+def _in_memory(pred, fn, otherwise=None):
+    """``fn()`` (a tuple of arrays) where the traced boolean ``pred`` holds, else ``otherwise()``
+    (default: zeros of its shapes).
 
     A fusion boundary: the results are written to memory. XLA:CPU drops ``optimization_barrier`` and
     would otherwise fuse the arithmetic that produces gather indices into every consumer of every
     gather, as scalar code (about 3x slower per voxel than these separate vectorised passes).
     """
-    zeros = lambda: tuple(jnp.zeros(a.shape, a.dtype) for a in jax.eval_shape(fn))
-    return jax.lax.cond(pred, fn, zeros)
+    if otherwise is None:
+        otherwise = lambda: tuple(jnp.zeros(a.shape, a.dtype) for a in jax.eval_shape(fn))  # noqa: E731
+    return jax.lax.cond(pred, fn, otherwise)
 
 
 def project(x, y, z, tables: FrameTables, intr):
@@ -124,7 +126,11 @@ def _measure(points, current, tables: FrameTables, intr, lookups: str):
             return (look(tables.signed_depth),) + tuple(current())
         return (look(tables.depth), look(tables.precision), look(tables.reach)) + tuple(current())
 
-    values = _in_memory(tables.any_valid, looked_up)
+    def nothing_measured():  # a frame without valid pixels: no measurement, the grids as they are
+        n_lookups = 1 if lookups == "carve" else 3
+        return tuple(jnp.zeros(flat.shape, jnp.float32) for _ in range(n_lookups)) + tuple(current())
+
+    values = _in_memory(tables.any_valid, looked_up, nothing_measured)
     if lookups == "carve":
         signed, *rest = values
         measured, precision, extra = jnp.abs(signed), signed, ()

@@ -310,3 +310,16 @@ def test_carve_marks_space_in_front_empty_without_adding_data():
     centers = np.asarray(carved.centers())
     behind = np.linalg.norm(centers, axis=-1) < RADIUS - 0.005
     assert not empty_c[behind].any()
+
+
+@pytest.mark.parametrize("upper", [0.064, 0.07])  # a whole number of 8^3 bricks (brick path) and not (dense path)
+def test_a_frame_without_valid_pixels_leaves_the_volume_as_it_was(upper):
+    T = view([0, 0, 1])
+    depth = sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0)
+    vol = integrate(Volume.create(np.full(3, -0.064), np.full(3, upper), 0.002), depth, T, SENSOR)
+    assert np.asarray(vol.observed).any() and np.asarray(vol.empty).any()
+    blank = np.zeros_like(depth)
+    for after in (integrate(vol, blank, T, SENSOR),
+                  integrate_frames(vol, jnp.stack([jnp.asarray(blank)] * 2), jnp.stack([jnp.asarray(T, jnp.float32)] * 2), SENSOR)):
+        for name in ("sdf", "weight", "empty"):
+            np.testing.assert_array_equal(np.asarray(getattr(after, name)), np.asarray(getattr(vol, name)), err_msg=name)
