@@ -445,6 +445,8 @@ def select_grasp(
     """
     require(robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
             "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart")
+    if isinstance(field, Volume):
+        field = surface_field(field)  # once for all grasps
     T_oh = check_rigid(T_obj_hands, "T_obj_hands", batch_ndim=1).as_matrix()
     K = T_oh.shape[0]
     require(K >= 1, "no candidate grasps (T_obj_hands is empty)")
