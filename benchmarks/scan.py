@@ -8,6 +8,11 @@ evaluation). Prints a markdown table (the one in benchmarks/README.md) and, last
 
     python benchmarks/scan.py --quick                      # one object, the information gain
     python benchmarks/scan.py --gains information random planetarium --out /tmp/ycb_runs
+    python benchmarks/scan.py --gains information random planetarium --seeds 0 1 --stop-coverage 0.95 --json cmp.json
+    python benchmarks/scan.py --tables-from full.json cmp.json   # the tables of earlier runs, nothing run
+
+With several seeds (sensor noise, the random gain, the grasp sampler) a second table gives, per object and
+strategy, the views until 95 % coverage for every seed and their mean.
 """
 
 from __future__ import annotations
@@ -22,20 +27,20 @@ from pathlib import Path
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ycb"
 
 
-def run_one(mesh_path: Path, gain: str, args) -> dict:
+def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     from nbvjax.scan import ScanConfig, ScanError, run_scan
 
-    config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=args.seed, stop_coverage=args.stop_coverage)
-    out = Path(args.out) / f"{mesh_path.parent.name}-{gain}"
+    config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=seed, stop_coverage=args.stop_coverage)
+    out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}"
     start = time.perf_counter()
     try:
         result = run_scan(str(mesh_path), config, out=out, progress=False)
     except ScanError as error:
-        return dict(object=mesh_path.parent.name, gain=gain, error=str(error), seconds=time.perf_counter() - start)
+        return dict(object=mesh_path.parent.name, gain=gain, seed=seed, error=str(error), seconds=time.perf_counter() - start)
     st, m = result.state, result.metrics
     from nbvjax.report import views_to
 
-    return dict(object=mesh_path.parent.name, gain=gain, coverage=m["coverage"], fscore_2mm=m["fscore_2mm"],
+    return dict(object=mesh_path.parent.name, gain=gain, seed=seed, coverage=m["coverage"], fscore_2mm=m["fscore_2mm"],
                 fscore_5mm=m["fscore_5mm"], chamfer_mm=m["chamfer_mm"], views=len(st.views), grasps=len(st.grasps),
                 views_to_95=views_to(st.views, 0.95), seconds=st.seconds, timings=st.timings, stop_reason=st.stop_reason,
                 entropy=[v["mean_entropy"] for v in st.views], coverage_curve=[v["coverage"] for v in st.views])  # fmt: skip
@@ -56,6 +61,34 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def views_table(rows: list[dict]) -> str:
+    """Views until 95 % coverage per object and strategy: each seed's (— where never reached) and the mean
+    over the seeds that reached it."""
+    gains = list(dict.fromkeys(r["gain"] for r in rows))
+    head = "| object | " + " | ".join(gains) + " |"
+    lines = [head, "|" + "---|" * (len(gains) + 1)]
+    for name in dict.fromkeys(r["object"] for r in rows):
+        cells = []
+        for gain in gains:
+            runs = sorted((r for r in rows if r["object"] == name and r["gain"] == gain and "error" not in r), key=lambda r: r["seed"])
+            counts = [r["views_to_95"] for r in runs]
+            mean = _mean(counts)
+            each = ", ".join(str(c) if c else "—" for c in counts)
+            cells.append(f"{mean:.1f} ({each})" if mean is not None else f"not reached ({each})" if runs else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _summary(rows: list[dict]) -> dict:
+    ok = [r for r in rows if "error" not in r]
+    gains = list(dict.fromkeys(r["gain"] for r in rows))
+    return dict(runs=len(rows), failed=len(rows) - len(ok),
+                min_coverage=min((r["coverage"] for r in ok), default=None),
+                min_fscore_2mm=min((r["fscore_2mm"] for r in ok), default=None),
+                mean_views_to_95={g: _mean([r["views_to_95"] for r in ok if r["gain"] == g]) for g in gains},
+                seconds=sum(r["seconds"] for r in rows))  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="*", default=None, help="YCB object names (default: all in ../shared/data/ycb)")
@@ -67,7 +100,16 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="one object (the cracker box), the information gain")
     parser.add_argument("--stop-coverage", type=float, default=None, help="end each scan at this coverage (view-count comparisons)")
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    parser.add_argument("--seeds", nargs="*", type=int, default=None, help="run every object and strategy with each seed (default: --seed)")
+    parser.add_argument("--tables-from", nargs="*", default=None, metavar="JSON", help="print the tables of rows saved with --json; run nothing")
     args = parser.parse_args(argv)
+    if args.tables_from:
+        rows = [row for path in args.tables_from for row in json.loads(Path(path).read_text())]
+        print(table(rows))
+        print()
+        print(views_table(rows))
+        print(json.dumps(_summary(rows)))
+        return 0
     if not DATA.is_dir():
         print(f"YCB meshes not found at {DATA} (shared data absent)", file=sys.stderr)
         return 2
@@ -79,23 +121,22 @@ def main(argv=None) -> int:
     gains = args.gains
     if args.quick:
         names, gains = ["003_cracker_box"], ["information"]
+    seeds = args.seeds if args.seeds else [args.seed]
     rows = []
     for name in names:
         for gain in gains:
-            row = run_one(DATA / name / "nontextured.stl", gain, args)
-            rows.append(row)
-            brief = {k: row.get(k) for k in ("object", "gain", "coverage", "fscore_2mm", "views", "grasps", "views_to_95", "seconds", "error")}
-            print(json.dumps(brief), flush=True)
-            if args.json:
-                Path(args.json).write_text(json.dumps(rows, indent=1))
+            for seed in seeds:
+                row = run_one(DATA / name / "nontextured.stl", gain, seed, args)
+                rows.append(row)
+                brief = {k: row.get(k) for k in ("object", "gain", "seed", "coverage", "fscore_2mm", "views", "grasps", "views_to_95", "seconds", "error")}
+                print(json.dumps(brief), flush=True)
+                if args.json:
+                    Path(args.json).write_text(json.dumps(rows, indent=1))
     print(table(rows))
-    ok = [r for r in rows if "error" not in r]
-    summary = dict(runs=len(rows), failed=len(rows) - len(ok),
-                   min_coverage=min((r["coverage"] for r in ok), default=None),
-                   min_fscore_2mm=min((r["fscore_2mm"] for r in ok), default=None),
-                   mean_views_to_95={g: _mean([r["views_to_95"] for r in ok if r["gain"] == g]) for g in gains},
-                   seconds=sum(r["seconds"] for r in rows))  # fmt: skip
-    print(json.dumps(summary))
+    if len(seeds) > 1 or len(gains) > 1:
+        print()
+        print(views_table(rows))
+    print(json.dumps(_summary(rows)))
     return 0
 
 

@@ -6,9 +6,13 @@ sight (z difference times the ray's length per unit z, s = |ray| / z >= 1), posi
 
 Per voxel with a valid measurement m at the pixel it projects to:
 * d > mu (or d > 0 for a carve-only measurement near the hand): carved (empty);
-* -b <= d <= mu and not carve-only, with b = sigma clipped to [one voxel, mu] (one standard deviation
-  behind the measurement, so thin walls seen from both sides keep their sign): D <- (W D + w d) / (W + w),
-  W <- W + w, w = 1/sigma^2;
+* -b <= d <= mu and not carve-only, with b = sigma clipped to [1, 1.5] voxels (and to mu): D <- (W D + w d)
+  / (W + w), W <- W + w, w = 1/sigma^2. The band behind a measurement is the assumption that the object
+  is at least b thick there: a wall thinner than b seen from both sides (a bowl) has each side's band
+  reaching through it, which moves the less-weighted side's zero crossing to the end of the other side's
+  band, b - thickness into the air. One standard deviation keeps both signs of real noise near the
+  surface; the cap of 1.5 voxels bounds that error also for grazing, low-weight measurements (sigma of
+  centimetres), whose wide bands otherwise decided weakly seen thin surfaces;
 * otherwise nothing changes.
 
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
@@ -38,7 +42,7 @@ import numpy as np
 
 BRICK = 8
 _NEAR = 1e-6
-BEHIND_VOXELS = 2.0  # the band behind a measurement is at least this many voxels (real noise needs both signs)
+BEHIND_VOXELS = (1.0, 1.5)  # the band behind a measurement: sigma clipped to these many voxels (module docstring)
 
 
 class FrameTables(eqx.Module):
@@ -155,9 +159,9 @@ def _in_band(measured, precision, d, mu):
 
 def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
     """The weighted running mean over voxels with -b <= d <= mu: (new sdf, new weight)."""
-    # Behind the surface only within one sigma of the measurement (at least a voxel, at most mu): thin
-    # walls seen from both sides (a bowl) are not averaged away by each side's far band.
-    behind = jnp.clip(reach, BEHIND_VOXELS * voxel_size, mu)
+    # Behind the surface only within one sigma of the measurement, clipped to 1-1.5 voxels (and mu): thin
+    # walls seen from both sides (a bowl) are not moved by each side's far band.
+    behind = jnp.clip(reach, BEHIND_VOXELS[0] * voxel_size, jnp.minimum(BEHIND_VOXELS[1] * voxel_size, mu))
     update = (measured > 0) & (precision >= 0) & (d <= mu) & (d >= -behind)
     w_new = jnp.where(update, precision, 0.0)
     total = weight + w_new

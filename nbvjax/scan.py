@@ -7,6 +7,14 @@ reaches ``t_q`` (or a view budget); put the object back where it was taken, plan
 partial model and score every grasp's hand model with Alg. 1 at once (``select_grasp``); take the best
 grasp that reaches ``t_q`` and repeat, until none does or the grasp limit is reached.
 
+Completion (``ScanConfig.t_q_final_per_area``, a departure from the paper): ``t_q`` is an absolute amount
+of information (eq. 9 sums nats times m^2 of surface), so a never-seen patch smaller than about
+t_q / 3.6 m^-2 ~ 14 cm^2 never justifies a view; on a small object that is several per cent of its
+surface. The paper's t_q still ends each grasp's imaging and decides whether a re-grasp is worth it as
+one more round; the last grasp (the grasp limit, or the best re-grasp worth less than t_q) is imaged, and
+that last re-grasp is made at all, down to the completion threshold t_c = min(t_q, t_q_final_per_area x
+model area), which scales with the object. ``t_q_final_per_area=None`` is the paper's loop exactly.
+
 The state advances in *steps* (the initial grasp, one view, one re-grasp). After every step the whole
 state (volume bit for bit, the history, joints, the sensor-noise generator's state) can be written to a
 run directory and read back, so that a resumed scan continues exactly as an uninterrupted one.
@@ -47,8 +55,9 @@ from nbvjax.volume import Volume, integrate_frames
 GAINS = ("information", "unknown_area", "average_entropy", "random", "planetarium")
 """View strategies: the gain functions of ``nbvjax.gain``; ``planetarium`` is Connolly's (1985) planetarium
 criterion, the view that sees the most unknown (hole-filled) surface area (``gain.unknown_area``).
-Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything
-and end a grasp on the view budget."""
+Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything,
+end a grasp on the view budget and re-grasp while a candidate grasp sees anything."""
+SEES_ANYTHING = 1e-9  # the quality threshold of the strategies other than information
 GAIN_OF_STRATEGY = {"planetarium": "unknown_area"}
 
 TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "other")
@@ -74,6 +83,11 @@ class ScanConfig:
         margin: m of free space around the estimated object in the volume.
         n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
             ``select_view``).
+        t_q_final_per_area: the completion threshold per m^2 of model surface (the confidence mesh, hole-
+            filled parts included): the last grasp images down to t_c = min(t_q, t_q_final_per_area x area)
+            and the last re-grasp is made if it reaches t_c (module docstring). The default 0.05 leaves
+            t_q unchanged for objects of 0.1 m^2 or more and values a never-seen hole of ~1.4 % of the
+            surface at t_c. None: the paper's t_q throughout.
         rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
         noise: sensor noise on; object_xy, object_yaw: where the object stands on the table (world m, rad).
         lift_height: m the hand rises from the table before the first view of a grasp.
@@ -97,6 +111,7 @@ class ScanConfig:
     ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
     stride: int = 8
     t_q: float = T_Q
+    t_q_final_per_area: float | None = 0.05
     t_theta: float = T_THETA
     alpha_cost: float = ALPHA_COST
     ik_steps: int = 30
@@ -124,6 +139,9 @@ class ScanConfig:
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
         require(len(self.ranges) >= 1 and all(r > 0 for r in self.ranges), f"ranges must be positive distances, got {self.ranges}")
+        require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
+        require(self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
+                f"t_q_final_per_area must be positive or None, got {self.t_q_final_per_area!r}")
 
 
 @dataclass
@@ -323,6 +341,7 @@ class Scanner:
             self.last_mesh = mesh
             record["mean_entropy"] = float(np.mean(mesh.entropy)) if not mesh.is_empty else float("nan")
             record["hole_fraction"] = float(np.mean(mesh.hole_filled)) if not mesh.is_empty else 1.0
+            record["model_area"] = mesh.area
             record["coverage"] = None
             if self.config.evaluate_views:
                 from nbvjax.metrics import coverage
@@ -330,9 +349,23 @@ class Scanner:
                 record["coverage"] = coverage(self.mesh, mesh, float(state.volume.voxel_size), n_samples=self.config.n_eval_samples)
         return mesh
 
-    def _plan_kwargs(self, state: ScanState) -> dict:
+    def completion_threshold(self, state: ScanState) -> float:
+        """t_c = min(t_q, t_q_final_per_area x model area), the area of the model after the last view
+        (t_q before any view, or with ``t_q_final_per_area=None``)."""
         cfg = self.config
-        return dict(directions=self.directions, n_rolls=cfg.n_rolls, ranges=cfg.ranges, t_theta=cfg.t_theta, t_q=cfg.t_q,
+        area = state.views[-1].get("model_area") if state.views else None
+        if cfg.t_q_final_per_area is None or area is None:
+            return float(cfg.t_q)
+        return float(min(cfg.t_q, cfg.t_q_final_per_area * area))
+
+    def view_threshold(self, state: ScanState) -> float:
+        """The quality a view of the current grasp must reach: t_c for the last grasp, else t_q."""
+        final = bool(state.grasps and state.grasps[-1].get("final", False))
+        return self.completion_threshold(state) if final else float(self.config.t_q)
+
+    def _plan_kwargs(self, state: ScanState, t_q: float) -> dict:
+        cfg = self.config
+        return dict(directions=self.directions, n_rolls=cfg.n_rolls, ranges=cfg.ranges, t_theta=cfg.t_theta, t_q=t_q,
                     alpha_cost=cfg.alpha_cost, stride=cfg.stride, gain=GAIN_OF_STRATEGY.get(cfg.gain, cfg.gain),
                     ik_steps=cfg.ik_steps, window=tuple(state.window), key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)))  # fmt: skip
 
@@ -398,7 +431,7 @@ class Scanner:
         state.grasps.append(dict(index=0, T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(np.linalg.inv(state.T_hand_obj)),
                                  hand_q=np.asarray(grasp.hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
                                  q_grasp=q_grasp.tolist(), quality=None, score=None, first_view=len(state.views), candidates=[],
-                                 mode=grasp.mode))  # fmt: skip
+                                 mode=grasp.mode, final=cfg.max_grasps == 1))  # fmt: skip
         state.q = self._lift(q_grasp, clock).tolist()
         state.phase = "views"
 
@@ -428,8 +461,9 @@ class Scanner:
             field_ = jax.block_until_ready(surface_field(state.volume))
         used = np.array([v["direction"] for v in state.grasp_views()], np.float64).reshape(-1, 3)
         T_obj_hand = np.linalg.inv(np.asarray(state.T_hand_obj))
+        threshold = self.view_threshold(state)
         sel = select_view(field_, self.sensor, self.robot, np.asarray(state.q, np.float32), T_obj_hand, used_directions=used,
-                          timings=state.timings, **self._plan_kwargs(state))  # fmt: skip
+                          timings=state.timings, **self._plan_kwargs(state, threshold))  # fmt: skip
         index = self._choose(state, sel)
         if index < 0:
             if not state.grasp_views():
@@ -446,7 +480,7 @@ class Scanner:
         quality = np.asarray(table.quality)
         record = dict(index=len(state.views), grasp=len(state.grasps) - 1, direction=np.asarray(table.directions[index], np.float64).tolist(),
                       T_obj_cam=_matrix_list(T_obj_cam), T_world_cam=_matrix_list(self.rig.state(q_to).T_world_cam), q=state.q,
-                      quality=float(quality[index]), cost=float(table.motion_cost[index]), score=float(table.score[index]),
+                      quality=float(quality[index]), t_q=threshold, cost=float(table.motion_cost[index]), score=float(table.score[index]),
                       trajectory_time=duration, frames=frames,
                       candidates=dict(T_obj_cam=np.asarray(table.T_obj_cam, np.float64).tolist(), quality=quality.astype(np.float64).tolist(),
                                       reachable=np.asarray(table.reachable).tolist(), chosen=index))  # fmt: skip
@@ -481,15 +515,20 @@ class Scanner:
         T_obj_hands = np.stack([np.asarray(g.T_obj_hand, np.float64) for g in grasps])
         with clock("planning"):
             field_ = jax.block_until_ready(surface_field(state.volume))
+        # Only eq. (9) is on t_q's scale; another strategy re-grasps, like it takes views, while it sees anything.
+        threshold = self.completion_threshold(state) if cfg.gain == "information" else SEES_ANYTHING
         choice = select_grasp(field_, self.sensor, self.robot, q_grasps.astype(np.float32), T_obj_hands, timings=state.timings,
-                              **self._plan_kwargs(state))  # fmt: skip
+                              **self._plan_kwargs(state, threshold))  # fmt: skip
         quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
         candidates = [dict(T_obj_hand=_matrix_list(g.T_obj_hand), hand_q=np.asarray(g.hand_q).tolist(), stability=float(g.score),
                            quality=float(quality[k]), score=float(score[k]) if np.isfinite(score[k]) else None)
                       for k, g in enumerate(grasps)]  # fmt: skip
         if not bool(choice.found):
             state.grasps[-1]["next_candidates"] = candidates
-            return self._finish(state, "no candidate grasp reaches t_q: the model is complete")
+            if cfg.gain != "information":
+                return self._finish(state, "no candidate grasp sees anything new")
+            return self._finish(state, "no candidate grasp reaches t_q: the model is complete" if threshold >= cfg.t_q else
+                                f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete")  # fmt: skip
         k = int(choice.index)
         g = grasps[k]
         # Execute: the real fingers close on the true object (they may stop elsewhere than planned).
@@ -501,7 +540,8 @@ class Scanner:
         state.grasps.append(dict(index=len(state.grasps), T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(g.T_obj_hand),
                                  hand_q=np.asarray(hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
                                  q_grasp=q_grasp.tolist(), quality=float(quality[k]), score=float(score[k]), first_view=len(state.views),
-                                 candidates=candidates, chosen=k, mode="regrasp"))  # fmt: skip
+                                 candidates=candidates, chosen=k, mode="regrasp", threshold=threshold,
+                                 final=len(state.grasps) + 1 >= cfg.max_grasps or float(quality[k]) < cfg.t_q))  # fmt: skip
         state.q = self._lift(q_grasp, clock).tolist()
         state.phase = "views"
 

@@ -51,6 +51,14 @@ class ConfidenceMesh:
         return self.variance >= (1.0 - 1e-4) * self.hole_sigma**2
 
     @property
+    def area(self) -> float:
+        """Surface area (m^2), hole-filled parts included."""
+        if len(self.faces) == 0:
+            return 0.0
+        a, b, c = (np.asarray(self.vertices, np.float64)[self.faces[:, i]] for i in range(3))
+        return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+
+    @property
     def is_empty(self) -> bool:
         return len(self.vertices) == 0
 

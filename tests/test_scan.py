@@ -109,3 +109,32 @@ def test_cli_bad_objects_exit_non_zero_with_a_message(tmp_path, capsys):
     assert "too large" in capsys.readouterr().err
     assert main(["scan", "--gain", "nonsense", "--quiet"]) == 2
     assert "--gain" in capsys.readouterr().err
+
+
+def test_views_follow_the_paper_threshold_and_the_last_grasp_the_completion_threshold(uninterrupted):
+    st = uninterrupted.state
+    assert st.grasps[-1]["final"] or len(st.grasps) < SMALL.max_grasps
+    for k, view in enumerate(st.views):
+        grasp = st.grasps[view["grasp"]]
+        area = st.views[k - 1]["model_area"] if k else None
+        expected = SMALL.t_q if not grasp["final"] or area is None else min(SMALL.t_q, SMALL.t_q_final_per_area * area)
+        assert view["t_q"] == pytest.approx(expected, rel=1e-12)
+        if k and view["index"] != grasp["first_view"] or view["grasp"] > 0:
+            assert view["quality"] >= view["t_q"]  # every view Alg. 1 chose reached its threshold
+    for grasp in st.grasps[1:]:
+        assert grasp["quality"] >= grasp["threshold"]
+        assert grasp["final"] == (grasp["index"] + 1 >= SMALL.max_grasps or grasp["quality"] < SMALL.t_q)
+
+
+def test_completion_threshold_scales_with_the_model_and_none_is_the_paper():
+    paper = Scanner(OBJECT, ScanConfig(t_q_final_per_area=None))
+    scaled = Scanner(OBJECT, ScanConfig(t_q_final_per_area=0.05))
+    state = paper.new_state()
+    assert paper.completion_threshold(state) == scaled.completion_threshold(state) == ScanConfig().t_q
+    state.views.append(dict(model_area=0.02))
+    assert paper.completion_threshold(state) == ScanConfig().t_q
+    assert scaled.completion_threshold(state) == pytest.approx(0.001)
+    state.views.append(dict(model_area=0.5))  # a large object: never above t_q
+    assert scaled.completion_threshold(state) == ScanConfig().t_q
+    with pytest.raises(ValueError, match="t_q_final_per_area"):
+        ScanConfig(t_q_final_per_area=-1.0)

@@ -74,3 +74,9 @@ def test_fill_holes_false_meshes_only_observed_cells(one_view_mesh):
     assert not plain.hole_filled.any()
     assert plain.vertices[:, 2].max() < 0.0  # only the seen front half
     np.testing.assert_allclose(np.linalg.norm(plain.vertices, axis=1), 0.05, atol=0.002)
+
+
+def test_area_matches_trimesh(one_view_mesh):
+    tm = trimesh.Trimesh(one_view_mesh.vertices, one_view_mesh.faces, process=False)
+    assert one_view_mesh.area == pytest.approx(tm.area, rel=1e-6)
+    assert one_view_mesh.area > 0
