@@ -41,8 +41,17 @@ def _summary_table(result) -> str:
     return "\n".join(lines)
 
 
+def scan_config(args):
+    """The ``ScanConfig`` of parsed ``nbvjax scan`` arguments (ValueError for bad values)."""
+    from nbvjax.scan import ScanConfig
+
+    extra = dict(t_q_final_per_area=None) if args.paper_stop else {}
+    return ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=args.gain, seed=args.seed,
+                      evaluate_views=not args.no_eval_views, **extra)  # fmt: skip
+
+
 def _scan(args) -> int:
-    from nbvjax.scan import GAINS, ScanConfig, ScanError, run_scan
+    from nbvjax.scan import GAINS, ScanError, run_scan
 
     if args.gain not in GAINS:
         print(f"nbvjax scan: --gain must be one of {', '.join(GAINS)}, got {args.gain!r}", file=sys.stderr)
@@ -50,8 +59,7 @@ def _scan(args) -> int:
     obj = args.object or "box"
     out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{Path(obj).stem}-{args.gain}-seed{args.seed}"
     try:
-        config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=args.gain, seed=args.seed,
-                            evaluate_views=not args.no_eval_views)  # fmt: skip
+        config = scan_config(args)
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
@@ -91,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     scan.add_argument("--seed", type=int, default=0, metavar="S")
     scan.add_argument("--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)")
     scan.add_argument("--resume", action="store_true", help="continue the scan saved in --out")
+    scan.add_argument("--paper-stop", action="store_true",
+                      help="the paper's termination only: t_q for every grasp, no completion threshold scaled by the object")
     scan.add_argument("--no-eval-views", action="store_true", help="measure coverage only at the end, not after every view")
     scan.add_argument("--view", action="store_true", help="open the result in the browser viewer afterwards")
     scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")

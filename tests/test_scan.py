@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from nbvjax.cli import main
+from nbvjax.cli import build_parser, main, scan_config
 from nbvjax.rundir import load_run
 from nbvjax.scan import ScanConfig, ScanError, Scanner, load_state, run_scan
 from nbvjax.report import write_run
@@ -119,8 +119,8 @@ def test_views_follow_the_paper_threshold_and_the_last_grasp_the_completion_thre
         area = st.views[k - 1]["model_area"] if k else None
         expected = SMALL.t_q if not grasp["final"] or area is None else min(SMALL.t_q, SMALL.t_q_final_per_area * area)
         assert view["t_q"] == pytest.approx(expected, rel=1e-12)
-        if k and view["index"] != grasp["first_view"] or view["grasp"] > 0:
-            assert view["quality"] >= view["t_q"]  # every view Alg. 1 chose reached its threshold
+        if k > 0:  # the first view (nothing seen yet) is the cheapest; every later one reached its threshold
+            assert view["quality"] >= view["t_q"]
     for grasp in st.grasps[1:]:
         assert grasp["quality"] >= grasp["threshold"]
         assert grasp["final"] == (grasp["index"] + 1 >= SMALL.max_grasps or grasp["quality"] < SMALL.t_q)
@@ -138,3 +138,8 @@ def test_completion_threshold_scales_with_the_model_and_none_is_the_paper():
     assert scaled.completion_threshold(state) == ScanConfig().t_q
     with pytest.raises(ValueError, match="t_q_final_per_area"):
         ScanConfig(t_q_final_per_area=-1.0)
+
+
+def test_cli_paper_stop_turns_the_completion_threshold_off():
+    assert scan_config(build_parser().parse_args(["scan"])).t_q_final_per_area == ScanConfig().t_q_final_per_area
+    assert scan_config(build_parser().parse_args(["scan", "--paper-stop"])).t_q_final_per_area is None
