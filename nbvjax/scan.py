@@ -466,9 +466,11 @@ class Scanner:
                           timings=state.timings, **self._plan_kwargs(state, threshold))  # fmt: skip
         index = self._choose(state, sel)
         if index < 0:
-            if not state.grasp_views():
+            if not state.views:
                 self._finish(state, "no feasible view: no candidate camera pose is reachable with this grasp")
                 raise ScanError(state.stop_reason)
+            if not state.grasp_views():  # a re-grasp whose views, from the lifted pose, all fall below the threshold
+                state.grasps[-1]["no_view"] = True
             state.phase = "regrasp"
             return None
         table = sel.table
