@@ -1,6 +1,7 @@
 """The autonomous loop end to end at small settings: determinism, save + resume, entropy falling view after
 view, the run directory, and bad input (missing / non-mesh / too large objects, no feasible view)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -143,3 +144,32 @@ def test_completion_threshold_scales_with_the_model_and_none_is_the_paper():
 def test_cli_paper_stop_turns_the_completion_threshold_off():
     assert scan_config(build_parser().parse_args(["scan"])).t_q_final_per_area == ScanConfig().t_q_final_per_area
     assert scan_config(build_parser().parse_args(["scan", "--paper-stop"])).t_q_final_per_area is None
+
+
+def test_a_regrasp_without_any_view_above_the_threshold_ends_that_grasp_not_the_scan(monkeypatch, tmp_path):
+    """select_grasp scores each grasp with the first grasp's camera joints; from the real lifted pose a chosen
+    re-grasp may have no view above its threshold. That grasp ends without views and the loop goes on."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    import nbvjax.scan as scan_module
+
+    real = scan_module.select_view
+    first_hand = []
+
+    def no_view_after_a_regrasp(*args, **kwargs):
+        sel = real(*args, **kwargs)
+        T_obj_hand = np.asarray(args[4])
+        first_hand.append(T_obj_hand) if not first_hand else None
+        if not np.allclose(T_obj_hand, first_hand[0]):
+            sel = eqx.tree_at(lambda s: s.found, sel, jnp.asarray(False))
+        return sel
+
+    monkeypatch.setattr(scan_module, "select_view", no_view_after_a_regrasp)
+    config = dataclasses.replace(SMALL, max_views=6)
+    result = run_scan(OBJECT, config, out=tmp_path / "run")
+    st = result.state
+    assert st.done and len(st.grasps) >= 2, st.stop_reason
+    assert all(g.get("no_view") for g in st.grasps[1:])
+    assert all(v["grasp"] == 0 for v in st.views)
+    assert "grasp limit" in st.stop_reason or "no candidate grasp" in st.stop_reason or "no legal" in st.stop_reason
