@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
@@ -108,9 +109,25 @@ class ConfidenceMesh:
 
 
 def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Array, "nx ny nz"]:
-    """Per-voxel variance (m^2): 1/W where observed, capped at hole_sigma^2, and hole_sigma^2 elsewhere."""
+    """Per-voxel variance (m^2): 1/W where observed, capped at hole_sigma^2, and hole_sigma^2 elsewhere.
+
+    A voxel behind the surface (D < 0) takes the largest weight among itself and its observed face
+    neighbours in front of it (D >= 0). The band behind a measurement is narrow (one sigma, at most 1.5
+    voxels: ``nbvjax._fusion``), so part of a surface's measurements never reach the voxel just behind
+    it, while every one reaches the voxel in front; without this the variance interpolated at the zero
+    crossing overstated sigma^2 / N by up to 2x wherever the noise approaches a voxel."""
     cap = hole_sigma**2
-    return jnp.where(volume.observed, jnp.minimum(1.0 / jnp.where(volume.observed, volume.weight, 1.0), cap), cap)
+    observed = volume.observed
+    weight = jnp.where(observed, volume.weight, 0.0)
+    front = jnp.where(volume.sdf >= 0, weight, 0.0)
+    best = weight
+    for axis in range(3):
+        n = front.shape[axis]
+        padded = jnp.pad(front, [(1, 1) if a == axis else (0, 0) for a in range(3)])
+        for start in (0, 2):
+            best = jnp.maximum(best, jax.lax.slice_in_dim(padded, start, start + n, axis=axis))
+    weight = jnp.where(volume.sdf < 0, best, weight)
+    return jnp.where(observed, jnp.minimum(1.0 / jnp.where(observed, weight, 1.0), cap), cap)
 
 
 def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:

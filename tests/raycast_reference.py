@@ -22,6 +22,12 @@ def padded_grids(volume, hole_sigma=0.05):
     empty = np.asarray(volume.empty)
     obs = w > 0
     F = np.where(obs, sdf / volume.truncation, np.where(empty, 1.0, -1.0))
+    # Behind the surface (sdf < 0) the largest weight of the voxel and its observed face neighbours with sdf >= 0.
+    wf = np.pad(np.where(obs & (sdf >= 0), w, 0.0), 1)
+    n = np.array(w.shape)
+    neighbours = [wf[1 + dx : 1 + dx + n[0], 1 + dy : 1 + dy + n[1], 1 + dz : 1 + dz + n[2]]
+                  for dx, dy, dz in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]  # fmt: skip
+    w = np.where(obs & (sdf < 0), np.maximum(w, np.max(neighbours, axis=0)), w)
     V = np.where(obs, np.minimum(1.0 / np.where(obs, w, 1.0), hole_sigma**2), hole_sigma**2)
     if not (obs | empty).any():
         F = np.ones_like(F)
