@@ -6,13 +6,15 @@ sight (z difference times the ray's length per unit z, s = |ray| / z >= 1), posi
 
 Per voxel with a valid measurement m at the pixel it projects to:
 * d > mu (or d > 0 for a carve-only measurement near the hand): carved (empty);
-* -b <= d <= mu and not carve-only, with b = sigma clipped to [1, 1.5] voxels (and to mu): D <- (W D + w d)
-  / (W + w), W <- W + w, w = 1/sigma^2. The band behind a measurement is the assumption that the object
-  is at least b thick there: a wall thinner than b seen from both sides (a bowl) has each side's band
-  reaching through it, which moves the less-weighted side's zero crossing to the end of the other side's
-  band, b - thickness into the air. One standard deviation keeps both signs of real noise near the
-  surface; the cap of 1.5 voxels bounds that error also for grazing, low-weight measurements (sigma of
-  centimetres), whose wide bands otherwise decided weakly seen thin surfaces;
+* -b <= d <= mu and not carve-only: D <- (W D + w d) / (W + w), W <- W + w, w = 1/sigma^2, with b the
+  pixel's band behind its measurement (``behind_band``): sigma along the line of sight clipped to
+  [2 voxels, mu], or with ``thin_walls`` to [1, 1.5] voxels. The band is the assumption that the object
+  is at least b thick: a wall thinner than b seen from both sides (a bowl) has each side's band reaching
+  through it, which moves the less-weighted side's zero crossing b - thickness into the air. One sigma
+  keeps both signs of real noise near the surface; the thin-wall cap bounds the error also for grazing
+  or edge measurements (sigma of centimetres), whose wide bands otherwise decide weakly seen thin
+  surfaces. Its cost: behind a surface seen only at grazing incidence the band reaches less than a voxel
+  deep, so a plain TSDF mesh (all eight corners observed) loses cells there;
 * otherwise nothing changes.
 
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
@@ -42,12 +44,22 @@ import numpy as np
 
 BRICK = 8
 _NEAR = 1e-6
-BEHIND_VOXELS = (1.0, 1.5)  # the band behind a measurement: sigma clipped to these many voxels (module docstring)
+BEHIND_VOXELS = 2.0  # the band behind a measurement: sigma, at least this many voxels (real noise needs both signs)
+THIN_WALL_VOXELS = (1.0, 1.5)  # with thin_walls: sigma clipped to these many voxels (module docstring)
+
+
+def behind_band(variance, voxel_size, mu, thin_walls: bool = False):
+    """Per pixel, how far (m, along the line of sight) the update reaches behind the measurement: its
+    sigma clipped to [2 voxels, mu], or with ``thin_walls`` to [1, 1.5] voxels and mu (module docstring)."""
+    sigma = jnp.sqrt(jnp.where(jnp.isfinite(variance), variance, 0.0))
+    if thin_walls:
+        return jnp.minimum(jnp.clip(sigma, THIN_WALL_VOXELS[0] * voxel_size, THIN_WALL_VOXELS[1] * voxel_size), mu)
+    return jnp.clip(sigma, BEHIND_VOXELS * voxel_size, mu)
 
 
 class FrameTables(eqx.Module):
     """Per-pixel lookup tables of one frame: depth (m, 0 = invalid), precision (1/m^2, -1 = carve-only),
-    reach = 1 / sqrt(precision), the measurement's sigma (m), signed depth (depth, negated where
+    reach = the band behind the measurement (m, ``behind_band``), signed depth (depth, negated where
     carve-only: all the carving rule needs, in one lookup), and whether any pixel is valid."""
 
     depth: jax.Array
@@ -57,9 +69,9 @@ class FrameTables(eqx.Module):
     any_valid: jax.Array
 
     @classmethod
-    def from_pixels(cls, depth, valid, variance, carve_only) -> "FrameTables":
+    def from_pixels(cls, depth, valid, variance, carve_only, behind) -> "FrameTables":
         precision = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0))
-        reach = 1.0 / jnp.sqrt(jnp.maximum(precision, 1e-12))
+        reach = jnp.where(valid, behind, 0.0)
         depth = jnp.where(valid, depth, 0.0)
         return cls(depth, precision, reach, jnp.where(precision < 0, -depth, depth), jnp.any(valid))
 
@@ -158,11 +170,9 @@ def _in_band(measured, precision, d, mu):
 
 
 def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
-    """The weighted running mean over voxels with -b <= d <= mu: (new sdf, new weight)."""
-    # Behind the surface only within one sigma of the measurement, clipped to 1-1.5 voxels (and mu): thin
-    # walls seen from both sides (a bowl) are not moved by each side's far band.
-    behind = jnp.clip(reach, BEHIND_VOXELS[0] * voxel_size, jnp.minimum(BEHIND_VOXELS[1] * voxel_size, mu))
-    update = (measured > 0) & (precision >= 0) & (d <= mu) & (d >= -behind)
+    """The weighted running mean over voxels with -b <= d <= mu, b = ``reach`` (the pixel's band behind
+    its measurement, ``behind_band``): (new sdf, new weight)."""
+    update = (measured > 0) & (precision >= 0) & (d <= mu) & (d >= -reach)
     w_new = jnp.where(update, precision, 0.0)
     total = weight + w_new
     new_sdf = jnp.where(update, sdf + (d - sdf) * w_new / jnp.where(update, total, 1.0), sdf)

@@ -81,6 +81,8 @@ class ScanConfig:
             seen on the table plus 2 margins; the voxel size follows (side / grid), unless ``voxel_size``
             (m) is given. A fixed grid keeps one compiled shape for every object.
         margin: m of free space around the estimated object in the volume.
+        thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``), so
+            that walls thinner than a voxel (a bowl's) keep their place.
         n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
             ``select_view``).
         t_q_final_per_area: the completion threshold per m^2 of model surface (the confidence mesh, hole-
@@ -112,6 +114,7 @@ class ScanConfig:
     stride: int = 8
     t_q: float = T_Q
     t_q_final_per_area: float | None = 0.05
+    thin_walls: bool = True
     t_theta: float = T_THETA
     alpha_cost: float = ALPHA_COST
     ik_steps: int = 30
@@ -225,7 +228,7 @@ def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
 
-def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds) -> Volume:
+def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool = True) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
     wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
@@ -238,7 +241,7 @@ def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, r
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
         occ = _posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
-        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ)
+        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls)
     return jax.block_until_ready(volume)
 
 
@@ -328,7 +331,7 @@ class Scanner:
         state.rng_state = rng.bit_generator.state
         with clock("integration"):
             state.volume = _integrate_padded(state.volume, cap.depths, cap.T_obj_cams, self.sensor, self.robot, cap.q,
-                                             self._object_from_world(cap))  # fmt: skip
+                                             self._object_from_world(cap), self.config.thin_walls)  # fmt: skip
         return len(cap.times), float(cap.times[-1])
 
     def _object_from_world(self, cap) -> np.ndarray:

@@ -5,9 +5,11 @@ voxel_size`` (metres). Per voxel the volume stores
 
 * ``sdf``: the weighted mean D = sum(w_i d_i) / sum(w_i) of signed distances d_i (metres, positive in
   front of the surface, i.e. towards the sensor) measured along each pixel's line of sight and kept
-  only within the band -b <= d <= mu, b = the measurement's sigma clipped to [one voxel, mu] (a
-  deviation from Curless-Levoy's symmetric |d| <= mu: a thin wall seen from both sides would otherwise
-  be averaged to one sign across its whole thickness);
+  only within the band -b <= d <= mu behind and in front of the measurement (a deviation from
+  Curless-Levoy's symmetric |d| <= mu: a thin wall seen from both sides would otherwise be averaged to
+  one sign across its whole thickness). b is the measurement's sigma clipped to [2 voxels, mu], or with
+  ``thin_walls=True`` to [1, 1.5] voxels (``nbvjax._fusion.behind_band``: walls thinner than a voxel,
+  such as a bowl's, keep their place; the plain TSDF mesh then loses some cells behind grazing views);
 * ``weight``: W = sum(w_i) with w_i = 1 / sigma_i^2 (1/m^2), the accumulated precision;
 * ``empty``: carved, i.e. seen to lie more than mu in front of some measurement (or inside the hand).
 
@@ -147,6 +149,7 @@ def integrate(
     occluder: Occluder | None = None,
     t_hand: float = 0.01,
     mark_occluder_empty: bool = True,
+    thin_walls: bool = False,
 ) -> Volume:
     """Fuse one depth frame into ``volume`` (pure; returns a new volume).
 
@@ -160,10 +163,13 @@ def integrate(
         t_hand: measurements whose 3D point lies within this distance (m) of the occluder only carve.
         mark_occluder_empty: also mark voxels inside the occluder empty (Fig. 3(c)); False gives
             Fig. 3(b).
+        thin_walls: the narrow band behind each measurement (module docstring), for objects with walls
+            thinner than a few voxels; the in-hand scan uses it.
     """
     _check_frame_inputs(volume, sensor, depth, T_obj_cam, occluder, t_hand, batched=False)
     T = check_rigid(T_obj_cam, "T_obj_cam")
-    return _integrate_jit(volume, jnp.asarray(depth, jnp.float32), T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty)
+    return _integrate_jit(volume, jnp.asarray(depth, jnp.float32), T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty,
+                          bool(thin_walls))  # fmt: skip
 
 
 def integrate_frames(
@@ -174,11 +180,14 @@ def integrate_frames(
     occluders: Occluder | None = None,
     t_hand: float = 0.01,
     mark_occluder_empty: bool = True,
+    thin_walls: bool = False,
 ) -> Volume:
-    """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame)."""
+    """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame); the
+    other arguments as ``integrate``'s."""
     _check_frame_inputs(volume, sensor, depths, T_obj_cams, occluders, t_hand, batched=True)
     T = check_rigid(T_obj_cams, "T_obj_cams", batch_ndim=1)
-    return _integrate_frames_jit(volume, jnp.asarray(depths, jnp.float32), T, sensor, occluders, jnp.float32(t_hand), mark_occluder_empty)
+    return _integrate_frames_jit(volume, jnp.asarray(depths, jnp.float32), T, sensor, occluders, jnp.float32(t_hand),
+                                 mark_occluder_empty, bool(thin_walls))  # fmt: skip
 
 
 def carve(volume: Volume, depth: Float[Array, "h w"], T_obj_cam, sensor: DepthSensor) -> Volume:
@@ -234,9 +243,10 @@ def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_h
     return depth, valid, variance, near_hand
 
 
-def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only) -> Volume:
+def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only, thin_walls=False) -> Volume:
     """Project every voxel into the image and apply the Curless–Levoy update and carving."""
-    tables = _fusion.FrameTables.from_pixels(depth, valid, variance, carve_only)
+    behind = _fusion.behind_band(variance, volume.voxel_size, volume.truncation, thin_walls)
+    tables = _fusion.FrameTables.from_pixels(depth, valid, variance, carve_only, behind)
     if _fusion.brick_sparse_supported(volume.shape):
         sdf, weight, empty = _fusion.fuse_bricks(volume, sensor.intrinsics, T_obj_cam, tables)
     else:
@@ -249,24 +259,24 @@ def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:
     return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, weight, empty))
 
 
-def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty):
+def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls):
     depth, valid, variance, near_hand = _pixel_data(sensor, depth, T_obj_cam, occluder, t_hand)
-    volume = _fuse(volume, sensor, T_obj_cam, depth, valid, variance, near_hand)
+    volume = _fuse(volume, sensor, T_obj_cam, depth, valid, variance, near_hand, thin_walls)
     if occluder is not None and mark_occluder_empty:
         volume = _mark_empty_kernel(volume, occluder)
     return volume
 
 
 @eqx.filter_jit
-def _integrate_jit(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty):
-    return _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty)
+def _integrate_jit(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls):
+    return _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls)
 
 
 @eqx.filter_jit
-def _integrate_frames_jit(volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty):
+def _integrate_frames_jit(volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty, thin_walls):
     def step(vol, frame):
         depth, T, occ = frame
-        return _integrate_one(vol, depth, T, sensor, occ, t_hand, mark_occluder_empty), None
+        return _integrate_one(vol, depth, T, sensor, occ, t_hand, mark_occluder_empty, thin_walls), None
 
     volume, _ = jax.lax.scan(step, volume, (depths, T_obj_cams, occluders))
     return volume

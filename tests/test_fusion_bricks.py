@@ -24,12 +24,13 @@ def frame(direction, distance, holes_seed=None):
     return depth, T.astype(np.float32)
 
 
-def tables_for(depth, T, carve_only_rows=None):
+def tables_for(depth, T, vol, carve_only_rows=None):
     Tj = jaxlie.SE3.from_matrix(jnp.asarray(T))
     depth, valid, variance, near = _pixel_data(SENSOR, jnp.asarray(depth), Tj, None, 0.0)
     if carve_only_rows is not None:
         near = near.at[carve_only_rows].set(valid[carve_only_rows])
-    return Tj, _fusion.FrameTables.from_pixels(depth, valid, variance, near)
+    behind = _fusion.behind_band(variance, vol.voxel_size, vol.truncation)
+    return Tj, _fusion.FrameTables.from_pixels(depth, valid, variance, near, behind)
 
 
 @pytest.mark.parametrize("chunk", [512, 7])  # one chunk holds all active bricks; a ragged last chunk
@@ -46,7 +47,7 @@ def test_brick_sparse_equals_dense(chunk):
     ]
     for direction, distance, seed, rows in cases:
         depth, T = frame(direction, distance, seed)
-        Tj, tables = tables_for(depth, T, rows)
+        Tj, tables = tables_for(depth, T, vol, rows)
         a = dense(vol, Tj, tables)
         b = sparse(vol, Tj, tables)
         np.testing.assert_allclose(np.asarray(b[0]), np.asarray(a[0]), atol=1e-7)
@@ -59,7 +60,7 @@ def test_brick_sparse_equals_dense(chunk):
 def test_classification_is_conservative_and_useful():
     vol = Volume.create([-0.096] * 3, [0.096] * 3, 0.003)
     depth, T = frame(fibonacci_directions(5)[0], 0.6)
-    Tj, tables = tables_for(depth, T)
+    Tj, tables = tables_for(depth, T, vol)
     carve, untouched = _fusion.classify_bricks(vol, SENSOR.intrinsics, Tj, tables)
     assert not np.any(np.asarray(carve) & np.asarray(untouched))
     # Most bricks of an object-scale scene need no per-voxel work.

@@ -69,3 +69,18 @@ def test_the_same_frame_twice_doubles_weight_and_keeps_the_mean(a):
     np.testing.assert_allclose(np.asarray(twice.weight), 2 * np.asarray(once.weight), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(twice.sdf), np.asarray(once.sdf), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(twice.empty), np.asarray(once.empty))
+
+
+def test_behind_band_is_sigma_clipped_to_two_voxels_or_to_one_and_a_half_for_thin_walls():
+    import jax.numpy as jnp
+
+    from nbvjax import _fusion
+
+    voxel, mu = 0.002, 0.01
+    sigma = np.array([0.0005, 0.0025, 0.005, 0.05])
+    wide = np.asarray(_fusion.behind_band(jnp.asarray(sigma**2), voxel, mu))
+    thin = np.asarray(_fusion.behind_band(jnp.asarray(sigma**2), voxel, mu, thin_walls=True))
+    np.testing.assert_allclose(wide, [2 * voxel, 2 * voxel, 0.005, mu], rtol=1e-6)
+    np.testing.assert_allclose(thin, [voxel, 0.0025, 1.5 * voxel, 1.5 * voxel], rtol=1e-6)
+    tiny_mu = np.asarray(_fusion.behind_band(jnp.asarray(sigma**2), voxel, 0.0015, thin_walls=True))
+    assert np.all(tiny_mu <= 0.0015 * (1 + 1e-6))

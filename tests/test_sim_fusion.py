@@ -29,7 +29,8 @@ def chamfer_mean(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 30000, seed: i
     return 0.5 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
 
 
-def fuse_views(mesh: trimesh.Trimesh, n_views: int = 30, distance: float = 0.7, voxel: float = 0.002, seed: int = 0):
+def fuse_views(mesh: trimesh.Trimesh, n_views: int = 30, distance: float = 0.7, voxel: float = 0.002, seed: int = 0,
+               thin_walls: bool = False):  # fmt: skip
     """Render ``n_views`` noisy frames around the object (room background, no table) and fuse them."""
     sensor = DepthSensor.primesense()
     body = object_body(mesh)
@@ -45,17 +46,18 @@ def fuse_views(mesh: trimesh.Trimesh, n_views: int = 30, distance: float = 0.7, 
         poses.append(track(scene).T_obj_cam)
     margin = 0.02
     volume = Volume.create(lo - margin, hi + margin, voxel)
-    volume = integrate_frames(volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(poses)), sensor)
+    volume = integrate_frames(volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(poses)), sensor, thin_walls=thin_walls)
     return extract_mesh(volume).to_trimesh()
 
 
-def _check(name):
+def _check(name, thin_walls=False):
     truth = load_mesh(YCB / name / "nontextured.stl")
     start = time.perf_counter()
-    model = fuse_views(truth)
+    model = fuse_views(truth, thin_walls=thin_walls)
     error = chamfer_mean(model, truth)
-    print(f"{name}: Chamfer mean {error * 1000:.3f} mm ({time.perf_counter() - start:.1f} s)")
+    print(f"{name} (thin_walls={thin_walls}): Chamfer mean {error * 1000:.3f} mm ({time.perf_counter() - start:.1f} s)")
     assert error <= 0.002, f"{name}: Chamfer mean {error * 1000:.2f} mm > 2 mm"
+    return error
 
 
 @needs_data
@@ -66,12 +68,14 @@ def test_fused_ycb_model_within_2mm(name):
 
 # The bowl's wall is ~0.9 mm thick: under Curless-Levoy's symmetric +-mu band the outside and inside views'
 # behind-the-surface updates overlap with opposite signs and the wall vanishes (3.3 mm); the volume update
-# keeps the band behind a measurement to its sigma clipped to 1-1.5 voxels. The bowl is in the default suite
-# for that reason.
+# keeps the band behind a measurement to its sigma (at least 2 voxels), which gives ~1.3 mm, and with
+# thin_walls (the scan's setting: 1-1.5 voxels) less. The bowl is in the default suite for that reason.
 @needs_data
 @pytest.mark.parametrize("name", ["024_bowl"])
 def test_thin_walled_bowl_within_2mm(name):
-    _check(name)
+    wide = _check(name)
+    thin = _check(name, thin_walls=True)
+    assert thin < wide
 
 
 @needs_data

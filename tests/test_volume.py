@@ -48,15 +48,17 @@ def test_noisy_sphere_rms_within_half_a_voxel():
 
 
 @pytest.mark.parametrize("n_views", [1, 4])
-@pytest.mark.parametrize("sigma, voxel", [(0.002, 0.004), (0.0015, 0.002)])  # noise well below / near a voxel
-def test_variance_follows_inverse_variance_fusion(n_views, sigma, voxel):
+@pytest.mark.parametrize("sigma, voxel, thin_walls", [(0.002, 0.004, False), (0.0015, 0.002, False), (0.0015, 0.002, True)])
+def test_variance_follows_inverse_variance_fusion(n_views, sigma, voxel, thin_walls):
+    """sigma^2 / N at the surface, for noise well below and near a voxel, and with the thin-wall band (whose
+    voxel behind the surface misses part of the measurements: ``voxel_variance`` takes the front one's)."""
     sensor = DepthSensor.primesense(axial_c0=sigma, axial_c1=0.0, axial_c2=0.0, edge_variance_scale=1.0)
     rng = np.random.default_rng(2)
     T = view([0, 0, 1])
     clean = sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0)
     vol = sphere_volume(voxel)
     for _ in range(n_views):
-        vol = integrate(vol, noisy(clean, rng, sigma), T, sensor)
+        vol = integrate(vol, noisy(clean, rng, sigma), T, sensor, thin_walls=thin_walls)
     mesh = extract_mesh(vol)
     facing = (mesh.normals @ np.array([0, 0, -1.0]) > 0.7) & ~mesh.hole_filled
     assert facing.sum() > 100
