@@ -510,9 +510,14 @@ class Scanner:
         state.q = q_place.tolist()
         q_open = np.asarray(set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4)), np.float64)
         with clock("grasping"):
-            grasps = candidate_grasps(state.volume, self.T_world_obj_rest, self.robot, q_open, table=self.table,
-                                      n_approaches=cfg.n_grasp_approaches, n_rolls=cfg.n_grasp_rolls, top_k=cfg.top_grasps,
-                                      seed=cfg.seed + len(state.grasps))  # fmt: skip
+            # A flat or small object may have no legal grasp on the first lattice of approach directions:
+            # one denser lattice (twice the directions) before giving up.
+            for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
+                grasps = candidate_grasps(state.volume, self.T_world_obj_rest, self.robot, q_open, table=self.table,
+                                          n_approaches=n_approaches, n_rolls=cfg.n_grasp_rolls, top_k=cfg.top_grasps,
+                                          seed=cfg.seed + len(state.grasps))  # fmt: skip
+                if grasps:
+                    break
         if not grasps:
             return self._finish(state, "no legal re-grasp on the partial model")
         q_grasps = np.stack([np.asarray(g.q_arm, np.float64) for g in grasps])
