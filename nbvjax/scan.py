@@ -495,6 +495,20 @@ class Scanner:
         if cfg.stop_coverage is not None and record["coverage"] is not None and record["coverage"] >= cfg.stop_coverage:
             self._finish(state, f"coverage {record['coverage']:.3f} reached the target {cfg.stop_coverage}")
 
+    def _image_current_grasp_to_completion(self, state: ScanState, clock) -> bool:
+        """With no re-grasp to take, pick the object up again with the grasp it was just put down from and
+        image it down to the completion threshold, if that grasp stopped at t_q above it (eq. (9) only).
+        Returns whether it did."""
+        current, cfg = state.grasps[-1], self.config
+        if (cfg.gain != "information" or current.get("final") or current.get("no_view") or self.completion_threshold(state) >= cfg.t_q
+                or len(state.grasp_views()) >= cfg.max_views_per_grasp or len(state.views) >= cfg.max_views):  # fmt: skip
+            return False
+        current["final"] = True
+        current["taken_again_at_view"] = len(state.views)
+        state.q = self._lift(np.asarray(current["q_grasp"], np.float64), clock).tolist()
+        state.phase = "views"
+        return True
+
     def _regrasp(self, state: ScanState) -> None:
         from nbvjax.grasps import candidate_grasps, close_fingers
         from nbvjax.kinematics import set_joints
@@ -519,6 +533,8 @@ class Scanner:
                 if grasps:
                     break
         if not grasps:
+            if self._image_current_grasp_to_completion(state, clock):
+                return None
             return self._finish(state, "no legal re-grasp on the partial model")
         q_grasps = np.stack([np.asarray(g.q_arm, np.float64) for g in grasps])
         q_grasps[:, self.ptu_index] = self.q_home[self.ptu_index]
@@ -535,6 +551,8 @@ class Scanner:
                       for k, g in enumerate(grasps)]  # fmt: skip
         if not bool(choice.found):
             state.grasps[-1]["next_candidates"] = candidates
+            if self._image_current_grasp_to_completion(state, clock):
+                return None
             if cfg.gain != "information":
                 return self._finish(state, "no candidate grasp sees anything new")
             return self._finish(state, "no candidate grasp reaches t_q: the model is complete" if threshold >= cfg.t_q else

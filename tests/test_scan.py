@@ -118,7 +118,8 @@ def test_views_follow_the_paper_threshold_and_the_last_grasp_the_completion_thre
     for k, view in enumerate(st.views):
         grasp = st.grasps[view["grasp"]]
         area = st.views[k - 1]["model_area"] if k else None
-        expected = SMALL.t_q if not grasp["final"] or area is None else min(SMALL.t_q, SMALL.t_q_final_per_area * area)
+        final = grasp["final"] and k >= grasp.get("taken_again_at_view", grasp["first_view"])
+        expected = SMALL.t_q if not final or area is None else min(SMALL.t_q, SMALL.t_q_final_per_area * area)
         assert view["t_q"] == pytest.approx(expected, rel=1e-12)
         if k > 0:  # the first view (nothing seen yet) is the cheapest; every later one reached its threshold
             assert view["quality"] >= view["t_q"]
@@ -173,3 +174,19 @@ def test_a_regrasp_without_any_view_above_the_threshold_ends_that_grasp_not_the_
     assert all(g.get("no_view") for g in st.grasps[1:])
     assert all(v["grasp"] == 0 for v in st.views)
     assert "grasp limit" in st.stop_reason or "no candidate grasp" in st.stop_reason or "no legal" in st.stop_reason
+
+
+def test_with_no_re_grasp_the_grasp_just_put_down_is_imaged_down_to_the_completion_threshold(monkeypatch, tmp_path):
+    import nbvjax.grasps
+
+    monkeypatch.setattr(nbvjax.grasps, "candidate_grasps", lambda *args, **kwargs: [])
+    # A high t_q ends the grasp's first round early; t_c (a small object's area x 0.05) lies far below it.
+    config = dataclasses.replace(SMALL, max_views=6, max_views_per_grasp=6, max_grasps=3, t_q=0.03)
+    st = run_scan(OBJECT, config, out=tmp_path / "run").state
+    assert len(st.grasps) == 1
+    grasp = st.grasps[0]
+    again = grasp["taken_again_at_view"]
+    assert 1 <= again < len(st.views) and grasp["final"]
+    assert all(v["t_q"] == config.t_q for v in st.views[:again])
+    assert all(v["t_q"] < config.t_q and v["quality"] >= v["t_q"] for v in st.views[again:])
+    assert st.stop_reason in ("no legal re-grasp on the partial model", "view limit (6) reached")
