@@ -169,7 +169,7 @@ def _in_band(measured, precision, d, mu):
     return (measured > 0) & (precision >= 0) & (d <= margin) & (d >= -margin)
 
 
-def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
+def _weighted(sdf, weight, measured, precision, reach, d, mu):
     """The weighted running mean over voxels with -b <= d <= mu, b = ``reach`` (the pixel's band behind
     its measurement, ``behind_band``): (new sdf, new weight)."""
     update = (measured > 0) & (precision >= 0) & (d <= mu) & (d >= -reach)
@@ -179,11 +179,11 @@ def _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size):
     return new_sdf, total
 
 
-def update_voxels(points, current, tables: FrameTables, intr, mu, voxel_size):
+def update_voxels(points, current, tables: FrameTables, intr, mu):
     """The per-voxel rule (module docstring): ``current()`` gives (sdf, weight, empty) of the voxels at
     ``points()`` (see ``_measure``); returns the updated (sdf, weight, empty)."""
     measured, precision, reach, d, sdf, weight, empty = _measure(points, current, tables, intr, "all")
-    new_sdf, total = _weighted(sdf, weight, measured, precision, reach, d, mu, voxel_size)
+    new_sdf, total = _weighted(sdf, weight, measured, precision, reach, d, mu)
     return new_sdf, total, empty | _carved(measured, precision, d, mu)
 
 
@@ -197,7 +197,7 @@ def fuse_dense(volume, intr, T_obj_cam, tables: FrameTables):
         return tuple(origin[r] + R[r, 0] * ii + R[r, 1] * jj + R[r, 2] * kk for r in range(3))
 
     current = lambda: (volume.sdf, volume.weight, volume.empty)
-    return update_voxels(points, current, tables, intr, volume.truncation, volume.voxel_size)
+    return update_voxels(points, current, tables, intr, volume.truncation)
 
 
 def brick_sparse_supported(shape) -> bool:
@@ -371,7 +371,7 @@ def fuse_bricks(volume, intr, T_obj_cam, tables: FrameTables, chunk: int = 64):
 
     def weight_rule(indices, current):
         measured, precision, reach, d, sdf, weight = _measure(at(indices), current, tables, intr, "all")
-        return _weighted(sdf, weight, measured, precision, reach, d, mu, vs), jnp.zeros(sdf.shape[0], bool)
+        return _weighted(sdf, weight, measured, precision, reach, d, mu), jnp.zeros(sdf.shape[0], bool)
 
     nb = carve_whole.shape
     empty = volume.empty.reshape(nb[0], BRICK, nb[1], BRICK, nb[2], BRICK)

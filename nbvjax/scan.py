@@ -228,7 +228,7 @@ def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
 
-def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool = True) -> Volume:
+def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
     wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
