@@ -11,8 +11,8 @@ OpenRAVE candidates on the partial mesh. Both are written here:
   until contact, and IK finds the arm configuration from ``q_rest``.
 * :func:`candidate_grasps`: on a :class:`~nbvjax.volume.Volume` (object frame), approach directions on a
   Fibonacci sphere through the centre of the occupied region, rolls about the approach axis and hand
-  spreads; the open hand slides in until first contact, the fingers close against the volume's distance
-  field, then a grasp is rejected if the hand penetrates the object or the table, fewer than two fingers
+  spreads; the open hand slides in until first contact and backs off by a few standoff distances, the
+  fingers close against the volume's distance field, then a grasp is rejected if the hand penetrates the object or the table, fewer than two fingers
   touch, it has no force closure, or the arm cannot reach it; the rest are ranked by the Ferrari-Canny
   epsilon quality (:mod:`nbvjax._grasp_quality`) and the best ``top_k`` returned.
 * :func:`close_fingers`: the finger closure alone, against any signed-distance callable.
@@ -364,9 +364,10 @@ def _finite_normal(field_fn, p, h):
 
 
 def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, table_z, s_max, h_normal, contact_tol,
-              n_approach: int, n_close: int, n_bisect: int):
-    """One candidate: approach, close, contacts and checks (object frame; see candidate_grasps).
-    ``table``/``static``: the candidate's spread's tabulated finger points and static points (grasp frame)."""
+              standoffs, n_approach: int, n_close: int, n_bisect: int):
+    """One approach direction: approach, then for each of ``standoffs`` (K,) back off, close, contacts and
+    checks (object frame; see candidate_grasps). ``table``/``static``: the candidate's spread's tabulated
+    finger points and static points (grasp frame). Every output has a leading axis K."""
     a = R[:, 2]
     s_rad = model.static_radius
     m_rad = model.moving_radius.reshape(3, -1)
@@ -374,33 +375,37 @@ def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, tab
     all_open = jnp.concatenate([static, open_moving])
     all_rad = jnp.concatenate([s_rad, m_rad.reshape(-1)])
     s, ok = _approach(field_fn, all_open, all_rad, R, c, a, s_max, n_approach, n_bisect, _jax_loop)
-    t = c - s * a
-    pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))  # noqa: E731
-    angles, _ = _close(field_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, n_close, n_bisect, _jax_loop)
-    fingers = pts_fn(angles)  # (3, Pm, 3)
-    d_f = field_fn(fingers) - m_rad  # (3, Pm)
-    static_obj = _transform(R, t, static)
-    d_s = field_fn(static_obj) - s_rad
-    touch = jnp.min(d_f, axis=-1) <= contact_tol
-    # Contact points: the closest sample of each finger (and of the palm box) moved onto the surface.
-    k = jnp.argmin(d_f, axis=-1)
-    pf = jnp.take_along_axis(fingers, k[:, None, None], axis=1)[:, 0]  # (3, 3)
-    palm_d = jnp.where(model.static_palm, d_s, jnp.inf)
-    kp = jnp.argmin(palm_d)
-    pp = static_obj[kp]
-    pc = jnp.concatenate([pf, pp[None]])  # (4, 3)
-    n = _finite_normal(field_fn, pc, h_normal)
-    surf = pc - n * field_fn(pc)[:, None]
-    palm_touch = palm_d[kp] <= contact_tol
-    penetration = -jnp.minimum(jnp.min(d_f), jnp.min(d_s))
-    # Table: every hand primitive above the table top (world z).
     Rw, tw = T_world_obj[:3, :3], T_world_obj[:3, 3]
-    zf = (_transform(Rw, tw, fingers)[..., 2] - m_rad).min()
-    zs = (_transform(Rw, tw, static_obj)[..., 2] - s_rad).min()
-    z_low = jnp.minimum(zf, zs) - table_z
-    T = jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(R).at[:3, 3].set(t)
-    return dict(T=T, angles=angles, ok=ok, touch=touch, palm_touch=palm_touch, contacts=surf, normals=n,
-                penetration=penetration, z_low=z_low)
+
+    def at_standoff(standoff):
+        t = c - (s + standoff) * a
+        pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))  # noqa: E731
+        angles, _ = _close(field_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, n_close, n_bisect, _jax_loop)
+        fingers = pts_fn(angles)  # (3, Pm, 3)
+        d_f = field_fn(fingers) - m_rad  # (3, Pm)
+        static_obj = _transform(R, t, static)
+        d_s = field_fn(static_obj) - s_rad
+        touch = jnp.min(d_f, axis=-1) <= contact_tol
+        # Contact points: the closest sample of each finger (and of the palm box) moved onto the surface.
+        k = jnp.argmin(d_f, axis=-1)
+        pf = jnp.take_along_axis(fingers, k[:, None, None], axis=1)[:, 0]  # (3, 3)
+        palm_d = jnp.where(model.static_palm, d_s, jnp.inf)
+        kp = jnp.argmin(palm_d)
+        pp = static_obj[kp]
+        pc = jnp.concatenate([pf, pp[None]])  # (4, 3)
+        n = _finite_normal(field_fn, pc, h_normal)
+        surf = pc - n * field_fn(pc)[:, None]
+        palm_touch = palm_d[kp] <= contact_tol
+        penetration = -jnp.minimum(jnp.min(d_f), jnp.min(d_s))
+        # Table: every hand primitive above the table top (world z).
+        zf = (_transform(Rw, tw, fingers)[..., 2] - m_rad).min()
+        zs = (_transform(Rw, tw, static_obj)[..., 2] - s_rad).min()
+        z_low = jnp.minimum(zf, zs) - table_z
+        T = jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(R).at[:3, 3].set(t)
+        return dict(T=T, angles=angles, ok=ok, touch=touch, palm_touch=palm_touch, contacts=surf, normals=n,
+                    penetration=penetration, z_low=z_low)
+
+    return jax.vmap(at_standoff)(standoffs)
 
 
 def metric_distance(volume: Volume) -> np.ndarray:
@@ -438,15 +443,18 @@ def metric_field(volume: Volume):
 
 @eqx.filter_jit
 def _evaluate_batch(model, n_approach, n_close, n_bisect, chunk, truncation, sf, R, c, spread_index, tables, statics,
-                    T_world_obj, table_z, s_max, h_normal, contact_tol):
+                    T_world_obj, table_z, s_max, h_normal, contact_tol, standoffs):
+    """All candidates (R (N, 3, 3), spread_index (N,)) at every standoff: outputs (N * K, ...), the
+    standoffs of one direction consecutive."""
     field_fn = lambda p: truncation * sample_field(sf, p)  # noqa: E731  (m; clipped at +-mu; outside = +mu)
 
     def one(args):
         Ri, si = args
         return _evaluate(model, field_fn, Ri, c, tables[si], statics[si], T_world_obj, table_z, s_max, h_normal, contact_tol,
-                         n_approach, n_close, n_bisect)  # fmt: skip
+                         standoffs, n_approach, n_close, n_bisect)  # fmt: skip
 
-    return jax.lax.map(one, (R, spread_index), batch_size=chunk)
+    out = jax.lax.map(one, (R, spread_index), batch_size=chunk)
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
 def fibonacci_directions(n: int, z_max: float = 1.0) -> np.ndarray:
@@ -533,6 +541,7 @@ def candidate_grasps(
     n_approaches: int = 64,
     n_rolls: int = 4,
     spreads: tuple[float, ...] = (0.0, math.pi / 3),
+    standoffs: tuple[float, ...] = (0.0, 0.02, 0.04),
     top_k: int = 10,
     seed: int = 0,
     max_upward: float = math.sin(math.radians(20.0)),
@@ -558,6 +567,10 @@ def candidate_grasps(
             restricted to directions whose z component is <= ``max_upward`` (a hand cannot come up
             through the table), all aimed through the centre of the volume's occupied region (field <= 0).
         n_rolls: rolls about the approach axis, evenly over 2 pi. spreads: hand spreads tried (rad).
+        standoffs: distances (m, >= 0) the hand backs off along the approach line from its first contact
+            before the fingers close, each a candidate of its own (as OpenRAVE's grasper does). Backing
+            off grasps with the fingertips: on an object lower than the fingers are long, a hand whose
+            palm rests on it closes its fingers through the table.
         top_k: at most this many grasps are returned. seed: IK seed configurations.
         mu, torsion: friction coefficient and torsional friction length (m) of the quality measure.
         penetration_tolerance: largest allowed penetration of any hand primitive into the object (m;
@@ -567,8 +580,8 @@ def candidate_grasps(
         chunk: candidates evaluated per vectorised step (bounds memory).
 
     Procedure per candidate (all candidates in one jitted, chunked ``lax.map``): the open hand (spread
-    set, proximal joints at 0) slides along the approach line until first contact with the field; the
-    fingers close until contact; the grasp is rejected if any hand primitive penetrates the object by
+    set, proximal joints at 0) slides along the approach line until first contact with the field and
+    backs off by each standoff; the fingers close until contact; the grasp is rejected if any hand primitive penetrates the object by
     more than the tolerance, any is below the table top, fewer than two fingers touch, or its epsilon
     quality is 0 (no force closure). Contacts: fingers in contact plus the palm if it touches (the palm
     contact enters the quality, not ``Grasp.contacts``); normals from the field's central-difference
@@ -594,6 +607,9 @@ def candidate_grasps(
     require(len(spreads) >= 1 and all(np.isfinite(s) and 0 <= s <= BH_SPREAD_MAX for s in spreads),
             f"spreads must be values in [0, pi] rad, got {spreads}")  # fmt: skip
     require(mu > 0 and torsion >= 0, f"mu must be positive and torsion non-negative, got {mu}, {torsion}")
+    standoffs = tuple(float(v) for v in np.atleast_1d(np.asarray(standoffs, np.float64)))
+    require(len(standoffs) >= 1 and all(np.isfinite(v) and 0 <= v <= 0.2 for v in standoffs),
+            f"standoffs must be distances in [0, 0.2] m, got {standoffs}")  # fmt: skip
     vox = float(volume.voxel_size)
     pen_tol = 0.5 * vox if penetration_tolerance is None else float(penetration_tolerance)
     con_tol = 0.5 * vox if contact_tolerance is None else float(contact_tolerance)
@@ -617,18 +633,19 @@ def candidate_grasps(
     Rs = _frames(dirs, rolls, up).reshape(-1, 3, 3)
     n_base = len(Rs)
     Rs = np.concatenate([Rs] * len(spreads))
-    sp = np.repeat(np.asarray(spreads, np.float32), n_base)
     sp_index = np.repeat(np.arange(len(spreads), dtype=np.int32), n_base)
+    sp = np.repeat(np.asarray(spreads, np.float32)[sp_index], len(standoffs))  # per output: direction-major, standoff-minor
     tabs = [_hand_tables(model, jnp.float32(v)) for v in spreads]
     tables, statics = jnp.stack([t[0] for t in tabs]), jnp.stack([t[1] for t in tabs])
     sf = metric_field(volume)
     out = _evaluate_batch(model, n_approach, 48, 10, int(chunk), float(volume.truncation), sf,
                           jnp.asarray(Rs, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(sp_index), tables, statics,
                           jnp.asarray(T_wo, jnp.float32),
-                          jnp.float32(table.top_z), jnp.float32(s_max), jnp.float32(0.5 * vox), jnp.float32(con_tol))  # fmt: skip
+                          jnp.float32(table.top_z), jnp.float32(s_max), jnp.float32(0.5 * vox), jnp.float32(con_tol),
+                          jnp.asarray(standoffs, jnp.float32))  # fmt: skip
     out = jax.tree_util.tree_map(np.asarray, out)
     legal = (out["ok"] & (out["penetration"] <= pen_tol) & (out["z_low"] >= -1e-3) & (out["touch"].sum(axis=1) >= 2))
-    scores = np.zeros(len(Rs))
+    scores = np.zeros(len(sp))
     for i in np.flatnonzero(legal):
         use = np.concatenate([out["touch"][i], [out["palm_touch"][i]]])
         scores[i] = epsilon_quality(out["contacts"][i][use], out["normals"][i][use], c, radius, mu=mu, torsion=torsion)

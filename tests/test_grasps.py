@@ -267,19 +267,36 @@ def hand_in_frame_finger(robot, T_frame_hand, hand_q, k):
     return out
 
 
+def _assert_above(wam, gs, box_pose, top_z):
+    for g in gs:
+        caps, corners, _ = hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)
+        assert corners[:, 2].min() >= top_z - 1.5e-3
+        assert all(min(s[2], e[2]) - r >= top_z - 1.5e-3 for s, e, r in caps)
+
+
 def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     few = grasps.candidate_grasps(box_volume, box_pose, wam, None, n_approaches=32, n_rolls=4, top_k=3)
     assert len(few) == 3
-    # A table 4 cm higher (the box sinks into it): every grasp reaching below it is rejected; at its
-    # mid-height none is left (the fingers are longer than the 7 cm that stick out).
-    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3]), n_approaches=32, n_rolls=4) == []
+    # The box sunk to its top: nothing sticks out to grasp.
+    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3] + HALF[2]), n_approaches=32, n_rolls=4) == []
     high = Table(top_z=Table().top_z + 0.04)
     gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, table=high, n_approaches=32, n_rolls=4)
     assert len(gs) >= 1  # grasps on the box's upper half survive
-    for g in gs:
-        caps, corners, _ = hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)
-        assert corners[:, 2].min() >= high.top_z - 1.5e-3
-        assert all(min(s[2], e[2]) - r >= high.top_z - 1.5e-3 for s, e, r in caps)
+    _assert_above(wam, gs, box_pose, high.top_z)
+
+
+def test_candidate_grasps_standoff_grasps_low_objects(wam, box_volume, box_pose):
+    """The box sunk to mid-height sticks out 7 cm, less than the fingers are long: a hand whose palm
+    rests on it closes its fingers through the table, so only hands backed off from the first contact
+    (fingertip grasps) are legal, and they stay above the table."""
+    mid = Table(top_z=box_pose[2, 3])
+    kw = dict(table=mid, n_approaches=32, n_rolls=4)
+    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, standoffs=(0.0,), **kw) == []
+    gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, **kw)
+    assert len(gs) >= 1
+    _assert_above(wam, gs, box_pose, mid.top_z)
+    palm_low = [hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)[1][:, 2].min() for g in gs]
+    assert max(palm_low) > box_pose[2, 3] + HALF[2] + 0.01  # backed off: a palm clear of the box top
 
 
 @pytest.mark.slow
@@ -398,6 +415,9 @@ def test_bad_inputs(wam, q_home, box_volume, box_pose):
         grasps.candidate_grasps(carved, box_pose, wam, None)
     with pytest.raises(ValueError, match="spreads"):
         grasps.candidate_grasps(box_volume, box_pose, wam, None, spreads=(4.0,))
+    for bad_standoffs in ((), (-0.01,), (float("nan"),)):
+        with pytest.raises(ValueError, match="standoffs"):
+            grasps.candidate_grasps(box_volume, box_pose, wam, None, standoffs=bad_standoffs)
     with pytest.raises(ValueError, match="T_frame_hand"):
         grasps.close_fingers(wam, q_home, np.eye(3), lambda p: p[:, 0])
     with pytest.raises(ValueError, match="sdf"):
