@@ -7,14 +7,20 @@ sight (z difference times the ray's length per unit z, s = |ray| / z >= 1), posi
 Per voxel with a valid measurement m at the pixel it projects to:
 * d > mu (or d > 0 for a carve-only measurement near the hand): carved (empty);
 * -b <= d <= mu and not carve-only: D <- (W D + w d) / (W + w), W <- W + w, w = 1/sigma^2, with b the
-  pixel's band behind its measurement (``behind_band``): sigma along the line of sight clipped to
-  [2 voxels, mu], or with ``thin_walls`` to [1, 1.5] voxels. The band is the assumption that the object
-  is at least b thick: a wall thinner than b seen from both sides (a bowl) has each side's band reaching
-  through it, which moves the less-weighted side's zero crossing b - thickness into the air. One sigma
-  keeps both signs of real noise near the surface; the thin-wall cap bounds the error also for grazing
-  or edge measurements (sigma of centimetres), whose wide bands otherwise decide weakly seen thin
-  surfaces. Its cost: behind a surface seen only at grazing incidence the band reaches less than a voxel
-  deep, so a plain TSDF mesh (all eight corners observed) loses cells there;
+  pixel's band behind its measurement (``behind_band``): its sigma along the line of sight clipped to
+  [2 voxels, mu], or with ``thin_walls`` 1.5 times the sensor's axial sigma at its depth at normal
+  incidence, at least one voxel (and at most mu). The band is the assumption that the object is at
+  least b thick: a wall thinner than b seen from both sides (a bowl) has each side's band reaching
+  through it, which moves the less-weighted side's zero crossing b - thickness into the air. The band
+  must also hold the real noise: a voxel behind the surface hears only the measurements that reached
+  it, so a band of one sigma drops the short ones and moves the mean zero crossing 0.5 sigma behind
+  the surface (E[n | n > x - b] = x at x = 0.52 sigma), and voxels deeper inside, reached only by long
+  measurements, average to free space in pockets inside the object; 1.5 sigma leaves 0.2 sigma, 2
+  sigma almost nothing. The thin-wall band takes the sigma of a surface seen head-on, not the pixel's
+  own: grazing and edge measurements (sigma of centimetres) would otherwise reach through thin walls,
+  and their small weights decide little. Its cost: behind a surface seen only at grazing incidence
+  the band reaches less than a voxel deep, so a plain TSDF mesh (all eight corners observed) loses
+  cells there;
 * otherwise nothing changes.
 
 The brick-sparse path classifies 8^3-voxel bricks against min/max depth pyramids first: a brick
@@ -45,15 +51,19 @@ import numpy as np
 BRICK = 8
 _NEAR = 1e-6
 BEHIND_VOXELS = 2.0  # the band behind a measurement: sigma, at least this many voxels (real noise needs both signs)
-THIN_WALL_VOXELS = (1.0, 1.5)  # with thin_walls: sigma clipped to these many voxels (module docstring)
+THIN_WALL_SIGMAS = 1.5  # with thin_walls: the band in axial sigmas at normal incidence, >= 1 voxel (module docstring)
 
 
-def behind_band(variance, voxel_size, mu, thin_walls: bool = False):
+def behind_band(variance, voxel_size, mu, thin_walls: bool = False, head_on_sigma=None):
     """Per pixel, how far (m, along the line of sight) the update reaches behind the measurement: its
-    sigma clipped to [2 voxels, mu], or with ``thin_walls`` to [1, 1.5] voxels and mu (module docstring)."""
-    sigma = jnp.sqrt(jnp.where(jnp.isfinite(variance), variance, 0.0))
+    sigma (sqrt of ``variance``) clipped to [2 voxels, mu], or with ``thin_walls`` 1.5 ``head_on_sigma``
+    (the sensor's axial sigma at the pixel's depth at normal incidence, m) clipped to [1 voxel, mu]
+    (module docstring)."""
     if thin_walls:
-        return jnp.minimum(jnp.clip(sigma, THIN_WALL_VOXELS[0] * voxel_size, THIN_WALL_VOXELS[1] * voxel_size), mu)
+        if head_on_sigma is None:
+            raise ValueError("behind_band with thin_walls needs head_on_sigma (the axial sigma at normal incidence)")
+        return jnp.minimum(jnp.maximum(THIN_WALL_SIGMAS * head_on_sigma, voxel_size), mu)
+    sigma = jnp.sqrt(jnp.where(jnp.isfinite(variance), variance, 0.0))
     return jnp.clip(sigma, BEHIND_VOXELS * voxel_size, mu)
 
 

@@ -112,8 +112,8 @@ def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Arra
     """Per-voxel variance (m^2): 1/W where observed, capped at hole_sigma^2, and hole_sigma^2 elsewhere.
 
     A voxel behind the surface (D < 0) takes the largest weight among itself and its observed face
-    neighbours in front of it (D >= 0). The band behind a measurement can be narrow (with ``thin_walls``
-    one sigma clipped to 1-1.5 voxels: ``nbvjax._fusion``), so part of a surface's measurements never
+    neighbours in front of it (D >= 0). The band behind a measurement is narrow (with ``thin_walls``
+    1.5 sigma, as little as one voxel: ``nbvjax._fusion``), so part of a surface's measurements never
     reach the voxel just behind it, while every one reaches the voxel in front; without this the variance
     interpolated at the zero crossing overstated sigma^2 / N by up to 2x wherever the noise approaches a
     voxel. With the default band (at least 2 voxels) it changes little."""

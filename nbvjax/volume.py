@@ -8,8 +8,9 @@ voxel_size`` (metres). Per voxel the volume stores
   only within the band -b <= d <= mu behind and in front of the measurement (a deviation from
   Curless-Levoy's symmetric |d| <= mu: a thin wall seen from both sides would otherwise be averaged to
   one sign across its whole thickness). b is the measurement's sigma clipped to [2 voxels, mu], or with
-  ``thin_walls=True`` to [1, 1.5] voxels (``nbvjax._fusion.behind_band``: walls thinner than a voxel,
-  such as a bowl's, keep their place; the plain TSDF mesh then loses some cells behind grazing views);
+  ``thin_walls=True`` 1.5 times the sensor's axial sigma at that depth at normal incidence, at least a
+  voxel (``nbvjax._fusion.behind_band``: walls a few millimetres thick, such as a bowl's, keep their
+  place; the plain TSDF mesh then loses some cells behind grazing views);
 * ``weight``: W = sum(w_i) with w_i = 1 / sigma_i^2 (1/m^2), the accumulated precision;
 * ``empty``: carved, i.e. seen to lie more than mu in front of some measurement (or inside the hand).
 
@@ -245,7 +246,8 @@ def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_h
 
 def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only, thin_walls=False) -> Volume:
     """Project every voxel into the image and apply the Curless–Levoy update and carving."""
-    behind = _fusion.behind_band(variance, volume.voxel_size, volume.truncation, thin_walls)
+    head_on = sensor.axial_sigma(jnp.where(valid, depth, sensor.min_range)) if thin_walls else None
+    behind = _fusion.behind_band(variance, volume.voxel_size, volume.truncation, thin_walls, head_on)
     tables = _fusion.FrameTables.from_pixels(depth, valid, variance, carve_only, behind)
     if _fusion.brick_sparse_supported(volume.shape):
         sdf, weight, empty = _fusion.fuse_bricks(volume, sensor.intrinsics, T_obj_cam, tables)
