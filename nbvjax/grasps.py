@@ -12,9 +12,10 @@ OpenRAVE candidates on the partial mesh. Both are written here:
 * :func:`candidate_grasps`: on a :class:`~nbvjax.volume.Volume` (object frame), approach directions on a
   Fibonacci sphere through the centre of the occupied region, rolls about the approach axis and hand
   spreads; the open hand slides in until first contact and backs off by a few standoff distances, the
-  fingers close against the volume's distance field, then a grasp is rejected if the hand penetrates the object or the table, fewer than two fingers
-  touch, it has no force closure, or the arm cannot reach it; the rest are ranked by the Ferrari-Canny
-  epsilon quality (:mod:`nbvjax._grasp_quality`) and the best ``top_k`` returned.
+  fingers close against the volume's distance field, then a grasp is rejected if the hand penetrates
+  the object or the table, fewer than two fingers touch, it has no force closure, or the arm cannot
+  reach it; the rest are ranked by the Ferrari-Canny epsilon quality (:mod:`nbvjax._grasp_quality`)
+  and the best ``top_k`` returned.
 * :func:`close_fingers`: the finger closure alone, against any signed-distance callable.
 
 Hand model: the URDF collision primitives of ``HAND_LINKS`` (palm box, finger capsules), each capsule
@@ -581,9 +582,9 @@ def candidate_grasps(
 
     Procedure per candidate (all candidates in one jitted, chunked ``lax.map``): the open hand (spread
     set, proximal joints at 0) slides along the approach line until first contact with the field and
-    backs off by each standoff; the fingers close until contact; the grasp is rejected if any hand primitive penetrates the object by
-    more than the tolerance, any is below the table top, fewer than two fingers touch, or its epsilon
-    quality is 0 (no force closure). Contacts: fingers in contact plus the palm if it touches (the palm
+    backs off by each standoff; the fingers close until contact; the grasp is rejected if any hand
+    primitive penetrates the object by more than the tolerance, any is below the table top, fewer than
+    two fingers touch, or its epsilon quality is 0 (no force closure). Contacts: fingers in contact plus the palm if it touches (the palm
     contact enters the quality, not ``Grasp.contacts``); normals from the field's central-difference
     gradient; torques about the occupied region's centre scaled by its radius. The survivors, best
     quality first, go through batched IK (arm joints free, from ``q_rest``, nearest solution to it;

@@ -81,8 +81,9 @@ class ScanConfig:
             seen on the table plus 2 margins; the voxel size follows (side / grid), unless ``voxel_size``
             (m) is given. A fixed grid keeps one compiled shape for every object.
         margin: m of free space around the estimated object in the volume.
-        thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``), so
-            that walls thinner than a voxel (a bowl's) keep their place.
+        thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``: 1.5
+            head-on sigmas, at least a voxel), so that walls a few millimetres thick (a bowl's) keep their
+            place.
         n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
             ``select_view``).
         t_q_final_per_area: the completion threshold per m^2 of model surface (the confidence mesh, hole-
