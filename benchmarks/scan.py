@@ -114,6 +114,8 @@ def main(argv=None) -> int:
         print(f"YCB meshes not found at {DATA} (shared data absent)", file=sys.stderr)
         return 2
     os.environ.setdefault("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
+    import jax
+
     from nbvjax.cli import _enable_compilation_cache
 
     _enable_compilation_cache()
@@ -127,6 +129,11 @@ def main(argv=None) -> int:
         for gain in gains:
             for seed in seeds:
                 row = run_one(DATA / name / "nontextured.stl", gain, seed, args)
+                # Each scan compiles a few executables of its own shapes (its ray window, its trajectories'
+                # frame counts), ~3000 memory mappings; kept for the whole sweep they reach Linux's default
+                # vm.max_map_count (65530) after about 20 scans and XLA fails with "Cannot allocate memory".
+                # The persistent compilation cache makes the recompiles this costs cheap.
+                jax.clear_caches()
                 rows.append(row)
                 brief = {k: row.get(k) for k in ("object", "gain", "seed", "coverage", "fscore_2mm", "views", "grasps", "views_to_95", "seconds", "error")}
                 print(json.dumps(brief), flush=True)
