@@ -532,6 +532,14 @@ def _arm_above(robot: Robot, q: np.ndarray, table_z: float, tol: float = 1e-3) -
     return np.asarray(_arm_lowest(robot, jnp.asarray(padded, jnp.float32)))[:m] >= table_z - tol
 
 
+def _values_in(values, name: str, upper: float, what: str) -> tuple[float, ...]:
+    """``values`` (a number or a sequence) as a non-empty tuple of floats in [0, upper]; else ValueError
+    "``name`` must be ``what``"."""
+    out = tuple(float(v) for v in np.atleast_1d(np.asarray(values, np.float64)))
+    require(len(out) >= 1 and all(np.isfinite(v) and 0 <= v <= upper for v in out), f"{name} must be {what}, got {out}")
+    return out
+
+
 def candidate_grasps(
     volume: Volume,
     T_world_obj,
@@ -604,13 +612,9 @@ def candidate_grasps(
     for name, v in (("n_approaches", n_approaches), ("n_rolls", n_rolls), ("top_k", top_k), ("ik_batch", ik_batch),
                     ("ik_seeds", ik_seeds), ("chunk", chunk)):  # fmt: skip
         require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive int, got {v!r}")
-    spreads = tuple(float(s) for s in np.atleast_1d(np.asarray(spreads, np.float64)))
-    require(len(spreads) >= 1 and all(np.isfinite(s) and 0 <= s <= BH_SPREAD_MAX for s in spreads),
-            f"spreads must be values in [0, pi] rad, got {spreads}")  # fmt: skip
+    spreads = _values_in(spreads, "spreads", BH_SPREAD_MAX, "values in [0, pi] rad")
     require(mu > 0 and torsion >= 0, f"mu must be positive and torsion non-negative, got {mu}, {torsion}")
-    standoffs = tuple(float(v) for v in np.atleast_1d(np.asarray(standoffs, np.float64)))
-    require(len(standoffs) >= 1 and all(np.isfinite(v) and 0 <= v <= 0.2 for v in standoffs),
-            f"standoffs must be distances in [0, 0.2] m, got {standoffs}")  # fmt: skip
+    standoffs = _values_in(standoffs, "standoffs", 0.2, "distances in [0, 0.2] m")
     vox = float(volume.voxel_size)
     pen_tol = 0.5 * vox if penetration_tolerance is None else float(penetration_tolerance)
     con_tol = 0.5 * vox if contact_tolerance is None else float(contact_tolerance)
