@@ -38,7 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import Intrinsics
 from nbvjax.geometry import Occluder
-from nbvjax.geometry.rays import ray_boxes, ray_capsules
+from nbvjax.geometry.rays import capsule_entry, ray_boxes, ray_capsules
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _hit_geometry, _primary_march
 from nbvjax.sensor import DepthSensor
 
@@ -194,32 +194,9 @@ def _ray_occluder_soa(occ: Occluder, o, d, per_lane: bool):
     else:
         t_caps = jnp.full_like(o[0], jnp.inf)
         for i in range(K):
-            a = tuple(caps.start[..., i, c] for c in range(3))
-            ba = tuple(caps.end[..., i, c] - a[c] for c in range(3))
-            r2 = caps.radius[..., i] ** 2
-            oa = tuple(o[c] - a[c] for c in range(3))
-            dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
-            baba = jnp.maximum(dot(ba, ba), 1e-20)
-            bard, baoa, rdoa, oaoa = dot(ba, d), dot(ba, oa), dot(d, oa), dot(oa, oa)
-            # Infinite cylinder about the axis, entering root, where the foot lies within the segment.
-            qa = baba - bard * bard
-            qb = baba * rdoa - baoa * bard
-            qc = baba * oaoa - baoa * baoa - r2 * baba
-            disc = qb * qb - qa * qc
-            ok = (disc >= 0) & (qa > 1e-12 * baba)
-            t_cyl = (-qb - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(ok, qa, 1.0)
-            y = baoa + t_cyl * bard
-            t = jnp.where(ok & (t_cyl >= 0) & (y >= 0) & (y <= baba), t_cyl, jnp.inf)
-            # End spheres: entering root of |oc + t d| = r.
-            for oc in (oa, tuple(oa[c] - ba[c] for c in range(3))):
-                b, cc = dot(oc, d), dot(oc, oc) - r2
-                disc_s = b * b - cc
-                t_s = -b - jnp.sqrt(jnp.maximum(disc_s, 0.0))
-                t = jnp.minimum(t, jnp.where((disc_s >= 0) & (t_s >= 0), t_s, jnp.inf))
-            # Origin inside: distance to the segment <= r.
-            s_ = jnp.clip(baoa / baba, 0.0, 1.0)
-            e2 = sum((oa[c] - s_ * ba[c]) ** 2 for c in range(3))
-            t_caps = jnp.minimum(t_caps, jnp.where(e2 <= r2, 0.0, t))
+            start = tuple(caps.start[..., i, c] for c in range(3))
+            axis = tuple(caps.end[..., i, c] - start[c] for c in range(3))
+            t_caps = jnp.minimum(t_caps, capsule_entry(start, axis, caps.radius[..., i] ** 2, o, d))
     if occ.boxes.half_extents.shape[-2] == 0:
         return t_caps
     return jnp.minimum(t_caps, _vmapped(ray_boxes, per_lane)(occ.boxes, _aos(o), _aos(d)))

@@ -282,6 +282,7 @@ def test_soa_occluder_rays_match_the_reference():
 
     rng = np.random.default_rng(7)
     caps = [(rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.05, rng.uniform(0.01, 0.03)) for _ in range(3)]
+    caps.append((caps[0][0] + 0.05, caps[0][0] + 0.05, 0.02))  # a sphere (zero-length capsule), as the URDF's wrist
     occ = Occluder.from_parts(Capsules(*(jnp.asarray(np.array([c[i] for c in caps]), jnp.float32) for i in range(3))))
     o = rng.normal(size=(300, 3)) * 0.08
     d = rng.normal(size=(300, 3))

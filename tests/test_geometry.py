@@ -52,3 +52,56 @@ def test_empty_occluder_is_far_and_jits():
     occ = Occluder.from_parts()
     d = jax.jit(lambda o, p: o.signed_distance(p))(occ, jnp.zeros((4, 5, 3)))
     assert d.shape == (4, 5) and np.all(np.asarray(d) > 1e5)
+
+
+def test_ray_capsules_handle_spheres_and_short_capsules():
+    """Zero-length capsules (the URDF's wrist spheres) and very short ones against the analytic reference:
+    a degenerate axis must not turn every ray whose closest approach lies ahead into a hit."""
+    import raycast_reference as ref
+    from nbvjax.geometry import ray_capsules
+
+    rng = np.random.default_rng(11)
+    centre = np.array([0.1, -0.2, 0.6])
+    caps = [(centre, centre.copy(), 0.045),  # a sphere
+            (centre + [0.1, 0, 0], centre + [0.1, 0, 2e-6], 0.03),  # 2 um long: a sphere to float precision
+            (centre - [0.1, 0, 0], centre - [0.1, 0, 0] + [0, 0.004, 0], 0.02)]  # 4 mm long
+    o = rng.normal(size=(600, 3)) * 0.05
+    for a, b, r in caps:
+        d = (a + b) / 2 + rng.normal(size=(600, 3)) * 1.5 * r - o  # aimed at the capsule: half hit, half pass by
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        expected = np.array([ref.ray_capsule(oi, di, a, b, r) for oi, di in zip(o, d)])
+        got = np.asarray(ray_capsules(Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.asarray([r], jnp.float32)),
+                                      jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)))  # fmt: skip
+        hit = np.isfinite(expected)
+        assert 30 < hit.sum() < 400, hit.sum()
+        assert np.array_equal(np.isfinite(got), hit)
+        np.testing.assert_allclose(got[hit], expected[hit], atol=1e-4)  # float32 near tangency
+
+
+def test_robot_occluder_rays_match_trimesh_ray_casting():
+    """The WAM + BarrettHand occluder at a pose (capsules, wrist spheres and the palm box) against ray
+    casting on its tessellated mesh with trimesh: the same rays are blocked, at the same distance."""
+    from nbvjax.geometry import ray_occluder
+    from nbvjax.geometry.manipulator import manipulator_occluder
+    from nbvjax.kinematics import Robot
+    from nbvjax.robots import wam_bhand_urdf_path, wam_default_configuration
+    from nbvjax.sim.bodies import occluder_mesh
+
+    robot = Robot.from_urdf(wam_bhand_urdf_path())
+    q = jnp.asarray(wam_default_configuration(robot), jnp.float32)
+    occ = manipulator_occluder(robot, q)
+    mesh = occluder_mesh(occ, sections=256)
+    rng = np.random.default_rng(3)
+    centre = np.asarray(mesh.bounding_box.centroid)
+    o = centre + rng.normal(size=(800, 3)) * 0.05 + np.array([0.0, 0.0, 0.8])  # from above, as a camera
+    d = centre + rng.normal(size=(800, 3)) * 0.12 - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    got = np.asarray(ray_occluder(occ, jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)))
+    loc, ray, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
+    expected = np.full(len(o), np.inf)
+    expected[ray] = np.linalg.norm(loc - o[ray], axis=1)
+    both = np.isfinite(expected) & np.isfinite(got)
+    assert 100 < both.sum() < 700, both.sum()
+    # The mesh is inscribed in the primitives: rays can disagree only by grazing a silhouette.
+    assert np.mean(np.isfinite(got) != np.isfinite(expected)) < 0.01
+    assert np.percentile(np.abs(got[both] - expected[both]), 99) < 1e-3

@@ -13,18 +13,52 @@ import jax.numpy as jnp
 import jaxlie
 from jaxtyping import Array, Float
 
-from nbvjax.geometry.primitives import Boxes, Capsules, Occluder, capsule_signed_distance
+from nbvjax.geometry.primitives import Boxes, Capsules, Occluder
 
 _INF = jnp.inf
 
 
-def _sphere_entry(oc, d, r):
-    """Entering root of |oc + t d| = r (d unit); inf if the line misses or the entry lies behind."""
-    b = jnp.sum(oc * d, axis=-1)
-    c = jnp.sum(oc * oc, axis=-1) - r * r
-    disc = b * b - c
-    t = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
-    return jnp.where((disc >= 0) & (t >= 0), t, _INF)
+MIN_AXIS2 = 1e-10  # m^2: a capsule whose axis is shorter than 10 um is its end spheres (no cylinder part)
+
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def capsule_entry(start, axis, r2, o, d):
+    """First-hit distance (m) of rays to one capsule per lane, written per coordinate.
+
+    ``start`` and ``axis`` (end - start) are (x, y, z) tuples of arrays, ``r2`` the squared radius, ``o``
+    and ``d`` (unit) the rays' origins and directions as (x, y, z) tuples; all broadcast together. 0 when
+    the origin is inside, inf when the ray misses. The cylinder part exists only for an axis of
+    ``MIN_AXIS2`` or more: for a shorter one (a sphere) the cylinder equations degenerate (every term
+    scales with the squared length and underflows), and they would report a hit for every ray whose
+    closest approach lies ahead.
+    """
+    oa = tuple(o[c] - start[c] for c in range(3))
+    length2 = _dot(axis, axis)
+    has_axis = length2 >= MIN_AXIS2
+    baba = jnp.where(has_axis, length2, 1.0)
+    bard, baoa, rdoa, oaoa = _dot(axis, d), _dot(axis, oa), _dot(d, oa), _dot(oa, oa)
+    # Infinite cylinder about the axis, entering root, accepted where the foot lies within the segment.
+    qa = baba - bard * bard
+    qb = baba * rdoa - baoa * bard
+    qc = baba * oaoa - baoa * baoa - r2 * baba
+    disc = qb * qb - qa * qc
+    ok = has_axis & (disc >= 0) & (qa > 1e-12 * baba)
+    t_cyl = (-qb - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(ok, qa, 1.0)
+    y = baoa + t_cyl * bard
+    t = jnp.where(ok & (t_cyl >= 0) & (y >= 0) & (y <= baba), t_cyl, _INF)
+    # End spheres: entering root of |oc + t d| = r.
+    for oc in (oa, tuple(oa[c] - axis[c] for c in range(3))):
+        b, cc = _dot(oc, d), _dot(oc, oc) - r2
+        disc_s = b * b - cc
+        t_s = -b - jnp.sqrt(jnp.maximum(disc_s, 0.0))
+        t = jnp.minimum(t, jnp.where((disc_s >= 0) & (t_s >= 0), t_s, _INF))
+    # Origin inside: distance to the segment <= r.
+    s = jnp.where(has_axis, jnp.clip(baoa / baba, 0.0, 1.0), 0.0)
+    e2 = sum((oa[c] - s * axis[c]) ** 2 for c in range(3))
+    return jnp.where(e2 <= r2, 0.0, t)
 
 
 def ray_capsules(capsules: Capsules, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
@@ -32,29 +66,10 @@ def ray_capsules(capsules: Capsules, origins: Float[Array, "*batch 3"], directio
     o, d = jnp.broadcast_arrays(jnp.asarray(origins), jnp.asarray(directions))
     if capsules.count == 0:
         return jnp.full(o.shape[:-1], _INF, o.dtype)
-    o, d = o[..., None, :], d[..., None, :]  # (*batch, 1, 3) against (k, 3)
-    a, b, r = capsules.start, capsules.end, capsules.radius
-    ba = b - a
-    baba = jnp.maximum(jnp.sum(ba * ba, axis=-1), 1e-20)
-    oa = o - a
-    bard = jnp.sum(ba * d, axis=-1)
-    baoa = jnp.sum(ba * oa, axis=-1)
-    rdoa = jnp.sum(d * oa, axis=-1)
-    oaoa = jnp.sum(oa * oa, axis=-1)
-    # Infinite cylinder about the axis, entering root, accepted where the foot lies within the segment.
-    qa = baba - bard * bard
-    qb = baba * rdoa - baoa * bard
-    qc = baba * oaoa - baoa * baoa - r * r * baba
-    disc = qb * qb - qa * qc
-    ok = (disc >= 0) & (qa > 1e-12 * baba)
-    t_cyl = (-qb - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.where(ok, qa, 1.0)
-    y = baoa + t_cyl * bard
-    t_cyl = jnp.where(ok & (t_cyl >= 0) & (y >= 0) & (y <= baba), t_cyl, _INF)
-    t_a = _sphere_entry(oa, d, r)
-    t_b = _sphere_entry(o - b, d, r)
-    t = jnp.minimum(t_cyl, jnp.minimum(t_a, t_b))
-    inside = capsule_signed_distance(capsules, o[..., 0, :])
-    return jnp.where(inside <= 0, 0.0, jnp.min(t, axis=-1))
+    a, b = capsules.start, capsules.end
+    t = capsule_entry(tuple(a[:, c] for c in range(3)), tuple(b[:, c] - a[:, c] for c in range(3)), capsules.radius**2,
+                      tuple(o[..., c, None] for c in range(3)), tuple(d[..., c, None] for c in range(3)))  # fmt: skip
+    return jnp.min(t, axis=-1)
 
 
 def ray_boxes(boxes: Boxes, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
