@@ -2,7 +2,8 @@
 
 The surface is the one the confidence mesh shows: the zero level set of the trilinearly interpolated
 ``Volume.combined_field`` (D/mu observed, +1 empty, -1 unknown) on the voxel-centre grid, with the
-variance of ``surface.voxel_variance`` interpolated the same way. With ``close_boundary=True`` (the
+variance of ``surface.voxel_variance`` interpolated as the confidence mesh's vertices are (the inverse of
+the trilinearly interpolated precision, ``surface.interpolated_variance``). With ``close_boundary=True`` (the
 default) the grid is extended by one layer of empty voxels, i.e. space outside the volume counts as
 empty, so the hole-filled surface is closed where unknown space meets the volume's border (a shadow
 that runs out of the volume gets a cap, as the paper's "complete surface"); ``close_boundary=False``
@@ -488,7 +489,7 @@ def _hit_geometry(sf: SurfaceField, o, d, t_a, t_b, n_bisect):
     p = _along(o, d, t_hit)
     base, f = _cell(sf.shape, p)
     grad = _grad3(_corners(flat, sf.shape, base), f)
-    var = _lerp3(_corners(sf.variance.reshape(-1), sf.shape, base), f)
+    var = 1.0 / _lerp3([1.0 / v for v in _corners(sf.variance.reshape(-1), sf.shape, base)], f)  # surface.interpolated_variance's rule
     gnorm = jnp.sqrt(grad[0] ** 2 + grad[1] ** 2 + grad[2] ** 2)
     good = gnorm > 1e-12
     inv = 1.0 / jnp.where(good, gnorm, 1.0)

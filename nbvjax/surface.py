@@ -3,7 +3,10 @@
 The surface is extracted from ``Volume.combined_field`` (D/mu where observed, +1 empty, -1 unknown), so
 the boundary between empty and unknown space closes holes. Each voxel carries a variance: 1/W where
 observed (capped at the hole-fill variance) and the hole-fill variance sigma_hole^2 (5 cm by default,
-as in the paper) elsewhere; a vertex gets the trilinear interpolation of it. Vertices in the object
+as in the paper) elsewhere. A vertex gets the inverse of the trilinearly interpolated precision 1/sigma^2
+(``interpolated_variance``): Curless and Levoy interpolate the weights, and it keeps the hole-fill variance
+from leaking into observed surface next to a hole (interpolating sigma^2 itself, 1 % of a hole corner adds
+0.01 x 25 cm^2, some 13 times a head-on measurement's sigma^2 at 0.7 m). Vertices in the object
 frame, metres; variance in m^2; entropy of the Gaussian, 0.5 ln(2 pi e sigma^2), in nats.
 """
 
@@ -131,6 +134,16 @@ def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Arra
     return jnp.where(observed, jnp.minimum(1.0 / jnp.where(observed, weight, 1.0), cap), cap)
 
 
+def interpolated_variance(variance_grid: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Variance (m^2) at ``points`` (3, N) in voxel-index coordinates of ``variance_grid``: the inverse of
+    the trilinearly interpolated precision. Observed surface next to hole-fill voxels keeps (about) the
+    variance of its observed corners, scaled by the fraction of the cell they weigh; a point whose corners
+    are all hole-fill gets the hole-fill variance. ``nbvjax.raycast`` interpolates its hits' variance so."""
+    from scipy.ndimage import map_coordinates
+
+    return 1.0 / map_coordinates(1.0 / variance_grid, points, order=1, mode="nearest")
+
+
 def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
     """Extract the confidence mesh of ``volume`` (object frame, metres).
 
@@ -141,7 +154,6 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
     observed are meshed (a plain TSDF mesh, as Open3D makes). A volume with nothing observed or carved
     (no information at all), or with everything empty, gives an empty mesh.
     """
-    from scipy.ndimage import map_coordinates
     from skimage.measure import marching_cubes
 
     require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
@@ -171,7 +183,7 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
     verts, faces, normals, _ = marching_cubes(field_, level=0.0, mask=mask, allow_degenerate=False)
     if len(faces) == 0:
         return _empty_mesh(hole_sigma)
-    variance = map_coordinates(variance_grid, verts.T, order=1, mode="nearest")
+    variance = interpolated_variance(variance_grid, verts.T)
     # skimage returns normals along -gradient; our field grows outwards (its faces already wind outwards).
     normals = -normals
     vertices = np.asarray(volume.lower, np.float64) + (verts - offset + 0.5) * volume.voxel_size

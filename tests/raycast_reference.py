@@ -1,7 +1,8 @@
 """Brute-force NumPy reference for nbvjax.raycast / nbvjax.gain: a plain per-ray loop (float64).
 
 It implements the documented rule independently of the library's code: the combined field and the
-voxel variance on the voxel-centre grid (padded by one empty voxel layer), every lattice sample
+voxel variance on the voxel-centre grid (padded by one empty voxel layer; the variance at a point is the
+inverse of the trilinearly interpolated precision), every lattice sample
 t0 + k*h from the entry into the grid's box to its exit, the first sample with field <= 0 after one
 with field > 0, 6 bisections and a secant step; normal = normalised trilinear gradient; the five
 exclusion criteria and eq. (9).
@@ -94,7 +95,7 @@ def cast(F, V, origin, vs, o_m, d_m, h=0.5, n_bisect=6):
             p = o + th * d
             g = gradient(F, p)
             n = g / np.linalg.norm(g) if np.linalg.norm(g) > 1e-12 else -d
-            return True, th * vs, origin + p * vs, n, trilinear(V, p)
+            return True, th * vs, origin + p * vs, n, 1.0 / trilinear(1.0 / V, p)  # interpolated precision
         prev = (t, f)
     return False, np.inf, None, None, 0.0
 

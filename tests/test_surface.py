@@ -80,3 +80,31 @@ def test_area_matches_trimesh(one_view_mesh):
     tm = trimesh.Trimesh(one_view_mesh.vertices, one_view_mesh.faces, process=False)
     assert one_view_mesh.area == pytest.approx(tm.area, rel=1e-6)
     assert one_view_mesh.area > 0
+
+
+def test_vertex_variance_is_interpolated_precision_and_holes_do_not_leak():
+    """A vertex's variance is 1 / (trilinear interpolation of 1/sigma^2) over its cell's voxels (checked
+    against a float64 loop), so observed surface beside hole-fill voxels stays near its measured
+    confidence: at most (largest observed corner variance) / (observed corners' interpolation weight).
+    Interpolating sigma^2 itself breaks that bound wherever a hole corner has even 1 % of the weight."""
+    from nbvjax.surface import voxel_variance
+
+    T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
+    vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
+    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    mesh = extract_mesh(vol)
+    V = np.pad(np.asarray(voxel_variance(vol), np.float64), 1, constant_values=HOLE_SIGMA**2)
+    p = (mesh.vertices.astype(np.float64) - np.asarray(vol.lower, np.float64)) / vol.voxel_size - 0.5 + 1.0  # padded index coords
+    hole = HOLE_SIGMA**2 * (1 - 1e-4)
+    boundary = 0
+    for vertex, variance in zip(p, mesh.variance):
+        i = np.clip(np.floor(vertex).astype(int), 0, np.array(V.shape) - 2)
+        f = vertex - i
+        w = np.einsum("i,j,k->ijk", [1 - f[0], f[0]], [1 - f[1], f[1]], [1 - f[2], f[2]])
+        corners = V[i[0] : i[0] + 2, i[1] : i[1] + 2, i[2] : i[2] + 2]
+        assert variance == pytest.approx(1.0 / np.sum(w / corners), rel=1e-4)
+        observed = corners < hole
+        if observed.any() and (~observed & (w > 1e-3)).any():
+            boundary += 1
+            assert variance <= corners[observed].max() / w[observed].sum() * (1 + 1e-4)
+    assert boundary > 20  # the rim of the observed cap meets the hole-filled back
