@@ -88,9 +88,9 @@ class ScanConfig:
             ``select_view``).
         t_q_final_per_area: the completion threshold per m^2 of model surface (the confidence mesh, hole-
             filled parts included): the last grasp images down to t_c = min(t_q, t_q_final_per_area x area)
-            and the last re-grasp is made if it reaches t_c (module docstring). The default 0.05 leaves
-            t_q unchanged for objects of 0.1 m^2 or more and values a never-seen hole of ~1.4 % of the
-            surface at t_c. None: the paper's t_q throughout.
+            and the last re-grasp is made if it reaches t_c (module docstring). The default 0.025 leaves
+            t_q unchanged for objects of 0.2 m^2 or more and values a never-seen hole of ~0.7 % of the
+            surface at t_c (below the 1 % a 99 % coverage target leaves). None: the paper's t_q throughout.
         rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
         noise: sensor noise on; object_xy, object_yaw: where the object stands on the table (world m, rad).
         lift_height: m the hand rises from the table before the first view of a grasp.
@@ -114,7 +114,7 @@ class ScanConfig:
     ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
     stride: int = 8
     t_q: float = T_Q
-    t_q_final_per_area: float | None = 0.05
+    t_q_final_per_area: float | None = 0.025
     thin_walls: bool = True
     t_theta: float = T_THETA
     alpha_cost: float = ALPHA_COST
