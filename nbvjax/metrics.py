@@ -322,10 +322,14 @@ class _Comparison:
             return self.truth_to_model
         return _SurfaceIndex(self.model_vertices, self.observed_faces).distance(self.truth_samples, cap=cap)
 
-    def coverage(self, radius: float) -> float:
+    def covered(self, radius: float) -> np.ndarray:
+        """Per truth sample: within ``radius`` of the observed model surface."""
         if len(self.observed_faces) == 0:
-            return 0.0
-        return float(np.mean(self.truth_to_observed(radius) <= radius))
+            return np.zeros(len(self.truth_samples), bool)
+        return self.truth_to_observed(radius) <= radius
+
+    def coverage(self, radius: float) -> float:
+        return float(np.mean(self.covered(radius)))
 
     def chamfer(self) -> float:
         if not self.model_has_area:
@@ -351,8 +355,21 @@ def coverage(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_s
     Estimated from ``n_samples`` area-uniform truth samples with exact point-to-triangle distances.
     A model with no observed face gives 0.0.
     """
+    _, covered = covered_samples(truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed)
+    return float(np.mean(covered))
+
+
+def covered_samples(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000,
+                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The truth samples behind ``coverage`` and which of them count as covered.
+
+    Returns ``(points (n_samples, 3), covered (n_samples,) bool)``: area-uniform samples of the truth
+    surface (the truth's frame, m) and whether each lies within ``radius_voxels * voxel_size`` of the
+    observed model surface; ``coverage`` is the mean of ``covered``. Same arguments as ``coverage``.
+    """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed)).coverage(radius)
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed))
+    return comparison.truth_samples, comparison.covered(radius)
 
 
 def chamfer(truth, model, *, n_samples: int = 20000, seed: int = 0) -> float:

@@ -323,8 +323,12 @@ class Scanner:
         state.phase = "done"
         state.stop_reason = reason
 
-    def _capture(self, state: ScanState, q_from, q_to, clock) -> tuple[int, float]:
-        """Move with the object in the hand, rendering and fusing frames along the way."""
+    def fuse_motion(self, state: ScanState, q_to, q_from=None) -> tuple[int, float]:
+        """Move the held object from ``q_from`` (default ``state.q``) to ``q_to`` (full joints, rad),
+        rendering and fusing frames along the way. Updates ``state.volume``, its noise stream and timings,
+        not ``state.q``. Returns (frames fused, trajectory seconds)."""
+        clock = _Clock(state.timings)
+        q_from = np.asarray(state.q if q_from is None else q_from, np.float64)
         rng = self._rng(state)
         with clock("rendering"):
             cap = capture_trajectory(self.rig, self.body, np.asarray(q_from), np.asarray(q_to), T_hand_obj=np.asarray(state.T_hand_obj),
@@ -366,6 +370,21 @@ class Scanner:
         """The quality a view of the current grasp must reach: t_c for the last grasp, else t_q."""
         final = bool(state.grasps and state.grasps[-1].get("final", False))
         return self.completion_threshold(state) if final else float(self.config.t_q)
+
+    def plan_view(self, state: ScanState, *, gain=None, timings: dict | None = None):
+        """Alg. 1 for the current grasp of ``state`` (a ``ViewSelection``; the state is not changed): every
+        candidate direction not within t_theta of this grasp's views, with the threshold
+        ``view_threshold(state)``. ``gain``: a strategy of ``GAINS`` or a gain function (default: the
+        configured one). Seconds spent are added to ``timings`` ("planning", "ik") when given."""
+        kwargs = self._plan_kwargs(state, self.view_threshold(state))
+        if gain is not None:
+            kwargs["gain"] = GAIN_OF_STRATEGY.get(gain, gain) if isinstance(gain, str) else gain
+        with _Clock(timings if timings is not None else {})("planning"):
+            field_ = jax.block_until_ready(surface_field(state.volume))
+        used = np.array([v["direction"] for v in state.grasp_views()], np.float64).reshape(-1, 3)
+        T_obj_hand = np.linalg.inv(np.asarray(state.T_hand_obj))
+        return select_view(field_, self.sensor, self.robot, np.asarray(state.q, np.float32), T_obj_hand, used_directions=used,
+                           timings=timings, **kwargs)  # fmt: skip
 
     def _plan_kwargs(self, state: ScanState, t_q: float) -> dict:
         cfg = self.config
@@ -461,13 +480,8 @@ class Scanner:
         if len(state.grasp_views()) >= cfg.max_views_per_grasp:
             state.phase = "regrasp"
             return None
-        with clock("planning"):
-            field_ = jax.block_until_ready(surface_field(state.volume))
-        used = np.array([v["direction"] for v in state.grasp_views()], np.float64).reshape(-1, 3)
-        T_obj_hand = np.linalg.inv(np.asarray(state.T_hand_obj))
         threshold = self.view_threshold(state)
-        sel = select_view(field_, self.sensor, self.robot, np.asarray(state.q, np.float32), T_obj_hand, used_directions=used,
-                          timings=state.timings, **self._plan_kwargs(state, threshold))  # fmt: skip
+        sel = self.plan_view(state, timings=state.timings)
         index = self._choose(state, sel)
         if index < 0:
             if not state.views:
@@ -480,7 +494,7 @@ class Scanner:
         table = sel.table
         q_to = np.asarray(table.q[index], np.float64)
         q_from = np.asarray(state.q, np.float64)
-        frames, duration = self._capture(state, q_from, q_to, clock)
+        frames, duration = self.fuse_motion(state, q_to, q_from)
         state.q = q_to.tolist()
         T_obj_cam = np.asarray(table.T_obj_cam[index], np.float64)
         quality = np.asarray(table.quality)

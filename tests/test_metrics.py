@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from nbvjax import metrics
-from nbvjax.metrics import chamfer, coverage, evaluate, fscore, mean_entropy, point_mesh_distance, sample_surface
+from nbvjax.metrics import chamfer, coverage, covered_samples, evaluate, fscore, mean_entropy, point_mesh_distance, sample_surface
 from nbvjax.surface import HOLE_SIGMA, ConfidenceMesh
 
 R = 0.05  # metres: an object-sized sphere
@@ -253,6 +253,11 @@ def test_coverage_of_a_half_hole_filled_sphere_is_one_half():
     samples = sample_surface(truth, N, seed=3)
     ref = open3d_distance(samples, model.vertices, observed)
     assert abs(cov - np.mean(ref <= 2 * voxel)) <= 2 / N  # float32 ties at the threshold
+    # per sample: the same points, and covered exactly where the reference distance is within 2 voxels
+    points, covered = covered_samples(truth, model, voxel, n_samples=N, seed=3)
+    np.testing.assert_array_equal(points, samples)
+    assert np.mean(covered != (ref <= 2 * voxel)) <= 2 / N and covered.mean() == cov
+    assert np.all(points[covered][:, 2] > -0.1 * R) and np.all(points[~covered][:, 2] < 0.1 * R)  # the observed half is z > 0
     # the whole surface counts for chamfer and F-score, and a plain Trimesh is all observed
     assert fscore(truth, model, 0.002, n_samples=N)["recall"] == 1.0
     assert coverage(truth, sphere(R, 5), voxel, n_samples=N) == 1.0
@@ -262,6 +267,7 @@ def test_all_hole_filled_or_empty_model():
     truth = sphere(R, 3)
     holes = confidence_mesh(truth, np.full(len(truth.vertices), HOLE_SIGMA**2))
     assert coverage(truth, holes, 0.001, n_samples=N) == 0.0
+    assert not covered_samples(truth, holes, 0.001, n_samples=N)[1].any()
     assert chamfer(truth, holes, n_samples=N) < 1e-9  # hole-filled but geometrically exact
     empty = ConfidenceMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
     assert coverage(truth, empty, 0.001) == 0.0

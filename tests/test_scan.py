@@ -190,3 +190,26 @@ def test_with_no_re_grasp_the_grasp_just_put_down_is_imaged_down_to_the_completi
     assert all(v["t_q"] == config.t_q for v in st.views[:again])
     assert all(v["t_q"] < config.t_q and v["quality"] >= v["t_q"] for v in st.views[again:])
     assert st.stop_reason in ("no legal re-grasp on the partial model", "view limit (6) reached")
+
+
+def test_plan_view_is_what_the_next_view_chooses_from():
+    """Scanner.plan_view on a mid-scan state gives the candidate table the next step records and chooses
+    from; fuse_motion fuses frames without moving state.q."""
+    import copy
+
+    scanner = Scanner(OBJECT, SMALL)
+    state = scanner.new_state()
+    while len(state.views) < 1:
+        scanner.step(state)
+    sel = scanner.plan_view(state)
+    trial = copy.deepcopy(state)
+    q_to = np.asarray(sel.table.q[int(sel.index)], np.float64)
+    frames, seconds = scanner.fuse_motion(trial, q_to)
+    assert frames >= 2 and seconds > 0 and trial.q == state.q
+    assert float(np.asarray(trial.volume.weight).sum()) > float(np.asarray(state.volume.weight).sum())
+    scanner.step(state)
+    assert len(state.views) == 2 and state.views[-1]["grasp"] == 0
+    recorded = state.views[-1]["candidates"]
+    np.testing.assert_allclose(np.asarray(sel.table.quality), recorded["quality"], rtol=1e-6, atol=1e-9)
+    assert recorded["chosen"] == int(sel.index)
+    np.testing.assert_allclose(state.q, q_to)
