@@ -13,9 +13,11 @@ the scan does). Next to that, each candidate's predicted value under
 Prints Pearson and Spearman correlations between them, the candidate each strategy would choose (best
 score = quality - alpha_cost x cost) with the coverage it adds, the best candidate in hindsight, and
 where the still uncovered truth surface lies relative to the hand. Truth surface is "uncovered" when
-it is more than 2 voxels from observed model surface (``nbvjax.metrics.coverage``).
+it is more than 2 voxels from observed model surface (``nbvjax.metrics.covered_samples``). Ends with
+one JSON line (the summary; ``--json`` also writes every candidate's row).
 
     python benchmarks/view_oracle.py --object 003_cracker_box --seed 1 --views 4
+    python benchmarks/view_oracle.py --quick     # 2 views, the 8 best candidates by eq. (9) (~2 minutes)
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ def _uncovered(scanner, state, n_samples: int):
     return points, ~covered
 
 
-def _hand_distance(scanner, state, points):
-    """Signed distance (m) of object-frame points to the hand and wrist at the state's joints."""
+def _hand_in_object_frame(scanner, state, q):
+    """The planner's hand and wrist occluder at joints ``q``, in the object frame of the current grasp."""
     import jax.numpy as jnp
     import jaxlie
 
@@ -57,11 +59,45 @@ def _hand_distance(scanner, state, points):
     from nbvjax.geometry.manipulator import manipulator_occluder
     from nbvjax.kinematics import link_poses
 
-    q = jnp.asarray(state.q, jnp.float32)
+    q = jnp.asarray(q, jnp.float32)
     T_root_hand = np.asarray(link_poses(scanner.robot, q, ("bhand_grasp",))[0], np.float64)
     T_obj_root = np.linalg.inv(np.asarray(state.T_hand_obj)) @ np.linalg.inv(T_root_hand)
-    occluder = transform_occluder(jaxlie.SE3.from_matrix(jnp.asarray(T_obj_root, jnp.float32)), manipulator_occluder(scanner.robot, q))
+    return transform_occluder(jaxlie.SE3.from_matrix(jnp.asarray(T_obj_root, jnp.float32)), manipulator_occluder(scanner.robot, q))
+
+
+def _hand_distance(scanner, state, points):
+    """Signed distance (m) of object-frame points to the hand and wrist at the state's joints."""
+    import jax.numpy as jnp
+
+    occluder = _hand_in_object_frame(scanner, state, state.q)
     return np.asarray(occluder.signed_distance(jnp.asarray(points, jnp.float32)), np.float64)
+
+
+def _model_rays_to(scanner, state, table, i, points) -> dict:
+    """What the planner's model predicted, from candidate ``i``, along the rays to object-frame ``points``:
+    per exclusion reason the number of points, how many rays hit hole-filled surface, and the median of
+    (model hit depth - point depth) in mm over the rays that hit anything."""
+    import jax.numpy as jnp
+
+    from nbvjax.gain import NO_HIT, REASONS, gain_image
+    from nbvjax.raycast import surface_field
+    from nbvjax.surface import HOLE_SIGMA
+
+    stride = scanner.config.stride
+    T = np.asarray(table.T_obj_cam[i], np.float64)
+    image = gain_image(surface_field(state.volume), jnp.asarray(T, jnp.float32), scanner.sensor,
+                       _hand_in_object_frame(scanner, state, table.q[i]), stride=stride)  # fmt: skip
+    intr = scanner.sensor.intrinsics
+    p = (np.asarray(points, np.float64) - T[:3, 3]) @ T[:3, :3]  # camera frame
+    rows, cols = np.asarray(image.reason).shape
+    r = np.clip(np.floor((intr.fy * p[:, 1] / p[:, 2] + intr.cy + 0.5) / stride).astype(int), 0, rows - 1)
+    c = np.clip(np.floor((intr.fx * p[:, 0] / p[:, 2] + intr.cx + 0.5) / stride).astype(int), 0, cols - 1)
+    reason = np.asarray(image.reason)[r, c]
+    hit = reason != NO_HIT
+    depth_gap = (np.asarray(image.depth)[r, c] - p[:, 2])[hit]
+    return dict(points=int(len(p)), by_reason={name: int(np.sum(reason == k)) for k, name in enumerate(REASONS)},
+                hole_filled=int(np.sum(np.asarray(image.variance)[r, c] >= (1 - 1e-4) * HOLE_SIGMA**2)),
+                median_depth_gap_mm=float(1e3 * np.median(depth_gap)) if depth_gap.size else None)  # fmt: skip
 
 
 def _ranks(x):
@@ -88,10 +124,17 @@ def main(argv=None) -> int:
     parser.add_argument("--object", default="003_cracker_box", help="YCB object name (../shared/data/ycb) or mesh path")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--views", type=int, default=4, help="views of the first grasp taken before the candidates are compared")
+    parser.add_argument("--candidates", type=int, default=None,
+                        help="take only this many candidates, the best by eq. (9) score, plus planetarium's choice (default: all)")
+    parser.add_argument("--quick", action="store_true", help="--views 2 --candidates 8")
     parser.add_argument("--json", default=None, help="also write every candidate's row to this JSON file")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.views, args.candidates = 2, 8
     if args.views < 1:
         parser.error(f"--views must be >= 1, got {args.views}")
+    if args.candidates is not None and args.candidates < 2:
+        parser.error(f"--candidates must be >= 2 (correlations need two), got {args.candidates}")
     path = Path(args.object)
     if not path.is_file():
         path = DATA / args.object / "nontextured.stl"
@@ -122,6 +165,11 @@ def main(argv=None) -> int:
     eligible = np.flatnonzero(np.asarray(table.allowed) & np.asarray(table.reachable))
     cost = np.asarray(table.motion_cost, np.float64)
     alpha = config.alpha_cost
+    if args.candidates is not None and len(eligible) > args.candidates:
+        score = np.asarray(table.quality, np.float64)[eligible] - alpha * cost[eligible]
+        best = eligible[np.argsort(-score)[: args.candidates]]
+        planetarium_choice = eligible[np.argmax(np.asarray(selections["planetarium"].table.quality)[eligible])]
+        eligible = np.unique(np.append(best, planetarium_choice))
     rows = []
     for i in eligible:
         q_to = np.asarray(table.q[i], np.float64)
@@ -137,11 +185,12 @@ def main(argv=None) -> int:
     corr = _correlations(columns)
     points, uncovered = _uncovered(scanner, state, config.n_eval_samples)
     hand = _hand_distance(scanner, state, points[uncovered])
+    near, beside = (float(np.mean(hand < 0.01)), float(np.mean((hand >= 0.01) & (hand < 0.03)))) if hand.size else (0.0, 0.0)
     print()
     print(f"{path.parent.name if path.name == 'nontextured.stl' else path.name}, seed {args.seed}: coverage {100 * base:.2f} % after "
           f"{len(state.views)} views; {len(rows)} candidates")  # fmt: skip
-    print(f"uncovered truth surface: {100 * uncovered.mean():.2f} % of the area; of it {100 * np.mean(hand < 0.01):.0f} % within 1 cm "
-          f"of the hand, {100 * np.mean((hand >= 0.01) & (hand < 0.03)):.0f} % within 1-3 cm")  # fmt: skip
+    print(f"uncovered truth surface: {100 * uncovered.mean():.2f} % of the area; of it {100 * near:.0f} % within 1 cm "
+          f"of the hand, {100 * beside:.0f} % within 1-3 cm")  # fmt: skip
     print(_matrix_text("Pearson", corr["names"], corr["pearson"]))
     print(_matrix_text("Spearman", corr["names"], corr["spearman"]))
     by = {r["index"]: r for r in rows}
@@ -157,10 +206,23 @@ def main(argv=None) -> int:
     best = max(rows, key=lambda r: r["added_move"])
     print(f"best in hindsight: candidate {best['index']}: adds {100 * best['added_move']:.2f} % (end frame {100 * best['added_end']:.2f} %), "
           f"eq. (9) {best['information']:.4f}, rank {int(np.sum(columns['information'] > best['information'])) + 1} of {len(rows)} by eq. (9)")  # fmt: skip
+    # The surface the best view revealed: where the model put it, and why eq. (9) did (not) count it.
+    revealed = copy.deepcopy(state)
+    scanner.fuse_motion(revealed, np.asarray(table.q[best["index"]], np.float64), q_from=np.asarray(table.q[best["index"]], np.float64))
+    _, still_uncovered = _uncovered(scanner, revealed, config.n_eval_samples)
+    model_rays = _model_rays_to(scanner, state, table, best["index"], points[uncovered & ~still_uncovered])
+    print(f"its end frame covers {model_rays['points']} truth samples that were uncovered; along their rays the model predicted: "
+          f"{model_rays['by_reason']}, {model_rays['hole_filled']} on hole-filled surface, the model's hit a median "
+          f"{abs(model_rays['median_depth_gap_mm']):.1f} mm {'nearer than' if model_rays['median_depth_gap_mm'] < 0 else 'beyond'} "
+          f"the truth" if model_rays["median_depth_gap_mm"] is not None else
+          f"its end frame covers {model_rays['points']} truth samples that were uncovered")  # fmt: skip
+    summary = dict(object=str(path), seed=args.seed, views=len(state.views), coverage=base, candidates=len(rows), correlations=corr,
+                   choices={name: dict(index=k, added_move=by[k]["added_move"]) for name, k in choices.items()},
+                   best=dict(index=best["index"], added_move=best["added_move"]), uncovered=float(uncovered.mean()),
+                   uncovered_within_1cm_of_hand=near, best_view_model_rays=model_rays)  # fmt: skip
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(object=str(path), seed=args.seed, views=len(state.views), coverage=base, rows=rows,
-                                                   correlations=corr, choices=choices, uncovered=float(uncovered.mean()),
-                                                   uncovered_within_1cm_of_hand=float(np.mean(hand < 0.01)))))  # fmt: skip
+        Path(args.json).write_text(json.dumps(dict(summary, rows=rows)))
+    print(json.dumps(summary))
     return 0
 
 
