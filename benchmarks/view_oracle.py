@@ -17,7 +17,7 @@ it is more than 2 voxels from observed model surface (``nbvjax.metrics.covered_s
 one JSON line (the summary; ``--json`` also writes every candidate's row).
 
     python benchmarks/view_oracle.py --object 003_cracker_box --seed 1 --views 4
-    python benchmarks/view_oracle.py --quick     # 2 views, the 8 best candidates by eq. (9) (~2 minutes)
+    python benchmarks/view_oracle.py --quick     # 2 views, the 8 best candidates by eq. (9) (3–4 minutes)
 """
 
 from __future__ import annotations
