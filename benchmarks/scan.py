@@ -12,7 +12,8 @@ evaluation). Prints a markdown table (the one in benchmarks/README.md) and, last
     python benchmarks/scan.py --tables-from full.json cmp.json   # the tables of earlier runs, nothing run
 
 With several seeds (sensor noise, the random gain, the grasp sampler) a second table gives, per object and
-strategy, the views until 95 % coverage for every seed and their mean.
+strategy, the views until 95 % coverage for every seed and their mean, and a third the grasp in which 95 %
+was reached and how many views the first grasp took up to then, at what coverage.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     return dict(object=mesh_path.parent.name, gain=gain, seed=seed, coverage=m["coverage"], fscore_2mm=m["fscore_2mm"],
                 fscore_5mm=m["fscore_5mm"], chamfer_mm=m["chamfer_mm"], views=len(st.views), grasps=len(st.grasps),
                 views_to_95=views_to(st.views, 0.95), seconds=st.seconds, timings=st.timings, stop_reason=st.stop_reason,
-                entropy=[v["mean_entropy"] for v in st.views], coverage_curve=[v["coverage"] for v in st.views])  # fmt: skip
+                entropy=[v["mean_entropy"] for v in st.views], coverage_curve=[v["coverage"] for v in st.views],
+                view_grasps=[v["grasp"] for v in st.views])  # fmt: skip
 
 
 def table(rows: list[dict]) -> str:
@@ -108,6 +110,9 @@ def main(argv=None) -> int:
         print(table(rows))
         print()
         print(views_table(rows))
+        if any(r.get("view_grasps") for r in rows):
+            print()
+            print(first_grasp_table(rows))
         print(json.dumps(_summary(rows)))
         return 0
     if not DATA.is_dir():
@@ -143,8 +148,40 @@ def main(argv=None) -> int:
     if len(seeds) > 1 or len(gains) > 1:
         print()
         print(views_table(rows))
+        print()
+        print(first_grasp_table(rows))
     print(json.dumps(_summary(rows)))
     return 0
+
+
+def _first_grasp(row: dict, target: float = 0.95):
+    """(grasp, 1-based, in which ``target`` coverage was first reached or None; views of the first grasp up
+    to that view; coverage after the last of them)."""
+    curve, grasps = row["coverage_curve"], row["view_grasps"]
+    reached = next((k for k, c in enumerate(curve) if c is not None and c >= target), None)
+    end = len(curve) if reached is None else reached + 1
+    first = sum(1 for g in grasps[:end] if g == 0)
+    return (None if reached is None else grasps[reached] + 1), first, curve[first - 1] if first else None
+
+
+def first_grasp_table(rows: list[dict]) -> str:
+    """Per object and strategy: the grasp in which 95 % coverage was reached (each seed), and the means over
+    the seeds of the first grasp's views up to 95 % and of the coverage after them (the grasp's end, or
+    the view that reached 95 %). Rows without ``view_grasps`` (older JSON) are left out."""
+    rows = [r for r in rows if "error" not in r and r.get("view_grasps")]
+    gains = list(dict.fromkeys(r["gain"] for r in rows))
+    head = "| object | " + " | ".join(f"{g}: grasp reaching 95 % · first-grasp views · coverage %" for g in gains) + " |"
+    lines = [head, "|" + "---|" * (len(gains) + 1)]
+    for name in dict.fromkeys(r["object"] for r in rows):
+        cells = []
+        for gain in gains:
+            runs = sorted((r for r in rows if r["object"] == name and r["gain"] == gain), key=lambda r: r["seed"])
+            stats = [_first_grasp(r) for r in runs]
+            grasps = ", ".join(str(g) if g else "—" for g, _, _ in stats)
+            views, cover = _mean([v for _, v, _ in stats]), _mean([c for _, _, c in stats])
+            cells.append(f"({grasps}) · {views:.1f} · {100 * cover:.1f}" if stats and cover is not None else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _mean(values):
