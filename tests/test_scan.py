@@ -194,7 +194,7 @@ def test_with_no_re_grasp_the_grasp_just_put_down_is_imaged_down_to_the_completi
 
 def test_plan_view_is_what_the_next_view_chooses_from():
     """Scanner.plan_view on a mid-scan state gives the candidate table the next step records and chooses
-    from; fuse_motion fuses frames without moving state.q."""
+    from; fuse_motion fuses the same frames the step fuses, without moving state.q."""
     import copy
 
     scanner = Scanner(OBJECT, SMALL)
@@ -213,3 +213,6 @@ def test_plan_view_is_what_the_next_view_chooses_from():
     np.testing.assert_allclose(np.asarray(sel.table.quality), recorded["quality"], rtol=1e-6, atol=1e-9)
     assert recorded["chosen"] == int(sel.index)
     np.testing.assert_allclose(state.q, q_to)
+    # the step moved and fused exactly as fuse_motion did on the copy (same noise stream)
+    for name in ("sdf", "weight", "empty"):
+        np.testing.assert_array_equal(np.asarray(getattr(trial.volume, name)), np.asarray(getattr(state.volume, name)))
