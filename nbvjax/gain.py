@@ -41,6 +41,7 @@ from nbvjax.geometry import Occluder
 from nbvjax.geometry.rays import capsule_entry, ray_boxes, ray_capsules
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _hit_geometry, _primary_march
 from nbvjax.sensor import DepthSensor
+from nbvjax.surface import is_hole_filled
 
 COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
 REASONS = ("counted", "no_hit", "hand_first", "near_hand", "grazing", "projector")
@@ -62,6 +63,11 @@ class RayTerms(eqx.Module):
     def counted(self) -> Bool[Array, " *rays"]:
         return self.reason == COUNTED
 
+    @property
+    def hole_filled(self) -> Bool[Array, " *rays"]:
+        """Rays whose hit is hole-filled (never observed) surface."""
+        return is_hole_filled(self.variance, self.hole_variance)
+
     def pixel_gain(self) -> Float[Array, " *rays"]:
         """0.5 ln(1 + sigma_t^2 / sigma_z^2) * area per counted ray, 0 elsewhere (nats m^2)."""
         g = 0.5 * jnp.log1p(self.variance / jnp.maximum(self.sigma_z2, 1e-30)) * self.area
@@ -79,8 +85,7 @@ def information_gain(terms: RayTerms, key=None) -> Array:
 
 def unknown_area(terms: RayTerms, key=None) -> Array:
     """Visible hole-filled (never observed) surface area, m^2 (Connolly 1985 planetarium style)."""
-    hole = terms.variance >= (1.0 - 1e-4) * terms.hole_variance
-    return jnp.sum(jnp.where(terms.counted & hole, terms.area, 0.0), axis=-1)
+    return jnp.sum(jnp.where(terms.counted & terms.hole_filled, terms.area, 0.0), axis=-1)
 
 
 def average_entropy(terms: RayTerms, key=None) -> Array:

@@ -25,6 +25,12 @@ from nbvjax._checks import require
 from nbvjax.volume import Volume
 
 HOLE_SIGMA = 0.05  # metres: the paper's standard deviation of hole-filled surface
+
+
+def is_hole_filled(variance, hole_variance: float = HOLE_SIGMA**2):
+    """Where a variance (m^2; NumPy or JAX array) is the hole-fill value, i.e. surface never observed
+    (within float32 rounding of ``hole_variance``)."""
+    return variance >= (1.0 - 1e-4) * hole_variance
 CONFIDENT_SIGMA = 0.0005  # metres: shown fully grey
 GREY = np.array([170, 170, 170], np.uint8)
 RED = np.array([220, 30, 30], np.uint8)
@@ -52,7 +58,7 @@ class ConfidenceMesh:
     @property
     def hole_filled(self) -> np.ndarray:
         """Vertices on the empty/unknown boundary, never observed: variance = hole_sigma^2."""
-        return self.variance >= (1.0 - 1e-4) * self.hole_sigma**2
+        return is_hole_filled(self.variance, self.hole_sigma**2)
 
     @property
     def area(self) -> float:
