@@ -37,17 +37,16 @@ def _hole_part(terms, key=None):
     """Eq. (9) restricted to rays whose hit is hole-filled surface."""
     import jax.numpy as jnp
 
-    hole = terms.variance >= (1.0 - 1e-4) * terms.hole_variance
-    return jnp.sum(jnp.where(hole, terms.pixel_gain(), 0.0), axis=-1)
+    return jnp.sum(jnp.where(terms.hole_filled, terms.pixel_gain(), 0.0), axis=-1)
 
 
-def _uncovered(scanner, state, n_samples: int):
-    """Truth samples (n, 3, object frame) and which of them no observed model surface covers."""
+def _covered(scanner, state, n_samples: int):
+    """Truth samples (n, 3, object frame) and which of them observed model surface covers (the samples
+    and rule of the scan's coverage)."""
     from nbvjax.metrics import covered_samples
     from nbvjax.surface import extract_mesh
 
-    points, covered = covered_samples(scanner.mesh, extract_mesh(state.volume), float(state.volume.voxel_size), n_samples=n_samples)
-    return points, ~covered
+    return covered_samples(scanner.mesh, extract_mesh(state.volume), float(state.volume.voxel_size), n_samples=n_samples)
 
 
 def _hand_in_object_frame(scanner, state, q):
@@ -81,7 +80,7 @@ def _model_rays_to(scanner, state, table, i, points) -> dict:
 
     from nbvjax.gain import NO_HIT, REASONS, gain_image
     from nbvjax.raycast import surface_field
-    from nbvjax.surface import HOLE_SIGMA
+    from nbvjax.surface import is_hole_filled
 
     stride = scanner.config.stride
     T = np.asarray(table.T_obj_cam[i], np.float64)
@@ -96,7 +95,7 @@ def _model_rays_to(scanner, state, table, i, points) -> dict:
     hit = reason != NO_HIT
     depth_gap = (np.asarray(image.depth)[r, c] - p[:, 2])[hit]
     return dict(points=int(len(p)), by_reason={name: int(np.sum(reason == k)) for k, name in enumerate(REASONS)},
-                hole_filled=int(np.sum(np.asarray(image.variance)[r, c] >= (1 - 1e-4) * HOLE_SIGMA**2)),
+                hole_filled=int(np.sum(is_hole_filled(np.asarray(image.variance)[r, c]))),
                 median_depth_gap_mm=float(1e3 * np.median(depth_gap)) if depth_gap.size else None)  # fmt: skip
 
 
@@ -142,9 +141,7 @@ def main(argv=None) -> int:
         print(f"object {args.object!r}: neither a mesh file nor a YCB object in {DATA}", file=sys.stderr)
         return 2
 
-    from nbvjax.metrics import coverage
     from nbvjax.scan import ScanConfig, Scanner
-    from nbvjax.surface import extract_mesh
 
     config = ScanConfig(max_grasps=1, seed=args.seed)
     scanner = Scanner(str(path), config)
@@ -155,10 +152,9 @@ def main(argv=None) -> int:
         print(f"the first grasp ended after {len(state.views)} views ({state.stop_reason or state.phase}); nothing to compare", file=sys.stderr)
         return 1
 
-    def coverage_of(s) -> float:
-        return coverage(scanner.mesh, extract_mesh(s.volume), float(s.volume.voxel_size), n_samples=config.n_eval_samples)
-
-    base = float(state.views[-1]["coverage"])
+    points, covered_before = _covered(scanner, state, config.n_eval_samples)
+    uncovered = ~covered_before
+    base = float(covered_before.mean())
     selections = {name: scanner.plan_view(state, gain=gain) for name, gain in
                   (("information", "information"), ("hole part", _hole_part), ("planetarium", "planetarium"))}  # fmt: skip
     table = selections["information"].table
@@ -170,20 +166,21 @@ def main(argv=None) -> int:
         best = eligible[np.argsort(-score)[: args.candidates]]
         planetarium_choice = eligible[np.argmax(np.asarray(selections["planetarium"].table.quality)[eligible])]
         eligible = np.unique(np.append(best, planetarium_choice))
-    rows = []
+    rows, covered_by_end = [], {}
     for i in eligible:
         q_to = np.asarray(table.q[i], np.float64)
         end, move = copy.deepcopy(state), copy.deepcopy(state)
         scanner.fuse_motion(end, q_to, q_from=q_to)
         scanner.fuse_motion(move, q_to)
-        row = dict(index=int(i), cost_s=float(cost[i]), added_end=coverage_of(end) - base, added_move=coverage_of(move) - base)
+        covered_by_end[int(i)] = _covered(scanner, end, config.n_eval_samples)[1]
+        row = dict(index=int(i), cost_s=float(cost[i]), added_end=float(covered_by_end[int(i)].mean()) - base,
+                   added_move=float(_covered(scanner, move, config.n_eval_samples)[1].mean()) - base)
         row.update({name: float(np.asarray(sel.table.quality)[i]) for name, sel in selections.items()})
         rows.append(row)
         print(json.dumps(row), flush=True)
 
     columns = {n: np.array([r[n] for r in rows]) for n in ("information", "hole part", "planetarium", "added_end", "added_move")}
     corr = _correlations(columns)
-    points, uncovered = _uncovered(scanner, state, config.n_eval_samples)
     hand = _hand_distance(scanner, state, points[uncovered])
     near, beside = (float(np.mean(hand < 0.01)), float(np.mean((hand >= 0.01) & (hand < 0.03)))) if hand.size else (0.0, 0.0)
     print()
@@ -207,10 +204,7 @@ def main(argv=None) -> int:
     print(f"best in hindsight: candidate {best['index']}: adds {100 * best['added_move']:.2f} % (end frame {100 * best['added_end']:.2f} %), "
           f"eq. (9) {best['information']:.4f}, rank {int(np.sum(columns['information'] > best['information'])) + 1} of {len(rows)} by eq. (9)")  # fmt: skip
     # The surface the best view revealed: where the model put it, and why eq. (9) did (not) count it.
-    revealed = copy.deepcopy(state)
-    scanner.fuse_motion(revealed, np.asarray(table.q[best["index"]], np.float64), q_from=np.asarray(table.q[best["index"]], np.float64))
-    _, still_uncovered = _uncovered(scanner, revealed, config.n_eval_samples)
-    model_rays = _model_rays_to(scanner, state, table, best["index"], points[uncovered & ~still_uncovered])
+    model_rays = _model_rays_to(scanner, state, table, best["index"], points[uncovered & covered_by_end[best["index"]]])
     print(f"its end frame covers {model_rays['points']} truth samples that were uncovered; along their rays the model predicted: "
           f"{model_rays['by_reason']}, {model_rays['hole_filled']} on hole-filled surface, the model's hit a median "
           f"{abs(model_rays['median_depth_gap_mm']):.1f} mm {'nearer than' if model_rays['median_depth_gap_mm'] < 0 else 'beyond'} "
