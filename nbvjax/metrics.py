@@ -20,6 +20,14 @@ approximation is the Monte-Carlo estimate of the area integrals:
 
 Truth samples use ``seed`` and model samples ``seed + 1``, so ``evaluate`` and the single metrics
 agree for equal arguments.
+
+The truth surface is the part of the truth mesh a camera could see from outside (``outside_only=True``,
+the default): a truth sample counts only if a ray from it reaches infinity without meeting the mesh, along
+its face normal (either sign) or along one of ``OUTSIDE_DIRECTIONS`` Fibonacci-sphere directions
+(``visible_from_outside``). Faces buried inside the solid, such as the coincident faces of touching parts
+or a whole part enclosed by another (common in CAD and ShapeNet-style meshes), can never be observed and
+would otherwise cap coverage and recall below 1. ``evaluate`` reports the kept fraction as
+``truth_visible``; a watertight scan-like mesh keeps (nearly) every sample.
 """
 
 from __future__ import annotations
@@ -37,11 +45,14 @@ from nbvjax._checks import require
 from nbvjax.surface import ConfidenceMesh
 
 FSCORE_THRESHOLDS_M = {"2mm": 0.002, "5mm": 0.005}
+OUTSIDE_DIRECTIONS = 64  # ray directions of the outside-visibility test, besides the face normal's two
+_OUTSIDE_OFFSET = 1e-5  # m: rays start this far from the sample along their direction (float32 ray casts)
 _PAIR_CHUNK = 262_144  # point-triangle pairs evaluated at once (bounds memory)
 _POINT_CHUNK = 8_192  # query points per KD-tree ball query
 _UPPER_BOUND_K = 2  # nearest centroids per size class tried for the first distance bound
 
-__all__ = ["sample_surface", "coverage", "chamfer", "fscore", "mean_entropy", "evaluate", "point_mesh_distance"]
+__all__ = ["sample_surface", "visible_from_outside", "coverage", "covered_samples", "chamfer", "fscore", "mean_entropy", "evaluate",
+           "point_mesh_distance"]
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -104,8 +115,9 @@ def _face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
-def _sample(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
-    """n area-uniform points: a face with probability proportional to its area, then uniform in it."""
+def _sample_faces(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n area-uniform points and the face each lies on: a face with probability proportional to its area,
+    then uniform in it."""
     areas = _face_areas(vertices, faces)
     total = areas.sum()
     require(total > 0, "cannot sample a surface with zero area")
@@ -114,7 +126,12 @@ def _sample(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.nd
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)  # (1 - s, s (1 - r2), s r2) is uniform over the triangle
     tri = vertices[faces[face]]
-    return (1.0 - s)[:, None] * tri[:, 0] + (s * (1.0 - r2))[:, None] * tri[:, 1] + (s * r2)[:, None] * tri[:, 2]
+    points = (1.0 - s)[:, None] * tri[:, 0] + (s * (1.0 - r2))[:, None] * tri[:, 1] + (s * r2)[:, None] * tri[:, 2]
+    return points, face
+
+
+def _sample(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
+    return _sample_faces(vertices, faces, n, seed)[0]
 
 
 def sample_surface(mesh, n: int, seed: int = 0) -> np.ndarray:
@@ -126,6 +143,64 @@ def sample_surface(mesh, n: int, seed: int = 0) -> np.ndarray:
     n = _count(n, "n")
     require(len(faces) > 0 and _face_areas(vertices, faces).sum() > 0, "mesh has no area to sample")
     return _sample(vertices, faces, n, _seed(seed))
+
+
+# ----------------------------------------------------------------------------- outside visibility
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (the same spiral as ``views.fibonacci_directions``)."""
+    from nbvjax.views import fibonacci_directions
+
+    return np.asarray(fibonacci_directions(n), np.float64)
+
+
+def _outside_visible(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray | None,
+                     n_directions: int) -> np.ndarray:  # fmt: skip
+    """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves the
+    mesh. Each direction is tried only for the points no earlier one has shown visible."""
+    if len(points) == 0 or len(faces) == 0:
+        return np.ones(len(points), bool)
+    scene = trimesh.Trimesh(vertices, faces, process=False)
+    visible = np.zeros(len(points), bool)
+    directions = [] if normals is None else [normals, -normals]
+    directions += [np.broadcast_to(d, points.shape) for d in _fibonacci_sphere(n_directions)]
+    for direction in directions:
+        todo = np.flatnonzero(~visible)
+        if len(todo) == 0:
+            break
+        d = np.ascontiguousarray(direction[todo])
+        blocked = scene.ray.intersects_any(points[todo] + _OUTSIDE_OFFSET * d, d)
+        visible[todo[~blocked]] = True
+    return visible
+
+
+def visible_from_outside(mesh, points, normals=None, *, n_directions: int = OUTSIDE_DIRECTIONS) -> np.ndarray:
+    """(N,) bool: which of the (N, 3) ``points`` on ``mesh`` (its frame, m) a camera could see from outside.
+
+    A point is visible when a ray from it (started 10 um along the ray) meets no face of ``mesh``, along
+    ``normals`` (N, 3), if given, with either sign, or along one of ``n_directions`` directions spread
+    over the sphere. Points buried inside the solid (faces between touching parts, enclosed parts) are
+    not; a point at the bottom of a crevice narrower than the directions' spacing (~25 degrees for 64)
+    counts only if its own normal sees out.
+    """
+    vertices, faces = _mesh_arrays(mesh, "mesh")
+    points = np.asarray(points, np.float64)
+    require(points.ndim == 2 and points.shape[1] == 3, f"points must have shape (N, 3), got {points.shape}")
+    require(np.all(np.isfinite(points)), "points must be finite")
+    if normals is not None:
+        normals = np.asarray(normals, np.float64)
+        require(normals.shape == points.shape, f"normals must have the shape of points {points.shape}, got {normals.shape}")
+        require(np.all(np.isfinite(normals)), "normals must be finite")
+    return _outside_visible(vertices, faces, points, normals, _count(n_directions, "n_directions"))
+
+
+def _face_normals(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Unit normals of the given faces (zero for degenerate ones)."""
+    tri = vertices[faces[face]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 # ----------------------------------------------------------------------------- exact distances
@@ -288,8 +363,9 @@ def point_mesh_distance(points, mesh) -> np.ndarray:
 class _Comparison:
     """Samples and distances shared by all metrics of one (truth, model) pair, each computed once."""
 
-    def __init__(self, truth, model, n_samples: int, seed: int):
-        self.n_samples, self.seed = n_samples, seed
+    def __init__(self, truth, model, n_samples: int, seed: int, outside_only: bool = True):
+        require(isinstance(outside_only, bool), f"outside_only must be True or False, got {outside_only!r}")
+        self.n_samples, self.seed, self.outside_only = n_samples, seed, outside_only
         self.truth_vertices, self.truth_faces = _truth_arrays(truth)
         self.model_vertices, self.model_faces = _mesh_arrays(model, "model")
         self.observed_faces = _observed_faces(model, self.model_faces)
@@ -299,8 +375,26 @@ class _Comparison:
         return len(self.model_faces) > 0 and _face_areas(self.model_vertices, self.model_faces).sum() > 0
 
     @cached_property
+    def _truth_draw(self) -> tuple[np.ndarray, np.ndarray]:
+        """All ``n_samples`` truth samples and whether each is visible from outside (all, without
+        ``outside_only``)."""
+        points, face = _sample_faces(self.truth_vertices, self.truth_faces, self.n_samples, self.seed)
+        if not self.outside_only:
+            return points, np.ones(len(points), bool)
+        normals = _face_normals(self.truth_vertices, self.truth_faces, face)
+        return points, _outside_visible(self.truth_vertices, self.truth_faces, points, normals, OUTSIDE_DIRECTIONS)
+
+    @cached_property
     def truth_samples(self) -> np.ndarray:
-        return _sample(self.truth_vertices, self.truth_faces, self.n_samples, self.seed)
+        """The truth samples that count: those visible from outside (every one without ``outside_only``)."""
+        points, visible = self._truth_draw
+        require(visible.any(), "truth has no surface visible from outside (every sample is enclosed by the mesh)")
+        return points if visible.all() else points[visible]
+
+    @property
+    def truth_visible(self) -> float:
+        """Fraction of the truth's area visible from outside (1.0 without ``outside_only``)."""
+        return float(np.mean(self._truth_draw[1]))
 
     @cached_property
     def model_samples(self) -> np.ndarray:
@@ -348,46 +442,53 @@ class _Comparison:
 # ----------------------------------------------------------------------------- public metrics
 
 
-def coverage(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000, seed: int = 0) -> float:
+def coverage(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000, seed: int = 0,
+             outside_only: bool = True) -> float:  # fmt: skip
     """Fraction in [0, 1] of the truth's surface area within ``radius_voxels * voxel_size`` (m) of the
     observed model surface (faces with no hole-filled vertex; all faces of a plain Trimesh).
 
-    Estimated from ``n_samples`` area-uniform truth samples with exact point-to-triangle distances.
+    Estimated from ``n_samples`` area-uniform truth samples with exact point-to-triangle distances; with
+    ``outside_only`` (default) the truth area is the part visible from outside (module docstring).
     A model with no observed face gives 0.0.
     """
-    _, covered = covered_samples(truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed)
+    _, covered = covered_samples(truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed,
+                                 outside_only=outside_only)  # fmt: skip
     return float(np.mean(covered))
 
 
 def covered_samples(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000,
-                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                    seed: int = 0, outside_only: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The truth samples behind ``coverage`` and which of them count as covered.
 
-    Returns ``(points (n_samples, 3), covered (n_samples,) bool)``: area-uniform samples of the truth
-    surface (the truth's frame, m) and whether each lies within ``radius_voxels * voxel_size`` of the
-    observed model surface; ``coverage`` is the mean of ``covered``. Same arguments as ``coverage``.
+    Returns ``(points (M, 3), covered (M,) bool)``: the area-uniform samples of the truth surface (the
+    truth's frame, m) that count, i.e. of the ``n_samples`` drawn those visible from outside (all of
+    them, M = n_samples, without ``outside_only``), and whether each lies within
+    ``radius_voxels * voxel_size`` of the observed model surface; ``coverage`` is the mean of
+    ``covered``. Same arguments as ``coverage``.
     """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed))
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only)
     return comparison.truth_samples, comparison.covered(radius)
 
 
-def chamfer(truth, model, *, n_samples: int = 20000, seed: int = 0) -> float:
+def chamfer(truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> float:
     """Symmetric Chamfer distance (m): mean of the two directions' mean sample-to-surface distances.
 
-    The whole model surface counts (hole-filled faces too). A model without area gives inf.
+    The whole model surface counts (hole-filled faces too); truth samples as in ``coverage``. A model
+    without area gives inf.
     """
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed)).chamfer()
+    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only).chamfer()
 
 
-def fscore(truth, model, threshold: float, *, n_samples: int = 20000, seed: int = 0) -> dict:
+def fscore(truth, model, threshold: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> dict:
     """Tanks and Temples F-score at ``threshold`` (m): dict of ``precision``, ``recall``, ``fscore``.
 
-    precision: fraction of model samples within ``threshold`` of the truth surface; recall: fraction
-    of truth samples within it of the model surface; fscore = 2PR / (P + R), 0 when both are 0.
+    precision: fraction of model samples within ``threshold`` of the truth surface (all of it); recall:
+    fraction of truth samples (as in ``coverage``) within it of the model surface; fscore =
+    2PR / (P + R), 0 when both are 0.
     """
     threshold = _positive(threshold, "threshold")
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed)).fscore(threshold)
+    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only).fscore(threshold)
 
 
 def mean_entropy(model) -> float:
@@ -401,15 +502,17 @@ def mean_entropy(model) -> float:
     return float(np.mean(model.entropy.astype(np.float64)))
 
 
-def evaluate(truth, model, voxel_size: float, *, n_samples: int = 20000, seed: int = 0) -> dict:
+def evaluate(truth, model, voxel_size: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> dict:
     """All metrics at once, sharing samples and distances: a dict of plain floats.
 
     Keys: ``coverage`` (2-voxel radius), ``chamfer_mm`` (millimetres), ``fscore_2mm``,
     ``precision_2mm``, ``recall_2mm``, ``fscore_5mm``, ``precision_5mm``, ``recall_5mm``,
-    ``mean_entropy`` (nats). Values equal the single metrics' for the same ``n_samples`` and ``seed``.
+    ``mean_entropy`` (nats) and ``truth_visible`` (the fraction of the truth's area visible from outside,
+    which the truth-side metrics are measured on; 1.0 without ``outside_only``). Values equal the single
+    metrics' for the same ``n_samples``, ``seed`` and ``outside_only``.
     """
     voxel_size = _positive(voxel_size, "voxel_size")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed))
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only)
     result = {"coverage": comparison.coverage(2.0 * voxel_size), "chamfer_mm": 1000.0 * comparison.chamfer()}
     for name, threshold in FSCORE_THRESHOLDS_M.items():
         scores = comparison.fscore(threshold)
@@ -417,4 +520,5 @@ def evaluate(truth, model, voxel_size: float, *, n_samples: int = 20000, seed: i
         result[f"precision_{name}"] = scores["precision"]
         result[f"recall_{name}"] = scores["recall"]
     result["mean_entropy"] = mean_entropy(model)
+    result["truth_visible"] = comparison.truth_visible
     return {key: float(value) for key, value in result.items()}

@@ -52,6 +52,7 @@ def summary_document(state, metrics: dict | None, seconds: float) -> dict:
                 coverage=metrics.get("coverage"), fscore_2mm=metrics.get("fscore_2mm"), fscore_5mm=metrics.get("fscore_5mm"),
                 chamfer_mm=metrics.get("chamfer_mm"), mean_entropy=metrics.get("mean_entropy"),
                 precision_2mm=metrics.get("precision_2mm"), recall_2mm=metrics.get("recall_2mm"),
+                truth_visible=metrics.get("truth_visible"),
                 views=len(state.views), grasps=len(state.grasps), seconds=float(seconds),
                 timings={k: float(v) for k, v in state.timings.items()}, complete=bool(state.done), stop_reason=state.stop_reason,
                 views_to_95=views_to(state.views, 0.95))  # fmt: skip

@@ -211,9 +211,9 @@ def test_identical_meshes_score_perfectly():
     truth = sphere()
     scores = evaluate(truth, confidence_mesh(truth, np.full(len(truth.vertices), 1e-7)), 0.001, n_samples=N)
     assert set(scores) == {"coverage", "chamfer_mm", "fscore_2mm", "fscore_5mm", "precision_2mm", "recall_2mm",
-                           "precision_5mm", "recall_5mm", "mean_entropy"}
+                           "precision_5mm", "recall_5mm", "mean_entropy", "truth_visible"}
     assert all(type(v) is float for v in scores.values())
-    assert scores["coverage"] == 1.0
+    assert scores["coverage"] == 1.0 and scores["truth_visible"] == 1.0
     assert scores["chamfer_mm"] < 1e-5  # float32 model vertices: nanometres
     for key in ("fscore_2mm", "fscore_5mm", "precision_2mm", "recall_2mm", "precision_5mm", "recall_5mm"):
         assert scores[key] == 1.0
@@ -329,3 +329,80 @@ def test_bad_inputs_raise_naming_the_argument(call, name):
     truth = sphere(R, 1)
     with pytest.raises(ValueError, match=name):
         call(truth, truth)
+
+
+# ----------------------------------------------------------------------------- surface buried inside the truth
+
+
+def box(extents, center=(0.0, 0.0, 0.0)):
+    mesh = trimesh.creation.box(extents)
+    mesh.apply_translation(center)
+    return mesh
+
+
+def box_area(extents):
+    a, b, c = extents
+    return 2 * (a * b + b * c + a * c)
+
+
+def test_an_enclosed_part_is_not_truth_surface():
+    """A box with a second, smaller box wholly inside it (a CAD-style assembly): only the outer box can be
+    seen, so the outer box alone covers all of the truth; counting the inner box would cap coverage at
+    its area fraction."""
+    outer_extents, inner_extents = (0.10, 0.08, 0.06), (0.04, 0.03, 0.02)
+    outer = box(outer_extents)
+    truth = trimesh.util.concatenate([outer, box(inner_extents, (0.01, 0.0, 0.005))])
+    visible_fraction = box_area(outer_extents) / (box_area(outer_extents) + box_area(inner_extents))
+    scores = evaluate(truth, outer, 0.002, n_samples=N, seed=2)
+    sigma = math.sqrt(visible_fraction * (1 - visible_fraction) / N)  # binomial error of the estimate
+    assert abs(scores["truth_visible"] - visible_fraction) < 4 * sigma
+    assert scores["coverage"] == 1.0 and scores["recall_2mm"] == 1.0
+    # every sample on the inner box is hidden, every one on the outer box visible
+    points = sample_surface(truth, N, seed=2)
+    on_inner = np.all(np.abs(points - (0.01, 0.0, 0.005)) <= np.asarray(inner_extents) / 2 + 1e-9, axis=1)
+    np.testing.assert_array_equal(metrics.visible_from_outside(truth, points), ~on_inner)
+    # the old definition: the inner box is truth surface, 2 cm and more from the outer box
+    assert abs(coverage(truth, outer, 0.002, n_samples=N, seed=2, outside_only=False) - visible_fraction) < 4 * sigma
+    assert metrics.evaluate(truth, outer, 0.002, n_samples=N, seed=2, outside_only=False)["truth_visible"] == 1.0
+
+
+def test_faces_between_touching_parts_are_not_truth_surface():
+    """An L made of two boxes that share part of a face (an unmerged mesh): the two coincident patches lie
+    inside the solid. Their area is known, and a model of the outer surface covers everything else."""
+    base, column = (0.12, 0.04, 0.04), (0.04, 0.04, 0.10)
+    truth = trimesh.util.concatenate([box(base), box(column, (0.04, 0.0, 0.07))])
+    shared = 2 * column[0] * column[1]  # the column's bottom and the base's top under it
+    visible_fraction = 1 - shared / (box_area(base) + box_area(column))
+    sigma = math.sqrt(visible_fraction * (1 - visible_fraction) / N)
+    points = sample_surface(truth, N, seed=4)
+    visible = metrics.visible_from_outside(truth, points)
+    buried = (np.abs(points[:, 2] - 0.02) < 1e-9) & (np.abs(points[:, 0] - 0.04) < 0.02 - 1e-6) & (np.abs(points[:, 1]) < 0.02 - 1e-6)
+    np.testing.assert_array_equal(visible, ~buried)
+    assert abs(visible.mean() - visible_fraction) < 4 * sigma
+    assert evaluate(truth, truth, 0.002, n_samples=N, seed=4)["truth_visible"] == visible.mean()
+
+
+def test_outside_visibility_of_open_and_concave_surfaces():
+    """Nothing is lost on surfaces a camera does see: both sides of an open hemisphere shell, and the
+    inside of a deep cup, are all visible; a point sealed in a closed box is not."""
+    shell = trimesh.creation.icosphere(subdivisions=3, radius=R)
+    shell.update_faces(shell.triangles_center[:, 2] > 0)  # open: inside and outside both face the world
+    points = sample_surface(shell, N, seed=0)
+    assert metrics.visible_from_outside(shell, points).all()
+    cup = trimesh.creation.annulus(r_min=0.03, r_max=0.035, height=0.1)  # a tube open at both ends
+    assert metrics.visible_from_outside(cup, sample_surface(cup, N, seed=1)).all()
+    closed = box((0.1, 0.1, 0.1))
+    assert not metrics.visible_from_outside(closed, np.zeros((1, 3)))[0]
+    assert metrics.visible_from_outside(closed, np.array([[0.0, 0.0, 0.2]]))[0]
+
+
+def test_outside_visibility_rejects_bad_input():
+    mesh = box((0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match="points"):
+        metrics.visible_from_outside(mesh, np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="normals"):
+        metrics.visible_from_outside(mesh, np.zeros((3, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="n_directions"):
+        metrics.visible_from_outside(mesh, np.zeros((3, 3)), n_directions=0)
+    with pytest.raises(ValueError, match="outside_only"):
+        evaluate(mesh, mesh, 0.001, outside_only="yes")
