@@ -10,6 +10,11 @@ evaluation). Prints a markdown table (the one in benchmarks/README.md) and, last
     python benchmarks/scan.py --gains information random planetarium --out /tmp/ycb_runs
     python benchmarks/scan.py --gains information random planetarium --seeds 0 1 --stop-coverage 0.95 --json cmp.json
     python benchmarks/scan.py --tables-from full.json cmp.json   # the tables of earlier runs, nothing run
+    python benchmarks/scan.py --primitives                 # shapes not in ../shared/data (trimesh-made)
+
+--primitives scans objects made here with trimesh instead of the YCB meshes (``PRIMITIVES``): a torus, a
+cone, thin and tall cylinders, a 5 cm cube, a large box, a ball, an L of two unmerged boxes (faces buried
+between them) and a flat plate lying on the table.
 
 With several seeds (sensor noise, the random gain, the grasp sampler) a second table gives, per object and
 strategy, the views until 95 % coverage for every seed and their mean, and a third the grasp in which 95 %
@@ -26,6 +31,50 @@ import time
 from pathlib import Path
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ycb"
+
+
+def _box(extents, center=(0.0, 0.0, 0.0)):
+    import trimesh
+
+    return trimesh.creation.box(extents).apply_translation(center)
+
+
+def _two_box_l():
+    import trimesh
+
+    return trimesh.util.concatenate([_box((0.12, 0.04, 0.04)), _box((0.04, 0.04, 0.10), (0.04, 0.0, 0.07))])
+
+
+def _primitives() -> dict:
+    """Objects of sizes and shapes the YCB set lacks, in metres, z up as they stand on the table."""
+    import trimesh.creation as tc
+
+    return {
+        "torus": lambda: tc.torus(major_radius=0.05, minor_radius=0.02),
+        "cone": lambda: tc.cone(radius=0.04, height=0.14),
+        "thin_cylinder": lambda: tc.cylinder(radius=0.018, height=0.19),
+        "tall_cylinder": lambda: tc.cylinder(radius=0.04, height=0.22, sections=64),
+        "cube_5cm": lambda: _box((0.05, 0.05, 0.05)),
+        "large_box": lambda: _box((0.22, 0.16, 0.07)),
+        "ball": lambda: tc.icosphere(subdivisions=4, radius=0.035),
+        "two_box_L": _two_box_l,
+        "flat_plate": lambda: _box((0.16, 0.07, 0.015)),
+    }
+
+
+def _write_primitives(names: list[str] | None, root: Path) -> list[Path]:
+    """Each primitive's mesh as ``root/<name>/mesh.stl`` (the row's object name is the folder's)."""
+    made = _primitives()
+    unknown = sorted(set(names or ()) - set(made))
+    if unknown:
+        raise SystemExit(f"unknown primitives {unknown}; choose from {sorted(made)}")
+    paths = []
+    for name in names or list(made):
+        path = root / name / "mesh.stl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        made[name]().export(path)
+        paths.append(path)
+    return paths
 
 
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
@@ -104,6 +153,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
     parser.add_argument("--seeds", nargs="*", type=int, default=None, help="run every object and strategy with each seed (default: --seed)")
     parser.add_argument("--tables-from", nargs="*", default=None, metavar="JSON", help="print the tables of rows saved with --json; run nothing")
+    parser.add_argument("--primitives", action="store_true", help="scan the trimesh-made shapes (PRIMITIVES) instead of the YCB meshes; --objects picks among them")
     args = parser.parse_args(argv)
     if args.tables_from:
         rows = [row for path in args.tables_from for row in json.loads(Path(path).read_text())]
@@ -113,9 +163,12 @@ def main(argv=None) -> int:
         if any(r.get("view_grasps") for r in rows):
             print()
             print(first_grasp_table(rows))
+        if len({r["gain"] for r in rows}) > 1:
+            print()
+            print(paired_table(rows))
         print(json.dumps(_summary(rows)))
         return 0
-    if not DATA.is_dir():
+    if not args.primitives and not DATA.is_dir():
         print(f"YCB meshes not found at {DATA} (shared data absent)", file=sys.stderr)
         return 2
     os.environ.setdefault("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
@@ -124,16 +177,20 @@ def main(argv=None) -> int:
     from nbvjax.cli import _enable_compilation_cache
 
     _enable_compilation_cache()
-    names = args.objects or sorted(p.name for p in DATA.iterdir() if (p / "nontextured.stl").is_file())
     gains = args.gains
-    if args.quick:
-        names, gains = ["003_cracker_box"], ["information"]
+    if args.primitives:
+        meshes = _write_primitives(args.objects, Path(args.out) / "primitives")
+    else:
+        names = args.objects or sorted(p.name for p in DATA.iterdir() if (p / "nontextured.stl").is_file())
+        if args.quick:
+            names, gains = ["003_cracker_box"], ["information"]
+        meshes = [DATA / name / "nontextured.stl" for name in names]
     seeds = args.seeds if args.seeds else [args.seed]
     rows = []
-    for name in names:
+    for mesh_path in meshes:
         for gain in gains:
             for seed in seeds:
-                row = run_one(DATA / name / "nontextured.stl", gain, seed, args)
+                row = run_one(mesh_path, gain, seed, args)
                 # Each scan compiles a few executables of its own shapes (its ray window, its trajectories'
                 # frame counts), ~3000 memory mappings; kept for the whole sweep they reach Linux's default
                 # vm.max_map_count (65530) after about 20 scans and XLA fails with "Cannot allocate memory".
@@ -150,6 +207,9 @@ def main(argv=None) -> int:
         print(views_table(rows))
         print()
         print(first_grasp_table(rows))
+    if len(gains) > 1:
+        print()
+        print(paired_table(rows))
     print(json.dumps(_summary(rows)))
     return 0
 
@@ -181,6 +241,39 @@ def first_grasp_table(rows: list[dict]) -> str:
             views, cover = _mean([v for _, v, _ in stats]), _mean([c for _, _, c in stats])
             cells.append(f"({grasps}) · {views:.1f} · {100 * cover:.1f}" if stats and cover is not None else "")
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def paired_table(rows: list[dict], reference: str = "information") -> str:
+    """``reference`` against every other strategy, paired by (object, seed): in how many runs it needed
+    fewer, as many or more views until 95 % coverage, the mean difference (other - reference), on how many
+    objects its mean over the seeds was lower, and the one-sided Wilcoxon signed-rank p-value for "the
+    other strategy needs more views" (ties dropped). A pair where a strategy never reached 95 % counts for
+    the one that did and is left out of the mean and the test."""
+    from scipy.stats import wilcoxon
+
+    ok = [r for r in rows if "error" not in r]
+    views = {(r["gain"], r["object"], r["seed"]): r["views_to_95"] for r in ok}
+    head = f"| {reference} against | pairs | {reference} fewer / same / more | mean difference (views) | objects with a lower mean | Wilcoxon p (one-sided) |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for other in dict.fromkeys(r["gain"] for r in ok):
+        if other == reference:
+            continue
+        keys = sorted({(o, s) for g, o, s in views if g == other} & {(o, s) for g, o, s in views if g == reference})
+        ref, oth = [views[(reference, *k)] for k in keys], [views[(other, *k)] for k in keys]
+        fewer = sum(1 for a, b in zip(ref, oth) if a is not None and (b is None or a < b))
+        more = sum(1 for a, b in zip(ref, oth) if b is not None and (a is None or b < a))
+        both = [(a, b) for a, b in zip(ref, oth) if a is not None and b is not None]
+        diffs = [b - a for a, b in both]
+        objects = list(dict.fromkeys(o for o, _ in keys))
+        lower = 0
+        for name in objects:
+            mine = [a for (o, _), a in zip(keys, ref) if o == name]
+            theirs = [b for (o, _), b in zip(keys, oth) if o == name]
+            lower += int(_mean(mine) is not None and (_mean(theirs) is None or _mean(mine) < _mean(theirs)))
+        p = wilcoxon(diffs, alternative="greater").pvalue if any(diffs) else float("nan")
+        mean = f"{_mean(diffs):+.2f}" if diffs else "—"
+        lines.append(f"| {other} | {len(keys)} | {fewer} / {len(keys) - fewer - more} / {more} | {mean} | {lower} of {len(objects)} | {p:.2g} |")
     return "\n".join(lines)
 
 
