@@ -14,7 +14,8 @@ evaluation). Prints a markdown table (the one in benchmarks/README.md) and, last
 
 --primitives scans objects made here with trimesh instead of the YCB meshes (``PRIMITIVES``): a torus, a
 cone, thin and tall cylinders, a 5 cm cube, a large box, a ball, an L of two unmerged boxes (faces buried
-between them) and a flat plate lying on the table.
+between them), a flat plate lying on the table, and nbvjax's procedural objects (box, pill bottle, bottle,
+mug).
 
 With several seeds (sensor noise, the random gain, the grasp sampler) a second table gives, per object and
 strategy, the views until 95 % coverage for every seed and their mean, and a third the grasp in which 95 %
@@ -49,6 +50,8 @@ def _primitives() -> dict:
     """Objects of sizes and shapes the YCB set lacks, in metres, z up as they stand on the table."""
     import trimesh.creation as tc
 
+    from nbvjax.sim.objects import PROCEDURAL
+
     return {
         "torus": lambda: tc.torus(major_radius=0.05, minor_radius=0.02),
         "cone": lambda: tc.cone(radius=0.04, height=0.14),
@@ -59,6 +62,7 @@ def _primitives() -> dict:
         "ball": lambda: tc.icosphere(subdivisions=4, radius=0.035),
         "two_box_L": _two_box_l,
         "flat_plate": lambda: _box((0.16, 0.07, 0.015)),
+        **{name: make for name, make in PROCEDURAL.items()},  # nbvjax's own: box, pill_bottle, bottle, mug
     }
 
 
@@ -94,7 +98,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
                 fscore_5mm=m["fscore_5mm"], chamfer_mm=m["chamfer_mm"], views=len(st.views), grasps=len(st.grasps),
                 views_to_95=views_to(st.views, 0.95), seconds=st.seconds, timings=st.timings, stop_reason=st.stop_reason,
                 entropy=[v["mean_entropy"] for v in st.views], coverage_curve=[v["coverage"] for v in st.views],
-                view_grasps=[v["grasp"] for v in st.views])  # fmt: skip
+                view_grasps=[v["grasp"] for v in st.views], truth_visible=m.get("truth_visible"))  # fmt: skip
 
 
 def table(rows: list[dict]) -> str:
