@@ -12,7 +12,7 @@ evaluation). Prints a markdown table (the one in benchmarks/README.md) and, last
     python benchmarks/scan.py --tables-from full.json cmp.json   # the tables of earlier runs, nothing run
     python benchmarks/scan.py --primitives                 # shapes not in ../shared/data (trimesh-made)
 
---primitives scans objects made here with trimesh instead of the YCB meshes (``PRIMITIVES``): a torus, a
+--primitives scans objects made here with trimesh instead of the YCB meshes (``_primitives``): a torus, a
 cone, thin and tall cylinders, a 5 cm cube, a large box, a ball, an L of two unmerged boxes (faces buried
 between them), a flat plate lying on the table, and nbvjax's procedural objects (box, pill bottle, bottle,
 mug).
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
     parser.add_argument("--seeds", nargs="*", type=int, default=None, help="run every object and strategy with each seed (default: --seed)")
     parser.add_argument("--tables-from", nargs="*", default=None, metavar="JSON", help="print the tables of rows saved with --json; run nothing")
-    parser.add_argument("--primitives", action="store_true", help="scan the trimesh-made shapes (PRIMITIVES) instead of the YCB meshes; --objects picks among them")
+    parser.add_argument("--primitives", action="store_true", help="scan the made-up shapes of _primitives() instead of the YCB meshes; --objects picks among them")
     args = parser.parse_args(argv)
     if args.tables_from:
         rows = [row for path in args.tables_from for row in json.loads(Path(path).read_text())]
@@ -267,8 +267,7 @@ def paired_table(rows: list[dict], reference: str = "information") -> str:
         ref, oth = [views[(reference, *k)] for k in keys], [views[(other, *k)] for k in keys]
         fewer = sum(1 for a, b in zip(ref, oth) if a is not None and (b is None or a < b))
         more = sum(1 for a, b in zip(ref, oth) if b is not None and (a is None or b < a))
-        both = [(a, b) for a, b in zip(ref, oth) if a is not None and b is not None]
-        diffs = [b - a for a, b in both]
+        diffs = [b - a for a, b in zip(ref, oth) if a is not None and b is not None]
         objects = list(dict.fromkeys(o for o, _ in keys))
         lower = 0
         for name in objects:

@@ -33,7 +33,8 @@ def _summary_table(result) -> str:
         ("coverage", f"{100 * m['coverage']:.2f} %"), ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
         ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"), ("Chamfer", f"{m['chamfer_mm']:.2f} mm"),
         ("mean entropy", f"{m['mean_entropy']:.3f} nats"),
-        ("truth visible", f"{100 * m['truth_visible']:.2f} % of its area" + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored")),
+        ("truth visible", f"{100 * m['truth_visible']:.2f} % of its area"
+                          + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored")),
         ("seconds", f"{s.seconds:.1f}"),
     ] + [(f"  {k}", f"{v:.1f} s") for k, v in t.items()]  # fmt: skip
     width = max(len(k) for k, _ in rows)

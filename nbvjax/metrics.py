@@ -155,14 +155,12 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     return np.asarray(fibonacci_directions(n), np.float64)
 
 
-def _outside_visible(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, normals: np.ndarray | None,
-                     n_directions: int) -> np.ndarray:  # fmt: skip
-    """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves the
-    mesh. Each direction is tried only for the points no earlier one has shown visible."""
-    if len(points) == 0 or len(faces) == 0:
-        return np.ones(len(points), bool)
-    scene = trimesh.Trimesh(vertices, faces, process=False)
+def _outside_visible(scene: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray | None, n_directions: int) -> np.ndarray:
+    """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves
+    ``scene``. Each direction is tried only for the points no earlier one has shown visible."""
     visible = np.zeros(len(points), bool)
+    if len(points) == 0 or len(scene.faces) == 0:
+        return ~visible
     directions = [] if normals is None else [normals, -normals]
     directions += [np.broadcast_to(d, points.shape) for d in _fibonacci_sphere(n_directions)]
     for direction in directions:
@@ -192,15 +190,7 @@ def visible_from_outside(mesh, points, normals=None, *, n_directions: int = OUTS
         normals = np.asarray(normals, np.float64)
         require(normals.shape == points.shape, f"normals must have the shape of points {points.shape}, got {normals.shape}")
         require(np.all(np.isfinite(normals)), "normals must be finite")
-    return _outside_visible(vertices, faces, points, normals, _count(n_directions, "n_directions"))
-
-
-def _face_normals(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """Unit normals of the given faces (zero for degenerate ones)."""
-    tri = vertices[faces[face]]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    return _outside_visible(trimesh.Trimesh(vertices, faces, process=False), points, normals, _count(n_directions, "n_directions"))
 
 
 # ----------------------------------------------------------------------------- exact distances
@@ -381,8 +371,8 @@ class _Comparison:
         points, face = _sample_faces(self.truth_vertices, self.truth_faces, self.n_samples, self.seed)
         if not self.outside_only:
             return points, np.ones(len(points), bool)
-        normals = _face_normals(self.truth_vertices, self.truth_faces, face)
-        return points, _outside_visible(self.truth_vertices, self.truth_faces, points, normals, OUTSIDE_DIRECTIONS)
+        scene = trimesh.Trimesh(self.truth_vertices, self.truth_faces, process=False)
+        return points, _outside_visible(scene, points, scene.face_normals[face], OUTSIDE_DIRECTIONS)
 
     @cached_property
     def truth_samples(self) -> np.ndarray:

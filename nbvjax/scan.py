@@ -493,8 +493,7 @@ class Scanner:
             return None
         table = sel.table
         q_to = np.asarray(table.q[index], np.float64)
-        q_from = np.asarray(state.q, np.float64)
-        frames, duration = self.fuse_motion(state, q_to, q_from)
+        frames, duration = self.fuse_motion(state, q_to)
         state.q = q_to.tolist()
         T_obj_cam = np.asarray(table.T_obj_cam[index], np.float64)
         quality = np.asarray(table.quality)

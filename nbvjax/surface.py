@@ -25,15 +25,15 @@ from nbvjax._checks import require
 from nbvjax.volume import Volume
 
 HOLE_SIGMA = 0.05  # metres: the paper's standard deviation of hole-filled surface
+CONFIDENT_SIGMA = 0.0005  # metres: shown fully grey
+GREY = np.array([170, 170, 170], np.uint8)
+RED = np.array([220, 30, 30], np.uint8)
 
 
 def is_hole_filled(variance, hole_variance: float = HOLE_SIGMA**2):
     """Where a variance (m^2; NumPy or JAX array) is the hole-fill value, i.e. surface never observed
     (within float32 rounding of ``hole_variance``)."""
     return variance >= (1.0 - 1e-4) * hole_variance
-CONFIDENT_SIGMA = 0.0005  # metres: shown fully grey
-GREY = np.array([170, 170, 170], np.uint8)
-RED = np.array([220, 30, 30], np.uint8)
 
 
 @dataclass(frozen=True)
