@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import platform
-import sys
 import time
 
 import jax
@@ -53,8 +51,11 @@ def build_scene(sensor):
     for d in np.asarray(fibonacci_directions(6)):
         T = np.asarray(look_at(jnp.asarray(d), 0.0, 0.7).as_matrix())
         vol = integrate(vol, sphere_depth(T, sensor.intrinsics), T, sensor)
-    caps = (np.array([[0.0, -0.02, -0.075], [0.0, 0.02, -0.075], [0.0, 0.0, -0.11]]),
-            np.array([[0.0, -0.02, -0.12], [0.0, 0.02, -0.12], [0.0, 0.0, -0.16]]), np.array([0.012, 0.012, 0.03]))  # fmt: skip
+    caps = (
+        np.array([[0.0, -0.02, -0.075], [0.0, 0.02, -0.075], [0.0, 0.0, -0.11]]),
+        np.array([[0.0, -0.02, -0.12], [0.0, 0.02, -0.12], [0.0, 0.0, -0.16]]),
+        np.array([0.012, 0.012, 0.03]),
+    )
     occ = Occluder.from_parts(Capsules(*(jnp.asarray(c, jnp.float32) for c in caps)))
     return vol, occ, caps
 
@@ -84,10 +85,16 @@ class Peer:
         self.faces = mesh.faces
         hand = trimesh.util.concatenate([capsule_mesh(a, b, r) for a, b, r in zip(*caps)])
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.obj_id = self.scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-        self.hand_id = self.scene.add_triangles(o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32)))
+        self.obj_id = self.scene.add_triangles(
+            o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+        )
+        self.hand_id = self.scene.add_triangles(
+            o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32))
+        )
         self.hand_scene = o3d.t.geometry.RaycastingScene()
-        self.hand_scene.add_triangles(o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32)))
+        self.hand_scene.add_triangles(
+            o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32))
+        )
         self.sensor, self.t_hand = sensor, t_hand
 
     def gains(self, poses, stride, window=None):
@@ -103,7 +110,10 @@ class Peer:
             else:
                 wr, wc = window
                 r0, c0 = (rows - wr) // 2, (cols - wc) // 2
-            u, v = np.meshgrid((np.arange(c0, c0 + wc) * stride + off - intr.cx) / intr.fx, (np.arange(r0, r0 + wr) * stride + off - intr.cy) / intr.fy)
+            u, v = np.meshgrid(
+                (np.arange(c0, c0 + wc) * stride + off - intr.cx) / intr.fx,
+                (np.arange(r0, r0 + wr) * stride + off - intr.cy) / intr.fy,
+            )
             dc = np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3)
             dc /= np.linalg.norm(dc, axis=1, keepdims=True)
             d = dc @ R.T
@@ -119,7 +129,9 @@ class Peer:
             depth = np.where(hit, t * dc[:, 2], 0.0)
             ok = hit & (depth >= s.min_range) & (depth <= s.max_range)
             # near hand
-            dist = self.hand_scene.compute_distance(self.o3d.core.Tensor(np.where(ok[:, None], p, 0).astype(np.float32))).numpy()
+            dist = self.hand_scene.compute_distance(
+                self.o3d.core.Tensor(np.where(ok[:, None], p, 0).astype(np.float32))
+            ).numpy()
             ok &= dist >= self.t_hand
             cos_c = -np.sum(n * d, 1)
             ok &= cos_c >= cmax
@@ -198,7 +210,10 @@ def main(argv=None):
         result[f"peer_views_per_s_{label}"] = Vp / dtp
         rel = np.abs(gp - g[:Vp]) / np.maximum(np.abs(gp), 1e-12)
         result[f"median_rel_diff_vs_peer_{label}"] = float(np.median(rel))
-    print(f"field precompute {t_field:.2f} s; total setup {time.perf_counter() - t0:.1f} s; {platform.processor() or platform.machine()}, jax {jax.__version__} {jax.devices()[0].platform}")
+    print(
+        f"field precompute {t_field:.2f} s; total setup {time.perf_counter() - t0:.1f} s; "
+        f"{platform.processor() or platform.machine()}, jax {jax.__version__} {jax.devices()[0].platform}"
+    )
     print(f"{'rays':8s} {'views':>6s} {'impl':8s} {'views/s':>10s} {'rays/s':>12s} window")
     for r in rows:
         print(f"{r[0]:8s} {r[1]:6d} {r[2]:8s} {r[3]:10.1f} {r[4]:12.3e} {r[5]}")

@@ -2,7 +2,8 @@
 
 Targets: FK of random in-limit WAM configurations (bhand_grasp frame); seeds: the same S random in-limit
 configurations for every target in both solvers. Success: <= 1 mm and <= 0.01 rad. Compile time is
-reported separately; each library's time is the median of ``--repeats`` warm runs; the last line is JSON. pk runs with 1 torch thread by default (--pk-threads): with
+reported separately; each library's time is the median of ``--repeats`` warm runs; the last line is JSON.
+pk runs with 1 torch thread by default (--pk-threads): with
 torch's default 2 OpenMP threads on this shared 2-core machine pk was 10-40x slower (oversubscription), which
 made earlier ratios look far better than they are.
 """
@@ -21,15 +22,20 @@ def main():
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--max-steps", type=int, default=None, help="LM steps per attempt (default: solve_ik's)")
-    ap.add_argument("--pk-threads", type=int, default=1,
-                    help="torch threads for pk (0: torch default). On this shared 2-core machine the default (2) "
-                         "OpenMP threads oversubscribe and pk runs ~10-40x slower, so 1 is the fair setting")
+    ap.add_argument(
+        "--pk-threads",
+        type=int,
+        default=1,
+        help="torch threads for pk (0: torch default). On this shared 2-core machine the default (2) "
+        "OpenMP threads oversubscribe and pk runs ~10-40x slower, so 1 is the fair setting",
+    )
     args = ap.parse_args()
     n = args.targets
     reps = args.repeats or (1 if args.quick else 3)
 
     t_start = time.perf_counter()
     import jax
+
     from nbvjax import Robot, forward_kinematics
     from nbvjax.kinematics import solve_ik
     from nbvjax.robots import wam_bhand_urdf_path
@@ -59,8 +65,10 @@ def main():
     first = time.perf_counter() - t0
     res, run, cpu = timed(lambda: jax.block_until_ready(solve_ik(robot, "bhand_grasp", T, seeds, **kw)))
     ok = float(np.mean(np.asarray(res.success)))
-    print(f"nbvjax  : {n} targets x {args.seeds} seeds (+ rescue seeds), median of {reps}: {run:.3f} s "
-          f"({n / run:.0f} solutions/s; CPU time {cpu:.3f} s), compile {first - run:.1f} s, success {ok:.4f}")
+    print(
+        f"nbvjax  : {n} targets x {args.seeds} seeds (+ rescue seeds), median of {reps}: {run:.3f} s "
+        f"({n / run:.0f} solutions/s; CPU time {cpu:.3f} s), compile {first - run:.1f} s, success {ok:.4f}"
+    )
 
     import pytorch_kinematics as pk
     import torch
@@ -71,8 +79,13 @@ def main():
     chain = pk.build_serial_chain_from_urdf(open(path).read(), "bhand_grasp")
     arm = [robot.joint_index(j) for j in chain.get_joint_parameter_names()]
     lim = torch.tensor(np.stack([lo[arm], hi[arm]], 1), dtype=torch.float32)
-    ik = pk.PseudoInverseIK(chain, max_iterations=50, retry_configs=torch.tensor(seeds[:, arm]),
-                            joint_limits=lim, early_stopping_any_converged=True)  # fmt: skip
+    ik = pk.PseudoInverseIK(
+        chain,
+        max_iterations=50,
+        retry_configs=torch.tensor(seeds[:, arm]),
+        joint_limits=lim,
+        early_stopping_any_converged=True,
+    )
     Tt = pk.Transform3d(matrix=torch.tensor(T))
     # Warm-up on the same targets: pk torch.compiles its FK/Jacobian/step kernels per batch shape.
     t0 = time.perf_counter()
@@ -87,14 +100,28 @@ def main():
     rot = np.arccos(np.clip((np.einsum("nsij,nij->ns", Ts[..., :3, :3], T[:, :3, :3]) - 1) / 2, -1, 1))
     inlim = np.all((qs >= lo[arm] - 1e-6) & (qs <= hi[arm] + 1e-6), axis=-1)
     pk_ok = float(np.mean(np.any((pos <= 1e-3) & (rot <= 0.01) & inlim, axis=1)))
-    print(f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), compile/warm-up "
-          f"{pk_first - pk_run:.1f} s, success {pk_ok:.4f} (in limits, same criterion)")
+    print(
+        f"pk      : {pk_run:.3f} s ({n / pk_run:.0f} solutions/s; CPU time {pk_cpu:.3f} s), compile/warm-up "
+        f"{pk_first - pk_run:.1f} s, success {pk_ok:.4f} (in limits, same criterion)"
+    )
     out = {
-        "targets": n, "seeds": args.seeds, "repeats": reps, "solutions_per_s": n / run, "success_rate": ok,
-        "compile_s": first - run, "pk_solutions_per_s": n / pk_run, "pk_success_rate": pk_ok,
-        "ratio_vs_pk": pk_run / run, "pk_compile_s": pk_first - pk_run, "cpu_s": cpu, "pk_cpu_s": pk_cpu, "ratio_vs_pk_cpu": pk_cpu / cpu,
-        "total_wall_s": time.perf_counter() - t_start, "device": str(jax.devices()[0]), "torch_threads": torch.get_num_threads(),
-    }  # fmt: skip
+        "targets": n,
+        "seeds": args.seeds,
+        "repeats": reps,
+        "solutions_per_s": n / run,
+        "success_rate": ok,
+        "compile_s": first - run,
+        "pk_solutions_per_s": n / pk_run,
+        "pk_success_rate": pk_ok,
+        "ratio_vs_pk": pk_run / run,
+        "pk_compile_s": pk_first - pk_run,
+        "cpu_s": cpu,
+        "pk_cpu_s": pk_cpu,
+        "ratio_vs_pk_cpu": pk_cpu / cpu,
+        "total_wall_s": time.perf_counter() - t_start,
+        "device": str(jax.devices()[0]),
+        "torch_threads": torch.get_num_threads(),
+    }
     print(json.dumps(out))
 
 

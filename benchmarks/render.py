@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim import HAND, ARM, OBJECT, TABLE, ROOM, object_body, render
+from nbvjax.sim import ARM, HAND, OBJECT, ROOM, TABLE, object_body, render
 from nbvjax.sim.rig import RobotRig
 
 
@@ -58,12 +58,19 @@ def main(argv=None):
     # A camera 0.8 m from the held object, looking slightly down, so object, hand, arm, table and room all show.
     target = hand + np.array([0.0, 0.0, 0.05])
     eye = target + np.array([0.0, -0.75, 0.25])
-    scene = rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target),
-                      table=__import__("nbvjax.sim", fromlist=["Table"]).Table(top_z=target[2] - 0.35, center_xy=(0.0, 0.2)))
+    scene = rig.scene(
+        q,
+        body,
+        T_hand_obj=T_hand_obj,
+        T_world_cam=_look_at(eye, target),
+        table=__import__("nbvjax.sim", fromlist=["Table"]).Table(top_z=target[2] - 0.35, center_xy=(0.0, 0.2)),
+    )
     rng = np.random.default_rng(0)
     frame = render(scene, sensor, rng=rng)  # warm-up: builds the Embree scenes
-    counts = {name: int(np.sum(frame.labels == lab)) for name, lab in
-              (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))}
+    counts = {
+        name: int(np.sum(frame.labels == lab))
+        for name, lab in (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))
+    }
     print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
     results, cpu_ms, faults = {}, {}, {}
     for key, noise, n_threads in ((False, False, threads), (True, True, threads), ("1", True, 1)):
@@ -74,18 +81,34 @@ def main(argv=None):
         results[key] = n / (time.perf_counter() - start)
         cpu_ms[key] = (time.process_time() - cpu) / n * 1000
         faults[key] = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - minflt) / n
-        print(f"noise={noise}, {n_threads} thread(s): {results[key]:.2f} frames/s over {n} frames (640x480), "
-              f"{cpu_ms[key]:.1f} ms CPU per frame")
+        print(
+            f"noise={noise}, {n_threads} thread(s): {results[key]:.2f} frames/s over {n} frames (640x480), "
+            f"{cpu_ms[key]:.1f} ms CPU per frame"
+        )
     start = time.perf_counter()
     for _ in range(max(2, n // 4)):
         rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target))
     scene_s = (time.perf_counter() - start) / max(2, n // 4)
     print(f"scene assembly (FK + occluders): {scene_s * 1000:.1f} ms")
-    print(json.dumps({"frames_per_s": round(results[True], 3), "frames_per_s_noise_free": round(results[False], 3),
-                      "cpu_ms_per_frame": round(cpu_ms[True], 2), "cpu_ms_per_frame_noise_free": round(cpu_ms[False], 2),
-                      "threads": threads, "frames_per_s_1_thread": round(results["1"], 3), "cpu_ms_per_frame_1_thread": round(cpu_ms["1"], 2),
-                      "page_faults_per_frame": round(faults[True], 1),
-                      "width": 640, "height": 480, "frames": n, "scene_ms": round(scene_s * 1000, 2), "labels": counts}))
+    print(
+        json.dumps(
+            {
+                "frames_per_s": round(results[True], 3),
+                "frames_per_s_noise_free": round(results[False], 3),
+                "cpu_ms_per_frame": round(cpu_ms[True], 2),
+                "cpu_ms_per_frame_noise_free": round(cpu_ms[False], 2),
+                "threads": threads,
+                "frames_per_s_1_thread": round(results["1"], 3),
+                "cpu_ms_per_frame_1_thread": round(cpu_ms["1"], 2),
+                "page_faults_per_frame": round(faults[True], 1),
+                "width": 640,
+                "height": 480,
+                "frames": n,
+                "scene_ms": round(scene_s * 1000, 2),
+                "labels": counts,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

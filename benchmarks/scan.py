@@ -84,35 +84,61 @@ def _write_primitives(names: list[str] | None, root: Path) -> list[Path]:
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     from nbvjax.scan import ScanConfig, ScanError, run_scan
 
-    config = ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=seed, stop_coverage=args.stop_coverage)
+    config = ScanConfig(
+        max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=seed, stop_coverage=args.stop_coverage
+    )
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}"
     start = time.perf_counter()
     try:
         result = run_scan(str(mesh_path), config, out=out, progress=False)
     except ScanError as error:
-        return dict(object=mesh_path.parent.name, gain=gain, seed=seed, error=str(error), seconds=time.perf_counter() - start)
+        return dict(
+            object=mesh_path.parent.name, gain=gain, seed=seed, error=str(error), seconds=time.perf_counter() - start
+        )
     st, m = result.state, result.metrics
     from nbvjax.report import views_to
 
-    return dict(object=mesh_path.parent.name, gain=gain, seed=seed, coverage=m["coverage"], fscore_2mm=m["fscore_2mm"],
-                fscore_5mm=m["fscore_5mm"], chamfer_mm=m["chamfer_mm"], views=len(st.views), grasps=len(st.grasps),
-                views_to_95=views_to(st.views, 0.95), seconds=st.seconds, timings=st.timings, stop_reason=st.stop_reason,
-                entropy=[v["mean_entropy"] for v in st.views], coverage_curve=[v["coverage"] for v in st.views],
-                view_grasps=[v["grasp"] for v in st.views], truth_visible=m.get("truth_visible"))  # fmt: skip
+    return dict(
+        object=mesh_path.parent.name,
+        gain=gain,
+        seed=seed,
+        coverage=m["coverage"],
+        fscore_2mm=m["fscore_2mm"],
+        fscore_5mm=m["fscore_5mm"],
+        chamfer_mm=m["chamfer_mm"],
+        views=len(st.views),
+        grasps=len(st.grasps),
+        views_to_95=views_to(st.views, 0.95),
+        seconds=st.seconds,
+        timings=st.timings,
+        stop_reason=st.stop_reason,
+        entropy=[v["mean_entropy"] for v in st.views],
+        coverage_curve=[v["coverage"] for v in st.views],
+        view_grasps=[v["grasp"] for v in st.views],
+        truth_visible=m.get("truth_visible"),
+    )
 
 
 def table(rows: list[dict]) -> str:
-    head = "| object | gain | coverage % | F@2mm | F@5mm | Chamfer mm | views | grasps | views to 95 % | s | integ / plan / IK / render / grasp / eval s |"
+    head = (
+        "| object | gain | coverage % | F@2mm | F@5mm | Chamfer mm | views | grasps | views to 95 % | s "
+        "| integ / plan / IK / render / grasp / eval s |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['object']} | {r['gain']} | error: {r['error']} |" + " |" * 9)
             continue
         t = r["timings"]
-        split = " / ".join(f"{t.get(k, 0.0):.0f}" for k in ("integration", "planning", "ik", "rendering", "grasping", "evaluation"))
-        lines.append(f"| {r['object']} | {r['gain']} | {100 * r['coverage']:.2f} | {r['fscore_2mm']:.3f} | {r['fscore_5mm']:.3f} | "
-                     f"{r['chamfer_mm']:.2f} | {r['views']} | {r['grasps']} | {r['views_to_95'] if r['views_to_95'] else '—'} | "
-                     f"{r['seconds']:.0f} | {split} |")  # fmt: skip
+        split = " / ".join(
+            f"{t.get(k, 0.0):.0f}" for k in ("integration", "planning", "ik", "rendering", "grasping", "evaluation")
+        )
+        lines.append(
+            f"| {r['object']} | {r['gain']} | {100 * r['coverage']:.2f} | {r['fscore_2mm']:.3f} | "
+            f"{r['fscore_5mm']:.3f} | "
+            f"{r['chamfer_mm']:.2f} | {r['views']} | {r['grasps']} | {r['views_to_95'] if r['views_to_95'] else '—'} | "
+            f"{r['seconds']:.0f} | {split} |"
+        )
     return "\n".join(lines)
 
 
@@ -125,7 +151,10 @@ def views_table(rows: list[dict]) -> str:
     for name in dict.fromkeys(r["object"] for r in rows):
         cells = []
         for gain in gains:
-            runs = sorted((r for r in rows if r["object"] == name and r["gain"] == gain and "error" not in r), key=lambda r: r["seed"])
+            runs = sorted(
+                (r for r in rows if r["object"] == name and r["gain"] == gain and "error" not in r),
+                key=lambda r: r["seed"],
+            )
             counts = [r["views_to_95"] for r in runs]
             mean = _mean(counts)
             each = ", ".join(str(c) if c else "—" for c in counts)
@@ -137,27 +166,50 @@ def views_table(rows: list[dict]) -> str:
 def _summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if "error" not in r]
     gains = list(dict.fromkeys(r["gain"] for r in rows))
-    return dict(runs=len(rows), failed=len(rows) - len(ok),
-                min_coverage=min((r["coverage"] for r in ok), default=None),
-                min_fscore_2mm=min((r["fscore_2mm"] for r in ok), default=None),
-                mean_views_to_95={g: _mean([r["views_to_95"] for r in ok if r["gain"] == g]) for g in gains},
-                seconds=sum(r["seconds"] for r in rows))  # fmt: skip
+    return dict(
+        runs=len(rows),
+        failed=len(rows) - len(ok),
+        min_coverage=min((r["coverage"] for r in ok), default=None),
+        min_fscore_2mm=min((r["fscore_2mm"] for r in ok), default=None),
+        mean_views_to_95={g: _mean([r["views_to_95"] for r in ok if r["gain"] == g]) for g in gains},
+        seconds=sum(r["seconds"] for r in rows),
+    )
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", nargs="*", default=None, help="YCB object names (default: all in ../shared/data/ycb)")
+    parser.add_argument(
+        "--objects", nargs="*", default=None, help="YCB object names (default: all in ../shared/data/ycb)"
+    )
     parser.add_argument("--gains", nargs="*", default=["information"], help="view strategies (nbvjax.scan.GAINS)")
     parser.add_argument("--grasps", type=int, default=3)
     parser.add_argument("--max-views", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="/tmp/nbvjax_ycb_runs")
     parser.add_argument("--quick", action="store_true", help="one object (the cracker box), the information gain")
-    parser.add_argument("--stop-coverage", type=float, default=None, help="end each scan at this coverage (view-count comparisons)")
+    parser.add_argument(
+        "--stop-coverage", type=float, default=None, help="end each scan at this coverage (view-count comparisons)"
+    )
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
-    parser.add_argument("--seeds", nargs="*", type=int, default=None, help="run every object and strategy with each seed (default: --seed)")
-    parser.add_argument("--tables-from", nargs="*", default=None, metavar="JSON", help="print the tables of rows saved with --json; run nothing")
-    parser.add_argument("--primitives", action="store_true", help="scan the made-up shapes of _primitives() instead of the YCB meshes; --objects picks among them")
+    parser.add_argument(
+        "--seeds",
+        nargs="*",
+        type=int,
+        default=None,
+        help="run every object and strategy with each seed (default: --seed)",
+    )
+    parser.add_argument(
+        "--tables-from",
+        nargs="*",
+        default=None,
+        metavar="JSON",
+        help="print the tables of rows saved with --json; run nothing",
+    )
+    parser.add_argument(
+        "--primitives",
+        action="store_true",
+        help="scan the made-up shapes of _primitives() instead of the YCB meshes; --objects picks among them",
+    )
     args = parser.parse_args(argv)
     if args.tables_from:
         rows = [row for path in args.tables_from for row in json.loads(Path(path).read_text())]
@@ -201,7 +253,21 @@ def main(argv=None) -> int:
                 # The persistent compilation cache makes the recompiles this costs cheap.
                 jax.clear_caches()
                 rows.append(row)
-                brief = {k: row.get(k) for k in ("object", "gain", "seed", "coverage", "fscore_2mm", "views", "grasps", "views_to_95", "seconds", "error")}
+                brief = {
+                    k: row.get(k)
+                    for k in (
+                        "object",
+                        "gain",
+                        "seed",
+                        "coverage",
+                        "fscore_2mm",
+                        "views",
+                        "grasps",
+                        "views_to_95",
+                        "seconds",
+                        "error",
+                    )
+                }
                 print(json.dumps(brief), flush=True)
                 if args.json:
                     Path(args.json).write_text(json.dumps(rows, indent=1))
@@ -234,7 +300,9 @@ def first_grasp_table(rows: list[dict]) -> str:
     the view that reached 95 %). Rows without ``view_grasps`` (older JSON) are left out."""
     rows = [r for r in rows if "error" not in r and r.get("view_grasps")]
     gains = list(dict.fromkeys(r["gain"] for r in rows))
-    head = "| object | " + " | ".join(f"{g}: grasp reaching 95 % · first-grasp views · coverage %" for g in gains) + " |"
+    head = (
+        "| object | " + " | ".join(f"{g}: grasp reaching 95 % · first-grasp views · coverage %" for g in gains) + " |"
+    )
     lines = [head, "|" + "---|" * (len(gains) + 1)]
     for name in dict.fromkeys(r["object"] for r in rows):
         cells = []
@@ -258,7 +326,10 @@ def paired_table(rows: list[dict], reference: str = "information") -> str:
 
     ok = [r for r in rows if "error" not in r]
     views = {(r["gain"], r["object"], r["seed"]): r["views_to_95"] for r in ok}
-    head = f"| {reference} against | pairs | {reference} fewer / same / more | mean difference (views) | objects with a lower mean | Wilcoxon p (one-sided) |"
+    head = (
+        f"| {reference} against | pairs | {reference} fewer / same / more | mean difference (views) "
+        "| objects with a lower mean | Wilcoxon p (one-sided) |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for other in dict.fromkeys(r["gain"] for r in ok):
         if other == reference:
@@ -276,7 +347,10 @@ def paired_table(rows: list[dict], reference: str = "information") -> str:
             lower += int(_mean(mine) is not None and (_mean(theirs) is None or _mean(mine) < _mean(theirs)))
         p = wilcoxon(diffs, alternative="greater").pvalue if any(diffs) else float("nan")
         mean = f"{_mean(diffs):+.2f}" if diffs else "—"
-        lines.append(f"| {other} | {len(keys)} | {fewer} / {len(keys) - fewer - more} / {more} | {mean} | {lower} of {len(objects)} | {p:.2g} |")
+        lines.append(
+            f"| {other} | {len(keys)} | {fewer} / {len(keys) - fewer - more} / {more} | "
+            f"{mean} | {lower} of {len(objects)} | {p:.2g} |"
+        )
     return "\n".join(lines)
 
 

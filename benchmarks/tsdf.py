@@ -84,9 +84,12 @@ def open3d_runner(make, intr, depths, poses, max_range):
     K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
     colour = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
     frames = [
-        (o3d.geometry.RGBDImage.create_from_color_and_depth(
-            colour, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=max_range, convert_rgb_to_intensity=False),
-         np.linalg.inv(T))
+        (
+            o3d.geometry.RGBDImage.create_from_color_and_depth(
+                colour, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=max_range, convert_rgb_to_intensity=False
+            ),
+            np.linalg.inv(T),
+        )
         for d, T in zip(depths, poses)
     ]
 
@@ -109,24 +112,45 @@ def run_case(name, intr, depths, poses, lower, resolution, voxel, trunc, repeats
     no_colour = o3d.pipelines.integration.TSDFVolumeColorType.NoColor
     uniform_once = open3d_runner(
         lambda: o3d.pipelines.integration.UniformTSDFVolume(
-            length=resolution * voxel, resolution=resolution, sdf_trunc=trunc, color_type=no_colour,
-            origin=np.asarray(lower, np.float64).reshape(3, 1)),
-        intr, depths, poses, sensor.max_range)
+            length=resolution * voxel,
+            resolution=resolution,
+            sdf_trunc=trunc,
+            color_type=no_colour,
+            origin=np.asarray(lower, np.float64).reshape(3, 1),
+        ),
+        intr,
+        depths,
+        poses,
+        sensor.max_range,
+    )
     scalable_once = open3d_runner(
         lambda: o3d.pipelines.integration.ScalableTSDFVolume(voxel_length=voxel, sdf_trunc=trunc, color_type=no_colour),
-        intr, depths, poses, sensor.max_range)
+        intr,
+        depths,
+        poses,
+        sensor.max_range,
+    )
     times = {"ours": [], "uniform": [], "scalable": []}
     for _ in range(repeats):
         for key, once in (("ours", ours_once), ("uniform", uniform_once), ("scalable", scalable_once)):
             times[key].append(1000 * once() / len(depths))
     ours, uniform, scalable = (min(times[k]) for k in ("ours", "uniform", "scalable"))
     medians = {k: float(np.median(v)) for k, v in times.items()}
-    print(f"{name:<28} {resolution:>4}^3 {len(depths):>4} frames | nbvjax {ours:8.2f} ms/frame "
-          f"(compile {compile_s:.1f} s) | Open3D uniform {uniform:8.2f} | scalable {scalable:8.2f} | "
-          f"ours/uniform {ours / uniform:5.2f} ours/scalable {ours / scalable:5.2f} "
-          f"(medians {medians['ours']:.1f} / {medians['uniform']:.1f} / {medians['scalable']:.1f})")
-    return dict(ms=ours, uniform=uniform, scalable=scalable, compile_s=compile_s, frames=len(depths),
-                resolution=resolution, medians=medians)
+    print(
+        f"{name:<28} {resolution:>4}^3 {len(depths):>4} frames | nbvjax {ours:8.2f} ms/frame "
+        f"(compile {compile_s:.1f} s) | Open3D uniform {uniform:8.2f} | scalable {scalable:8.2f} | "
+        f"ours/uniform {ours / uniform:5.2f} ours/scalable {ours / scalable:5.2f} "
+        f"(medians {medians['ours']:.1f} / {medians['uniform']:.1f} / {medians['scalable']:.1f})"
+    )
+    return dict(
+        ms=ours,
+        uniform=uniform,
+        scalable=scalable,
+        compile_s=compile_s,
+        frames=len(depths),
+        resolution=resolution,
+        medians=medians,
+    )
 
 
 def main():
@@ -135,15 +159,25 @@ def main():
     args = parser.parse_args()
     n_frames, repeats = (8, 5) if args.quick else (40, 5)
     intr = Intrinsics.primesense()
-    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}, open3d {o3d.__version__}")
+    print(
+        f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), "
+        f"jax {jax.__version__}, open3d {o3d.__version__}"
+    )
     depths, poses = sphere_in_room_frames(intr, n_frames)
     obj = run_case("object scale (2 mm)", intr, depths, poses, np.full(3, -0.128), 128, 0.002, 0.008, repeats)
     result = dict(
-        ms_per_frame=obj["ms"], open3d_uniform_ms=obj["uniform"], open3d_scalable_ms=obj["scalable"],
-        ratio_vs_uniform=obj["ms"] / obj["uniform"], ratio_vs_scalable=obj["ms"] / obj["scalable"],
-        compile_s=obj["compile_s"], frames=obj["frames"], grid=[128, 128, 128], voxel_m=0.002,
+        ms_per_frame=obj["ms"],
+        open3d_uniform_ms=obj["uniform"],
+        open3d_scalable_ms=obj["scalable"],
+        ratio_vs_uniform=obj["ms"] / obj["uniform"],
+        ratio_vs_scalable=obj["ms"] / obj["scalable"],
+        compile_s=obj["compile_s"],
+        frames=obj["frames"],
+        grid=[128, 128, 128],
+        voxel_m=0.002,
         median_ratio_vs_uniform=obj["medians"]["ours"] / obj["medians"]["uniform"],
-        device=jax.devices()[0].device_kind, backend=jax.default_backend(),
+        device=jax.devices()[0].device_kind,
+        backend=jax.default_backend(),
     )
     scenes = seven_scenes()
     if scenes is not None:
@@ -161,9 +195,12 @@ def main():
         res = int(np.ceil(np.max(np.percentile(pts, 99.5, axis=0) + 0.1 - lower) / 0.02 / 8)) * 8  # whole 8^3 bricks
         sev = run_case("7-Scenes heads (2 cm)", s_intr, s_depths, s_poses, lower, res, 0.02, 0.06, repeats)
         result.update(
-            seven_scenes_ms_per_frame=sev["ms"], seven_scenes_open3d_uniform_ms=sev["uniform"],
-            seven_scenes_open3d_scalable_ms=sev["scalable"], seven_scenes_ratio_vs_uniform=sev["ms"] / sev["uniform"],
-            seven_scenes_ratio_vs_scalable=sev["ms"] / sev["scalable"], seven_scenes_grid=[res] * 3,
+            seven_scenes_ms_per_frame=sev["ms"],
+            seven_scenes_open3d_uniform_ms=sev["uniform"],
+            seven_scenes_open3d_scalable_ms=sev["scalable"],
+            seven_scenes_ratio_vs_uniform=sev["ms"] / sev["uniform"],
+            seven_scenes_ratio_vs_scalable=sev["ms"] / sev["scalable"],
+            seven_scenes_grid=[res] * 3,
             seven_scenes_median_ratio_vs_uniform=sev["medians"]["ours"] / sev["medians"]["uniform"],
         )
     else:

@@ -46,7 +46,9 @@ def _covered(scanner, state, n_samples: int):
     from nbvjax.metrics import covered_samples
     from nbvjax.surface import extract_mesh
 
-    return covered_samples(scanner.mesh, extract_mesh(state.volume), float(state.volume.voxel_size), n_samples=n_samples)
+    return covered_samples(
+        scanner.mesh, extract_mesh(state.volume), float(state.volume.voxel_size), n_samples=n_samples
+    )
 
 
 def _hand_in_object_frame(scanner, state, q):
@@ -61,7 +63,9 @@ def _hand_in_object_frame(scanner, state, q):
     q = jnp.asarray(q, jnp.float32)
     T_root_hand = np.asarray(link_poses(scanner.robot, q, ("bhand_grasp",))[0], np.float64)
     T_obj_root = np.linalg.inv(np.asarray(state.T_hand_obj)) @ np.linalg.inv(T_root_hand)
-    return transform_occluder(jaxlie.SE3.from_matrix(jnp.asarray(T_obj_root, jnp.float32)), manipulator_occluder(scanner.robot, q))
+    return transform_occluder(
+        jaxlie.SE3.from_matrix(jnp.asarray(T_obj_root, jnp.float32)), manipulator_occluder(scanner.robot, q)
+    )
 
 
 def _hand_distance(scanner, state, points):
@@ -84,8 +88,13 @@ def _model_rays_to(scanner, state, table, i, points) -> dict:
 
     stride = scanner.config.stride
     T = np.asarray(table.T_obj_cam[i], np.float64)
-    image = gain_image(surface_field(state.volume), jnp.asarray(T, jnp.float32), scanner.sensor,
-                       _hand_in_object_frame(scanner, state, table.q[i]), stride=stride)  # fmt: skip
+    image = gain_image(
+        surface_field(state.volume),
+        jnp.asarray(T, jnp.float32),
+        scanner.sensor,
+        _hand_in_object_frame(scanner, state, table.q[i]),
+        stride=stride,
+    )
     intr = scanner.sensor.intrinsics
     p = (np.asarray(points, np.float64) - T[:3, 3]) @ T[:3, :3]  # camera frame
     rows, cols = np.asarray(image.reason).shape
@@ -94,9 +103,12 @@ def _model_rays_to(scanner, state, table, i, points) -> dict:
     reason = np.asarray(image.reason)[r, c]
     hit = reason != NO_HIT
     depth_gap = (np.asarray(image.depth)[r, c] - p[:, 2])[hit]
-    return dict(points=int(len(p)), by_reason={name: int(np.sum(reason == k)) for k, name in enumerate(REASONS)},
-                hole_filled=int(np.sum(is_hole_filled(np.asarray(image.variance)[r, c]))),
-                median_depth_gap_mm=float(1e3 * np.median(depth_gap)) if depth_gap.size else None)  # fmt: skip
+    return dict(
+        points=len(p),
+        by_reason={name: int(np.sum(reason == k)) for k, name in enumerate(REASONS)},
+        hole_filled=int(np.sum(is_hole_filled(np.asarray(image.variance)[r, c]))),
+        median_depth_gap_mm=float(1e3 * np.median(depth_gap)) if depth_gap.size else None,
+    )
 
 
 def _ranks(x):
@@ -122,9 +134,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--object", default="003_cracker_box", help="YCB object name (../shared/data/ycb) or mesh path")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--views", type=int, default=4, help="views of the first grasp taken before the candidates are compared")
-    parser.add_argument("--candidates", type=int, default=None,
-                        help="take only this many candidates, the best by eq. (9) score, plus planetarium's choice (default: all)")
+    parser.add_argument(
+        "--views", type=int, default=4, help="views of the first grasp taken before the candidates are compared"
+    )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=None,
+        help="take only this many candidates, the best by eq. (9) score, plus planetarium's choice (default: all)",
+    )
     parser.add_argument("--quick", action="store_true", help="--views 2 --candidates 8")
     parser.add_argument("--json", default=None, help="also write every candidate's row to this JSON file")
     args = parser.parse_args(argv)
@@ -149,14 +167,20 @@ def main(argv=None) -> int:
     while len(state.views) < args.views and not state.done:
         scanner.step(state)
     if len(state.views) < args.views or state.phase != "views":
-        print(f"the first grasp ended after {len(state.views)} views ({state.stop_reason or state.phase}); nothing to compare", file=sys.stderr)
+        print(
+            f"the first grasp ended after {len(state.views)} views "
+            f"({state.stop_reason or state.phase}); nothing to compare",
+            file=sys.stderr,
+        )
         return 1
 
     points, covered_before = _covered(scanner, state, config.n_eval_samples)
     uncovered = ~covered_before
     base = float(covered_before.mean())
-    selections = {name: scanner.plan_view(state, gain=gain) for name, gain in
-                  (("information", "information"), ("hole part", _hole_part), ("planetarium", "planetarium"))}  # fmt: skip
+    selections = {
+        name: scanner.plan_view(state, gain=gain)
+        for name, gain in (("information", "information"), ("hole part", _hole_part), ("planetarium", "planetarium"))
+    }
     table = selections["information"].table
     eligible = np.flatnonzero(np.asarray(table.allowed) & np.asarray(table.reachable))
     cost = np.asarray(table.motion_cost, np.float64)
@@ -173,21 +197,35 @@ def main(argv=None) -> int:
         scanner.fuse_motion(end, q_to, q_from=q_to)
         scanner.fuse_motion(move, q_to)
         covered_by_end[int(i)] = _covered(scanner, end, config.n_eval_samples)[1]
-        row = dict(index=int(i), cost_s=float(cost[i]), added_end=float(covered_by_end[int(i)].mean()) - base,
-                   added_move=float(_covered(scanner, move, config.n_eval_samples)[1].mean()) - base)
+        row = dict(
+            index=int(i),
+            cost_s=float(cost[i]),
+            added_end=float(covered_by_end[int(i)].mean()) - base,
+            added_move=float(_covered(scanner, move, config.n_eval_samples)[1].mean()) - base,
+        )
         row.update({name: float(np.asarray(sel.table.quality)[i]) for name, sel in selections.items()})
         rows.append(row)
         print(json.dumps(row), flush=True)
 
-    columns = {n: np.array([r[n] for r in rows]) for n in ("information", "hole part", "planetarium", "added_end", "added_move")}
+    columns = {
+        n: np.array([r[n] for r in rows])
+        for n in ("information", "hole part", "planetarium", "added_end", "added_move")
+    }
     corr = _correlations(columns)
     hand = _hand_distance(scanner, state, points[uncovered])
-    near, beside = (float(np.mean(hand < 0.01)), float(np.mean((hand >= 0.01) & (hand < 0.03)))) if hand.size else (0.0, 0.0)
+    near, beside = (
+        (float(np.mean(hand < 0.01)), float(np.mean((hand >= 0.01) & (hand < 0.03)))) if hand.size else (0.0, 0.0)
+    )
     print()
-    print(f"{path.parent.name if path.name == 'nontextured.stl' else path.name}, seed {args.seed}: coverage {100 * base:.2f} % after "
-          f"{len(state.views)} views; {len(rows)} candidates")  # fmt: skip
-    print(f"uncovered truth surface: {100 * uncovered.mean():.2f} % of the area; of it {100 * near:.0f} % within 1 cm "
-          f"of the hand, {100 * beside:.0f} % within 1-3 cm")  # fmt: skip
+    print(
+        f"{path.parent.name if path.name == 'nontextured.stl' else path.name}, seed {args.seed}: "
+        f"coverage {100 * base:.2f} % after "
+        f"{len(state.views)} views; {len(rows)} candidates"
+    )
+    print(
+        f"uncovered truth surface: {100 * uncovered.mean():.2f} % of the area; of it {100 * near:.0f} % within 1 cm "
+        f"of the hand, {100 * beside:.0f} % within 1-3 cm"
+    )
     print(_matrix_text("Pearson", corr["names"], corr["pearson"]))
     print(_matrix_text("Spearman", corr["names"], corr["spearman"]))
     by = {r["index"]: r for r in rows}
@@ -199,21 +237,42 @@ def main(argv=None) -> int:
         choices[name] = k
         r = by[k]
         share = f", hole part {r['hole part'] / r['information']:.0%} of its eq. (9)" if r["information"] > 0 else ""
-        print(f"{name} would take candidate {k}: adds {100 * r['added_move']:.2f} % (end frame alone {100 * r['added_end']:.2f} %){share}")
+        print(
+            f"{name} would take candidate {k}: adds {100 * r['added_move']:.2f} % "
+            f"(end frame alone {100 * r['added_end']:.2f} %){share}"
+        )
     best = max(rows, key=lambda r: r["added_move"])
-    print(f"best in hindsight: candidate {best['index']}: adds {100 * best['added_move']:.2f} % (end frame {100 * best['added_end']:.2f} %), "
-          f"eq. (9) {best['information']:.4f}, rank {int(np.sum(columns['information'] > best['information'])) + 1} of {len(rows)} by eq. (9)")  # fmt: skip
+    print(
+        f"best in hindsight: candidate {best['index']}: adds {100 * best['added_move']:.2f} % "
+        f"(end frame {100 * best['added_end']:.2f} %), "
+        f"eq. (9) {best['information']:.4f}, "
+        f"rank {int(np.sum(columns['information'] > best['information'])) + 1} of {len(rows)} by eq. (9)"
+    )
     # The surface the best view revealed: where the model put it, and why eq. (9) did (not) count it.
     model_rays = _model_rays_to(scanner, state, table, best["index"], points[uncovered & covered_by_end[best["index"]]])
-    print(f"its end frame covers {model_rays['points']} truth samples that were uncovered; along their rays the model predicted: "
-          f"{model_rays['by_reason']}, {model_rays['hole_filled']} on hole-filled surface, the model's hit a median "
-          f"{abs(model_rays['median_depth_gap_mm']):.1f} mm {'nearer than' if model_rays['median_depth_gap_mm'] < 0 else 'beyond'} "
-          f"the truth" if model_rays["median_depth_gap_mm"] is not None else
-          f"its end frame covers {model_rays['points']} truth samples that were uncovered")  # fmt: skip
-    summary = dict(object=str(path), seed=args.seed, views=len(state.views), coverage=base, candidates=len(rows), correlations=corr,
-                   choices={name: dict(index=k, added_move=by[k]["added_move"]) for name, k in choices.items()},
-                   best=dict(index=best["index"], added_move=best["added_move"]), uncovered=float(uncovered.mean()),
-                   uncovered_within_1cm_of_hand=near, best_view_model_rays=model_rays)  # fmt: skip
+    print(
+        f"its end frame covers {model_rays['points']} truth samples that were uncovered; "
+        f"along their rays the model predicted: "
+        f"{model_rays['by_reason']}, {model_rays['hole_filled']} on hole-filled surface, the model's hit a median "
+        f"{abs(model_rays['median_depth_gap_mm']):.1f} mm "
+        f"{'nearer than' if model_rays['median_depth_gap_mm'] < 0 else 'beyond'} "
+        f"the truth"
+        if model_rays["median_depth_gap_mm"] is not None
+        else f"its end frame covers {model_rays['points']} truth samples that were uncovered"
+    )
+    summary = dict(
+        object=str(path),
+        seed=args.seed,
+        views=len(state.views),
+        coverage=base,
+        candidates=len(rows),
+        correlations=corr,
+        choices={name: dict(index=k, added_move=by[k]["added_move"]) for name, k in choices.items()},
+        best=dict(index=best["index"], added_move=best["added_move"]),
+        uncovered=float(uncovered.mean()),
+        uncovered_within_1cm_of_hand=near,
+        best_view_model_rays=model_rays,
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(dict(summary, rows=rows)))
     print(json.dumps(summary))

@@ -7,8 +7,8 @@ View Manipulation Planning" (ICRA 2011) as pure, jit-able functions over equinox
 from nbvjax.camera import Intrinsics, look_at, pixel_rays, project
 from nbvjax.kinematics import Robot, forward_kinematics
 from nbvjax.sensor import DepthSensor
-from nbvjax.volume import Volume, integrate, integrate_frames
 from nbvjax.surface import ConfidenceMesh, extract_mesh
+from nbvjax.volume import Volume, integrate, integrate_frames
 
 __all__ = [
     "ConfidenceMesh",

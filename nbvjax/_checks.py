@@ -38,8 +38,10 @@ def as_float_array(value, name: str, shape: tuple | None = None):
 def as_vector3(value, name: str) -> np.ndarray:
     """A finite real 3-vector (ints allowed) as float64, or a ValueError naming ``name``."""
     arr = np.asarray(value)
-    require(np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating),
-            f"{name} must be a real 3-vector, got dtype {arr.dtype}")
+    require(
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating),
+        f"{name} must be a real 3-vector, got dtype {arr.dtype}",
+    )
     require(arr.shape == (3,), f"{name} must have shape (3,), got {arr.shape}")
     arr = arr.astype(np.float64)
     require(np.all(np.isfinite(arr)), f"{name} must be finite, got {arr}")
@@ -56,7 +58,10 @@ def check_rigid(T, name: str, batch_ndim: int | None = None, tol: float = 1e-3) 
         matrix = T.as_matrix()
     else:
         matrix = as_float_array(T, name)
-        require(matrix.ndim >= 2 and matrix.shape[-2:] == (4, 4), f"{name} must have shape (..., 4, 4), got {tuple(matrix.shape)}")
+        require(
+            matrix.ndim >= 2 and matrix.shape[-2:] == (4, 4),
+            f"{name} must have shape (..., 4, 4), got {tuple(matrix.shape)}",
+        )
     if batch_ndim is not None:
         expected = "(" + "N, " * batch_ndim + "4, 4)"
         require(matrix.ndim == batch_ndim + 2, f"{name} must have shape {expected}, got {tuple(matrix.shape)}")
@@ -66,8 +71,13 @@ def check_rigid(T, name: str, batch_ndim: int | None = None, tol: float = 1e-3) 
         require(np.allclose(m[..., 3, :], [0, 0, 0, 1], atol=tol), f"{name} must have last row (0, 0, 0, 1)")
         R = m[..., :3, :3]
         eye = np.broadcast_to(np.eye(3), R.shape)
-        require(np.allclose(np.swapaxes(R, -1, -2) @ R, eye, atol=tol), f"{name} is not rigid: its rotation block is not orthonormal")
-        require(np.all(np.linalg.det(R) > 0), f"{name} is not rigid: its rotation block has determinant -1 (a reflection)")
+        require(
+            np.allclose(np.swapaxes(R, -1, -2) @ R, eye, atol=tol),
+            f"{name} is not rigid: its rotation block is not orthonormal",
+        )
+        require(
+            np.all(np.linalg.det(R) > 0), f"{name} is not rigid: its rotation block has determinant -1 (a reflection)"
+        )
     if isinstance(T, jaxlie.SE3):
         return T
     return jaxlie.SE3.from_matrix(matrix)

@@ -79,7 +79,7 @@ class FrameTables(eqx.Module):
     any_valid: jax.Array
 
     @classmethod
-    def from_pixels(cls, depth, valid, variance, carve_only, behind) -> "FrameTables":
+    def from_pixels(cls, depth, valid, variance, carve_only, behind) -> FrameTables:
         precision = jnp.where(valid & carve_only, -1.0, jnp.where(valid, 1.0 / variance, 0.0))
         reach = jnp.where(valid, behind, 0.0)
         depth = jnp.where(valid, depth, 0.0)
@@ -111,7 +111,7 @@ def _in_memory(pred, fn, otherwise=None):
     gather, as scalar code (about 3x slower per voxel than these separate vectorised passes).
     """
     if otherwise is None:
-        otherwise = lambda: tuple(jnp.zeros(a.shape, a.dtype) for a in jax.eval_shape(fn))  # noqa: E731
+        otherwise = lambda: tuple(jnp.zeros(a.shape, a.dtype) for a in jax.eval_shape(fn))
     return jax.lax.cond(pred, fn, otherwise)
 
 
@@ -254,7 +254,7 @@ def _rect_reduce(table, op, r0, r1, c0, c1):
     short = jnp.minimum(rows, cols)
     level = jnp.clip(jnp.floor(jnp.log2(short.astype(jnp.float32))).astype(jnp.int32), 0, SPARSE_LEVELS)
     size = jnp.left_shift(1, level)
-    ok = (jnp.maximum(rows, cols) <= 4 * size)
+    ok = jnp.maximum(rows, cols) <= 4 * size
     starts_r = [r0 + ((rows - size) * m) // 3 for m in range(4)]
     starts_c = [c0 + ((cols - size) * m) // 3 for m in range(4)]
     result = None
@@ -271,7 +271,10 @@ def classify_bricks(volume, intr, T_obj_cam, tables: FrameTables):
     origin, R = _affine(volume, T_obj_cam)
     vs = volume.voxel_size
     # The 8 corner voxels of each brick, by the per-voxel rule's own formula (same rounding).
-    first = [(jnp.arange(n, dtype=jnp.float32) * BRICK).reshape([-1 if a == b else 1 for b in range(3)]) for a, n in enumerate(nb)]
+    first = [
+        (jnp.arange(n, dtype=jnp.float32) * BRICK).reshape([-1 if a == b else 1 for b in range(3)])
+        for a, n in enumerate(nb)
+    ]
     us, vs_, zs = [], [], []
     for ci in (0, BRICK - 1):
         for cj in (0, BRICK - 1):
@@ -330,7 +333,8 @@ def _over_bricks(grids, selected, voxel_fn, chunk: int):
     order = jnp.nonzero(flags, size=n_padded, fill_value=n_bricks)[0]
     local = np.indices((BRICK,) * 3).reshape(3, 1, BRICK**3).astype(np.int32)  # (3, 1, 512)
     dnums = jax.lax.ScatterDimensionNumbers(
-        update_window_dims=(1, 2, 3), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1, 2))
+        update_window_dims=(1, 2, 3), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1, 2)
+    )
 
     def update(c, carry):
         state, out_flags = carry
@@ -343,8 +347,15 @@ def _over_bricks(grids, selected, voxel_fn, chunk: int):
         pick = lambda a: jax.vmap(brick, in_axes=(None, 0, 0, 0))(a, *starts).reshape(chunk, BRICK**3)
         new, brick_flags = voxel_fn(indices, lambda: tuple(pick(a) for a in state))
         corner = jnp.stack([bi * BRICK, bj * BRICK, bk * BRICK], axis=-1)
-        put = lambda a, vals: jax.lax.scatter(a, corner, vals.reshape(chunk, BRICK, BRICK, BRICK), dnums,
-                                              indices_are_sorted=True, unique_indices=True, mode="drop")
+        put = lambda a, vals: jax.lax.scatter(
+            a,
+            corner,
+            vals.reshape(chunk, BRICK, BRICK, BRICK),
+            dnums,
+            indices_are_sorted=True,
+            unique_indices=True,
+            mode="drop",
+        )
         return tuple(put(a, v) for a, v in zip(state, new)), out_flags.at[b].set(brick_flags, mode="drop")
 
     carry = (tuple(grids), jnp.zeros(n_bricks, bool))

@@ -29,8 +29,9 @@ def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, np.cross(n, t1)
 
 
-def contact_wrenches(points, normals, center, torque_scale: float, mu: float = 0.5, n_edges: int = 8,
-                     torsion: float = 0.005) -> np.ndarray:
+def contact_wrenches(
+    points, normals, center, torque_scale: float, mu: float = 0.5, n_edges: int = 8, torsion: float = 0.005
+) -> np.ndarray:
     """Wrench primitives ``(k * (n_edges + 2 [if torsion > 0]), 6)`` of k soft-finger contacts.
 
     ``points`` (k, 3) m and outward unit ``normals`` (k, 3); the applied force is along -normal. Rows:
@@ -54,7 +55,9 @@ def contact_wrenches(points, normals, center, torque_scale: float, mu: float = 0
         fn = -n[:, None, :]
         base = np.cross(r, fn) / torque_scale
         spin = (torsion / torque_scale) * n[:, None, :]
-        w.append(np.concatenate([np.repeat(fn, 2, axis=1), np.concatenate([base + spin, base - spin], axis=1)], axis=-1))
+        w.append(
+            np.concatenate([np.repeat(fn, 2, axis=1), np.concatenate([base + spin, base - spin], axis=1)], axis=-1)
+        )
     return np.concatenate(w, axis=1).reshape(-1, 6)
 
 
@@ -75,7 +78,8 @@ def epsilon_from_wrenches(wrenches) -> float:
     return eps if eps > 1e-12 else 0.0
 
 
-def epsilon_quality(points, normals, center, torque_scale: float, mu: float = 0.5, n_edges: int = 8,
-                    torsion: float = 0.005) -> float:
+def epsilon_quality(
+    points, normals, center, torque_scale: float, mu: float = 0.5, n_edges: int = 8, torsion: float = 0.005
+) -> float:
     """Ferrari-Canny epsilon of soft-finger contacts (see the module docstring); 0 without force closure."""
     return epsilon_from_wrenches(contact_wrenches(points, normals, center, torque_scale, mu, n_edges, torsion))

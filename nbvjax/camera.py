@@ -12,7 +12,7 @@ import jaxlie
 import numpy as np
 from jaxtyping import Array, Float
 
-from nbvjax._checks import as_float_array, require
+from nbvjax._checks import require
 
 
 class Intrinsics(eqx.Module):
@@ -42,12 +42,12 @@ class Intrinsics(eqx.Module):
             )
 
     @classmethod
-    def primesense(cls) -> "Intrinsics":
+    def primesense(cls) -> Intrinsics:
         """PrimeSense reference design / Kinect v1 depth camera, 640×480 (shared/facts.md)."""
         return cls(525.0, 525.0, 319.5, 239.5, 640, 480)
 
     @classmethod
-    def from_matrix(cls, K, width: int, height: int) -> "Intrinsics":
+    def from_matrix(cls, K, width: int, height: int) -> Intrinsics:
         """From a 3×3 camera matrix K."""
         K = np.asarray(K, dtype=np.float64)
         require(K.shape == (3, 3), f"K must have shape (3, 3), got {K.shape}")
@@ -58,7 +58,9 @@ class Intrinsics(eqx.Module):
 
     def strided_shape(self, stride: int) -> tuple[int, int]:
         """(rows, cols) of the ray grid when one ray stands for a ``stride``×``stride`` pixel block."""
-        require(isinstance(stride, (int, np.integer)) and stride >= 1, f"stride must be an integer >= 1, got {stride!r}")
+        require(
+            isinstance(stride, (int, np.integer)) and stride >= 1, f"stride must be an integer >= 1, got {stride!r}"
+        )
         return self.height // stride, self.width // stride
 
 
@@ -86,7 +88,9 @@ def pixel_rays(intrinsics: Intrinsics, stride: int = 1, normalize: bool = False)
     return rays
 
 
-def project(intrinsics: Intrinsics, points_cam: Float[Array, "*batch 3"]) -> tuple[Float[Array, "*batch 2"], Float[Array, " *batch"]]:
+def project(
+    intrinsics: Intrinsics, points_cam: Float[Array, "*batch 3"]
+) -> tuple[Float[Array, "*batch 2"], Float[Array, " *batch"]]:
     """Project camera-frame points to pixel coordinates (u, v); also returns their z-depth (m).
 
     Points with z <= 0 get non-finite-free but meaningless pixel coordinates: mask them with ``z > 0``.
@@ -103,7 +107,7 @@ def look_at(
     roll: Float[Array, " *batch"] | float,
     distance: Float[Array, " *batch"] | float,
     target: Float[Array, "*batch 3"] | None = None,
-    up: Float[Array, "3"] | None = None,
+    up: Float[Array, 3] | None = None,
 ) -> jaxlie.SE3:
     """Camera pose ``T_frame_cam`` looking along ``direction`` at ``target`` from ``distance`` metres.
 

@@ -28,15 +28,24 @@ def _summary_table(result) -> str:
     s, m = result.state, result.metrics
     t = s.timings
     rows = [
-        ("object", s.object_name), ("gain", s.config.gain), ("seed", s.config.seed),
-        ("grasps", len(s.grasps)), ("views", len(s.views)), ("stopped", s.stop_reason),
-        ("coverage", f"{100 * m['coverage']:.2f} %"), ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
-        ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"), ("Chamfer", f"{m['chamfer_mm']:.2f} mm"),
+        ("object", s.object_name),
+        ("gain", s.config.gain),
+        ("seed", s.config.seed),
+        ("grasps", len(s.grasps)),
+        ("views", len(s.views)),
+        ("stopped", s.stop_reason),
+        ("coverage", f"{100 * m['coverage']:.2f} %"),
+        ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
+        ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"),
+        ("Chamfer", f"{m['chamfer_mm']:.2f} mm"),
         ("mean entropy", f"{m['mean_entropy']:.3f} nats"),
-        ("truth visible", f"{100 * m['truth_visible']:.2f} % of its area"
-                          + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored")),
+        (
+            "truth visible",
+            f"{100 * m['truth_visible']:.2f} % of its area"
+            + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored"),
+        ),
         ("seconds", f"{s.seconds:.1f}"),
-    ] + [(f"  {k}", f"{v:.1f} s") for k, v in t.items()]  # fmt: skip
+    ] + [(f"  {k}", f"{v:.1f} s") for k, v in t.items()]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     if result.out is not None:
@@ -49,8 +58,14 @@ def scan_config(args):
     from nbvjax.scan import ScanConfig
 
     extra = dict(t_q_final_per_area=None) if args.paper_stop else {}
-    return ScanConfig(max_grasps=args.grasps, max_views=args.max_views, gain=args.gain, seed=args.seed,
-                      evaluate_views=not args.no_eval_views, **extra)  # fmt: skip
+    return ScanConfig(
+        max_grasps=args.grasps,
+        max_views=args.max_views,
+        gain=args.gain,
+        seed=args.seed,
+        evaluate_views=not args.no_eval_views,
+        **extra,
+    )
 
 
 def _scan(args) -> int:
@@ -90,21 +105,40 @@ def _view(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011).")
+    parser = argparse.ArgumentParser(
+        prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011)."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     scan = sub.add_parser("scan", help="run the autonomous modeling loop in simulation")
-    scan.add_argument("--object", default=None, metavar="PATH_OR_NAME",
-                      help="mesh file or built-in object (box, pill_bottle, bottle, mug); default: box")
-    scan.add_argument("--grasps", type=int, default=3, metavar="N", help="grasps in all, the first included (default 3)")
+    scan.add_argument(
+        "--object",
+        default=None,
+        metavar="PATH_OR_NAME",
+        help="mesh file or built-in object (box, pill_bottle, bottle, mug); default: box",
+    )
+    scan.add_argument(
+        "--grasps", type=int, default=3, metavar="N", help="grasps in all, the first included (default 3)"
+    )
     scan.add_argument("--max-views", type=int, default=30, metavar="N", help="views in all (default 30)")
-    scan.add_argument("--gain", default="information", metavar="NAME",
-                      help="information (eq. 9), unknown_area, average_entropy, random or planetarium")
+    scan.add_argument(
+        "--gain",
+        default="information",
+        metavar="NAME",
+        help="information (eq. 9), unknown_area, average_entropy, random or planetarium",
+    )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
-    scan.add_argument("--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)")
+    scan.add_argument(
+        "--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)"
+    )
     scan.add_argument("--resume", action="store_true", help="continue the scan saved in --out")
-    scan.add_argument("--paper-stop", action="store_true",
-                      help="the paper's termination only: t_q for every grasp, no completion threshold scaled by the object")
-    scan.add_argument("--no-eval-views", action="store_true", help="measure coverage only at the end, not after every view")
+    scan.add_argument(
+        "--paper-stop",
+        action="store_true",
+        help="the paper's termination only: t_q for every grasp, no completion threshold scaled by the object",
+    )
+    scan.add_argument(
+        "--no-eval-views", action="store_true", help="measure coverage only at the end, not after every view"
+    )
     scan.add_argument("--view", action="store_true", help="open the result in the browser viewer afterwards")
     scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")
     scan.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -26,7 +26,7 @@ style), ``average_entropy`` (mean surface entropy over counted rays, Isler et al
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -39,7 +39,16 @@ from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import Intrinsics
 from nbvjax.geometry import Occluder
 from nbvjax.geometry.rays import capsule_entry, ray_boxes, ray_capsules
-from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, _aos, _blocked_soa, _hit_geometry, _primary_march
+from nbvjax.raycast import (
+    DEFAULT_BISECT,
+    DEFAULT_STEP,
+    PROJECTOR_OFFSET,
+    SurfaceField,
+    _aos,
+    _blocked_soa,
+    _hit_geometry,
+    _primary_march,
+)
 from nbvjax.sensor import DepthSensor
 from nbvjax.surface import is_hole_filled
 
@@ -143,16 +152,19 @@ def window_shape(sf: SurfaceField, T_obj_cams, intrinsics: Intrinsics, stride: i
     if np.any(c[:, 2] <= r * 1.0001):
         return rows, cols
     Z, r2 = c[:, 2], r * r
+
     def extent(X, f):
         s = np.sqrt(np.maximum(X * X + Z * Z - r2, 0.0))
         return f * 2 * r * s / (Z * Z - r2)
 
-    return _window_from_extent(np.max(extent(c[:, 1], intrinsics.fy)), np.max(extent(c[:, 0], intrinsics.fx)), intrinsics, stride)
+    return _window_from_extent(
+        np.max(extent(c[:, 1], intrinsics.fy)), np.max(extent(c[:, 0], intrinsics.fx)), intrinsics, stride
+    )
 
 
 def _window_from_extent(rows_px: float, cols_px: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
     rows, cols = intrinsics.strided_shape(stride)
-    up4 = lambda n: int(4 * math.ceil(n / 4))  # noqa: E731
+    up4 = lambda n: int(4 * math.ceil(n / 4))
     need_r = int(np.ceil(rows_px / stride)) + 2
     need_c = int(np.ceil(cols_px / stride)) + 2
     return min(rows, up4(need_r)), min(cols, up4(need_c))
@@ -161,7 +173,10 @@ def _window_from_extent(rows_px: float, cols_px: float, intrinsics: Intrinsics, 
 def sphere_window(radius: float, distance: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
     """Static (rows, cols) of strided rays covering a sphere of ``radius`` (m) centred on the optical
     axis at ``distance`` (m): a window that stays fixed while a scan's surface grows inside that sphere."""
-    require(np.isfinite(radius) and radius > 0 and np.isfinite(distance), f"need radius > 0 and a finite distance, got {radius}, {distance}")
+    require(
+        np.isfinite(radius) and radius > 0 and np.isfinite(distance),
+        f"need radius > 0 and a finite distance, got {radius}, {distance}",
+    )
     rows, cols = intrinsics.strided_shape(stride)
     if distance <= radius * 1.0001:
         return rows, cols
@@ -234,8 +249,19 @@ def _over_lanes(mask, size: int, fn, lanes, defaults):
     return jax.lax.fori_loop(0, (n + size - 1) // size, body, defaults)
 
 
-def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occluder | None, occ_batched: bool, t_hand,
-                 stride: int, window, step: float, n_bisect: int, projector_offset: float) -> RayTerms:  # fmt: skip
+def _batch_terms(
+    sf: SurfaceField,
+    poses7,
+    sensor: DepthSensor,
+    occluder: Occluder | None,
+    occ_batched: bool,
+    t_hand,
+    stride: int,
+    window,
+    step: float,
+    n_bisect: int,
+    projector_offset: float,
+) -> RayTerms:
     """Per-ray terms, shaped (C, rows * cols), of C views given as wxyz_xyz poses (C, 7).
 
     The rays of all C views are marched as one flat batch (vmapping the marcher over views costs ~1.7x);
@@ -258,8 +284,12 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
     R = T.rotation().as_matrix()  # (C, 3, 3)
     origin = T.translation()  # (C, 3)
     d_cam = (x * inv_len, y * inv_len, inv_len)
-    d = tuple(jnp.where(finite_pose[:, None], R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2],
-                        jnp.nan).reshape(-1) for a in range(3))  # a non-finite pose's rays miss without marching
+    d = tuple(
+        jnp.where(
+            finite_pose[:, None], R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2], jnp.nan
+        ).reshape(-1)
+        for a in range(3)
+    )  # a non-finite pose's rays miss without marching
     o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape).reshape(-1) for a in range(3))
     o_g, d_u, found, t_a, t_b = _primary_march(sf, o, d, step)
     n_rays = x.shape[1]
@@ -271,7 +301,6 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
 
     def occ_of(v):
         return jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if occ_batched else occluder
-
 
     def per_hit(lane, valid):
         """The five criteria and the terms of (9) for hitting rays (object frame, SoA)."""
@@ -291,10 +320,11 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
             near_hand = _vmapped(lambda oc, pt: oc.signed_distance(pt), occ_batched)(occ, _aos(point)) < t_hand
         else:
             hand_first = near_hand = jnp.zeros_like(valid)
-        reason = jnp.where(~in_range, NO_HIT,
-                 jnp.where(hand_first, HAND_FIRST,
-                 jnp.where(near_hand, NEAR_HAND,
-                 jnp.where(grazing, GRAZING, COUNTED))))  # fmt: skip
+        reason = jnp.where(
+            ~in_range,
+            NO_HIT,
+            jnp.where(hand_first, HAND_FIRST, jnp.where(near_hand, NEAR_HAND, jnp.where(grazing, GRAZING, COUNTED))),
+        )
         # Projector: from the hit towards the projector origin (camera origin + baseline * camera x).
         pv = proj[v]
         u = tuple(pv[:, a] - point[a] for a in range(3))
@@ -305,16 +335,30 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
         blocked = _blocked_soa(sf, point, ends, projector_offset, step)
         if not occ_empty:
             inv_u = 1.0 / jnp.maximum(u_len, 1e-12)
-            blocked = blocked | (_ray_occluder_soa(occ, point, tuple(u[a] * inv_u for a in range(3)), occ_batched) < u_len)
+            blocked = blocked | (
+                _ray_occluder_soa(occ, point, tuple(u[a] * inv_u for a in range(3)), occ_batched) < u_len
+            )
         reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
         sigma = sensor.axial_sigma(depth, theta)
         area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)
-        return {"reason": reason.astype(jnp.int32), "depth": depth, "variance": variance, "sigma_z2": sigma * sigma, "area": area}
+        return {
+            "reason": reason.astype(jnp.int32),
+            "depth": depth,
+            "variance": variance,
+            "sigma_z2": sigma * sigma,
+            "area": area,
+        }
 
     N = C * n_rays
     lanes = {"o": o_g, "d": d_u, "t_a": t_a, "t_b": t_b, "z": inv_len.reshape(-1), "view": view}
     zeros = jnp.zeros((N,), jnp.float32)
-    defaults = {"reason": jnp.full((N,), NO_HIT, jnp.int32), "depth": zeros, "variance": zeros, "sigma_z2": zeros, "area": zeros}
+    defaults = {
+        "reason": jnp.full((N,), NO_HIT, jnp.int32),
+        "depth": zeros,
+        "variance": zeros,
+        "sigma_z2": zeros,
+        "area": zeros,
+    }
     size = min(N, max(_MIN_HIT_BATCH, -(-N // _HIT_BATCHES)))
     out = _over_lanes(found, size, per_hit, lanes, defaults)
     out = {k: val.reshape(C, n_rays) for k, val in out.items()}
@@ -323,7 +367,10 @@ def _batch_terms(sf: SurfaceField, poses7, sensor: DepthSensor, occluder: Occlud
 
 # --- public API ---------------------------------------------------------------------------------------
 def _check_common(sf, sensor, stride, t_hand):
-    require(isinstance(sf, SurfaceField), f"field must be a SurfaceField (nbvjax.raycast.surface_field(volume)), got {type(sf).__name__}")
+    require(
+        isinstance(sf, SurfaceField),
+        f"field must be a SurfaceField (nbvjax.raycast.surface_field(volume)), got {type(sf).__name__}",
+    )
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
     require(isinstance(stride, (int, np.integer)) and stride >= 1, f"stride must be an integer >= 1, got {stride!r}")
     if not is_traced(t_hand):
@@ -371,7 +418,9 @@ def view_gains(
     if V == 0:
         return jnp.zeros((0,), jnp.float32)
     if window == "auto":
-        window = (rows, cols) if is_traced(poses, sf) else window_shape(sf, poses_to_se3(poses), sensor.intrinsics, stride)
+        window = (
+            (rows, cols) if is_traced(poses, sf) else window_shape(sf, poses_to_se3(poses), sensor.intrinsics, stride)
+        )
     elif window is None:
         window = (rows, cols)
     window = (min(int(window[0]), rows), min(int(window[1]), cols))
@@ -381,15 +430,31 @@ def view_gains(
         lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
         require(lead == {V}, f"occluders must have a leading axis of {V} (one per view), got {sorted(lead)}")
     key = jax.random.PRNGKey(0) if key is None else key
-    return _view_gains_jit(sf, poses, sensor, occluders, jnp.float32(t_hand), key, fn, batched, stride, window,
-                           int(chunk), float(step), int(n_bisect), float(projector_offset))  # fmt: skip
+    return _view_gains_jit(
+        sf,
+        poses,
+        sensor,
+        occluders,
+        jnp.float32(t_hand),
+        key,
+        fn,
+        batched,
+        stride,
+        window,
+        int(chunk),
+        float(step),
+        int(n_bisect),
+        float(projector_offset),
+    )
 
 
 def poses_to_se3(poses7) -> jaxlie.SE3:
     return jaxlie.SE3(jnp.asarray(poses7))
 
 
-def evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset):
+def evaluate_poses(
+    sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset
+):
     """Traceable core of :func:`view_gains`: (V, 7) wxyz_xyz poses -> (V,) gains (V static)."""
     V = poses.shape[0]
     chunk = max(1, min(chunk, V))
@@ -418,8 +483,12 @@ def evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, strid
 
 
 @eqx.filter_jit
-def _view_gains_jit(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset):
-    return evaluate_poses(sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset)
+def _view_gains_jit(
+    sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset
+):
+    return evaluate_poses(
+        sf, poses, sensor, occluders, t_hand, key, fn, batched, stride, window, chunk, step, n_bisect, projector_offset
+    )
 
 
 class GainImage(eqx.Module):
@@ -454,14 +523,25 @@ def gain_image(
     T = check_rigid(T_obj_cam, "T_obj_cam")
     require(T.get_batch_axes() == (), "gain_image takes one pose; use view_gains for many")
     require(not _occluder_batched(occluder), "gain_image takes one (unbatched) occluder")
-    return _gain_image_jit(sf, jnp.asarray(T.wxyz_xyz, jnp.float32), sensor, occluder, jnp.float32(t_hand), stride,
-                           float(step), int(n_bisect), float(projector_offset))  # fmt: skip
+    return _gain_image_jit(
+        sf,
+        jnp.asarray(T.wxyz_xyz, jnp.float32),
+        sensor,
+        occluder,
+        jnp.float32(t_hand),
+        stride,
+        float(step),
+        int(n_bisect),
+        float(projector_offset),
+    )
 
 
 @eqx.filter_jit
 def _gain_image_jit(sf, pose, sensor, occluder, t_hand, stride, step, n_bisect, projector_offset):
     shape = sensor.intrinsics.strided_shape(stride)
-    terms = _batch_terms(sf, pose[None], sensor, occluder, False, t_hand, stride, shape, step, n_bisect, projector_offset)
+    terms = _batch_terms(
+        sf, pose[None], sensor, occluder, False, t_hand, stride, shape, step, n_bisect, projector_offset
+    )
     r = lambda x: x.reshape(shape)
     return GainImage(r(terms.pixel_gain()), r(terms.reason), r(terms.depth), r(terms.variance), r(terms.sigma_z2))
 
@@ -479,6 +559,17 @@ def ray_terms(
     _check_common(sf, sensor, stride, t_hand)
     T = check_rigid(T_obj_cam, "T_obj_cam")
     shape = sensor.intrinsics.strided_shape(stride)
-    terms = eqx.filter_jit(_batch_terms)(sf, jnp.asarray(T.wxyz_xyz, jnp.float32)[None], sensor, occluder, False,
-                                         jnp.float32(t_hand), stride, shape, DEFAULT_STEP, DEFAULT_BISECT, PROJECTOR_OFFSET)  # fmt: skip
+    terms = eqx.filter_jit(_batch_terms)(
+        sf,
+        jnp.asarray(T.wxyz_xyz, jnp.float32)[None],
+        sensor,
+        occluder,
+        False,
+        jnp.float32(t_hand),
+        stride,
+        shape,
+        DEFAULT_STEP,
+        DEFAULT_BISECT,
+        PROJECTOR_OFFSET,
+    )
     return jax.tree_util.tree_map(lambda x: x.reshape(shape), terms)

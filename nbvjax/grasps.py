@@ -53,7 +53,14 @@ from nbvjax.volume import Volume
 HAND_FRAME = "bhand_grasp"
 IK_BATCH = 32  # arm IK targets per solver call (padded: one compilation for every grasp-planning call)
 IK_SEEDS = 8  # seeds per target: the rest pose first, then random in-limit configurations
-_MOVING_LINKS = ("bhand_f1_link2", "bhand_f1_link3", "bhand_f2_link2", "bhand_f2_link3", "bhand_f3_link2", "bhand_f3_link3")
+_MOVING_LINKS = (
+    "bhand_f1_link2",
+    "bhand_f1_link3",
+    "bhand_f2_link2",
+    "bhand_f2_link3",
+    "bhand_f3_link2",
+    "bhand_f3_link3",
+)
 _STATIC_LINKS = ("bhand_palm", "bhand_f1_link1", "bhand_f2_link1")
 _CHECK_LINKS = ("wam_link3", "wam_link4") + WRIST_LINKS  # arm links that must stay above the table
 
@@ -160,28 +167,54 @@ def _box_surface_samples(T_link_box: np.ndarray, half: np.ndarray, spacing: floa
 def _hand_model(robot: Robot, samples_per_link: int = 8, palm_spacing: float = 0.015) -> _HandModel:
     require(isinstance(robot, Robot), f"robot must be an nbvjax.Robot, got {type(robot).__name__}")
     for j in HAND_FINGER_JOINTS:
-        require(j in robot.joint_names, f"robot lacks the BarrettHand joint {j!r}; grasps need the bundled WAM + BH8 robot")
+        require(
+            j in robot.joint_names, f"robot lacks the BarrettHand joint {j!r}; grasps need the bundled WAM + BH8 robot"
+        )
     require(HAND_FRAME in robot.link_names, f"robot has no link {HAND_FRAME!r}")
     s_link, s_pts, s_rad, s_palm = [], [], [], []
     palm = robot.link_index("bhand_palm")
     boxes = [k for k, l in enumerate(robot.box_link) if l == palm]
     require(boxes, "robot link 'bhand_palm' has no collision box")
     for k in boxes:
-        p = _box_surface_samples(np.asarray(robot.box_pose[k], np.float64), np.asarray(robot.box_half_extents[k], np.float64), palm_spacing)
-        s_link.append(np.zeros(len(p), np.int32)), s_pts.append(p), s_rad.append(np.zeros(len(p))), s_palm.append(np.ones(len(p), bool))
+        p = _box_surface_samples(
+            np.asarray(robot.box_pose[k], np.float64), np.asarray(robot.box_half_extents[k], np.float64), palm_spacing
+        )
+        (
+            s_link.append(np.zeros(len(p), np.int32)),
+            s_pts.append(p),
+            s_rad.append(np.zeros(len(p))),
+            s_palm.append(np.ones(len(p), bool)),
+        )
     for i, link in enumerate(_STATIC_LINKS[1:], start=1):
         p, r = _capsule_samples(robot, link, samples_per_link)
-        s_link.append(np.full(len(p), i, np.int32)), s_pts.append(p), s_rad.append(r), s_palm.append(np.zeros(len(p), bool))
+        (
+            s_link.append(np.full(len(p), i, np.int32)),
+            s_pts.append(p),
+            s_rad.append(r),
+            s_palm.append(np.zeros(len(p), bool)),
+        )
     m_link, m_pts, m_rad = [], [], []
     for i, link in enumerate(_MOVING_LINKS):
         p, r = _capsule_samples(robot, link, samples_per_link)
         m_link.append(np.full(len(p), i, np.int32)), m_pts.append(p), m_rad.append(r)
     counts = [len(p) for p in m_pts]
-    require(counts[0] + counts[1] == counts[2] + counts[3] == counts[4] + counts[5], "the three fingers must have equal primitive counts")
-    f32 = lambda parts: jnp.asarray(np.concatenate(parts), jnp.float32)  # noqa: E731
-    i32 = lambda parts: jnp.asarray(np.concatenate(parts), jnp.int32)  # noqa: E731
-    return _HandModel(robot, jnp.zeros(robot.num_joints, jnp.float32), i32(s_link), f32(s_pts), f32(s_rad),
-                      jnp.asarray(np.concatenate(s_palm)), i32(m_link), f32(m_pts), f32(m_rad))  # fmt: skip
+    require(
+        counts[0] + counts[1] == counts[2] + counts[3] == counts[4] + counts[5],
+        "the three fingers must have equal primitive counts",
+    )
+    f32 = lambda parts: jnp.asarray(np.concatenate(parts), jnp.float32)
+    i32 = lambda parts: jnp.asarray(np.concatenate(parts), jnp.int32)
+    return _HandModel(
+        robot,
+        jnp.zeros(robot.num_joints, jnp.float32),
+        i32(s_link),
+        f32(s_pts),
+        f32(s_rad),
+        jnp.asarray(np.concatenate(s_palm)),
+        i32(m_link),
+        f32(m_pts),
+        f32(m_rad),
+    )
 
 
 def _posed(T, link_idx, local):
@@ -207,7 +240,12 @@ def _moving_points(model: _HandModel, spread, angles):
 def _static_points(model: _HandModel, spread):
     """Palm and knuckle sample points in the grasp frame, (..., Ps, 3) (they depend on the spread only)."""
     spread = jnp.asarray(spread, jnp.float32)
-    T = link_poses(model.robot, _hand_q_vector(model, spread, jnp.zeros(spread.shape + (3,), jnp.float32)), _STATIC_LINKS, relative_to=HAND_FRAME)
+    T = link_poses(
+        model.robot,
+        _hand_q_vector(model, spread, jnp.zeros(spread.shape + (3,), jnp.float32)),
+        _STATIC_LINKS,
+        relative_to=HAND_FRAME,
+    )
     return _posed(T, model.static_link, model.static_local)
 
 
@@ -264,6 +302,7 @@ def _approach(field_fn, pts_hand, radius, R, c, a, s_max, n_steps: int, n_bisect
     ok = jnp.any(hit) & (first > 0)
     lo = s_grid[jnp.maximum(first - 1, 0)]  # free
     hi = s_grid[first]  # touching
+
     def bisect(_, lh):
         lo, hi = lh
         mid = 0.5 * (lo + hi)
@@ -279,11 +318,14 @@ def _close(field_fn, finger_pts_fn, radius, max_angle: float, n_steps: int, n_bi
     their points (..., 3, Pm, 3) in the field's frame, ``radius`` (3, Pm). Returns (angles (3,), touched (3,)):
     the first touching angle found by scan + bisection, or ``max_angle`` for a finger that touches nothing."""
     grid = jnp.linspace(0.0, max_angle, n_steps + 1, dtype=jnp.float32)
-    d = jnp.min(field_fn(finger_pts_fn(jnp.broadcast_to(grid[:, None], (n_steps + 1, 3)))) - radius, axis=-1)  # (n+1, 3)
+    d = jnp.min(
+        field_fn(finger_pts_fn(jnp.broadcast_to(grid[:, None], (n_steps + 1, 3)))) - radius, axis=-1
+    )  # (n+1, 3)
     hit = d <= 0
     first = jnp.argmax(hit, axis=0)
     touched = jnp.any(hit, axis=0)
     lo, hi = grid[jnp.maximum(first - 1, 0)], grid[first]
+
     def bisect(_, lh):
         lo, hi = lh
         mid = 0.5 * (lo + hi)
@@ -307,11 +349,16 @@ def _host_field(sdf):
 
 
 def _check_sdf(sdf, name: str = "sdf"):
-    require(callable(sdf), f"{name} must be a callable mapping points (N, 3) to signed distances (N,), got {type(sdf).__name__}")
+    require(
+        callable(sdf),
+        f"{name} must be a callable mapping points (N, 3) to signed distances (N,), got {type(sdf).__name__}",
+    )
     probe = np.zeros((2, 3))
     out = np.asarray(sdf(probe))
-    require(out.shape == (2,) and np.issubdtype(out.dtype, np.floating),
-            f"{name} must map points (N, 3) to a float array (N,), got shape {out.shape} dtype {out.dtype}")  # fmt: skip
+    require(
+        out.shape == (2,) and np.issubdtype(out.dtype, np.floating),
+        f"{name} must map points (N, 3) to a float array (N,), got shape {out.shape} dtype {out.dtype}",
+    )
 
 
 def _rigid64(T, name: str) -> np.ndarray:
@@ -319,8 +366,18 @@ def _rigid64(T, name: str) -> np.ndarray:
     return np.asarray(T, np.float64).copy()
 
 
-def close_fingers(robot: Robot, q, T_frame_hand, sdf, *, spread: float | None = None, steps: int = 48,
-                  bisections: int = 12, max_angle: float = BH_PROXIMAL_MAX, samples_per_link: int = 8) -> np.ndarray:
+def close_fingers(
+    robot: Robot,
+    q,
+    T_frame_hand,
+    sdf,
+    *,
+    spread: float | None = None,
+    steps: int = 48,
+    bisections: int = 12,
+    max_angle: float = BH_PROXIMAL_MAX,
+    samples_per_link: int = 8,
+) -> np.ndarray:
     """Close the BarrettHand's fingers until they touch the surface ``sdf`` (zero level set).
 
     Args:
@@ -344,15 +401,21 @@ def close_fingers(robot: Robot, q, T_frame_hand, sdf, *, spread: float | None = 
     _check_sdf(sdf)
     if spread is None:
         spread = float(q[robot.joint_index(HAND_FINGER_JOINTS[0])])
-    require(np.isfinite(spread) and 0.0 <= spread <= BH_SPREAD_MAX + 1e-6, f"spread must be in [0, pi] rad, got {spread}")
-    require(isinstance(steps, int) and steps >= 1 and isinstance(bisections, int) and bisections >= 0,
-            f"steps must be a positive int and bisections a non-negative int, got {steps!r}, {bisections!r}")  # fmt: skip
-    require(0 < max_angle <= BH_PROXIMAL_MAX + 1e-6, f"max_angle must be in (0, {BH_PROXIMAL_MAX:.4f}] rad, got {max_angle}")
+    require(
+        np.isfinite(spread) and 0.0 <= spread <= BH_SPREAD_MAX + 1e-6, f"spread must be in [0, pi] rad, got {spread}"
+    )
+    require(
+        isinstance(steps, int) and steps >= 1 and isinstance(bisections, int) and bisections >= 0,
+        f"steps must be a positive int and bisections a non-negative int, got {steps!r}, {bisections!r}",
+    )
+    require(
+        0 < max_angle <= BH_PROXIMAL_MAX + 1e-6, f"max_angle must be in (0, {BH_PROXIMAL_MAX:.4f}] rad, got {max_angle}"
+    )
     model = _hand_model(robot, samples_per_link)
     R, t = jnp.asarray(T[:3, :3], jnp.float32), jnp.asarray(T[:3, 3], jnp.float32)
     radius = model.moving_radius.reshape(3, -1)
     table, _ = _hand_tables(model, jnp.float32(spread))
-    pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))  # noqa: E731
+    pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))
     angles, _ = _close(_host_field(sdf), pts_fn, radius, float(max_angle), steps, bisections)
     return np.concatenate([[spread], np.asarray(angles, np.float64)])
 
@@ -364,8 +427,23 @@ def _finite_normal(field_fn, p, h):
     return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-9)
 
 
-def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, table_z, s_max, h_normal, contact_tol,
-              standoffs, n_approach: int, n_close: int, n_bisect: int):
+def _evaluate(
+    model: _HandModel,
+    field_fn,
+    R,
+    c,
+    table,
+    static,
+    T_world_obj,
+    table_z,
+    s_max,
+    h_normal,
+    contact_tol,
+    standoffs,
+    n_approach: int,
+    n_close: int,
+    n_bisect: int,
+):
     """One approach direction: approach, then for each of ``standoffs`` (K,) back off, close, contacts and
     checks (object frame; see candidate_grasps). ``table``/``static``: the candidate's spread's tabulated
     finger points and static points (grasp frame). Every output has a leading axis K."""
@@ -380,7 +458,7 @@ def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, tab
 
     def at_standoff(standoff):
         t = c - (s + standoff) * a
-        pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))  # noqa: E731
+        pts_fn = lambda ang: _transform(R, t, _interp_fingers(table, ang))
         angles, _ = _close(field_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, n_close, n_bisect, _jax_loop)
         fingers = pts_fn(angles)  # (3, Pm, 3)
         d_f = field_fn(fingers) - m_rad  # (3, Pm)
@@ -403,8 +481,17 @@ def _evaluate(model: _HandModel, field_fn, R, c, table, static, T_world_obj, tab
         zs = (_transform(Rw, tw, static_obj)[..., 2] - s_rad).min()
         z_low = jnp.minimum(zf, zs) - table_z
         T = jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(R).at[:3, 3].set(t)
-        return dict(T=T, angles=angles, ok=ok, touch=touch, palm_touch=palm_touch, contacts=surf, normals=n,
-                    penetration=penetration, z_low=z_low)
+        return dict(
+            T=T,
+            angles=angles,
+            ok=ok,
+            touch=touch,
+            palm_touch=palm_touch,
+            contacts=surf,
+            normals=n,
+            penetration=penetration,
+            z_low=z_low,
+        )
 
     return jax.vmap(at_standoff)(standoffs)
 
@@ -438,21 +525,56 @@ def metric_field(volume: Volume):
 
     sf = surface_field(volume)
     # Outside the grid is free space: a far distance (sampling clamps to the padded layer).
-    scaled = jnp.pad(jnp.asarray(metric_distance(volume) / volume.truncation), 1, constant_values=1.0 / volume.truncation)
+    scaled = jnp.pad(
+        jnp.asarray(metric_distance(volume) / volume.truncation), 1, constant_values=1.0 / volume.truncation
+    )
     return eqx.tree_at(lambda s: s.field, sf, scaled)
 
 
 @eqx.filter_jit
-def _evaluate_batch(model, n_approach, n_close, n_bisect, chunk, truncation, sf, R, c, spread_index, tables, statics,
-                    T_world_obj, table_z, s_max, h_normal, contact_tol, standoffs):
+def _evaluate_batch(
+    model,
+    n_approach,
+    n_close,
+    n_bisect,
+    chunk,
+    truncation,
+    sf,
+    R,
+    c,
+    spread_index,
+    tables,
+    statics,
+    T_world_obj,
+    table_z,
+    s_max,
+    h_normal,
+    contact_tol,
+    standoffs,
+):
     """All candidates (R (N, 3, 3), spread_index (N,)) at every standoff: outputs (N * K, ...), the
     standoffs of one direction consecutive."""
-    field_fn = lambda p: truncation * sample_field(sf, p)  # noqa: E731  (m; clipped at +-mu; outside = +mu)
+    field_fn = lambda p: truncation * sample_field(sf, p)
 
     def one(args):
         Ri, si = args
-        return _evaluate(model, field_fn, Ri, c, tables[si], statics[si], T_world_obj, table_z, s_max, h_normal, contact_tol,
-                         standoffs, n_approach, n_close, n_bisect)  # fmt: skip
+        return _evaluate(
+            model,
+            field_fn,
+            Ri,
+            c,
+            tables[si],
+            statics[si],
+            T_world_obj,
+            table_z,
+            s_max,
+            h_normal,
+            contact_tol,
+            standoffs,
+            n_approach,
+            n_close,
+            n_bisect,
+        )
 
     out = jax.lax.map(one, (R, spread_index), batch_size=chunk)
     return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
@@ -472,7 +594,11 @@ def fibonacci_directions(n: int, z_max: float = 1.0) -> np.ndarray:
 def _frames(approach: np.ndarray, rolls: np.ndarray, up: np.ndarray) -> np.ndarray:
     """Rotations (n, r, 3, 3) with z = approach (n, 3) and x turned by ``rolls`` from the axis nearest ``up``."""
     z = approach / np.linalg.norm(approach, axis=-1, keepdims=True)
-    ref = np.where(np.abs(z @ up)[:, None] > 0.95, np.array([[1.0, 0.0, 0.0]]) if abs(up[0]) < 0.9 else np.array([[0.0, 1.0, 0.0]]), up[None])
+    ref = np.where(
+        np.abs(z @ up)[:, None] > 0.95,
+        np.array([[1.0, 0.0, 0.0]]) if abs(up[0]) < 0.9 else np.array([[0.0, 1.0, 0.0]]),
+        up[None],
+    )
     x0 = ref - np.sum(ref * z, axis=-1, keepdims=True) * z
     x0 /= np.linalg.norm(x0, axis=-1, keepdims=True)
     y0 = np.cross(z, x0)
@@ -491,8 +617,16 @@ def _ik_seeds(robot: Robot, q_rest: np.ndarray, n: int, seed: int) -> np.ndarray
     return s.astype(np.float32)
 
 
-def _solve_arm(robot: Robot, q_rest: np.ndarray, T_world_hand: np.ndarray, hand_q: np.ndarray, table_z: float,
-               batch: int, n_seeds: int, seed: int):
+def _solve_arm(
+    robot: Robot,
+    q_rest: np.ndarray,
+    T_world_hand: np.ndarray,
+    hand_q: np.ndarray,
+    table_z: float,
+    batch: int,
+    n_seeds: int,
+    seed: int,
+):
     """IK for ``bhand_grasp`` at each T (m, 4, 4) from q_rest (arm joints free), in fixed-size batches;
     returns (q (m, dof) with the hand joints set to hand_q (m, 4), ok (m,) incl. arm links above the table)."""
     m = len(T_world_hand)
@@ -501,13 +635,20 @@ def _solve_arm(robot: Robot, q_rest: np.ndarray, T_world_hand: np.ndarray, hand_
     hand_idx = np.array([robot.joint_index(j) for j in HAND_FINGER_JOINTS])
     qs, oks = [], []
     for start in range(0, m, batch):
-        T = T_world_hand[start:start + batch]
+        T = T_world_hand[start : start + batch]
         pad = batch - len(T)
         Tp = np.concatenate([T, np.broadcast_to(T[:1], (pad, 4, 4))]) if pad else T
-        res = solve_ik(robot, HAND_FRAME, jnp.asarray(Tp, jnp.float32), jnp.asarray(seeds), q_fixed=jnp.asarray(q_rest, jnp.float32),
-                       free_joints=free, q_reference=jnp.asarray(q_rest, jnp.float32))  # fmt: skip
+        res = solve_ik(
+            robot,
+            HAND_FRAME,
+            jnp.asarray(Tp, jnp.float32),
+            jnp.asarray(seeds),
+            q_fixed=jnp.asarray(q_rest, jnp.float32),
+            free_joints=free,
+            q_reference=jnp.asarray(q_rest, jnp.float32),
+        )
         q = np.asarray(res.q, np.float64)[: len(T)]
-        q[:, hand_idx] = hand_q[start:start + batch]
+        q[:, hand_idx] = hand_q[start : start + batch]
         qs.append(q), oks.append(np.asarray(res.success)[: len(T)])
     q, ok = np.concatenate(qs), np.concatenate(oks)
     if m:
@@ -592,7 +733,8 @@ def candidate_grasps(
     set, proximal joints at 0) slides along the approach line until first contact with the field and
     backs off by each standoff; the fingers close until contact; the grasp is rejected if any hand
     primitive penetrates the object by more than the tolerance, any is below the table top, fewer than
-    two fingers touch, or its epsilon quality is 0 (no force closure). Contacts: fingers in contact plus the palm if it touches (the palm
+    two fingers touch, or its epsilon quality is 0 (no force closure).
+    Contacts: fingers in contact plus the palm if it touches (the palm
     contact enters the quality, not ``Grasp.contacts``); normals from the field's central-difference
     gradient; torques about the occupied region's centre scaled by its radius. The survivors, best
     quality first, go through batched IK (arm joints free, from ``q_rest``, nearest solution to it;
@@ -609,8 +751,14 @@ def candidate_grasps(
         require(q_rest.ndim == 1, f"q_rest must have shape ({robot.num_joints},), got {q_rest.shape}")
         require(np.all(np.isfinite(q_rest)), "q_rest must be finite")
     require(isinstance(table, Table), f"table must be an nbvjax.sim.Table, got {type(table).__name__}")
-    for name, v in (("n_approaches", n_approaches), ("n_rolls", n_rolls), ("top_k", top_k), ("ik_batch", ik_batch),
-                    ("ik_seeds", ik_seeds), ("chunk", chunk)):  # fmt: skip
+    for name, v in (
+        ("n_approaches", n_approaches),
+        ("n_rolls", n_rolls),
+        ("top_k", top_k),
+        ("ik_batch", ik_batch),
+        ("ik_seeds", ik_seeds),
+        ("chunk", chunk),
+    ):
         require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive int, got {v!r}")
     spreads = _values_in(spreads, "spreads", BH_SPREAD_MAX, "values in [0, pi] rad")
     require(mu > 0 and torsion >= 0, f"mu must be positive and torsion non-negative, got {mu}, {torsion}")
@@ -626,10 +774,14 @@ def candidate_grasps(
     all_centers = np.asarray(volume.centers(), np.float64)
     centers = all_centers[occ]
     surface = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
-    c = all_centers[surface].mean(axis=0) if surface.any() else centers.mean(axis=0)  # the seen object, not unknown space
+    c = (
+        all_centers[surface].mean(axis=0) if surface.any() else centers.mean(axis=0)
+    )  # the seen object, not unknown space
     radius = float(np.max(np.linalg.norm(centers - c, axis=1))) + vox
     s_max = radius + 0.07  # the open hand reaches 5 cm in front of its palm: start clear of the object
-    n_approach = int(np.clip(32 * math.ceil(s_max / vox / 32), 32, 160))  # ~1 voxel steps, in a few sizes (compilations)
+    n_approach = int(
+        np.clip(32 * math.ceil(s_max / vox / 32), 32, 160)
+    )  # ~1 voxel steps, in a few sizes (compilations)
 
     R_ow = T_wo[:3, :3].T
     dirs = fibonacci_directions(int(n_approaches), max_upward) @ R_ow.T  # approach directions, object frame
@@ -639,17 +791,34 @@ def candidate_grasps(
     n_base = len(Rs)
     Rs = np.concatenate([Rs] * len(spreads))
     sp_index = np.repeat(np.arange(len(spreads), dtype=np.int32), n_base)
-    sp = np.repeat(np.asarray(spreads, np.float32)[sp_index], len(standoffs))  # per output: direction-major, standoff-minor
+    sp = np.repeat(
+        np.asarray(spreads, np.float32)[sp_index], len(standoffs)
+    )  # per output: direction-major, standoff-minor
     tabs = [_hand_tables(model, jnp.float32(v)) for v in spreads]
     tables, statics = jnp.stack([t[0] for t in tabs]), jnp.stack([t[1] for t in tabs])
     sf = metric_field(volume)
-    out = _evaluate_batch(model, n_approach, 48, 10, int(chunk), float(volume.truncation), sf,
-                          jnp.asarray(Rs, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(sp_index), tables, statics,
-                          jnp.asarray(T_wo, jnp.float32),
-                          jnp.float32(table.top_z), jnp.float32(s_max), jnp.float32(0.5 * vox), jnp.float32(con_tol),
-                          jnp.asarray(standoffs, jnp.float32))  # fmt: skip
+    out = _evaluate_batch(
+        model,
+        n_approach,
+        48,
+        10,
+        int(chunk),
+        float(volume.truncation),
+        sf,
+        jnp.asarray(Rs, jnp.float32),
+        jnp.asarray(c, jnp.float32),
+        jnp.asarray(sp_index),
+        tables,
+        statics,
+        jnp.asarray(T_wo, jnp.float32),
+        jnp.float32(table.top_z),
+        jnp.float32(s_max),
+        jnp.float32(0.5 * vox),
+        jnp.float32(con_tol),
+        jnp.asarray(standoffs, jnp.float32),
+    )
     out = jax.tree_util.tree_map(np.asarray, out)
-    legal = (out["ok"] & (out["penetration"] <= pen_tol) & (out["z_low"] >= -1e-3) & (out["touch"].sum(axis=1) >= 2))
+    legal = out["ok"] & (out["penetration"] <= pen_tol) & (out["z_low"] >= -1e-3) & (out["touch"].sum(axis=1) >= 2)
     scores = np.zeros(len(sp))
     for i in np.flatnonzero(legal):
         use = np.concatenate([out["touch"][i], [out["palm_touch"][i]]])
@@ -660,15 +829,33 @@ def candidate_grasps(
     result: list[Grasp] = []
     if q_rest is None:  # no reachability check
         for i in order[:top_k]:
-            result.append(Grasp(T_obj_hand[i], hand_q[i], float(scores[i]), out["contacts"][i][:3][out["touch"][i]].astype(np.float64), None))
+            result.append(
+                Grasp(
+                    T_obj_hand[i],
+                    hand_q[i],
+                    float(scores[i]),
+                    out["contacts"][i][:3][out["touch"][i]].astype(np.float64),
+                    None,
+                )
+            )
         return result
     for start in range(0, len(order), ik_batch):
-        idx = np.asarray(order[start:start + ik_batch])
-        q, ok = _solve_arm(robot, q_rest, T_wo @ T_obj_hand[idx], hand_q[idx], float(table.top_z), int(ik_batch), int(ik_seeds), seed)
+        idx = np.asarray(order[start : start + ik_batch])
+        q, ok = _solve_arm(
+            robot, q_rest, T_wo @ T_obj_hand[idx], hand_q[idx], float(table.top_z), int(ik_batch), int(ik_seeds), seed
+        )
         for j, i in enumerate(idx):
             if ok[j]:
                 touch = out["touch"][i]
-                result.append(Grasp(T_obj_hand[i], hand_q[i], float(scores[i]), out["contacts"][i][:3][touch].astype(np.float64), q[j]))
+                result.append(
+                    Grasp(
+                        T_obj_hand[i],
+                        hand_q[i],
+                        float(scores[i]),
+                        out["contacts"][i][:3][touch].astype(np.float64),
+                        q[j],
+                    )
+                )
                 if len(result) == top_k:
                     return result
     return result
@@ -721,7 +908,9 @@ def _largest_cluster(points: np.ndarray, radius: float) -> np.ndarray:
     return lab == np.argmax(np.bincount(lab))
 
 
-def _object_points(depth, T_world_cam, sensor, table_z, table_tolerance, max_height, cluster_radius, ransac_iterations, rng):
+def _object_points(
+    depth, T_world_cam, sensor, table_z, table_tolerance, max_height, cluster_radius, ransac_iterations, rng
+):
     pts = _backproject(depth, T_world_cam, sensor)
     require(len(pts) >= 3, "depth has no valid pixels (all 0 or NaN)")
     if table_z is None:
@@ -812,7 +1001,10 @@ def initial_grasp(
     depth = np.asarray(as_float_array(depth, "depth"), np.float64)
     intr = getattr(sensor, "intrinsics", None)
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    require(depth.shape == (intr.height, intr.width), f"depth must have shape ({intr.height}, {intr.width}) for the sensor, got {depth.shape}")
+    require(
+        depth.shape == (intr.height, intr.width),
+        f"depth must have shape ({intr.height}, {intr.width}) for the sensor, got {depth.shape}",
+    )
     T_wc = _rigid64(T_world_cam, "T_world_cam")
     q_rest = np.asarray(check_q(robot, q_rest, "q_rest"), np.float64)
     require(q_rest.ndim == 1 and np.all(np.isfinite(q_rest)), f"q_rest must be a finite ({robot.num_joints},) vector")
@@ -822,11 +1014,13 @@ def initial_grasp(
         _check_sdf(sdf)
     require(np.any(np.isfinite(depth) & (depth > 0)), "depth has no valid pixels (all 0 or NaN)")
     rng = np.random.default_rng(seed)
-    pts, n_tab, d_tab = _object_points(depth, T_wc, sensor, table_z, table_tolerance, max_height, cluster_radius, ransac_iterations, rng)
+    pts, n_tab, d_tab = _object_points(
+        depth, T_wc, sensor, table_z, table_tolerance, max_height, cluster_radius, ransac_iterations, rng
+    )
     obj_sdf = _proxy_sdf(pts, proxy_radius) if sdf is None else sdf
 
     m = pts.mean(axis=0)
-    w, V = np.linalg.eigh(np.cov((pts - m).T))
+    _w, V = np.linalg.eigh(np.cov((pts - m).T))
     axis = V[:, 2]
     proj = (pts - m) @ V
     centre = m + V @ (0.5 * (proj.min(axis=0) + proj.max(axis=0)))
@@ -839,8 +1033,8 @@ def initial_grasp(
     approaches = [a] if mode == "top" else _side_approaches(pts, centre, axis, n_tab)
     approaches = [v / np.linalg.norm(v) for v in approaches]
     table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])  # plane height below the centre
-    table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab  # noqa: E731
-    env = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))  # noqa: E731
+    table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab
+    env = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))
 
     model = _hand_model(robot)
     extent = float(np.max(np.linalg.norm(pts - centre, axis=1)))
@@ -856,8 +1050,17 @@ def initial_grasp(
         open_m = table[0].reshape(-1, 3)
         pts_open = jnp.concatenate([static, open_m])
         rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
-        s, ok = _approach(_host_field(env), pts_open, rad, Rj, jnp.asarray(centre, jnp.float32), jnp.asarray(a, jnp.float32),
-                          float(s_max), 128, 12)  # fmt: skip
+        s, ok = _approach(
+            _host_field(env),
+            pts_open,
+            rad,
+            Rj,
+            jnp.asarray(centre, jnp.float32),
+            jnp.asarray(a, jnp.float32),
+            float(s_max),
+            128,
+            12,
+        )
         # Back the palm off in 5 mm steps (up to max_backoff) until the closed fingers clear the table
         # (a low object would otherwise have the fingertips closing into the table).
         first = None
@@ -887,8 +1090,19 @@ def initial_grasp(
     infos.sort(key=lambda t: t[:3])  # valid first, then the narrowest grip, then the least motion
     invalid, _, _, i, contacts = infos[0]
     T, hq, _, a = cands[i]
-    return InitialGrasp(T, hq, pts, centre, axis * np.sign(axis @ np.array([1.0, 1.0, 1.0]) + 1e-12), a, mode, table_at,
-                        contacts, q[i] if (ik and ik_ok[i]) else None, not invalid)  # fmt: skip
+    return InitialGrasp(
+        T,
+        hq,
+        pts,
+        centre,
+        axis * np.sign(axis @ np.array([1.0, 1.0, 1.0]) + 1e-12),
+        a,
+        mode,
+        table_at,
+        contacts,
+        q[i] if (ik and ik_ok[i]) else None,
+        not invalid,
+    )
 
 
 def _side_approaches(pts: np.ndarray, centre: np.ndarray, axis: np.ndarray, n_tab: np.ndarray) -> list[np.ndarray]:
@@ -925,7 +1139,10 @@ def _contacts_host(model: _HandModel, T: np.ndarray, hand_q: np.ndarray, sdf, to
     p = mp[np.arange(3), k]
     h = 1e-3
     e = np.eye(3) * h
-    g = np.stack([(np.asarray(sdf(p + e[j]), np.float64) - np.asarray(sdf(p - e[j]), np.float64)) / (2 * h) for j in range(3)], axis=1)
+    g = np.stack(
+        [(np.asarray(sdf(p + e[j]), np.float64) - np.asarray(sdf(p - e[j]), np.float64)) / (2 * h) for j in range(3)],
+        axis=1,
+    )
     nrm = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
     surf = p - nrm * np.asarray(sdf(p), np.float64)[:, None]
     sp = np.asarray(static, np.float64) @ T[:3, :3].T + T[:3, 3]

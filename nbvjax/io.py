@@ -15,7 +15,10 @@ def read_depth_png(path: str | Path, depth_scale: float = 1000.0, invalid: tuple
     path = Path(path)
     require(path.is_file(), f"path {str(path)!r} is not a file")
     raw = np.asarray(Image.open(path))
-    require(raw.ndim == 2 and np.issubdtype(raw.dtype, np.integer), f"{str(path)!r} is not a single-channel integer depth image")
+    require(
+        raw.ndim == 2 and np.issubdtype(raw.dtype, np.integer),
+        f"{str(path)!r} is not a single-channel integer depth image",
+    )
     depth = raw.astype(np.float32) / np.float32(depth_scale)
     depth[np.isin(raw, invalid)] = 0.0
     return depth

@@ -51,8 +51,17 @@ _PAIR_CHUNK = 262_144  # point-triangle pairs evaluated at once (bounds memory)
 _POINT_CHUNK = 8_192  # query points per KD-tree ball query
 _UPPER_BOUND_K = 2  # nearest centroids per size class tried for the first distance bound
 
-__all__ = ["sample_surface", "visible_from_outside", "coverage", "covered_samples", "chamfer", "fscore", "mean_entropy", "evaluate",
-           "point_mesh_distance"]
+__all__ = [
+    "chamfer",
+    "coverage",
+    "covered_samples",
+    "evaluate",
+    "fscore",
+    "mean_entropy",
+    "point_mesh_distance",
+    "sample_surface",
+    "visible_from_outside",
+]
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -60,18 +69,24 @@ __all__ = ["sample_surface", "visible_from_outside", "coverage", "covered_sample
 
 def _mesh_arrays(mesh, name: str) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) float64 vertices and (F, 3) int64 faces of a Trimesh or ConfidenceMesh, checked."""
-    require(isinstance(mesh, (trimesh.Trimesh, ConfidenceMesh)),
-            f"{name} must be a trimesh.Trimesh or ConfidenceMesh, got {type(mesh).__name__}")
+    require(
+        isinstance(mesh, (trimesh.Trimesh, ConfidenceMesh)),
+        f"{name} must be a trimesh.Trimesh or ConfidenceMesh, got {type(mesh).__name__}",
+    )
     vertices = np.asarray(mesh.vertices, np.float64).reshape(-1, 3)
     faces = np.asarray(mesh.faces).reshape(-1, 3)
     require(np.issubdtype(faces.dtype, np.integer) or len(faces) == 0, f"{name}.faces must be integer indices")
     faces = faces.astype(np.int64)
     require(np.all(np.isfinite(vertices)), f"{name} has non-finite vertices")
-    require(len(faces) == 0 or (faces.min() >= 0 and faces.max() < len(vertices)),
-            f"{name}.faces index outside its {len(vertices)} vertices")
+    require(
+        len(faces) == 0 or (faces.min() >= 0 and faces.max() < len(vertices)),
+        f"{name}.faces index outside its {len(vertices)} vertices",
+    )
     if isinstance(mesh, ConfidenceMesh):
         variance = np.asarray(mesh.variance).reshape(-1)
-        require(len(variance) == len(vertices), f"{name}.variance has {len(variance)} entries for {len(vertices)} vertices")
+        require(
+            len(variance) == len(vertices), f"{name}.variance has {len(variance)} entries for {len(vertices)} vertices"
+        )
         require(np.all(np.isfinite(variance)) and np.all(variance >= 0), f"{name}.variance must be finite and >= 0")
     return vertices, faces
 
@@ -90,20 +105,26 @@ def _observed_faces(model, faces: np.ndarray) -> np.ndarray:
 
 
 def _positive(value, name: str) -> float:
-    require(isinstance(value, numbers.Real) and not isinstance(value, bool), f"{name} must be a real number, got {value!r}")
+    require(
+        isinstance(value, numbers.Real) and not isinstance(value, bool), f"{name} must be a real number, got {value!r}"
+    )
     require(np.isfinite(value) and value > 0, f"{name} must be positive and finite, got {value}")
     return float(value)
 
 
 def _count(value, name: str) -> int:
-    require(isinstance(value, numbers.Integral) and not isinstance(value, bool) and value > 0,
-            f"{name} must be a positive integer, got {value!r}")
+    require(
+        isinstance(value, numbers.Integral) and not isinstance(value, bool) and value > 0,
+        f"{name} must be a positive integer, got {value!r}",
+    )
     return int(value)
 
 
 def _seed(value) -> int:
-    require(isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0,
-            f"seed must be a non-negative integer, got {value!r}")
+    require(
+        isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0,
+        f"seed must be a non-negative integer, got {value!r}",
+    )
     return int(value)
 
 
@@ -155,7 +176,9 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     return np.asarray(fibonacci_directions(n), np.float64)
 
 
-def _outside_visible(scene: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray | None, n_directions: int) -> np.ndarray:
+def _outside_visible(
+    scene: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray | None, n_directions: int
+) -> np.ndarray:
     """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves
     ``scene``. Each direction is tried only for the points no earlier one has shown visible."""
     visible = np.zeros(len(points), bool)
@@ -188,9 +211,13 @@ def visible_from_outside(mesh, points, normals=None, *, n_directions: int = OUTS
     require(np.all(np.isfinite(points)), "points must be finite")
     if normals is not None:
         normals = np.asarray(normals, np.float64)
-        require(normals.shape == points.shape, f"normals must have the shape of points {points.shape}, got {normals.shape}")
+        require(
+            normals.shape == points.shape, f"normals must have the shape of points {points.shape}, got {normals.shape}"
+        )
         require(np.all(np.isfinite(normals)), "normals must be finite")
-    return _outside_visible(trimesh.Trimesh(vertices, faces, process=False), points, normals, _count(n_directions, "n_directions"))
+    return _outside_visible(
+        trimesh.Trimesh(vertices, faces, process=False), points, normals, _count(n_directions, "n_directions")
+    )
 
 
 # ----------------------------------------------------------------------------- exact distances
@@ -242,7 +269,9 @@ def _point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.
     degenerate = denom <= 1e-12 * _dot(ab, ab) * _dot(ac, ac)
     if degenerate.any():
         q, x, y, z = p[degenerate], a[degenerate], b[degenerate], c[degenerate]
-        dist[degenerate] = np.minimum.reduce([_segment_distance(q, x, y), _segment_distance(q, x, z), _segment_distance(q, y, z)])
+        dist[degenerate] = np.minimum.reduce(
+            [_segment_distance(q, x, y), _segment_distance(q, x, z), _segment_distance(q, y, z)]
+        )
     return dist
 
 
@@ -289,8 +318,8 @@ class _SurfaceIndex:
         if self.empty:
             return out
         for start in range(0, len(points), _POINT_CHUNK):
-            chunk = points[start:start + _POINT_CHUNK]
-            out[start:start + len(chunk)] = self._chunk_distance(chunk, cap)
+            chunk = points[start : start + _POINT_CHUNK]
+            out[start : start + len(chunk)] = self._chunk_distance(chunk, cap)
         return out
 
     def _chunk_distance(self, points: np.ndarray, cap: float | None) -> np.ndarray:
@@ -320,7 +349,7 @@ class _SurfaceIndex:
         """Per query point, the minimum distance over its (query[i], faces[i]) pairs (inf if none)."""
         best = np.full(n, np.inf)
         for start in range(0, len(query), _PAIR_CHUNK):
-            q, f = query[start:start + _PAIR_CHUNK], faces[start:start + _PAIR_CHUNK]
+            q, f = query[start : start + _PAIR_CHUNK], faces[start : start + _PAIR_CHUNK]
             tri = self.triangles[f]
             np.minimum.at(best, q, _point_triangle_distance(points[q], tri[:, 0], tri[:, 1], tri[:, 2]))
         return best
@@ -432,8 +461,16 @@ class _Comparison:
 # ----------------------------------------------------------------------------- public metrics
 
 
-def coverage(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000, seed: int = 0,
-             outside_only: bool = True) -> float:  # fmt: skip
+def coverage(
+    truth,
+    model,
+    voxel_size: float,
+    *,
+    radius_voxels: float = 2.0,
+    n_samples: int = 20000,
+    seed: int = 0,
+    outside_only: bool = True,
+) -> float:
     """Fraction in [0, 1] of the truth's surface area within ``radius_voxels * voxel_size`` (m) of the
     observed model surface (faces with no hole-filled vertex; all faces of a plain Trimesh).
 
@@ -441,13 +478,22 @@ def coverage(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_s
     ``outside_only`` (default) the truth area is the part visible from outside (module docstring).
     A model with no observed face gives 0.0.
     """
-    _, covered = covered_samples(truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed,
-                                 outside_only=outside_only)  # fmt: skip
+    _, covered = covered_samples(
+        truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed, outside_only=outside_only
+    )
     return float(np.mean(covered))
 
 
-def covered_samples(truth, model, voxel_size: float, *, radius_voxels: float = 2.0, n_samples: int = 20000,
-                    seed: int = 0, outside_only: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def covered_samples(
+    truth,
+    model,
+    voxel_size: float,
+    *,
+    radius_voxels: float = 2.0,
+    n_samples: int = 20000,
+    seed: int = 0,
+    outside_only: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
     """The truth samples behind ``coverage`` and which of them count as covered.
 
     Returns ``(points (M, 3), covered (M,) bool)``: the area-uniform samples of the truth surface (the
@@ -492,7 +538,9 @@ def mean_entropy(model) -> float:
     return float(np.mean(model.entropy.astype(np.float64)))
 
 
-def evaluate(truth, model, voxel_size: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> dict:
+def evaluate(
+    truth, model, voxel_size: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True
+) -> dict:
     """All metrics at once, sharing samples and distances: a dict of plain floats.
 
     Keys: ``coverage`` (2-voxel radius), ``chamfer_mm`` (millimetres), ``fscore_2mm``,

@@ -17,7 +17,7 @@ Frames: object frame for views and the volume, the robot's root frame for IK; me
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -137,30 +137,98 @@ def select_view(
 
     Raises ValueError for bad inputs (no directions, non-finite or non-rigid poses, unknown links).
     """
-    return _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls,
-                   ranges, used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds,
-                   ik_steps, reach, chunk, devices, key, window, timings)  # fmt: skip
+    return _select(
+        field,
+        sensor,
+        robot,
+        q_current,
+        T_obj_hand,
+        occluder,
+        occluder_fn,
+        directions,
+        n_directions,
+        n_rolls,
+        ranges,
+        used_directions,
+        t_theta,
+        t_q,
+        alpha_cost,
+        stride,
+        t_hand,
+        gain,
+        hand_link,
+        camera_link,
+        ik_seeds,
+        ik_steps,
+        reach,
+        chunk,
+        devices,
+        key,
+        window,
+        timings,
+    )
 
 
-def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, directions, n_directions, n_rolls, ranges,
-            used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds, ik_steps, reach,
-            chunk, devices, key, window, timings):  # fmt: skip
+def _select(
+    field,
+    sensor,
+    robot,
+    q_current,
+    T_obj_hand,
+    occluder,
+    occluder_fn,
+    directions,
+    n_directions,
+    n_rolls,
+    ranges,
+    used_directions,
+    t_theta,
+    t_q,
+    alpha_cost,
+    stride,
+    t_hand,
+    gain,
+    hand_link,
+    camera_link,
+    ik_seeds,
+    ik_steps,
+    reach,
+    chunk,
+    devices,
+    key,
+    window,
+    timings,
+):
     if isinstance(field, Volume):
         field = surface_field(field)
     require(isinstance(field, SurfaceField), f"field must be a SurfaceField or Volume, got {type(field).__name__}")
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    dirs = fibonacci_directions(n_directions) if directions is None else jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+    dirs = (
+        fibonacci_directions(n_directions)
+        if directions is None
+        else jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+    )
     require(dirs.shape[0] > 0, "no candidate viewing directions (directions is empty)")
-    require(bool(jnp.all(jnp.isfinite(dirs))) and bool(jnp.all(jnp.linalg.norm(dirs, axis=-1) > 0)), "directions must be finite and non-zero")
+    require(
+        bool(jnp.all(jnp.isfinite(dirs))) and bool(jnp.all(jnp.linalg.norm(dirs, axis=-1) > 0)),
+        "directions must be finite and non-zero",
+    )
     roll_values = rolls(n_rolls)
     ranges = jnp.asarray(as_float_array(np.asarray(ranges, np.float32), "ranges", (-1,)))
     require(ranges.shape[0] > 0 and bool(jnp.all(ranges > 0)), f"ranges must be positive distances, got {ranges}")
-    used = jnp.zeros((0, 3), jnp.float32) if used_directions is None else jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
+    used = (
+        jnp.zeros((0, 3), jnp.float32)
+        if used_directions is None
+        else jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
+    )
     allowed = angular_filter(dirs, used, t_theta)
     for name, v in (("t_q", t_q), ("alpha_cost", alpha_cost), ("t_hand", t_hand)):
         require(np.isfinite(v) and v >= 0, f"{name} must be finite and >= 0, got {v}")
     if occluder is not None:
-        require(isinstance(occluder, Occluder) and not _occluder_batched(occluder), "occluder must be one unbatched Occluder")
+        require(
+            isinstance(occluder, Occluder) and not _occluder_batched(occluder),
+            "occluder must be one unbatched Occluder",
+        )
     fn = resolve_gain(gain)
 
     # --- reachability: IK (robot), a user callable, or everything ---------------------------------------
@@ -173,7 +241,11 @@ def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, 
         require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
         T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(camera_link)])
         robot.link_index(hand_link)
-        seeds = None if ik_seeds is None else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
+        seeds = (
+            None
+            if ik_seeds is None
+            else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
+        )
         if occluder_fn == "auto":
             occluder_fn = ManipulatorOccluder(robot)
         reach_fn = IKReach(robot, seeds, hand_link, robot.chain_joints(hand_link), int(ik_steps))
@@ -200,7 +272,10 @@ def _select(field, sensor, robot, q_current, T_obj_hand, occluder, occluder_fn, 
     elif window is None:
         window = (rows, cols)
     else:
-        require(len(window) == 2 and all(int(w) >= 1 for w in window), f"window must be 'auto', None or (rows, cols), got {window!r}")
+        require(
+            len(window) == 2 and all(int(w) >= 1 for w in window),
+            f"window must be 'auto', None or (rows, cols), got {window!r}",
+        )
         window = (min(int(window[0]), rows), min(int(window[1]), cols))
     devices = tuple(jax.devices() if devices is None else devices)
     key = jax.random.PRNGKey(0) if key is None else key
@@ -237,8 +312,16 @@ class IKReach(eqx.Module):
         from nbvjax.kinematics import solve_ik, trajectory_time
 
         seeds = q0[None] if self.seeds is None else self.seeds
-        res = solve_ik(self.robot, self.hand_link, T_root_grasp, seeds, q_fixed=q0, free_joints=self.free, q_reference=q0,
-                       max_steps=self.steps)  # fmt: skip
+        res = solve_ik(
+            self.robot,
+            self.hand_link,
+            T_root_grasp,
+            seeds,
+            q_fixed=q0,
+            free_joints=self.free,
+            q_reference=q0,
+            max_steps=self.steps,
+        )
         cost = trajectory_time(self.robot, jnp.broadcast_to(q0, res.q.shape), res.q, joints=self.free)
         return res.success, cost, res.q
 
@@ -314,7 +397,9 @@ def _reach_jit(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, 
 
 
 @eqx.filter_jit
-def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, key, reached: _Reached, consts, st: _Static):
+def _quality_jit(
+    field, sensor, dirs, roll_values, ranges, allowed, occluder, key, reached: _Reached, consts, st: _Static
+):
     t_q, alpha_cost, t_hand = consts
     ar = jnp.arange(dirs.shape[0])
 
@@ -329,7 +414,9 @@ def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, ke
     # Occluder per candidate (hand and wrist at its own IK joints), in the object frame.
     if st.occluder_fn is not None:
         T_obj_root = jaxlie.SE3(pick(reached.T_root_obj).reshape(-1, 7)).inverse()
-        occ = jax.vmap(lambda T, q: transform_occluder(jaxlie.SE3(T), st.occluder_fn(q)))(T_obj_root.wxyz_xyz, chosen_q.reshape(flat7.shape[0], -1))
+        occ = jax.vmap(lambda T, q: transform_occluder(jaxlie.SE3(T), st.occluder_fn(q)))(
+            T_obj_root.wxyz_xyz, chosen_q.reshape(flat7.shape[0], -1)
+        )
         batched = True
     else:
         occ, batched = occluder, False
@@ -346,12 +433,32 @@ def _quality_jit(field, sensor, dirs, roll_values, ranges, allowed, occluder, ke
     safe = jnp.maximum(index, 0)
     T_mats = jaxlie.SE3(chosen7).as_matrix()
     table = CandidateTable(
-        directions=dirs, rolls=roll_values, ranges=ranges, feasible=reached.feasible, cost=reached.cost, q_ik=reached.q_ik,
-        allowed=allowed, reachable=reachable, roll=roll_values[reached.r_idx], range=ranges[reached.g_idx], T_obj_cam=T_mats,
-        q=chosen_q, quality=quality, motion_cost=chosen_cost, score=score,
-    )  # fmt: skip
-    return ViewSelection(found=found, index=index, T_obj_cam=T_mats[safe], q=chosen_q[safe], quality=quality[safe] * (index >= 0),
-                         score=score[safe], cost=chosen_cost[safe], table=table)  # fmt: skip
+        directions=dirs,
+        rolls=roll_values,
+        ranges=ranges,
+        feasible=reached.feasible,
+        cost=reached.cost,
+        q_ik=reached.q_ik,
+        allowed=allowed,
+        reachable=reachable,
+        roll=roll_values[reached.r_idx],
+        range=ranges[reached.g_idx],
+        T_obj_cam=T_mats,
+        q=chosen_q,
+        quality=quality,
+        motion_cost=chosen_cost,
+        score=score,
+    )
+    return ViewSelection(
+        found=found,
+        index=index,
+        T_obj_cam=T_mats[safe],
+        q=chosen_q[safe],
+        quality=quality[safe] * (index >= 0),
+        score=score[safe],
+        cost=chosen_cost[safe],
+        table=table,
+    )
 
 
 def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static):
@@ -359,13 +466,28 @@ def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static
     D = poses7.shape[0]
 
     def run(p, o, k):
-        return evaluate_poses(field, p, sensor, o, t_hand, k, st.gain_fn, batched, st.stride, st.window, st.chunk,
-                              DEFAULT_STEP, DEFAULT_BISECT, PROJECTOR_OFFSET)  # fmt: skip
+        return evaluate_poses(
+            field,
+            p,
+            sensor,
+            o,
+            t_hand,
+            k,
+            st.gain_fn,
+            batched,
+            st.stride,
+            st.window,
+            st.chunk,
+            DEFAULT_STEP,
+            DEFAULT_BISECT,
+            PROJECTOR_OFFSET,
+        )
 
     n = len(st.devices)
     if n <= 1:
         return run(poses7, occ, key)
-    from jax.sharding import Mesh, PartitionSpec as P
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
 
     pad = (-D) % n
     if pad:
@@ -379,7 +501,9 @@ def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static
     def shard_fn(p, o, k):
         return run(p, o, k[0])
 
-    out = jax.shard_map(shard_fn, mesh=mesh, in_specs=(P("c"), occ_spec, P("c")), out_specs=P("c"), check_vma=False)(poses7, occ, keys)
+    out = jax.shard_map(shard_fn, mesh=mesh, in_specs=(P("c"), occ_spec, P("c")), out_specs=P("c"), check_vma=False)(
+        poses7, occ, keys
+    )
     return out[:D]
 
 
@@ -443,8 +567,10 @@ def select_grasp(
     Each grasp runs the same compiled program as ``select_view`` (one grasp after the other, every
     view candidate of a grasp at once), so a scan compiles Alg. 1 once for its views and its re-grasps.
     """
-    require(robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
-            "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart")
+    require(
+        robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
+        "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart",
+    )
     if isinstance(field, Volume):
         field = surface_field(field)  # once for all grasps
     T_oh = check_rigid(T_obj_hands, "T_obj_hands", batch_ndim=1).as_matrix()
@@ -459,13 +585,42 @@ def select_grasp(
     else:
         q_all = [None] * K
     per_grasp = [
-        _select(field, sensor, robot, q_all[k], T_oh[k], occluder, occluder_fn, directions, n_directions, n_rolls, ranges,
-                used_directions, t_theta, t_q, alpha_cost, stride, t_hand, gain, hand_link, camera_link, ik_seeds, ik_steps,
-                reach, chunk, devices, key, window, timings)
+        _select(
+            field,
+            sensor,
+            robot,
+            q_all[k],
+            T_oh[k],
+            occluder,
+            occluder_fn,
+            directions,
+            n_directions,
+            n_rolls,
+            ranges,
+            used_directions,
+            t_theta,
+            t_q,
+            alpha_cost,
+            stride,
+            t_hand,
+            gain,
+            hand_link,
+            camera_link,
+            ik_seeds,
+            ik_steps,
+            reach,
+            chunk,
+            devices,
+            key,
+            window,
+            timings,
+        )
         for k in range(K)
-    ]  # fmt: skip
+    ]
     views = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_grasp)
     score = jnp.where(views.found, views.score, -jnp.inf)
     best = jnp.argmax(score)
     found = jnp.isfinite(score[best])
-    return GraspSelection(found=found, index=jnp.where(found, best, -1), quality=views.quality, score=score, views=views)
+    return GraspSelection(
+        found=found, index=jnp.where(found, best, -1), quality=views.quality, score=score, views=views
+    )

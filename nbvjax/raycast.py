@@ -27,6 +27,7 @@ the field (outward, towards empty space); variance in m^2.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import equinox as eqx
@@ -64,10 +65,10 @@ class SurfaceField(eqx.Module):
     variance: Float[Array, "px py pz"]
     brick_distance: Int[Array, "bx by bz"]
     cell_skip: Int[Array, "px py pz"]
-    origin: Float[Array, "3"]
-    box_lo: Float[Array, "3"]
-    box_hi: Float[Array, "3"]
-    center: Float[Array, "3"]
+    origin: Float[Array, 3]
+    box_lo: Float[Array, 3]
+    box_hi: Float[Array, 3]
+    center: Float[Array, 3]
     radius: Float[Array, ""]
     has_surface: Bool[Array, ""]
     voxel_size: float = eqx.field(static=True)
@@ -99,7 +100,9 @@ class RayHits(eqx.Module):
 
 
 # --- precomputation ---------------------------------------------------------------------------------
-def surface_field(volume: Volume, brick: int = 8, close_boundary: bool = True, hole_sigma: float = HOLE_SIGMA) -> SurfaceField:
+def surface_field(
+    volume: Volume, brick: int = 8, close_boundary: bool = True, hole_sigma: float = HOLE_SIGMA
+) -> SurfaceField:
     """Precompute the :class:`SurfaceField` of ``volume`` (pure JAX; jit-able for a fixed grid)."""
     require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
     require(isinstance(brick, int) and brick >= 1, f"brick must be a positive int, got {brick!r}")
@@ -152,6 +155,7 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     db_cell = db_cell[: P[0] - 1, : P[1] - 1, : P[2] - 1]
     cell_skip = jnp.where(cdist < cap, cdist, -jnp.minimum(db_cell, 127)).astype(jnp.int8)
     cell_skip = jnp.pad(cell_skip, 1)[1:, 1:, 1:]  # indexed by the cell's lower corner, like the field
+
     # Bounding box of the occupied cells, in grid coordinates.
     def extent(axis):
         a = jnp.any(occupied, axis=tuple(i for i in range(3) if i != axis))
@@ -168,10 +172,21 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
     center = origin + center_g * volume.voxel_size
     radius = _occupied_radius(occupied, center_g) * volume.voxel_size
     return SurfaceField(
-        field=F, variance=V, brick_distance=dist, cell_skip=cell_skip, origin=origin.astype(jnp.float32),
-        box_lo=box_lo, box_hi=box_hi, center=center.astype(jnp.float32), radius=radius.astype(jnp.float32),
-        has_surface=has_surface, voxel_size=float(volume.voxel_size), brick=brick, skip_cap=cap, hole_variance=hole,
-    )  # fmt: skip
+        field=F,
+        variance=V,
+        brick_distance=dist,
+        cell_skip=cell_skip,
+        origin=origin.astype(jnp.float32),
+        box_lo=box_lo,
+        box_hi=box_hi,
+        center=center.astype(jnp.float32),
+        radius=radius.astype(jnp.float32),
+        has_surface=has_surface,
+        voxel_size=float(volume.voxel_size),
+        brick=brick,
+        skip_cap=cap,
+        hole_variance=hole,
+    )
 
 
 def _occupied_radius(occupied, center_g):
@@ -233,9 +248,24 @@ def _lerp3(c, f):
 
 def _grad3(c, f):
     x, y, z = f
-    gx = ((c[4] - c[0]) * (1 - y) * (1 - z) + (c[5] - c[1]) * (1 - y) * z + (c[6] - c[2]) * y * (1 - z) + (c[7] - c[3]) * y * z)
-    gy = ((c[2] - c[0]) * (1 - x) * (1 - z) + (c[3] - c[1]) * (1 - x) * z + (c[6] - c[4]) * x * (1 - z) + (c[7] - c[5]) * x * z)
-    gz = ((c[1] - c[0]) * (1 - x) * (1 - y) + (c[3] - c[2]) * (1 - x) * y + (c[5] - c[4]) * x * (1 - y) + (c[7] - c[6]) * x * y)
+    gx = (
+        (c[4] - c[0]) * (1 - y) * (1 - z)
+        + (c[5] - c[1]) * (1 - y) * z
+        + (c[6] - c[2]) * y * (1 - z)
+        + (c[7] - c[3]) * y * z
+    )
+    gy = (
+        (c[2] - c[0]) * (1 - x) * (1 - z)
+        + (c[3] - c[1]) * (1 - x) * z
+        + (c[6] - c[4]) * x * (1 - z)
+        + (c[7] - c[5]) * x * z
+    )
+    gz = (
+        (c[1] - c[0]) * (1 - x) * (1 - y)
+        + (c[3] - c[2]) * (1 - x) * y
+        + (c[5] - c[4]) * x * (1 - y)
+        + (c[7] - c[6]) * x * y
+    )
     return gx, gy, gz
 
 
@@ -291,7 +321,9 @@ def _surface_span(sf: SurfaceField, o, d):
     perp2 = sum((oc[a] - b * d[a]) ** 2 for a in range(3))
     half = jnp.sqrt(jnp.maximum(r * r - perp2, 0.0))
     hits = perp2 <= r * r
-    return jnp.maximum(b_in, jnp.where(hits, -b - half, jnp.inf)), jnp.minimum(b_out, jnp.where(hits, -b + half, -jnp.inf))
+    return jnp.maximum(b_in, jnp.where(hits, -b - half, jnp.inf)), jnp.minimum(
+        b_out, jnp.where(hits, -b + half, -jnp.inf)
+    )
 
 
 # --- the marcher ------------------------------------------------------------------------------------
@@ -370,8 +402,15 @@ def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, ste
         act = move & in_range
         kn = jnp.where(act, s["kn"] + _skip_steps(sf, s["p"], v, r["d"], r["inv_d"], h), s["kn"])
         p = position(r, kn)
-        return {"k": jnp.where(move, s["kn"], s["k"]), "kn": kn, "p": p, "base": _cell(shape, p)[0], "act": act,
-                "found": s["found"] | cross, "pos": jnp.where(move, ~neg, s["pos"])}  # fmt: skip
+        return {
+            "k": jnp.where(move, s["kn"], s["k"]),
+            "kn": kn,
+            "p": p,
+            "base": _cell(shape, p)[0],
+            "act": act,
+            "found": s["found"] | cross,
+            "pos": jnp.where(move, ~neg, s["pos"]),
+        }
 
     cap = int(math.ceil(math.sqrt(3.0) * max(shape) / step)) + 8
 
@@ -389,10 +428,10 @@ def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, ste
     state = run(rays, state, sizes[1])
     result = {n: state[n] for n in outs}
     orig = jnp.arange(N, dtype=jnp.int32)
-    for M, nxt in zip(sizes[1:-1], sizes[2:]):
+    for M, nxt in itertools.pairwise(sizes):
         idx = jnp.nonzero(state["act"], size=M, fill_value=0)[0]
         valid = jnp.arange(M) < jnp.sum(state["act"], dtype=jnp.int32)
-        take = lambda x: x.at[idx].get(mode="promise_in_bounds")
+        take = lambda x, idx=idx: x.at[idx].get(mode="promise_in_bounds")
         state = jax.tree_util.tree_map(take, state)
         state["act"] = state["act"] & valid
         rays = jax.tree_util.tree_map(take, rays)
@@ -489,7 +528,9 @@ def _hit_geometry(sf: SurfaceField, o, d, t_a, t_b, n_bisect):
     p = _along(o, d, t_hit)
     base, f = _cell(sf.shape, p)
     grad = _grad3(_corners(flat, sf.shape, base), f)
-    var = 1.0 / _lerp3([1.0 / v for v in _corners(sf.variance.reshape(-1), sf.shape, base)], f)  # surface.interpolated_variance's rule
+    var = 1.0 / _lerp3(
+        [1.0 / v for v in _corners(sf.variance.reshape(-1), sf.shape, base)], f
+    )  # surface.interpolated_variance's rule
     gnorm = jnp.sqrt(grad[0] ** 2 + grad[1] ** 2 + grad[2] ** 2)
     good = gnorm > 1e-12
     inv = 1.0 / jnp.where(good, gnorm, 1.0)

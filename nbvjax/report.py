@@ -14,7 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-from nbvjax.rundir import COVERAGE_PLOT, ENTROPY_PLOT, HISTORY, HISTORY_VERSION, MESH, STATE_DIR, SUMMARY, view_mesh_name
+from nbvjax.rundir import (
+    COVERAGE_PLOT,
+    ENTROPY_PLOT,
+    HISTORY,
+    HISTORY_VERSION,
+    MESH,
+    STATE_DIR,
+    SUMMARY,
+    view_mesh_name,
+)
 from nbvjax.surface import ConfidenceMesh
 
 
@@ -39,23 +48,50 @@ def history_document(state, joint_names) -> dict:
     """The ``history.json`` document of a scan state."""
     vol = state.volume
     views = [dict(v, mesh=view_mesh_name(v["index"])) for v in state.views]
-    volume = None if vol is None else dict(lower=np.asarray(vol.lower, np.float64).tolist(), upper=np.asarray(vol.upper, np.float64).tolist(),
-                                           voxel_size=float(vol.voxel_size))  # fmt: skip
-    return dict(version=HISTORY_VERSION, object=state.object_name, joint_names=list(joint_names), urdf=None, volume=volume,
-                grasps=state.grasps, views=views, stop_reason=state.stop_reason)  # fmt: skip
+    volume = (
+        None
+        if vol is None
+        else dict(
+            lower=np.asarray(vol.lower, np.float64).tolist(),
+            upper=np.asarray(vol.upper, np.float64).tolist(),
+            voxel_size=float(vol.voxel_size),
+        )
+    )
+    return dict(
+        version=HISTORY_VERSION,
+        object=state.object_name,
+        joint_names=list(joint_names),
+        urdf=None,
+        volume=volume,
+        grasps=state.grasps,
+        views=views,
+        stop_reason=state.stop_reason,
+    )
 
 
 def summary_document(state, metrics: dict | None, seconds: float) -> dict:
     """The ``summary.json`` document: final metrics (None before the final evaluation)."""
     metrics = metrics or {}
-    return dict(object=state.object_name, gain=state.config.gain, seed=state.config.seed,
-                coverage=metrics.get("coverage"), fscore_2mm=metrics.get("fscore_2mm"), fscore_5mm=metrics.get("fscore_5mm"),
-                chamfer_mm=metrics.get("chamfer_mm"), mean_entropy=metrics.get("mean_entropy"),
-                precision_2mm=metrics.get("precision_2mm"), recall_2mm=metrics.get("recall_2mm"),
-                truth_visible=metrics.get("truth_visible"),
-                views=len(state.views), grasps=len(state.grasps), seconds=float(seconds),
-                timings={k: float(v) for k, v in state.timings.items()}, complete=bool(state.done), stop_reason=state.stop_reason,
-                views_to_95=views_to(state.views, 0.95))  # fmt: skip
+    return dict(
+        object=state.object_name,
+        gain=state.config.gain,
+        seed=state.config.seed,
+        coverage=metrics.get("coverage"),
+        fscore_2mm=metrics.get("fscore_2mm"),
+        fscore_5mm=metrics.get("fscore_5mm"),
+        chamfer_mm=metrics.get("chamfer_mm"),
+        mean_entropy=metrics.get("mean_entropy"),
+        precision_2mm=metrics.get("precision_2mm"),
+        recall_2mm=metrics.get("recall_2mm"),
+        truth_visible=metrics.get("truth_visible"),
+        views=len(state.views),
+        grasps=len(state.grasps),
+        seconds=float(seconds),
+        timings={k: float(v) for k, v in state.timings.items()},
+        complete=bool(state.done),
+        stop_reason=state.stop_reason,
+        views_to_95=views_to(state.views, 0.95),
+    )
 
 
 def views_to(views: list, target: float) -> int | None:
@@ -77,7 +113,10 @@ def plot_curves(views: list, out_dir: Path) -> None:
         return
     x = np.arange(1, len(views) + 1)
     grasp_starts = [k + 1 for k in range(1, len(views)) if views[k]["grasp"] != views[k - 1]["grasp"]]
-    for key, name, label in (("mean_entropy", ENTROPY_PLOT, "mean per-vertex entropy (nats)"), ("coverage", COVERAGE_PLOT, "coverage")):
+    for key, name, label in (
+        ("mean_entropy", ENTROPY_PLOT, "mean per-vertex entropy (nats)"),
+        ("coverage", COVERAGE_PLOT, "coverage"),
+    ):
         y = np.array([np.nan if v.get(key) is None else v[key] for v in views], np.float64)
         fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
         ax.plot(x, y, "o-", color="tab:red" if key == "mean_entropy" else "tab:blue")
@@ -91,8 +130,16 @@ def plot_curves(views: list, out_dir: Path) -> None:
         plt.close(fig)
 
 
-def write_run(out_dir, state, joint_names, *, mesh: ConfidenceMesh | None = None, metrics: dict | None = None,
-              seconds: float = 0.0, plots: bool = False) -> None:  # fmt: skip
+def write_run(
+    out_dir,
+    state,
+    joint_names,
+    *,
+    mesh: ConfidenceMesh | None = None,
+    metrics: dict | None = None,
+    seconds: float = 0.0,
+    plots: bool = False,
+) -> None:
     """Write (or update) ``out_dir`` from ``state``: the scan state (for resuming), the history, the
     summary, the newest view's mesh (``mesh``, also as ``mesh.ply``) and, with ``plots``, the curves."""
     from nbvjax.scan import save_state

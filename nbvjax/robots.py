@@ -68,10 +68,15 @@ BH_VELOCITY = 2.0  # rad/s (not published; the hand closes 140 deg in about a se
 HAND_FINGER_JOINTS = ("bhand_f1_spread", "bhand_f1_proximal", "bhand_f2_proximal", "bhand_f3_proximal")
 HAND_LINKS = (
     "bhand_palm",
-    "bhand_f1_link1", "bhand_f1_link2", "bhand_f1_link3",
-    "bhand_f2_link1", "bhand_f2_link2", "bhand_f2_link3",
-    "bhand_f3_link2", "bhand_f3_link3",
-)  # fmt: skip
+    "bhand_f1_link1",
+    "bhand_f1_link2",
+    "bhand_f1_link3",
+    "bhand_f2_link1",
+    "bhand_f2_link2",
+    "bhand_f2_link3",
+    "bhand_f3_link2",
+    "bhand_f3_link3",
+)
 WRIST_LINKS = ("wam_link5", "wam_link6", "wam_link7")
 ARM_LINKS = ("wam_base",) + tuple(f"wam_link{i}" for i in range(1, 8))
 
@@ -149,7 +154,7 @@ def _geom(kind: str, xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), **size) -> str:
         g = f'<box size="{" ".join(str(s) for s in size["size"])}"/>'
     o = f'<origin xyz="{" ".join(str(x) for x in xyz)}" rpy="{" ".join(_fmt(x) for x in rpy)}"/>'
     return (
-        f"    <visual>{o}<geometry>{g}</geometry><material name=\"grey\"/></visual>\n"
+        f'    <visual>{o}<geometry>{g}</geometry><material name="grey"/></visual>\n'
         f"    <collision>{o}<geometry>{g}</geometry></collision>\n"
     )
 
@@ -229,15 +234,36 @@ def wam_bhand_urdf_text() -> str:
             w.link(f"{f}_link1", knuckle)
             mimic = None if k == 1 else ("bhand_f1_spread", 1.0, 0.0)
             axis = (0.0, 0.0, r)  # DH angle r*q1: F1 turns about -z, F2 about +z
-            w.joint(f"{f}_spread", "revolute", "bhand_palm", f"{f}_link1", T_palm_1, axis,
-                    (0.0, BH_SPREAD_MAX, BH_VELOCITY, 2.0), mimic)  # fmt: skip
+            w.joint(
+                f"{f}_spread",
+                "revolute",
+                "bhand_palm",
+                f"{f}_link1",
+                T_palm_1,
+                axis,
+                (0.0, BH_SPREAD_MAX, BH_VELOCITY, 2.0),
+                mimic,
+            )
             prox_parent, T_prox = f"{f}_link1", dh_modified(BH_A1, math.pi / 2, 0.0, BH_PHI2)
         w.link(f"{f}_link2", proximal)
-        w.joint(f"{f}_proximal", "revolute", prox_parent, f"{f}_link2", T_prox,
-                limit=(0.0, BH_PROXIMAL_MAX, BH_VELOCITY, 2.0))  # fmt: skip
+        w.joint(
+            f"{f}_proximal",
+            "revolute",
+            prox_parent,
+            f"{f}_link2",
+            T_prox,
+            limit=(0.0, BH_PROXIMAL_MAX, BH_VELOCITY, 2.0),
+        )
         w.link(f"{f}_link3", distal)
-        w.joint(f"{f}_distal", "revolute", f"{f}_link2", f"{f}_link3", dh_modified(BH_A2, 0.0, 0.0, BH_PHI3),
-                limit=(0.0, BH_DISTAL_MAX, BH_VELOCITY, 2.0), mimic=(f"{f}_proximal", BH_DISTAL_RATIO, 0.0))  # fmt: skip
+        w.joint(
+            f"{f}_distal",
+            "revolute",
+            f"{f}_link2",
+            f"{f}_link3",
+            dh_modified(BH_A2, 0.0, 0.0, BH_PHI3),
+            limit=(0.0, BH_DISTAL_MAX, BH_VELOCITY, 2.0),
+            mimic=(f"{f}_proximal", BH_DISTAL_RATIO, 0.0),
+        )
         w.link(f"{f}_tip")
         w.joint(f"{f}_tip_joint", "fixed", f"{f}_link3", f"{f}_tip", dh_modified(BH_A3, -math.pi / 2, BH_D3, 0.0))
     # Pan-tilt unit on a post beside the arm, and the depth camera.
@@ -245,15 +271,25 @@ def wam_bhand_urdf_text() -> str:
     w.link("ptu_base", _geom("cylinder", xyz=(0.0, 0.0, -pz / 2), radius=0.03, length=pz))
     w.joint("world_to_ptu_base", "fixed", "world", "ptu_base", _tr(px, py, pz) @ _rz(PTU_BASE_YAW))
     w.link("ptu_pan_link", _geom("box", xyz=(0.0, 0.0, 0.025), size=(0.06, 0.06, 0.05)))
-    w.joint("ptu_pan", "revolute", "ptu_base", "ptu_pan_link", np.eye(4),
-            limit=(-PTU_LIMIT, PTU_LIMIT, PTU_VELOCITY, 5.0))  # fmt: skip
+    w.joint(
+        "ptu_pan", "revolute", "ptu_base", "ptu_pan_link", np.eye(4), limit=(-PTU_LIMIT, PTU_LIMIT, PTU_VELOCITY, 5.0)
+    )
     w.link("ptu_tilt_link", _geom("box", xyz=(0.0, 0.0, 0.01), size=(0.04, 0.08, 0.02)))
-    w.joint("ptu_tilt", "revolute", "ptu_pan_link", "ptu_tilt_link", _tr(0, 0, PTU_TILT_HEIGHT), (0.0, 1.0, 0.0),
-            (-PTU_TILT_LIMIT, PTU_TILT_LIMIT, PTU_VELOCITY, 5.0))  # fmt: skip
+    w.joint(
+        "ptu_tilt",
+        "revolute",
+        "ptu_pan_link",
+        "ptu_tilt_link",
+        _tr(0, 0, PTU_TILT_HEIGHT),
+        (0.0, 1.0, 0.0),
+        (-PTU_TILT_LIMIT, PTU_TILT_LIMIT, PTU_VELOCITY, 5.0),
+    )
     w.link("camera_link", _geom("box", xyz=(-0.01, 0.0, 0.0), size=(0.04, 0.28, 0.04)))
     w.joint("ptu_tilt_to_camera", "fixed", "ptu_tilt_link", "camera_link", _tr(*CAMERA_IN_TILT))
     w.link("camera_optical_frame")
-    w.joint("camera_optical_joint", "fixed", "camera_link", "camera_optical_frame", _rz(-math.pi / 2) @ _rx(-math.pi / 2))
+    w.joint(
+        "camera_optical_joint", "fixed", "camera_link", "camera_optical_frame", _rz(-math.pi / 2) @ _rx(-math.pi / 2)
+    )
     w.parts.append("</robot>\n")
     return "".join(w.parts)
 

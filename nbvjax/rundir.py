@@ -34,8 +34,22 @@ ENTROPY_PLOT = "entropy.png"
 COVERAGE_PLOT = "coverage.png"
 HISTORY_VERSION = 1
 
-SUMMARY_KEYS = ("object", "gain", "seed", "coverage", "fscore_2mm", "fscore_5mm", "chamfer_mm", "mean_entropy",
-                "views", "grasps", "seconds", "timings", "complete", "stop_reason")
+SUMMARY_KEYS = (
+    "object",
+    "gain",
+    "seed",
+    "coverage",
+    "fscore_2mm",
+    "fscore_5mm",
+    "chamfer_mm",
+    "mean_entropy",
+    "views",
+    "grasps",
+    "seconds",
+    "timings",
+    "complete",
+    "stop_reason",
+)
 TIMING_KEYS = ("integration", "planning", "ik", "rendering", "other")
 _GRASP_KEYS = ("index", "T_hand_obj", "T_obj_hand", "hand_q", "T_world_obj_rest", "first_view", "candidates")
 _VIEW_KEYS = ("index", "grasp", "T_obj_cam", "T_world_cam", "q", "quality", "mesh", "candidates")
@@ -113,7 +127,12 @@ class Run:
         quality = np.asarray([np.nan if v is None else v for v in c["quality"]], np.float64).reshape(-1)
         reachable = np.asarray(c["reachable"], bool).reshape(-1)
         chosen = c.get("chosen")
-        return {"T_obj_cam": T, "quality": quality, "reachable": reachable, "chosen": -1 if chosen is None else int(chosen)}
+        return {
+            "T_obj_cam": T,
+            "quality": quality,
+            "reachable": reachable,
+            "chosen": -1 if chosen is None else int(chosen),
+        }
 
     # --- files --------------------------------------------------------------------------------------
     def mesh_path(self, index: int) -> Path:
@@ -144,7 +163,9 @@ class Run:
         from nbvjax.volume import Volume
 
         if not self.has_volume:
-            raise RunDirError(f"run directory {str(self.path)!r} has no saved volume {VOLUME!r} (needed for the next view)")
+            raise RunDirError(
+                f"run directory {str(self.path)!r} has no saved volume {VOLUME!r} (needed for the next view)"
+            )
         try:
             return Volume.load(self.volume_path)
         except Exception as e:  # a truncated or foreign .npz
@@ -156,7 +177,9 @@ class Run:
         key = str(path)
         if key not in self._meshes:
             if not path.is_file():
-                raise RunDirError(f"run directory {str(self.path)!r} is incomplete: mesh file {_rel(path, self.path)!r} is missing")
+                raise RunDirError(
+                    f"run directory {str(self.path)!r} is incomplete: mesh file {_rel(path, self.path)!r} is missing"
+                )
             try:
                 self._meshes[key] = ConfidenceMesh.load_ply(path)
             except Exception as e:
@@ -183,7 +206,9 @@ def load_run(run_dir: str | Path) -> Run:
         raise RunDirError(f"run directory {str(path)!r} is incomplete: {MESH!r} is missing")
     for v in history["views"]:
         if not (path / v["mesh"]).is_file():
-            raise RunDirError(f"run directory {str(path)!r} is incomplete: mesh file {v['mesh']!r} of view {v['index']} is missing")
+            raise RunDirError(
+                f"run directory {str(path)!r} is incomplete: mesh file {v['mesh']!r} of view {v['index']} is missing"
+            )
     return Run(path=path, summary=summary, history=history)
 
 
@@ -260,7 +285,10 @@ def _check_history(h: dict, file: Path) -> None:
         where = f"views[{i}]"
         _require_keys(view, _VIEW_KEYS, file, where)
         if not isinstance(view["grasp"], int) or not 0 <= view["grasp"] < len(h["grasps"]):
-            _fail(file, f"{where}.grasp = {view['grasp']!r} is not a grasp index (the history has {len(h['grasps'])} grasps)")
+            _fail(
+                file,
+                f"{where}.grasp = {view['grasp']!r} is not a grasp index (the history has {len(h['grasps'])} grasps)",
+            )
         for k in ("T_obj_cam", "T_world_cam"):
             _matrix(view[k], file, f"{where}.{k}")
         _matrix(view["q"], file, f"{where}.q", (len(names),))
@@ -269,7 +297,13 @@ def _check_history(h: dict, file: Path) -> None:
         c = view["candidates"]
         _require_keys(c, _CANDIDATE_KEYS, file, f"{where}.candidates")
         n = len(c["quality"]) if isinstance(c["quality"], list) else -1
-        if n < 0 or not isinstance(c["T_obj_cam"], list) or len(c["T_obj_cam"]) != n or not isinstance(c["reachable"], list) or len(c["reachable"]) != n:
+        if (
+            n < 0
+            or not isinstance(c["T_obj_cam"], list)
+            or len(c["T_obj_cam"]) != n
+            or not isinstance(c["reachable"], list)
+            or len(c["reachable"]) != n
+        ):
             _fail(file, f"{where}.candidates: T_obj_cam, quality and reachable must be lists of one length")
         if n:
             _matrix(c["T_obj_cam"], file, f"{where}.candidates.T_obj_cam", (n, 4, 4))

@@ -133,19 +133,37 @@ class ScanConfig:
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
-        for name in ("max_grasps", "max_views", "max_views_per_grasp", "n_directions", "n_rolls", "stride", "top_grasps"):
+        for name in (
+            "max_grasps",
+            "max_views",
+            "max_views_per_grasp",
+            "n_directions",
+            "n_rolls",
+            "stride",
+            "top_grasps",
+        ):
             v = getattr(self, name)
             require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive integer, got {v!r}")
-        require(self.voxel_size is None or (np.isfinite(self.voxel_size) and self.voxel_size > 0),
-                f"voxel_size must be positive or None, got {self.voxel_size!r}")
-        require(isinstance(self.grid, (int, np.integer)) and self.grid >= 8, f"grid must be an integer >= 8, got {self.grid!r}")
+        require(
+            self.voxel_size is None or (np.isfinite(self.voxel_size) and self.voxel_size > 0),
+            f"voxel_size must be positive or None, got {self.voxel_size!r}",
+        )
+        require(
+            isinstance(self.grid, (int, np.integer)) and self.grid >= 8,
+            f"grid must be an integer >= 8, got {self.grid!r}",
+        )
         for name in ("rate_hz", "lift_height"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
-        require(len(self.ranges) >= 1 and all(r > 0 for r in self.ranges), f"ranges must be positive distances, got {self.ranges}")
+        require(
+            len(self.ranges) >= 1 and all(r > 0 for r in self.ranges),
+            f"ranges must be positive distances, got {self.ranges}",
+        )
         require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
-        require(self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
-                f"t_q_final_per_area must be positive or None, got {self.t_q_final_per_area!r}")
+        require(
+            self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
+            f"t_q_final_per_area must be positive or None, got {self.t_q_final_per_area!r}",
+        )
 
 
 @dataclass
@@ -198,7 +216,11 @@ def _matrix_list(T) -> list:
 
 def _object_name(spec) -> str:
     if isinstance(spec, (str, Path)):
-        return Path(str(spec)).stem if str(spec).endswith((".stl", ".obj", ".ply", ".off", ".glb")) or "/" in str(spec) else str(spec)
+        return (
+            Path(str(spec)).stem
+            if str(spec).endswith((".stl", ".obj", ".ply", ".off", ".glb")) or "/" in str(spec)
+            else str(spec)
+        )
     return "mesh"
 
 
@@ -229,7 +251,9 @@ def _signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
 
-def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool) -> Volume:
+def _integrate_padded(
+    volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool
+) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
     wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
@@ -242,7 +266,9 @@ def _integrate_padded(volume: Volume, depths, T_obj_cams, sensor: DepthSensor, r
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
         occ = _posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
-        volume = integrate_frames(volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls)
+        volume = integrate_frames(
+            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls
+        )
     return jax.block_until_ready(volume)
 
 
@@ -251,7 +277,9 @@ def _posed_manipulator(robot, qs, T_obj_worlds):
     from nbvjax.geometry import transform_occluder
     from nbvjax.geometry.manipulator import manipulator_occluder
 
-    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(qs, T_obj_worlds)
+    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(
+        qs, T_obj_worlds
+    )
 
 
 class Scanner:
@@ -261,8 +289,16 @@ class Scanner:
     ValueError for an unreadable or empty mesh or an object the hand cannot hold.
     """
 
-    def __init__(self, obj, config: ScanConfig = ScanConfig(), *, rig: RobotRig | None = None,
-                 sensor: DepthSensor | None = None, table: Table = Table(), progress=None):  # fmt: skip
+    def __init__(
+        self,
+        obj,
+        config: ScanConfig = ScanConfig(),
+        *,
+        rig: RobotRig | None = None,
+        sensor: DepthSensor | None = None,
+        table: Table = Table(),
+        progress=None,
+    ):
         require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
         self.config = config
         self.mesh = make_object(obj)
@@ -288,8 +324,14 @@ class Scanner:
     # --- state ----------------------------------------------------------------------------------------
     def new_state(self) -> ScanState:
         rng = np.random.default_rng(self.config.seed)
-        return ScanState(self.config, self.object_name, self.object_spec, q=self.q_home.tolist(), T_world_obj_rest=_matrix_list(self.T_world_obj_rest),
-                         rng_state=rng.bit_generator.state)  # fmt: skip
+        return ScanState(
+            self.config,
+            self.object_name,
+            self.object_spec,
+            q=self.q_home.tolist(),
+            T_world_obj_rest=_matrix_list(self.T_world_obj_rest),
+            rng_state=rng.bit_generator.state,
+        )
 
     def step(self, state: ScanState) -> ScanState:
         """Advance by one step: the initial grasp, one view, or one re-grasp."""
@@ -331,17 +373,36 @@ class Scanner:
         q_from = np.asarray(state.q if q_from is None else q_from, np.float64)
         rng = self._rng(state)
         with clock("rendering"):
-            cap = capture_trajectory(self.rig, self.body, np.asarray(q_from), np.asarray(q_to), T_hand_obj=np.asarray(state.T_hand_obj),
-                                     sensor=self.sensor, rate_hz=self.config.rate_hz, noise=self.config.noise, rng=rng)  # fmt: skip
+            cap = capture_trajectory(
+                self.rig,
+                self.body,
+                np.asarray(q_from),
+                np.asarray(q_to),
+                T_hand_obj=np.asarray(state.T_hand_obj),
+                sensor=self.sensor,
+                rate_hz=self.config.rate_hz,
+                noise=self.config.noise,
+                rng=rng,
+            )
         state.rng_state = rng.bit_generator.state
         with clock("integration"):
-            state.volume = _integrate_padded(state.volume, cap.depths, cap.T_obj_cams, self.sensor, self.robot, cap.q,
-                                             self._object_from_world(cap), self.config.thin_walls)  # fmt: skip
+            state.volume = _integrate_padded(
+                state.volume,
+                cap.depths,
+                cap.T_obj_cams,
+                self.sensor,
+                self.robot,
+                cap.q,
+                self._object_from_world(cap),
+                self.config.thin_walls,
+            )
         return len(cap.times), float(cap.times[-1])
 
     def _object_from_world(self, cap) -> np.ndarray:
         """T_obj_world (N, 4, 4) per frame as the robot knows it: tracked camera pose, kinematic camera."""
-        return np.stack([T_oc @ np.linalg.inv(f.T_world_cam) for T_oc, f in zip(np.asarray(cap.T_obj_cams, np.float64), cap.frames)])
+        return np.stack(
+            [T_oc @ np.linalg.inv(f.T_world_cam) for T_oc, f in zip(np.asarray(cap.T_obj_cams, np.float64), cap.frames)]
+        )
 
     def _record_model(self, state: ScanState, record: dict, clock) -> ConfidenceMesh:
         with clock("evaluation"):
@@ -354,7 +415,9 @@ class Scanner:
             if self.config.evaluate_views:
                 from nbvjax.metrics import coverage
 
-                record["coverage"] = coverage(self.mesh, mesh, float(state.volume.voxel_size), n_samples=self.config.n_eval_samples)
+                record["coverage"] = coverage(
+                    self.mesh, mesh, float(state.volume.voxel_size), n_samples=self.config.n_eval_samples
+                )
         return mesh
 
     def completion_threshold(self, state: ScanState) -> float:
@@ -383,14 +446,32 @@ class Scanner:
             field_ = jax.block_until_ready(surface_field(state.volume))
         used = np.array([v["direction"] for v in state.grasp_views()], np.float64).reshape(-1, 3)
         T_obj_hand = np.linalg.inv(np.asarray(state.T_hand_obj))
-        return select_view(field_, self.sensor, self.robot, np.asarray(state.q, np.float32), T_obj_hand, used_directions=used,
-                           timings=timings, **kwargs)  # fmt: skip
+        return select_view(
+            field_,
+            self.sensor,
+            self.robot,
+            np.asarray(state.q, np.float32),
+            T_obj_hand,
+            used_directions=used,
+            timings=timings,
+            **kwargs,
+        )
 
     def _plan_kwargs(self, state: ScanState, t_q: float) -> dict:
         cfg = self.config
-        return dict(directions=self.directions, n_rolls=cfg.n_rolls, ranges=cfg.ranges, t_theta=cfg.t_theta, t_q=t_q,
-                    alpha_cost=cfg.alpha_cost, stride=cfg.stride, gain=GAIN_OF_STRATEGY.get(cfg.gain, cfg.gain),
-                    ik_steps=cfg.ik_steps, window=tuple(state.window), key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)))  # fmt: skip
+        return dict(
+            directions=self.directions,
+            n_rolls=cfg.n_rolls,
+            ranges=cfg.ranges,
+            t_theta=cfg.t_theta,
+            t_q=t_q,
+            alpha_cost=cfg.alpha_cost,
+            stride=cfg.stride,
+            gain=GAIN_OF_STRATEGY.get(cfg.gain, cfg.gain),
+            ik_steps=cfg.ik_steps,
+            window=tuple(state.window),
+            key=jax.random.PRNGKey(cfg.seed * 100003 + len(state.views)),
+        )
 
     def _lift(self, q_grasp: np.ndarray, clock) -> np.ndarray:
         """Joints that raise the hand ``lift_height`` straight up from ``q_grasp`` (the IK solution nearest
@@ -403,8 +484,16 @@ class Scanner:
         T[2, 3] += self.config.lift_height
         fingers = np.asarray(q_grasp, np.float64)[[self.robot.joint_index(j) for j in HAND_FINGER_JOINTS]]
         with clock("ik"):
-            q, ok = _solve_arm(self.robot, np.asarray(q_grasp, np.float32), T[None], fingers[None], float(self.table.top_z),
-                               IK_BATCH, IK_SEEDS, self.config.seed)  # fmt: skip
+            q, ok = _solve_arm(
+                self.robot,
+                np.asarray(q_grasp, np.float32),
+                T[None],
+                fingers[None],
+                float(self.table.top_z),
+                IK_BATCH,
+                IK_SEEDS,
+                self.config.seed,
+            )
         if not bool(ok[0]):
             return np.asarray(q_grasp, np.float64)
         q = np.asarray(q[0], np.float64)
@@ -429,8 +518,9 @@ class Scanner:
         # are dropped before planning.
         depth = np.where(np.isin(frame.labels, (HAND, ARM)), 0.0, frame.depth).astype(np.float32)
         with clock("grasping"):
-            grasp = initial_grasp(depth, frame.T_world_cam, self.sensor, self.robot, self.q_home, sdf=self.truth_sdf_rest,
-                                  seed=cfg.seed)  # fmt: skip
+            grasp = initial_grasp(
+                depth, frame.T_world_cam, self.sensor, self.robot, self.q_home, sdf=self.truth_sdf_rest, seed=cfg.seed
+            )
         if grasp.q_arm is None or not grasp.valid:
             self._finish(state, "the initial grasp is not feasible (no reachable grasp with two finger contacts)")
             raise ScanError(state.stop_reason)
@@ -451,10 +541,22 @@ class Scanner:
         state.T_hand_obj = _matrix_list(np.linalg.inv(T_world_hand) @ self.T_world_obj_rest)
         q_grasp = np.asarray(grasp.q_arm, np.float64)
         q_grasp[self.ptu_index] = self.q_home[self.ptu_index]
-        state.grasps.append(dict(index=0, T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(np.linalg.inv(state.T_hand_obj)),
-                                 hand_q=np.asarray(grasp.hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
-                                 q_grasp=q_grasp.tolist(), quality=None, score=None, first_view=len(state.views), candidates=[],
-                                 mode=grasp.mode, final=cfg.max_grasps == 1))  # fmt: skip
+        state.grasps.append(
+            dict(
+                index=0,
+                T_hand_obj=state.T_hand_obj,
+                T_obj_hand=_matrix_list(np.linalg.inv(state.T_hand_obj)),
+                hand_q=np.asarray(grasp.hand_q, np.float64).tolist(),
+                T_world_obj_rest=state.T_world_obj_rest,
+                q_grasp=q_grasp.tolist(),
+                quality=None,
+                score=None,
+                first_view=len(state.views),
+                candidates=[],
+                mode=grasp.mode,
+                final=cfg.max_grasps == 1,
+            )
+        )
         state.q = self._lift(q_grasp, clock).tolist()
         state.phase = "views"
 
@@ -464,7 +566,9 @@ class Scanner:
         eligible = np.asarray(table.allowed) & np.asarray(table.reachable)
         if not eligible.any():
             return -1
-        if not state.grasp_views() and not bool(np.asarray(state.volume.observed).any() | np.asarray(state.volume.empty).any()):
+        if not state.grasp_views() and not bool(
+            np.asarray(state.volume.observed).any() | np.asarray(state.volume.empty).any()
+        ):
             # Nothing seen yet: every view is equally informative; take the cheapest (Alg. 1's cost term).
             return int(np.argmin(np.where(eligible, np.asarray(table.motion_cost), np.inf)))
         if self.config.gain != "information":  # no t_q on this gain's scale: take the best while it sees anything
@@ -497,12 +601,26 @@ class Scanner:
         state.q = q_to.tolist()
         T_obj_cam = np.asarray(table.T_obj_cam[index], np.float64)
         quality = np.asarray(table.quality)
-        record = dict(index=len(state.views), grasp=len(state.grasps) - 1, direction=np.asarray(table.directions[index], np.float64).tolist(),
-                      T_obj_cam=_matrix_list(T_obj_cam), T_world_cam=_matrix_list(self.rig.state(q_to).T_world_cam), q=state.q,
-                      quality=float(quality[index]), t_q=threshold, cost=float(table.motion_cost[index]), score=float(table.score[index]),
-                      trajectory_time=duration, frames=frames,
-                      candidates=dict(T_obj_cam=np.asarray(table.T_obj_cam, np.float64).tolist(), quality=quality.astype(np.float64).tolist(),
-                                      reachable=np.asarray(table.reachable).tolist(), chosen=index))  # fmt: skip
+        record = dict(
+            index=len(state.views),
+            grasp=len(state.grasps) - 1,
+            direction=np.asarray(table.directions[index], np.float64).tolist(),
+            T_obj_cam=_matrix_list(T_obj_cam),
+            T_world_cam=_matrix_list(self.rig.state(q_to).T_world_cam),
+            q=state.q,
+            quality=float(quality[index]),
+            t_q=threshold,
+            cost=float(table.motion_cost[index]),
+            score=float(table.score[index]),
+            trajectory_time=duration,
+            frames=frames,
+            candidates=dict(
+                T_obj_cam=np.asarray(table.T_obj_cam, np.float64).tolist(),
+                quality=quality.astype(np.float64).tolist(),
+                reachable=np.asarray(table.reachable).tolist(),
+                chosen=index,
+            ),
+        )
         self._record_model(state, record, clock)
         record["timings"] = {k: float(v) for k, v in state.timings.items()}
         state.views.append(record)
@@ -514,8 +632,14 @@ class Scanner:
         image it down to the completion threshold, if that grasp stopped at t_q above it (eq. (9) only).
         Returns whether it did."""
         current, cfg = state.grasps[-1], self.config
-        if (cfg.gain != "information" or current.get("final") or current.get("no_view") or self.completion_threshold(state) >= cfg.t_q
-                or len(state.grasp_views()) >= cfg.max_views_per_grasp or len(state.views) >= cfg.max_views):  # fmt: skip
+        if (
+            cfg.gain != "information"
+            or current.get("final")
+            or current.get("no_view")
+            or self.completion_threshold(state) >= cfg.t_q
+            or len(state.grasp_views()) >= cfg.max_views_per_grasp
+            or len(state.views) >= cfg.max_views
+        ):
             return False
         current["final"] = True
         current["taken_again_at_view"] = len(state.views)
@@ -536,14 +660,24 @@ class Scanner:
         current = state.grasps[-1]
         q_place = np.asarray(current["q_grasp"], np.float64)
         state.q = q_place.tolist()
-        q_open = np.asarray(set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4)), np.float64)
+        q_open = np.asarray(
+            set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4)), np.float64
+        )
         with clock("grasping"):
             # A flat or small object may have no legal grasp on the first lattice of approach directions:
             # one denser lattice (twice the directions) before giving up.
             for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
-                grasps = candidate_grasps(state.volume, self.T_world_obj_rest, self.robot, q_open, table=self.table,
-                                          n_approaches=n_approaches, n_rolls=cfg.n_grasp_rolls, top_k=cfg.top_grasps,
-                                          seed=cfg.seed + len(state.grasps))  # fmt: skip
+                grasps = candidate_grasps(
+                    state.volume,
+                    self.T_world_obj_rest,
+                    self.robot,
+                    q_open,
+                    table=self.table,
+                    n_approaches=n_approaches,
+                    n_rolls=cfg.n_grasp_rolls,
+                    top_k=cfg.top_grasps,
+                    seed=cfg.seed + len(state.grasps),
+                )
                 if grasps:
                     break
         if not grasps:
@@ -557,33 +691,72 @@ class Scanner:
             field_ = jax.block_until_ready(surface_field(state.volume))
         # Only eq. (9) is on t_q's scale; another strategy re-grasps, like it takes views, while it sees anything.
         threshold = self.completion_threshold(state) if cfg.gain == "information" else SEES_ANYTHING
-        choice = select_grasp(field_, self.sensor, self.robot, q_grasps.astype(np.float32), T_obj_hands, timings=state.timings,
-                              **self._plan_kwargs(state, threshold))  # fmt: skip
+        choice = select_grasp(
+            field_,
+            self.sensor,
+            self.robot,
+            q_grasps.astype(np.float32),
+            T_obj_hands,
+            timings=state.timings,
+            **self._plan_kwargs(state, threshold),
+        )
         quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
-        candidates = [dict(T_obj_hand=_matrix_list(g.T_obj_hand), hand_q=np.asarray(g.hand_q).tolist(), stability=float(g.score),
-                           quality=float(quality[k]), score=float(score[k]) if np.isfinite(score[k]) else None)
-                      for k, g in enumerate(grasps)]  # fmt: skip
+        candidates = [
+            dict(
+                T_obj_hand=_matrix_list(g.T_obj_hand),
+                hand_q=np.asarray(g.hand_q).tolist(),
+                stability=float(g.score),
+                quality=float(quality[k]),
+                score=float(score[k]) if np.isfinite(score[k]) else None,
+            )
+            for k, g in enumerate(grasps)
+        ]
         if not bool(choice.found):
             state.grasps[-1]["next_candidates"] = candidates
             if self._image_current_grasp_to_completion(state, clock):
                 return None
             if cfg.gain != "information":
                 return self._finish(state, "no candidate grasp sees anything new")
-            return self._finish(state, "no candidate grasp reaches t_q: the model is complete" if threshold >= cfg.t_q else
-                                f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete")  # fmt: skip
+            return self._finish(
+                state,
+                "no candidate grasp reaches t_q: the model is complete"
+                if threshold >= cfg.t_q
+                else f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: "
+                "the model is complete",
+            )
         k = int(choice.index)
         g = grasps[k]
         # Execute: the real fingers close on the true object (they may stop elsewhere than planned).
         T_world_hand = self.T_world_obj_rest @ np.asarray(g.T_obj_hand, np.float64)
         with clock("grasping"):
-            hand_q = close_fingers(self.robot, q_grasps[k], T_world_hand, self.truth_sdf_rest, spread=float(g.hand_q[0]))
-        q_grasp = np.asarray(set_joints(self.robot, jnp.asarray(q_grasps[k], jnp.float32), HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)), np.float64)
+            hand_q = close_fingers(
+                self.robot, q_grasps[k], T_world_hand, self.truth_sdf_rest, spread=float(g.hand_q[0])
+            )
+        q_grasp = np.asarray(
+            set_joints(
+                self.robot, jnp.asarray(q_grasps[k], jnp.float32), HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)
+            ),
+            np.float64,
+        )
         state.T_hand_obj = _matrix_list(np.linalg.inv(np.asarray(g.T_obj_hand, np.float64)))
-        state.grasps.append(dict(index=len(state.grasps), T_hand_obj=state.T_hand_obj, T_obj_hand=_matrix_list(g.T_obj_hand),
-                                 hand_q=np.asarray(hand_q, np.float64).tolist(), T_world_obj_rest=state.T_world_obj_rest,
-                                 q_grasp=q_grasp.tolist(), quality=float(quality[k]), score=float(score[k]), first_view=len(state.views),
-                                 candidates=candidates, chosen=k, mode="regrasp", threshold=threshold,
-                                 final=len(state.grasps) + 1 >= cfg.max_grasps or float(quality[k]) < cfg.t_q))  # fmt: skip
+        state.grasps.append(
+            dict(
+                index=len(state.grasps),
+                T_hand_obj=state.T_hand_obj,
+                T_obj_hand=_matrix_list(g.T_obj_hand),
+                hand_q=np.asarray(hand_q, np.float64).tolist(),
+                T_world_obj_rest=state.T_world_obj_rest,
+                q_grasp=q_grasp.tolist(),
+                quality=float(quality[k]),
+                score=float(score[k]),
+                first_view=len(state.views),
+                candidates=candidates,
+                chosen=k,
+                mode="regrasp",
+                threshold=threshold,
+                final=len(state.grasps) + 1 >= cfg.max_grasps or float(quality[k]) < cfg.t_q,
+            )
+        )
         state.q = self._lift(q_grasp, clock).tolist()
         state.phase = "views"
 
@@ -627,7 +800,10 @@ def load_state(state_dir) -> ScanState:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as error:
         raise ValueError(f"{str(path)!r} is not valid JSON: {error}") from error
-    require(doc.get("version") == STATE_VERSION, f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}")
+    require(
+        doc.get("version") == STATE_VERSION,
+        f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}",
+    )
     volume = Volume.load(state_dir / "volume.npz") if doc.pop("has_volume") else None
     doc.pop("version")
     config = _config_from(doc.pop("config"))
@@ -646,8 +822,15 @@ class ScanResult:
     out: Path | None
 
 
-def run_scan(obj="box", config: ScanConfig = ScanConfig(), *, out=None, resume: bool = False, progress: bool = False,
-             scanner: Scanner | None = None) -> ScanResult:  # fmt: skip
+def run_scan(
+    obj="box",
+    config: ScanConfig = ScanConfig(),
+    *,
+    out=None,
+    resume: bool = False,
+    progress: bool = False,
+    scanner: Scanner | None = None,
+) -> ScanResult:
     """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
 
     With ``out`` the run directory (``nbvjax.rundir`` layout) is written after every step, so an
@@ -664,8 +847,13 @@ def run_scan(obj="box", config: ScanConfig = ScanConfig(), *, out=None, resume: 
         require(out is not None, "resume needs the run directory (out)")
         state = load_state(out / "state")
         require(state.config == config, f"the scan saved in {str(out)!r} used other settings: {state.config}")
-        require(state.object_spec is None or obj is None or str(obj) == state.object_spec or _object_name(obj) == state.object_name,
-                f"the scan saved in {str(out)!r} is of {state.object_spec!r}, not {obj!r}")  # fmt: skip
+        require(
+            state.object_spec is None
+            or obj is None
+            or str(obj) == state.object_spec
+            or _object_name(obj) == state.object_name,
+            f"the scan saved in {str(out)!r} is of {state.object_spec!r}, not {obj!r}",
+        )
         obj = state.object_spec if obj is None else obj
     scanner = Scanner(obj, config) if scanner is None else scanner
     state = scanner.new_state() if not resume else state

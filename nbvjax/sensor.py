@@ -51,16 +51,33 @@ class DepthSensor(eqx.Module):
     edge_ramp_px: int = eqx.field(static=True, default=3)
 
     def __check_init__(self):
-        require(isinstance(self.intrinsics, Intrinsics), f"intrinsics must be an Intrinsics, got {type(self.intrinsics).__name__}")
-        values = {k: getattr(self, k) for k in ("min_range", "max_range", "baseline", "max_incidence", "edge_variance_scale")}
+        require(
+            isinstance(self.intrinsics, Intrinsics),
+            f"intrinsics must be an Intrinsics, got {type(self.intrinsics).__name__}",
+        )
+        values = {
+            k: getattr(self, k) for k in ("min_range", "max_range", "baseline", "max_incidence", "edge_variance_scale")
+        }
         if not is_traced(*values.values()):
-            require(0 < values["min_range"] < values["max_range"], f"need 0 < min_range < max_range, got {values['min_range']}, {values['max_range']}")
-            require(0 < values["max_incidence"] < math.pi / 2, f"max_incidence must be in (0, pi/2) rad, got {values['max_incidence']}")
-            require(values["edge_variance_scale"] >= 1, f"edge_variance_scale must be >= 1, got {values['edge_variance_scale']}")
-        require(isinstance(self.edge_ramp_px, int) and self.edge_ramp_px >= 0, f"edge_ramp_px must be an integer >= 0, got {self.edge_ramp_px!r}")
+            require(
+                0 < values["min_range"] < values["max_range"],
+                f"need 0 < min_range < max_range, got {values['min_range']}, {values['max_range']}",
+            )
+            require(
+                0 < values["max_incidence"] < math.pi / 2,
+                f"max_incidence must be in (0, pi/2) rad, got {values['max_incidence']}",
+            )
+            require(
+                values["edge_variance_scale"] >= 1,
+                f"edge_variance_scale must be >= 1, got {values['edge_variance_scale']}",
+            )
+        require(
+            isinstance(self.edge_ramp_px, int) and self.edge_ramp_px >= 0,
+            f"edge_ramp_px must be an integer >= 0, got {self.edge_ramp_px!r}",
+        )
 
     @classmethod
-    def primesense(cls, intrinsics: Intrinsics | None = None, **overrides) -> "DepthSensor":
+    def primesense(cls, intrinsics: Intrinsics | None = None, **overrides) -> DepthSensor:
         """The PrimeSense reference design / Kinect v1 (shared/facts.md); ``overrides`` set any field."""
         return cls(intrinsics if intrinsics is not None else Intrinsics.primesense(), **overrides)
 
@@ -128,7 +145,7 @@ def _neighbours(a, pad_value):
     """(next_col, prev_col, next_row, prev_row) of ``a``, padded with ``pad_value`` past the border."""
     h, w = a.shape
     p = jnp.pad(a, 1, constant_values=pad_value)
-    return p[1:h + 1, 2:w + 2], p[1:h + 1, 0:w], p[2:h + 2, 1:w + 1], p[0:h, 1:w + 1]
+    return p[1 : h + 1, 2 : w + 2], p[1 : h + 1, 0:w], p[2 : h + 2, 1 : w + 1], p[0:h, 1 : w + 1]
 
 
 def _one_sided(dz_f, dz_b, ok_f, ok_b):
@@ -139,8 +156,16 @@ def _one_sided(dz_f, dz_b, ok_f, ok_b):
 
 # arccos(x) = sqrt(1 - x) * poly(x) on [0, 1], |error| <= 2e-8 rad (Abramowitz & Stegun 4.4.46); XLA's
 # arccos on CPU is scalar code, about 20x slower than this polynomial over a whole image.
-_ACOS_COEFFS = (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
-                0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911)
+_ACOS_COEFFS = (
+    1.5707963050,
+    -0.2145988016,
+    0.0889789874,
+    -0.0501743046,
+    0.0308918810,
+    -0.0170881256,
+    0.0066700901,
+    -0.0012624911,
+)
 
 
 def _acos01(c):
@@ -262,7 +287,9 @@ def _measurement_variance(sensor: DepthSensor, depth):
     padded = jnp.pad(depth, ramp + 1)
     grown = lambda dy, dx: _slice(padded, 1 + dy, 1 + dx, h + 2 * ramp, w + 2 * ramp)
     centre = grown(0, 0)
-    z_u, z_v, has_normal, edge = _gradients(sensor, centre, centre > 0, (grown(0, 1), grown(0, -1), grown(1, 0), grown(-1, 0)))
+    z_u, z_v, has_normal, edge = _gradients(
+        sensor, centre, centre > 0, (grown(0, 1), grown(0, -1), grown(1, 0), grown(-1, 0))
+    )
     inner = lambda a: _slice(a, ramp, ramp, h, w)
     cos_theta = _normal_terms(sensor, depth, inner(z_u), inner(z_v), inner(has_normal))[-1]
     sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), _acos01(cos_theta))

@@ -74,7 +74,9 @@ class ConfidenceMesh:
 
     def confidence(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
         """0 for hole-filled, 1 for sigma <= confident_sigma, log-linear in sigma between."""
-        s = np.log(np.sqrt(np.maximum(self.variance, 1e-30)) / confident_sigma) / np.log(self.hole_sigma / confident_sigma)
+        s = np.log(np.sqrt(np.maximum(self.variance, 1e-30)) / confident_sigma) / np.log(
+            self.hole_sigma / confident_sigma
+        )
         return 1.0 - np.clip(s, 0.0, 1.0)
 
     def colors(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
@@ -101,7 +103,7 @@ class ConfidenceMesh:
         Path(path).write_bytes(data)
 
     @classmethod
-    def load_ply(cls, path: str | Path, hole_sigma: float = HOLE_SIGMA) -> "ConfidenceMesh":
+    def load_ply(cls, path: str | Path, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
         path = Path(path)
         require(path.is_file(), f"path {str(path)!r} is not a file")
         mesh = trimesh.load(path, process=False, force="mesh")

@@ -64,7 +64,9 @@ def _mesh_trimesh(mesh: ConfidenceMesh):
     return mesh.to_trimesh()
 
 
-def _frame_camera(server, center: np.ndarray, radius: float, direction: np.ndarray, clients=None) -> tuple[np.ndarray, np.ndarray]:
+def _frame_camera(
+    server, center: np.ndarray, radius: float, direction: np.ndarray, clients=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Point the initial camera (and ``clients``' cameras) at ``center`` from ``direction`` so a sphere of
     ``radius`` spans FILL of the vertical field of view. Returns (position, look_at)."""
     d = np.asarray(direction, np.float64)
@@ -78,7 +80,7 @@ def _frame_camera(server, center: np.ndarray, radius: float, direction: np.ndarr
     cam.up = up
     cam.look_at = tuple(center)
     cam.position = tuple(position)
-    for client in (clients if clients is not None else server.get_clients().values()):
+    for client in clients if clients is not None else server.get_clients().values():
         if not _camera_ready(client):
             continue  # its camera opens at the initial camera
         with client.atomic():
@@ -92,7 +94,7 @@ def _frame_camera(server, center: np.ndarray, radius: float, direction: np.ndarr
 def _camera_ready(client) -> bool:
     """Whether ``client`` has reported its camera yet (viser's camera getters need that)."""
     try:
-        client.camera.position
+        _ = client.camera.position
     except AssertionError:
         return False
     return True
@@ -122,7 +124,7 @@ def _view_direction(mesh: ConfidenceMesh, T_world_obj: np.ndarray, avoid_world: 
         base = np.array([1.0, -1.0, 0.4])
     axis = np.zeros(3)
     if not mesh.is_empty:
-        center, _ = _bounds(mesh.vertices)
+        _center, _ = _bounds(mesh.vertices)
         conf = mesh.confidence()
         good, bad = conf > 0.5, conf <= 0.5
         if good.any() and bad.any():
@@ -137,8 +139,16 @@ def _view_direction(mesh: ConfidenceMesh, T_world_obj: np.ndarray, avoid_world: 
     return d / np.linalg.norm(d)
 
 
-def show_mesh(mesh: ConfidenceMesh, server=None, *, name: str = "/mesh", port: int | None = None, host: str = "127.0.0.1",
-              T_world_obj=None, frame: bool = True):
+def show_mesh(
+    mesh: ConfidenceMesh,
+    server=None,
+    *,
+    name: str = "/mesh",
+    port: int | None = None,
+    host: str = "127.0.0.1",
+    T_world_obj=None,
+    frame: bool = True,
+):
     """Show ``mesh`` (object frame) in the browser, coloured by confidence; returns the ``viser.ViserServer``.
 
     A new server on a free ``port`` of ``host`` is started unless ``server`` is given. ``T_world_obj``
@@ -165,8 +175,16 @@ class RunViewer:
     frustums ``/object/candidates/*`` and ``/object/next/*``.
     """
 
-    def __init__(self, run: Run | str | Path, *, port: int | None = None, host: str = "127.0.0.1", server=None,
-                 verbose: bool = False, hand_link: str = HAND_LINK) -> None:
+    def __init__(
+        self,
+        run: Run | str | Path,
+        *,
+        port: int | None = None,
+        host: str = "127.0.0.1",
+        server=None,
+        verbose: bool = False,
+        hand_link: str = HAND_LINK,
+    ) -> None:
         self.run = run if isinstance(run, Run) else load_run(run)
         self.hand_link = hand_link
         self._lock = threading.RLock()
@@ -203,8 +221,12 @@ class RunViewer:
         if not path.is_file():
             raise RunDirError(f"the URDF {str(path)!r} named in {str(self.run.path / 'history.json')!r} does not exist")
         try:
-            return yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=True,
-                                      filename_handler=lambda fname: yourdfpy.filename_handler_magic(fname, dir=str(path.parent)))
+            return yourdfpy.URDF.load(
+                str(path),
+                build_scene_graph=True,
+                load_meshes=True,
+                filename_handler=lambda fname: yourdfpy.filename_handler_magic(fname, dir=str(path.parent)),
+            )
         except Exception as e:
             raise RunDirError(f"cannot read the URDF {str(path)!r}: {e}") from None
 
@@ -212,8 +234,15 @@ class RunViewer:
         from viser.extras import ViserUrdf
 
         s = self.server.scene
-        s.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
-                   cell_color=(190, 205, 235), section_color=(120, 150, 210))
+        s.add_grid(
+            "/grid",
+            width=2.0,
+            height=2.0,
+            cell_size=0.1,
+            section_size=0.5,
+            cell_color=(190, 205, 235),
+            section_color=(120, 150, 210),
+        )
         self.robot = ViserUrdf(self.server, self._urdf, root_node_name="/robot", mesh_color_override=ROBOT_COLOR)
         self.object_frame = s.add_frame("/object", show_axes=False)
 
@@ -221,18 +250,27 @@ class RunViewer:
         g = self.server.gui
         n = self.run.num_views
         s = self.run.summary
-        g.add_markdown(f"**nbvjax run** `{self.run.path.name}` — {s.get('object')} ({s.get('gain')}), "
-                       f"{s.get('views')} views, {s.get('grasps')} grasps, coverage {float(s.get('coverage') or 0):.2f}")
-        self.timeline = g.add_slider("View", min=0, max=max(n - 1, 0), step=1, initial_value=max(n - 1, 0), disabled=n <= 1)
+        g.add_markdown(
+            f"**nbvjax run** `{self.run.path.name}` — {s.get('object')} ({s.get('gain')}), "
+            f"{s.get('views')} views, {s.get('grasps')} grasps, coverage {float(s.get('coverage') or 0):.2f}"
+        )
+        self.timeline = g.add_slider(
+            "View", min=0, max=max(n - 1, 0), step=1, initial_value=max(n - 1, 0), disabled=n <= 1
+        )
         self.follow = g.add_checkbox("Follow object", initial_value=True)
         self.show_robot = g.add_checkbox("Show robot", initial_value=True)
         self.show_candidates = g.add_checkbox("Show candidates", initial_value=True)
-        self.next_view_button = g.add_button("Compute next view", disabled=not self.run.has_volume,
-                                             hint=None if self.run.has_volume else "the run has no state/volume.npz")
+        self.next_view_button = g.add_button(
+            "Compute next view",
+            disabled=not self.run.has_volume,
+            hint=None if self.run.has_volume else "the run has no state/volume.npz",
+        )
         frame_button = g.add_button("Frame object")
         self.info = g.add_markdown("")
-        g.add_markdown("Mesh: grey = confident, red = hole-filled. Frustums: quality (viridis, dark = low), "
-                       "magenta = chosen, small grey = unreachable.")
+        g.add_markdown(
+            "Mesh: grey = confident, red = hole-filled. Frustums: quality (viridis, dark = low), "
+            "magenta = chosen, small grey = unreachable."
+        )
 
         @self.timeline.on_update
         def _(_event) -> None:
@@ -305,7 +343,12 @@ class RunViewer:
             return "no views recorded"
         v = self.run.view(index)
         parts = [f"view **{index}** of {self.run.num_views - 1}, grasp {v['grasp']}"]
-        for key, fmt in (("quality", "{:.4f}"), ("score", "{:.4f}"), ("mean_entropy", "{:.3f}"), ("coverage", "{:.3f}")):
+        for key, fmt in (
+            ("quality", "{:.4f}"),
+            ("score", "{:.4f}"),
+            ("mean_entropy", "{:.3f}"),
+            ("coverage", "{:.3f}"),
+        ):
             if v.get(key) is not None:
                 parts.append(f"{key} {fmt.format(float(v[key]))}")
         return ", ".join(parts)
@@ -315,7 +358,9 @@ class RunViewer:
             h.remove()
         handles.clear()
 
-    def _frustums(self, prefix: str, T_obj_cam: np.ndarray, quality: np.ndarray, reachable: np.ndarray, chosen: int) -> list:
+    def _frustums(
+        self, prefix: str, T_obj_cam: np.ndarray, quality: np.ndarray, reachable: np.ndarray, chosen: int
+    ) -> list:
         import matplotlib
 
         from nbvjax.sensor import DepthSensor
@@ -336,10 +381,26 @@ class RunViewer:
                 color, scale, thick, variant = UNREACHABLE_COLOR, 0.5 * FRUSTUM_SCALE, 0.001, "wireframe"
             else:
                 rgb = cmap(float(np.clip(q[k] / top, 0.0, 1.0)))[:3]
-                color, scale, thick, variant = tuple(int(round(255 * c)) for c in rgb), FRUSTUM_SCALE, 0.002, "wireframe"
-            handles.append(self.server.scene.add_camera_frustum(
-                f"{prefix}/c{k:03d}", fov=float(fov), aspect=float(aspect), scale=scale, thickness=thick, color=color,
-                wxyz=_wxyz(T), position=T[:3, 3], variant=variant, visible=visible))
+                color, scale, thick, variant = (
+                    tuple(int(round(255 * c)) for c in rgb),
+                    FRUSTUM_SCALE,
+                    0.002,
+                    "wireframe",
+                )
+            handles.append(
+                self.server.scene.add_camera_frustum(
+                    f"{prefix}/c{k:03d}",
+                    fov=float(fov),
+                    aspect=float(aspect),
+                    scale=scale,
+                    thickness=thick,
+                    color=color,
+                    wxyz=_wxyz(T),
+                    position=T[:3, 3],
+                    variant=variant,
+                    visible=visible,
+                )
+            )
         return handles
 
     def _draw_candidates(self, index: int) -> None:
@@ -348,7 +409,9 @@ class RunViewer:
             return
         c = self.run.candidates(index)
         if len(c["quality"]):
-            self.candidate_handles = self._frustums("/object/candidates", c["T_obj_cam"], c["quality"], c["reachable"], c["chosen"])
+            self.candidate_handles = self._frustums(
+                "/object/candidates", c["T_obj_cam"], c["quality"], c["reachable"], c["chosen"]
+            )
 
     # --- camera -------------------------------------------------------------------------------------------
     def frame_object(self) -> None:
@@ -357,8 +420,14 @@ class RunViewer:
         T = self._T_world_obj
         center, radius = _bounds(mesh.vertices)
         center_w = T[:3, :3] @ center + T[:3, 3]
-        hand = np.asarray(self._urdf.get_transform(self.hand_link), np.float64)[:3, 3] if self.hand_link in self._urdf.link_map else None
-        self._camera = _frame_camera(self.server, center_w, radius, _view_direction(mesh, T, None if hand is None else hand - center_w))
+        hand = (
+            np.asarray(self._urdf.get_transform(self.hand_link), np.float64)[:3, 3]
+            if self.hand_link in self._urdf.link_map
+            else None
+        )
+        self._camera = _frame_camera(
+            self.server, center_w, radius, _view_direction(mesh, T, None if hand is None else hand - center_w)
+        )
 
     def _follow(self, T_old: np.ndarray, T_new: np.ndarray) -> None:
         delta = T_new[:3, 3] - T_old[:3, 3]
@@ -384,17 +453,29 @@ class RunViewer:
         try:
             self.info.content = self._info_text(self.view_index) + "  \ncomputing the next view ..."
             volume = self.run.load_volume()
-            sel = select_view(volume, DepthSensor.primesense(), n_directions=n_directions, stride=stride,
-                              used_directions=self.run.used_directions())
+            sel = select_view(
+                volume,
+                DepthSensor.primesense(),
+                n_directions=n_directions,
+                stride=stride,
+                used_directions=self.run.used_directions(),
+            )
             table = sel.table
             with self._lock:
                 self._clear(self.next_handles)
-                self.next_handles = self._frustums("/object/next", np.asarray(table.T_obj_cam), np.asarray(table.quality),
-                                                   np.asarray(table.reachable & table.allowed), int(sel.index))
+                self.next_handles = self._frustums(
+                    "/object/next",
+                    np.asarray(table.T_obj_cam),
+                    np.asarray(table.quality),
+                    np.asarray(table.reachable & table.allowed),
+                    int(sel.index),
+                )
                 self.next_selection = sel
                 verdict = "found" if bool(sel.found) else "none above t_q (complete)"
-                self.info.content = (self._info_text(self.view_index) + f"  \nnext view: direction {int(sel.index)}, "
-                                     f"quality {float(sel.quality):.4f} ({verdict})")
+                self.info.content = (
+                    self._info_text(self.view_index) + f"  \nnext view: direction {int(sel.index)}, "
+                    f"quality {float(sel.quality):.4f} ({verdict})"
+                )
             return sel
         except RunDirError as e:
             self.info.content = f"next view: {e}"
@@ -420,7 +501,9 @@ class RunViewer:
         self.server.stop()
 
 
-def view_run(run_dir: str | Path, *, port: int | None = None, host: str = "127.0.0.1", block: bool = False, verbose: bool = False):
+def view_run(
+    run_dir: str | Path, *, port: int | None = None, host: str = "127.0.0.1", block: bool = False, verbose: bool = False
+):
     """Open ``run_dir`` (as written by ``nbvjax scan --out``) in the browser; returns the ``viser.ViserServer``.
 
     ``port`` None picks a free one. ``block`` serves until interrupted (Ctrl-C), then stops the server.

@@ -31,8 +31,8 @@ import jaxlie
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int8
 
-from nbvjax._checks import as_float_array, as_vector3, check_rigid, is_traced, require
 from nbvjax import _fusion
+from nbvjax._checks import as_float_array, as_vector3, check_rigid, is_traced, require
 from nbvjax.camera import pixel_rays
 from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor, _measurement_variance
@@ -44,7 +44,7 @@ _FORMAT = "nbvjax.Volume/1"
 class Volume(eqx.Module):
     """Weighted signed-distance volume with carved/empty flags, in the object frame (metres)."""
 
-    lower: Float[Array, "3"]
+    lower: Float[Array, 3]
     sdf: Float[Array, "nx ny nz"]
     weight: Float[Array, "nx ny nz"]
     empty: Bool[Array, "nx ny nz"]
@@ -52,7 +52,7 @@ class Volume(eqx.Module):
     truncation: float = eqx.field(static=True)
 
     @classmethod
-    def create(cls, lower, upper, voxel_size: float, truncation: float | None = None) -> "Volume":
+    def create(cls, lower, upper, voxel_size: float, truncation: float | None = None) -> Volume:
         """An all-unknown volume covering the box ``lower``–``upper`` (object frame, metres).
 
         ``truncation`` (mu, metres) defaults to 4 voxels. The grid has ceil((upper - lower) / voxel_size)
@@ -63,8 +63,10 @@ class Volume(eqx.Module):
         require(np.all(upper > lower), f"upper must exceed lower on every axis, got lower={lower}, upper={upper}")
         require(np.isfinite(voxel_size) and voxel_size > 0, f"voxel_size must be positive, got {voxel_size}")
         truncation = 4.0 * voxel_size if truncation is None else truncation
-        require(np.isfinite(truncation) and truncation >= voxel_size,
-                f"truncation must be at least one voxel ({voxel_size}), got {truncation}")
+        require(
+            np.isfinite(truncation) and truncation >= voxel_size,
+            f"truncation must be at least one voxel ({voxel_size}), got {truncation}",
+        )
         shape = tuple(int(math.ceil(s / voxel_size - 1e-6)) for s in upper - lower)
         require(np.prod(shape) <= 2**31 - 1, f"grid {shape} is too large")
         return cls(
@@ -82,7 +84,7 @@ class Volume(eqx.Module):
         return tuple(self.sdf.shape)
 
     @property
-    def upper(self) -> Float[Array, "3"]:
+    def upper(self) -> Float[Array, 3]:
         return self.lower + jnp.asarray(self.shape, jnp.float32) * self.voxel_size
 
     @property
@@ -120,7 +122,7 @@ class Volume(eqx.Module):
         )
 
     @classmethod
-    def load(cls, path: str | Path) -> "Volume":
+    def load(cls, path: str | Path) -> Volume:
         path = Path(path)
         require(path.is_file(), f"path {str(path)!r} is not a file")
         with np.load(path, allow_pickle=False) as data:
@@ -169,8 +171,16 @@ def integrate(
     """
     _check_frame_inputs(volume, sensor, depth, T_obj_cam, occluder, t_hand, batched=False)
     T = check_rigid(T_obj_cam, "T_obj_cam")
-    return _integrate_jit(volume, jnp.asarray(depth, jnp.float32), T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty,
-                          bool(thin_walls))  # fmt: skip
+    return _integrate_jit(
+        volume,
+        jnp.asarray(depth, jnp.float32),
+        T,
+        sensor,
+        occluder,
+        jnp.float32(t_hand),
+        mark_occluder_empty,
+        bool(thin_walls),
+    )
 
 
 def integrate_frames(
@@ -187,8 +197,16 @@ def integrate_frames(
     other arguments as ``integrate``'s."""
     _check_frame_inputs(volume, sensor, depths, T_obj_cams, occluders, t_hand, batched=True)
     T = check_rigid(T_obj_cams, "T_obj_cams", batch_ndim=1)
-    return _integrate_frames_jit(volume, jnp.asarray(depths, jnp.float32), T, sensor, occluders, jnp.float32(t_hand),
-                                 mark_occluder_empty, bool(thin_walls))  # fmt: skip
+    return _integrate_frames_jit(
+        volume,
+        jnp.asarray(depths, jnp.float32),
+        T,
+        sensor,
+        occluders,
+        jnp.float32(t_hand),
+        mark_occluder_empty,
+        bool(thin_walls),
+    )
 
 
 def carve(volume: Volume, depth: Float[Array, "h w"], T_obj_cam, sensor: DepthSensor) -> Volume:
@@ -218,11 +236,15 @@ def _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched: boo
         if batched:
             n = depth.shape[0]
             lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluder)}
-            require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
+            require(
+                lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}"
+            )
     if batched and not isinstance(T, jaxlie.SE3):
         shape = getattr(T, "shape", np.shape(T))
-        require(len(shape) >= 1 and shape[0] == depth.shape[0],
-                f"T_obj_cams must have one pose per frame ({depth.shape[0]}), got shape {tuple(shape)}")
+        require(
+            len(shape) >= 1 and shape[0] == depth.shape[0],
+            f"T_obj_cams must have one pose per frame ({depth.shape[0]}), got shape {tuple(shape)}",
+        )
     if not is_traced(t_hand):
         require(np.isfinite(t_hand) and t_hand >= 0, f"t_hand must be a non-negative distance, got {t_hand}")
 
@@ -244,7 +266,9 @@ def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_h
     return depth, valid, variance, near_hand
 
 
-def _fuse(volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only, thin_walls=False) -> Volume:
+def _fuse(
+    volume: Volume, sensor: DepthSensor, T_obj_cam: jaxlie.SE3, depth, valid, variance, carve_only, thin_walls=False
+) -> Volume:
     """Project every voxel into the image and apply the Curless–Levoy update and carving."""
     head_on = sensor.axial_sigma(jnp.where(valid, depth, sensor.min_range)) if thin_walls else None
     behind = _fusion.behind_band(variance, volume.voxel_size, volume.truncation, thin_walls, head_on)

@@ -17,7 +17,9 @@ def sphere_depth(T_obj_cam, center, radius, intrinsics, room_radius=None):
     With ``room_radius`` the scene also has a background: the inside of a sphere of that radius about
     ``center``, as walls would give a real sensor (so the space around the object gets carved).
     """
-    rays_cam = camera_rays(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height)
+    rays_cam = camera_rays(
+        intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height
+    )
     R, t = T_obj_cam[:3, :3], T_obj_cam[:3, 3]
     d = rays_cam @ R.T  # object-frame direction per unit z
     oc = t - np.asarray(center)

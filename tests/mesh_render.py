@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
-
 from analytic import camera_rays
 
 
 def render_depth(meshes, T_obj_cam, intrinsics):
     """z-depth (H, W) float32 of the union of ``meshes`` (object frame) from camera ``T_obj_cam``."""
     scene = trimesh.util.concatenate(list(meshes))
-    rays_cam = camera_rays(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height)
+    rays_cam = camera_rays(
+        intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height
+    )
     R, t = T_obj_cam[:3, :3], T_obj_cam[:3, 3]
     dirs = rays_cam.reshape(-1, 3) @ R.T
     unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)

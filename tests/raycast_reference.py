@@ -26,8 +26,10 @@ def padded_grids(volume, hole_sigma=0.05):
     # Behind the surface (sdf < 0) the largest weight of the voxel and its observed face neighbours with sdf >= 0.
     wf = np.pad(np.where(obs & (sdf >= 0), w, 0.0), 1)
     n = np.array(w.shape)
-    neighbours = [wf[1 + dx : 1 + dx + n[0], 1 + dy : 1 + dy + n[1], 1 + dz : 1 + dz + n[2]]
-                  for dx, dy, dz in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))]  # fmt: skip
+    neighbours = [
+        wf[1 + dx : 1 + dx + n[0], 1 + dy : 1 + dy + n[1], 1 + dz : 1 + dz + n[2]]
+        for dx, dy, dz in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+    ]
     w = np.where(obs & (sdf < 0), np.maximum(w, np.max(neighbours, axis=0)), w)
     V = np.where(obs, np.minimum(1.0 / np.where(obs, w, 1.0), hole_sigma**2), hole_sigma**2)
     if not (obs | empty).any():
@@ -121,7 +123,11 @@ def blocked(F, origin, vs, start_m, end_m, offset=2.0, h=0.5):
 
 def axial_sigma(sensor, z, theta):
     theta = min(max(theta, 0.0), sensor.max_incidence)
-    return sensor.axial_c0 + sensor.axial_c1 * (z - sensor.axial_z0) ** 2 + sensor.axial_c2 / math.sqrt(z) * theta**2 / (math.pi / 2 - theta) ** 2
+    return (
+        sensor.axial_c0
+        + sensor.axial_c1 * (z - sensor.axial_z0) ** 2
+        + sensor.axial_c2 / math.sqrt(z) * theta**2 / (math.pi / 2 - theta) ** 2
+    )
 
 
 def ray_capsule(o, d, a, b, r):
@@ -194,7 +200,11 @@ def view_gain(volume, T_obj_cam, sensor, stride, capsules=(), t_hand=0.01, hole_
                 continue
             w = proj - p
             L = np.linalg.norm(w)
-            if (n @ w) / L < cos_max or blocked(F, origin, vs, p, proj) or any(ray_capsule(p, w / L, *cap) < L for cap in capsules):
+            if (
+                (n @ w) / L < cos_max
+                or blocked(F, origin, vs, p, proj)
+                or any(ray_capsule(p, w / L, *cap) < L for cap in capsules)
+            ):
                 reasons[r, c] = 5
                 continue
             theta = math.acos(min(max(cos_cam, -1), 1))

@@ -12,8 +12,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-
 from analytic import fibonacci_directions, look_at_matrix, sphere_depth
+
 from nbvjax import DepthSensor, Volume, extract_mesh, integrate
 from nbvjax.rundir import HISTORY, MESH, SUMMARY, VOLUME, view_mesh_name
 
@@ -68,8 +68,12 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
             reachable[3] = False
             chosen = int(np.argmax(np.where(reachable, quality, -np.inf)))
             direction = candidates_dirs[chosen]
-            cand = {"T_obj_cam": [_camera(d).tolist() for d in candidates_dirs], "quality": quality.tolist(),
-                    "reachable": reachable.tolist(), "chosen": chosen}
+            cand = {
+                "T_obj_cam": [_camera(d).tolist() for d in candidates_dirs],
+                "quality": quality.tolist(),
+                "reachable": reachable.tolist(),
+                "chosen": chosen,
+            }
         used.append(direction / np.linalg.norm(direction))
         T_obj_cam = _camera(direction)
         depth = sphere_depth(T_obj_cam, np.zeros(3), RADIUS, sensor.intrinsics, room_radius=2.0).astype(np.float32)
@@ -78,28 +82,64 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
         mesh = extract_mesh(volume)
         mesh.save_ply(root / view_mesh_name(i))
         T_world_obj = T_world_hand[i] @ T_hand_obj
-        views.append({
-            "index": i, "grasp": 0, "T_obj_cam": T_obj_cam.tolist(), "T_world_cam": (T_world_obj @ T_obj_cam).tolist(),
-            "q": qs[i].tolist(), "quality": 0.02 if i == 0 else float(max(cand["quality"])), "cost": 1.0, "score": 0.0,
-            "trajectory_time": 1.0, "frames": FRAMES, "mean_entropy": float(mesh.entropy.mean()),
-            "coverage": None, "timings": {k: 0.1 for k in ("integration", "planning", "ik", "rendering", "other")},
-            "mesh": view_mesh_name(i), "candidates": cand,
-        })
+        views.append(
+            {
+                "index": i,
+                "grasp": 0,
+                "T_obj_cam": T_obj_cam.tolist(),
+                "T_world_cam": (T_world_obj @ T_obj_cam).tolist(),
+                "q": qs[i].tolist(),
+                "quality": 0.02 if i == 0 else float(max(cand["quality"])),
+                "cost": 1.0,
+                "score": 0.0,
+                "trajectory_time": 1.0,
+                "frames": FRAMES,
+                "mean_entropy": float(mesh.entropy.mean()),
+                "coverage": None,
+                "timings": {k: 0.1 for k in ("integration", "planning", "ik", "rendering", "other")},
+                "mesh": view_mesh_name(i),
+                "candidates": cand,
+            }
+        )
     mesh.save_ply(root / MESH)
     volume.save(root / VOLUME)
     T_obj_hand = np.linalg.inv(T_hand_obj)
     history = {
-        "version": 1, "joint_names": list(robot.joint_names), "urdf": None,
+        "version": 1,
+        "joint_names": list(robot.joint_names),
+        "urdf": None,
         "volume": {"lower": list(LOWER), "upper": list(UPPER), "voxel_size": VOXEL},
-        "grasps": [{"index": 0, "T_hand_obj": T_hand_obj.tolist(), "T_obj_hand": T_obj_hand.tolist(),
-                    "hand_q": [0.0, 0.0, 0.0, 0.0], "T_world_obj_rest": np.eye(4).tolist(), "quality": None,
-                    "score": None, "first_view": 0, "candidates": []}],
+        "grasps": [
+            {
+                "index": 0,
+                "T_hand_obj": T_hand_obj.tolist(),
+                "T_obj_hand": T_obj_hand.tolist(),
+                "hand_q": [0.0, 0.0, 0.0, 0.0],
+                "T_world_obj_rest": np.eye(4).tolist(),
+                "quality": None,
+                "score": None,
+                "first_view": 0,
+                "candidates": [],
+            }
+        ],
         "views": views,
     }
-    summary = {"object": "sphere", "gain": "information", "seed": 0, "coverage": 0.8, "fscore_2mm": 0.9,
-               "fscore_5mm": 0.95, "chamfer_mm": 1.0, "mean_entropy": float(mesh.entropy.mean()), "views": n_views,
-               "grasps": 1, "seconds": 1.0, "timings": {k: 0.2 for k in ("integration", "planning", "ik", "rendering", "other")},
-               "complete": False, "stop_reason": "max_views"}
+    summary = {
+        "object": "sphere",
+        "gain": "information",
+        "seed": 0,
+        "coverage": 0.8,
+        "fscore_2mm": 0.9,
+        "fscore_5mm": 0.95,
+        "chamfer_mm": 1.0,
+        "mean_entropy": float(mesh.entropy.mean()),
+        "views": n_views,
+        "grasps": 1,
+        "seconds": 1.0,
+        "timings": {k: 0.2 for k in ("integration", "planning", "ik", "rendering", "other")},
+        "complete": False,
+        "stop_reason": "max_views",
+    }
     (root / HISTORY).write_text(json.dumps(history))
     (root / SUMMARY).write_text(json.dumps(summary))
     return root

@@ -1,8 +1,8 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from analytic import look_at_matrix
+
 from nbvjax import Intrinsics, look_at, pixel_rays, project
 from nbvjax.camera import pixel_centers
 

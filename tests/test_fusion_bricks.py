@@ -5,10 +5,9 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
-
 from analytic import fibonacci_directions, look_at_matrix, sphere_depth
-from nbvjax import DepthSensor, Volume
-from nbvjax import _fusion
+
+from nbvjax import DepthSensor, Volume, _fusion
 from nbvjax.volume import _pixel_data
 
 SENSOR = DepthSensor.primesense()
@@ -65,7 +64,7 @@ def test_classification_is_conservative_and_useful():
     assert not np.any(np.asarray(carve) & np.asarray(untouched))
     # Most bricks of an object-scale scene need no per-voxel work.
     assert np.mean(np.asarray(carve) | np.asarray(untouched)) > 0.5
-    sdf, weight, empty = _fusion.fuse_dense(vol, SENSOR.intrinsics, Tj, tables)
+    _sdf, weight, empty = _fusion.fuse_dense(vol, SENSOR.intrinsics, Tj, tables)
     b = lambda a: np.asarray(a).reshape(8, 8, 8, 8, 8, 8).transpose(0, 2, 4, 1, 3, 5).reshape(8, 8, 8, -1)
     assert np.all(b(empty)[np.asarray(carve)])  # whole-carved bricks are carved voxel by voxel too
     assert np.all(b(weight)[np.asarray(untouched)] == 0) and not np.any(b(empty)[np.asarray(untouched)])

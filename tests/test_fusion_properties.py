@@ -3,10 +3,10 @@
 import math
 
 import numpy as np
+from analytic import camera_rays, look_at_matrix
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analytic import camera_rays, look_at_matrix
 from nbvjax import DepthSensor, Intrinsics, Volume, integrate
 
 INTR = Intrinsics(70.0, 70.0, 39.5, 29.5, 80, 60)
@@ -83,7 +83,9 @@ def test_behind_band_is_sigma_clipped_to_two_voxels_or_one_and_a_half_head_on_si
     np.testing.assert_allclose(wide, [2 * voxel, 2 * voxel, 0.005, mu], rtol=1e-6)
     # Thin walls: the pixel's own sigma does not matter, only the head-on sigma at its depth.
     head_on = np.array([0.0005, 0.0014, 0.0014, 0.02])
-    thin = np.asarray(_fusion.behind_band(jnp.asarray(sigma**2), voxel, mu, thin_walls=True, head_on_sigma=jnp.asarray(head_on)))
+    thin = np.asarray(
+        _fusion.behind_band(jnp.asarray(sigma**2), voxel, mu, thin_walls=True, head_on_sigma=jnp.asarray(head_on))
+    )
     np.testing.assert_allclose(thin, [voxel, 0.0021, 0.0021, mu], rtol=1e-6)
     with pytest.raises(ValueError, match="head_on_sigma"):
         _fusion.behind_band(jnp.asarray(sigma**2), voxel, mu, thin_walls=True)

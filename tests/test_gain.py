@@ -6,12 +6,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 import raycast_reference as ref
 from analytic import look_at_matrix
+
 from nbvjax import DepthSensor, Volume
-from nbvjax.gain import (COUNTED, GAIN_FUNCTIONS, GRAZING, HAND_FIRST, NEAR_HAND, NO_HIT, PROJECTOR, evaluate_poses,
-                         gain_image, information_gain, view_gains)  # fmt: skip
+from nbvjax.gain import (
+    COUNTED,
+    GAIN_FUNCTIONS,
+    GRAZING,
+    HAND_FIRST,
+    NEAR_HAND,
+    NO_HIT,
+    PROJECTOR,
+    evaluate_poses,
+    gain_image,
+    information_gain,
+    view_gains,
+)
 from nbvjax.geometry import Capsules, Occluder
 from nbvjax.raycast import surface_field
 
@@ -39,13 +50,23 @@ def random_volume(seed, n=10, voxel=0.02):
     rng = np.random.default_rng(seed)
     vol = Volume.create([-n * voxel / 2] * 3, [n * voxel / 2] * 3, voxel)
     c = np.asarray(vol.centers())
-    sd = np.linalg.norm(c - rng.uniform(-0.02, 0.02, 3), axis=-1) - rng.uniform(0.04, 0.07) + rng.normal(0, 0.006, c.shape[:3])
+    sd = (
+        np.linalg.norm(c - rng.uniform(-0.02, 0.02, 3), axis=-1)
+        - rng.uniform(0.04, 0.07)
+        + rng.normal(0, 0.006, c.shape[:3])
+    )
     mu = vol.truncation
     observed = (np.abs(sd) < mu) & (rng.random(sd.shape) < 0.7)
     weight = np.where(observed, 10 ** rng.uniform(3, 7, sd.shape), 0.0)
     empty = (sd > mu * 0.5) & ~observed & (rng.random(sd.shape) < 0.9)
-    return Volume(lower=vol.lower, sdf=jnp.asarray(np.where(observed, np.clip(sd, -mu, mu), 0.0), jnp.float32),
-                  weight=jnp.asarray(weight, jnp.float32), empty=jnp.asarray(empty), voxel_size=voxel, truncation=mu)  # fmt: skip
+    return Volume(
+        lower=vol.lower,
+        sdf=jnp.asarray(np.where(observed, np.clip(sd, -mu, mu), 0.0), jnp.float32),
+        weight=jnp.asarray(weight, jnp.float32),
+        empty=jnp.asarray(empty),
+        voxel_size=voxel,
+        truncation=mu,
+    )
 
 
 def pose(direction, distance=0.7, target=(0, 0, 0)):
@@ -81,9 +102,17 @@ def test_matches_reference_with_hand_in_the_way():
     T = pose([0.3, -0.2, 1.0])
     cam = T[:3, 3]
     a = cam * 0.75 + np.array([0.0, 0.0, 0.0])
-    caps = [(a - np.array([0.03, 0, 0]), a + np.array([0.03, 0, 0]), 0.012), (np.array([0.0, 0.0, -0.02]), np.array([0.0, 0.02, -0.02]), 0.01)]
-    occ = Occluder.from_parts(Capsules(jnp.asarray([c[0] for c in caps], jnp.float32), jnp.asarray([c[1] for c in caps], jnp.float32),
-                                       jnp.asarray([c[2] for c in caps], jnp.float32)))  # fmt: skip
+    caps = [
+        (a - np.array([0.03, 0, 0]), a + np.array([0.03, 0, 0]), 0.012),
+        (np.array([0.0, 0.0, -0.02]), np.array([0.0, 0.02, -0.02]), 0.01),
+    ]
+    occ = Occluder.from_parts(
+        Capsules(
+            jnp.asarray([c[0] for c in caps], jnp.float32),
+            jnp.asarray([c[1] for c in caps], jnp.float32),
+            jnp.asarray([c[2] for c in caps], jnp.float32),
+        )
+    )
     g_ref, reasons = ref.view_gain(vol, T, SENSOR, STRIDE, capsules=caps)
     img = gain_image(sf, T, SENSOR, occ, stride=STRIDE)
     assert (reasons == HAND_FIRST).sum() > 0
@@ -158,7 +187,9 @@ def test_criterion_no_hit_looking_away():
 
 
 def _one_capsule(a, b, r):
-    return Occluder.from_parts(Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.asarray([r], jnp.float32)))
+    return Occluder.from_parts(
+        Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.asarray([r], jnp.float32))
+    )
 
 
 def test_criterion_hand_first_and_near_hand():
@@ -171,7 +202,9 @@ def test_criterion_hand_first_and_near_hand():
     img = gain_image(sf, T, SENSOR, finger, stride=STRIDE)
     n_hand = reasons_of(img)[HAND_FIRST]
     assert n_hand > 0 and float(img.total) < float(base.total)
-    g_ref, reasons = ref.view_gain(vol, T, SENSOR, STRIDE, capsules=[(np.array([-0.03, 0, -0.2]), np.array([0.03, 0, -0.2]), 0.01)])
+    _g_ref, reasons = ref.view_gain(
+        vol, T, SENSOR, STRIDE, capsules=[(np.array([-0.03, 0, -0.2]), np.array([0.03, 0, -0.2]), 0.01)]
+    )
     assert (reasons == HAND_FIRST).sum() == n_hand
     # A capsule hidden inside the sphere, 5 mm under its front surface: hits there are within t_hand.
     inner = _one_capsule([-0.02, 0.0, -0.035], [0.02, 0.0, -0.035], 0.01)
@@ -203,7 +236,7 @@ def test_criterion_projector_angle_and_blocking():
     wide = DepthSensor.primesense(baseline=0.5)  # projector far to the side: part of the cap is unlit
     img = gain_image(sf, T, wide, stride=STRIDE)
     assert reasons_of(img)[PROJECTOR] > 0
-    g_ref, reasons = ref.view_gain(vol, T, wide, STRIDE)
+    _g_ref, reasons = ref.view_gain(vol, T, wide, STRIDE)
     assert np.sum(np.asarray(img.reason) != reasons) <= 1
     # A capsule on the projector's line of sight only (not the camera's) shadows part of the surface.
     R, cam = T[:3, :3], T[:3, 3]
@@ -255,8 +288,11 @@ def test_bad_inputs():
     assert float(view_gains(blank, pose([0, 0, 1.0])[None], SENSOR, stride=STRIDE)[0]) == 0.0
     # Inside jit a NaN pose is masked: gain 0, no crash.
     poses = jnp.stack([jnp.full(7, jnp.nan), jnp.asarray([1.0, 0, 0, 0, 0, 0, -0.7])])
-    out = jax.jit(lambda p: evaluate_poses(sf, p, SENSOR, None, 0.01, jax.random.PRNGKey(0), information_gain, False,
-                                           STRIDE, (60, 80), 2, 0.5, 6, 2.0))(poses)  # fmt: skip
+    out = jax.jit(
+        lambda p: evaluate_poses(
+            sf, p, SENSOR, None, 0.01, jax.random.PRNGKey(0), information_gain, False, STRIDE, (60, 80), 2, 0.5, 6, 2.0
+        )
+    )(poses)
     assert float(out[0]) == 0.0 and float(out[1]) > 0
 
 
@@ -266,10 +302,19 @@ def test_bounding_sphere_holds_every_surface_cell(which):
     vol = random_volume(3) if which == "random" else sdf_volume()
     sf = surface_field(vol, brick=4)
     F, _, origin = ref.padded_grids(vol)
-    cmin = np.min([F[dx : F.shape[0] - 1 + dx, dy : F.shape[1] - 1 + dy, dz : F.shape[2] - 1 + dz]
-                   for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], axis=0)  # fmt: skip
+    cmin = np.min(
+        [
+            F[dx : F.shape[0] - 1 + dx, dy : F.shape[1] - 1 + dy, dz : F.shape[2] - 1 + dz]
+            for dx in (0, 1)
+            for dy in (0, 1)
+            for dz in (0, 1)
+        ],
+        axis=0,
+    )
     cells = np.argwhere(cmin <= 0)
-    corners = (cells[:, None, :] + np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])) * vol.voxel_size + origin
+    corners = (
+        cells[:, None, :] + np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    ) * vol.voxel_size + origin
     dist = np.linalg.norm(corners - np.asarray(sf.center, np.float64), axis=-1)
     assert len(cells) > 0 and dist.max() <= float(sf.radius) * (1 + 1e-5)
     if which == "sphere":  # much tighter than the sphere through the corners of the cells' box
@@ -288,7 +333,7 @@ def test_soa_occluder_rays_match_the_reference():
     d = rng.normal(size=(300, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     expected = np.array([min(ref.ray_capsule(oi, di, *c) for c in caps) for oi, di in zip(o, d)])
-    soa = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))  # noqa: E731
+    soa = lambda x: tuple(jnp.asarray(x[:, a], jnp.float32) for a in range(3))
     got = np.asarray(_ray_occluder_soa(occ, soa(o), soa(d), False))
     per_lane = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (300,) + x.shape), occ)
     got_lane = np.asarray(_ray_occluder_soa(per_lane, soa(o), soa(d), True))

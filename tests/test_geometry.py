@@ -19,7 +19,9 @@ def test_capsule_matches_brute_force():
     a, b = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.1
     caps = Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.array([0.03]))
     p = rng.normal(size=(200, 3)) * 0.15
-    np.testing.assert_allclose(capsule_signed_distance(caps, jnp.asarray(p, jnp.float32)), brute_capsule_sd(p, a, b, 0.03), atol=2e-5)
+    np.testing.assert_allclose(
+        capsule_signed_distance(caps, jnp.asarray(p, jnp.float32)), brute_capsule_sd(p, a, b, 0.03), atol=2e-5
+    )
 
 
 def test_box_matches_trimesh_signed_distance():
@@ -36,14 +38,18 @@ def test_box_matches_trimesh_signed_distance():
 
 
 def test_occluder_is_the_union_and_transforms_rigidly():
-    caps = Capsules(jnp.array([[0.0, 0, 0], [1.0, 0, 0]]), jnp.array([[0.0, 0, 0.2], [1.0, 0, 0.2]]), jnp.array([0.05, 0.02]))
+    caps = Capsules(
+        jnp.array([[0.0, 0, 0], [1.0, 0, 0]]), jnp.array([[0.0, 0, 0.2], [1.0, 0, 0.2]]), jnp.array([0.05, 0.02])
+    )
     boxes = Boxes(jnp.eye(4)[None].at[0, 0, 3].set(0.5), jnp.array([[0.1, 0.1, 0.1]]))
     occ = Occluder.from_parts(caps, boxes)
     p = jnp.array([[0.0, 0, 0.1], [0.5, 0, 0], [1.0, 0, 0.5], [3.0, 3, 3]])
     union = np.minimum(capsule_signed_distance(caps, p), box_signed_distance(boxes, p))
     np.testing.assert_allclose(occ.signed_distance(p), union)
     assert float(occ.signed_distance(p)[0]) < 0 and float(occ.signed_distance(p)[1]) < 0
-    T = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.from_rpy_radians(0.3, -0.2, 1.0), jnp.array([0.2, 0.1, -0.3]))
+    T = jaxlie.SE3.from_rotation_and_translation(
+        jaxlie.SO3.from_rpy_radians(0.3, -0.2, 1.0), jnp.array([0.2, 0.1, -0.3])
+    )
     moved = transform_occluder(T, occ)
     np.testing.assert_allclose(moved.signed_distance(T @ p), occ.signed_distance(p), atol=1e-5)
 
@@ -58,20 +64,28 @@ def test_ray_capsules_handle_spheres_and_short_capsules():
     """Zero-length capsules (the URDF's wrist spheres) and very short ones against the analytic reference:
     a degenerate axis must not turn every ray whose closest approach lies ahead into a hit."""
     import raycast_reference as ref
+
     from nbvjax.geometry import ray_capsules
 
     rng = np.random.default_rng(11)
     centre = np.array([0.1, -0.2, 0.6])
-    caps = [(centre, centre.copy(), 0.045),  # a sphere
-            (centre + [0.1, 0, 0], centre + [0.1, 0, 2e-6], 0.03),  # 2 um long: a sphere to float precision
-            (centre - [0.1, 0, 0], centre - [0.1, 0, 0] + [0, 0.004, 0], 0.02)]  # 4 mm long
+    caps = [
+        (centre, centre.copy(), 0.045),  # a sphere
+        (centre + [0.1, 0, 0], centre + [0.1, 0, 2e-6], 0.03),  # 2 um long: a sphere to float precision
+        (centre - [0.1, 0, 0], centre - [0.1, 0, 0] + [0, 0.004, 0], 0.02),
+    ]  # 4 mm long
     o = rng.normal(size=(600, 3)) * 0.05
     for a, b, r in caps:
         d = (a + b) / 2 + rng.normal(size=(600, 3)) * 1.5 * r - o  # aimed at the capsule: half hit, half pass by
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         expected = np.array([ref.ray_capsule(oi, di, a, b, r) for oi, di in zip(o, d)])
-        got = np.asarray(ray_capsules(Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.asarray([r], jnp.float32)),
-                                      jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)))  # fmt: skip
+        got = np.asarray(
+            ray_capsules(
+                Capsules(jnp.asarray([a], jnp.float32), jnp.asarray([b], jnp.float32), jnp.asarray([r], jnp.float32)),
+                jnp.asarray(o, jnp.float32),
+                jnp.asarray(d, jnp.float32),
+            )
+        )
         hit = np.isfinite(expected)
         assert 30 < hit.sum() < 400, hit.sum()
         assert np.array_equal(np.isfinite(got), hit)

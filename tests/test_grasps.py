@@ -9,6 +9,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from analytic import look_at_matrix
 
 from nbvjax import grasps
 from nbvjax._grasp_quality import contact_wrenches, epsilon_from_wrenches, epsilon_quality
@@ -17,9 +18,12 @@ from nbvjax.robots import HAND_FINGER_JOINTS, wam_bhand_urdf_path, wam_default_c
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.scene import Table
 from nbvjax.volume import Volume
-from analytic import look_at_matrix
 
-FINGER_LINKS = {1: ("bhand_f1_link2", "bhand_f1_link3"), 2: ("bhand_f2_link2", "bhand_f2_link3"), 3: ("bhand_f3_link2", "bhand_f3_link3")}
+FINGER_LINKS = {
+    1: ("bhand_f1_link2", "bhand_f1_link3"),
+    2: ("bhand_f2_link2", "bhand_f2_link3"),
+    3: ("bhand_f3_link2", "bhand_f3_link3"),
+}
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +67,11 @@ def hand_in_frame(robot, T_frame_hand, hand_q):
     q = np.zeros(robot.num_joints, np.float32)
     for name, v in zip(HAND_FINGER_JOINTS, hand_q):
         q[robot.joint_index(name)] = v
-    names = ("bhand_palm", "bhand_grasp") + tuple(l for ls in FINGER_LINKS.values() for l in ls) + ("bhand_f1_link1", "bhand_f2_link1")
+    names = (
+        ("bhand_palm", "bhand_grasp")
+        + tuple(l for ls in FINGER_LINKS.values() for l in ls)
+        + ("bhand_f1_link1", "bhand_f2_link1")
+    )
     T = np.asarray(link_poses(robot, jnp.asarray(q), names, relative_to="bhand_grasp"), np.float64)
     T = np.einsum("ij,kjl->kil", T_frame_hand, T)
     caps = []
@@ -71,10 +79,15 @@ def hand_in_frame(robot, T_frame_hand, hand_q):
         n = robot.link_names[li]
         if n in names:
             Tl = T[names.index(n)]
-            caps.append((Tl[:3, :3] @ np.asarray(robot.capsule_start[k]) + Tl[:3, 3], Tl[:3, :3] @ np.asarray(robot.capsule_end[k]) + Tl[:3, 3],
-                         float(robot.capsule_radius[k])))  # fmt: skip
+            caps.append(
+                (
+                    Tl[:3, :3] @ np.asarray(robot.capsule_start[k]) + Tl[:3, 3],
+                    Tl[:3, :3] @ np.asarray(robot.capsule_end[k]) + Tl[:3, 3],
+                    float(robot.capsule_radius[k]),
+                )
+            )
     palm = robot.link_index("bhand_palm")
-    kb = [k for k, l in enumerate(robot.box_link) if l == palm][0]
+    kb = next(k for k, l in enumerate(robot.box_link) if l == palm)
     Tb = T[0] @ np.asarray(robot.box_pose[kb], np.float64)
     h = np.asarray(robot.box_half_extents[kb], np.float64)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
@@ -92,8 +105,14 @@ def analytic_box_volume(half, voxel=0.005, extent=0.15):
     d = box_sdf(half)(np.asarray(v.centers(), np.float64))
     mu = v.truncation
     band = np.abs(d) <= mu
-    return Volume(lower=v.lower, sdf=jnp.asarray(np.where(band, d, 0.0), jnp.float32), weight=jnp.asarray(band, jnp.float32),
-                  empty=jnp.asarray(d > mu), voxel_size=voxel, truncation=mu)  # fmt: skip
+    return Volume(
+        lower=v.lower,
+        sdf=jnp.asarray(np.where(band, d, 0.0), jnp.float32),
+        weight=jnp.asarray(band, jnp.float32),
+        empty=jnp.asarray(d > mu),
+        voxel_size=voxel,
+        truncation=mu,
+    )
 
 
 # --- grasp quality -----------------------------------------------------------------------------------------
@@ -114,8 +133,11 @@ def _min_support(w, n=20000, starts=30, seed=0):
     u = np.random.default_rng(seed).normal(size=(n, 6))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     h = np.max(u @ w.T, axis=1)
-    f = lambda x: np.max(w @ (x / np.linalg.norm(x)))  # noqa: E731
-    runs = [minimize(f, u[i], method="Nelder-Mead", options=dict(maxiter=2500, xatol=1e-10, fatol=1e-12)).fun for i in np.argsort(h)[:starts]]
+    f = lambda x: np.max(w @ (x / np.linalg.norm(x)))
+    runs = [
+        minimize(f, u[i], method="Nelder-Mead", options=dict(maxiter=2500, xatol=1e-10, fatol=1e-12)).fun
+        for i in np.argsort(h)[:starts]
+    ]
     return float(min(min(runs), h.min()))
 
 
@@ -161,7 +183,9 @@ def brute_force_close(robot, q, sphere_c, sphere_r, spread, step=math.radians(0.
                 e = np.einsum("nij,j->ni", T[:, li, :3, :3], np.asarray(robot.capsule_end[c])) + T[:, li, :3, 3]
                 u = e - s
                 t = np.clip(np.sum((sphere_c - s) * u, axis=1) / np.sum(u * u, axis=1), 0, 1)
-                d = np.minimum(d, np.linalg.norm(s + t[:, None] * u - sphere_c, axis=1) - float(robot.capsule_radius[c]) - sphere_r)
+                d = np.minimum(
+                    d, np.linalg.norm(s + t[:, None] * u - sphere_c, axis=1) - float(robot.capsule_radius[c]) - sphere_r
+                )
         hit = np.flatnonzero(d <= 0)
         out.append(grid[hit[0]] if len(hit) else math.radians(140.0))
     return np.array(out)
@@ -189,6 +213,7 @@ def test_close_fingers_box_and_missing_finger(wam, q_home):
     hq = grasps.close_fingers(wam, q_home, T, lambda p: sdf_slab(p - slab_at), spread=0.0)
     assert hq[1] == pytest.approx(math.radians(140.0)) and hq[2] == pytest.approx(math.radians(140.0))
     assert hq[3] < math.radians(120.0)
+
     # At the returned angle F3 touches (exact capsules, finely sampled), 2 degrees earlier it does not.
     def clearance(th):
         caps = hand_in_frame_finger(wam, T, (0.0, 0.0, 0.0, th), 3)
@@ -236,7 +261,7 @@ def test_candidate_grasps_are_legal_sorted_and_on_the_surface(wam, box_grasps, b
         for s, e, r in caps:
             assert min(s[2], e[2]) - r >= top - 1.5e-3  # nothing below the table top
         assert corners[:, 2].min() >= top - 1.5e-3
-        caps_o, corners_o, (Tb, h) = hand_in_frame(wam, g.T_obj_hand, g.hand_q)  # object frame
+        caps_o, _corners_o, (Tb, h) = hand_in_frame(wam, g.T_obj_hand, g.hand_q)  # object frame
         for s, e, r in caps_o:  # no finger or knuckle inside the box (beyond the voxel-level tolerance)
             assert np.min(sdf(segment_points(s, e))) - r >= -4e-3
         # palm box vs box: sample the palm's volume, none deeper than the tolerance inside the object
@@ -245,7 +270,7 @@ def test_candidate_grasps_are_legal_sorted_and_on_the_surface(wam, box_grasps, b
         # at least two fingers really touch the box (exact capsule distance)
         touching = 0
         fingers = {k: hand_in_frame_finger(wam, g.T_obj_hand, g.hand_q, k) for k in (1, 2, 3)}
-        for k, fc in fingers.items():
+        for fc in fingers.values():
             d = min(np.min(sdf(segment_points(s, e))) - r for s, e, r in fc)
             touching += d <= 4e-3
         assert touching >= 2
@@ -256,14 +281,23 @@ def hand_in_frame_finger(robot, T_frame_hand, hand_q, k):
     for name, v in zip(HAND_FINGER_JOINTS, hand_q):
         q[robot.joint_index(name)] = v
     names = FINGER_LINKS[k]
-    T = np.einsum("ij,kjl->kil", T_frame_hand, np.asarray(link_poses(robot, jnp.asarray(q), names, relative_to="bhand_grasp"), np.float64))
+    T = np.einsum(
+        "ij,kjl->kil",
+        T_frame_hand,
+        np.asarray(link_poses(robot, jnp.asarray(q), names, relative_to="bhand_grasp"), np.float64),
+    )
     out = []
     for c, li in enumerate(robot.capsule_link):
         n = robot.link_names[li]
         if n in names:
             Tl = T[names.index(n)]
-            out.append((Tl[:3, :3] @ np.asarray(robot.capsule_start[c]) + Tl[:3, 3], Tl[:3, :3] @ np.asarray(robot.capsule_end[c]) + Tl[:3, 3],
-                        float(robot.capsule_radius[c])))  # fmt: skip
+            out.append(
+                (
+                    Tl[:3, :3] @ np.asarray(robot.capsule_start[c]) + Tl[:3, 3],
+                    Tl[:3, :3] @ np.asarray(robot.capsule_end[c]) + Tl[:3, 3],
+                    float(robot.capsule_radius[c]),
+                )
+            )
     return out
 
 
@@ -278,7 +312,12 @@ def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     few = grasps.candidate_grasps(box_volume, box_pose, wam, None, n_approaches=32, n_rolls=4, top_k=3)
     assert len(few) == 3
     # The box sunk to its top: nothing sticks out to grasp.
-    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3] + HALF[2]), n_approaches=32, n_rolls=4) == []
+    assert (
+        grasps.candidate_grasps(
+            box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3] + HALF[2]), n_approaches=32, n_rolls=4
+        )
+        == []
+    )
     high = Table(top_z=Table().top_z + 0.04)
     gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, table=high, n_approaches=32, n_rolls=4)
     assert len(gs) >= 1  # grasps on the box's upper half survive
@@ -305,7 +344,9 @@ def test_candidate_grasps_reachable(wam, q_home, box_volume, box_pose):
     assert 1 <= len(gs) <= 10
     assert [g.score for g in gs] == sorted([g.score for g in gs], reverse=True)
     for g in gs:
-        T = np.asarray(forward_kinematics(wam, jnp.asarray(g.q_arm, jnp.float32)), np.float64)[wam.link_index("bhand_grasp")]
+        T = np.asarray(forward_kinematics(wam, jnp.asarray(g.q_arm, jnp.float32)), np.float64)[
+            wam.link_index("bhand_grasp")
+        ]
         target = box_pose @ g.T_obj_hand
         assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < 2e-3
         assert np.allclose(T[:3, :3], target[:3, :3], atol=2e-2)
@@ -330,13 +371,18 @@ def _render_on_table(extents, yaw, pitch_lying):
     T_world_obj = resting_pose(mesh, Table(), xy=(0.7, 0.05), yaw=yaw)
     eye = rig.state(q).T_world_cam[:3, 3]
     T_world_cam = look_at_matrix(eye, T_world_obj[:3, 3])
-    frame = render(rig.scene(q, mesh, T_world_obj=T_world_obj, T_world_cam=T_world_cam), DepthSensor.primesense(), noise=True, rng=1)
+    frame = render(
+        rig.scene(q, mesh, T_world_obj=T_world_obj, T_world_cam=T_world_cam),
+        DepthSensor.primesense(),
+        noise=True,
+        rng=1,
+    )
     vertices = np.asarray(mesh.vertices)
     half = 0.5 * (vertices.max(axis=0) - vertices.min(axis=0))
     long_axis_obj = np.eye(3)[int(np.argmax(half))]
     sdf_obj = box_sdf(half)
     inv = np.linalg.inv(T_world_obj)
-    sdf_world = lambda p: sdf_obj(np.asarray(p) @ inv[:3, :3].T + inv[:3, 3])  # noqa: E731
+    sdf_world = lambda p: sdf_obj(np.asarray(p) @ inv[:3, :3].T + inv[:3, 3])
     return frame, q, T_world_obj[:3, :3] @ long_axis_obj, sdf_world, rig.robot
 
 
@@ -362,7 +408,9 @@ def test_initial_grasp_with_ik():
     frame, q, long_axis, sdf, robot = _render_on_table((0.06, 0.05, 0.16), yaw=0.4, pitch_lying=False)
     g = grasps.initial_grasp(frame.depth, frame.T_world_cam, DepthSensor.primesense(), robot, q, sdf=sdf, table_z=0.0)
     assert g.valid and g.q_arm is not None
-    T = np.asarray(forward_kinematics(robot, jnp.asarray(g.q_arm, jnp.float32)), np.float64)[robot.link_index("bhand_grasp")]
+    T = np.asarray(forward_kinematics(robot, jnp.asarray(g.q_arm, jnp.float32)), np.float64)[
+        robot.link_index("bhand_grasp")
+    ]
     assert np.linalg.norm(T[:3, 3] - g.T_world_hand[:3, 3]) < 2e-3
     # without the true SDF: the proxy from the points still yields a perpendicular approach
     g2 = grasps.initial_grasp(frame.depth, frame.T_world_cam, DepthSensor.primesense(), robot, q, ik=False)
@@ -410,7 +458,9 @@ def test_bad_inputs(wam, q_home, box_volume, box_pose):
     with pytest.raises(ValueError, match="volume"):
         grasps.candidate_grasps(Volume.create([-0.1] * 3, [0.1] * 3, 0.01).__class__, box_pose, wam, None)
     carved = Volume.create([-0.1] * 3, [0.1] * 3, 0.01)
-    carved = Volume(carved.lower, carved.sdf, carved.weight, jnp.ones_like(carved.empty), carved.voxel_size, carved.truncation)
+    carved = Volume(
+        carved.lower, carved.sdf, carved.weight, jnp.ones_like(carved.empty), carved.voxel_size, carved.truncation
+    )
     with pytest.raises(ValueError, match="volume"):
         grasps.candidate_grasps(carved, box_pose, wam, None)
     with pytest.raises(ValueError, match="spreads"):

@@ -49,7 +49,9 @@ def test_fk_matches_pytorch_kinematics(name):
         values[jn] = mult * values[src] + off
     th = {n: torch.tensor(values[n], dtype=torch.float32) for n in chain.get_joint_parameter_names()}
     ref = chain.forward_kinematics(th)
-    err = max(np.abs(ref[ln].get_matrix().numpy() - T[:, i]).max() for i, ln in enumerate(robot.link_names) if ln in ref)
+    err = max(
+        np.abs(ref[ln].get_matrix().numpy() - T[:, i]).max() for i, ln in enumerate(robot.link_names) if ln in ref
+    )
     assert len(ref) >= robot.num_links - 1
     assert err <= 1e-4, err
 
@@ -87,8 +89,15 @@ def _t(x, y, z):
 
 
 # Written out again from shared/facts.md (not imported from nbvjax.robots).
-WAM_DH = [(0, -math.pi / 2, 0), (0, math.pi / 2, 0), (0.045, -math.pi / 2, 0.55), (-0.045, math.pi / 2, 0),
-          (0, -math.pi / 2, 0.30), (0, math.pi / 2, 0), (0, 0, 0.060)]  # fmt: skip
+WAM_DH = [
+    (0, -math.pi / 2, 0),
+    (0, math.pi / 2, 0),
+    (0.045, -math.pi / 2, 0.55),
+    (-0.045, math.pi / 2, 0),
+    (0, -math.pi / 2, 0.30),
+    (0, math.pi / 2, 0),
+    (0, 0, 0.060),
+]
 
 
 def test_wam_fk_matches_dh_table():
@@ -157,7 +166,9 @@ def test_fk_jit_vmap_grad():
     np.testing.assert_allclose(g, np.asarray(jacobian(robot, q[0], "bhand_grasp"))[0], atol=1e-4)
     rel = np.asarray(link_poses(robot, q[0], ["bhand_f1_tip"], relative_to="bhand_palm"))[0]
     T = np.asarray(a[0])
-    np.testing.assert_allclose(rel, np.linalg.inv(T[robot.link_index("bhand_palm")]) @ T[robot.link_index("bhand_f1_tip")], atol=1e-5)
+    np.testing.assert_allclose(
+        rel, np.linalg.inv(T[robot.link_index("bhand_palm")]) @ T[robot.link_index("bhand_f1_tip")], atol=1e-5
+    )
 
 
 def test_mesh_files_absent_still_loads_and_mimic_applies():

@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from nbvjax import Robot, forward_kinematics
 from nbvjax.kinematics import jacobian, solve_ik, trajectory_time
-from nbvjax.kinematics.ik import IKLevenbergMarquardt
 from nbvjax.kinematics._chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
 from nbvjax.kinematics._linsolve import cholesky_solve
+from nbvjax.kinematics.ik import IKLevenbergMarquardt
 from nbvjax.robots import WAM_ARM_JOINTS, wam_bhand_urdf_path
 
 DATA = Path(__file__).parent / "data"
@@ -58,9 +58,13 @@ def test_ik_1000_reachable_targets(wam, seed):
 
 @pytest.mark.parametrize(
     "path, link",
-    [(None, "bhand_grasp"), (None, "bhand_f2_tip"), (DATA / "ur5_rail.urdf", "tool0"),
-     (DATA / "branching.urdf", "finger_slide")],
-)  # fmt: skip
+    [
+        (None, "bhand_grasp"),
+        (None, "bhand_f2_tip"),
+        (DATA / "ur5_rail.urdf", "tool0"),
+        (DATA / "branching.urdf", "finger_slide"),
+    ],
+)
 def test_unrolled_chain_matches_fk_and_jacobian(path, link):
     """The IK inner loop's FK/Jacobian (fixed joints folded, Rodrigues as M0 + sin M1 + cos M2, mimic
     columns summed) equals forward_kinematics / jacobian, incl. prismatic and mimic joints."""
@@ -106,8 +110,14 @@ def test_ik_solver_is_an_optimistix_least_squares_solver(wam):
     A = jnp.asarray(np.random.default_rng(0).normal(size=(6, 3)), jnp.float32)
     fn = lambda y, args: (jnp.tanh(A @ y) - args, A * (1 - jnp.tanh(A @ y) ** 2)[:, None])
     y_true = jnp.asarray([0.3, -0.2, 0.1], jnp.float32)
-    sol = optx.least_squares(fn, IKLevenbergMarquardt(rtol=1e-7, atol=1e-6), jnp.zeros(3), args=jnp.tanh(A @ y_true),
-                             has_aux=True, max_steps=50)  # fmt: skip
+    sol = optx.least_squares(
+        fn,
+        IKLevenbergMarquardt(rtol=1e-7, atol=1e-6),
+        jnp.zeros(3),
+        args=jnp.tanh(A @ y_true),
+        has_aux=True,
+        max_steps=50,
+    )
     np.testing.assert_allclose(sol.value, y_true, atol=1e-4)
 
 

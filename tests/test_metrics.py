@@ -8,7 +8,16 @@ import pytest
 import trimesh
 
 from nbvjax import metrics
-from nbvjax.metrics import chamfer, coverage, covered_samples, evaluate, fscore, mean_entropy, point_mesh_distance, sample_surface
+from nbvjax.metrics import (
+    chamfer,
+    coverage,
+    covered_samples,
+    evaluate,
+    fscore,
+    mean_entropy,
+    point_mesh_distance,
+    sample_surface,
+)
 from nbvjax.surface import HOLE_SIGMA, ConfidenceMesh
 
 R = 0.05  # metres: an object-sized sphere
@@ -63,7 +72,9 @@ def mesh_distance_ref(points, vertices, faces):
 
 def open3d_distance(points, vertices, faces):
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32))
+    )
     return scene.compute_distance(o3d.core.Tensor(np.asarray(points, np.float32))).numpy()
 
 
@@ -111,10 +122,12 @@ def test_point_triangle_distance_matches_qp_reference():
 def test_mesh_distance_is_exact_with_mixed_sizes_and_degenerate_faces():
     vertices, faces = mixed_size_mesh()
     rng = np.random.default_rng(1)
-    points = np.concatenate([
-        rng.uniform([-0.2, -0.2, -0.1], [1.2, 1.2, 0.1], (150, 3)),  # near the small tiles and the huge face
-        rng.uniform(-3, 5, (60, 3)),  # far, and around the degenerate faces
-    ])
+    points = np.concatenate(
+        [
+            rng.uniform([-0.2, -0.2, -0.1], [1.2, 1.2, 0.1], (150, 3)),  # near the small tiles and the huge face
+            rng.uniform(-3, 5, (60, 3)),  # far, and around the degenerate faces
+        ]
+    )
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     got = point_mesh_distance(points, mesh)
     np.testing.assert_allclose(got, mesh_distance_ref(points, vertices, faces), rtol=1e-9, atol=1e-12)
@@ -152,8 +165,13 @@ def test_nearest_triangle_behind_nearer_centroids_is_found():
         angles = start + np.array([0.0, 2.0, 4.0]) * np.pi / 3
         return centre + radius * (np.cos(angles)[:, None] * towards + np.sin(angles)[:, None] * across)
 
-    vertices = np.concatenate([
-        equilateral([1.0, 0, 0], 0.1, False), equilateral([0, 1.0, 0], 0.1, False), equilateral([0, 0, 1.02], 0.1, True)])
+    vertices = np.concatenate(
+        [
+            equilateral([1.0, 0, 0], 0.1, False),
+            equilateral([0, 1.0, 0], 0.1, False),
+            equilateral([0, 0, 1.02], 0.1, True),
+        ]
+    )
     mesh = trimesh.Trimesh(vertices, np.arange(9).reshape(3, 3), process=False)
     assert point_mesh_distance(np.zeros((1, 3)), mesh)[0] == pytest.approx(0.92, abs=1e-12)
 
@@ -210,8 +228,18 @@ def test_sample_surface_is_area_uniform_and_seeded():
 def test_identical_meshes_score_perfectly():
     truth = sphere()
     scores = evaluate(truth, confidence_mesh(truth, np.full(len(truth.vertices), 1e-7)), 0.001, n_samples=N)
-    assert set(scores) == {"coverage", "chamfer_mm", "fscore_2mm", "fscore_5mm", "precision_2mm", "recall_2mm",
-                           "precision_5mm", "recall_5mm", "mean_entropy", "truth_visible"}
+    assert set(scores) == {
+        "coverage",
+        "chamfer_mm",
+        "fscore_2mm",
+        "fscore_5mm",
+        "precision_2mm",
+        "recall_2mm",
+        "precision_5mm",
+        "recall_5mm",
+        "mean_entropy",
+        "truth_visible",
+    }
     assert all(type(v) is float for v in scores.values())
     assert scores["coverage"] == 1.0 and scores["truth_visible"] == 1.0
     assert scores["chamfer_mm"] < 1e-5  # float32 model vertices: nanometres
@@ -257,7 +285,9 @@ def test_coverage_of_a_half_hole_filled_sphere_is_one_half():
     points, covered = covered_samples(truth, model, voxel, n_samples=N, seed=3)
     np.testing.assert_array_equal(points, samples)
     assert np.mean(covered != (ref <= 2 * voxel)) <= 2 / N and covered.mean() == cov
-    assert np.all(points[covered][:, 2] > -0.1 * R) and np.all(points[~covered][:, 2] < 0.1 * R)  # the observed half is z > 0
+    assert np.all(points[covered][:, 2] > -0.1 * R) and np.all(
+        points[~covered][:, 2] < 0.1 * R
+    )  # the observed half is z > 0
     # the whole surface counts for chamfer and F-score, and a plain Trimesh is all observed
     assert fscore(truth, model, 0.002, n_samples=N)["recall"] == 1.0
     assert coverage(truth, sphere(R, 5), voxel, n_samples=N) == 1.0
@@ -269,7 +299,9 @@ def test_all_hole_filled_or_empty_model():
     assert coverage(truth, holes, 0.001, n_samples=N) == 0.0
     assert not covered_samples(truth, holes, 0.001, n_samples=N)[1].any()
     assert chamfer(truth, holes, n_samples=N) < 1e-9  # hole-filled but geometrically exact
-    empty = ConfidenceMesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+    empty = ConfidenceMesh(
+        np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
+    )
     assert coverage(truth, empty, 0.001) == 0.0
     assert chamfer(truth, empty) == math.inf
     assert fscore(truth, empty, 0.005) == {"precision": 0.0, "recall": 0.0, "fscore": 0.0}
@@ -376,7 +408,11 @@ def test_faces_between_touching_parts_are_not_truth_surface():
     sigma = math.sqrt(visible_fraction * (1 - visible_fraction) / N)
     points = sample_surface(truth, N, seed=4)
     visible = metrics.visible_from_outside(truth, points)
-    buried = (np.abs(points[:, 2] - 0.02) < 1e-9) & (np.abs(points[:, 0] - 0.04) < 0.02 - 1e-6) & (np.abs(points[:, 1]) < 0.02 - 1e-6)
+    buried = (
+        (np.abs(points[:, 2] - 0.02) < 1e-9)
+        & (np.abs(points[:, 0] - 0.04) < 0.02 - 1e-6)
+        & (np.abs(points[:, 1]) < 0.02 - 1e-6)
+    )
     np.testing.assert_array_equal(visible, ~buried)
     assert abs(visible.mean() - visible_fraction) < 4 * sigma
     assert evaluate(truth, truth, 0.002, n_samples=N, seed=4)["truth_visible"] == visible.mean()

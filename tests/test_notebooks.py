@@ -25,7 +25,9 @@ def test_notebook_is_committed_without_outputs(name):
     nb = _read(name)
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert code, f"{name} has no code cells"
-    assert all(not c.outputs and c.execution_count is None for c in code), f"{name}: clear the outputs before committing"
+    assert all(not c.outputs and c.execution_count is None for c in code), (
+        f"{name}: clear the outputs before committing"
+    )
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -34,8 +36,9 @@ def test_notebook_runs_at_small_settings(name, monkeypatch):
     monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = _read(name)
-    client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
-                                     resources={"metadata": {"path": str(NOTEBOOKS)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=CELL_TIMEOUT_S, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
+    )
     client.execute()  # raises CellExecutionError (with the traceback) on the first failing cell
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.get("output_type") == "error"]
     assert not errors

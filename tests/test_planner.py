@@ -7,8 +7,8 @@ import textwrap
 
 import numpy as np
 import pytest
-
 from analytic import look_at_matrix, sphere_depth
+
 from nbvjax import DepthSensor, Volume, integrate
 from nbvjax.planner import select_view
 from nbvjax.raycast import surface_field
@@ -21,10 +21,15 @@ def one_side_sphere():
     """A sphere scanned by 5 views within 46 deg of viewing direction +z (camera on the -z side)."""
     vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.004)
     sp = 0.8
-    scan = [np.array([0, 0, 1.0])] + [np.array([np.sin(sp) * np.cos(a), np.sin(sp) * np.sin(a), np.cos(sp)]) for a in np.linspace(0, 2 * np.pi, 5)[:-1]]
+    scan = [np.array([0, 0, 1.0])] + [
+        np.array([np.sin(sp) * np.cos(a), np.sin(sp) * np.sin(a), np.cos(sp)])
+        for a in np.linspace(0, 2 * np.pi, 5)[:-1]
+    ]
     for d in scan:
         T = look_at_matrix(-0.7 * d, np.zeros(3))
-        vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+        vol = integrate(
+            vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR
+        )
     return vol
 
 
@@ -35,7 +40,9 @@ def test_best_view_looks_at_the_unscanned_side():
     d = np.asarray(res.table.directions[res.index])
     assert np.degrees(np.arccos(-d[2])) < 30  # within 30 deg of the opposite of the scan direction
     # The t_theta filter removes the used direction itself.
-    used = select_view(sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,), used_directions=d[None])
+    used = select_view(
+        sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,), used_directions=d[None]
+    )
     assert int(used.index) != int(res.index) and not bool(used.table.allowed[res.index])
 
 
@@ -68,7 +75,14 @@ def test_sharding_over_two_host_devices_gives_the_same_choice():
         """
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)), timeout=900)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=os.path.dirname(os.path.dirname(__file__)),
+        timeout=900,
+    )
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
 
 
@@ -85,7 +99,9 @@ def test_select_view_with_the_wam_is_consistent_with_its_kinematics():
     T_obj_hand = np.eye(4)
     T_obj_hand[2, 3] = -SCAN_OBJECT_OFFSET  # the object centre sits SCAN_OBJECT_OFFSET along grasp z
     sf = surface_field(one_side_sphere(), brick=4)
-    res = select_view(sf, SENSOR, robot, q0, T_obj_hand, directions=fibonacci_directions(24), n_rolls=4, ranges=(0.7, 0.8))
+    res = select_view(
+        sf, SENSOR, robot, q0, T_obj_hand, directions=fibonacci_directions(24), n_rolls=4, ranges=(0.7, 0.8)
+    )
     table = res.table
     assert bool(np.any(np.asarray(table.reachable)))
     assert bool(res.found) and int(res.index) >= 0

@@ -3,9 +3,9 @@
 import numpy as np
 import open3d as o3d
 import pytest
+from data_paths import SEVEN_SCENES, require_dir
 from scipy.spatial import cKDTree
 
-from data_paths import SEVEN_SCENES, require_dir
 from nbvjax import DepthSensor, Intrinsics, Volume, extract_mesh, integrate_frames
 from nbvjax.io import read_depth_png, read_pose_txt
 
@@ -48,22 +48,28 @@ def test_seven_scenes_matches_open3d_uniform_tsdf():
     ours = extract_mesh(vol, fill_holes=False)
 
     tsdf = o3d.pipelines.integration.UniformTSDFVolume(
-        length=res * VOXEL, resolution=res, sdf_trunc=TRUNC,
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor, origin=lower.reshape(3, 1),
+        length=res * VOXEL,
+        resolution=res,
+        sdf_trunc=TRUNC,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=lower.reshape(3, 1),
     )
     K = o3d.camera.PinholeCameraIntrinsic(640, 480, intr.fx, intr.fy, intr.cx, intr.cy)
     colour = o3d.geometry.Image(np.zeros((480, 640, 3), np.uint8))
     for d, T in zip(depths, poses):
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            colour, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=sensor.max_range, convert_rgb_to_intensity=False)
+            colour, o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=sensor.max_range, convert_rgb_to_intensity=False
+        )
         tsdf.integrate(rgbd, K, np.linalg.inv(T))
     theirs = np.asarray(tsdf.extract_triangle_mesh().vertices)
     assert len(ours.vertices) > 10000 and len(theirs) > 10000
 
     ours_to_theirs = cKDTree(theirs).query(ours.vertices)[0].mean()
     theirs_to_ours = cKDTree(ours.vertices).query(theirs)[0].mean()
-    print(f"7-Scenes: {len(ours.vertices)} vs {len(theirs)} vertices; mean distance ours->o3d "
-          f"{ours_to_theirs * 1000:.1f} mm, o3d->ours {theirs_to_ours * 1000:.1f} mm")
+    print(
+        f"7-Scenes: {len(ours.vertices)} vs {len(theirs)} vertices; mean distance ours->o3d "
+        f"{ours_to_theirs * 1000:.1f} mm, o3d->ours {theirs_to_ours * 1000:.1f} mm"
+    )
     assert ours_to_theirs <= VOXEL
     assert theirs_to_ours <= VOXEL
 

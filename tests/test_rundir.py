@@ -5,8 +5,8 @@ import shutil
 
 import numpy as np
 import pytest
-
 from rundir_fixture import cached_run_dir
+
 from nbvjax.rundir import HISTORY, MESH, SUMMARY, VOLUME, RunDirError, load_run, view_mesh_name
 from nbvjax.surface import ConfidenceMesh
 
@@ -75,15 +75,21 @@ def test_malformed_json(copy):
         load_run(copy)
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda h: h.pop("views"), r"lacks \['views'\]"),
-    (lambda h: h.update(version=7), "unsupported history version 7"),
-    (lambda h: h["views"][1].update(T_obj_cam=[[1, 0], [0, 1]]), r"views\[1\].T_obj_cam must be a finite array of shape \(4, 4\)"),
-    (lambda h: h["views"][1].update(q=[0.0]), r"views\[1\].q"),
-    (lambda h: h["views"][2].update(grasp=5), r"views\[2\].grasp = 5 is not a grasp index"),
-    (lambda h: h["views"][2]["candidates"].update(quality=[0.1]), "lists of one length"),
-    (lambda h: h["views"][2]["candidates"].update(chosen=99), "chosen = 99"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda h: h.pop("views"), r"lacks \['views'\]"),
+        (lambda h: h.update(version=7), "unsupported history version 7"),
+        (
+            lambda h: h["views"][1].update(T_obj_cam=[[1, 0], [0, 1]]),
+            r"views\[1\].T_obj_cam must be a finite array of shape \(4, 4\)",
+        ),
+        (lambda h: h["views"][1].update(q=[0.0]), r"views\[1\].q"),
+        (lambda h: h["views"][2].update(grasp=5), r"views\[2\].grasp = 5 is not a grasp index"),
+        (lambda h: h["views"][2]["candidates"].update(quality=[0.1]), "lists of one length"),
+        (lambda h: h["views"][2]["candidates"].update(chosen=99), "chosen = 99"),
+    ],
+)
 def test_bad_history_fields(copy, edit, message):
     _edit(copy / HISTORY, edit)
     with pytest.raises(RunDirError, match=message):

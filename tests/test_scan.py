@@ -9,13 +9,24 @@ import pytest
 import trimesh
 
 from nbvjax.cli import build_parser, main, scan_config
+from nbvjax.report import write_run
 from nbvjax.rundir import load_run
 from nbvjax.scan import ScanConfig, ScanError, Scanner, load_state, run_scan
-from nbvjax.report import write_run
 
-SMALL = ScanConfig(max_grasps=2, max_views=4, max_views_per_grasp=2, voxel_size=0.004, n_directions=24, n_rolls=2,
-                   ranges=(0.7, 0.8), rate_hz=1.0, n_grasp_approaches=12, n_grasp_rolls=2, top_grasps=3,
-                   n_eval_samples=3000)  # fmt: skip
+SMALL = ScanConfig(
+    max_grasps=2,
+    max_views=4,
+    max_views_per_grasp=2,
+    voxel_size=0.004,
+    n_directions=24,
+    n_rolls=2,
+    ranges=(0.7, 0.8),
+    rate_hz=1.0,
+    n_grasp_approaches=12,
+    n_grasp_rolls=2,
+    top_grasps=3,
+    n_eval_samples=3000,
+)
 OBJECT = "pill_bottle"
 
 
@@ -42,14 +53,20 @@ def test_scan_runs_the_whole_loop_and_writes_the_run_directory(uninterrupted):
         assert key in summary
     assert summary["views"] == len(st.views) and summary["grasps"] == len(st.grasps)
     assert 0.0 < summary["coverage"] <= 1.0 and summary["chamfer_mm"] > 0
-    assert (res.out / "mesh.ply").is_file() and (res.out / "entropy.png").is_file() and (res.out / "coverage.png").is_file()
+    assert (
+        (res.out / "mesh.ply").is_file()
+        and (res.out / "entropy.png").is_file()
+        and (res.out / "coverage.png").is_file()
+    )
     # Every view's camera pose is where the arm's joints put the camera relative to the held object.
     scanner = Scanner(OBJECT, SMALL)
     for view in st.views:
         grasp = st.grasps[view["grasp"]]
         rig_state = scanner.rig.state(np.asarray(view["q"]))
         T_world_obj = rig_state.T_world_hand @ np.asarray(grasp["T_hand_obj"])
-        np.testing.assert_allclose(np.linalg.inv(T_world_obj) @ rig_state.T_world_cam, np.asarray(view["T_obj_cam"]), atol=5e-3)
+        np.testing.assert_allclose(
+            np.linalg.inv(T_world_obj) @ rig_state.T_world_cam, np.asarray(view["T_obj_cam"]), atol=5e-3
+        )
 
 
 def test_mean_entropy_falls_view_after_view(uninterrupted):
@@ -74,7 +91,9 @@ def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, 
     b = json.loads((out / "history.json").read_text())
     assert _without_timings(a) == _without_timings(b)
     for name in ("sdf", "weight", "empty"):
-        np.testing.assert_array_equal(np.asarray(getattr(resumed.state.volume, name)), np.asarray(getattr(uninterrupted.state.volume, name)))
+        np.testing.assert_array_equal(
+            np.asarray(getattr(resumed.state.volume, name)), np.asarray(getattr(uninterrupted.state.volume, name))
+        )
     assert resumed.metrics == uninterrupted.metrics
 
 
@@ -83,7 +102,10 @@ def test_another_seed_gives_another_history(uninterrupted):
     state = other.new_state()
     for _ in range(2):
         other.step(state)
-    assert state.views[0]["T_obj_cam"] != uninterrupted.state.views[0]["T_obj_cam"] or state.views[0]["quality"] != uninterrupted.state.views[0]["quality"]
+    assert (
+        state.views[0]["T_obj_cam"] != uninterrupted.state.views[0]["T_obj_cam"]
+        or state.views[0]["quality"] != uninterrupted.state.views[0]["quality"]
+    )
 
 
 def test_no_feasible_view_stops_with_a_clear_error_and_saves(tmp_path):

@@ -34,8 +34,11 @@ def sphere_with_unknown_cap(voxel=0.004):
     empty = (sdf >= mu) & ~(cap & (sdf < 2.5 * mu))
     weight = np.where(seen, 1.0 / 0.001**2, 0.0)
     d = np.where(seen, np.clip(sdf, -mu, mu), 0.0)
-    return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), vol,
-                       (jnp.asarray(d, jnp.float32), jnp.asarray(weight, jnp.float32), jnp.asarray(empty)))
+    return eqx.tree_at(
+        lambda v: (v.sdf, v.weight, v.empty),
+        vol,
+        (jnp.asarray(d, jnp.float32), jnp.asarray(weight, jnp.float32), jnp.asarray(empty)),
+    )
 
 
 def grasp_pose(approach_obj, up_obj):
@@ -59,8 +62,10 @@ def test_a_grasp_covering_the_old_contacts_ranks_below_one_that_leaves_them_visi
     assert mesh.hole_filled[top].mean() > 0.8 and mesh.hole_filled[~top].mean() < 0.05  # the setup is as intended
     T_world_obj = np.eye(4)
     T_world_obj[:3, 3] = [0.6, 0.1, 0.3]
-    grasps = {"covers the cap (from above)": grasp_pose([0, 0, -1], [1, 0, 0]),
-              "leaves it visible (from the side)": grasp_pose([1, 0, 0], [0, 0, 1])}  # fmt: skip
+    grasps = {
+        "covers the cap (from above)": grasp_pose([0, 0, -1], [1, 0, 0]),
+        "leaves it visible (from the side)": grasp_pose([1, 0, 0], [0, 0, 1]),
+    }
     q_home = np.asarray(wam_default_configuration(robot), np.float32)
     q_grasps = []
     for T_obj_hand in grasps.values():
@@ -68,14 +73,27 @@ def test_a_grasp_covering_the_old_contacts_ranks_below_one_that_leaves_them_visi
         q = set_joints(robot, jnp.asarray(q_home), HAND_FINGER_JOINTS, jnp.asarray([0.0, 1.2, 1.2, 1.2]))
         res = solve_ik(robot, "bhand_grasp", target[None], q[None], q_fixed=q, max_steps=60)
         assert bool(res.success[0]), "test setup: the grasp must be reachable"
-        np.testing.assert_allclose(np.asarray(link_poses(robot, res.q[0], ("bhand_grasp",))[0])[:3, 3], T_world_obj[:3, 3] + (T_obj_hand[:3, 3]), atol=2e-3)
+        np.testing.assert_allclose(
+            np.asarray(link_poses(robot, res.q[0], ("bhand_grasp",))[0])[:3, 3],
+            T_world_obj[:3, 3] + (T_obj_hand[:3, 3]),
+            atol=2e-3,
+        )
         q_grasps.append(np.asarray(res.q[0]))
     q_grasps = np.stack(q_grasps)
     q_grasps[:, -2:] = q_home[-2:]
     sensor = DepthSensor.primesense()
     field = surface_field(volume, brick=4)
-    choice = select_grasp(field, sensor, robot, q_grasps, np.stack(list(grasps.values())), directions=fibonacci_directions(48),
-                          n_rolls=4, ranges=(0.7, 0.8, 0.6), stride=8)  # fmt: skip
+    choice = select_grasp(
+        field,
+        sensor,
+        robot,
+        q_grasps,
+        np.stack(list(grasps.values())),
+        directions=fibonacci_directions(48),
+        n_rolls=4,
+        ranges=(0.7, 0.8, 0.6),
+        stride=8,
+    )
     quality = np.asarray(choice.quality)
     covering, visible = quality
     print(dict(zip(grasps, quality.round(4))))

@@ -3,8 +3,8 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from analytic import camera_rays, look_at_matrix, sphere_depth
+
 from nbvjax import DepthSensor, Intrinsics
 
 
@@ -76,7 +76,9 @@ def test_variance_is_sigma_squared_away_from_edges_and_larger_at_edges():
     rows, cols = np.nonzero(jump)
     sphere_side = np.where(depth[rows, cols] < depth[rows, cols + 1], cols, cols + 1)
     edge_var = var[rows, sphere_side]
-    base = np.array([nguyen_sigma(depth[i, j], min(float(theta[i, j]), s.max_incidence)) ** 2 for i, j in zip(rows, sphere_side)])
+    base = np.array(
+        [nguyen_sigma(depth[i, j], min(float(theta[i, j]), s.max_incidence)) ** 2 for i, j in zip(rows, sphere_side)]
+    )
     np.testing.assert_allclose(edge_var / base, s.edge_variance_scale, rtol=1e-3)
     # ... and the factor decays to 1 beyond edge_ramp_px pixels.
     assert np.all(np.isfinite(var))
@@ -146,13 +148,19 @@ def reference_variance(s, depth):
     cos = np.where(has_u & has_v, np.clip(cos, 0, 1), 1.0)
     theta = np.minimum(np.arccos(cos), s.max_incidence)
     zs = np.where(valid, z, 1.0).astype(np.float64)
-    sigma = s.axial_c0 + s.axial_c1 * (zs - s.axial_z0) ** 2 + s.axial_c2 / np.sqrt(zs) * theta**2 / (np.pi / 2 - theta) ** 2
+    sigma = (
+        s.axial_c0
+        + s.axial_c1 * (zs - s.axial_z0) ** 2
+        + s.axial_c2 / np.sqrt(zs) * theta**2 / (np.pi / 2 - theta) ** 2
+    )
     edge = valid & ~(ok["r"] & ok["l"] & ok["d"] & ok["u"])
     ramp = s.edge_ramp_px
     level = np.zeros((h, w))
     for r in range(ramp + 1):  # edge dilated by a (2r + 1)^2 square, for r = 0..ramp
         q = np.pad(edge, r)
-        level += np.any([q[r + dy:r + dy + h, r + dx:r + dx + w] for dy in range(-r, r + 1) for dx in range(-r, r + 1)], axis=0)
+        level += np.any(
+            [q[r + dy : r + dy + h, r + dx : r + dx + w] for dy in range(-r, r + 1) for dx in range(-r, r + 1)], axis=0
+        )
     factor = 1.0 + (s.edge_variance_scale - 1.0) * level / (ramp + 1)
     return np.where(valid, sigma**2 * factor, np.inf)
 

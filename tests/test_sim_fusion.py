@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from analytic import fibonacci_directions, look_at_matrix
 from scipy.spatial import cKDTree
 
-from analytic import fibonacci_directions, look_at_matrix
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim import Room, load_mesh, make_scene, object_body, render
 from nbvjax.sim.tracker import track
@@ -29,8 +29,14 @@ def chamfer_mean(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 30000, seed: i
     return 0.5 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
 
 
-def fuse_views(mesh: trimesh.Trimesh, n_views: int = 30, distance: float = 0.7, voxel: float = 0.002, seed: int = 0,
-               thin_walls: bool = False):  # fmt: skip
+def fuse_views(
+    mesh: trimesh.Trimesh,
+    n_views: int = 30,
+    distance: float = 0.7,
+    voxel: float = 0.002,
+    seed: int = 0,
+    thin_walls: bool = False,
+):
     """Render ``n_views`` noisy frames around the object (room background, no table) and fuse them."""
     sensor = DepthSensor.primesense()
     body = object_body(mesh)
@@ -46,7 +52,9 @@ def fuse_views(mesh: trimesh.Trimesh, n_views: int = 30, distance: float = 0.7, 
         poses.append(track(scene).T_obj_cam)
     margin = 0.02
     volume = Volume.create(lo - margin, hi + margin, voxel)
-    volume = integrate_frames(volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(poses)), sensor, thin_walls=thin_walls)
+    volume = integrate_frames(
+        volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(poses)), sensor, thin_walls=thin_walls
+    )
     return extract_mesh(volume).to_trimesh()
 
 

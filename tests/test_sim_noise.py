@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import trimesh
-
 from sim_analytic import plane_depth, plane_incidence, tilted_plane_pose
+
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim import make_scene, render
 
@@ -42,7 +42,7 @@ def test_axial_noise_std_matches_model(distance, tilt_deg):
 def test_lateral_noise_std_matches_model(tilt_deg):
     """With only lateral noise, the depth change on a tilted plane divided by the depth gradient (per
     pixel) is the jitter along the gradient: its std must be sigma_L(theta) pixels."""
-    scene, ref, theta, n_cam = _plane(1.0, np.radians(tilt_deg))
+    scene, ref, theta, _n_cam = _plane(1.0, np.radians(tilt_deg))
     frame = render(scene, SENSOR, noise=True, axial=False, rng=3)
     window = (slice(140, 340), slice(220, 420))
     grad_u = np.gradient(ref, axis=1)[window]
@@ -80,6 +80,6 @@ def test_noise_of_different_row_bands_is_independent():
         residual.append((frame.depth - ref) / np.asarray(SENSOR.axial_sigma(ref, theta)))
     r = residual[0]
     for r0 in range(0, INTR.height - band, band):
-        a, b = r[r0:r0 + band].ravel(), r[r0 + band:r0 + 2 * band].ravel()
+        a, b = r[r0 : r0 + band].ravel(), r[r0 + band : r0 + 2 * band].ravel()
         assert abs(np.corrcoef(a, b)[0, 1]) < 0.02
     assert abs(np.corrcoef(residual[0].ravel(), residual[1].ravel())[0, 1]) < 0.02

@@ -3,14 +3,26 @@
 import numpy as np
 import pytest
 import trimesh
-
 from analytic import look_at_matrix, sphere_depth
 from sim_analytic import plane_depth, plane_incidence, step_shadow_band, tilted_plane_pose
-from nbvjax.camera import Intrinsics
+
 from nbvjax.geometry import Boxes, Occluder
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim import (GRAZING, HAND, MISS, OBJECT, OUT_OF_RANGE, ROOM, SHADOW, TABLE, VALID, Room, Table,
-                        make_scene, render)
+from nbvjax.sim import (
+    GRAZING,
+    HAND,
+    MISS,
+    OBJECT,
+    OUT_OF_RANGE,
+    ROOM,
+    SHADOW,
+    TABLE,
+    VALID,
+    Room,
+    Table,
+    make_scene,
+    render,
+)
 
 SENSOR = DepthSensor.primesense()
 INTR = SENSOR.intrinsics
@@ -18,7 +30,9 @@ INTR = SENSOR.intrinsics
 
 def _slab(size=6.0):
     """A slab whose top face is the world plane z = 0."""
-    return trimesh.creation.box(extents=[size, size, 0.02], transform=trimesh.transformations.translation_matrix([0, 0, -0.01]))
+    return trimesh.creation.box(
+        extents=[size, size, 0.02], transform=trimesh.transformations.translation_matrix([0, 0, -0.01])
+    )
 
 
 @pytest.mark.parametrize("distance,tilt", [(0.8, 0.0), (1.3, np.radians(40.0))])
@@ -31,7 +45,9 @@ def test_plane_matches_analytic_depth(distance, tilt):
     offset = n_cam @ T_cam_world[:3, 3]
     ref = plane_depth(n_cam, offset, INTR)
     theta = plane_incidence(n_cam, INTR)
-    expect_valid = np.isfinite(ref) & (ref >= SENSOR.min_range) & (ref <= SENSOR.max_range) & (theta <= SENSOR.max_incidence)
+    expect_valid = (
+        np.isfinite(ref) & (ref >= SENSOR.min_range) & (ref <= SENSOR.max_range) & (theta <= SENSOR.max_incidence)
+    )
     valid = frame.depth > 0
     assert valid.sum() > 0.9 * INTR.width * INTR.height
     np.testing.assert_array_equal(valid, expect_valid)
@@ -61,8 +77,12 @@ def test_sphere_matches_analytic_depth():
 
 def test_step_casts_projector_shadow_where_geometry_predicts():
     floor_z, height = 1.2, 0.3
-    floor = trimesh.creation.box(extents=[6, 6, 0.02], transform=trimesh.transformations.translation_matrix([0, 0, floor_z + 0.01]))
-    step = trimesh.creation.box(extents=[2.0, 6, height], transform=trimesh.transformations.translation_matrix([1.0, 0, floor_z - height / 2]))
+    floor = trimesh.creation.box(
+        extents=[6, 6, 0.02], transform=trimesh.transformations.translation_matrix([0, 0, floor_z + 0.01])
+    )
+    step = trimesh.creation.box(
+        extents=[2.0, 6, height], transform=trimesh.transformations.translation_matrix([1.0, 0, floor_z - height / 2])
+    )
     scene = make_scene(trimesh.util.concatenate([floor, step]), np.eye(4), T_world_obj=np.eye(4), table=None, room=None)
     frame = render(scene, SENSOR, noise=False)
     x0, x1 = step_shadow_band(SENSOR.baseline, floor_z, height)
@@ -85,7 +105,13 @@ def test_range_limits_and_room_background():
     sensor = DepthSensor.primesense(max_range=2.2)
     room = Room(center=(0.0, 0.0, 0.0), half_extents=(2.0, 2.0, 2.0))
     T_world_cam = look_at_matrix([0.0, 0.0, 0.0], [1.0, 0.2, 0.1])
-    scene = make_scene("box", T_world_cam, T_world_obj=trimesh.transformations.translation_matrix([1.0, 0.2, 0.0]), table=None, room=room)
+    scene = make_scene(
+        "box",
+        T_world_cam,
+        T_world_obj=trimesh.transformations.translation_matrix([1.0, 0.2, 0.0]),
+        table=None,
+        room=room,
+    )
     frame = render(scene, sensor, noise=False)
     assert np.all(frame.labels != 0)  # inside a closed room every ray hits something
     far = frame.labels == ROOM
@@ -99,9 +125,17 @@ def test_labels_object_hand_table_room():
     T_world_cam = look_at_matrix([0.0, -0.8, 0.3], [0.0, 0.0, 0.1])
     # A hand box between the camera and the object's upper part.
     T_box = trimesh.transformations.translation_matrix([0.0, -0.2, 0.22])
-    hand = Occluder.from_parts(boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32)))
-    scene = make_scene("bottle", T_world_cam, T_world_obj=obj_T, hand=hand,
-                       table=Table(top_z=0.0, center_xy=(0.0, 0.0), size=(1.0, 1.0)), room=Room(center=(0, 0, 1), half_extents=(2.5, 2.5, 1.5)))
+    hand = Occluder.from_parts(
+        boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32))
+    )
+    scene = make_scene(
+        "bottle",
+        T_world_cam,
+        T_world_obj=obj_T,
+        hand=hand,
+        table=Table(top_z=0.0, center_xy=(0.0, 0.0), size=(1.0, 1.0)),
+        room=Room(center=(0, 0, 1), half_extents=(2.5, 2.5, 1.5)),
+    )
     frame = render(scene, SENSOR, noise=False)
     counts = np.bincount(frame.labels.ravel(), minlength=6)
     assert counts[OBJECT] > 500 and counts[HAND] > 200 and counts[TABLE] > 1000 and counts[ROOM] > 1000
@@ -125,9 +159,17 @@ def test_labels_object_hand_table_room():
 def _busy_scene():
     """Object, hand box, table and room: every kind of part, spread over several bands of rows."""
     T_box = trimesh.transformations.translation_matrix([0.0, -0.2, 0.22])
-    hand = Occluder.from_parts(boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32)))
-    return make_scene("bottle", look_at_matrix([0.0, -0.8, 0.3], [0.0, 0.0, 0.1]), T_world_obj=np.eye(4), hand=hand,
-                      table=Table(top_z=0.0, center_xy=(0.0, 0.0), size=(1.0, 1.0)), room=Room(center=(0, 0, 1), half_extents=(2.5, 2.5, 1.5)))
+    hand = Occluder.from_parts(
+        boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32))
+    )
+    return make_scene(
+        "bottle",
+        look_at_matrix([0.0, -0.8, 0.3], [0.0, 0.0, 0.1]),
+        T_world_obj=np.eye(4),
+        hand=hand,
+        table=Table(top_z=0.0, center_xy=(0.0, 0.0), size=(1.0, 1.0)),
+        room=Room(center=(0, 0, 1), half_extents=(2.5, 2.5, 1.5)),
+    )
 
 
 def _assert_same_frame(a, b):

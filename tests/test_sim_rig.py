@@ -4,13 +4,13 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
-
 from analytic import look_at_matrix
+
 from nbvjax.camera import pixel_rays
 from nbvjax.kinematics import trajectory_time
 from nbvjax.robots import wam_default_configuration
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim import ARM, HAND, OBJECT, make_scene, render
+from nbvjax.sim import ARM, HAND, OBJECT, render
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.tracker import TrackerNoise, track
 from nbvjax.sim.trajectory import capture_trajectory, joint_path
@@ -47,7 +47,9 @@ def test_hand_and_arm_pixels_lie_on_their_primitives(rig):
     obj = (frame.labels == OBJECT) & (frame.depth > 0)
     assert obj.sum() > 200
     # Object pixels, taken to the object frame, lie on the object mesh.
-    p_obj = _points_world(frame, obj) @ np.linalg.inv(scene.T_world_obj)[:3, :3].T + np.linalg.inv(scene.T_world_obj)[:3, 3]
+    p_obj = (
+        _points_world(frame, obj) @ np.linalg.inv(scene.T_world_obj)[:3, :3].T + np.linalg.inv(scene.T_world_obj)[:3, 3]
+    )
     _, dist, _ = __import__("trimesh").proximity.closest_point(scene.object_mesh, p_obj[::10])
     assert dist.max() < 1e-4
 
@@ -61,8 +63,11 @@ def test_tracker_output_is_consistent_and_noise_has_its_std(rig):
     # The hand occluder in the object frame is the world hand moved by T_obj_world.
     pts_world = rig.state(q).T_world_hand[:3, 3] + np.random.default_rng(0).normal(0, 0.05, (200, 3))
     pts_obj = pts_world @ np.linalg.inv(scene.T_world_obj)[:3, :3].T + np.linalg.inv(scene.T_world_obj)[:3, 3]
-    np.testing.assert_allclose(np.asarray(out.occluder.signed_distance(jnp.asarray(pts_obj, jnp.float32))),
-                               np.asarray(scene.hand.signed_distance(jnp.asarray(pts_world, jnp.float32))), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(out.occluder.signed_distance(jnp.asarray(pts_obj, jnp.float32))),
+        np.asarray(scene.hand.signed_distance(jnp.asarray(pts_world, jnp.float32))),
+        atol=1e-5,
+    )
     rng = np.random.default_rng(1)
     for noise, check in ((TrackerNoise(translation_sigma=0.003), "t"), (TrackerNoise(rotation_sigma=0.01), "r")):
         errors = []

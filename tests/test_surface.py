@@ -2,8 +2,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 import trimesh
-
 from analytic import look_at_matrix, sphere_depth
+
 from nbvjax import DepthSensor, Volume, extract_mesh, integrate
 from nbvjax.surface import GREY, HOLE_SIGMA, RED, ConfidenceMesh
 
@@ -14,7 +14,9 @@ SENSOR = DepthSensor.primesense()
 def one_view_mesh():
     T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
     vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
-    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    vol = integrate(
+        vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR
+    )
     return extract_mesh(vol)
 
 
@@ -30,7 +32,9 @@ def test_colours_grey_to_red(one_view_mesh):
     colours = m.colors()
     assert np.all(colours[m.hole_filled] == RED)
     confident = np.sqrt(m.variance) <= 0.0005
-    fake = ConfidenceMesh(m.vertices[:3], m.faces[:0], m.normals[:3], np.array([1e-8, 0.01**2, HOLE_SIGMA**2], np.float32))
+    fake = ConfidenceMesh(
+        m.vertices[:3], m.faces[:0], m.normals[:3], np.array([1e-8, 0.01**2, HOLE_SIGMA**2], np.float32)
+    )
     c = fake.colors()
     assert np.all(c[0] == GREY) and np.all(c[2] == RED)
     assert np.all(c[1] != GREY) and np.all(c[1] != RED)  # a shade between
@@ -68,7 +72,9 @@ def test_load_ply_without_variance_is_an_error(tmp_path):
 def test_fill_holes_false_meshes_only_observed_cells(one_view_mesh):
     T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
     vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
-    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    vol = integrate(
+        vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR
+    )
     plain = extract_mesh(vol, fill_holes=False)
     assert len(plain.vertices) > 100
     assert not plain.hole_filled.any()
@@ -91,10 +97,14 @@ def test_vertex_variance_is_interpolated_precision_and_holes_do_not_leak():
 
     T = look_at_matrix([0, 0, -0.7], [0, 0, 0])
     vol = Volume.create([-0.1] * 3, [0.1] * 3, 0.005)
-    vol = integrate(vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR)
+    vol = integrate(
+        vol, sphere_depth(T, np.zeros(3), 0.05, SENSOR.intrinsics, room_radius=2.0).astype(np.float32), T, SENSOR
+    )
     mesh = extract_mesh(vol)
     V = np.pad(np.asarray(voxel_variance(vol), np.float64), 1, constant_values=HOLE_SIGMA**2)
-    p = (mesh.vertices.astype(np.float64) - np.asarray(vol.lower, np.float64)) / vol.voxel_size - 0.5 + 1.0  # padded index coords
+    p = (
+        (mesh.vertices.astype(np.float64) - np.asarray(vol.lower, np.float64)) / vol.voxel_size - 0.5 + 1.0
+    )  # padded index coords
     hole = HOLE_SIGMA**2 * (1 - 1e-4)
     boundary = 0
     for vertex, variance in zip(p, mesh.variance):

@@ -14,8 +14,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
 from rundir_fixture import cached_run_dir
+
 from nbvjax.rundir import HISTORY, RunDirError, load_run
 from nbvjax.surface import GREY, RED
 from nbvjax.viewer import RunViewer, cli_view, show_mesh, view_run
@@ -35,10 +35,24 @@ def _screenshots(url: str, width: int, height: int, timeout: float):
 
     profile = tempfile.mkdtemp(prefix="nbvjax-chromium-")
     proc = subprocess.Popen(
-        [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-         "--no-first-run", "--disable-extensions", f"--user-data-dir={profile}", f"--window-size={width},{height}",
-         "--remote-debugging-port=0", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        [
+            CHROMIUM,
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--no-first-run",
+            "--disable-extensions",
+            f"--user-data-dir={profile}",
+            f"--window-size={width},{height}",
+            "--remote-debugging-port=0",
+            "about:blank",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.time() + timeout
         ws_url = None
@@ -92,8 +106,16 @@ def _paper_colour_masks(rgb: np.ndarray):
 
 
 def test_paper_colours_mask_on_reference_colours():
-    rgb = np.stack([GREY, RED, (GREY * 0.7).astype(np.uint8), (RED * 1.1).clip(0, 255).astype(np.uint8),
-                    np.array([255, 255, 255], np.uint8), np.array([110, 135, 200], np.uint8)])[None]
+    rgb = np.stack(
+        [
+            GREY,
+            RED,
+            (GREY * 0.7).astype(np.uint8),
+            (RED * 1.1).clip(0, 255).astype(np.uint8),
+            np.array([255, 255, 255], np.uint8),
+            np.array([110, 135, 200], np.uint8),
+        ]
+    )[None]
     red, grey = _paper_colour_masks(rgb)
     assert red[0].tolist() == [False, True, False, True, False, False]
     assert grey[0].tolist() == [True, False, True, False, False, False]
@@ -112,12 +134,14 @@ def _mesh_in_screenshot(img: np.ndarray):
     ys, xs = np.nonzero(patch)
     pad_y, pad_x = (ys.max() - ys.min()) // 2 + 20, (xs.max() - xs.min()) // 2 + 20
     box = np.zeros_like(red)
-    box[max(0, ys.min() - pad_y): ys.max() + pad_y, max(0, xs.min() - pad_x): xs.max() + pad_x] = True
+    box[max(0, ys.min() - pad_y) : ys.max() + pad_y, max(0, xs.min() - pad_x) : xs.max() + pad_x] = True
     rows = np.nonzero((patch | (grey & box)).any(axis=1))[0]
     return int(patch.sum()), int((grey & box).sum()), int(rows.max() - rows.min())
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)"
+)
 def test_browser_screenshot_shows_confident_and_hole_filled_colours(run_dir, tmp_path):
     """The page as a browser renders it (WebGL in software): the framed mesh shows both paper colours;
     moving the timeline from the server re-renders the scene in the browser."""
@@ -194,8 +218,13 @@ def test_next_view_button_draws_the_planners_candidates(run_dir, monkeypatch):
     def fake_select_view(volume, sensor, **kw):
         seen.update(kw, volume=volume)
         T = np.stack([np.asarray(run.view(2)["T_obj_cam"])] * D)
-        table = SimpleNamespace(T_obj_cam=T, quality=np.linspace(0.0, 0.01, D), reachable=np.ones(D, bool),
-                                allowed=np.array([True, True, False, True, True]), directions=T[:, :3, 2])
+        table = SimpleNamespace(
+            T_obj_cam=T,
+            quality=np.linspace(0.0, 0.01, D),
+            reachable=np.ones(D, bool),
+            allowed=np.array([True, True, False, True, True]),
+            directions=T[:, :3, 2],
+        )
         return SimpleNamespace(found=True, index=4, quality=0.01, table=table)
 
     monkeypatch.setattr(nbvjax.planner, "select_view", fake_select_view)

@@ -18,7 +18,14 @@ def test_fibonacci_directions_are_unit_and_spread():
 
 
 def test_angular_filter_threshold():
-    d = np.array([[0, 0, 1.0], [np.sin(math.radians(9)), 0, np.cos(math.radians(9))], [np.sin(math.radians(11)), 0, np.cos(math.radians(11))], [0, 0, -1.0]])
+    d = np.array(
+        [
+            [0, 0, 1.0],
+            [np.sin(math.radians(9)), 0, np.cos(math.radians(9))],
+            [np.sin(math.radians(11)), 0, np.cos(math.radians(11))],
+            [0, 0, -1.0],
+        ]
+    )
     keep = np.asarray(angular_filter(d, np.array([[0, 0, 2.0]]), math.radians(10)))
     assert keep.tolist() == [False, False, True, True]
     assert np.asarray(angular_filter(d, np.zeros((0, 3)))).all()

@@ -5,9 +5,9 @@ import jaxlie
 import numpy as np
 import pytest
 import trimesh
-
 from analytic import fibonacci_directions, look_at_matrix, sphere_depth
 from mesh_render import render_depth, room
+
 from nbvjax import DepthSensor, Volume, extract_mesh, integrate, integrate_frames
 from nbvjax.geometry import Capsules, Occluder
 from nbvjax.volume import EMPTY, OBSERVED, UNKNOWN, mark_empty
@@ -48,7 +48,9 @@ def test_noisy_sphere_rms_within_half_a_voxel():
 
 
 @pytest.mark.parametrize("n_views", [1, 4])
-@pytest.mark.parametrize("sigma, voxel, thin_walls", [(0.002, 0.004, False), (0.0015, 0.002, False), (0.0015, 0.002, True)])
+@pytest.mark.parametrize(
+    "sigma, voxel, thin_walls", [(0.002, 0.004, False), (0.0015, 0.002, False), (0.0015, 0.002, True)]
+)
 def test_variance_follows_inverse_variance_fusion(n_views, sigma, voxel, thin_walls):
     """sigma^2 / N at the surface, for noise well below and near a voxel, and with the thin-wall band (whose
     voxel behind the surface misses part of the measurements: ``voxel_variance`` takes the front one's)."""
@@ -282,7 +284,9 @@ def test_empty_volume_gives_empty_mesh():
 
 def test_save_load_round_trips_bit_for_bit(tmp_path):
     T = view([0, 0, 1])
-    vol = integrate(sphere_volume(), sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32), T, SENSOR)
+    vol = integrate(
+        sphere_volume(), sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32), T, SENSOR
+    )
     path = tmp_path / "vol.npz"
     vol.save(path)
     back = Volume.load(path)
@@ -321,7 +325,13 @@ def test_a_frame_without_valid_pixels_leaves_the_volume_as_it_was(upper):
     vol = integrate(Volume.create(np.full(3, -0.064), np.full(3, upper), 0.002), depth, T, SENSOR)
     assert np.asarray(vol.observed).any() and np.asarray(vol.empty).any()
     blank = np.zeros_like(depth)
-    for after in (integrate(vol, blank, T, SENSOR),
-                  integrate_frames(vol, jnp.stack([jnp.asarray(blank)] * 2), jnp.stack([jnp.asarray(T, jnp.float32)] * 2), SENSOR)):
+    for after in (
+        integrate(vol, blank, T, SENSOR),
+        integrate_frames(
+            vol, jnp.stack([jnp.asarray(blank)] * 2), jnp.stack([jnp.asarray(T, jnp.float32)] * 2), SENSOR
+        ),
+    ):
         for name in ("sdf", "weight", "empty"):
-            np.testing.assert_array_equal(np.asarray(getattr(after, name)), np.asarray(getattr(vol, name)), err_msg=name)
+            np.testing.assert_array_equal(
+                np.asarray(getattr(after, name)), np.asarray(getattr(vol, name)), err_msg=name
+            )

@@ -48,5 +48,8 @@ def manipulator_occluder(
         )
     if box.size:
         Tb = T.as_matrix()[np.array([robot.box_link[k] for k in box], dtype=np.int32)]
-        boxes = Boxes(jnp.einsum("kij,kjl->kil", Tb, robot.box_pose[box].astype(q.dtype)), robot.box_half_extents[box].astype(q.dtype))
+        boxes = Boxes(
+            jnp.einsum("kij,kjl->kil", Tb, robot.box_pose[box].astype(q.dtype)),
+            robot.box_half_extents[box].astype(q.dtype),
+        )
     return Occluder.from_parts(capsules, boxes)

@@ -7,7 +7,6 @@ occluder with a rigid transform. Units: metres. Sign: negative inside, positive 
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import jaxlie
 from jaxtyping import Array, Float
@@ -24,7 +23,7 @@ class Capsules(eqx.Module):
     radius: Float[Array, " k"]
 
     @classmethod
-    def empty(cls) -> "Capsules":
+    def empty(cls) -> Capsules:
         z = jnp.zeros((0, 3), jnp.float32)
         return cls(z, z, jnp.zeros((0,), jnp.float32))
 
@@ -40,7 +39,7 @@ class Boxes(eqx.Module):
     half_extents: Float[Array, "k 3"]
 
     @classmethod
-    def empty(cls) -> "Boxes":
+    def empty(cls) -> Boxes:
         return cls(jnp.zeros((0, 4, 4), jnp.float32), jnp.zeros((0, 3), jnp.float32))
 
     @property
@@ -55,7 +54,7 @@ class Occluder(eqx.Module):
     boxes: Boxes
 
     @classmethod
-    def from_parts(cls, capsules: Capsules | None = None, boxes: Boxes | None = None) -> "Occluder":
+    def from_parts(cls, capsules: Capsules | None = None, boxes: Boxes | None = None) -> Occluder:
         return cls(
             capsules if capsules is not None else Capsules.empty(),
             boxes if boxes is not None else Boxes.empty(),

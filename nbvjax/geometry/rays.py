@@ -61,18 +61,27 @@ def capsule_entry(start, axis, r2, o, d):
     return jnp.where(e2 <= r2, 0.0, t)
 
 
-def ray_capsules(capsules: Capsules, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+def ray_capsules(
+    capsules: Capsules, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]
+) -> Float[Array, " *batch"]:
     """First-hit distance (m) of each ray to the union of ``capsules``; inf if none is hit."""
     o, d = jnp.broadcast_arrays(jnp.asarray(origins), jnp.asarray(directions))
     if capsules.count == 0:
         return jnp.full(o.shape[:-1], _INF, o.dtype)
     a, b = capsules.start, capsules.end
-    t = capsule_entry(tuple(a[:, c] for c in range(3)), tuple(b[:, c] - a[:, c] for c in range(3)), capsules.radius**2,
-                      tuple(o[..., c, None] for c in range(3)), tuple(d[..., c, None] for c in range(3)))  # fmt: skip
+    t = capsule_entry(
+        tuple(a[:, c] for c in range(3)),
+        tuple(b[:, c] - a[:, c] for c in range(3)),
+        capsules.radius**2,
+        tuple(o[..., c, None] for c in range(3)),
+        tuple(d[..., c, None] for c in range(3)),
+    )
     return jnp.min(t, axis=-1)
 
 
-def ray_boxes(boxes: Boxes, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+def ray_boxes(
+    boxes: Boxes, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]
+) -> Float[Array, " *batch"]:
     """First-hit distance (m) of each ray to the union of oriented ``boxes``; inf if none is hit."""
     o, d = jnp.broadcast_arrays(jnp.asarray(origins), jnp.asarray(directions))
     if boxes.count == 0:
@@ -93,9 +102,13 @@ def ray_boxes(boxes: Boxes, origins: Float[Array, "*batch 3"], directions: Float
     return jnp.min(t, axis=-1).reshape(o.shape[:-1])
 
 
-def ray_occluder(occluder: Occluder, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+def ray_occluder(
+    occluder: Occluder, origins: Float[Array, "*batch 3"], directions: Float[Array, "*batch 3"]
+) -> Float[Array, " *batch"]:
     """First-hit distance (m) of each ray to the occluder (capsules and boxes); inf if it is missed."""
-    return jnp.minimum(ray_capsules(occluder.capsules, origins, directions), ray_boxes(occluder.boxes, origins, directions))
+    return jnp.minimum(
+        ray_capsules(occluder.capsules, origins, directions), ray_boxes(occluder.boxes, origins, directions)
+    )
 
 
 def occluder_is_empty(occluder: Occluder | None) -> bool:

@@ -5,8 +5,8 @@ origin of the next moving joint (and into a final tool transform), and each revo
 rotation ``O_R @ Rodrigues(axis, v)`` is written as ``M0 + sin(v) M1 + cos(v) M2`` with constant 3x3
 matrices. One FK pass (a ``lax.scan`` over the moving joints, one small product each) gives the tool pose
 and, from the joint origins and world axes, the geometric Jacobian ``J_i = [z_i x (p_tool - p_i); z_i]``
-(revolute) or ``[z_i; 0]`` (prismatic); mimic joints add ``multiplier`` times their column to their source joint. Everything here is
-written for one configuration (no batch axes): callers ``vmap``.
+(revolute) or ``[z_i; 0]`` (prismatic); mimic joints add ``multiplier`` times their column to their source joint.
+Everything here is written for one configuration (no batch axes): callers ``vmap``.
 """
 
 from __future__ import annotations
@@ -86,11 +86,15 @@ def chain_fk_jacobian(consts, spec, q, dof: int):
         pj = [p[r] + RP[r][9] for r in range(3)]
         z = [RP[r][10] for r in range(3)]
         # Prismatic: M1 = M2 = 0, so R = M0 terms only; the slide d = v moves p along z.
-        Rn = jnp.stack([jnp.stack([RP[r][j] + s * RP[r][3 + j] + c * RP[r][6 + j] for j in range(3)]) for r in range(3)])
+        Rn = jnp.stack(
+            [jnp.stack([RP[r][j] + s * RP[r][3 + j] + c * RP[r][6 + j] for j in range(3)]) for r in range(3)]
+        )
         pn = jnp.stack([pj[r] + d * z[r] for r in range(3)])
         return (Rn, pn), (jnp.stack(pj), jnp.stack(z))
 
-    (R, p), (O, Z) = jax.lax.scan(body, (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)), (consts["P"], (sc[:, 0], sc[:, 1], sc[:, 2])))
+    (R, p), (O, Z) = jax.lax.scan(
+        body, (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)), (consts["P"], (sc[:, 0], sc[:, 1], sc[:, 2]))
+    )
     tool = consts["tool"]
     p_tool = p + R @ tool[:3, 3]
     R_tool = R @ tool[:3, :3]

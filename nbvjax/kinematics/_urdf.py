@@ -30,9 +30,12 @@ def _load(path):
         raise ValueError(f"path: malformed URDF {str(p)!r}: root element is <{root.tag}>, not <robot>")
     try:
         urdf = yourdfpy.URDF.load(
-            str(p), build_scene_graph=False, build_collision_scene_graph=False,
-            load_meshes=False, load_collision_meshes=False,
-        )  # fmt: skip
+            str(p),
+            build_scene_graph=False,
+            build_collision_scene_graph=False,
+            load_meshes=False,
+            load_collision_meshes=False,
+        )
     except Exception as e:  # lxml/yourdfpy raise many types for bad XML
         raise ValueError(f"path: malformed URDF {str(p)!r}: {type(e).__name__}: {e}") from e
     if urdf.robot is None or not urdf.robot.links:
@@ -70,7 +73,9 @@ def parse_urdf(cls, path, dtype):
         if j.type not in _TYPES:
             raise ValueError(f"path: joint {j.name!r} has unsupported type {j.type!r} (supported: {sorted(_TYPES)})")
         if j.parent not in children or j.child not in children:
-            raise ValueError(f"path: malformed URDF: joint {j.name!r} names an unknown link ({j.parent!r} -> {j.child!r})")
+            raise ValueError(
+                f"path: malformed URDF: joint {j.name!r} names an unknown link ({j.parent!r} -> {j.child!r})"
+            )
         if j.child in by_child:
             raise ValueError(f"path: malformed URDF: link {j.child!r} is the child of two joints")
         by_child[j.child] = j
@@ -136,7 +141,9 @@ def parse_urdf(cls, path, dtype):
         else:
             src = joint_by_name.get(j.mimic.joint)
             if src is None or src.name not in actuated:
-                raise ValueError(f"path: mimic joint {j.name!r} follows {j.mimic.joint!r}, which is not an actuated joint")
+                raise ValueError(
+                    f"path: mimic joint {j.name!r} follows {j.mimic.joint!r}, which is not an actuated joint"
+                )
             qidx[i] = actuated.index(src.name)
             mult[i] = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
             offs[i] = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
@@ -146,12 +153,29 @@ def parse_urdf(cls, path, dtype):
     bp = np.array([b[0] for b in boxes]).reshape(-1, 4, 4)
     bh = np.array([b[1] for b in boxes]).reshape(-1, 3)
     arrays = as_arrays(
-        dtype, joint_origin=origin, joint_axis=axis, joint_multiplier=mult, joint_offset=offs,
-        lower=lower, upper=upper, velocity_limit=vel, capsule_start=cs, capsule_end=ce,
-        capsule_radius=cr, box_pose=bp, box_half_extents=bh,
-    )  # fmt: skip
+        dtype,
+        joint_origin=origin,
+        joint_axis=axis,
+        joint_multiplier=mult,
+        joint_offset=offs,
+        lower=lower,
+        upper=upper,
+        velocity_limit=vel,
+        capsule_start=cs,
+        capsule_end=ce,
+        capsule_radius=cr,
+        box_pose=bp,
+        box_half_extents=bh,
+    )
     return cls(
-        **arrays, name=str(name), link_names=tuple(order), joint_names=tuple(actuated),
-        link_parent=tuple(parent), link_joint=tuple(jnames), link_type=tuple(types),
-        link_q_index=tuple(qidx), capsule_link=tuple(cap_link), box_link=tuple(box_link),
-    )  # fmt: skip
+        **arrays,
+        name=str(name),
+        link_names=tuple(order),
+        joint_names=tuple(actuated),
+        link_parent=tuple(parent),
+        link_joint=tuple(jnames),
+        link_type=tuple(types),
+        link_q_index=tuple(qidx),
+        capsule_link=tuple(cap_link),
+        box_link=tuple(box_link),
+    )

@@ -21,8 +21,10 @@ def check_q(robot: Robot, q, name: str = "q"):
     if not isinstance(robot, Robot):
         raise ValueError(f"robot must be an nbvjax.Robot, got {type(robot).__name__}")
     q = as_float_array(q, name)
-    require(q.ndim >= 1 and q.shape[-1] == robot.num_joints,
-            f"{name} must have shape (..., {robot.num_joints}) for joints {list(robot.joint_names)}, got {tuple(q.shape)}")  # fmt: skip
+    require(
+        q.ndim >= 1 and q.shape[-1] == robot.num_joints,
+        f"{name} must have shape (..., {robot.num_joints}) for joints {list(robot.joint_names)}, got {tuple(q.shape)}",
+    )
     return jnp.asarray(q)
 
 

@@ -13,10 +13,18 @@ from nbvjax.kinematics.robot import Robot
 BH_PROXIMAL = ("bhand_f1_proximal", "bhand_f2_proximal", "bhand_f3_proximal")
 BH_SPREAD = "bhand_f1_spread"
 BH_FINGER_LINKS = (
-    "bhand_f1_link1", "bhand_f1_link2", "bhand_f1_link3", "bhand_f1_tip",
-    "bhand_f2_link1", "bhand_f2_link2", "bhand_f2_link3", "bhand_f2_tip",
-    "bhand_f3_link2", "bhand_f3_link3", "bhand_f3_tip",
-)  # fmt: skip
+    "bhand_f1_link1",
+    "bhand_f1_link2",
+    "bhand_f1_link3",
+    "bhand_f1_tip",
+    "bhand_f2_link1",
+    "bhand_f2_link2",
+    "bhand_f2_link3",
+    "bhand_f2_tip",
+    "bhand_f3_link2",
+    "bhand_f3_link3",
+    "bhand_f3_tip",
+)
 
 
 def set_joints(robot: Robot, q: Float[Array, "*batch dof"], names, values) -> Float[Array, "*batch dof"]:

@@ -100,9 +100,20 @@ class IKLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         dtype = y.dtype
         m, n = f_struct.shape[0], y.shape[0]
         zero = jnp.zeros((), dtype)
-        return _LMState(y_eval=y, r=jnp.zeros((m,), dtype), jac=jnp.zeros((m, n), dtype), f=jnp.asarray(jnp.inf, dtype),
-                        pred=zero, lam=zero, nu=jnp.asarray(2.0, dtype), best_f=jnp.asarray(jnp.inf, dtype),
-                        stall=jnp.array(0), first=jnp.array(True), terminate=jnp.array(False), num_steps=jnp.array(0))  # fmt: skip
+        return _LMState(
+            y_eval=y,
+            r=jnp.zeros((m,), dtype),
+            jac=jnp.zeros((m, n), dtype),
+            f=jnp.asarray(jnp.inf, dtype),
+            pred=zero,
+            lam=zero,
+            nu=jnp.asarray(2.0, dtype),
+            best_f=jnp.asarray(jnp.inf, dtype),
+            stall=jnp.array(0),
+            first=jnp.array(True),
+            terminate=jnp.array(False),
+            num_steps=jnp.array(0),
+        )
 
     def step(self, fn, y, args, options, state, tags):
         del options, tags
@@ -121,8 +132,11 @@ class IKLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         A = jnp.sum(J[:, :, None] * J[:, None, :], axis=0)
         g = jnp.sum(J * r[:, None], axis=0)
         diag_max = jnp.max(jnp.diagonal(A))
-        lam = jnp.where(state.first, self.tau * diag_max,
-                        jnp.where(accept, state.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), state.lam * state.nu))  # fmt: skip
+        lam = jnp.where(
+            state.first,
+            self.tau * diag_max,
+            jnp.where(accept, state.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), state.lam * state.nu),
+        )
         lam = jnp.maximum(lam, 1e-12 * jnp.maximum(diag_max, 1.0))
         nu = jnp.where(accept, 2.0, 2.0 * state.nu)
         dy = -cholesky_solve(A + lam * jnp.eye(n, dtype=dtype), g)
@@ -133,8 +147,20 @@ class IKLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         converged = f <= self.atol * self.atol
         tiny_step = self.norm(dy) <= self.rtol * (1.0 + self.norm(y))
         terminate = converged | (stall >= self.stall_steps) | (tiny_step & ~state.first) | ~jnp.isfinite(f)
-        state = _LMState(y_eval=y + dy, r=r, jac=J, f=f, pred=pred, lam=lam, nu=nu, best_f=best_f, stall=stall,
-                         first=jnp.array(False), terminate=terminate, num_steps=state.num_steps + 1)  # fmt: skip
+        state = _LMState(
+            y_eval=y + dy,
+            r=r,
+            jac=J,
+            f=f,
+            pred=pred,
+            lam=lam,
+            nu=nu,
+            best_f=best_f,
+            stall=stall,
+            first=jnp.array(False),
+            terminate=terminate,
+            num_steps=state.num_steps + 1,
+        )
         return y, state, J
 
     def terminate(self, fn, y, args, options, state, tags):
@@ -194,8 +220,24 @@ class _Problem(eqx.Module):
 
 
 @eqx.filter_jit
-def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps, pos_tol, rot_tol, rot_weight, rtol,
-           rescue_seeds=RESCUE_SEEDS, rescue_budget=RESCUE_BUDGET, slots=None, steps_per_refill=3):  # fmt: skip
+def _solve(
+    robot,
+    T_target,
+    seeds,
+    q_fixed,
+    q_reference,
+    chain,
+    free,
+    max_steps,
+    pos_tol,
+    rot_tol,
+    rot_weight,
+    rtol,
+    rescue_seeds=RESCUE_SEEDS,
+    rescue_budget=RESCUE_BUDGET,
+    slots=None,
+    steps_per_refill=3,
+):
     # T_target: (B, 4, 4); seeds: (B, S, dof) or (S, dof) shared; q_fixed: (B, dof); q_reference: (B, dof) or None.
     dtype = seeds.dtype
     B, dof = q_fixed.shape
@@ -207,8 +249,16 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
     hi = robot.upper[free_idx].astype(dtype)
     bounded = jnp.isfinite(lo) & jnp.isfinite(hi)
     consts, spec = chain_constants(robot, chain, dtype)
-    prob = _Problem(consts, jnp.where(bounded, 0.5 * (lo + hi), 0.0), jnp.where(bounded, 0.5 * (hi - lo), 1.0), bounded,
-                    jnp.asarray(rot_weight, dtype), spec, tuple(free), dof)  # fmt: skip
+    prob = _Problem(
+        consts,
+        jnp.where(bounded, 0.5 * (lo + hi), 0.0),
+        jnp.where(bounded, 0.5 * (hi - lo), 1.0),
+        bounded,
+        jnp.asarray(rot_weight, dtype),
+        spec,
+        tuple(free),
+        dof,
+    )
     tR, tp = T_target[:, :3, :3], T_target[:, :3, 3]
     atol = CONVERGED_MARGIN * min(pos_tol, rot_weight * rot_tol)  # |r| <= atol: both errors within the margin
     solver = IKLevenbergMarquardt(rtol=rtol, atol=atol)
@@ -326,7 +376,9 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
         def run(c):
             return jax.lax.fori_loop(0, steps_per_refill, inner, c)
 
-        u, state, steps, done = jax.lax.cond(jnp.any(active), run, lambda c: c, (u, state, steps, jnp.zeros((N,), bool)))
+        u, state, steps, done = jax.lax.cond(
+            jnp.any(active), run, lambda c: c, (u, state, steps, jnp.zeros((N,), bool))
+        )
         # Record finished candidates: per target, the lowest score wins (scatter-min, then the argmin's u).
         score, ok = v_score(u, state, item)
         score = jnp.where(done, score, jnp.inf)
@@ -343,14 +395,26 @@ def _solve(robot, T_target, seeds, q_fixed, q_reference, chain, free, max_steps,
         return jnp.any(active) | (ptr < Q)
 
     u0, st0 = v_init(jnp.zeros((N,), jnp.int32))
-    carry = (u0, st0, jnp.zeros((N,), jnp.int32), jnp.zeros((N,), bool), jnp.zeros((N,), jnp.int32), jnp.int32(0),
-             jnp.int32(0), jnp.full((B,), jnp.inf, dtype), jnp.zeros((B, nf), dtype), jnp.zeros((B,), bool))  # fmt: skip
+    carry = (
+        u0,
+        st0,
+        jnp.zeros((N,), jnp.int32),
+        jnp.zeros((N,), bool),
+        jnp.zeros((N,), jnp.int32),
+        jnp.int32(0),
+        jnp.int32(0),
+        jnp.full((B,), jnp.inf, dtype),
+        jnp.zeros((B, nf), dtype),
+        jnp.zeros((B,), bool),
+    )
     carry = refill(carry)
     carry = jax.lax.while_loop(cond, body, carry)
     best_score, best_u = carry[7], carry[8]
     # Targets with no finite candidate keep their nearest seed.
     u_nearest = jax.vmap(seed_u)(jnp.arange(B, dtype=jnp.int32))
-    best_u = jnp.where(jnp.isfinite(best_score)[:, None] & jnp.all(jnp.isfinite(best_u), axis=1, keepdims=True), best_u, u_nearest)
+    best_u = jnp.where(
+        jnp.isfinite(best_score)[:, None] & jnp.all(jnp.isfinite(best_u), axis=1, keepdims=True), best_u, u_nearest
+    )
     q = jax.vmap(prob.to_q)(best_u, q_fixed)
     q = q.at[:, free_idx].set(jnp.clip(q[:, free_idx], lo, hi))
     R, p, _ = jax.vmap(lambda x: chain_fk_jacobian(consts, spec, x, dof))(q)
@@ -409,8 +473,10 @@ def solve_ik(
     dof = robot.num_joints
     seeds = check_q(robot, seeds, "seeds")
     require(seeds.ndim >= 2, f"seeds must have shape (S, {dof}) or (..., S, {dof}), got {tuple(seeds.shape)}")
-    require(seeds.ndim == 2 or seeds.shape[:-2] == batch,
-            f"seeds must have shape (S, {dof}) or {batch + (-1, dof)}, got {tuple(seeds.shape)}")  # fmt: skip
+    require(
+        seeds.ndim == 2 or seeds.shape[:-2] == batch,
+        f"seeds must have shape (S, {dof}) or {batch + (-1, dof)}, got {tuple(seeds.shape)}",
+    )
     require(seeds.shape[-2] >= 1, "seeds must hold at least one seed")
     if free_joints is None:
         free_joints = robot.chain_joints(target_link)
@@ -427,7 +493,10 @@ def solve_ik(
         if x is None:
             return None
         x = check_q(robot, x, name).astype(dtype)
-        require(x.ndim == 1 or x.shape[:-1] == batch, f"{name} must have shape ({dof},) or {batch + (dof,)}, got {tuple(x.shape)}")
+        require(
+            x.ndim == 1 or x.shape[:-1] == batch,
+            f"{name} must have shape ({dof},) or {batch + (dof,)}, got {tuple(x.shape)}",
+        )
         return jnp.broadcast_to(x, batch + (dof,)).reshape(n, dof)
 
     qf = per_target(q_fixed, "q_fixed")
@@ -436,6 +505,18 @@ def solve_ik(
     qr = per_target(q_reference, "q_reference")
     require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be a positive int, got {max_steps!r}")
     target = T.as_matrix().astype(dtype).reshape(n, 4, 4)
-    res = _solve(robot, target, seeds_b, qf, qr, chain, free, max_steps, float(position_tolerance),
-                 float(rotation_tolerance), float(rotation_weight), float(rtol))  # fmt: skip
+    res = _solve(
+        robot,
+        target,
+        seeds_b,
+        qf,
+        qr,
+        chain,
+        free,
+        max_steps,
+        float(position_tolerance),
+        float(rotation_tolerance),
+        float(rotation_weight),
+        float(rtol),
+    )
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), res)

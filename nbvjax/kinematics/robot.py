@@ -97,7 +97,7 @@ class Robot(eqx.Module):
         return tuple(tuple(level) for level in levels)
 
     @classmethod
-    def from_urdf(cls, path, dtype=np.float32) -> "Robot":
+    def from_urdf(cls, path, dtype=np.float32) -> Robot:
         """Load a URDF file (or an already loaded ``yourdfpy.URDF``) into a ``Robot``.
 
         Supports revolute, continuous, prismatic, fixed and mimic joints; mesh files named in the URDF are

@@ -40,8 +40,10 @@ def trajectory_time(
     t = dq / v_safe
     if acceleration_limit is not None:
         a = jnp.asarray(acceleration_limit, dtype)
-        require(a.ndim == 0 or a.shape == (robot.num_joints,),
-                f"acceleration_limit must be a scalar or have shape ({robot.num_joints},), got {a.shape}")  # fmt: skip
+        require(
+            a.ndim == 0 or a.shape == (robot.num_joints,),
+            f"acceleration_limit must be a scalar or have shape ({robot.num_joints},), got {a.shape}",
+        )
         a = jnp.broadcast_to(a, v.shape)
         ramp = v_safe / a  # time to reach cruise speed
         t = jnp.where(dq >= v_safe * ramp, dq / v_safe + ramp, 2.0 * jnp.sqrt(dq / a))

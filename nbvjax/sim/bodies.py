@@ -11,10 +11,10 @@ which is only their tessellation (for display, export and the mesh-based API).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import trimesh
-
-from dataclasses import dataclass
 
 from nbvjax.geometry import Occluder
 from nbvjax.sim.objects import validate_mesh
@@ -37,22 +37,29 @@ class Primitives:
     box_half_extents: np.ndarray  # (M, 3)
 
     @staticmethod
-    def make(capsules=(), boxes=()) -> "Primitives":
+    def make(capsules=(), boxes=()) -> Primitives:
         """From ``capsules`` [(start, end, radius), ...] and ``boxes`` [(T_body_box, half_extents), ...]."""
         caps = [(np.asarray(s, np.float64), np.asarray(e, np.float64), float(r)) for s, e, r in capsules]
         bxs = [(np.asarray(T, np.float64), np.asarray(h, np.float64)) for T, h in boxes]
-        return Primitives(np.array([c[0] for c in caps]).reshape(-1, 3), np.array([c[1] for c in caps]).reshape(-1, 3),
-                          np.array([c[2] for c in caps], np.float64).reshape(-1),
-                          np.array([b[0] for b in bxs]).reshape(-1, 4, 4), np.array([b[1] for b in bxs]).reshape(-1, 3))
+        return Primitives(
+            np.array([c[0] for c in caps]).reshape(-1, 3),
+            np.array([c[1] for c in caps]).reshape(-1, 3),
+            np.array([c[2] for c in caps], np.float64).reshape(-1),
+            np.array([b[0] for b in bxs]).reshape(-1, 4, 4),
+            np.array([b[1] for b in bxs]).reshape(-1, 3),
+        )
 
     @property
     def count(self) -> int:
         return len(self.capsule_radius) + len(self.box_half_extents)
 
-    def mesh(self, sections: int = None) -> trimesh.Trimesh:
+    def mesh(self, sections: int | None = None) -> trimesh.Trimesh:
         """Tessellation of every part as one mesh (body frame)."""
         sections = CAPSULE_SECTIONS if sections is None else sections
-        parts = [capsule_mesh(s, e, r, sections) for s, e, r in zip(self.capsule_start, self.capsule_end, self.capsule_radius)]
+        parts = [
+            capsule_mesh(s, e, r, sections)
+            for s, e, r in zip(self.capsule_start, self.capsule_end, self.capsule_radius)
+        ]
         parts += [box_mesh(T, h) for T, h in zip(self.box_T, self.box_half_extents)]
         return trimesh.util.concatenate(parts)
 
@@ -118,14 +125,18 @@ def capsule_mesh(start, end, radius: float, sections: int = CAPSULE_SECTIONS) ->
 
 def box_mesh(T_frame_box, half_extents) -> trimesh.Trimesh:
     """Triangle mesh (12 faces, exact) of the box of ``half_extents`` (m) placed by ``T_frame_box``."""
-    return trimesh.creation.box(extents=2.0 * np.asarray(half_extents, np.float64), transform=np.asarray(T_frame_box, np.float64))
+    return trimesh.creation.box(
+        extents=2.0 * np.asarray(half_extents, np.float64), transform=np.asarray(T_frame_box, np.float64)
+    )
 
 
 def occluder_primitives(occluder: Occluder) -> Primitives | None:
     """The capsules and boxes of an (unbatched) ``Occluder`` (float64, its frame); None if it has none."""
     caps, boxes = occluder.capsules, occluder.boxes
-    prims = Primitives.make(zip(np.asarray(caps.start), np.asarray(caps.end), np.asarray(caps.radius)),
-                            zip(np.asarray(boxes.T_frame_box), np.asarray(boxes.half_extents)))
+    prims = Primitives.make(
+        zip(np.asarray(caps.start), np.asarray(caps.end), np.asarray(caps.radius)),
+        zip(np.asarray(boxes.T_frame_box), np.asarray(boxes.half_extents)),
+    )
     return prims if prims.count else None
 
 

@@ -29,8 +29,7 @@ def validate_mesh(mesh, name: str = "mesh") -> trimesh.Trimesh:
     require(isinstance(mesh, trimesh.Trimesh), f"{name} must be a trimesh.Trimesh, got {type(mesh).__name__}")
     vertices = np.asarray(mesh.vertices)
     faces = np.asarray(mesh.faces)
-    require(len(vertices) > 0 and len(faces) > 0,
-            f"{name} is empty ({len(vertices)} vertices, {len(faces)} faces)")
+    require(len(vertices) > 0 and len(faces) > 0, f"{name} is empty ({len(vertices)} vertices, {len(faces)} faces)")
     require(np.all(np.isfinite(vertices)), f"{name} has non-finite vertices (NaN or inf)")
     require(faces.min() >= 0 and faces.max() < len(vertices), f"{name} has face indices outside its vertex array")
     require(np.any(mesh.area_faces > 0), f"{name} has only degenerate (zero-area) faces")
@@ -66,23 +65,39 @@ def _revolve(profile, sections: int) -> trimesh.Trimesh:
 def box(extents=(0.07, 0.05, 0.15)) -> trimesh.Trimesh:
     """A box of ``extents`` (m, x y z) standing on its base."""
     extents = np.asarray(extents, np.float64)
-    require(extents.shape == (3,) and np.all(np.isfinite(extents)) and np.all(extents > 0),
-            f"extents must be three positive lengths, got {extents}")
-    return trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix([0, 0, extents[2] / 2]))
+    require(
+        extents.shape == (3,) and np.all(np.isfinite(extents)) and np.all(extents > 0),
+        f"extents must be three positive lengths, got {extents}",
+    )
+    return trimesh.creation.box(
+        extents=extents, transform=trimesh.transformations.translation_matrix([0, 0, extents[2] / 2])
+    )
 
 
 def pill_bottle(radius: float = 0.025, height: float = 0.09, sections: int = 96) -> trimesh.Trimesh:
     """A pill bottle: a cylinder of ``radius`` with a slightly wider, ridged cap at the top."""
     require(radius > 0 and height > 4 * 0.004, f"need radius > 0 and height > 0.016 m, got {radius}, {height}")
     cap = 0.2 * height
-    profile = [(0, 0), (radius, 0), (radius, height - cap), (radius * 1.08, height - cap),
-               (radius * 1.08, height - 0.004), (radius * 1.04, height), (0, height)]
+    profile = [
+        (0, 0),
+        (radius, 0),
+        (radius, height - cap),
+        (radius * 1.08, height - cap),
+        (radius * 1.08, height - 0.004),
+        (radius * 1.04, height),
+        (0, height),
+    ]
     return _revolve(profile, sections)
 
 
-def bottle(radius: float = 0.035, height: float = 0.22, neck_radius: float = 0.013, sections: int = 96) -> trimesh.Trimesh:
+def bottle(
+    radius: float = 0.035, height: float = 0.22, neck_radius: float = 0.013, sections: int = 96
+) -> trimesh.Trimesh:
     """A bottle: a body of ``radius``, a rounded shoulder and a neck of ``neck_radius`` (m)."""
-    require(0 < neck_radius < radius and height > 0, f"need 0 < neck_radius < radius and height > 0, got {neck_radius}, {radius}, {height}")
+    require(
+        0 < neck_radius < radius and height > 0,
+        f"need 0 < neck_radius < radius and height > 0, got {neck_radius}, {radius}, {height}",
+    )
     body = 0.6 * height
     shoulder = np.linspace(0, np.pi / 2, 12)
     curve = [(neck_radius + (radius - neck_radius) * np.cos(a), body + 0.2 * height * np.sin(a)) for a in shoulder]
@@ -95,7 +110,10 @@ def mug(radius: float = 0.04, height: float = 0.095, wall: float = 0.005, sectio
 
     The handle is a separate shell overlapping the wall (not a boolean union): fine for rendering.
     """
-    require(0 < wall < radius and height > 2 * wall, f"need 0 < wall < radius and height > 2 wall, got {wall}, {radius}, {height}")
+    require(
+        0 < wall < radius and height > 2 * wall,
+        f"need 0 < wall < radius and height > 2 wall, got {wall}, {radius}, {height}",
+    )
     profile = [(0, 0), (radius, 0), (radius, height), (radius - wall, height), (radius - wall, wall), (0, wall)]
     cup = _revolve(profile, sections)
     handle_major, handle_minor = 0.3 * height, 0.15 * radius
@@ -134,5 +152,7 @@ def bounding_radius(mesh: trimesh.Trimesh) -> float:
 def check_holdable(mesh: trimesh.Trimesh, max_radius: float = MAX_HELD_RADIUS, name: str = "object") -> None:
     """Raise ValueError if ``mesh`` is too large for the hand to hold (bounding radius > ``max_radius``)."""
     radius = bounding_radius(mesh)
-    require(radius <= max_radius,
-            f"{name} is too large to be held: bounding radius {radius:.3f} m exceeds the hand's limit of {max_radius} m")
+    require(
+        radius <= max_radius,
+        f"{name} is too large to be held: bounding radius {radius:.3f} m exceeds the hand's limit of {max_radius} m",
+    )

@@ -52,8 +52,14 @@ from nbvjax.sensor import DepthSensor
 from nbvjax.sim.scene import Scene
 
 VALID, MISS, GRAZING, SHADOW, PROJECTOR_GRAZING, OUT_OF_RANGE = 0, 1, 2, 3, 4, 5
-STATUS_NAMES = {VALID: "valid", MISS: "miss", GRAZING: "grazing", SHADOW: "projector shadow",
-                PROJECTOR_GRAZING: "projector grazing", OUT_OF_RANGE: "out of range"}
+STATUS_NAMES = {
+    VALID: "valid",
+    MISS: "miss",
+    GRAZING: "grazing",
+    SHADOW: "projector shadow",
+    PROJECTOR_GRAZING: "projector grazing",
+    OUT_OF_RANGE: "out of range",
+}
 SHADOW_MARGIN = 2e-4  # m: a projector ray counts as blocked only by geometry this far before the point
 _JITTER_CLIP = 4.0
 
@@ -103,8 +109,9 @@ def _rects(points, intr, margin):
     c0 = np.maximum(0, np.floor(u.min(axis=1)).astype(np.int64) - margin)
     c1 = np.minimum(w, np.ceil(u.max(axis=1)).astype(np.int64) + margin + 1)
     out = []
-    for some, every, a, b, c, d in zip(front.any(axis=1).tolist(), front.all(axis=1).tolist(), r0.tolist(), r1.tolist(),
-                                       c0.tolist(), c1.tolist()):
+    for some, every, a, b, c, d in zip(
+        front.any(axis=1).tolist(), front.all(axis=1).tolist(), r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()
+    ):
         if not some:
             out.append(None)
         elif not every:
@@ -160,7 +167,8 @@ class _Part:
     ``cast(x, y, A)`` gives the z-depth of the first hit of the camera rays (x, y, 1) (``A`` = x^2 + y^2 + 1)
     over a window, inf on a miss, float32, and what ``normals`` needs about the hits (face codes, triangle
     ids or None); ``normals(hits, index, t, x, y)`` the camera-facing unit normals of the hits at the flat
-    window indices ``index`` (None: all) of that ``cast``, whose t, x and y are given; ``blocks`` whether segments from a
+    window indices ``index`` (None: all) of that ``cast``, whose t, x and y are given;
+    ``blocks`` whether segments from a
     point cross the part. Parts keep no per-cast state, so bands of one frame can be cast concurrently.
     """
 
@@ -238,7 +246,9 @@ class _CapsulePart(_Part):
             self.u = axis / self.length
             self.au = float(a @ self.u)  # the axial coordinate of the camera centre is -au
             u = self.u
-            self.v = np.array([a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]])  # a x u
+            self.v = np.array(
+                [a[1] * u[2] - a[2] * u[1], a[2] * u[0] - a[0] * u[2], a[0] * u[1] - a[1] * u[0]]
+            )  # a x u
         self.pieces = max(1, min(4, int(self.length / max(radius, 1e-9))))
         self._table = None
         self._steps = _steps(self.pieces)
@@ -316,8 +326,15 @@ class _CapsulePart(_Part):
         if self.length == 0:
             return wa.astype(np.float32), None, None, None, None, None, _F32(self.r2)
         wu = float(wa @ self.u)
-        return (wa.astype(np.float32), (np.asarray(o, np.float64) - self.b).astype(np.float32), self.u.astype(np.float32),
-                _F32(-wu), _F32(self.length - wu), _F32(wu), _F32(self.r2))
+        return (
+            wa.astype(np.float32),
+            (np.asarray(o, np.float64) - self.b).astype(np.float32),
+            self.u.astype(np.float32),
+            _F32(-wu),
+            _F32(self.length - wu),
+            _F32(wu),
+            _F32(self.r2),
+        )
 
     def segment_table(self, o):
         """``segment_params`` of a capsule with a segment (length > 0) as one float32 column (13,), cached
@@ -549,7 +566,9 @@ class _MeshPart(_Part):
         for k in range(3):
             dirs[:, k] = _dot3(sx, sy, sz, R[k])
         origin = (R @ o + T).astype(np.float32)
-        res = self.body.embree.run(np.broadcast_to(origin, dirs.shape).copy(), dirs, dists=smax.astype(np.float32), output=1)
+        res = self.body.embree.run(
+            np.broadcast_to(origin, dirs.shape).copy(), dirs, dists=smax.astype(np.float32), output=1
+        )
         return res["geomID"] >= 0
 
 
@@ -560,7 +579,7 @@ def _windows(parts, intr, margin, shift=None):
     rects = _rects(np.concatenate(sets), intr, margin) if sum(counts) else []
     out, i = [], 0
     for p, n in zip(parts, counts):
-        out.append(p.combine(rects[i:i + n], intr))
+        out.append(p.combine(rects[i : i + n], intr))
         i += n
     return out
 
@@ -569,7 +588,7 @@ def _parts(scene: Scene):
     """Every intersectable part of the scene in the camera frame: capsules, boxes and meshes."""
     T_cam_world = np.linalg.inv(scene.T_world_cam)
     parts = []
-    for i, placed in enumerate(scene.placed):
+    for placed in scene.placed:
         body = placed.body
         T = T_cam_world @ placed.T_world_body
         prims = body.primitives
@@ -581,7 +600,9 @@ def _parts(scene: Scene):
             parts.append(_CapsulePart(len(parts), body.label, R @ s + o, R @ e + o, float(r)))
         for Tb, half in zip(prims.box_T, prims.box_half_extents):
             Tc = T @ Tb
-            parts.append(_BoxPart(len(parts), body.label, Tc[:3, :3].copy(), Tc[:3, 3].copy(), np.asarray(half, np.float64)))
+            parts.append(
+                _BoxPart(len(parts), body.label, Tc[:3, :3].copy(), Tc[:3, 3].copy(), np.asarray(half, np.float64))
+            )
     return parts
 
 
@@ -748,8 +769,19 @@ def _projector_blocked(parts, windows, lit, part_of, sx, sy, sz, A, length, base
 
 
 # arccos on [0, 1] (Abramowitz & Stegun 4.4.46, |error| <= 2e-8 rad): sqrt(1 - x) * P(x).
-_ACOS = tuple(np.float32(c) for c in (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
-                                         0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911))
+_ACOS = tuple(
+    np.float32(c)
+    for c in (
+        1.5707963050,
+        -0.2145988016,
+        0.0889789874,
+        -0.0501743046,
+        0.0308918810,
+        -0.0170881256,
+        0.0066700901,
+        -0.0012624911,
+    )
+)
 
 
 # The same to |error| <= 6.7e-5 rad (A&S 4.4.45).
@@ -825,7 +857,9 @@ def _grid_cached(width, height, fx, fy, cx, cy):
 def _grid(intr):
     """Normalised image coordinates (x of each column (W,), y of each row (H,), float32) of the pixel
     centres: the camera ray through pixel (row, col) is (x[col], y[row], 1). Cached per intrinsics."""
-    return _grid_cached(int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy))
+    return _grid_cached(
+        int(intr.width), int(intr.height), float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)
+    )
 
 
 MAX_DEFAULT_THREADS = 4
@@ -914,8 +948,10 @@ def render(
 def _check_threads(threads):
     if threads is None:
         return default_threads()
-    require(isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1,
-            f"threads must be a positive integer or None, got {threads!r}")
+    require(
+        isinstance(threads, (int, np.integer)) and not isinstance(threads, bool) and threads >= 1,
+        f"threads must be a positive integer or None, got {threads!r}",
+    )
     return int(threads)
 
 
@@ -940,10 +976,10 @@ def _band_noise(seed, h, w, lateral, axial):
     g = _gaussian_pairs(np.random.SFC64(seed), (n + 1) // 2).reshape(-1)
     jitter = gauss = None
     if lateral:
-        jitter = g[:2 * h * w].reshape(2, h, w)
+        jitter = g[: 2 * h * w].reshape(2, h, w)
         np.clip(jitter, -_JITTER_CLIP, _JITTER_CLIP, out=jitter)
     if axial:
-        gauss = g[2 * h * w * lateral:][:h * w].reshape(h, w)
+        gauss = g[2 * h * w * lateral :][: h * w].reshape(h, w)
     return jitter, gauss
 
 
@@ -1006,7 +1042,7 @@ def _run_bands(task, order, threads):
                 return
             try:
                 task(order[k])
-            except BaseException as e:  # noqa: BLE001 - re-raised by the caller below
+            except BaseException as e:
                 failed.append(e)
                 return
 
@@ -1025,11 +1061,16 @@ def _render(scene, sensor, seeds, axial, lateral, threads):
     parts = _parts(scene)
     for part in parts:
         if isinstance(part, _MeshPart):
-            part.body.embree  # build the Embree scene here, not in a band's thread
+            _ = part.body.embree  # build the Embree scene here, not in a band's thread
     windows = _windows(parts, intr, margin), _windows(parts, intr, 1, shift=np.array([consts.baseline, 0.0, 0.0]))
     part_labels = np.array([0] + [p.label for p in parts], np.int8)
-    frame = Frame(np.zeros((h, w), np.float32), np.zeros((h, w), np.int8), np.zeros((h, w), np.int8),
-                  np.empty((h, w), np.float32), scene.T_world_cam.copy())
+    frame = Frame(
+        np.zeros((h, w), np.float32),
+        np.zeros((h, w), np.int8),
+        np.zeros((h, w), np.int8),
+        np.empty((h, w), np.float32),
+        scene.T_world_cam.copy(),
+    )
     X0, Y0 = _grid(intr)
 
     def band(i):
@@ -1039,14 +1080,30 @@ def _render(scene, sensor, seeds, axial, lateral, threads):
         if seeds is not None:
             jitter, gauss = _band_noise(seeds[i], rows.stop - b0, w, lateral, axial)
         with np.errstate(all="ignore"):  # per thread: misses and degenerate rays carry inf/NaN until masked
-            _render_band(parts, windows, part_labels, consts, margin, X0, Y0[rows], b0, jitter, gauss,
-                         frame.depth[rows], frame.labels[rows], frame.status[rows], frame.incidence[rows])
+            _render_band(
+                parts,
+                windows,
+                part_labels,
+                consts,
+                margin,
+                X0,
+                Y0[rows],
+                b0,
+                jitter,
+                gauss,
+                frame.depth[rows],
+                frame.labels[rows],
+                frame.status[rows],
+                frame.incidence[rows],
+            )
 
     _run_bands(band, _band_order(windows[0], parts, h, w) if threads > 1 else range(_band_count(h)), threads)
     return frame
 
 
-def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence):
+def _render_band(
+    parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter, gauss, depth, labels, status, incidence
+):
     """Render the image rows b0 .. b0 + len(Y0) into ``depth``, ``labels``, ``status`` and ``incidence``.
 
     ``jitter`` (2, h, w): the band's unit lateral jitter draws (clipped), ``gauss`` (h, w) its axial
@@ -1079,7 +1136,9 @@ def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter
         cos = np.sqrt(A)
         np.divide(ndr, cos, out=cos)
         np.negative(cos, out=cos)
-        s = consts.lateral_sigma_px(_acos32(cos, coefs=_ACOS_SHORT))  # (an error of 7e-5 rad moves sigma_L by < 1e-4 px)
+        s = consts.lateral_sigma_px(
+            _acos32(cos, coefs=_ACOS_SHORT)
+        )  # (an error of 7e-5 rad moves sigma_L by < 1e-4 px)
         s -= s0
         X2 = jitter[0] * s
         X2 += X
@@ -1131,7 +1190,9 @@ def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter
     ok = hit & ~grazing
     projector_grazing = ok & (ns < cos_max * dist)
     lit = ok & ~projector_grazing
-    shadow = _projector_blocked(parts, windows[1], lit, part_of, sx, sy, z, dist2, dist, consts.baseline, intr, margin, b0)
+    shadow = _projector_blocked(
+        parts, windows[1], lit, part_of, sx, sy, z, dist2, dist, consts.baseline, intr, margin, b0
+    )
     valid = lit & ~shadow
     if gauss is not None:
         noise = consts.axial_sigma(z, theta)
@@ -1139,8 +1200,13 @@ def _render_band(parts, windows, part_labels, consts, margin, X0, Y0, b0, jitter
         z = z + noise
     out_of_range = valid & ((z < consts.min_range) | (z > consts.max_range))
     valid &= ~out_of_range
-    for mask, code in ((~hit, MISS), (grazing, GRAZING), (projector_grazing, PROJECTOR_GRAZING),
-                       (shadow, SHADOW), (out_of_range, OUT_OF_RANGE)):
+    for mask, code in (
+        (~hit, MISS),
+        (grazing, GRAZING),
+        (projector_grazing, PROJECTOR_GRAZING),
+        (shadow, SHADOW),
+        (out_of_range, OUT_OF_RANGE),
+    ):
         np.copyto(status, code, where=mask)
     np.copyto(depth, z, where=valid)
     np.copyto(incidence, theta)

@@ -35,8 +35,15 @@ class RigState:
 class RobotRig:
     """A robot (``nbvjax.kinematics.Robot``) with its link bodies built once for rendering."""
 
-    def __init__(self, robot=None, *, camera_link: str = "camera_optical_frame", hand_link: str = "bhand_grasp",
-                 hand_prefix: str = "bhand_", mount_prefixes: tuple[str, ...] = ("ptu_", "camera_")):
+    def __init__(
+        self,
+        robot=None,
+        *,
+        camera_link: str = "camera_optical_frame",
+        hand_link: str = "bhand_grasp",
+        hand_prefix: str = "bhand_",
+        mount_prefixes: tuple[str, ...] = ("ptu_", "camera_"),
+    ):
         from nbvjax.kinematics import Robot
 
         if robot is None:
@@ -52,7 +59,11 @@ class RobotRig:
         names = robot.link_names
         self._cap_link = np.asarray(robot.capsule_link, np.int64)
         self._box_link = np.asarray(robot.box_link, np.int64)
-        self._cap = (np.asarray(robot.capsule_start, np.float64), np.asarray(robot.capsule_end, np.float64), np.asarray(robot.capsule_radius, np.float64))
+        self._cap = (
+            np.asarray(robot.capsule_start, np.float64),
+            np.asarray(robot.capsule_end, np.float64),
+            np.asarray(robot.capsule_radius, np.float64),
+        )
         self._box = (np.asarray(robot.box_pose, np.float64), np.asarray(robot.box_half_extents, np.float64))
         is_mount = np.array([n.startswith(mount_prefixes) for n in names])
         is_hand = np.array([n.startswith(hand_prefix) for n in names])
@@ -64,8 +75,10 @@ class RobotRig:
         for link in range(len(names)):
             if is_mount[link]:
                 continue
-            prims = Primitives.make([(s, e, r) for s, e, r, l in zip(*self._cap, self._cap_link) if l == link],
-                                    [(T, he) for T, he, l in zip(*self._box, self._box_link) if l == link])
+            prims = Primitives.make(
+                [(s, e, r) for s, e, r, l in zip(*self._cap, self._cap_link) if l == link],
+                [(T, he) for T, he, l in zip(*self._box, self._box_link) if l == link],
+            )
             if prims.count:
                 self.link_bodies[link] = primitive_body(prims, HAND if is_hand[link] else ARM, names[link])
 
@@ -82,30 +95,59 @@ class RobotRig:
         start = np.einsum("kij,kj->ki", T[:, :3, :3], self._cap[0][cs]) + T[:, :3, 3]
         end = np.einsum("kij,kj->ki", T[:, :3, :3], self._cap[1][cs]) + T[:, :3, 3]
         boxes = poses[self._box_link[bs]] @ self._box[0][bs]
-        f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-        return Occluder(Capsules(f32(start).reshape(-1, 3), f32(end).reshape(-1, 3), f32(self._cap[2][cs])),
-                        Boxes(f32(boxes).reshape(-1, 4, 4), f32(self._box[1][bs]).reshape(-1, 3)))
+        f32 = lambda a: jnp.asarray(a, jnp.float32)
+        return Occluder(
+            Capsules(f32(start).reshape(-1, 3), f32(end).reshape(-1, 3), f32(self._cap[2][cs])),
+            Boxes(f32(boxes).reshape(-1, 4, 4), f32(self._box[1][bs]).reshape(-1, 3)),
+        )
 
     def state(self, q) -> RigState:
         """Everything the simulator needs from the robot at ``q``."""
         q = np.asarray(q, np.float64)
-        require(q.shape == (self.robot.num_joints,) and np.all(np.isfinite(q)),
-                f"q must be {self.robot.num_joints} finite joint values, got shape {q.shape}")
+        require(
+            q.shape == (self.robot.num_joints,) and np.all(np.isfinite(q)),
+            f"q must be {self.robot.num_joints} finite joint values, got shape {q.shape}",
+        )
         poses = self.link_poses(q)
         bodies = tuple(Placed(body, poses[link]) for link, body in self.link_bodies.items())
-        return RigState(q, poses[self.camera_index], poses[self.hand_index], self._occluder(poses, True),
-                        self._occluder(poses, False), bodies)
+        return RigState(
+            q,
+            poses[self.camera_index],
+            poses[self.hand_index],
+            self._occluder(poses, True),
+            self._occluder(poses, False),
+            bodies,
+        )
 
-    def scene(self, q, obj, *, T_hand_obj=None, T_world_obj=None, table: Table | None = Table(), room: Room | None = Room(),
-              T_world_cam=None):
+    def scene(
+        self,
+        q,
+        obj,
+        *,
+        T_hand_obj=None,
+        T_world_obj=None,
+        table: Table | None = Table(),
+        room: Room | None = Room(),
+        T_world_cam=None,
+    ):
         """The scene at ``q``: the object held with ``T_hand_obj`` (grasp frame) or placed/resting.
 
         ``T_world_cam`` overrides the camera pose from the URDF's camera link (e.g. an external camera).
         """
         st = self.state(q)
         held = T_hand_obj is not None
-        return make_scene(obj, st.T_world_cam if T_world_cam is None else T_world_cam, T_world_obj=T_world_obj, T_world_hand=st.T_world_hand if held else None,
-                          T_hand_obj=T_hand_obj, hand=st.hand, arm=st.arm, robot_bodies=st.bodies, table=table, room=room)
+        return make_scene(
+            obj,
+            st.T_world_cam if T_world_cam is None else T_world_cam,
+            T_world_obj=T_world_obj,
+            T_world_hand=st.T_world_hand if held else None,
+            T_hand_obj=T_hand_obj,
+            hand=st.hand,
+            arm=st.arm,
+            robot_bodies=st.bodies,
+            table=table,
+            room=room,
+        )
 
     def aim_camera(self, q, target, *, pan_joint: str = "ptu_pan", tilt_joint: str = "ptu_tilt") -> np.ndarray:
         """``q`` with the pan and tilt joints set so that the optical axis passes through ``target``
@@ -136,6 +178,8 @@ class RobotRig:
         q[idx] = angles
         T = self.link_poses(q)[self.camera_index]
         to_target = target - T[:3, 3]
-        require(float(T[:3, 2] @ to_target) > 0 and np.linalg.norm(miss(angles)) < 1e-3,
-                f"the camera cannot be aimed at {target.tolist()} within the pan-tilt limits")
+        require(
+            float(T[:3, 2] @ to_target) > 0 and np.linalg.norm(miss(angles)) < 1e-3,
+            f"the camera cannot be aimed at {target.tolist()} within the pan-tilt limits",
+        )
         return q

@@ -51,7 +51,12 @@ def _table_body(table: Table) -> Body:
     require(table.thickness > 0 and min(table.size) > 0, f"table size and thickness must be positive, got {table}")
     T = trimesh.transformations.translation_matrix([*table.center_xy, table.top_z - table.thickness / 2])
     half = 0.5 * np.array([*table.size, table.thickness], np.float64)
-    return Body(trimesh.creation.box(extents=2 * half, transform=T), TABLE, "table", primitives=Primitives.make(boxes=[(T, half)]))
+    return Body(
+        trimesh.creation.box(extents=2 * half, transform=T),
+        TABLE,
+        "table",
+        primitives=Primitives.make(boxes=[(T, half)]),
+    )
 
 
 @functools.lru_cache(maxsize=32)
@@ -158,9 +163,15 @@ def make_scene(
     """
     body = object_body(obj)
     T_world_cam = _matrix(T_world_cam, "T_world_cam")
-    require((T_world_hand is None) == (T_hand_obj is None), "give both T_world_hand and T_hand_obj to hold the object, or neither")
+    require(
+        (T_world_hand is None) == (T_hand_obj is None),
+        "give both T_world_hand and T_hand_obj to hold the object, or neither",
+    )
     if T_hand_obj is not None:
-        require(T_world_obj is None, "T_world_obj is derived from T_world_hand @ T_hand_obj when the object is held: do not pass it")
+        require(
+            T_world_obj is None,
+            "T_world_obj is derived from T_world_hand @ T_hand_obj when the object is held: do not pass it",
+        )
         check_holdable(body.mesh, max_held_radius)
         T_world_hand = _matrix(T_world_hand, "T_world_hand")
         T_hand_obj = _matrix(T_hand_obj, "T_hand_obj")
@@ -170,7 +181,9 @@ def make_scene(
     else:
         T_world_obj = _matrix(T_world_obj, "T_world_obj")
     for name, occ in (("hand", hand), ("arm", arm)):
-        require(occ is None or isinstance(occ, Occluder), f"{name} must be an Occluder or None, got {type(occ).__name__}")
+        require(
+            occ is None or isinstance(occ, Occluder), f"{name} must be an Occluder or None, got {type(occ).__name__}"
+        )
     placed = [Placed(body, T_world_obj)]
     if robot_bodies:
         placed += list(robot_bodies)

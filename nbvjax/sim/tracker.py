@@ -30,9 +30,18 @@ class TrackerNoise:
     bias: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self):
-        require(np.isfinite(self.translation_sigma) and self.translation_sigma >= 0, f"translation_sigma must be >= 0, got {self.translation_sigma}")
-        require(np.isfinite(self.rotation_sigma) and self.rotation_sigma >= 0, f"rotation_sigma must be >= 0, got {self.rotation_sigma}")
-        require(len(self.bias) == 6 and np.all(np.isfinite(self.bias)), f"bias must be 6 finite numbers (translation, rotation), got {self.bias}")
+        require(
+            np.isfinite(self.translation_sigma) and self.translation_sigma >= 0,
+            f"translation_sigma must be >= 0, got {self.translation_sigma}",
+        )
+        require(
+            np.isfinite(self.rotation_sigma) and self.rotation_sigma >= 0,
+            f"rotation_sigma must be >= 0, got {self.rotation_sigma}",
+        )
+        require(
+            len(self.bias) == 6 and np.all(np.isfinite(self.bias)),
+            f"bias must be 6 finite numbers (translation, rotation), got {self.bias}",
+        )
 
 
 @dataclass(frozen=True)
@@ -65,7 +74,10 @@ def track(scene: Scene, noise: TrackerNoise | None = None, rng=None, include_arm
     """What the tracker reports for ``scene``: the (noisy) camera pose in the object frame and the hand
     occluder (plus the arm with ``include_arm``) in that estimated object frame."""
     require(isinstance(scene, Scene), f"scene must be a Scene, got {type(scene).__name__}")
-    require(noise is None or isinstance(noise, TrackerNoise), f"noise must be a TrackerNoise or None, got {type(noise).__name__}")
+    require(
+        noise is None or isinstance(noise, TrackerNoise),
+        f"noise must be a TrackerNoise or None, got {type(noise).__name__}",
+    )
     if noise is not None and not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
     T_obj_cam_true = scene.T_obj_cam
@@ -81,5 +93,7 @@ def track(scene: Scene, noise: TrackerNoise | None = None, rng=None, include_arm
 def stack_occluders(occluders) -> Occluder:
     """Stack per-frame occluders (same part counts) along a new leading axis, for ``integrate_frames``."""
     occluders = list(occluders)
-    require(len(occluders) > 0 and all(isinstance(o, Occluder) for o in occluders), "need a non-empty list of Occluders")
+    require(
+        len(occluders) > 0 and all(isinstance(o, Occluder) for o in occluders), "need a non-empty list of Occluders"
+    )
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *occluders)

@@ -32,8 +32,11 @@ def path_parameter(t, duration: float, ramp: float = 0.0):
         return t / duration
     v = 1.0 / (duration - ramp)  # cruise speed in s per second
     a = v / ramp
-    s = np.where(t < ramp, 0.5 * a * t**2,
-                 np.where(t > duration - ramp, 1.0 - 0.5 * a * (duration - t) ** 2, 0.5 * a * ramp**2 + v * (t - ramp)))
+    s = np.where(
+        t < ramp,
+        0.5 * a * t**2,
+        np.where(t > duration - ramp, 1.0 - 0.5 * a * (duration - t) ** 2, 0.5 * a * ramp**2 + v * (t - ramp)),
+    )
     return s
 
 
@@ -43,7 +46,11 @@ def joint_path(robot, q_start, q_end, rate_hz: float = 30.0, acceleration_limit:
 
     require(np.isfinite(rate_hz) and rate_hz > 0, f"rate_hz must be positive, got {rate_hz}")
     q_start, q_end = np.asarray(q_start, np.float64), np.asarray(q_end, np.float64)
-    duration = float(trajectory_time(robot, q_start.astype(np.float32), q_end.astype(np.float32), acceleration_limit=acceleration_limit))
+    duration = float(
+        trajectory_time(
+            robot, q_start.astype(np.float32), q_end.astype(np.float32), acceleration_limit=acceleration_limit
+        )
+    )
     ramp = 0.0
     if acceleration_limit is not None and duration > 0:
         # Trapezoid of the slowest joint: ramp = v/a, or half the move when it never reaches cruise.
@@ -108,6 +115,14 @@ def capture_trajectory(
         frames.append(render(scene, sensor, noise=noise, rng=rng))
         tracks.append(track(scene, tracker_noise, rng))
     occluders = stack_occluders([t.occluder for t in tracks]) if tracks[0].occluder is not None else None
-    return Capture(times, qs, np.stack([f.depth for f in frames]), np.stack([f.labels for f in frames]),
-                   np.stack([t.T_obj_cam for t in tracks]), np.stack([t.T_obj_cam_true for t in tracks]),
-                   occluders, tuple(frames), tuple(tracks))
+    return Capture(
+        times,
+        qs,
+        np.stack([f.depth for f in frames]),
+        np.stack([f.labels for f in frames]),
+        np.stack([t.T_obj_cam for t in tracks]),
+        np.stack([t.T_obj_cam_true for t in tracks]),
+        occluders,
+        tuple(frames),
+        tuple(tracks),
+    )
