@@ -47,10 +47,10 @@ from nbvjax.kinematics.fk import check_q
 from nbvjax.raycast import sample_field, surface_field
 from nbvjax.robots import BH_PROXIMAL_MAX, BH_SPREAD_MAX, HAND_FINGER_JOINTS, WRIST_LINKS
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim.scene import Table
 from nbvjax.volume import Volume
 
 HAND_FRAME = "bhand_grasp"
+TABLE_Z = 0.0  # default table-top height (m, world z): the simulator's Table().top_z
 IK_BATCH = 32  # arm IK targets per solver call (padded: one compilation for every grasp-planning call)
 IK_SEEDS = 8  # seeds per target: the rest pose first, then random in-limit configurations
 _MOVING_LINKS = (
@@ -617,7 +617,7 @@ def _ik_seeds(robot: Robot, q_rest: np.ndarray, n: int, seed: int) -> np.ndarray
     return s.astype(np.float32)
 
 
-def _solve_arm(
+def solve_arm(
     robot: Robot,
     q_rest: np.ndarray,
     T_world_hand: np.ndarray,
@@ -627,8 +627,20 @@ def _solve_arm(
     n_seeds: int,
     seed: int,
 ):
-    """IK for ``bhand_grasp`` at each T (m, 4, 4) from q_rest (arm joints free), in fixed-size batches;
-    returns (q (m, dof) with the hand joints set to hand_q (m, 4), ok (m,) incl. arm links above the table)."""
+    """Arm configurations placing the ``bhand_grasp`` frame at given world poses, above the table.
+
+    Args:
+        robot: the WAM + BarrettHand robot.
+        q_rest: (dof,) configuration (rad; ``robot.joint_names`` order) the solver starts from and stays
+            nearest to; joints outside the chain to ``bhand_grasp`` keep their values from it.
+        T_world_hand: (m, 4, 4) target poses of ``bhand_grasp`` in the WORLD frame (robot base; metres).
+        hand_q: (m, 4) ``HAND_FINGER_JOINTS`` values (rad) written into each solution.
+        table_z: the table top's height (m, world z); the arm links ``wam_link3``..wrist must stay above it.
+        batch: targets per solver call (padded to this size: one compilation, e.g. ``IK_BATCH``).
+        n_seeds: seeds per target (``q_rest`` first, then random in-limit ones drawn with ``seed``).
+
+    Returns (q (m, dof) float64 rad, ok (m,) bool): IK success and every checked arm link above the table.
+    """
     m = len(T_world_hand)
     free = robot.chain_joints(HAND_FRAME)
     seeds = _ik_seeds(robot, q_rest, n_seeds, seed)
@@ -687,7 +699,7 @@ def candidate_grasps(
     robot: Robot,
     q_rest,
     *,
-    table: Table = Table(),
+    table_z: float = TABLE_Z,
     n_approaches: int = 64,
     n_rolls: int = 4,
     spreads: tuple[float, ...] = (0.0, math.pi / 3),
@@ -712,7 +724,7 @@ def candidate_grasps(
         T_world_obj: (4, 4) object pose on the table (world = robot base frame).
         robot: the WAM + BarrettHand robot; q_rest: (dof,) its current configuration (IK starts there);
             None skips the reachability check (``q_arm`` is then None).
-        table: the table (its ``top_z`` is the plane no hand primitive may go below).
+        table_z: the table top's height (m, world z): the plane no hand primitive may go below.
         n_approaches: approach directions on a Fibonacci lattice over the sphere in the WORLD frame,
             restricted to directions whose z component is <= ``max_upward`` (a hand cannot come up
             through the table), all aimed through the centre of the volume's occupied region (field <= 0).
@@ -750,7 +762,8 @@ def candidate_grasps(
         q_rest = np.asarray(check_q(robot, q_rest, "q_rest"), np.float64)
         require(q_rest.ndim == 1, f"q_rest must have shape ({robot.num_joints},), got {q_rest.shape}")
         require(np.all(np.isfinite(q_rest)), "q_rest must be finite")
-    require(isinstance(table, Table), f"table must be an nbvjax.sim.Table, got {type(table).__name__}")
+    require(np.isfinite(table_z), f"table_z must be a finite height (m), got {table_z!r}")
+    table_z = float(table_z)
     for name, v in (
         ("n_approaches", n_approaches),
         ("n_rolls", n_rolls),
@@ -811,7 +824,7 @@ def candidate_grasps(
         tables,
         statics,
         jnp.asarray(T_wo, jnp.float32),
-        jnp.float32(table.top_z),
+        jnp.float32(table_z),
         jnp.float32(s_max),
         jnp.float32(0.5 * vox),
         jnp.float32(con_tol),
@@ -841,8 +854,8 @@ def candidate_grasps(
         return result
     for start in range(0, len(order), ik_batch):
         idx = np.asarray(order[start : start + ik_batch])
-        q, ok = _solve_arm(
-            robot, q_rest, T_wo @ T_obj_hand[idx], hand_q[idx], float(table.top_z), int(ik_batch), int(ik_seeds), seed
+        q, ok = solve_arm(
+            robot, q_rest, T_wo @ T_obj_hand[idx], hand_q[idx], table_z, int(ik_batch), int(ik_seeds), seed
         )
         for j, i in enumerate(idx):
             if ok[j]:
@@ -1077,7 +1090,7 @@ def initial_grasp(
     Ts = np.stack([c[0] for c in cands])
     hqs = np.stack([c[1] for c in cands])
     if ik:
-        q, ik_ok = _solve_arm(robot, q_rest, Ts, hqs, table_at, int(ik_batch), int(ik_seeds), seed)
+        q, ik_ok = solve_arm(robot, q_rest, Ts, hqs, table_at, int(ik_batch), int(ik_seeds), seed)
     else:
         q, ik_ok = np.broadcast_to(q_rest, (len(cands), len(q_rest))).copy(), np.ones(len(cands), bool)
     infos = []

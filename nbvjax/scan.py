@@ -476,7 +476,7 @@ class Scanner:
     def _lift(self, q_grasp: np.ndarray, clock) -> np.ndarray:
         """Joints that raise the hand ``lift_height`` straight up from ``q_grasp`` (the IK solution nearest
         to ``q_grasp``; solved with the grasp planner's IK batch, so no extra compilation)."""
-        from nbvjax.grasps import IK_BATCH, IK_SEEDS, _solve_arm
+        from nbvjax.grasps import IK_BATCH, IK_SEEDS, solve_arm
         from nbvjax.kinematics import link_poses
         from nbvjax.robots import HAND_FINGER_JOINTS
 
@@ -484,7 +484,7 @@ class Scanner:
         T[2, 3] += self.config.lift_height
         fingers = np.asarray(q_grasp, np.float64)[[self.robot.joint_index(j) for j in HAND_FINGER_JOINTS]]
         with clock("ik"):
-            q, ok = _solve_arm(
+            q, ok = solve_arm(
                 self.robot,
                 np.asarray(q_grasp, np.float32),
                 T[None],
@@ -672,7 +672,7 @@ class Scanner:
                     self.T_world_obj_rest,
                     self.robot,
                     q_open,
-                    table=self.table,
+                    table_z=self.table.top_z,
                     n_approaches=n_approaches,
                     n_rolls=cfg.n_grasp_rolls,
                     top_k=cfg.top_grasps,

@@ -314,26 +314,26 @@ def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     # The box sunk to its top: nothing sticks out to grasp.
     assert (
         grasps.candidate_grasps(
-            box_volume, box_pose, wam, None, table=Table(top_z=box_pose[2, 3] + HALF[2]), n_approaches=32, n_rolls=4
+            box_volume, box_pose, wam, None, table_z=box_pose[2, 3] + HALF[2], n_approaches=32, n_rolls=4
         )
         == []
     )
-    high = Table(top_z=Table().top_z + 0.04)
-    gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, table=high, n_approaches=32, n_rolls=4)
+    high = Table().top_z + 0.04
+    gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, table_z=high, n_approaches=32, n_rolls=4)
     assert len(gs) >= 1  # grasps on the box's upper half survive
-    _assert_above(wam, gs, box_pose, high.top_z)
+    _assert_above(wam, gs, box_pose, high)
 
 
 def test_candidate_grasps_standoff_grasps_low_objects(wam, box_volume, box_pose):
     """The box sunk to mid-height sticks out 7 cm, less than the fingers are long: a hand whose palm
     rests on it closes its fingers through the table, so only hands backed off from the first contact
     (fingertip grasps) are legal, and they stay above the table."""
-    mid = Table(top_z=box_pose[2, 3])
-    kw = dict(table=mid, n_approaches=32, n_rolls=4)
+    mid = float(box_pose[2, 3])
+    kw = dict(table_z=mid, n_approaches=32, n_rolls=4)
     assert grasps.candidate_grasps(box_volume, box_pose, wam, None, standoffs=(0.0,), **kw) == []
     gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, **kw)
     assert len(gs) >= 1
-    _assert_above(wam, gs, box_pose, mid.top_z)
+    _assert_above(wam, gs, box_pose, mid)
     palm_low = [hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)[1][:, 2].min() for g in gs]
     assert max(palm_low) > box_pose[2, 3] + HALF[2] + 0.01  # backed off: a palm clear of the box top
 
