@@ -377,7 +377,7 @@ def _check_common(sf, sensor, stride, t_hand):
         require(np.isfinite(t_hand) and t_hand >= 0, f"t_hand must be a non-negative distance (m), got {t_hand}")
 
 
-def _occluder_batched(occluder: Occluder | None) -> bool:
+def occluder_is_batched(occluder: Occluder | None) -> bool:
     if occluder is None:
         return False
     require(isinstance(occluder, Occluder), f"occluder must be an Occluder or None, got {type(occluder).__name__}")
@@ -425,7 +425,7 @@ def view_gains(
         window = (rows, cols)
     window = (min(int(window[0]), rows), min(int(window[1]), cols))
     chunk = max(1, min(int(chunk), RAYS_PER_CHUNK // (window[0] * window[1])))
-    batched = _occluder_batched(occluders)
+    batched = occluder_is_batched(occluders)
     if batched:
         lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
         require(lead == {V}, f"occluders must have a leading axis of {V} (one per view), got {sorted(lead)}")
@@ -522,7 +522,7 @@ def gain_image(
     _check_common(sf, sensor, stride, t_hand)
     T = check_rigid(T_obj_cam, "T_obj_cam")
     require(T.get_batch_axes() == (), "gain_image takes one pose; use view_gains for many")
-    require(not _occluder_batched(occluder), "gain_image takes one (unbatched) occluder")
+    require(not occluder_is_batched(occluder), "gain_image takes one (unbatched) occluder")
     return _gain_image_jit(
         sf,
         jnp.asarray(T.wxyz_xyz, jnp.float32),
