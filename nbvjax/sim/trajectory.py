@@ -15,7 +15,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim.render import Frame, _as_rng, render
+from nbvjax.sim.render import Frame, as_rng, render
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import object_body
 from nbvjax.sim.tracker import TrackerNoise, TrackerOutput, stack_occluders, track
@@ -106,7 +106,7 @@ def capture_trajectory(
     go to ``RobotRig.scene`` (table, room). ``rng``: numpy Generator or seed for sensor and tracker noise.
     """
     require(isinstance(rig, RobotRig), f"rig must be a RobotRig, got {type(rig).__name__}")
-    rng = _as_rng(rng)
+    rng = as_rng(rng)
     body = object_body(obj)
     times, qs = joint_path(rig.robot, q_start, q_end, rate_hz, acceleration_limit)
     frames, tracks = [], []
