@@ -21,6 +21,8 @@ from nbvjax.sensor import DepthSensor
 from nbvjax.sim import ARM, HAND, OBJECT, ROOM, TABLE, object_body, render
 from nbvjax.sim.rig import RobotRig
 
+__all__ = ["main"]
+
 
 def _look_at(eye, target):
     z = np.asarray(target, float) - eye

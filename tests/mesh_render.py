@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import trimesh
 from analytic import camera_rays
 
+__all__ = ["render_depth", "room"]
+
 
 def render_depth(meshes, T_obj_cam, intrinsics):
     """z-depth (H, W) float32 of the union of ``meshes`` (object frame) from camera ``T_obj_cam``."""
-    scene = trimesh.util.concatenate(list(meshes))
+    scene = cast(trimesh.Trimesh, trimesh.util.concatenate(list(meshes)))  # Trimeshes give a Trimesh
     rays_cam = camera_rays(
         intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height
     )

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from analytic import camera_rays
 
+__all__ = ["plane_depth", "plane_incidence", "step_shadow_band", "tilted_plane_pose"]
+
 
 def plane_depth(normal_cam, offset, intrinsics):
     """z-depth (H, W) of the plane {p : n . p = offset} (camera frame); NaN where the ray misses it."""

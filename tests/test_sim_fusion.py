@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 from analytic import fibonacci_directions, look_at_matrix
-from scipy.spatial import cKDTree
+from scipy.spatial import KDTree
 
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim import Room, load_mesh, make_scene, object_body, render
@@ -26,7 +26,7 @@ def chamfer_mean(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 30000, seed: i
     """Symmetric mean surface distance (m): the average of both directions' mean nearest distances."""
     pa = trimesh.sample.sample_surface(a, n, seed=seed)[0]
     pb = trimesh.sample.sample_surface(b, n, seed=seed + 1)[0]
-    return 0.5 * (cKDTree(pb).query(pa)[0].mean() + cKDTree(pa).query(pb)[0].mean())
+    return 0.5 * (KDTree(pb).query(pa)[0].mean() + KDTree(pa).query(pb)[0].mean())
 
 
 def fuse_views(

@@ -57,7 +57,7 @@ def test_bad_poses_names_and_arguments():
     with pytest.raises(ValueError, match="object must be one of"):
         make_object(42)
     with pytest.raises(ValueError, match="scene"):
-        render("not a scene")
+        render("not a scene")  # pyright: ignore[reportArgumentType]  (the wrong type is the point)
     with pytest.raises(ValueError, match="rng"):
         render(make_scene("box", np.eye(4)), rng="seed")
 

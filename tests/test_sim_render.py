@@ -1,5 +1,6 @@
 """Noise-free rendering against analytic depth (plane, sphere), projector shadow of a step, dropouts, labels."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -126,7 +127,7 @@ def test_labels_object_hand_table_room():
     # A hand box between the camera and the object's upper part.
     T_box = trimesh.transformations.translation_matrix([0.0, -0.2, 0.22])
     hand = Occluder.from_parts(
-        boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32))
+        boxes=Boxes(jnp.asarray([T_box], jnp.float32), jnp.asarray([[0.02, 0.02, 0.02]], jnp.float32))
     )
     scene = make_scene(
         "bottle",
@@ -160,7 +161,7 @@ def _busy_scene():
     """Object, hand box, table and room: every kind of part, spread over several bands of rows."""
     T_box = trimesh.transformations.translation_matrix([0.0, -0.2, 0.22])
     hand = Occluder.from_parts(
-        boxes=Boxes(np.asarray([T_box], np.float32), np.asarray([[0.02, 0.02, 0.02]], np.float32))
+        boxes=Boxes(jnp.asarray([T_box], jnp.float32), jnp.asarray([[0.02, 0.02, 0.02]], jnp.float32))
     )
     return make_scene(
         "bottle",
@@ -210,7 +211,7 @@ def test_threads_argument_and_default(monkeypatch):
     scene = _busy_scene()
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="threads"):
-            render(scene, SENSOR, noise=False, threads=bad)
+            render(scene, SENSOR, noise=False, threads=bad)  # pyright: ignore[reportArgumentType]
     monkeypatch.setenv("NBVJAX_RENDER_THREADS", "3")
     assert render_module.default_threads() == 3
     monkeypatch.setenv("NBVJAX_RENDER_THREADS", "zero")

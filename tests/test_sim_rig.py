@@ -58,6 +58,7 @@ def test_tracker_output_is_consistent_and_noise_has_its_std(rig):
     q = np.asarray(wam_default_configuration(rig.robot), np.float64)
     scene = rig.scene(q, "mug", T_hand_obj=T_HAND_OBJ)
     out = track(scene)
+    assert out.occluder is not None and scene.hand is not None
     expected = np.linalg.inv(rig.state(q).T_world_hand @ T_HAND_OBJ) @ scene.T_world_cam
     np.testing.assert_allclose(out.T_obj_cam, expected, atol=1e-5)
     # The hand occluder in the object frame is the world hand moved by T_obj_world.
@@ -104,7 +105,7 @@ def test_capture_follows_the_hand(rig):
     cap = capture_trajectory(rig, "pill_bottle", q0, q1, T_hand_obj=T_HAND_OBJ, rate_hz=20.0, rng=0)
     n = len(cap.times)
     assert n >= 3 and cap.depths.shape == (n, 480, 640) and cap.T_obj_cams.shape == (n, 4, 4)
-    assert cap.occluders.capsules.start.shape[0] == n
+    assert cap.occluders is not None and cap.occluders.capsules.start.shape[0] == n
     for k in (0, n - 1):
         st = rig.state(cap.q[k])
         expected = np.linalg.inv(st.T_world_hand @ T_HAND_OBJ) @ st.T_world_cam

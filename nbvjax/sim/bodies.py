@@ -5,19 +5,39 @@ room), and an Embree scene built once and reused for every frame: per frame only
 changes, and rays are moved into the body frame rather than the mesh into the world.
 
 A body made of capsules and boxes (hand and arm links, table, room) also carries its ``Primitives``:
-the renderer then intersects those exactly (closed form, float64) and never casts against the mesh,
+the renderer then intersects those exactly (closed form) and never casts against the mesh,
 which is only their tessellation (for display, export and the mesh-based API).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import trimesh
 
 from nbvjax.geometry import Occluder
 from nbvjax.sim.objects import validate_mesh
+
+__all__ = [
+    "ARM",
+    "CAPSULE_SECTIONS",
+    "HAND",
+    "LABEL_NAMES",
+    "NONE",
+    "OBJECT",
+    "ROOM",
+    "TABLE",
+    "Body",
+    "Primitives",
+    "box_mesh",
+    "capsule_mesh",
+    "occluder_body",
+    "occluder_mesh",
+    "occluder_primitives",
+    "primitive_body",
+]
 
 NONE, OBJECT, HAND, ARM, TABLE, ROOM = 0, 1, 2, 3, 4, 5
 LABEL_NAMES = {NONE: "none", OBJECT: "object", HAND: "hand", ARM: "arm", TABLE: "table", ROOM: "room"}
@@ -61,7 +81,7 @@ class Primitives:
             for s, e, r in zip(self.capsule_start, self.capsule_end, self.capsule_radius)
         ]
         parts += [box_mesh(T, h) for T, h in zip(self.box_T, self.box_half_extents)]
-        return trimesh.util.concatenate(parts)
+        return cast(trimesh.Trimesh, trimesh.util.concatenate(parts))  # Trimesh parts give a Trimesh
 
 
 class Body:
@@ -97,10 +117,10 @@ class Body:
     def embree(self):
         """The Embree scene of the mesh in the body frame (float32 geometry; hits are refined in float64)."""
         if self._scene is None:
-            from embreex import rtcore_scene
             from embreex.mesh_construction import TriangleMesh
+            from embreex.rtcore_scene import EmbreeScene
 
-            scene = rtcore_scene.EmbreeScene()
+            scene = EmbreeScene()
             TriangleMesh(scene, self.triangles.astype(np.float32))
             self._scene = scene
         return self._scene
@@ -117,7 +137,7 @@ def capsule_mesh(start, end, radius: float, sections: int = CAPSULE_SECTIONS) ->
     mesh = trimesh.creation.capsule(height=length, radius=float(radius), count=[sections, sections])
     T = np.eye(4)
     if length > 1e-12:
-        T[:3, :3] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / length)[:3, :3]
+        T[:3, :3] = np.asarray(trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / length))[:3, :3]
     T[:3, 3] = 0.5 * (start + end)
     mesh.apply_transform(T)
     return mesh

@@ -7,11 +7,26 @@ on), as the YCB scans in ``shared/data/ycb``. Meshes need not be watertight: the
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import trimesh
 
 from nbvjax._checks import require
+
+__all__ = [
+    "MAX_HELD_RADIUS",
+    "PROCEDURAL",
+    "bottle",
+    "bounding_radius",
+    "box",
+    "check_holdable",
+    "load_mesh",
+    "make_object",
+    "mug",
+    "pill_bottle",
+    "validate_mesh",
+]
 
 MAX_HELD_RADIUS = 0.25
 """Largest bounding radius (m, about the bounding-box centre) of an object the BarrettHand can hold.
@@ -124,7 +139,7 @@ def mug(radius: float = 0.04, height: float = 0.095, wall: float = 0.005, sectio
     torus.update_faces(keep)
     torus.remove_unreferenced_vertices()
     torus.apply_translation([radius - 0.5 * wall, 0, 0.5 * height])
-    return trimesh.util.concatenate([cup, torus])
+    return cast(trimesh.Trimesh, trimesh.util.concatenate([cup, torus]))  # two Trimeshes give a Trimesh
 
 
 PROCEDURAL = {"box": box, "pill_bottle": pill_bottle, "bottle": bottle, "mug": mug}

@@ -18,6 +18,8 @@ from nbvjax.geometry import Boxes, Capsules, Occluder
 from nbvjax.sim.bodies import ARM, HAND, Body, Primitives, primitive_body
 from nbvjax.sim.scene import Placed, Room, Table, make_scene
 
+__all__ = ["RigState", "RobotRig"]
+
 
 @dataclass(frozen=True)
 class RigState:

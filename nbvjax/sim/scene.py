@@ -21,6 +21,8 @@ from nbvjax.geometry import Occluder
 from nbvjax.sim.bodies import ARM, HAND, OBJECT, ROOM, TABLE, Body, Primitives, occluder_body
 from nbvjax.sim.objects import MAX_HELD_RADIUS, check_holdable, make_object
 
+__all__ = ["Placed", "Room", "Scene", "Table", "make_scene", "object_body", "resting_pose"]
+
 
 @dataclass(frozen=True)
 class Table:
@@ -126,7 +128,7 @@ def object_body(obj) -> Body:
 def resting_pose(mesh: trimesh.Trimesh, table: Table, xy=None, yaw: float = 0.0) -> np.ndarray:
     """``T_world_obj`` that stands ``mesh`` (object frame, z up) on ``table`` at ``xy`` (default: its centre)."""
     xy = table.center_xy if xy is None else xy
-    T = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    T = np.asarray(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]), np.float64)
     z_min = float(np.min(np.asarray(mesh.vertices)[:, 2]))
     T[:3, 3] = [xy[0], xy[1], table.top_z - z_min]
     return T

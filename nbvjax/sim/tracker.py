@@ -20,6 +20,8 @@ from nbvjax._checks import require
 from nbvjax.geometry import Occluder, transform_occluder
 from nbvjax.sim.scene import Scene
 
+__all__ = ["TrackerNoise", "TrackerOutput", "stack_occluders", "track"]
+
 
 @dataclass(frozen=True)
 class TrackerNoise:

@@ -14,11 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from nbvjax._checks import require
+from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.render import Frame, as_rng, render
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import object_body
 from nbvjax.sim.tracker import TrackerNoise, TrackerOutput, stack_occluders, track
+
+__all__ = ["Capture", "capture_trajectory", "joint_path", "path_parameter"]
 
 
 def path_parameter(t, duration: float, ramp: float = 0.0):
@@ -79,7 +82,7 @@ class Capture:
     labels: np.ndarray
     T_obj_cams: np.ndarray
     T_obj_cams_true: np.ndarray
-    occluders: object
+    occluders: Occluder | None
     frames: tuple[Frame, ...]
     tracks: tuple[TrackerOutput, ...]
 
