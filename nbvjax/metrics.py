@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 import numbers
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -42,7 +43,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from nbvjax._checks import require
-from nbvjax.surface import ConfidenceMesh
+from nbvjax.surface import EMPTY_MESH_MESSAGE, ConfidenceMesh
 
 FSCORE_THRESHOLDS_M = {"2mm": 0.002, "5mm": 0.005}
 OUTSIDE_DIRECTIONS = 64  # ray directions of the outside-visibility test, besides the face normal's two
@@ -52,6 +53,7 @@ _POINT_CHUNK = 8_192  # query points per KD-tree ball query
 _UPPER_BOUND_K = 2  # nearest centroids per size class tried for the first distance bound
 
 __all__ = [
+    "EmptyMeshWarning",
     "chamfer",
     "coverage",
     "covered_samples",
@@ -62,6 +64,11 @@ __all__ = [
     "sample_surface",
     "visible_from_outside",
 ]
+
+
+class EmptyMeshWarning(UserWarning):
+    """A metric was asked about a model mesh with no vertices (see ``surface.EMPTY_MESH_MESSAGE``): the
+    answer is still given (nothing is covered), and this says why."""
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -387,6 +394,12 @@ class _Comparison:
         self.n_samples, self.seed, self.outside_only = n_samples, seed, outside_only
         self.truth_vertices, self.truth_faces = _truth_arrays(truth)
         self.model_vertices, self.model_faces = _mesh_arrays(model, "model")
+        if len(self.model_vertices) == 0:
+            warnings.warn(
+                f"model: {EMPTY_MESH_MESSAGE}; it covers nothing (coverage 0, F-scores 0, Chamfer inf)",
+                EmptyMeshWarning,
+                stacklevel=3,
+            )
         self.observed_faces = _observed_faces(model, self.model_faces)
 
     @cached_property

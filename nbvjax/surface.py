@@ -24,6 +24,18 @@ from jaxtyping import Array, Float
 from nbvjax._checks import require
 from nbvjax.volume import Volume
 
+__all__ = [
+    "CONFIDENT_SIGMA",
+    "EMPTY_MESH_MESSAGE",
+    "HOLE_SIGMA",
+    "ConfidenceMesh",
+    "empty_mesh",
+    "extract_mesh",
+    "interpolated_variance",
+    "is_hole_filled",
+    "voxel_variance",
+]
+
 HOLE_SIGMA = 0.05  # metres: the paper's standard deviation of hole-filled surface
 CONFIDENT_SIGMA = 0.0005  # metres: shown fully grey
 GREY = np.array([170, 170, 170], np.uint8)
@@ -70,6 +82,7 @@ class ConfidenceMesh:
 
     @property
     def is_empty(self) -> bool:
+        """True when the mesh has no vertices (see ``EMPTY_MESH_MESSAGE``)."""
         return len(self.vertices) == 0
 
     def confidence(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
@@ -98,15 +111,29 @@ class ConfidenceMesh:
         return mesh
 
     def save_ply(self, path: str | Path) -> None:
-        """Binary PLY with per-vertex position, normal, colour and ``variance`` (float, m^2)."""
+        """Binary PLY with per-vertex position, normal, colour and ``variance`` (float, m^2).
+
+        An empty mesh (no vertices: nothing was observed) is saved as a valid PLY with zero vertices and
+        zero faces and the same properties, and :meth:`load_ply` reads it back as an empty mesh.
+        """
+        if self.is_empty:
+            Path(path).write_bytes(_EMPTY_PLY_HEADER.encode("ascii"))
+            return
         data = trimesh.exchange.ply.export_ply(self.to_trimesh(), encoding="binary", include_attributes=True)
         Path(path).write_bytes(data)
 
     @classmethod
     def load_ply(cls, path: str | Path, hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
+        """Read a mesh written by :meth:`save_ply` (or any PLY with a per-vertex ``variance`` property)."""
         path = Path(path)
         require(path.is_file(), f"path {str(path)!r} is not a file")
         mesh = trimesh.load(path, process=False, force="mesh")
+        if len(mesh.vertices) == 0:
+            require(
+                b"property float variance" in _ply_header(path),
+                f"{str(path)!r} has no per-vertex 'variance' property",
+            )
+            return empty_mesh(hole_sigma)
         raw = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
         names = raw.dtype.names if raw is not None and raw.dtype.names else ()
         require("variance" in names, f"{str(path)!r} has no per-vertex 'variance' property")
@@ -117,6 +144,28 @@ class ConfidenceMesh:
             variance=np.asarray(raw["variance"], np.float32).reshape(-1),
             hole_sigma=hole_sigma,
         )
+
+
+EMPTY_MESH_MESSAGE = (
+    "the confidence mesh is empty: the volume holds no surface (no valid depth measurement has reached it "
+    "yet, or every voxel is empty or unknown alike)"
+)
+"""What every consumer (metrics, viewer, report) says about a mesh with no vertices."""
+
+# trimesh cannot export a mesh with no vertices; this is the header it writes for ours, with zero elements.
+_EMPTY_PLY_HEADER = (
+    "ply\nformat binary_little_endian 1.0\nelement vertex 0\n"
+    + "".join(f"property float {n}\n" for n in ("x", "y", "z", "nx", "ny", "nz"))
+    + "".join(f"property uchar {n}\n" for n in ("red", "green", "blue", "alpha"))
+    + "property float variance\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+)
+
+
+def _ply_header(path: Path) -> bytes:
+    """The header of a PLY file (up to and including ``end_header``)."""
+    with path.open("rb") as f:
+        head = f.read(1 << 16)
+    return head[: head.find(b"end_header") + len(b"end_header")]
 
 
 def voxel_variance(volume: Volume, hole_sigma: float = HOLE_SIGMA) -> Float[Array, "nx ny nz"]:
@@ -168,7 +217,7 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
     require(np.isfinite(hole_sigma) and hole_sigma > 0, f"hole_sigma must be positive, got {hole_sigma}")
     observed = np.array(volume.observed)
     if min(volume.shape) < 2 or not (observed.any() or np.asarray(volume.empty).any()):
-        return _empty_mesh(hole_sigma)
+        return empty_mesh(hole_sigma)
     field_ = np.array(volume.combined_field(), np.float32)  # writable copy: skimage needs one
     variance_grid = np.asarray(voxel_variance(volume, hole_sigma))
     mask = None
@@ -185,12 +234,12 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
                 tuple(slice(1, None) if a == axis else slice(None) for a in range(3))
             ]
         if not mask.any():
-            return _empty_mesh(hole_sigma)
+            return empty_mesh(hole_sigma)
     if field_.min() > 0 or field_.max() < 0:
-        return _empty_mesh(hole_sigma)
+        return empty_mesh(hole_sigma)
     verts, faces, normals, _ = marching_cubes(field_, level=0.0, mask=mask, allow_degenerate=False)
     if len(faces) == 0:
-        return _empty_mesh(hole_sigma)
+        return empty_mesh(hole_sigma)
     variance = interpolated_variance(variance_grid, verts.T)
     # skimage returns normals along -gradient; our field grows outwards (its faces already wind outwards).
     normals = -normals
@@ -204,7 +253,8 @@ def extract_mesh(volume: Volume, fill_holes: bool = True, hole_sigma: float = HO
     )
 
 
-def _empty_mesh(hole_sigma: float) -> ConfidenceMesh:
+def empty_mesh(hole_sigma: float = HOLE_SIGMA) -> ConfidenceMesh:
+    """A mesh with no vertices and no faces (see ``EMPTY_MESH_MESSAGE``)."""
     return ConfidenceMesh(
         vertices=np.zeros((0, 3), np.float32),
         faces=np.zeros((0, 3), np.int64),

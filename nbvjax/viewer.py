@@ -23,15 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from nbvjax.rundir import Run, RunDirError, load_run
-from nbvjax.surface import ConfidenceMesh
+from nbvjax.surface import EMPTY_MESH_MESSAGE, ConfidenceMesh
 
 HAND_LINK = "bhand_grasp"
 ROBOT_COLOR = (0.42, 0.52, 0.78)  # tinted steel blue: never confused with the mesh's confident grey
 CHOSEN_COLOR = (230, 0, 230)
 UNREACHABLE_COLOR = (150, 150, 175)
-FRUSTUM_SCALE = 0.06  # m
+FRUSTUM_SCALE = 0.06  # m: the largest candidate frustum drawn
+FRUSTUM_PER_RADIUS = 0.3  # a candidate frustum is at most this fraction of the object's bounding radius
 VIEW_FOV = np.deg2rad(50.0)  # vertical field of view of the browser camera
-FILL = 0.6  # fraction of the vertical field of view the object's bounding sphere spans at start
+AMBIENT_LIGHT = 0.6  # uniform fill light in place of an environment map (see ``_server``)
+FILL = 0.7  # fraction of the field of view (vertical, or horizontal if that binds) the object spans at start
+ASPECT = 1.6  # width / height assumed for framing (the browser's aspect is not known before it connects)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -48,9 +51,12 @@ def _server(server=None, *, port: int | None = None, host: str = "127.0.0.1", ve
         return server
     server = viser.ViserServer(host=host, port=free_port(host) if port is None else int(port), verbose=verbose)
     server.scene.set_up_direction("+z")
-    # Softer light and no shadows keep the paper's colours readable (and shadows are not surface).
-    server.scene.configure_environment_map("warehouse", environment_intensity=0.3)
+    # No environment map: viser fades its canvas in from 5 % opacity while the map's PMREM is built, which
+    # takes tens of seconds in software WebGL; an ambient light and the default lights (no shadows: they
+    # are not surface) light the scene from the first frame and keep the paper's colours readable.
+    server.scene.configure_environment_map(None)
     server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+    server.scene.add_light_ambient("/lights/ambient", intensity=AMBIENT_LIGHT)
     return server
 
 
@@ -64,14 +70,34 @@ def _mesh_trimesh(mesh: ConfidenceMesh):
     return mesh.to_trimesh()
 
 
-def _frame_camera(
-    server, center: np.ndarray, radius: float, direction: np.ndarray, clients=None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Point the initial camera (and ``clients``' cameras) at ``center`` from ``direction`` so a sphere of
-    ``radius`` spans FILL of the vertical field of view. Returns (position, look_at)."""
+def framing_distance(points: np.ndarray, center: np.ndarray, direction: np.ndarray, aspect: float = ASPECT) -> float:
+    """Distance (m) from ``center`` along the unit ``direction`` at which a z-up perspective camera looking
+    back at ``center`` sees ``points`` (N, 3; world frame, m) fill FILL of its vertical field of view, or
+    of its horizontal one (``aspect`` = width / height) if that binds first."""
+    forward = -np.asarray(direction, np.float64)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    if np.linalg.norm(right) < 1e-6:  # looking straight up or down: any horizontal axis will do
+        right = np.array([1.0, 0.0, 0.0])
+    right = right / np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.asarray(points, np.float64).reshape(-1, 3) - center
+    tan_v = FILL * np.tan(VIEW_FOV / 2.0)  # |y| / depth of a point FILL of the way to the frame's edge
+    tan_h = FILL * aspect * np.tan(VIEW_FOV / 2.0)
+    if len(rel) == 0:
+        return 0.05 / tan_v
+    # Each point's depth from the camera shrinks by its offset towards it; keep every one inside the frame.
+    towards = rel @ -forward
+    need = np.maximum(np.abs(rel @ up) / tan_v, np.abs(rel @ right) / tan_h) + towards
+    return float(max(need.max(), 1e-3))
+
+
+def _frame_camera(server, points: np.ndarray, direction: np.ndarray, clients=None) -> tuple[np.ndarray, np.ndarray]:
+    """Point the initial camera (and ``clients``' cameras) from ``direction`` at the centre of ``points``
+    (N, 3; world, m) so that they fill FILL of the view (``framing_distance``). Returns (position, look_at)."""
     d = np.asarray(direction, np.float64)
     d = d / max(np.linalg.norm(d), 1e-12)
-    dist = max(radius, 1e-3) / np.sin(FILL * VIEW_FOV / 2.0)
+    center, _ = _bounds(np.asarray(points, np.float64).reshape(-1, 3))
+    dist = framing_distance(points, center, d)
     position = np.asarray(center, np.float64) + dist * d
     up = (0.0, 0.0, 1.0)
     cam = server.initial_camera
@@ -100,12 +126,26 @@ def _camera_ready(client) -> bool:
     return True
 
 
+def frustum_scale(radius: float) -> float:
+    """Size (m) of a candidate frustum for an object of bounding ``radius`` (m): small enough that the
+    candidates around the object never hide it, at most ``FRUSTUM_SCALE``."""
+    return float(min(FRUSTUM_SCALE, FRUSTUM_PER_RADIUS * max(radius, 1e-3)))
+
+
 def _bounds(vertices: np.ndarray) -> tuple[np.ndarray, float]:
     """Centre of the bounding box and radius of the sphere about it that holds every vertex."""
     if len(vertices) == 0:
         return np.zeros(3), 0.05
     center = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
     return center, float(np.linalg.norm(vertices - center, axis=1).max())
+
+
+def framing_points(mesh: ConfidenceMesh) -> np.ndarray:
+    """The vertices (object frame, m) the browser camera frames: the observed ones. Hole-filled surface
+    closes unseen space up to the volume's faces, so it can reach far beyond the object (the whole volume
+    box, for an object held in a large volume); it is framed only when nothing has been observed."""
+    observed = ~mesh.hole_filled
+    return np.asarray(mesh.vertices[observed] if observed.sum() >= 3 else mesh.vertices, np.float64)
 
 
 def _view_direction(mesh: ConfidenceMesh, T_world_obj: np.ndarray, avoid_world: np.ndarray | None = None) -> np.ndarray:
@@ -124,7 +164,6 @@ def _view_direction(mesh: ConfidenceMesh, T_world_obj: np.ndarray, avoid_world: 
         base = np.array([1.0, -1.0, 0.4])
     axis = np.zeros(3)
     if not mesh.is_empty:
-        _center, _ = _bounds(mesh.vertices)
         conf = mesh.confidence()
         good, bad = conf > 0.5, conf <= 0.5
         if good.any() and bad.any():
@@ -152,17 +191,21 @@ def show_mesh(
     """Show ``mesh`` (object frame) in the browser, coloured by confidence; returns the ``viser.ViserServer``.
 
     A new server on a free ``port`` of ``host`` is started unless ``server`` is given. ``T_world_obj``
-    (4x4) places the mesh; ``frame`` points the browser camera at it.
+    (4x4) places the mesh; ``frame`` points the browser camera at it. An empty mesh (no vertices) adds
+    nothing to the scene and says so in the GUI panel (``nbvjax.surface.EMPTY_MESH_MESSAGE``; the markdown
+    handle is ``server.nbvjax_notice``).
     """
     if not isinstance(mesh, ConfidenceMesh):
         raise ValueError(f"mesh must be a ConfidenceMesh, got {type(mesh).__name__}")
     server = _server(server, port=port, host=host)
     T = np.eye(4) if T_world_obj is None else np.asarray(T_world_obj, np.float64)
-    if not mesh.is_empty:
+    if mesh.is_empty:
+        server.nbvjax_notice = server.gui.add_markdown(f"**Empty model** — {EMPTY_MESH_MESSAGE}.")
+    else:
         server.scene.add_mesh_trimesh(name, _mesh_trimesh(mesh), wxyz=_wxyz(T), position=T[:3, 3])
     if frame:
-        center, radius = _bounds(mesh.vertices)
-        _frame_camera(server, T[:3, :3] @ center + T[:3, 3], radius, _view_direction(mesh, T))
+        points = framing_points(mesh) @ T[:3, :3].T + T[:3, 3]
+        _frame_camera(server, points if len(points) else T[None, :3, 3], _view_direction(mesh, T))
     return server
 
 
@@ -190,7 +233,8 @@ class RunViewer:
         self._lock = threading.RLock()
         # Read the meshes the first screen needs before starting anything (a bad file raises RunDirError here).
         last = self.run.num_views - 1
-        self.run.final_mesh()
+        final = self.run.final_mesh()
+        self._object_radius = _bounds(framing_points(final))[1]
         if last >= 0:
             self.run.mesh_at(last)
         self._urdf = self._load_urdf()
@@ -202,6 +246,7 @@ class RunViewer:
         self.next_handles: list = []
         self.next_selection = None
         self.view_index = -1
+        self._chosen = self._next_chosen = -1  # index of the chosen frustum among the drawn ones
         self._T_world_obj = np.eye(4)
         self._camera = None
         self._build_scene()
@@ -260,6 +305,9 @@ class RunViewer:
         self.follow = g.add_checkbox("Follow object", initial_value=True)
         self.show_robot = g.add_checkbox("Show robot", initial_value=True)
         self.show_candidates = g.add_checkbox("Show candidates", initial_value=True)
+        self.chosen_only = g.add_checkbox(
+            "Chosen view only", initial_value=False, hint="hide the candidate views that were not taken"
+        )
         self.next_view_button = g.add_button(
             "Compute next view",
             disabled=not self.run.has_volume,
@@ -282,8 +330,11 @@ class RunViewer:
 
         @self.show_candidates.on_update
         def _(_event) -> None:
-            for h in self.candidate_handles + self.next_handles:
-                h.visible = bool(self.show_candidates.value)
+            self._update_candidate_visibility()
+
+        @self.chosen_only.on_update
+        def _(_event) -> None:
+            self._update_candidate_visibility()
 
         @self.next_view_button.on_click
         def _(_event) -> None:
@@ -332,7 +383,9 @@ class RunViewer:
                 self.mesh_handle = self.server.scene.add_mesh_trimesh("/object/mesh", _mesh_trimesh(mesh))
             self._draw_candidates(index)
             self.view_index = index
-            self.info.content = self._info_text(index)
+            self.info.content = self._info_text(index) + (
+                f"  \n**Empty model** — {EMPTY_MESH_MESSAGE}." if mesh.is_empty else ""
+            )
             if frame:
                 self.frame_object()
             elif self.follow.value and had_view:
@@ -353,6 +406,16 @@ class RunViewer:
                 parts.append(f"{key} {fmt.format(float(v[key]))}")
         return ", ".join(parts)
 
+    def _candidate_visible(self, chosen: bool) -> bool:
+        return bool(self.show_candidates.value) and (chosen or not bool(self.chosen_only.value))
+
+    def _update_candidate_visibility(self) -> None:
+        """Apply the "Show candidates" and "Chosen view only" controls to every drawn frustum."""
+        with self._lock:
+            for handles, chosen in ((self.candidate_handles, self._chosen), (self.next_handles, self._next_chosen)):
+                for k, h in enumerate(handles):
+                    h.visible = self._candidate_visible(k == chosen)
+
     def _clear(self, handles: list) -> None:
         for h in handles:
             h.remove()
@@ -372,18 +435,18 @@ class RunViewer:
         ok = np.asarray(reachable, bool)
         top = float(q[ok].max()) if ok.any() and q[ok].max() > 0 else 1.0
         cmap = matplotlib.colormaps["viridis"]
-        visible = bool(self.show_candidates.value)
+        base = frustum_scale(self._object_radius)
         handles = []
         for k, T in enumerate(np.asarray(T_obj_cam, np.float64)):
             if k == chosen:
-                color, scale, thick, variant = CHOSEN_COLOR, 1.6 * FRUSTUM_SCALE, 0.004, "filled"
+                color, scale, thick, variant = CHOSEN_COLOR, 1.6 * base, 0.004, "filled"
             elif not ok[k]:
-                color, scale, thick, variant = UNREACHABLE_COLOR, 0.5 * FRUSTUM_SCALE, 0.001, "wireframe"
+                color, scale, thick, variant = UNREACHABLE_COLOR, 0.5 * base, 0.001, "wireframe"
             else:
                 rgb = cmap(float(np.clip(q[k] / top, 0.0, 1.0)))[:3]
                 color, scale, thick, variant = (
                     tuple(int(round(255 * c)) for c in rgb),
-                    FRUSTUM_SCALE,
+                    base,
                     0.002,
                     "wireframe",
                 )
@@ -398,7 +461,7 @@ class RunViewer:
                     wxyz=_wxyz(T),
                     position=T[:3, 3],
                     variant=variant,
-                    visible=visible,
+                    visible=self._candidate_visible(k == chosen),
                 )
             )
         return handles
@@ -408,6 +471,7 @@ class RunViewer:
         if self.run.num_views == 0:
             return
         c = self.run.candidates(index)
+        self._chosen = int(c["chosen"])
         if len(c["quality"]):
             self.candidate_handles = self._frustums(
                 "/object/candidates", c["T_obj_cam"], c["quality"], c["reachable"], c["chosen"]
@@ -418,15 +482,16 @@ class RunViewer:
         """Point every browser camera (and the initial camera) at the current mesh."""
         mesh = self.run.mesh_at(self.view_index) if self.run.num_views else self.run.final_mesh()
         T = self._T_world_obj
-        center, radius = _bounds(mesh.vertices)
-        center_w = T[:3, :3] @ center + T[:3, 3]
+        points = framing_points(mesh) @ T[:3, :3].T + T[:3, 3]
+        points = points if len(points) else T[None, :3, 3]
+        center_w, _ = _bounds(points)
         hand = (
             np.asarray(self._urdf.get_transform(self.hand_link), np.float64)[:3, 3]
             if self.hand_link in self._urdf.link_map
             else None
         )
         self._camera = _frame_camera(
-            self.server, center_w, radius, _view_direction(mesh, T, None if hand is None else hand - center_w)
+            self.server, points, _view_direction(mesh, T, None if hand is None else hand - center_w)
         )
 
     def _follow(self, T_old: np.ndarray, T_new: np.ndarray) -> None:
@@ -463,6 +528,7 @@ class RunViewer:
             table = sel.table
             with self._lock:
                 self._clear(self.next_handles)
+                self._next_chosen = int(sel.index)
                 self.next_handles = self._frustums(
                     "/object/next",
                     np.asarray(table.T_obj_cam),

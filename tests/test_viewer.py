@@ -1,108 +1,24 @@
 """The viser viewer: a headless-Chromium screenshot shows both paper colours, the timeline moves the
 scene, the live next-view button plans, and bad run directories give a clear error."""
 
-import base64
 import io
 import json
-import re
 import shutil
-import subprocess
-import tempfile
-import time
-import urllib.request
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from browser import CHROMIUM, mesh_in_screenshot, paper_colour_masks, screenshots
 from rundir_fixture import cached_run_dir
 
 from nbvjax.rundir import HISTORY, RunDirError, load_run
 from nbvjax.surface import GREY, RED
 from nbvjax.viewer import RunViewer, cli_view, show_mesh, view_run
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
 
 @pytest.fixture(scope="session")
 def run_dir(tmp_path_factory):
     return cached_run_dir(tmp_path_factory)
-
-
-# --- headless Chromium over the DevTools protocol -----------------------------------------------------
-def _screenshots(url: str, width: int, height: int, timeout: float):
-    """Yield PNG screenshots of ``url`` (one a second) from headless Chromium with software WebGL."""
-    import websockets.sync.client
-
-    profile = tempfile.mkdtemp(prefix="nbvjax-chromium-")
-    proc = subprocess.Popen(
-        [
-            CHROMIUM,
-            "--headless=new",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader",
-            "--no-first-run",
-            "--disable-extensions",
-            f"--user-data-dir={profile}",
-            f"--window-size={width},{height}",
-            "--remote-debugging-port=0",
-            "about:blank",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        deadline = time.time() + timeout
-        ws_url = None
-        while ws_url is None and time.time() < deadline:
-            line = proc.stderr.readline()
-            if not line and proc.poll() is not None:
-                raise RuntimeError(f"chromium exited with {proc.returncode}")
-            m = re.search(r"DevTools listening on (ws://\S+)", line)
-            ws_url = m.group(1) if m else None
-        assert ws_url, "chromium did not open its DevTools port"
-        port = re.search(r"127\.0\.0\.1:(\d+)/", ws_url).group(1)
-        pages = [t for t in json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json")) if t["type"] == "page"]
-        with websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None) as ws:
-            ids = iter(range(1, 1 << 30))
-
-            def call(method, **params):
-                i = next(ids)
-                ws.send(json.dumps({"id": i, "method": method, "params": params}))
-                while True:
-                    msg = json.loads(ws.recv(timeout=max(1.0, deadline - time.time())))
-                    if msg.get("id") == i:
-                        return msg.get("result", {})
-
-            call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
-            call("Page.navigate", url=url)
-            while time.time() < deadline:
-                time.sleep(1.0)
-                yield base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        shutil.rmtree(profile, ignore_errors=True)
-
-
-def _paper_colour_masks(rgb: np.ndarray):
-    """Pixels of shaded RED (hole-filled) and shaded neutral GREY (confident) in an (H, W, 3) image.
-
-    Lighting scales a colour, so RED stays red-dominant and GREY stays neutral (r = g = b) at 90-240; the
-    white background, the blue-tinted robot and grid, and the blue frustums match neither.
-    """
-    a = rgb.astype(int)
-    r, g, b = a[..., 0], a[..., 1], a[..., 2]
-    red = (r > 120) & (r - g > 60) & (r - b > 60) & (np.abs(g - b) < 40)
-    spread = a.max(axis=-1) - a.min(axis=-1)
-    mean = a.mean(axis=-1)
-    grey = (spread < 14) & (mean > 90) & (mean < 240)
-    return red, grey
 
 
 def test_paper_colours_mask_on_reference_colours():
@@ -116,27 +32,9 @@ def test_paper_colours_mask_on_reference_colours():
             np.array([110, 135, 200], np.uint8),
         ]
     )[None]
-    red, grey = _paper_colour_masks(rgb)
+    red, grey = paper_colour_masks(rgb)
     assert red[0].tolist() == [False, True, False, True, False, False]
     assert grey[0].tolist() == [True, False, True, False, False, False]
-
-
-def _mesh_in_screenshot(img: np.ndarray):
-    """(red pixels of the largest red patch, grey pixels about it, rows the two span) or None."""
-    from scipy import ndimage
-
-    red, grey = _paper_colour_masks(img)
-    labels, n = ndimage.label(red)
-    if not n:
-        return None
-    largest = 1 + int(np.argmax(ndimage.sum(red, labels, range(1, n + 1))))
-    patch = labels == largest
-    ys, xs = np.nonzero(patch)
-    pad_y, pad_x = (ys.max() - ys.min()) // 2 + 20, (xs.max() - xs.min()) // 2 + 20
-    box = np.zeros_like(red)
-    box[max(0, ys.min() - pad_y) : ys.max() + pad_y, max(0, xs.min() - pad_x) : xs.max() + pad_x] = True
-    rows = np.nonzero((patch | (grey & box)).any(axis=1))[0]
-    return int(patch.sum()), int((grey & box).sum()), int(rows.max() - rows.min())
 
 
 @pytest.mark.skipif(
@@ -153,10 +51,10 @@ def test_browser_screenshot_shows_confident_and_hole_filled_colours(run_dir, tmp
     enough = 0.01 * W * H
     found, first, changed = None, None, 0.0
     try:
-        for png in _screenshots(viewer.url, W, H, timeout=120.0):
+        for png in screenshots(viewer.url, W, H, timeout=120.0):
             img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
             if first is None:
-                found = _mesh_in_screenshot(img)
+                found = mesh_in_screenshot(img)
                 if found and found[0] > enough and found[1] > enough:
                     first = img
                     Image.fromarray(img).save(tmp_path / "view_2.png")
@@ -293,3 +191,127 @@ def test_bad_run_dir_is_a_clear_error(tmp_path, run_dir, capsys):
     assert cli_view(tmp_path / "missing") == 2
     err = capsys.readouterr().err
     assert "does not exist" in err and "Traceback" not in err
+
+
+# --- an empty model, framing, the candidates' size -----------------------------------------------------------
+def test_show_mesh_of_an_empty_model_says_so_and_adds_no_mesh():
+    from nbvjax.surface import EMPTY_MESH_MESSAGE, empty_mesh
+
+    server = show_mesh(empty_mesh())
+    try:
+        assert EMPTY_MESH_MESSAGE in server.nbvjax_notice.content
+        assert server.initial_camera.look_at is not None
+    finally:
+        server.stop()
+
+
+def test_run_viewer_with_an_empty_final_mesh_says_so(run_dir, tmp_path):
+    from nbvjax.rundir import MESH, view_mesh_name
+    from nbvjax.surface import EMPTY_MESH_MESSAGE, empty_mesh
+
+    d = tmp_path / "empty"
+    shutil.copytree(run_dir, d)
+    empty_mesh().save_ply(d / MESH)
+    n = load_run(d).num_views
+    for i in range(n):
+        empty_mesh().save_ply(d / view_mesh_name(i))
+    viewer = RunViewer(d)
+    try:
+        assert viewer.mesh_handle is None
+        assert EMPTY_MESH_MESSAGE in viewer.info.content
+    finally:
+        viewer.stop()
+
+
+def test_framing_distance_fills_the_view_with_the_object():
+    """A point cloud framed from a direction lands within FILL of the frame, and its widest extent on it."""
+    from nbvjax.viewer import ASPECT, FILL, VIEW_FOV, framing_distance
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(500, 3)) * np.array([0.15, 0.02, 0.03])  # a long, thin object along x
+    center = 0.5 * (points.min(0) + points.max(0))
+    direction = np.array([0.0, -1.0, 0.3]) / np.linalg.norm([0.0, -1.0, 0.3])
+    dist = framing_distance(points, center, direction)
+    cam = center + dist * direction
+    forward = -direction
+    right = np.cross(forward, (0, 0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = points - cam
+    depth = rel @ forward
+    x = (rel @ right) / depth / (ASPECT * np.tan(VIEW_FOV / 2))  # -1..1 across the frame
+    y = (rel @ up) / depth / np.tan(VIEW_FOV / 2)
+    assert np.all(depth > 0)
+    assert np.abs(x).max() <= FILL + 1e-6 and np.abs(y).max() <= FILL + 1e-6
+    assert max(np.abs(x).max(), np.abs(y).max()) > 0.9 * FILL  # as close as the frame allows
+
+
+def test_candidate_frusta_are_smaller_than_the_object():
+    from nbvjax.viewer import FRUSTUM_SCALE, frustum_scale
+
+    assert frustum_scale(0.05) < 0.05 and frustum_scale(0.02) < 0.02
+    assert frustum_scale(1.0) == FRUSTUM_SCALE
+
+
+def test_chosen_view_only_hides_the_other_candidates(run_dir):
+    viewer = RunViewer(run_dir)
+    try:
+        handles = viewer.candidate_handles
+        chosen = viewer._chosen
+        assert len(handles) > 1 and 0 <= chosen < len(handles)
+        viewer.chosen_only.value = True
+        assert [h.visible for h in handles] == [k == chosen for k in range(len(handles))]
+        viewer.chosen_only.value = False
+        assert all(h.visible for h in handles)
+    finally:
+        viewer.stop()
+
+
+def model_rows(img: np.ndarray, min_pixels: int = 400) -> int:
+    """Rows spanned by the model in a screenshot: the connected patches of paper colours (grey or red) of
+    at least ``min_pixels`` (text and thin lines in the page's panels are smaller)."""
+    from scipy import ndimage
+
+    red, grey = paper_colour_masks(img)
+    labels, n = ndimage.label(ndimage.binary_closing(red | grey, iterations=2))
+    if not n:
+        return 0
+    sizes = ndimage.sum(np.ones_like(labels), labels, range(1, n + 1))
+    keep = np.isin(labels, 1 + np.flatnonzero(sizes >= min_pixels))
+    rows = np.nonzero(keep.any(axis=1))[0]
+    return int(rows.max() - rows.min()) if len(rows) else 0
+
+
+def test_model_rows_ignores_small_patches():
+    img = np.full((100, 100, 3), 255, np.uint8)
+    img[20:70, 40:60] = RED
+    img[75:80, 40:60] = GREY
+    img[5:8, 5:9] = GREY  # text-sized
+    assert model_rows(img, min_pixels=150) == 69 - 20  # the red patch alone
+    assert model_rows(img, min_pixels=50) == 79 - 20  # and the grey strip below it
+    assert model_rows(img, min_pixels=5) == 79 - 5  # and the text-sized patch
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)"
+)
+def test_finished_scan_opens_framed_on_the_model(small_scan_result, tmp_path):
+    """A real scan's run directory (``nbvjax scan --out``) in headless Chromium at 1280x800: the default view
+    shows the model (its paper colours) over at least a third of the view's height, and does so within a few
+    frames of the page loading (no long fade-in)."""
+    from PIL import Image
+
+    server = view_run(small_scan_result.out)
+    W, H = 1280, 800
+    spans, shown_after = [], None
+    try:
+        for k, png in enumerate(screenshots(server.nbvjax_viewer.url, W, H, timeout=180.0)):
+            img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+            spans.append(model_rows(img[:, : int(0.72 * W)]))  # left of the GUI panel
+            if spans[-1] >= H / 3:
+                shown_after = k
+                Image.fromarray(img).save(tmp_path / "default_view.png")
+                break
+    finally:
+        server.stop()
+    assert shown_after is not None, f"the model never spanned a third of the view's height: rows {spans}"
