@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 import numbers
+import sys
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -69,6 +70,15 @@ __all__ = [
 class EmptyMeshWarning(UserWarning):
     """A metric was asked about a model mesh with no vertices (see ``surface.EMPTY_MESH_MESSAGE``): the
     answer is still given (nothing is covered), and this says why."""
+
+
+def _warn_empty_model() -> None:
+    """Warn (``EmptyMeshWarning``) at the first caller outside this module."""
+    frame, level = sys._getframe(0), 1
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    message = f"model: {EMPTY_MESH_MESSAGE}; it covers nothing (coverage 0, F-scores 0, Chamfer inf)"
+    warnings.warn(message, EmptyMeshWarning, stacklevel=level)
 
 
 # ----------------------------------------------------------------------------- input checks
@@ -395,11 +405,7 @@ class _Comparison:
         self.truth_vertices, self.truth_faces = _truth_arrays(truth)
         self.model_vertices, self.model_faces = _mesh_arrays(model, "model")
         if len(self.model_vertices) == 0:
-            warnings.warn(
-                f"model: {EMPTY_MESH_MESSAGE}; it covers nothing (coverage 0, F-scores 0, Chamfer inf)",
-                EmptyMeshWarning,
-                stacklevel=3,
-            )
+            _warn_empty_model()
         self.observed_faces = _observed_faces(model, self.model_faces)
 
     @cached_property

@@ -9,6 +9,7 @@ import trimesh
 
 from nbvjax import metrics
 from nbvjax.metrics import (
+    EmptyMeshWarning,
     chamfer,
     coverage,
     covered_samples,
@@ -18,7 +19,7 @@ from nbvjax.metrics import (
     point_mesh_distance,
     sample_surface,
 )
-from nbvjax.surface import HOLE_SIGMA, ConfidenceMesh
+from nbvjax.surface import EMPTY_MESH_MESSAGE, HOLE_SIGMA, ConfidenceMesh, empty_mesh
 
 R = 0.05  # metres: an object-sized sphere
 N = 4000  # samples: enough for the tolerances below, and fast
@@ -302,12 +303,25 @@ def test_all_hole_filled_or_empty_model():
     empty = ConfidenceMesh(
         np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32), np.zeros(0, np.float32)
     )
-    assert coverage(truth, empty, 0.001) == 0.0
-    assert chamfer(truth, empty) == math.inf
-    assert fscore(truth, empty, 0.005) == {"precision": 0.0, "recall": 0.0, "fscore": 0.0}
+    with pytest.warns(EmptyMeshWarning):
+        assert coverage(truth, empty, 0.001) == 0.0
+    with pytest.warns(EmptyMeshWarning):
+        assert chamfer(truth, empty) == math.inf
+    with pytest.warns(EmptyMeshWarning):
+        assert fscore(truth, empty, 0.005) == {"precision": 0.0, "recall": 0.0, "fscore": 0.0}
     assert math.isnan(mean_entropy(empty))
-    scores = evaluate(truth, empty, 0.001)
+    with pytest.warns(EmptyMeshWarning, match="the confidence mesh is empty"):
+        scores = evaluate(truth, empty, 0.001)
     assert scores["coverage"] == 0.0 and scores["chamfer_mm"] == math.inf and math.isnan(scores["mean_entropy"])
+    assert scores["fscore_2mm"] == 0.0 and scores["fscore_5mm"] == 0.0
+
+
+def test_an_empty_model_is_scored_with_a_warning_in_words():
+    truth = sphere(R, 3)
+    with pytest.warns(EmptyMeshWarning) as record:
+        assert coverage(truth, empty_mesh(), 0.001, n_samples=N) == 0.0
+    assert EMPTY_MESH_MESSAGE in str(record[0].message)
+    assert record[0].filename == __file__  # the warning points at the caller, not into nbvjax
 
 
 def test_mean_entropy_is_the_mean_gaussian_entropy():

@@ -62,6 +62,32 @@ def test_ply_keeps_variance_and_reads_in_open3d_and_trimesh(one_view_mesh, tmp_p
     np.testing.assert_array_equal(points.point["variance"].numpy().ravel(), m.variance)
 
 
+def test_empty_mesh_saves_a_valid_empty_ply_and_reads_back_empty(tmp_path):
+    """An empty model is an answer: zero vertices, zero faces, the same properties; peers read it too."""
+    path = tmp_path / "empty.ply"
+    empty = extract_mesh(Volume.create([-0.1] * 3, [0.1] * 3, 0.01))  # nothing observed
+    assert empty.is_empty
+    empty.save_ply(path)
+    back = ConfidenceMesh.load_ply(path)
+    assert back.is_empty and back.vertices.shape == (0, 3) and back.faces.shape == (0, 3)
+    assert back.normals.shape == (0, 3) and back.variance.shape == (0,) and back.area == 0.0
+    o3 = o3d.io.read_triangle_mesh(str(path))
+    assert len(o3.vertices) == 0 and len(o3.triangles) == 0
+    header = path.read_bytes()
+    assert b"element vertex 0" in header and b"element face 0" in header and b"property float variance" in header
+    assert len(trimesh.load(path, process=False, force="mesh").vertices) == 0
+
+
+def test_an_empty_ply_without_variance_is_still_an_error(tmp_path):
+    path = tmp_path / "plain_empty.ply"
+    path.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    with pytest.raises(ValueError, match="variance"):
+        ConfidenceMesh.load_ply(path)
+
+
 def test_load_ply_without_variance_is_an_error(tmp_path):
     path = tmp_path / "plain.ply"
     trimesh.creation.box().export(path)
