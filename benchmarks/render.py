@@ -2,7 +2,7 @@
 
 Not a test: prints figures. The last line is a JSON object with at least ``frames_per_s`` (wall clock) and
 ``cpu_ms_per_frame`` (process time summed over the render threads, steadier on a shared machine), with
-``threads`` (bands rendered concurrently; default ``nbvjax.sim.render.default_threads()``) and, for
+``threads`` (bands rendered concurrently; default ``nbvjax.sim.default_threads()``) and, for
 comparison, the same with noise on one thread (``frames_per_s_1_thread``, ``cpu_ms_per_frame_1_thread``),
 and the minor page faults per noisy frame (``page_faults_per_frame``).
 Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH] [--threads N]
@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim import ARM, HAND, OBJECT, ROOM, TABLE, object_body, render
+from nbvjax.sim import ARM, HAND, OBJECT, ROOM, TABLE, Table, default_threads, object_body, render
 from nbvjax.sim.rig import RobotRig
 
 __all__ = ["main"]
@@ -35,45 +35,28 @@ def _look_at(eye, target):
     return T
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--quick", action="store_true", help="few frames (well under a minute)")
-    parser.add_argument("--frames", type=int, default=None)
-    parser.add_argument("--object", default="mug")
-    parser.add_argument("--threads", type=int, default=None, help="render threads (default: default_threads())")
-    args = parser.parse_args(argv)
-    n = args.frames or (8 if args.quick else 40)
-
-    import importlib
-
+def _setup(object_name):
+    """The rig at its default configuration holding ``object_name``, seen by a camera 0.8 m from the object,
+    looking slightly down, so object, hand, arm, table and room all show. Returns the scene and what
+    ``_scene_ms`` needs to rebuild it."""
     from nbvjax.robots import wam_default_configuration
 
-    threads = args.threads or importlib.import_module("nbvjax.sim.render").default_threads()
-
-    sensor = DepthSensor.primesense()
     rig = RobotRig()
-    body = object_body(args.object)
+    body = object_body(object_name)
     q = np.asarray(wam_default_configuration(rig.robot), np.float64)
     T_hand_obj = np.eye(4)
     T_hand_obj[2, 3] = 0.04
     hand = rig.state(q).T_world_hand[:3, 3]
-    # A camera 0.8 m from the held object, looking slightly down, so object, hand, arm, table and room all show.
     target = hand + np.array([0.0, 0.0, 0.05])
-    eye = target + np.array([0.0, -0.75, 0.25])
-    scene = rig.scene(
-        q,
-        body,
-        T_hand_obj=T_hand_obj,
-        T_world_cam=_look_at(eye, target),
-        table=__import__("nbvjax.sim", fromlist=["Table"]).Table(top_z=target[2] - 0.35, center_xy=(0.0, 0.2)),
-    )
-    rng = np.random.default_rng(0)
-    frame = render(scene, sensor, rng=rng)  # warm-up: builds the Embree scenes
-    counts = {
-        name: int(np.sum(frame.labels == lab))
-        for name, lab in (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))
-    }
-    print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
+    T_world_cam = _look_at(target + np.array([0.0, -0.75, 0.25]), target)
+    table = Table(top_z=target[2] - 0.35, center_xy=(0.0, 0.2))
+    scene = rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=T_world_cam, table=table)
+    return scene, (rig, q, body, T_hand_obj, T_world_cam)
+
+
+def _time_renders(scene, sensor, rng, n, threads):
+    """frames/s, CPU ms per frame and minor page faults per frame: noise-free and noisy on ``threads``
+    threads (keys False, True), noisy on one thread (key "1")."""
     results, cpu_ms, faults = {}, {}, {}
     for key, noise, n_threads in ((False, False, threads), (True, True, threads), ("1", True, 1)):
         start, cpu = time.perf_counter(), time.process_time()
@@ -87,11 +70,39 @@ def main(argv=None):
             f"noise={noise}, {n_threads} thread(s): {results[key]:.2f} frames/s over {n} frames (640x480), "
             f"{cpu_ms[key]:.1f} ms CPU per frame"
         )
+    return results, cpu_ms, faults
+
+
+def _scene_ms(rig, q, body, T_hand_obj, T_world_cam, n):
+    """Milliseconds to assemble the scene (forward kinematics and occluders), over ``n`` tries."""
     start = time.perf_counter()
-    for _ in range(max(2, n // 4)):
-        rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=_look_at(eye, target))
-    scene_s = (time.perf_counter() - start) / max(2, n // 4)
-    print(f"scene assembly (FK + occluders): {scene_s * 1000:.1f} ms")
+    for _ in range(n):
+        rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_cam=T_world_cam)
+    return (time.perf_counter() - start) / n * 1000
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="few frames (well under a minute)")
+    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--object", default="mug")
+    parser.add_argument("--threads", type=int, default=None, help="render threads (default: default_threads())")
+    args = parser.parse_args(argv)
+    n = args.frames or (8 if args.quick else 40)
+    threads = args.threads or default_threads()
+
+    sensor = DepthSensor.primesense()
+    scene, rebuild = _setup(args.object)
+    rng = np.random.default_rng(0)
+    frame = render(scene, sensor, rng=rng)  # warm-up: builds the Embree scenes
+    counts = {
+        name: int(np.sum(frame.labels == lab))
+        for name, lab in (("object", OBJECT), ("hand", HAND), ("arm", ARM), ("table", TABLE), ("room", ROOM))
+    }
+    print(f"pixels by label: {counts}; valid {np.mean(frame.depth > 0):.3f}")
+    results, cpu_ms, faults = _time_renders(scene, sensor, rng, n, threads)
+    scene_ms = _scene_ms(*rebuild, max(2, n // 4))
+    print(f"scene assembly (FK + occluders): {scene_ms:.1f} ms")
     print(
         json.dumps(
             {
@@ -106,7 +117,7 @@ def main(argv=None):
                 "width": 640,
                 "height": 480,
                 "frames": n,
-                "scene_ms": round(scene_s * 1000, 2),
+                "scene_ms": round(scene_ms, 2),
                 "labels": counts,
             }
         )

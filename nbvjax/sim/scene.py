@@ -186,7 +186,14 @@ def make_scene(
         require(
             occ is None or isinstance(occ, Occluder), f"{name} must be an Occluder or None, got {type(occ).__name__}"
         )
-    placed = [Placed(body, T_world_obj)]
+    placed = _placed(Placed(body, T_world_obj), hand, arm, robot_bodies, table, room)
+    return Scene(body.mesh, T_world_obj, T_world_cam, placed, hand, arm, T_hand_obj, T_world_hand)
+
+
+def _placed(obj: Placed, hand, arm, robot_bodies, table, room) -> tuple[Placed, ...]:
+    """The scene's bodies: the object, the robot (its link bodies, or the hand and arm occluders
+    tessellated), then table and room."""
+    placed = [obj]
     if robot_bodies:
         placed += list(robot_bodies)
     else:
@@ -197,4 +204,4 @@ def make_scene(
     for scenery in (table, room):
         if scenery is not None:
             placed.append(Placed(scenery.body(), np.eye(4)))
-    return Scene(body.mesh, T_world_obj, T_world_cam, tuple(placed), hand, arm, T_hand_obj, T_world_hand)
+    return tuple(placed)
