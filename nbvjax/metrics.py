@@ -41,7 +41,7 @@ from functools import cached_property
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
+from scipy.spatial import KDTree
 
 from nbvjax._checks import require
 from nbvjax.surface import EMPTY_MESH_MESSAGE, ConfidenceMesh
@@ -125,13 +125,14 @@ def _positive(value, name: str) -> float:
     require(
         isinstance(value, numbers.Real) and not isinstance(value, bool), f"{name} must be a real number, got {value!r}"
     )
+    value = float(value)
     require(np.isfinite(value) and value > 0, f"{name} must be positive and finite, got {value}")
-    return float(value)
+    return value
 
 
 def _count(value, name: str) -> int:
     require(
-        isinstance(value, numbers.Integral) and not isinstance(value, bool) and value > 0,
+        isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) > 0,
         f"{name} must be a positive integer, got {value!r}",
     )
     return int(value)
@@ -139,7 +140,7 @@ def _count(value, name: str) -> int:
 
 def _seed(value) -> int:
     require(
-        isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 0,
+        isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) >= 0,
         f"seed must be a non-negative integer, got {value!r}",
     )
     return int(value)
@@ -297,7 +298,7 @@ class _SizeClass:
     """Triangles whose centroid-to-vertex radius is at most ``radius``, with a KD-tree of centroids."""
 
     faces: np.ndarray  # indices into the index's triangles
-    tree: cKDTree
+    tree: KDTree
     radius: float
 
 
@@ -317,7 +318,7 @@ class _SurfaceIndex:
         centroids = self.triangles.mean(axis=1)
         radii = np.linalg.norm(self.triangles - centroids[:, None], axis=2).max(axis=1)
         self.classes = [
-            _SizeClass(members, cKDTree(centroids[members]), float(radii[members].max()))
+            _SizeClass(members, KDTree(centroids[members]), float(radii[members].max()))
             for members in _size_classes(radii)
         ]
 

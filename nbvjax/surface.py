@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
+import trimesh.exchange.ply
 from jaxtyping import Array, Float
 
 from nbvjax._checks import require
@@ -128,6 +129,8 @@ class ConfidenceMesh:
         path = Path(path)
         require(path.is_file(), f"path {str(path)!r} is not a file")
         mesh = trimesh.load(path, process=False, force="mesh")
+        if not isinstance(mesh, trimesh.Trimesh):
+            raise ValueError(f"{str(path)!r} does not hold a triangle mesh")
         if len(mesh.vertices) == 0:
             require(
                 b"property float variance" in _ply_header(path),
@@ -136,7 +139,8 @@ class ConfidenceMesh:
             return empty_mesh(hole_sigma)
         raw = mesh.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
         names = raw.dtype.names if raw is not None and raw.dtype.names else ()
-        require("variance" in names, f"{str(path)!r} has no per-vertex 'variance' property")
+        require(raw is not None and "variance" in names, f"{str(path)!r} has no per-vertex 'variance' property")
+        assert raw is not None
         return cls(
             vertices=np.asarray(mesh.vertices, np.float32),
             faces=np.asarray(mesh.faces, np.int64),

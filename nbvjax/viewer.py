@@ -200,7 +200,8 @@ def show_mesh(
     server = _server(server, port=port, host=host)
     T = np.eye(4) if T_world_obj is None else np.asarray(T_world_obj, np.float64)
     if mesh.is_empty:
-        server.nbvjax_notice = server.gui.add_markdown(f"**Empty model** — {EMPTY_MESH_MESSAGE}.")
+        notice = server.gui.add_markdown(f"**Empty model** — {EMPTY_MESH_MESSAGE}.")
+        setattr(server, "nbvjax_notice", notice)  # noqa: B010 (ViserServer declares no such attribute)
     else:
         server.scene.add_mesh_trimesh(name, _mesh_trimesh(mesh), wxyz=_wxyz(T), position=T[:3, 3])
     if frame:
@@ -445,7 +446,7 @@ class RunViewer:
             else:
                 rgb = cmap(float(np.clip(q[k] / top, 0.0, 1.0)))[:3]
                 color, scale, thick, variant = (
-                    tuple(int(round(255 * c)) for c in rgb),
+                    (int(round(255 * rgb[0])), int(round(255 * rgb[1])), int(round(255 * rgb[2]))),
                     base,
                     0.002,
                     "wireframe",
@@ -578,7 +579,7 @@ def view_run(
     """
     viewer = RunViewer(run_dir, port=port, host=host, verbose=verbose)
     server = viewer.server
-    server.nbvjax_viewer = viewer
+    setattr(server, "nbvjax_viewer", viewer)  # noqa: B010 (ViserServer declares no such attribute)
     if block:
         print(f"nbvjax viewer: {viewer.url} (Ctrl-C to stop)", flush=True)
         try:
