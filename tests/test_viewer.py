@@ -257,7 +257,7 @@ def test_chosen_view_only_hides_the_other_candidates(run_dir):
     viewer = RunViewer(run_dir)
     try:
         handles = viewer.candidate_handles
-        chosen = viewer._chosen
+        chosen = viewer.chosen_index
         assert len(handles) > 1 and 0 <= chosen < len(handles)
         viewer.chosen_only.value = True
         assert [h.visible for h in handles] == [k == chosen for k in range(len(handles))]
