@@ -17,6 +17,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import TypedDict
 
 import jax
 import numpy as np
@@ -82,7 +83,8 @@ def nbvjax_runner(volume, depths, poses, sensor):
 def open3d_runner(make, intr, depths, poses, max_range):
     """Seconds for one pass of Open3D integration over the frames into a fresh ``make()`` volume."""
     K = o3d.camera.PinholeCameraIntrinsic(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-    colour = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))
+    # An ndarray supports the buffer protocol, but Python 3.11's typeshed gives it no __buffer__ (3.12+).
+    colour = o3d.geometry.Image(np.zeros((intr.height, intr.width, 3), np.uint8))  # pyright: ignore[reportCallIssue, reportArgumentType]
     frames = [
         (
             o3d.geometry.RGBDImage.create_from_color_and_depth(
@@ -103,7 +105,19 @@ def open3d_runner(make, intr, depths, poses, max_range):
     return once
 
 
-def run_case(name, intr, depths, poses, lower, resolution, voxel, trunc, repeats):
+class CaseTimes(TypedDict):
+    """One scene's timings: ms per frame (best repeat) of nbvjax and the two Open3D volumes, and more."""
+
+    ms: float
+    uniform: float
+    scalable: float
+    compile_s: float
+    frames: int
+    resolution: int
+    medians: dict[str, float]
+
+
+def run_case(name, intr, depths, poses, lower, resolution, voxel, trunc, repeats) -> CaseTimes:
     """ms per frame for nbvjax and both Open3D volumes. The three are timed in turn within each repeat
     (so background load hits them alike) and each reports its best repeat."""
     sensor = DepthSensor.primesense(intr)
@@ -142,7 +156,7 @@ def run_case(name, intr, depths, poses, lower, resolution, voxel, trunc, repeats
         f"ours/uniform {ours / uniform:5.2f} ours/scalable {ours / scalable:5.2f} "
         f"(medians {medians['ours']:.1f} / {medians['uniform']:.1f} / {medians['scalable']:.1f})"
     )
-    return dict(
+    return CaseTimes(
         ms=ours,
         uniform=uniform,
         scalable=scalable,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.core
 import jaxlie
 import numpy as np
 
@@ -81,3 +82,6 @@ def check_rigid(T, name: str, batch_ndim: int | None = None, tol: float = 1e-3) 
     if isinstance(T, jaxlie.SE3):
         return T
     return jaxlie.SE3.from_matrix(matrix)
+
+
+__all__ = ["as_float_array", "as_vector3", "check_rigid", "is_traced", "require"]

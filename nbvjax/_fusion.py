@@ -435,3 +435,21 @@ def mark_inside(volume, occluder, chunk: int = 32):
         return rule(lambda: (i, j, k), lambda: (sdf, weight, empty))
 
     return jax.lax.map(slab, (jnp.arange(nx, dtype=jnp.float32), volume.sdf, volume.weight, volume.empty))
+
+
+__all__ = [
+    "BEHIND_VOXELS",
+    "BRICK",
+    "CELL",
+    "SPARSE_LEVELS",
+    "THIN_WALL_SIGMAS",
+    "FrameTables",
+    "behind_band",
+    "brick_sparse_supported",
+    "classify_bricks",
+    "fuse_bricks",
+    "fuse_dense",
+    "mark_inside",
+    "project",
+    "update_voxels",
+]

@@ -10,6 +10,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
 from nbvjax._checks import require
@@ -47,7 +48,7 @@ class Intrinsics(eqx.Module):
         return cls(525.0, 525.0, 319.5, 239.5, 640, 480)
 
     @classmethod
-    def from_matrix(cls, K, width: int, height: int) -> Intrinsics:
+    def from_matrix(cls, K: Float[ArrayLike, "3 3"], width: int, height: int) -> Intrinsics:
         """From a 3×3 camera matrix K."""
         K = np.asarray(K, dtype=np.float64)
         require(K.shape == (3, 3), f"K must have shape (3, 3), got {K.shape}")
@@ -103,11 +104,11 @@ def project(
 
 
 def look_at(
-    direction: Float[Array, "*batch 3"],
-    roll: Float[Array, " *batch"] | float,
-    distance: Float[Array, " *batch"] | float,
-    target: Float[Array, "*batch 3"] | None = None,
-    up: Float[Array, 3] | None = None,
+    direction: Float[ArrayLike, "*batch 3"],
+    roll: Float[ArrayLike, " *batch"],
+    distance: Float[ArrayLike, " *batch"],
+    target: Float[ArrayLike, "*batch 3"] | None = None,
+    up: Float[ArrayLike, 3] | None = None,
 ) -> jaxlie.SE3:
     """Camera pose ``T_frame_cam`` looking along ``direction`` at ``target`` from ``distance`` metres.
 
@@ -133,3 +134,6 @@ def look_at(
     distance = jnp.asarray(distance, jnp.float32)[..., None]
     position = target - distance * z_axis
     return jaxlie.SE3.from_rotation_and_translation(R, jnp.broadcast_to(position, z_axis.shape))
+
+
+__all__ = ["Intrinsics", "look_at", "pixel_centers", "pixel_rays", "project"]

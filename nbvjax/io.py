@@ -31,3 +31,6 @@ def read_pose_txt(path: str | Path) -> np.ndarray:
     pose = np.loadtxt(path, dtype=np.float64)
     require(pose.shape == (4, 4), f"{str(path)!r} does not hold a 4x4 matrix (got shape {pose.shape})")
     return pose
+
+
+__all__ = ["read_depth_png", "read_pose_txt"]

@@ -8,11 +8,13 @@ camera +x. Noise model: Nguyen, Izadi & Lovell (3DIMPVT 2012), see shared/facts.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 
 from nbvjax._checks import as_float_array, is_traced, require
@@ -82,49 +84,49 @@ class DepthSensor(eqx.Module):
         return cls(intrinsics if intrinsics is not None else Intrinsics.primesense(), **overrides)
 
     # --- noise model -------------------------------------------------------------------------------
-    def axial_sigma(self, z: Float[Array, "*b"], theta: Float[Array, "*b"] | float = 0.0) -> Float[Array, "*b"]:
+    def axial_sigma(self, z: Float[ArrayLike, "*b"], theta: Float[ArrayLike, "*b"] = 0.0) -> Float[Any, "*b"]:
         """Axial standard deviation (m) at z-depth ``z`` (m) and incidence angle ``theta`` (rad).
 
         ``theta`` is clipped to ``max_incidence`` so the model stays finite. NumPy inputs give a NumPy
         result in their own dtype (the simulator's path); anything else gives a JAX array.
         """
         xp = _array_module(z, theta)
-        z = xp.maximum(xp.asarray(z), 1e-3)
-        theta = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
-        grazing = theta**2 / (np.pi / 2 - theta) ** 2
-        return self.axial_c0 + self.axial_c1 * (z - self.axial_z0) ** 2 + self.axial_c2 / xp.sqrt(z) * grazing
+        z_m = xp.maximum(xp.asarray(z), 1e-3)
+        th = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
+        grazing = th**2 / (np.pi / 2 - th) ** 2
+        return self.axial_c0 + self.axial_c1 * (z_m - self.axial_z0) ** 2 + self.axial_c2 / xp.sqrt(z_m) * grazing
 
-    def lateral_sigma_px(self, theta: Float[Array, "*b"] | float) -> Float[Array, "*b"]:
+    def lateral_sigma_px(self, theta: Float[ArrayLike, "*b"]) -> Float[Any, "*b"]:
         """Lateral standard deviation in pixels at incidence ``theta`` (rad), clipped to ``max_incidence``;
         NumPy in, NumPy out, as ``axial_sigma``."""
         xp = _array_module(theta)
-        theta = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
-        return self.lateral_l0 + self.lateral_l1 * theta / (np.pi / 2 - theta)
+        th = xp.clip(xp.asarray(theta), 0.0, self.max_incidence)
+        return self.lateral_l0 + self.lateral_l1 * th / (np.pi / 2 - th)
 
     def in_range(self, z: Float[Array, "*b"]) -> Bool[Array, "*b"]:
         return (z >= self.min_range) & (z <= self.max_range)
 
     # --- whole depth images ------------------------------------------------------------------------
-    def check_depth(self, depth, name: str = "depth") -> None:
+    def check_depth(self, depth: ArrayLike, name: str = "depth") -> None:
         """Raise ValueError unless ``depth`` is a floating (H, W) image matching the intrinsics."""
         shape = (self.intrinsics.height, self.intrinsics.width)
         as_float_array(depth, name, shape)
 
-    def measurement_variance(self, depth: Float[Array, "h w"]) -> Float[Array, "h w"]:
+    def measurement_variance(self, depth: Float[ArrayLike, "h w"]) -> Float[Array, "h w"]:
         """Per-pixel variance (m^2) of each depth measurement along its line of sight; inf where invalid.
 
         The incidence angle comes from normals estimated from depth gradients; pixels within
         ``edge_ramp_px`` of a depth discontinuity get up to ``edge_variance_scale`` times the variance.
         """
         self.check_depth(depth)
-        return _measurement_variance(self, jnp.asarray(depth, jnp.float32))
+        return depth_variance(self, jnp.asarray(depth, jnp.float32))
 
-    def valid_mask(self, depth: Float[Array, "h w"]) -> Bool[Array, "h w"]:
+    def valid_mask(self, depth: Float[ArrayLike, "h w"]) -> Bool[Array, "h w"]:
         """Pixels holding a usable measurement: finite, positive and within the range limits."""
         depth = jnp.asarray(depth)
         return jnp.isfinite(depth) & (depth > 0) & self.in_range(jnp.where(jnp.isfinite(depth), depth, 0.0))
 
-    def normals(self, depth: Float[Array, "h w"]) -> tuple[Float[Array, "h w 3"], Float[Array, "h w"]]:
+    def normals(self, depth: Float[ArrayLike, "h w"]) -> tuple[Float[Array, "h w 3"], Float[Array, "h w"]]:
         """Unit surface normals (camera frame, facing the camera) and incidence angles (rad) per pixel."""
         self.check_depth(depth)
         return _normals_and_incidence(self, jnp.asarray(depth, jnp.float32))
@@ -275,8 +277,9 @@ def _ramp_factor(sensor: DepthSensor, closeness):
     return 1.0 + (sensor.edge_variance_scale - 1.0) * closeness / (sensor.edge_ramp_px + 1)
 
 
-def _measurement_variance(sensor: DepthSensor, depth):
-    """sigma_z(z, theta)^2 times the edge factor per pixel (m^2), inf where invalid.
+def depth_variance(sensor: DepthSensor, depth: Float[Array, "h w"]) -> Float[Array, "h w"]:
+    """sigma_z(z, theta)^2 times the edge factor per pixel (m^2), inf where invalid: the unchecked, jit-side
+    kernel of ``DepthSensor.measurement_variance`` (``depth`` a float32 z-depth image, any invalid values).
 
     Gradients and edges come from one pass over the image grown by ``edge_ramp_px`` pixels (invalid
     there), reading shifted slices of a single padded copy, so the edge ramp needs no further padding.
@@ -295,3 +298,6 @@ def _measurement_variance(sensor: DepthSensor, depth):
     sigma = sensor.axial_sigma(jnp.where(valid, depth, 1.0), _acos01(cos_theta))
     factor = _ramp_factor(sensor, _edge_closeness(edge, ramp, jnp.any(valid)))
     return jnp.where(valid, sigma**2 * factor, jnp.inf)
+
+
+__all__ = ["DepthSensor", "depth_variance"]

@@ -22,20 +22,23 @@ marked empty (Sec. IV, Fig. 3(c)).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float, Int8
 
 from nbvjax import _fusion
 from nbvjax._checks import as_float_array, as_vector3, check_rigid, is_traced, require
 from nbvjax.camera import pixel_rays
 from nbvjax.geometry import Occluder
-from nbvjax.sensor import DepthSensor, _measurement_variance
+from nbvjax.sensor import DepthSensor, depth_variance
 
 UNKNOWN, EMPTY, OBSERVED = 0, 1, 2
 _FORMAT = "nbvjax.Volume/1"
@@ -52,7 +55,13 @@ class Volume(eqx.Module):
     truncation: float = eqx.field(static=True)
 
     @classmethod
-    def create(cls, lower, upper, voxel_size: float, truncation: float | None = None) -> Volume:
+    def create(
+        cls,
+        lower: Float[ArrayLike, 3] | Sequence[float],
+        upper: Float[ArrayLike, 3] | Sequence[float],
+        voxel_size: float,
+        truncation: float | None = None,
+    ) -> Volume:
         """An all-unknown volume covering the box ``lower``–``upper`` (object frame, metres).
 
         ``truncation`` (mu, metres) defaults to 4 voxels. The grid has ceil((upper - lower) / voxel_size)
@@ -81,7 +90,7 @@ class Volume(eqx.Module):
     # --- derived quantities -----------------------------------------------------------------------
     @property
     def shape(self) -> tuple[int, int, int]:
-        return tuple(self.sdf.shape)
+        return cast(tuple[int, int, int], tuple(self.sdf.shape))
 
     @property
     def upper(self) -> Float[Array, 3]:
@@ -146,8 +155,8 @@ def _voxel_centers(lower, shape, voxel_size):
 # --- public operations ------------------------------------------------------------------------------
 def integrate(
     volume: Volume,
-    depth: Float[Array, "h w"],
-    T_obj_cam,
+    depth: Float[ArrayLike, "h w"],
+    T_obj_cam: Float[ArrayLike, "4 4"] | jaxlie.SE3,
     sensor: DepthSensor,
     occluder: Occluder | None = None,
     t_hand: float = 0.01,
@@ -185,8 +194,8 @@ def integrate(
 
 def integrate_frames(
     volume: Volume,
-    depths: Float[Array, "n h w"],
-    T_obj_cams,
+    depths: Float[ArrayLike, "n h w"],
+    T_obj_cams: Float[ArrayLike, "n 4 4"] | jaxlie.SE3,
     sensor: DepthSensor,
     occluders: Occluder | None = None,
     t_hand: float = 0.01,
@@ -209,7 +218,9 @@ def integrate_frames(
     )
 
 
-def carve(volume: Volume, depth: Float[Array, "h w"], T_obj_cam, sensor: DepthSensor) -> Volume:
+def carve(
+    volume: Volume, depth: Float[ArrayLike, "h w"], T_obj_cam: Float[ArrayLike, "4 4"] | jaxlie.SE3, sensor: DepthSensor
+) -> Volume:
     """Mark voxels in front of the measurements empty without adding signed distances (all pixels
     treated as hand measurements)."""
     _check_frame_inputs(volume, sensor, depth, T_obj_cam, None, 0.0, batched=False)
@@ -250,11 +261,13 @@ def _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched: boo
 
 
 # --- jitted kernels ---------------------------------------------------------------------------------
-def _pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder, t_hand):
-    """Per pixel: cleaned depth, validity, variance, and whether the measurement is near the hand."""
+def pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder: Occluder | None, t_hand):
+    """Per pixel of a float32 depth image (jit-side, unchecked): the cleaned depth (0 where invalid), validity,
+    measurement variance (m^2, inf where invalid) and whether the measured point lies within ``t_hand`` (m) of
+    ``occluder`` (object frame; all False without one), i.e. only carves."""
     valid = sensor.valid_mask(depth)
     depth = jnp.where(valid, depth, 0.0)
-    variance = _measurement_variance(sensor, depth)
+    variance = depth_variance(sensor, depth)
     if occluder is None:
         near_hand = jnp.zeros_like(valid)
     else:
@@ -286,7 +299,7 @@ def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:
 
 
 def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls):
-    depth, valid, variance, near_hand = _pixel_data(sensor, depth, T_obj_cam, occluder, t_hand)
+    depth, valid, variance, near_hand = pixel_data(sensor, depth, T_obj_cam, occluder, t_hand)
     volume = _fuse(volume, sensor, T_obj_cam, depth, valid, variance, near_hand, thin_walls)
     if occluder is not None and mark_occluder_empty:
         volume = _mark_empty_kernel(volume, occluder)
@@ -310,10 +323,23 @@ def _integrate_frames_jit(volume, depths, T_obj_cams, sensor, occluders, t_hand,
 
 @eqx.filter_jit
 def _carve_jit(volume, depth, T_obj_cam, sensor):
-    depth, valid, variance, _ = _pixel_data(sensor, depth, T_obj_cam, None, 0.0)
+    depth, valid, variance, _ = pixel_data(sensor, depth, T_obj_cam, None, 0.0)
     return _fuse(volume, sensor, T_obj_cam, depth, valid, variance, valid)
 
 
 @eqx.filter_jit
 def _mark_empty_jit(volume, occluder):
     return _mark_empty_kernel(volume, occluder)
+
+
+__all__ = [
+    "EMPTY",
+    "OBSERVED",
+    "UNKNOWN",
+    "Volume",
+    "carve",
+    "integrate",
+    "integrate_frames",
+    "mark_empty",
+    "pixel_data",
+]

@@ -58,3 +58,6 @@ def fibonacci_directions(n):
     phi = np.arccos(1 - 2 * i / n)
     theta = np.pi * (1 + 5**0.5) * i
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1)
+
+
+__all__ = ["camera_rays", "fibonacci_directions", "look_at_matrix", "sphere_depth"]

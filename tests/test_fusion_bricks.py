@@ -8,7 +8,7 @@ import pytest
 from analytic import fibonacci_directions, look_at_matrix, sphere_depth
 
 from nbvjax import DepthSensor, Volume, _fusion
-from nbvjax.volume import _pixel_data
+from nbvjax.volume import pixel_data
 
 SENSOR = DepthSensor.primesense()
 
@@ -25,7 +25,7 @@ def frame(direction, distance, holes_seed=None):
 
 def tables_for(depth, T, vol, carve_only_rows=None):
     Tj = jaxlie.SE3.from_matrix(jnp.asarray(T))
-    depth, valid, variance, near = _pixel_data(SENSOR, jnp.asarray(depth), Tj, None, 0.0)
+    depth, valid, variance, near = pixel_data(SENSOR, jnp.asarray(depth), Tj, None, 0.0)
     if carve_only_rows is not None:
         near = near.at[carve_only_rows].set(valid[carve_only_rows])
     behind = _fusion.behind_band(variance, vol.voxel_size, vol.truncation)

@@ -105,6 +105,7 @@ def test_robot_occluder_rays_match_trimesh_ray_casting():
     q = jnp.asarray(wam_default_configuration(robot), jnp.float32)
     occ = manipulator_occluder(robot, q)
     mesh = occluder_mesh(occ, sections=256)
+    assert mesh is not None  # the occluder has parts
     rng = np.random.default_rng(3)
     centre = np.asarray(mesh.bounding_box.centroid)
     o = centre + rng.normal(size=(800, 3)) * 0.05 + np.array([0.0, 0.0, 0.8])  # from above, as a camera

@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from nbvjax import Robot, forward_kinematics
 from nbvjax.kinematics import jacobian, solve_ik, trajectory_time
-from nbvjax.kinematics._chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
-from nbvjax.kinematics._linsolve import cholesky_solve
+from nbvjax.kinematics.chain import chain_constants, chain_fk_jacobian, so3_left_jacobian_inverse, so3_log
 from nbvjax.kinematics.ik import IKLevenbergMarquardt
+from nbvjax.kinematics.linsolve import cholesky_solve
 from nbvjax.robots import WAM_ARM_JOINTS, wam_bhand_urdf_path
 
 DATA = Path(__file__).parent / "data"
@@ -82,7 +82,8 @@ def test_unrolled_chain_matches_fk_and_jacobian(path, link):
 
 
 def test_so3_log_jacobian_and_cholesky():
-    rots = Rotation.random(500, random_state=4)
+    # SciPy 1.17 still takes the legacy random_state (a RandomState seed) at runtime; its signature lists rng only.
+    rots = Rotation.random(500, random_state=4)  # pyright: ignore[reportCallIssue]
     vec = rots.as_rotvec()
     vec[:5] *= 1e-5  # near identity
     vec[5:10] *= (np.pi - 1e-4) / np.linalg.norm(vec[5:10], axis=1, keepdims=True)  # near pi

@@ -200,7 +200,7 @@ def test_integrate_frames_equals_sequential_integrate():
 
 
 def test_pose_as_jaxlie_se3_equals_matrix():
-    T = view([0.3, 0.2, 0.9] / np.linalg.norm([0.3, 0.2, 0.9]))
+    T = view(np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9]))
     depth = sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32)
     a = integrate(sphere_volume(), depth, T, SENSOR)
     b = integrate(sphere_volume(), depth, jaxlie.SE3.from_matrix(jnp.asarray(T, jnp.float32)), SENSOR)
@@ -248,10 +248,11 @@ def test_bad_inputs_raise_clear_errors():
     nan_pose[0, 3] = np.nan
     with pytest.raises(ValueError, match="T_obj_cam must be finite"):
         integrate(vol, depth, nan_pose, SENSOR)
+    # Wrong argument types on purpose below (the ValueError is the test).
     with pytest.raises(ValueError, match="sensor must be a DepthSensor"):
-        integrate(vol, depth, T, None)
+        integrate(vol, depth, T, None)  # pyright: ignore[reportArgumentType]
     with pytest.raises(ValueError, match="occluder must be an Occluder"):
-        integrate(vol, depth, T, SENSOR, occluder="hand")
+        integrate(vol, depth, T, SENSOR, occluder="hand")  # pyright: ignore[reportArgumentType]
     with pytest.raises(ValueError, match="t_hand"):
         integrate(vol, depth, T, SENSOR, FINGER, t_hand=-1.0)
     with pytest.raises(ValueError, match="T_obj_cams must have one pose per frame"):

@@ -10,7 +10,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-from jaxtyping import Array, Float
+from jax.typing import ArrayLike
+from jaxtyping import Float
 
 from nbvjax.geometry.primitives import Boxes, Capsules, Occluder
 from nbvjax.kinematics.fk import check_q, fk_se3
@@ -21,7 +22,7 @@ HAND_AND_WRIST_LINKS = HAND_LINKS + WRIST_LINKS
 
 
 def manipulator_occluder(
-    robot: Robot, q: Float[Array, " dof"], links: tuple[str, ...] = HAND_AND_WRIST_LINKS
+    robot: Robot, q: Float[ArrayLike, " dof"], links: tuple[str, ...] = HAND_AND_WRIST_LINKS
 ) -> Occluder:
     """Occluder (capsules + boxes) of ``links`` at configuration ``q`` ``(dof,)``, in the root frame.
 
@@ -53,3 +54,6 @@ def manipulator_occluder(
             robot.box_half_extents[box].astype(q.dtype),
         )
     return Occluder.from_parts(capsules, boxes)
+
+
+__all__ = ["HAND_AND_WRIST_LINKS", "manipulator_occluder"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 from jaxtyping import Array, Float
 
 _BIG = 1e6  # metres; the distance reported for an occluder with no parts
@@ -60,7 +61,7 @@ class Occluder(eqx.Module):
             boxes if boxes is not None else Boxes.empty(),
         )
 
-    def signed_distance(self, points: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+    def signed_distance(self, points: Float[Array | np.ndarray, "*batch 3"]) -> Float[Array, " *batch"]:
         """Signed distance (m) from ``points`` to the union of all parts."""
         return jnp.minimum(
             capsule_signed_distance(self.capsules, points),
@@ -73,7 +74,9 @@ def _components(points):
     return tuple(points[..., c, None] for c in range(3))
 
 
-def capsule_signed_distance(capsules: Capsules, points: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+def capsule_signed_distance(
+    capsules: Capsules, points: Float[Array | np.ndarray, "*batch 3"]
+) -> Float[Array, " *batch"]:
     """Signed distance (m) from each point to the nearest of the capsules; +1e6 when there are none.
 
     Written per coordinate (no trailing axis of 3), which XLA vectorises far better.
@@ -97,10 +100,11 @@ def capsule_signed_distance(capsules: Capsules, points: Float[Array, "*batch 3"]
         ex, ey, ez = dx - t * ux, dy - t * uy, dz - t * uz
         d = jnp.sqrt(ex * ex + ey * ey + ez * ez) - index(capsules.radius, i)
         best = d if best is None else jnp.minimum(best, d)
+    assert best is not None  # the loop ran at least once: count > 0
     return best if capsules.count <= _UNROLL else jnp.min(best, axis=-1)
 
 
-def box_signed_distance(boxes: Boxes, points: Float[Array, "*batch 3"]) -> Float[Array, " *batch"]:
+def box_signed_distance(boxes: Boxes, points: Float[Array | np.ndarray, "*batch 3"]) -> Float[Array, " *batch"]:
     """Exact signed distance (m) from each point to the nearest oriented box; +1e6 when there are none."""
     if boxes.count == 0:
         return jnp.full(points.shape[:-1], _BIG, points.dtype)
@@ -122,3 +126,6 @@ def transform_occluder(T_new_old: jaxlie.SE3, occluder: Occluder) -> Occluder:
     boxes = occluder.boxes
     moved_T = jnp.einsum("ij,kjl->kil", T_new_old.as_matrix(), boxes.T_frame_box)
     return Occluder(moved_caps, Boxes(moved_T, boxes.half_extents))
+
+
+__all__ = ["Boxes", "Capsules", "Occluder", "box_signed_distance", "capsule_signed_distance", "transform_occluder"]

@@ -116,4 +116,4 @@ def occluder_is_empty(occluder: Occluder | None) -> bool:
     return occluder is None or (occluder.capsules.count == 0 and occluder.boxes.count == 0)
 
 
-__all__ = ["occluder_is_empty", "ray_boxes", "ray_capsules", "ray_occluder"]
+__all__ = ["MIN_AXIS2", "capsule_entry", "occluder_is_empty", "ray_boxes", "ray_capsules", "ray_occluder"]

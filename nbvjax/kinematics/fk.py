@@ -10,22 +10,25 @@ from __future__ import annotations
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
 from nbvjax._checks import as_float_array, require
-from nbvjax.kinematics.robot import PRISMATIC, REVOLUTE, Robot
+from nbvjax.kinematics.joint_types import PRISMATIC, REVOLUTE
+from nbvjax.kinematics.robot import Robot
 
 
-def check_q(robot: Robot, q, name: str = "q"):
+def check_q(robot: Robot, q: ArrayLike, name: str = "q") -> Array:
     """Validate a joint vector ``(..., robot.num_joints)`` of floats; return it as a jnp array."""
     if not isinstance(robot, Robot):
         raise ValueError(f"robot must be an nbvjax.Robot, got {type(robot).__name__}")
-    q = as_float_array(q, name)
+    q_arr = jnp.asarray(as_float_array(q, name))
+    n = robot.num_joints
     require(
-        q.ndim >= 1 and q.shape[-1] == robot.num_joints,
-        f"{name} must have shape (..., {robot.num_joints}) for joints {list(robot.joint_names)}, got {tuple(q.shape)}",
+        q_arr.ndim >= 1 and q_arr.shape[-1] == n,
+        f"{name} must have shape (..., {n}) for joints {list(robot.joint_names)}, got {tuple(q_arr.shape)}",
     )
-    return jnp.asarray(q)
+    return q_arr
 
 
 def joint_values(robot: Robot, q: Float[Array, "*batch dof"], links=None) -> Float[Array, "*batch n"]:
@@ -55,7 +58,7 @@ def local_transforms(robot: Robot, q: Float[Array, "*batch dof"], links=None) ->
     return origin @ motion
 
 
-def forward_kinematics(robot: Robot, q: Float[Array, "*batch dof"]) -> Float[Array, "*batch links 4 4"]:
+def forward_kinematics(robot: Robot, q: Float[ArrayLike, "*batch dof"]) -> Float[Array, "*batch links 4 4"]:
     """Poses ``T_root_link`` (metres) of all links in ``robot.link_names`` order, ``(..., n_links, 4, 4)``.
 
     Pure and differentiable: works under ``jit``, ``vmap`` and ``grad``. Raises ValueError for a q whose
@@ -82,7 +85,7 @@ def chain_pose(robot: Robot, q: Float[Array, "*batch dof"], chain: tuple[int, ..
     """``T_root_link`` of the last link of ``chain`` (a root-to-link index path), composing only that path."""
     links = tuple(chain[1:])
     if not links:
-        return jaxlie.SE3.identity(q.shape[:-1], dtype=q.dtype)
+        return jaxlie.SE3(jnp.zeros(q.shape[:-1] + (7,), q.dtype).at[..., 0].set(1.0))  # identity in q's dtype
     local = local_transforms(robot, q, links)
     T = jaxlie.SE3(local.wxyz_xyz[..., 0, :])
     for k in range(1, len(links)):
@@ -90,7 +93,9 @@ def chain_pose(robot: Robot, q: Float[Array, "*batch dof"], chain: tuple[int, ..
     return T
 
 
-def link_poses(robot: Robot, q, links, relative_to: str | None = None) -> Float[Array, "*batch k 4 4"]:
+def link_poses(
+    robot: Robot, q: Float[ArrayLike, "*batch dof"], links, relative_to: str | None = None
+) -> Float[Array, "*batch k 4 4"]:
     """Poses of the named ``links``, ``(..., k, 4, 4)``: ``T_root_link``, or ``T_ref_link`` with ``relative_to``."""
     q = check_q(robot, q)
     if isinstance(links, str):
@@ -105,7 +110,7 @@ def link_poses(robot: Robot, q, links, relative_to: str | None = None) -> Float[
     return sel.as_matrix()
 
 
-def jacobian(robot: Robot, q: Float[Array, "*batch dof"], link: str) -> Float[Array, "*batch 6 dof"]:
+def jacobian(robot: Robot, q: Float[ArrayLike, "*batch dof"], link: str) -> Float[Array, "*batch 6 dof"]:
     """Geometric Jacobian of ``link``'s origin in the root frame, ``(..., 6, dof)``.
 
     Rows 0-2: linear velocity (m/s per unit joint rate) of the link origin; rows 3-5: angular velocity
@@ -132,3 +137,15 @@ def jacobian(robot: Robot, q: Float[Array, "*batch dof"], link: str) -> Float[Ar
     qi = np.array([robot.link_q_index[i] for i in moving], dtype=np.int32)
     J = J.at[..., :, qi].add(jnp.swapaxes(cols, -1, -2))
     return J
+
+
+__all__ = [
+    "chain_pose",
+    "check_q",
+    "fk_se3",
+    "forward_kinematics",
+    "jacobian",
+    "joint_values",
+    "link_poses",
+    "local_transforms",
+]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
 from nbvjax._checks import as_float_array
@@ -27,7 +28,7 @@ BH_FINGER_LINKS = (
 )
 
 
-def set_joints(robot: Robot, q: Float[Array, "*batch dof"], names, values) -> Float[Array, "*batch dof"]:
+def set_joints(robot: Robot, q: Float[ArrayLike, "*batch dof"], names, values: ArrayLike) -> Float[Array, "*batch dof"]:
     """Return q with the actuated joints ``names`` set to ``values`` (``(..., len(names))``, broadcast)."""
     q = check_q(robot, q)
     if isinstance(names, str):
@@ -45,9 +46,9 @@ def set_joints(robot: Robot, q: Float[Array, "*batch dof"], names, values) -> Fl
 
 def finger_poses(
     robot: Robot,
-    q: Float[Array, "*batch dof"],
-    proximal: Float[Array, "*batch 3"] | float,
-    spread: Float[Array, " *batch"] | float | None = None,
+    q: Float[ArrayLike, "*batch dof"],
+    proximal: Float[ArrayLike, "*batch 3"],
+    spread: Float[ArrayLike, " *batch"] | None = None,
     *,
     links: tuple[str, ...] = BH_FINGER_LINKS,
     relative_to: str = "bhand_palm",
@@ -65,3 +66,6 @@ def finger_poses(
         s = jnp.asarray(as_float_array(spread, "spread"), q.dtype)
         q = set_joints(robot, q, (spread_joint,), s[..., None])
     return link_poses(robot, q, links, relative_to=relative_to)
+
+
+__all__ = ["BH_FINGER_LINKS", "BH_PROXIMAL", "BH_SPREAD", "finger_poses", "set_joints"]

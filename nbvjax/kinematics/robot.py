@@ -10,15 +10,13 @@ mimic joint points at its source). Fixed joints have ``q_index = -1``. Units: me
 
 from __future__ import annotations
 
-import math
-
 import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 from jaxtyping import Array, Float
 
-FIXED, REVOLUTE, PRISMATIC = 0, 1, 2
-_TYPES = {"fixed": FIXED, "revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
+from nbvjax.kinematics.joint_types import FIXED, PRISMATIC, REVOLUTE
+from nbvjax.kinematics.urdf import parse_urdf
 
 
 class Robot(eqx.Module):
@@ -97,7 +95,7 @@ class Robot(eqx.Module):
         return tuple(tuple(level) for level in levels)
 
     @classmethod
-    def from_urdf(cls, path, dtype=np.float32) -> Robot:
+    def from_urdf(cls, path, dtype: DTypeLike = np.float32) -> Robot:
         """Load a URDF file (or an already loaded ``yourdfpy.URDF``) into a ``Robot``.
 
         Supports revolute, continuous, prismatic, fixed and mimic joints; mesh files named in the URDF are
@@ -106,23 +104,13 @@ class Robot(eqx.Module):
         collision meshes are ignored. Raises ValueError for a missing or malformed file or an unsupported
         joint type (floating, planar).
         """
-        from nbvjax.kinematics._urdf import parse_urdf
-
-        return parse_urdf(cls, path, dtype)
+        return cls(**parse_urdf(path, dtype))
 
     def __repr__(self) -> str:
         return (
             f"Robot({self.name!r}, links={self.num_links}, actuated={self.num_joints}, "
             f"capsules={len(self.capsule_link)}, boxes={len(self.box_link)})"
         )
-
-
-def finite_or_inf(value, default: float) -> float:
-    return default if value is None or not math.isfinite(float(value)) else float(value)
-
-
-def as_arrays(dtype, **arrays):
-    return {k: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype) for k, v in arrays.items()}
 
 
 __all__ = ["FIXED", "PRISMATIC", "REVOLUTE", "Robot"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Float
 
 from nbvjax._checks import require
@@ -13,11 +14,11 @@ from nbvjax.kinematics.robot import Robot
 
 def trajectory_time(
     robot: Robot,
-    q_from: Float[Array, "*batch dof"],
-    q_to: Float[Array, "*batch dof"],
+    q_from: Float[ArrayLike, "*batch dof"],
+    q_to: Float[ArrayLike, "*batch dof"],
     *,
     joints: tuple[str, ...] | None = None,
-    acceleration_limit: float | Float[Array, " dof"] | None = None,
+    acceleration_limit: float | Float[ArrayLike, " dof"] | None = None,
 ) -> Float[Array, " *batch"]:
     """Seconds to move from ``q_from`` to ``q_to`` with all joints synchronised (max over joints).
 
@@ -51,3 +52,6 @@ def trajectory_time(
     if robot.num_joints == 0:
         return jnp.zeros(t.shape[:-1], dtype)
     return jnp.max(t, axis=-1)
+
+
+__all__ = ["trajectory_time"]

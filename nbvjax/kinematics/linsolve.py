@@ -32,3 +32,6 @@ def cholesky_solve(M, b):
     for i in reversed(range(n)):
         x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros((), M.dtype))) / L[i][i]
     return jnp.stack(x)
+
+
+__all__ = ["cholesky_solve"]

@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nbvjax.kinematics.robot import PRISMATIC, REVOLUTE, Robot
+from nbvjax.kinematics.joint_types import PRISMATIC, REVOLUTE
+from nbvjax.kinematics.robot import Robot
 
 
 def _skew(a):
@@ -140,3 +141,6 @@ def so3_left_jacobian_inverse(w):
     c2 = jnp.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / (t * t) - (1.0 + jnp.cos(t)) / (2.0 * t * jnp.sin(t)))
     K = _skew(w)
     return jnp.eye(3, dtype=dtype) - 0.5 * K + c2 * (K @ K)
+
+
+__all__ = ["chain_constants", "chain_fk_jacobian", "so3_left_jacobian_inverse", "so3_log"]
