@@ -17,19 +17,59 @@ from jaxtyping import Array, Bool, Float
 from nbvjax._checks import as_float_array, require
 from nbvjax.camera import look_at
 
+__all__ = [
+    "DEFAULT_RANGE",
+    "DEFAULT_RANGES",
+    "T_THETA",
+    "angular_filter",
+    "candidate_poses",
+    "fibonacci_directions",
+    "fibonacci_lattice",
+    "rolls",
+    "viewing_directions",
+]
+
 T_THETA = math.radians(10.0)  # the paper's angular threshold to used views
 DEFAULT_RANGE = 0.7  # m
 DEFAULT_RANGES = (0.7, 0.8, 0.9, 0.6, 1.0)  # m: 0.7 first, then fallbacks used when IK fails at 0.7
 
 
-def fibonacci_directions(n: int) -> Float[Array, "n 3"]:
-    """``n`` near-uniform unit vectors on the sphere (Fibonacci lattice), float32."""
+def fibonacci_lattice(n: int, z_max: float = 1.0, *, start: str = "north") -> np.ndarray:
+    """``n`` near-uniform unit vectors (float64, (n, 3)) on a Fibonacci (golden-angle spiral) lattice over
+    the part of the unit sphere with z <= ``z_max`` (in (-1, 1]; 1: the whole sphere), equal areas per point.
+
+    Point k (i = k + 1/2) lies at height z_i, spaced evenly in z over [-1, z_max], and turns by the golden
+    angle pi (3 - sqrt 5) about the z axis from the one before. ``start`` picks the orientation:
+
+    * ``"north"``: from the top (z = z_max) down to z = -1; azimuth pi (1 + sqrt 5) i (= -golden angle i
+      modulo 2 pi), computed through the polar angle arccos(z_i). The view lattice
+      (:func:`fibonacci_directions`).
+    * ``"south"``: from z = -1 up to z_max; azimuth golden angle i, the radius sqrt(1 - z_i^2) computed
+      directly. The grasp planner's approach lattice (``nbvjax.grasps``).
+
+    For the same ``n`` and ``z_max`` = 1 the two are mirror images of each other (a half turn about the x
+    axis: (x, y, z) -> (x, -y, -z)) up to rounding: each keeps its own arithmetic so that the directions
+    it has always returned stay the same bit for bit (the north form through cos(arccos z) differs from
+    the direct z in the last bit for about 0.1 % of the points).
+    """
     require(isinstance(n, (int, np.integer)) and n >= 0, f"n must be a non-negative int, got {n!r}")
+    require(-1.0 < z_max <= 1.0, f"z_max must be in (-1, 1], got {z_max}")
+    require(start in ("north", "south"), f"start must be 'north' or 'south', got {start!r}")
     i = np.arange(n, dtype=np.float64) + 0.5
-    phi = np.arccos(1.0 - 2.0 * i / max(n, 1))
-    theta = np.pi * (1.0 + 5.0**0.5) * i
-    out = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=-1)
-    return jnp.asarray(out.reshape(n, 3), jnp.float32)
+    if start == "north":
+        polar = np.arccos(z_max - (z_max + 1.0) * i / max(n, 1))
+        azimuth = np.pi * (1.0 + 5.0**0.5) * i
+        z, r = np.cos(polar), np.sin(polar)
+    else:
+        z = -1.0 + (z_max + 1.0) * i / max(n, 1)
+        azimuth = i * math.pi * (3.0 - math.sqrt(5.0))
+        r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    return np.stack([r * np.cos(azimuth), r * np.sin(azimuth), z], axis=-1).reshape(n, 3)
+
+
+def fibonacci_directions(n: int) -> Float[Array, "n 3"]:
+    """``n`` near-uniform unit vectors on the whole sphere, float32: :func:`fibonacci_lattice` (``"north"``)."""
+    return jnp.asarray(fibonacci_lattice(n), jnp.float32)
 
 
 def viewing_directions(T_obj_cams) -> Float[Array, "n 3"]:

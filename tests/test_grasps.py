@@ -4,6 +4,7 @@ against a brute-force angle scan with exact capsule distances; candidate grasps 
 the initial grasp on rendered depth (approach perpendicular to the true long axis, fingers touching);
 bad inputs raise ValueError naming the argument."""
 
+import functools
 import math
 
 import jax.numpy as jnp
@@ -12,7 +13,7 @@ import pytest
 from analytic import look_at_matrix
 
 from nbvjax import grasps
-from nbvjax._grasp_quality import contact_wrenches, epsilon_from_wrenches, epsilon_quality
+from nbvjax.grasps.quality import contact_wrenches, epsilon_from_wrenches, epsilon_quality
 from nbvjax.kinematics import Robot, forward_kinematics, link_poses
 from nbvjax.robots import HAND_FINGER_JOINTS, wam_bhand_urdf_path, wam_default_configuration
 from nbvjax.sensor import DepthSensor
@@ -329,9 +330,9 @@ def test_candidate_grasps_standoff_grasps_low_objects(wam, box_volume, box_pose)
     rests on it closes its fingers through the table, so only hands backed off from the first contact
     (fingertip grasps) are legal, and they stay above the table."""
     mid = float(box_pose[2, 3])
-    kw = dict(table_z=mid, n_approaches=32, n_rolls=4)
-    assert grasps.candidate_grasps(box_volume, box_pose, wam, None, standoffs=(0.0,), **kw) == []
-    gs = grasps.candidate_grasps(box_volume, box_pose, wam, None, **kw)
+    sunk = functools.partial(grasps.candidate_grasps, table_z=mid, n_approaches=32, n_rolls=4)
+    assert sunk(box_volume, box_pose, wam, None, standoffs=(0.0,)) == []
+    gs = sunk(box_volume, box_pose, wam, None)
     assert len(gs) >= 1
     _assert_above(wam, gs, box_pose, mid)
     palm_low = [hand_in_frame(wam, box_pose @ g.T_obj_hand, g.hand_q)[1][:, 2].min() for g in gs]
@@ -351,6 +352,7 @@ def test_candidate_grasps_reachable(wam, q_home, box_volume, box_pose):
         assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < 2e-3
         assert np.allclose(T[:3, :3], target[:3, :3], atol=2e-2)
         idx = [wam.joint_index(j) for j in HAND_FINGER_JOINTS]
+        assert g.q_arm is not None
         np.testing.assert_allclose(g.q_arm[idx], g.hand_q, atol=1e-6)
 
 
@@ -456,7 +458,8 @@ def test_bad_inputs(wam, q_home, box_volume, box_pose):
     with pytest.raises(ValueError, match="T_world_obj"):
         grasps.candidate_grasps(box_volume, badT, wam, None)
     with pytest.raises(ValueError, match="volume"):
-        grasps.candidate_grasps(Volume.create([-0.1] * 3, [0.1] * 3, 0.01).__class__, box_pose, wam, None)
+        not_a_volume = Volume.create([-0.1] * 3, [0.1] * 3, 0.01).__class__
+        grasps.candidate_grasps(not_a_volume, box_pose, wam, None)  # pyright: ignore[reportArgumentType]
     carved = Volume.create([-0.1] * 3, [0.1] * 3, 0.01)
     carved = Volume(
         carved.lower, carved.sdf, carved.weight, jnp.ones_like(carved.empty), carved.voxel_size, carved.truncation

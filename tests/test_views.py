@@ -5,7 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from nbvjax.views import angular_filter, candidate_poses, fibonacci_directions, rolls, viewing_directions
+from nbvjax.views import (
+    angular_filter,
+    candidate_poses,
+    fibonacci_directions,
+    fibonacci_lattice,
+    rolls,
+    viewing_directions,
+)
 
 
 def test_fibonacci_directions_are_unit_and_spread():
@@ -15,6 +22,23 @@ def test_fibonacci_directions_are_unit_and_spread():
     cos = d @ d.T - 2 * np.eye(200)
     assert np.degrees(np.arccos(cos.max(axis=1))).max() < 20  # every direction has a near neighbour
     assert fibonacci_directions(0).shape == (0, 3)
+
+
+@pytest.mark.parametrize("n", [1, 7, 64, 301])
+def test_fibonacci_lattice_orientations_are_mirror_images(n):
+    """The view lattice (from the north pole) is the grasp lattice (from the south pole) turned half about
+    x, up to rounding; the view directions are the north lattice in float32; z_max caps the south one."""
+    north, south = fibonacci_lattice(n), fibonacci_lattice(n, start="south")
+    assert north.dtype == south.dtype == np.float64
+    np.testing.assert_allclose(north, south * [1.0, -1.0, -1.0], atol=1e-9)
+    np.testing.assert_array_equal(np.asarray(fibonacci_directions(n)), north.astype(np.float32))
+    capped = fibonacci_lattice(n, 0.3, start="south")
+    assert np.allclose(np.linalg.norm(capped, axis=1), 1.0) and capped[:, 2].max() <= 0.3
+    assert np.all(np.diff(capped[:, 2]) > 0) and np.all(np.diff(north[:, 2]) < 0)
+    with pytest.raises(ValueError, match="start"):
+        fibonacci_lattice(n, start="east")
+    with pytest.raises(ValueError, match="z_max"):
+        fibonacci_lattice(n, -1.0)
 
 
 def test_angular_filter_threshold():

@@ -9,7 +9,8 @@ epsilon quality is the radius of the largest origin-centred ball inside the conv
 wrench primitives (Ferrari & Canny 1992, the L1 or "sum of normal forces <= 1" variant); 0 when the
 origin is not strictly inside the hull (no force closure) or the hull is flat in wrench space.
 
-Frames: points, normals and center in one common frame (the object frame in ``nbvjax.grasps``), metres.
+Frames: points, normals and center in one common frame (the object frame in
+:func:`nbvjax.grasps.candidate_grasps`), metres.
 Normals point OUT of the object (the field gradient); the fingers push along minus the normal.
 """
 
@@ -19,6 +20,8 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from nbvjax._checks import require
+
+__all__ = ["contact_wrenches", "epsilon_from_wrenches", "epsilon_quality"]
 
 
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,293 @@
+"""Candidate regrasps on the partial model (paper Sec. IV): :func:`candidate_grasps`.
+
+The paper regrasps with OpenRAVE candidates on the partial mesh; here, on a :class:`~nbvjax.volume.Volume`
+(object frame): approach directions on a Fibonacci lattice (:func:`nbvjax.views.fibonacci_lattice`, from
+the south pole up to ``max_upward``, in the WORLD frame) through the centre of the seen object, rolls
+about the approach axis and hand spreads. Procedure per candidate (all candidates in one jitted, chunked
+``lax.map``, :mod:`nbvjax.grasps.evaluation`): the open hand (spread set, proximal joints at 0) slides
+along the approach line until first contact with the field and backs off by each standoff; the fingers
+close until contact; the grasp is rejected if any hand primitive penetrates the object by more than the
+tolerance, any is below the table top, fewer than two fingers touch, or its epsilon quality is 0 (no
+force closure). Contacts: fingers in contact plus the palm if it touches (the palm contact enters the
+quality, not ``Grasp.contacts``); normals from the field's central-difference gradient; torques about the
+target scaled by the occupied region's radius. The survivors, best quality first, go through batched IK
+(arm joints free, from ``q_rest``, nearest solution to it; the arm's links 3-7 must stay above the table)
+until ``top_k`` are legal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, solve_arm
+from nbvjax.grasps.evaluation import CandidateBatch, EvaluationScene, SearchSteps, evaluate_batch, rank
+from nbvjax.grasps.field import metric_field
+from nbvjax.grasps.hand import HandModel, hand_model, hand_tables
+from nbvjax.grasps.inputs import rigid64, values_in
+from nbvjax.grasps.results import Grasp
+from nbvjax.kinematics import Robot
+from nbvjax.kinematics.fk import check_q
+from nbvjax.robots import BH_SPREAD_MAX
+from nbvjax.views import fibonacci_lattice
+from nbvjax.volume import Volume
+
+__all__ = ["TABLE_Z", "CandidateOptions", "candidate_grasps"]
+
+TABLE_Z = 0.0  # default table-top height (m, world z): the simulator's Table().top_z
+
+
+@dataclass(frozen=True)
+class CandidateOptions:
+    """The keyword arguments of :func:`candidate_grasps` (its defaults are theirs), checked by :meth:`checked`.
+
+    Attributes:
+        table_z: the table top's height (m, world z): the plane no hand primitive may go below.
+        n_approaches: approach directions on a Fibonacci lattice over the sphere in the WORLD frame,
+            restricted to directions whose z component is <= ``max_upward`` (a hand cannot come up
+            through the table), all aimed through the centre of the volume's occupied region (field <= 0).
+        n_rolls: rolls about the approach axis, evenly over 2 pi. spreads: hand spreads tried (rad).
+        standoffs: distances (m, >= 0) the hand backs off along the approach line from its first contact
+            before the fingers close, each a candidate of its own (as OpenRAVE's grasper does). Backing
+            off grasps with the fingertips: on an object lower than the fingers are long, a hand whose
+            palm rests on it closes its fingers through the table.
+        top_k: at most this many grasps are returned. seed: IK seed configurations.
+        mu, torsion: friction coefficient and torsional friction length (m) of the quality measure.
+        penetration_tolerance: largest allowed penetration of any hand primitive into the object (m;
+            ``candidate_grasps``' None: half a voxel). contact_tolerance: a finger within this of the
+            surface touches (m; None: half a voxel).
+        ik_batch, ik_seeds: targets per IK call (fixed, padded: one compilation) and seeds per target.
+        chunk: candidates evaluated per vectorised step (bounds memory).
+    """
+
+    table_z: float
+    n_approaches: int
+    n_rolls: int
+    spreads: tuple[float, ...]
+    standoffs: tuple[float, ...]
+    top_k: int
+    seed: int
+    max_upward: float
+    mu: float
+    torsion: float
+    penetration_tolerance: float
+    contact_tolerance: float
+    ik_batch: int
+    ik_seeds: int
+    chunk: int
+
+    def checked(self) -> CandidateOptions:
+        """These options validated (ValueError naming the argument), counts as ints, sequences as float tuples."""
+        require(np.isfinite(self.table_z), f"table_z must be a finite height (m), got {self.table_z!r}")
+        for name in ("n_approaches", "n_rolls", "top_k", "ik_batch", "ik_seeds", "chunk"):
+            v = getattr(self, name)
+            require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive int, got {v!r}")
+        spreads = values_in(self.spreads, "spreads", BH_SPREAD_MAX, "values in [0, pi] rad")
+        require(
+            self.mu > 0 and self.torsion >= 0,
+            f"mu must be positive and torsion non-negative, got {self.mu}, {self.torsion}",
+        )
+        standoffs = values_in(self.standoffs, "standoffs", 0.2, "distances in [0, 0.2] m")
+        ints = {
+            name: int(getattr(self, name))
+            for name in ("n_approaches", "n_rolls", "top_k", "ik_batch", "ik_seeds", "chunk")
+        }
+        return CandidateOptions(
+            **{
+                **vars(self),
+                **ints,
+                "table_z": float(self.table_z),
+                "spreads": spreads,
+                "standoffs": standoffs,
+            }
+        )
+
+
+@dataclass(frozen=True)
+class _Target:
+    """Where the approach lines aim (object frame): ``center`` (3,) of the seen surface, ``radius`` of the
+    occupied region about it (m), the approach start ``s_max`` (m) and its scan steps ``n_approach``."""
+
+    center: np.ndarray
+    radius: float
+    s_max: float
+    n_approach: int
+
+
+def candidate_grasps(
+    volume: Volume,
+    T_world_obj,
+    robot: Robot,
+    q_rest,
+    *,
+    table_z: float = TABLE_Z,
+    n_approaches: int = 64,
+    n_rolls: int = 4,
+    spreads: tuple[float, ...] = (0.0, math.pi / 3),
+    standoffs: tuple[float, ...] = (0.0, 0.02, 0.04),
+    top_k: int = 10,
+    seed: int = 0,
+    max_upward: float = math.sin(math.radians(20.0)),
+    mu: float = 0.5,
+    torsion: float = 0.005,
+    penetration_tolerance: float | None = None,
+    contact_tolerance: float | None = None,
+    ik_batch: int = IK_BATCH,
+    ik_seeds: int = IK_SEEDS,
+    chunk: int = 64,
+) -> list[Grasp]:
+    """The best ``top_k`` legal BarrettHand grasps on the partial model ``volume``, best first (the
+    procedure: this module's docstring; the keyword arguments: :class:`CandidateOptions`).
+
+    Args:
+        volume: the object's volume (object frame). Its combined field times the truncation serves as a
+            signed distance (m, clipped at +-mu; unknown space counts as inside, space outside the
+            volume as free); its zero level set is the confidence mesh's surface.
+        T_world_obj: (4, 4) object pose on the table (world = robot base frame).
+        robot: the WAM + BarrettHand robot; q_rest: (dof,) its current configuration (IK starts there);
+            None skips the reachability check (``q_arm`` is then None).
+
+    Returns a list of :class:`Grasp` (``q_arm`` set unless ``q_rest`` is None), sorted by ``score``
+    descending, at most ``top_k``. Raises ValueError for bad inputs (before anything is traced).
+    """
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    T_wo = rigid64(T_world_obj, "T_world_obj")
+    q_rest = _check_robot(robot, q_rest)
+    half_voxel = 0.5 * float(volume.voxel_size)
+    options = CandidateOptions(
+        table_z=table_z,
+        n_approaches=n_approaches,
+        n_rolls=n_rolls,
+        spreads=spreads,
+        standoffs=standoffs,
+        top_k=top_k,
+        seed=seed,
+        max_upward=max_upward,
+        mu=mu,
+        torsion=torsion,
+        penetration_tolerance=half_voxel if penetration_tolerance is None else float(penetration_tolerance),
+        contact_tolerance=half_voxel if contact_tolerance is None else float(contact_tolerance),
+        ik_batch=ik_batch,
+        ik_seeds=ik_seeds,
+        chunk=chunk,
+    ).checked()
+    model = hand_model(robot)
+    target = _target(volume)
+    Rs, sp_index = _rotations(T_wo, options)
+    batch = _evaluate(model, volume, target, Rs, sp_index, T_wo, options)
+    order, scores = rank(
+        batch, options.penetration_tolerance, target.center, target.radius, mu=options.mu, torsion=options.torsion
+    )
+    sp = np.repeat(np.asarray(options.spreads, np.float32)[sp_index], len(options.standoffs))
+    return _select(batch, order, scores, sp, robot, q_rest, T_wo, options)
+
+
+def _check_robot(robot: Robot, q_rest) -> np.ndarray | None:
+    """The checked rest configuration (float64) or None (no reachability check)."""
+    require(isinstance(robot, Robot), f"robot must be an nbvjax.Robot, got {type(robot).__name__}")
+    if q_rest is None:
+        return None
+    q_rest = np.asarray(check_q(robot, q_rest, "q_rest"), np.float64)
+    require(q_rest.ndim == 1, f"q_rest must have shape ({robot.num_joints},), got {q_rest.shape}")
+    require(np.all(np.isfinite(q_rest)), "q_rest must be finite")
+    return q_rest
+
+
+def _target(volume: Volume) -> _Target:
+    """The approach target: the mean of the seen surface voxels (the seen object, not unknown space; all
+    occupied voxels when none is seen), the occupied region's radius about it plus a voxel."""
+    vox = float(volume.voxel_size)
+    occ = np.asarray(volume.combined_field()) <= 0
+    require(np.any(occ), "volume has no occupied (observed-inside or unknown) voxel: nothing to grasp")
+    all_centers = np.asarray(volume.centers(), np.float64)
+    centers = all_centers[occ]
+    surface = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    c = all_centers[surface].mean(axis=0) if surface.any() else centers.mean(axis=0)
+    radius = float(np.max(np.linalg.norm(centers - c, axis=1))) + vox
+    s_max = radius + 0.07  # the open hand reaches 5 cm in front of its palm: start clear of the object
+    n_approach = int(np.clip(32 * math.ceil(s_max / vox / 32), 32, 160))  # ~1 voxel steps, in a few sizes
+    return _Target(c, radius, s_max, n_approach)
+
+
+def _frames(approach: np.ndarray, rolls: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Rotations (n, r, 3, 3) with z = approach (n, 3) and x turned by ``rolls`` from the axis nearest ``up``."""
+    z = approach / np.linalg.norm(approach, axis=-1, keepdims=True)
+    ref = np.where(
+        np.abs(z @ up)[:, None] > 0.95,
+        np.array([[1.0, 0.0, 0.0]]) if abs(up[0]) < 0.9 else np.array([[0.0, 1.0, 0.0]]),
+        up[None],
+    )
+    x0 = ref - np.sum(ref * z, axis=-1, keepdims=True) * z
+    x0 /= np.linalg.norm(x0, axis=-1, keepdims=True)
+    y0 = np.cross(z, x0)
+    c, s = np.cos(rolls)[None, :, None], np.sin(rolls)[None, :, None]
+    x = c * x0[:, None] + s * y0[:, None]
+    y = np.cross(np.broadcast_to(z[:, None], x.shape), x)
+    return np.stack([x, y, np.broadcast_to(z[:, None], x.shape)], axis=-1)
+
+
+def _rotations(T_world_obj: np.ndarray, options: CandidateOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate hand rotations (N, 3, 3) in the object frame, approach-major then roll, repeated per
+    spread, and each one's spread index (N,) int32."""
+    R_ow = T_world_obj[:3, :3].T
+    lattice = fibonacci_lattice(int(options.n_approaches), options.max_upward, start="south")  # world frame
+    dirs = lattice @ R_ow.T  # approach directions, object frame
+    up = R_ow @ np.array([0.0, 0.0, 1.0])
+    rolls = 2 * np.pi * np.arange(options.n_rolls) / options.n_rolls
+    Rs = _frames(dirs, rolls, up).reshape(-1, 3, 3)
+    n_base = len(Rs)
+    Rs = np.concatenate([Rs] * len(options.spreads))
+    sp_index = np.repeat(np.arange(len(options.spreads), dtype=np.int32), n_base)
+    return Rs, sp_index
+
+
+def _evaluate(
+    model: HandModel, volume: Volume, target: _Target, Rs, sp_index, T_world_obj, options: CandidateOptions
+) -> CandidateBatch:
+    """Every candidate at every standoff, evaluated in one jitted call on the volume's metric field (NumPy)."""
+    tabs = [hand_tables(model, jnp.float32(v)) for v in options.spreads]
+    tables, statics = jnp.stack([t[0] for t in tabs]), jnp.stack([t[1] for t in tabs])
+    steps = SearchSteps(n_approach=target.n_approach, n_close=48, n_bisect=10, chunk=int(options.chunk))
+    scene = EvaluationScene(
+        field=metric_field(volume),
+        truncation=float(volume.truncation),
+        target=jnp.asarray(target.center, jnp.float32),
+        s_max=jnp.float32(target.s_max),
+        T_world_obj=jnp.asarray(T_world_obj, jnp.float32),
+        table_z=jnp.float32(options.table_z),
+        h_normal=jnp.float32(0.5 * float(volume.voxel_size)),
+        contact_tol=jnp.float32(options.contact_tolerance),
+        standoffs=jnp.asarray(options.standoffs, jnp.float32),
+    )
+    out = evaluate_batch(model, steps, scene, tables, statics, jnp.asarray(Rs, jnp.float32), jnp.asarray(sp_index))
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def _select(batch: CandidateBatch, order, scores, sp, robot: Robot, q_rest, T_world_obj, options: CandidateOptions):
+    """The first ``top_k`` of ``order`` as :class:`Grasp` s; with ``q_rest``, only those the arm reaches
+    (IK in batches of ``ik_batch`` down the order)."""
+    T_obj_hand = np.asarray(batch.T_obj_hand, np.float64)
+    hand_q = np.concatenate([sp[:, None], batch.angles], axis=1).astype(np.float64)
+    grasp = lambda i, q_arm: Grasp(
+        T_obj_hand[i], hand_q[i], float(scores[i]), np.asarray(batch.contacts[i][:3][batch.touch[i]], np.float64), q_arm
+    )
+    if q_rest is None:  # no reachability check
+        return [grasp(i, None) for i in order[: options.top_k]]
+    result: list[Grasp] = []
+    for start in range(0, len(order), options.ik_batch):
+        idx = np.asarray(order[start : start + options.ik_batch])
+        T_world_hand = T_world_obj @ T_obj_hand[idx]
+        q, ok = solve_arm(
+            robot, q_rest, T_world_hand, hand_q[idx], options.table_z, options.ik_batch, options.ik_seeds, options.seed
+        )
+        for j, i in enumerate(idx):
+            if ok[j]:
+                result.append(grasp(i, q[j]))
+                if len(result) == options.top_k:
+                    return result
+    return result

@@ -1,0 +1,161 @@
+"""Candidate grasp evaluation under jit: approach, back off, close against the volume's field, checks, quality.
+
+Every candidate (a hand rotation and spread, object frame) slides in along its approach line through the
+target until first contact, backs off by each standoff, closes its fingers, and reports its contacts and
+the checks as one :class:`CandidateBatch` (typed, leading axis = candidate x standoff). :func:`rank`
+applies the checks and the Ferrari-Canny quality on the host. Metres, radians; object frame unless said.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax.grasps.closing import approach_until_contact, close_until_contact, jax_loop
+from nbvjax.grasps.hand import HandModel, interp_fingers, transform_points
+from nbvjax.grasps.quality import epsilon_quality
+from nbvjax.raycast import SurfaceField, sample_field
+from nbvjax.robots import BH_PROXIMAL_MAX
+
+__all__ = ["CandidateBatch", "EvaluationScene", "SearchSteps", "evaluate_batch", "rank"]
+
+
+class CandidateBatch(eqx.Module):
+    """Evaluated candidates, each field with the same leading axes (one per candidate and standoff).
+
+    Fields (object frame): ``T_obj_hand`` (..., 4, 4) ``bhand_grasp`` pose at closing; ``angles`` (..., 3)
+    proximal angles at contact (rad); ``ok`` the approach started free and touched; ``touch`` (..., 3)
+    fingers within the contact tolerance; ``palm_touch`` the palm too; ``contacts`` and ``normals``
+    (..., 4, 3) the closest sample of each finger and of the palm moved onto the surface, with the field's
+    outward unit normal there; ``penetration`` the deepest any primitive reaches into the object (m);
+    ``z_low`` the lowest primitive point's height above the table top (m, world z).
+    """
+
+    T_obj_hand: jax.Array
+    angles: jax.Array
+    ok: jax.Array
+    touch: jax.Array
+    palm_touch: jax.Array
+    contacts: jax.Array
+    normals: jax.Array
+    penetration: jax.Array
+    z_low: jax.Array
+
+
+class SearchSteps(eqx.Module):
+    """Static step counts: approach scan, finger-closing scan, bisections, candidates per vectorised step."""
+
+    n_approach: int = eqx.field(static=True)
+    n_close: int = eqx.field(static=True)
+    n_bisect: int = eqx.field(static=True)
+    chunk: int = eqx.field(static=True)
+
+
+class EvaluationScene(eqx.Module):
+    """What every candidate is evaluated against (object frame unless said).
+
+    ``field``: the volume's surface field (``metric_field``) whose samples times ``truncation`` (m,
+    static) are signed distances; ``target`` (3,) the point every approach line goes through; ``s_max``
+    the approach start's distance from it; ``T_world_obj`` (4, 4) and ``table_z`` (world z of the table
+    top); ``h_normal`` the normals' central-difference step; ``contact_tol``; ``standoffs`` (K,) back-offs.
+    """
+
+    field: SurfaceField
+    truncation: float = eqx.field(static=True)
+    target: jax.Array
+    s_max: jax.Array
+    T_world_obj: jax.Array
+    table_z: jax.Array
+    h_normal: jax.Array
+    contact_tol: jax.Array
+    standoffs: jax.Array
+
+
+def _finite_normal(field_fn, p, h):
+    """Outward unit normals at points p (..., 3): the field's central-difference gradient (step h)."""
+    e = jnp.eye(3, dtype=jnp.float32) * h
+    g = (field_fn(p[..., None, :] + e) - field_fn(p[..., None, :] - e)) / (2 * h)
+    return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-9)
+
+
+def _at_standoff(model: HandModel, steps: SearchSteps, scene: EvaluationScene, field_fn, table, static, R, ok, t):
+    """Close the fingers with the grasp frame at (R, t) and evaluate the grasp (one :class:`CandidateBatch` row;
+    ``ok``: whether its approach touched)."""
+    s_rad = model.static_radius
+    m_rad = model.moving_radius.reshape(3, -1)
+    pts_fn = lambda ang: transform_points(R, t, interp_fingers(table, ang))
+    angles, _ = close_until_contact(field_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, steps.n_close, steps.n_bisect, jax_loop)
+    fingers = pts_fn(angles)  # (3, Pm, 3)
+    d_f = field_fn(fingers) - m_rad  # (3, Pm)
+    static_obj = transform_points(R, t, static)
+    d_s = field_fn(static_obj) - s_rad
+    touch = jnp.min(d_f, axis=-1) <= scene.contact_tol
+    # Contact points: the closest sample of each finger (and of the palm box) moved onto the surface.
+    k = jnp.argmin(d_f, axis=-1)
+    pf = jnp.take_along_axis(fingers, k[:, None, None], axis=1)[:, 0]  # (3, 3)
+    palm_d = jnp.where(model.static_palm, d_s, jnp.inf)
+    kp = jnp.argmin(palm_d)
+    pp = static_obj[kp]
+    pc = jnp.concatenate([pf, pp[None]])  # (4, 3)
+    n = _finite_normal(field_fn, pc, scene.h_normal)
+    surf = pc - n * field_fn(pc)[:, None]
+    palm_touch = palm_d[kp] <= scene.contact_tol
+    penetration = -jnp.minimum(jnp.min(d_f), jnp.min(d_s))
+    # Table: every hand primitive above the table top (world z).
+    Rw, tw = scene.T_world_obj[:3, :3], scene.T_world_obj[:3, 3]
+    zf = (transform_points(Rw, tw, fingers)[..., 2] - m_rad).min()
+    zs = (transform_points(Rw, tw, static_obj)[..., 2] - s_rad).min()
+    z_low = jnp.minimum(zf, zs) - scene.table_z
+    T = jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(R).at[:3, 3].set(t)
+    return CandidateBatch(T, angles, ok, touch, palm_touch, surf, n, penetration, z_low)
+
+
+def _evaluate_direction(model: HandModel, steps: SearchSteps, scene: EvaluationScene, field_fn, table, static, R):
+    """One candidate rotation R (3, 3): approach, then for each standoff (K,) back off, close, contacts and
+    checks. ``table``/``static``: its spread's tabulated finger points and static points (grasp frame).
+    Every output has a leading axis K."""
+    a = R[:, 2]
+    c = scene.target
+    all_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
+    all_rad = jnp.concatenate([model.static_radius, model.moving_radius])
+    s, ok = approach_until_contact(
+        field_fn, all_open, all_rad, R, c, a, scene.s_max, steps.n_approach, steps.n_bisect, jax_loop
+    )
+    at = lambda standoff: _at_standoff(model, steps, scene, field_fn, table, static, R, ok, c - (s + standoff) * a)
+    return jax.vmap(at)(scene.standoffs)
+
+
+@eqx.filter_jit
+def evaluate_batch(model: HandModel, steps: SearchSteps, scene: EvaluationScene, tables, statics, R, spread_index):
+    """All candidates (rotations R (N, 3, 3), ``spread_index`` (N,) into ``tables`` (S, N_TABLE, 3, Pm, 3)
+    and ``statics`` (S, Ps, 3)) at every standoff: a :class:`CandidateBatch` with leading axis N * K, the
+    standoffs of one rotation consecutive."""
+    field_fn = lambda p: scene.truncation * sample_field(scene.field, p)
+
+    def one(args):
+        Ri, si = args
+        return _evaluate_direction(model, steps, scene, field_fn, tables[si], statics[si], Ri)
+
+    out = jax.lax.map(one, (R, spread_index), batch_size=steps.chunk)
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+
+
+def rank(batch: CandidateBatch, pen_tol: float, center, radius: float, mu: float, torsion: float):
+    """Checks and quality of evaluated candidates (NumPy ``batch``): returns (order, scores (N,)).
+
+    A candidate is legal when its approach touched, no primitive penetrates the object by more than
+    ``pen_tol``, none is below the table top (1 mm tolerance) and at least two fingers touch; its score is
+    the Ferrari-Canny epsilon of its touching fingers and palm (torques about ``center`` scaled by
+    ``radius``), 0 otherwise. ``order``: the legal candidates with a positive score, best first (stable).
+    """
+    legal = batch.ok & (batch.penetration <= pen_tol) & (batch.z_low >= -1e-3) & (batch.touch.sum(axis=1) >= 2)
+    scores = np.zeros(len(legal))
+    for i in np.flatnonzero(legal):
+        use = np.concatenate([batch.touch[i], [batch.palm_touch[i]]])
+        scores[i] = epsilon_quality(
+            batch.contacts[i][use], batch.normals[i][use], center, radius, mu=mu, torsion=torsion
+        )
+    order = [i for i in np.argsort(-scores, kind="stable") if legal[i] and scores[i] > 0]
+    return order, scores
