@@ -282,9 +282,10 @@ class RunViewer:
             return
         c = self.run.candidates(index)
         self.chosen_index = int(c["chosen"])
-        if len(c["quality"]):
+        T_obj_cam, quality, reachable = (np.asarray(c[key]) for key in ("T_obj_cam", "quality", "reachable"))
+        if len(quality):
             self.candidate_handles = self._frustums(
-                "/object/candidates", c["T_obj_cam"], c["quality"], c["reachable"], c["chosen"]
+                "/object/candidates", T_obj_cam, quality, reachable, self.chosen_index
             )
 
     # --- camera -------------------------------------------------------------------------------------------
