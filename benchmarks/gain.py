@@ -20,6 +20,7 @@ import json
 import math
 import platform
 import time
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -66,10 +67,15 @@ def capsule_mesh(a, b, r):
     L = float(np.linalg.norm(b - a))
     m = trimesh.creation.capsule(height=max(L, 1e-6), radius=float(r), count=[12, 12])
     z = (b - a) / max(L, 1e-12)
-    T = trimesh.geometry.align_vectors([0, 0, 1], z) if L > 0 else np.eye(4)
+    T = np.asarray(trimesh.geometry.align_vectors([0, 0, 1], z)) if L > 0 else np.eye(4)
     T[:3, 3] = 0.5 * (a + b)
     m.apply_transform(T)
     return m
+
+
+def _tensor(o3d, array: np.ndarray):
+    """An Open3D tensor of a NumPy array (the bindings take arrays; their type stubs do not say so)."""
+    return o3d.core.Tensor(array)  # pyright: ignore[reportCallIssue, reportArgumentType]
 
 
 class Peer:
@@ -83,18 +89,15 @@ class Peer:
         mesh = extract_mesh(padded_volume(vol))
         self.var = mesh.variance.astype(np.float64)
         self.faces = mesh.faces
-        hand = trimesh.util.concatenate([capsule_mesh(a, b, r) for a, b, r in zip(*caps)])
+        hand = cast(trimesh.Trimesh, trimesh.util.concatenate([capsule_mesh(a, b, r) for a, b, r in zip(*caps)]))
+        hand_v, hand_f = np.asarray(hand.vertices, np.float32), np.asarray(hand.faces, np.uint32)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.obj_id = self.scene.add_triangles(
-            o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+            _tensor(o3d, mesh.vertices.astype(np.float32)), _tensor(o3d, mesh.faces.astype(np.uint32))
         )
-        self.hand_id = self.scene.add_triangles(
-            o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32))
-        )
+        self.hand_id = self.scene.add_triangles(_tensor(o3d, hand_v), _tensor(o3d, hand_f))
         self.hand_scene = o3d.t.geometry.RaycastingScene()
-        self.hand_scene.add_triangles(
-            o3d.core.Tensor(np.asarray(hand.vertices, np.float32)), o3d.core.Tensor(np.asarray(hand.faces, np.uint32))
-        )
+        self.hand_scene.add_triangles(_tensor(o3d, hand_v), _tensor(o3d, hand_f))
         self.sensor, self.t_hand = sensor, t_hand
 
     def gains(self, poses, stride, window=None):
@@ -118,7 +121,7 @@ class Peer:
             dc /= np.linalg.norm(dc, axis=1, keepdims=True)
             d = dc @ R.T
             rays = np.concatenate([np.broadcast_to(cam, d.shape), d], 1).astype(np.float32)
-            ans = self.scene.cast_rays(self.o3d.core.Tensor(rays))
+            ans = self.scene.cast_rays(_tensor(self.o3d, rays))
             t = ans["t_hit"].numpy()
             gid = ans["geometry_ids"].numpy()
             hit = np.isfinite(t) & (gid == self.obj_id)
@@ -130,7 +133,7 @@ class Peer:
             ok = hit & (depth >= s.min_range) & (depth <= s.max_range)
             # near hand
             dist = self.hand_scene.compute_distance(
-                self.o3d.core.Tensor(np.where(ok[:, None], p, 0).astype(np.float32))
+                _tensor(self.o3d, np.where(ok[:, None], p, 0).astype(np.float32))
             ).numpy()
             ok &= dist >= self.t_hand
             cos_c = -np.sum(n * d, 1)
@@ -146,7 +149,7 @@ class Peer:
             start = p[sel] + wn[sel] * 0.004
             seg = wn[sel] * np.maximum(L[sel] - 0.004, 1e-6)[:, None]
             prays = np.concatenate([start, seg], 1).astype(np.float32)
-            occl = self.scene.test_occlusions(self.o3d.core.Tensor(prays), tfar=np.float32(1.0)).numpy()
+            occl = self.scene.test_occlusions(_tensor(self.o3d, prays), tfar=np.float32(1.0)).numpy()
             ok[sel] &= ~occl
             f = self.faces[np.where(ok, prim, 0)]
             b0 = 1 - uv[:, 0] - uv[:, 1]
@@ -171,7 +174,7 @@ def time_ours(sf, poses, sensor, occ, stride, reps):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small candidate sets, under a minute")
     args = ap.parse_args(argv)
     sensor = DepthSensor.primesense()

@@ -17,7 +17,8 @@ unit normal in the camera frame (the last factor is the surface area the ray sta
 so G is in nats * m^2.
 
 Only rays that can reach the surface's bounding sphere are cast: a static window of the ray grid around
-its projection (an exact optimisation: every other ray misses and contributes 0). Alternative gain
+its projection (``nbvjax.ray_window``; an exact optimisation: every other ray misses and contributes 0).
+The rays are marched by the kernels of ``nbvjax.march``. Alternative gain
 functions share the per-ray terms: ``unknown_area`` (visible hole-filled area, Connolly's planetarium
 style), ``average_entropy`` (mean surface entropy over counted rays, Isler et al. 2016 style) and
 ``random``.
@@ -25,8 +26,8 @@ style), ``average_entropy`` (mean surface entropy over counted rays, Isler et al
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -39,18 +40,40 @@ from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import Intrinsics
 from nbvjax.geometry import Occluder
 from nbvjax.geometry.rays import capsule_entry, ray_boxes, ray_capsules
-from nbvjax.raycast import (
-    DEFAULT_BISECT,
-    DEFAULT_STEP,
-    PROJECTOR_OFFSET,
-    SurfaceField,
-    _aos,
-    _blocked_soa,
-    _hit_geometry,
-    _primary_march,
-)
+from nbvjax.march import blocked_soa, hit_geometry, primary_march, to_aos
+from nbvjax.ray_window import sphere_window, window_offset, window_shape
+from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField
 from nbvjax.sensor import DepthSensor
 from nbvjax.surface import is_hole_filled
+
+__all__ = [
+    "COUNTED",
+    "DEFAULT_T_HAND",
+    "GAIN_FUNCTIONS",
+    "GRAZING",
+    "HAND_FIRST",
+    "NEAR_HAND",
+    "NO_HIT",
+    "PROJECTOR",
+    "RAYS_PER_CHUNK",
+    "REASONS",
+    "GainFunction",
+    "GainImage",
+    "RayTerms",
+    "average_entropy",
+    "evaluate_poses",
+    "gain_image",
+    "information_gain",
+    "occluder_is_batched",
+    "poses_to_se3",
+    "random_gain",
+    "ray_terms",
+    "resolve_gain",
+    "sphere_window",
+    "unknown_area",
+    "view_gains",
+    "window_shape",
+]
 
 COUNTED, NO_HIT, HAND_FIRST, NEAR_HAND, GRAZING, PROJECTOR = range(6)
 REASONS = ("counted", "no_hit", "hand_first", "near_hand", "grazing", "projector")
@@ -127,78 +150,6 @@ def resolve_gain(gain: str | GainFunction) -> GainFunction:
     return GAIN_FUNCTIONS[gain]
 
 
-# --- the ray window ---------------------------------------------------------------------------------
-def _sphere_extent(center_cam, radius, f, c):
-    """Pixel interval along one image axis covering the projection of a sphere (camera frame)."""
-    X, Z = center_cam
-    s = jnp.sqrt(jnp.maximum(X * X + Z * Z - radius * radius, 0.0))
-    den = jnp.maximum(Z * Z - radius * radius, 1e-12)
-    lo = (X * Z - radius * s) / den
-    hi = (X * Z + radius * s) / den
-    return f * lo + c, f * hi + c
-
-
-def window_shape(sf: SurfaceField, T_obj_cams, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
-    """Static (rows, cols) of the ray window that covers the surface's bounding sphere in every view
-    (host-side; rounded up to multiples of 4 so few shapes compile). The full grid when a view is inside
-    or behind the sphere."""
-    rows, cols = intrinsics.strided_shape(stride)
-    T = check_rigid(T_obj_cams, "T_obj_cams")
-    T = jaxlie.SE3(jnp.asarray(T.wxyz_xyz).reshape(-1, 7))
-    if T.wxyz_xyz.shape[0] == 0 or not bool(sf.has_surface):
-        return min(rows, 4), min(cols, 4)
-    c = np.asarray(T.inverse() @ sf.center, np.float64)  # (V, 3) sphere centre in each camera frame
-    r = float(sf.radius) + 1.5 * sf.voxel_size
-    if np.any(c[:, 2] <= r * 1.0001):
-        return rows, cols
-    Z, r2 = c[:, 2], r * r
-
-    def extent(X, f):
-        s = np.sqrt(np.maximum(X * X + Z * Z - r2, 0.0))
-        return f * 2 * r * s / (Z * Z - r2)
-
-    return _window_from_extent(
-        np.max(extent(c[:, 1], intrinsics.fy)), np.max(extent(c[:, 0], intrinsics.fx)), intrinsics, stride
-    )
-
-
-def _window_from_extent(rows_px: float, cols_px: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
-    rows, cols = intrinsics.strided_shape(stride)
-    up4 = lambda n: int(4 * math.ceil(n / 4))
-    need_r = int(np.ceil(rows_px / stride)) + 2
-    need_c = int(np.ceil(cols_px / stride)) + 2
-    return min(rows, up4(need_r)), min(cols, up4(need_c))
-
-
-def sphere_window(radius: float, distance: float, intrinsics: Intrinsics, stride: int) -> tuple[int, int]:
-    """Static (rows, cols) of strided rays covering a sphere of ``radius`` (m) centred on the optical
-    axis at ``distance`` (m): a window that stays fixed while a scan's surface grows inside that sphere."""
-    require(
-        np.isfinite(radius) and radius > 0 and np.isfinite(distance),
-        f"need radius > 0 and a finite distance, got {radius}, {distance}",
-    )
-    rows, cols = intrinsics.strided_shape(stride)
-    if distance <= radius * 1.0001:
-        return rows, cols
-    span = 2.0 * radius / math.sqrt(distance * distance - radius * radius)  # tan-extent of the sphere
-    return _window_from_extent(intrinsics.fy * span, intrinsics.fx * span, intrinsics, stride)
-
-
-def _window_offset(sf: SurfaceField, T_obj_cam: jaxlie.SE3, intr: Intrinsics, stride: int, window):
-    rows, cols = intr.strided_shape(stride)
-    wr, wc = window
-    if (wr, wc) == (rows, cols):
-        return jnp.int32(0), jnp.int32(0)
-    c = T_obj_cam.inverse() @ sf.center
-    r = sf.radius + 1.5 * sf.voxel_size
-    off = (stride - 1) / 2.0
-    u_lo, _ = _sphere_extent((c[0], c[2]), r, intr.fx, intr.cx)
-    v_lo, _ = _sphere_extent((c[1], c[2]), r, intr.fy, intr.cy)
-    c0 = jnp.floor((u_lo - off) / stride).astype(jnp.int32)
-    r0 = jnp.floor((v_lo - off) / stride).astype(jnp.int32)
-    return jnp.clip(r0, 0, rows - wr), jnp.clip(c0, 0, cols - wc)
-
-
 # --- occluder rays in SoA form (the geometry module's rule, one fused pass per capsule) ------------------
 _SOA_CAPSULES = 48  # up to this many capsules the ray test is unrolled per capsule
 
@@ -210,7 +161,7 @@ def _ray_occluder_soa(occ: Occluder, o, d, per_lane: bool):
     caps = occ.capsules
     K = caps.radius.shape[-1]
     if K > _SOA_CAPSULES:
-        t_caps = _vmapped(ray_capsules, per_lane)(caps, _aos(o), _aos(d))
+        t_caps = _vmapped(ray_capsules, per_lane)(caps, to_aos(o), to_aos(d))
     else:
         t_caps = jnp.full_like(o[0], jnp.inf)
         for i in range(K):
@@ -219,7 +170,7 @@ def _ray_occluder_soa(occ: Occluder, o, d, per_lane: bool):
             t_caps = jnp.minimum(t_caps, capsule_entry(start, axis, caps.radius[..., i] ** 2, o, d))
     if occ.boxes.half_extents.shape[-2] == 0:
         return t_caps
-    return jnp.minimum(t_caps, _vmapped(ray_boxes, per_lane)(occ.boxes, _aos(o), _aos(d)))
+    return jnp.minimum(t_caps, _vmapped(ray_boxes, per_lane)(occ.boxes, to_aos(o), to_aos(d)))
 
 
 def _vmapped(fn, per_lane: bool):
@@ -268,13 +219,53 @@ def _batch_terms(
     everything after the primary march (refinement, normals, the occluder tests, the projector march)
     runs on the hitting rays only, gathered into sub-batches (stream compaction).
     """
-    intr = sensor.intrinsics
+    C = poses7.shape[0]
+    finite_pose, R, origin, o, d, inv_len = _window_rays(sf, poses7, sensor.intrinsics, stride, window)
+    o_g, d_u, found, t_a, t_b = primary_march(sf, o, d, step)
+    n_rays = inv_len.shape[1]
+    view = jnp.arange(C * n_rays, dtype=jnp.int32) // n_rays
+    found = found & finite_pose[view]
+    ctx = _HitContext(
+        sf=sf,
+        sensor=sensor,
+        R=R,
+        origin=origin,
+        proj=origin + sensor.baseline * R[:, :, 0],  # (C, 3) projector origins
+        cos_max=jnp.cos(sensor.max_incidence),
+        occluder=occluder,
+        occ_batched=occ_batched,
+        t_hand=t_hand,
+        stride=stride,
+        step=step,
+        n_bisect=n_bisect,
+        projector_offset=projector_offset,
+    )
+    N = C * n_rays
+    lanes = {"o": o_g, "d": d_u, "t_a": t_a, "t_b": t_b, "z": inv_len.reshape(-1), "view": view}
+    zeros = jnp.zeros((N,), jnp.float32)
+    defaults = {
+        "reason": jnp.full((N,), NO_HIT, jnp.int32),
+        "depth": zeros,
+        "variance": zeros,
+        "sigma_z2": zeros,
+        "area": zeros,
+    }
+    size = min(N, max(_MIN_HIT_BATCH, -(-N // _HIT_BATCHES)))
+    out = _over_lanes(found, size, lambda lane, valid: _hit_terms(ctx, lane, valid), lanes, defaults)
+    out = {k: val.reshape(C, n_rays) for k, val in out.items()}
+    return RayTerms(**out, hole_variance=sf.hole_variance)
+
+
+def _window_rays(sf: SurfaceField, poses7, intr: Intrinsics, stride: int, window):
+    """The windowed ray grid of C views (C, 7): per view whether its pose is finite, its rotation
+    (C, 3, 3) and origin (C, 3); per ray (C * rows * cols, flat, object-frame SoA) origins and unit
+    directions (NaN for a non-finite pose: those rays miss without marching); the rays' camera z (C, n)."""
     C = poses7.shape[0]
     finite_pose = jnp.all(jnp.isfinite(poses7), axis=-1)
     poses7 = jnp.where(finite_pose[:, None], poses7, jnp.array([1.0, 0, 0, 0, 0, 0, 0], poses7.dtype))
     T = jaxlie.SE3(poses7)
     wr, wc = window
-    r0, c0 = jax.vmap(lambda p: _window_offset(sf, jaxlie.SE3(p), intr, stride, window))(poses7)
+    r0, c0 = jax.vmap(lambda p: window_offset(sf, jaxlie.SE3(p), intr, stride, window))(poses7)
     off = (stride - 1) / 2.0
     rr = (r0[:, None] + jnp.arange(wr, dtype=jnp.int32)).astype(jnp.float32) * stride + off  # (C, wr)
     cc = (c0[:, None] + jnp.arange(wc, dtype=jnp.int32)).astype(jnp.float32) * stride + off  # (C, wc)
@@ -289,80 +280,91 @@ def _batch_terms(
             finite_pose[:, None], R[:, a, 0:1] * d_cam[0] + R[:, a, 1:2] * d_cam[1] + R[:, a, 2:3] * d_cam[2], jnp.nan
         ).reshape(-1)
         for a in range(3)
-    )  # a non-finite pose's rays miss without marching
+    )
     o = tuple(jnp.broadcast_to(origin[:, a : a + 1], x.shape).reshape(-1) for a in range(3))
-    o_g, d_u, found, t_a, t_b = _primary_march(sf, o, d, step)
-    n_rays = x.shape[1]
-    view = jnp.arange(C * n_rays, dtype=jnp.int32) // n_rays
-    found = found & finite_pose[view]
-    proj = origin + sensor.baseline * R[:, :, 0]  # (C, 3) projector origins
-    cos_max = jnp.cos(sensor.max_incidence)
-    occ_empty = occluder is None
+    return finite_pose, R, origin, o, d, inv_len
 
-    def occ_of(v):
-        return jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if occ_batched else occluder
 
-    def per_hit(lane, valid):
-        """The five criteria and the terms of (9) for hitting rays (object frame, SoA)."""
-        v, dir_ = lane["view"], lane["d"]
-        t, point, normal, variance = _hit_geometry(sf, lane["o"], dir_, lane["t_a"], lane["t_b"], n_bisect)
-        depth = t * lane["z"]
-        in_range = (depth >= sensor.min_range) & (depth <= sensor.max_range)
-        cos_cam = -(normal[0] * dir_[0] + normal[1] * dir_[1] + normal[2] * dir_[2])
-        theta = jnp.arccos(jnp.clip(cos_cam, -1.0, 1.0))
-        axis_z = R[v, :, 2]  # (M, 3) camera z axis in the object frame
-        n_z = normal[0] * axis_z[:, 0] + normal[1] * axis_z[:, 1] + normal[2] * axis_z[:, 2]
-        grazing = cos_cam < cos_max
-        if not occ_empty:
-            occ = occ_of(v)
-            cam = origin[v]
-            hand_first = _ray_occluder_soa(occ, tuple(cam[:, a] for a in range(3)), dir_, occ_batched) < t
-            near_hand = _vmapped(lambda oc, pt: oc.signed_distance(pt), occ_batched)(occ, _aos(point)) < t_hand
-        else:
-            hand_first = near_hand = jnp.zeros_like(valid)
-        reason = jnp.where(
-            ~in_range,
-            NO_HIT,
-            jnp.where(hand_first, HAND_FIRST, jnp.where(near_hand, NEAR_HAND, jnp.where(grazing, GRAZING, COUNTED))),
-        )
-        # Projector: from the hit towards the projector origin (camera origin + baseline * camera x).
-        pv = proj[v]
-        u = tuple(pv[:, a] - point[a] for a in range(3))
-        u_len = jnp.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
-        cos_proj = (normal[0] * u[0] + normal[1] * u[1] + normal[2] * u[2]) / jnp.maximum(u_len, 1e-12)
-        candidate = valid & (reason == COUNTED) & (cos_proj >= cos_max)
-        ends = tuple(jnp.where(candidate, pv[:, a], point[a]) for a in range(3))
-        blocked = _blocked_soa(sf, point, ends, projector_offset, step)
-        if not occ_empty:
-            inv_u = 1.0 / jnp.maximum(u_len, 1e-12)
-            blocked = blocked | (
-                _ray_occluder_soa(occ, point, tuple(u[a] * inv_u for a in range(3)), occ_batched) < u_len
-            )
-        reason = jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
-        sigma = sensor.axial_sigma(depth, theta)
-        area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(stride * stride)
-        return {
-            "reason": reason.astype(jnp.int32),
-            "depth": depth,
-            "variance": variance,
-            "sigma_z2": sigma * sigma,
-            "area": area,
-        }
+class _HitContext(NamedTuple):
+    """What the per-hit tests of a batch of C views share (traced values and static options)."""
 
-    N = C * n_rays
-    lanes = {"o": o_g, "d": d_u, "t_a": t_a, "t_b": t_b, "z": inv_len.reshape(-1), "view": view}
-    zeros = jnp.zeros((N,), jnp.float32)
-    defaults = {
-        "reason": jnp.full((N,), NO_HIT, jnp.int32),
-        "depth": zeros,
-        "variance": zeros,
-        "sigma_z2": zeros,
-        "area": zeros,
+    sf: SurfaceField
+    sensor: DepthSensor
+    R: Array  # (C, 3, 3) camera rotations (object frame)
+    origin: Array  # (C, 3) camera origins
+    proj: Array  # (C, 3) projector origins
+    cos_max: Array  # cos of the sensor's largest incidence angle
+    occluder: Occluder | None
+    occ_batched: bool
+    t_hand: Array
+    stride: int
+    step: float
+    n_bisect: int
+    projector_offset: float
+
+
+def _hit_terms(ctx: _HitContext, lane, valid):
+    """The five criteria and the terms of (9) for hitting rays (object frame, SoA)."""
+    intr = ctx.sensor.intrinsics
+    v, dir_ = lane["view"], lane["d"]
+    t, point, normal, variance = hit_geometry(ctx.sf, lane["o"], dir_, lane["t_a"], lane["t_b"], ctx.n_bisect)
+    depth = t * lane["z"]
+    reason, theta, n_z, occ = _camera_criteria(ctx, v, dir_, t, point, normal, depth, valid)
+    reason = _projector_criterion(ctx, v, point, normal, reason, occ, valid)
+    sigma = ctx.sensor.axial_sigma(depth, theta)
+    area = depth * depth / (intr.fx * intr.fy * jnp.maximum(jnp.abs(n_z), 1e-6)) * float(ctx.stride * ctx.stride)
+    return {
+        "reason": reason.astype(jnp.int32),
+        "depth": depth,
+        "variance": variance,
+        "sigma_z2": sigma * sigma,
+        "area": area,
     }
-    size = min(N, max(_MIN_HIT_BATCH, -(-N // _HIT_BATCHES)))
-    out = _over_lanes(found, size, per_hit, lanes, defaults)
-    out = {k: val.reshape(C, n_rays) for k, val in out.items()}
-    return RayTerms(**out, hole_variance=sf.hole_variance)
+
+
+def _camera_criteria(ctx: _HitContext, v, dir_, t, point, normal, depth, valid):
+    """Criteria 1-4 (range, hand first, near the hand, grazing) of hits at distance ``t`` along ``dir_``:
+    the reason so far, the incidence angle, the normal's camera-z component and the lanes' occluder."""
+    sensor = ctx.sensor
+    in_range = (depth >= sensor.min_range) & (depth <= sensor.max_range)
+    cos_cam = -(normal[0] * dir_[0] + normal[1] * dir_[1] + normal[2] * dir_[2])
+    theta = jnp.arccos(jnp.clip(cos_cam, -1.0, 1.0))
+    axis_z = ctx.R[v, :, 2]  # (M, 3) camera z axis in the object frame
+    n_z = normal[0] * axis_z[:, 0] + normal[1] * axis_z[:, 1] + normal[2] * axis_z[:, 2]
+    grazing = cos_cam < ctx.cos_max
+    occ = None
+    if ctx.occluder is not None:
+        occluder, batched = ctx.occluder, ctx.occ_batched
+        occ = jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if batched else occluder
+        cam = ctx.origin[v]
+        hand_first = _ray_occluder_soa(occ, tuple(cam[:, a] for a in range(3)), dir_, batched) < t
+        near_hand = _vmapped(lambda oc, pt: oc.signed_distance(pt), batched)(occ, to_aos(point)) < ctx.t_hand
+    else:
+        hand_first = near_hand = jnp.zeros_like(valid)
+    reason = jnp.where(
+        ~in_range,
+        NO_HIT,
+        jnp.where(hand_first, HAND_FIRST, jnp.where(near_hand, NEAR_HAND, jnp.where(grazing, GRAZING, COUNTED))),
+    )
+    return reason, theta, n_z, occ
+
+
+def _projector_criterion(ctx: _HitContext, v, point, normal, reason, occ, valid):
+    """Criterion 5: the segment from the hit towards the projector origin (camera origin + baseline *
+    camera x) is blocked by the surface or the occluder, or meets the surface at more than max_incidence."""
+    pv = ctx.proj[v]
+    u = tuple(pv[:, a] - point[a] for a in range(3))
+    u_len = jnp.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+    cos_proj = (normal[0] * u[0] + normal[1] * u[1] + normal[2] * u[2]) / jnp.maximum(u_len, 1e-12)
+    candidate = valid & (reason == COUNTED) & (cos_proj >= ctx.cos_max)
+    ends = tuple(jnp.where(candidate, pv[:, a], point[a]) for a in range(3))
+    blocked = blocked_soa(ctx.sf, point, ends, ctx.projector_offset, ctx.step)
+    if occ is not None:
+        inv_u = 1.0 / jnp.maximum(u_len, 1e-12)
+        blocked = blocked | (
+            _ray_occluder_soa(occ, point, tuple(u[a] * inv_u for a in range(3)), ctx.occ_batched) < u_len
+        )
+    return jnp.where((reason == COUNTED) & ~(candidate & ~blocked), PROJECTOR, reason)
 
 
 # --- public API ---------------------------------------------------------------------------------------
@@ -414,21 +416,11 @@ def view_gains(
     poses = jnp.asarray(T.wxyz_xyz, jnp.float32).reshape(-1, 7)
     V = poses.shape[0]
     fn = resolve_gain(gain)
-    rows, cols = sensor.intrinsics.strided_shape(stride)
     if V == 0:
         return jnp.zeros((0,), jnp.float32)
-    if window == "auto":
-        window = (
-            (rows, cols) if is_traced(poses, sf) else window_shape(sf, poses_to_se3(poses), sensor.intrinsics, stride)
-        )
-    elif window is None:
-        window = (rows, cols)
-    window = (min(int(window[0]), rows), min(int(window[1]), cols))
+    window = _poses_window(sf, poses, sensor.intrinsics, stride, window)
     chunk = max(1, min(int(chunk), RAYS_PER_CHUNK // (window[0] * window[1])))
-    batched = occluder_is_batched(occluders)
-    if batched:
-        lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
-        require(lead == {V}, f"occluders must have a leading axis of {V} (one per view), got {sorted(lead)}")
+    batched = _per_view_occluders(occluders, V)
     key = jax.random.PRNGKey(0) if key is None else key
     return _view_gains_jit(
         sf,
@@ -446,6 +438,26 @@ def view_gains(
         int(n_bisect),
         float(projector_offset),
     )
+
+
+def _poses_window(sf: SurfaceField, poses, intr: Intrinsics, stride: int, window) -> tuple[int, int]:
+    """The static ray window of view_gains: "auto" (covering the surface in every view; the full grid
+    when traced), None (the full grid) or (rows, cols), clipped to the grid."""
+    rows, cols = intr.strided_shape(stride)
+    if window == "auto":
+        window = (rows, cols) if is_traced(poses, sf) else window_shape(sf, poses_to_se3(poses), intr, stride)
+    elif window is None:
+        window = (rows, cols)
+    return (min(int(window[0]), rows), min(int(window[1]), cols))
+
+
+def _per_view_occluders(occluders: Occluder | None, V: int) -> bool:
+    """Whether ``occluders`` is one per view (then checked to have a leading axis of V)."""
+    batched = occluder_is_batched(occluders)
+    if batched:
+        lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluders)}
+        require(lead == {V}, f"occluders must have a leading axis of {V} (one per view), got {sorted(lead)}")
+    return batched
 
 
 def poses_to_se3(poses7) -> jaxlie.SE3:

@@ -16,11 +16,9 @@ Frames: object frame for views and the volume, the robot's root frame for IK; me
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -30,23 +28,23 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from nbvjax._checks import as_float_array, check_rigid, require
-from nbvjax.gain import (
-    DEFAULT_T_HAND,
-    GAIN_FUNCTIONS,
-    GainFunction,
-    evaluate_poses,
-    occluder_is_batched,
-    resolve_gain,
-    window_shape,
-)
+from nbvjax.gain import evaluate_poses, occluder_is_batched, resolve_gain, window_shape
 from nbvjax.geometry import Occluder, transform_occluder
+from nbvjax.plan_config import ALPHA_COST, DEFAULT_CONFIG, T_Q, PlanConfig
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, surface_field
+from nbvjax.reach import (
+    IKReach,
+    ManipulatorOccluder,
+    Reach,
+    Reached,
+    UserReach,
+    free_reach,
+    reach_candidates,
+    robot_reach,
+)
 from nbvjax.sensor import DepthSensor
-from nbvjax.views import DEFAULT_RANGES, T_THETA, angular_filter, candidate_poses, fibonacci_directions, rolls
+from nbvjax.views import angular_filter, candidate_poses, fibonacci_directions, rolls
 from nbvjax.volume import Volume
-
-if TYPE_CHECKING:
-    from nbvjax.kinematics import Robot
 
 __all__ = [
     "ALPHA_COST",
@@ -61,113 +59,6 @@ __all__ = [
     "select_grasp",
     "select_view",
 ]
-
-T_Q = 0.005  # the paper's termination threshold on quality
-ALPHA_COST = 0.0005  # per second of estimated trajectory time
-
-
-# --- the options select_view and select_grasp share ------------------------------------------------------
-def _is_int(value) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
-@dataclasses.dataclass(frozen=True)
-class PlanConfig:
-    """The planner's options, shared by :func:`select_view` and :func:`select_grasp` (frozen, hashable).
-
-    Build one with keyword arguments and reuse it for a whole scan; ``config.replace(t_q=0.0)`` gives a
-    copy with some options changed. Invalid values raise a ValueError naming the field.
-    """
-
-    n_directions: int = 256
-    """Number of Fibonacci viewing directions when no explicit ``directions`` are given (>= 1)."""
-    n_rolls: int = 8
-    """Number of rolls about the optical axis per direction, evenly spaced in [0, 2 pi) (>= 1)."""
-    ranges: tuple[float, ...] = DEFAULT_RANGES
-    """Camera-to-object-centre distances (m, > 0), the first preferred, the rest fallbacks where IK fails."""
-    t_theta: float = T_THETA
-    """Alg. 1's angular threshold (rad, in [0, pi]): directions closer than this to a used one are skipped."""
-    t_q: float = T_Q
-    """Termination threshold on a view's quality (eq. (9), nats m^2, >= 0): no view reaching it means done."""
-    alpha_cost: float = ALPHA_COST
-    """Weight of the motion cost in ``score = q - alpha_cost * cost`` (nats m^2 per second, >= 0)."""
-    stride: int = 8
-    """One gain ray per ``stride`` x ``stride`` pixel block (>= 1)."""
-    t_hand: float = DEFAULT_T_HAND
-    """Hits within this distance (m, >= 0) of the hand/arm occluder do not count (criterion 3)."""
-    gain: str | GainFunction = "information"
-    """The view-quality function: a name of ``nbvjax.gain.GAIN_FUNCTIONS`` or a callable (terms, key) -> q."""
-    hand_link: str = "bhand_grasp"
-    """The robot link whose pose in the object frame is ``T_obj_hand`` (the grasp frame)."""
-    camera_link: str = "camera_optical_frame"
-    """The robot link of the (fixed) depth camera's optical frame."""
-    ik_steps: int = 30
-    """Levenberg-Marquardt steps per IK attempt (>= 1)."""
-    chunk: int = 64
-    """At most this many candidate views have their gains evaluated at once (memory bound, >= 1)."""
-    window: tuple[int, int] | str | None = "auto"
-    """The static ray window: "auto" (covering the surface's bounding sphere from the nearest range; its
-    size may change as the surface grows, which recompiles), None (every strided pixel) or (rows, cols)
-    of strided rays (fixed: one compilation for a whole scan)."""
-
-    def __post_init__(self):
-        for name in ("n_directions", "n_rolls", "stride", "ik_steps", "chunk"):
-            value = getattr(self, name)
-            require(_is_int(value) and value >= 1, f"{name} must be an integer >= 1, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        ranges = np.asarray(self.ranges)
-        require(
-            ranges.ndim == 1 and ranges.shape[0] > 0 and ranges.dtype.kind in "iuf",
-            f"ranges must be a non-empty sequence of distances (m), got {self.ranges!r}",
-        )
-        require(
-            bool(np.all(np.isfinite(ranges))) and bool(np.all(ranges > 0)),
-            f"ranges must be positive distances, got {self.ranges!r}",
-        )
-        object.__setattr__(self, "ranges", tuple(float(r) for r in ranges))
-        for name in ("t_theta", "t_q", "alpha_cost", "t_hand"):
-            value = getattr(self, name)
-            require(
-                isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool),
-                f"{name} must be a number, got {value!r}",
-            )
-            require(np.isfinite(value) and value >= 0, f"{name} must be finite and >= 0, got {value}")
-            object.__setattr__(self, name, float(value))
-        require(self.t_theta <= math.pi, f"t_theta must be an angle in [0, pi], got {self.t_theta}")
-        require(
-            callable(self.gain) or self.gain in GAIN_FUNCTIONS,
-            f"unknown gain {self.gain!r}; choose one of {sorted(GAIN_FUNCTIONS)} or pass a callable",
-        )
-        for name in ("hand_link", "camera_link"):
-            value = getattr(self, name)
-            require(isinstance(value, str) and value, f"{name} must be a link name, got {value!r}")
-        object.__setattr__(self, "window", _checked_window(self.window))
-
-    def replace(self, **options) -> PlanConfig:
-        """A copy with the given fields changed; an unknown name raises a TypeError listing the fields."""
-        names = [f.name for f in dataclasses.fields(self)]
-        unknown = sorted(set(options) - set(names))
-        if unknown:
-            raise TypeError(f"unknown planner option(s) {', '.join(unknown)}; the options are {', '.join(names)}")
-        return dataclasses.replace(self, **options) if options else self
-
-
-def _checked_window(window):
-    if window is None or (isinstance(window, str) and window == "auto"):
-        return window
-    require(
-        not isinstance(window, str) and len(window) == 2 and all(_is_int(w) and int(w) >= 1 for w in window),
-        f"window must be 'auto', None or (rows, cols) of positive integers, got {window!r}",
-    )
-    return (int(window[0]), int(window[1]))
-
-
-DEFAULT_CONFIG = PlanConfig()
-
-
-def _configured(config: PlanConfig, options: dict) -> PlanConfig:
-    require(isinstance(config, PlanConfig), f"config must be a PlanConfig, got {type(config).__name__}")
-    return config.replace(**options)
 
 
 class CandidateTable(eqx.Module):
@@ -208,6 +99,11 @@ class ViewSelection(eqx.Module):
     score: Float[Array, ""]
     cost: Float[Array, ""]
     table: CandidateTable
+
+
+def _configured(config: PlanConfig, options: dict) -> PlanConfig:
+    require(isinstance(config, PlanConfig), f"config must be a PlanConfig, got {type(config).__name__}")
+    return config.replace(**options)
 
 
 class _PerCall(NamedTuple):
@@ -316,43 +212,6 @@ def _candidate_set(config: PlanConfig, directions, used_directions) -> _Candidat
     return _Candidates(dirs, roll_values, ranges, angular_filter(dirs, used, config.t_theta))
 
 
-class _Reach(NamedTuple):
-    """How candidates are reached: ``fn(T_root_grasp, q0) -> (feasible, cost, q)``, the camera's root pose,
-    the current joints and the per-candidate occluder function (None: one fixed occluder)."""
-
-    fn: eqx.Module
-    T_root_cam: jaxlie.SE3
-    q0: Array
-    occluder_fn: Callable | None
-
-
-def _robot_reach(robot, q_current, T_obj_hand, ik_seeds, occluder_fn, config: PlanConfig) -> _Reach:
-    """Batched IK of ``config.hand_link`` from ``q_current``; occluder "auto": the robot's hand and wrist."""
-    from nbvjax.kinematics import Robot, forward_kinematics
-
-    require(isinstance(robot, Robot), f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
-    require(q_current is not None and T_obj_hand is not None, "with a robot, q_current and T_obj_hand are required")
-    q0 = jnp.asarray(as_float_array(q_current, "q_current", (robot.num_joints,)), jnp.float32)
-    require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
-    T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(config.camera_link)])
-    robot.link_index(config.hand_link)
-    seeds = (
-        None
-        if ik_seeds is None
-        else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
-    )
-    if occluder_fn == "auto":
-        occluder_fn = ManipulatorOccluder(robot)
-    free = robot.chain_joints(config.hand_link)
-    return _Reach(IKReach(robot, seeds, config.hand_link, free, config.ik_steps), T_root_cam, q0, occluder_fn)
-
-
-def _free_reach(occluder_fn) -> _Reach:
-    """No robot: every candidate is reachable at zero cost; the object frame is the root frame."""
-    occluder_fn = None if occluder_fn == "auto" else occluder_fn
-    return _Reach(_Everywhere(), jaxlie.SE3.identity(), jnp.zeros((0,), jnp.float32), occluder_fn)
-
-
 def _ray_window(field: SurfaceField, sensor: DepthSensor, cands: _Candidates, config: PlanConfig):
     """The static ray window of the gains (host side, from the field's bounding sphere and the ranges)."""
     rows, cols = sensor.intrinsics.strided_shape(config.stride)
@@ -380,12 +239,12 @@ def _select_one(field, sensor, robot, q_current, T_obj_hand, config: PlanConfig,
         )
     gain_fn = resolve_gain(config.gain)
     if robot is not None:
-        reach = _robot_reach(robot, q_current, T_obj_hand, call.ik_seeds, call.occluder_fn, config)
+        reach = robot_reach(robot, q_current, T_obj_hand, call.ik_seeds, call.occluder_fn, config)
     else:
-        reach = _free_reach(call.occluder_fn)
+        reach = free_reach(call.occluder_fn)
     T_oh = jaxlie.SE3.identity() if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
     if call.reach is not None:
-        reach = reach._replace(fn=_UserReach(call.reach))
+        reach = reach._replace(fn=UserReach(call.reach))
     window = _ray_window(field, sensor, cands, config)
     devices = tuple(jax.devices() if call.devices is None else call.devices)
     key = jax.random.PRNGKey(0) if call.key is None else call.key
@@ -394,11 +253,13 @@ def _select_one(field, sensor, robot, q_current, T_obj_hand, config: PlanConfig,
     return _run_stages(field, sensor, cands, reach, T_oh, call.occluder, key, consts, st, call.timings)
 
 
-def _run_stages(field, sensor, cands, reach: _Reach, T_oh, occluder, key, consts, st, timings) -> ViewSelection:
+def _run_stages(field, sensor, cands, reach: Reach, T_oh, occluder, key, consts, st, timings) -> ViewSelection:
     """Two jitted stages, so that callers can time IK and view quality apart (``timings``)."""
     clock = time.perf_counter()
     T_root_cam7, T_oh7 = reach.T_root_cam.wxyz_xyz, T_oh.wxyz_xyz
-    reached = _reach_jit(cands.dirs, cands.rolls, cands.ranges, field.center, T_root_cam7, T_oh7, reach.q0, reach.fn)
+    reached = reach_candidates(
+        cands.dirs, cands.rolls, cands.ranges, field.center, T_root_cam7, T_oh7, reach.q0, reach.fn
+    )
     clock = _add_time(timings, "ik", reached, clock)
     out = _quality_jit(field, sensor, cands, occluder, key, reached, consts, st)
     _add_time(timings, "planning", out, clock)
@@ -414,104 +275,15 @@ def _add_time(timings: dict | None, name: str, result, clock: float) -> float:
     return time.perf_counter()
 
 
-class IKReach(eqx.Module):
-    """Reachability by batched IK of ``hand_link`` on the arm chain, cost = trajectory time from ``q0``.
-
-    Called with grasp-frame targets in the root frame (N,) and the current joints ``q0`` (dof,); seeds
-    default to ``q0`` itself. Returns (feasible (N,), cost (N,) s, q (N, dof))."""
-
-    robot: Robot
-    seeds: Array | None
-    hand_link: str = eqx.field(static=True)
-    free: tuple[str, ...] = eqx.field(static=True)
-    steps: int = eqx.field(static=True)
-
-    def __call__(self, T_root_grasp: jaxlie.SE3, q0):
-        from nbvjax.kinematics import solve_ik, trajectory_time
-
-        seeds = q0[None] if self.seeds is None else self.seeds
-        res = solve_ik(
-            self.robot,
-            self.hand_link,
-            T_root_grasp,
-            seeds,
-            q_fixed=q0,
-            free_joints=self.free,
-            q_reference=q0,
-            max_steps=self.steps,
-        )
-        cost = trajectory_time(self.robot, jnp.broadcast_to(q0, res.q.shape), res.q, joints=self.free)
-        return res.success, cost, res.q
-
-
-class ManipulatorOccluder(eqx.Module):
-    """q -> the hand and wrist of ``robot`` at q (root frame), for per-candidate occlusion."""
-
-    robot: Robot
-
-    def __call__(self, q):
-        from nbvjax.geometry.manipulator import manipulator_occluder
-
-        return manipulator_occluder(self.robot, q)
-
-
-class _Everywhere(eqx.Module):
-    def __call__(self, T, q0):
-        n = T.get_batch_axes()
-        return jnp.ones(n, bool), jnp.zeros(n, jnp.float32), jnp.zeros(n + (0,), jnp.float32)
-
-
-class _UserReach(eqx.Module):
-    fn: Callable = eqx.field(static=True)
-
-    def __call__(self, T, q0):
-        return self.fn(T)
-
-
 class _Static(eqx.Module):
+    """The quality stage's compile-time options (and the per-candidate occluder function, a pytree)."""
+
     occluder_fn: Callable | None
     gain_fn: Callable = eqx.field(static=True)
     stride: int = eqx.field(static=True)
     window: tuple = eqx.field(static=True)
     chunk: int = eqx.field(static=True)
     devices: tuple = eqx.field(static=True)
-
-
-class _Reached(eqx.Module):
-    """Per (grasp,) direction: the chosen roll/range, its pose, joints, cost; plus the full IK table."""
-
-    T_obj_cam: Array  # (..., D, R, G, 7)
-    T_root_obj: Array  # (..., D, R, G, 7)
-    feasible: Array
-    cost: Array
-    q_ik: Array
-    r_idx: Array
-    g_idx: Array
-    reachable: Array
-
-
-def _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn):
-    D, R, G = dirs.shape[0], roll_values.shape[0], ranges.shape[0]
-    T_obj_cam = candidate_poses(dirs, roll_values, ranges, center)  # (D, R, G)
-    # The object moves with the hand; the camera stays: T_root_obj = T_root_cam . T_cam_obj.
-    T_root_obj = jaxlie.SE3(T_root_cam7) @ T_obj_cam.inverse()
-    T_root_grasp = T_root_obj @ jaxlie.SE3(T_obj_hand7)
-    feasible, cost, q_ik = reach_fn(jaxlie.SE3(T_root_grasp.wxyz_xyz.reshape(-1, 7)), q0)
-    feasible = feasible.reshape(D, R, G)
-    cost = jnp.where(feasible, cost.reshape(D, R, G), jnp.inf)
-    q_ik = q_ik.reshape(D, R, G, -1)
-    # Per direction: the first range with a feasible roll, then the cheapest feasible roll there.
-    any_at_range = jnp.any(feasible, axis=1)  # (D, G)
-    g_idx = jnp.argmax(any_at_range, axis=1)  # first True (0 if none)
-    reachable = jnp.any(any_at_range, axis=1)
-    cost_at = jnp.take_along_axis(cost, g_idx[:, None, None], axis=2)[:, :, 0]  # (D, R)
-    r_idx = jnp.argmin(cost_at, axis=1)
-    return _Reached(T_obj_cam.wxyz_xyz, T_root_obj.wxyz_xyz, feasible, cost, q_ik, r_idx, g_idx, reachable)
-
-
-@eqx.filter_jit
-def _reach_jit(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn):
-    return _reach_one(dirs, roll_values, ranges, center, T_root_cam7, T_obj_hand7, q0, reach_fn)
 
 
 class _Chosen(NamedTuple):
@@ -524,7 +296,7 @@ class _Chosen(NamedTuple):
     cost: Array  # (D,)
 
 
-def _chosen_candidates(reached: _Reached) -> _Chosen:
+def _chosen_candidates(reached: Reached) -> _Chosen:
     ar = jnp.arange(reached.r_idx.shape[0])
 
     def pick(x):  # (D, R, G, ...) -> (D, ...) at each direction's chosen roll and range
@@ -549,7 +321,7 @@ def _candidate_occluders(chosen: _Chosen, occluder, st: _Static):
 
 
 @eqx.filter_jit
-def _quality_jit(field, sensor, cands: _Candidates, occluder, key, reached: _Reached, consts, st: _Static):
+def _quality_jit(field, sensor, cands: _Candidates, occluder, key, reached: Reached, consts, st: _Static):
     """Eq. (9) of every direction's chosen candidate, the scores and the winner (Alg. 1, lines 11-14)."""
     t_q, alpha_cost, t_hand = consts
     chosen = _chosen_candidates(reached)
@@ -562,7 +334,7 @@ def _quality_jit(field, sensor, cands: _Candidates, occluder, key, reached: _Rea
     return _view_selection(cands, reached, chosen, eligible, quality, score)
 
 
-def _view_selection(cands: _Candidates, reached: _Reached, chosen: _Chosen, eligible, quality, score):
+def _view_selection(cands: _Candidates, reached: Reached, chosen: _Chosen, eligible, quality, score):
     """The best score wins; without one >= t_q, the best-quality eligible candidate (or index -1)."""
     best = jnp.argmax(score)
     found = jnp.isfinite(score[best])

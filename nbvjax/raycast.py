@@ -19,7 +19,8 @@ where the field is provably positive. Rays are also clipped to the bounding box 
 of those cells. The
 batch is marched in levels of shrinking static size (stream compaction of the still-active rays), so
 few lanes pay the slowest ray's iteration count. ``tests/raycast_reference.py`` is a plain per-ray loop
-with the same rule.
+with the same rule. This module precomputes the field and casts rays; the marching kernels themselves
+(shared with ``nbvjax.gain``) are ``nbvjax.march``.
 
 Frames and units: rays, points and normals in the object frame (metres); normals are unit gradients of
 the field (outward, towards empty space); variance in m^2.
@@ -27,65 +28,33 @@ the field (outward, towards empty space); variance in m^2.
 
 from __future__ import annotations
 
-import itertools
-import math
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
 
 from nbvjax._checks import require
+from nbvjax.march import SurfaceField, blocked_soa, cast_soa, field_at, to_aos, to_soa
 from nbvjax.surface import HOLE_SIGMA, voxel_variance
 from nbvjax.volume import Volume
+
+__all__ = [
+    "DEFAULT_BISECT",
+    "DEFAULT_STEP",
+    "PROJECTOR_OFFSET",
+    "RayHits",
+    "SurfaceField",
+    "cast_rays",
+    "padded_volume",
+    "sample_field",
+    "segment_blocked",
+    "surface_field",
+]
 
 DEFAULT_STEP = 0.5  # voxels between lattice samples in surface bricks
 DEFAULT_BISECT = 6
 PROJECTOR_OFFSET = 2.0  # voxels: the projector ray starts this far off the hit, clear of its own surface
-_COMPACT = 2  # active rays shrink by this factor between compaction levels
-_MIN_COMPACT = 1024  # smallest compacted batch (fewer levels compile faster)
-
-
-class SurfaceField(eqx.Module):
-    """The combined field, its variance and the skipping structure, precomputed once per volume.
-
-    ``field`` and ``variance`` live on the (possibly padded) voxel-centre grid whose point (0, 0, 0) is
-    at ``origin`` (object frame, m). ``brick_distance[b]`` is the Chebyshev distance in bricks from brick
-    b to the nearest brick holding a cell with a corner <= 0 (0 for such bricks). ``cell_skip[c]`` (int8,
-    per trilinear cell, indexed by the cell's lower corner on the field's grid; the last layer is unused)
-    is the Chebyshev distance in cells from cell c to the nearest such cell when it is below
-    ``skip_cap``, else minus the brick distance of c's brick (>= 1 there, capped at 127).
-    ``box_lo``/``box_hi`` bound those cells (grid coordinates); ``center``/``radius`` is a bounding sphere
-    of them (object frame, m): centred on the box, through the farthest cell corner. ``has_surface`` is
-    False when the volume has nothing observed or carved (all gains are then 0).
-    """
-
-    field: Float[Array, "px py pz"]
-    variance: Float[Array, "px py pz"]
-    brick_distance: Int[Array, "bx by bz"]
-    cell_skip: Int[Array, "px py pz"]
-    origin: Float[Array, 3]
-    box_lo: Float[Array, 3]
-    box_hi: Float[Array, 3]
-    center: Float[Array, 3]
-    radius: Float[Array, ""]
-    has_surface: Bool[Array, ""]
-    voxel_size: float = eqx.field(static=True)
-    brick: int = eqx.field(static=True)
-    skip_cap: int = eqx.field(static=True)
-    hole_variance: float = eqx.field(static=True)
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        return tuple(self.field.shape)
-
-    def to_grid(self, points: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-        """Object-frame points (m) to grid coordinates (voxels; integers at voxel centres)."""
-        return (points - self.origin) / self.voxel_size
-
-    def to_object(self, grid: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-        return self.origin + grid * self.voxel_size
 
 
 class RayHits(eqx.Module):
@@ -113,60 +82,12 @@ def surface_field(
 
 @eqx.filter_jit
 def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma: float) -> SurfaceField:
-    hole = hole_sigma**2
-    F = volume.combined_field().astype(jnp.float32)
-    V = voxel_variance(volume, hole_sigma).astype(jnp.float32)
-    pad = 1 if close_boundary else 0
-    if pad:
-        F = jnp.pad(F, pad, constant_values=1.0)
-        V = jnp.pad(V, pad, constant_values=hole)
-    anything = jnp.any(volume.observed | volume.empty)
-    F = jnp.where(anything, F, 1.0)  # nothing seen at all: no surface (the confidence mesh is empty)
-    origin = volume.lower + (0.5 - pad) * volume.voxel_size
-    P = F.shape
-    # Cells (trilinear cubes between 8 voxel centres) that can hold a point with field <= 0.
-    cmin = F[:-1, :-1, :-1]
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                cmin = jnp.minimum(cmin, F[dx : P[0] - 1 + dx, dy : P[1] - 1 + dy, dz : P[2] - 1 + dz])
-    occupied = cmin <= 0
-    nb = tuple(-(-(n - 1) // brick) for n in P)
-    occ = jnp.pad(occupied, [(0, b * brick - (n - 1)) for b, n in zip(nb, P)])
-    occ = occ.reshape(nb[0], brick, nb[1], brick, nb[2], brick).any(axis=(1, 3, 5))
-    # Chebyshev distance transform in bricks by repeated 3x3x3 dilation (static count).
-    far = max(nb) + 1
-    dist = jnp.where(occ, 0, far).astype(jnp.int32)
-    cur = occ
-    for k in range(1, far):
-        cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, (3, 3, 3), (1, 1, 1), "SAME")
-        dist = jnp.where(cur & (dist > k), k, dist)
-    # Cell-level Chebyshev distance, capped at skip_cap (>= brick, so a capped cell's brick has dist >= 1).
-    cap = max(2 * brick, 4)
-    cdist = jnp.where(occupied, 0, cap).astype(jnp.int32)
-    cur = occupied
-    for k in range(1, cap):
-        for win in ((3, 1, 1), (1, 3, 1), (1, 1, 3)):
-            cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, win, (1, 1, 1), "SAME")
-        cdist = jnp.where(cur & (cdist > k), k, cdist)
-    db_cell = dist
-    for a in range(3):
-        db_cell = jnp.repeat(db_cell, brick, axis=a)
-    db_cell = db_cell[: P[0] - 1, : P[1] - 1, : P[2] - 1]
-    cell_skip = jnp.where(cdist < cap, cdist, -jnp.minimum(db_cell, 127)).astype(jnp.int8)
-    cell_skip = jnp.pad(cell_skip, 1)[1:, 1:, 1:]  # indexed by the cell's lower corner, like the field
-
-    # Bounding box of the occupied cells, in grid coordinates.
-    def extent(axis):
-        a = jnp.any(occupied, axis=tuple(i for i in range(3) if i != axis))
-        n = a.shape[0]
-        lo = jnp.argmax(a)
-        hi = n - 1 - jnp.argmax(a[::-1])
-        return lo.astype(jnp.float32), (hi + 1).astype(jnp.float32)
-
-    lo_hi = [extent(a) for a in range(3)]
-    box_lo = jnp.stack([l for l, _ in lo_hi])
-    box_hi = jnp.stack([h for _, h in lo_hi])
+    F, V, anything, origin = _padded_grids(volume, close_boundary, hole_sigma)
+    occupied = _occupied_cells(F)
+    dist = _brick_distance(occupied, brick)
+    cap = max(2 * brick, 4)  # skip_cap (>= brick, so a capped cell's brick has dist >= 1)
+    cell_skip = _cell_skip(occupied, dist, brick, cap)
+    box_lo, box_hi = _occupied_box(occupied)
     has_surface = anything & jnp.any(occupied)
     center_g = 0.5 * (box_lo + box_hi)
     center = origin + center_g * volume.voxel_size
@@ -185,8 +106,83 @@ def _surface_field(volume: Volume, brick: int, close_boundary: bool, hole_sigma:
         voxel_size=float(volume.voxel_size),
         brick=brick,
         skip_cap=cap,
-        hole_variance=hole,
+        hole_variance=hole_sigma**2,
     )
+
+
+def _padded_grids(volume: Volume, close_boundary: bool, hole_sigma: float):
+    """The combined field and variance on the voxel-centre grid (one empty layer around it with
+    ``close_boundary``), whether anything is observed or carved, and the grid's point (0, 0, 0) (m)."""
+    hole = hole_sigma**2
+    F = volume.combined_field().astype(jnp.float32)
+    V = voxel_variance(volume, hole_sigma).astype(jnp.float32)
+    pad = 1 if close_boundary else 0
+    if pad:
+        F = jnp.pad(F, pad, constant_values=1.0)
+        V = jnp.pad(V, pad, constant_values=hole)
+    anything = jnp.any(volume.observed | volume.empty)
+    F = jnp.where(anything, F, 1.0)  # nothing seen at all: no surface (the confidence mesh is empty)
+    origin = volume.lower + (0.5 - pad) * volume.voxel_size
+    return F, V, anything, origin
+
+
+def _occupied_cells(F):
+    """Cells (trilinear cubes between 8 voxel centres) that can hold a point with field <= 0."""
+    P = F.shape
+    cmin = F[:-1, :-1, :-1]
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                cmin = jnp.minimum(cmin, F[dx : P[0] - 1 + dx, dy : P[1] - 1 + dy, dz : P[2] - 1 + dz])
+    return cmin <= 0
+
+
+def _brick_distance(occupied, brick: int):
+    """Chebyshev distance in bricks to the nearest brick holding an occupied cell, by repeated 3x3x3
+    dilation (static count)."""
+    C = occupied.shape
+    nb = tuple(-(-n // brick) for n in C)
+    occ = jnp.pad(occupied, [(0, b * brick - n) for b, n in zip(nb, C)])
+    occ = occ.reshape(nb[0], brick, nb[1], brick, nb[2], brick).any(axis=(1, 3, 5))
+    far = max(nb) + 1
+    dist = jnp.where(occ, 0, far).astype(jnp.int32)
+    cur = occ
+    for k in range(1, far):
+        cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, (3, 3, 3), (1, 1, 1), "SAME")
+        dist = jnp.where(cur & (dist > k), k, dist)
+    return dist
+
+
+def _cell_skip(occupied, dist, brick: int, cap: int):
+    """``SurfaceField.cell_skip``: the cell-level Chebyshev distance below ``cap``, else minus the brick
+    distance (capped at 127); int8, padded to the field's grid (indexed by the cell's lower corner)."""
+    C = occupied.shape
+    cdist = jnp.where(occupied, 0, cap).astype(jnp.int32)
+    cur = occupied
+    for k in range(1, cap):
+        for win in ((3, 1, 1), (1, 3, 1), (1, 1, 3)):
+            cur = jax.lax.reduce_window(cur, False, jax.lax.bitwise_or, win, (1, 1, 1), "SAME")
+        cdist = jnp.where(cur & (cdist > k), k, cdist)
+    db_cell = dist
+    for a in range(3):
+        db_cell = jnp.repeat(db_cell, brick, axis=a)
+    db_cell = db_cell[: C[0], : C[1], : C[2]]
+    cell_skip = jnp.where(cdist < cap, cdist, -jnp.minimum(db_cell, 127)).astype(jnp.int8)
+    return jnp.pad(cell_skip, 1)[1:, 1:, 1:]
+
+
+def _occupied_box(occupied):
+    """Bounding box [lo, hi] (grid coordinates) of the occupied cells."""
+
+    def extent(axis):
+        a = jnp.any(occupied, axis=tuple(i for i in range(3) if i != axis))
+        n = a.shape[0]
+        lo = jnp.argmax(a)
+        hi = n - 1 - jnp.argmax(a[::-1])
+        return lo.astype(jnp.float32), (hi + 1).astype(jnp.float32)
+
+    lo_hi = [extent(a) for a in range(3)]
+    return jnp.stack([l for l, _ in lo_hi]), jnp.stack([h for _, h in lo_hi])
 
 
 def _occupied_radius(occupied, center_g):
@@ -215,258 +211,12 @@ def padded_volume(volume: Volume) -> Volume:
     )
 
 
-# --- trilinear field (structure of arrays: vectors are (x, y, z) tuples of (N,) arrays) -------------
-def _corner_offsets(shape):
-    sx, sy = shape[1] * shape[2], shape[2]
-    return [dx * sx + dy * sy + dz for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]  # index dx*4+dy*2+dz
-
-
-def _cell(shape, p):
-    """Flat index of the lower corner (clipped into the grid) and fractional position of grid points."""
-    idx, frac = [], []
-    for a in range(3):
-        i = jnp.clip(jnp.floor(p[a]).astype(jnp.int32), 0, shape[a] - 2)
-        idx.append(i)
-        frac.append(p[a] - i.astype(p[a].dtype))
-    return idx[0] * (shape[1] * shape[2]) + idx[1] * shape[2] + idx[2], frac
-
-
-def _corners(flat, shape, base):
-    return [flat.at[base + off].get(mode="promise_in_bounds") for off in _corner_offsets(shape)]
-
-
-def _lerp3(c, f):
-    x, y, z = f
-    c00 = c[0] + (c[1] - c[0]) * z
-    c01 = c[2] + (c[3] - c[2]) * z
-    c10 = c[4] + (c[5] - c[4]) * z
-    c11 = c[6] + (c[7] - c[6]) * z
-    c0 = c00 + (c01 - c00) * y
-    c1 = c10 + (c11 - c10) * y
-    return c0 + (c1 - c0) * x
-
-
-def _grad3(c, f):
-    x, y, z = f
-    gx = (
-        (c[4] - c[0]) * (1 - y) * (1 - z)
-        + (c[5] - c[1]) * (1 - y) * z
-        + (c[6] - c[2]) * y * (1 - z)
-        + (c[7] - c[3]) * y * z
-    )
-    gy = (
-        (c[2] - c[0]) * (1 - x) * (1 - z)
-        + (c[3] - c[1]) * (1 - x) * z
-        + (c[6] - c[4]) * x * (1 - z)
-        + (c[7] - c[5]) * x * z
-    )
-    gz = (
-        (c[1] - c[0]) * (1 - x) * (1 - y)
-        + (c[3] - c[2]) * (1 - x) * y
-        + (c[5] - c[4]) * x * (1 - y)
-        + (c[7] - c[6]) * x * y
-    )
-    return gx, gy, gz
-
-
-def _field_at(flat, shape, p):
-    base, f = _cell(shape, p)
-    return _lerp3(_corners(flat, shape, base), f)
-
-
-def _soa(a):
-    return (a[:, 0], a[:, 1], a[:, 2])
-
-
-def _aos(v):
-    return jnp.stack(v, axis=-1)
-
-
-def _along(o, d, t):
-    return tuple(o[a] + t * d[a] for a in range(3))
-
-
 def sample_field(sf: SurfaceField, points: Float[Array, "*b 3"]) -> Float[Array, " *b"]:
     """Trilinear combined field at object-frame ``points`` (clamped to the grid's box)."""
     g = sf.to_grid(jnp.asarray(points, jnp.float32))
     batch = g.shape[:-1]
     g = jnp.clip(g, 0.0, jnp.asarray(sf.shape, g.dtype) - 1).reshape(-1, 3)
-    return _field_at(sf.field.reshape(-1), sf.shape, _soa(g)).reshape(batch)
-
-
-def _slab(lo, hi, o, d):
-    """Entry and exit parameters of rays (SoA) through the box [lo, hi] (per-axis scalars or arrays)."""
-    t_near, t_far = None, None
-    for a in range(3):
-        da = d[a]
-        inv = 1.0 / jnp.where(jnp.abs(da) < 1e-12, jnp.where(da < 0, -1e-12, 1e-12), da)
-        t1 = (lo[a] - o[a]) * inv
-        t2 = (hi[a] - o[a]) * inv
-        n, f = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
-        t_near = n if t_near is None else jnp.maximum(t_near, n)
-        t_far = f if t_far is None else jnp.minimum(t_far, f)
-    return t_near, t_far
-
-
-def _surface_span(sf: SurfaceField, o, d):
-    """Parameters (grid units) where rays (SoA, grid units, ``d`` unit) are inside both the box and the
-    bounding sphere of the surface cells (entry > exit for a ray that misses). Outside that span every
-    lattice sample lies in a cell whose corners are all > 0. The sphere gets a quarter-voxel margin for
-    rounding; its chord uses the closest-approach distance (no cancellation of large terms)."""
-    b_in, b_out = _slab(sf.box_lo, sf.box_hi, o, d)
-    c = tuple((sf.center[a] - sf.origin[a]) * (1.0 / sf.voxel_size) for a in range(3))
-    r = sf.radius * (1.0 / sf.voxel_size) + 0.25
-    oc = tuple(o[a] - c[a] for a in range(3))
-    b = oc[0] * d[0] + oc[1] * d[1] + oc[2] * d[2]
-    perp2 = sum((oc[a] - b * d[a]) ** 2 for a in range(3))
-    half = jnp.sqrt(jnp.maximum(r * r - perp2, 0.0))
-    hits = perp2 <= r * r
-    return jnp.maximum(b_in, jnp.where(hits, -b - half, jnp.inf)), jnp.minimum(
-        b_out, jnp.where(hits, -b + half, -jnp.inf)
-    )
-
-
-# --- the marcher ------------------------------------------------------------------------------------
-def _skip_steps(sf: SurfaceField, p, v, d, inv_d, step: float):
-    """Lattice steps (>= 1) from a sample at grid point ``p`` (SoA) whose cell has skip value ``v``: one in
-    a surface cell (v == 0), else to the last sample inside the empty box around the cell ((2v - 1)^3
-    cells for v > 0) or, farther out (v < 0), the larger of that box at ``skip_cap`` and the brick box."""
-    shape, B, cap = sf.shape, sf.brick, sf.skip_cap
-    c = [jnp.clip(jnp.floor(p[a]).astype(jnp.int32), 0, shape[a] - 2) for a in range(3)]
-    dc = jnp.where(v >= 0, v, cap)
-    db = jnp.where(v < 0, -v, 0)
-    exit_c = exit_b = None
-    for a in range(3):
-        pos = d[a] > 0
-        tc = (jnp.where(pos, c[a] + dc, c[a] - dc + 1).astype(jnp.float32) - p[a]) * inv_d[a]
-        bi = c[a] // B
-        tb = (jnp.where(pos, (bi + db) * B, (bi - db + 1) * B).astype(jnp.float32) - p[a]) * inv_d[a]
-        exit_c = tc if exit_c is None else jnp.minimum(exit_c, tc)
-        exit_b = tb if exit_b is None else jnp.minimum(exit_b, tb)
-    exit_t = jnp.where(v < 0, jnp.maximum(exit_c, exit_b), exit_c)
-    jump = jnp.floor(jnp.minimum(exit_t, 1e7) * (1.0 / step) - 1e-3).astype(jnp.int32)
-    return jnp.where(v != 0, jnp.maximum(jump, 1), 1)
-
-
-def _march(sf: SurfaceField, o, d, t0, k0, kend, need_positive_before: bool, step: float):
-    """March rays (SoA grid units; ``d`` unit) over lattice samples ``t0 + k step``, k in [k0, kend].
-
-    Returns (found, k_lo, k_hi): whether a sample k_hi with field <= 0 was found (with
-    ``need_positive_before``: the first one whose previous tested sample k_lo is > 0; without, the first
-    one), and the tested sample before it (k_lo = k_hi - 1 unless k_hi is the first sample).
-
-    A vectorised while loop costs every lane the slowest ray's iteration count, so the batch is marched
-    in levels of shrinking static size: once at most ``N / 2**l`` rays are still active they are gathered
-    (stream compaction) into a batch of that size and marched on, their results scattered back. Which
-    lattice samples a ray tests does not depend on the batch it is in, so the results are the same.
-    The loop state is small (the candidate sample's index, position and flat cell index, three flags):
-    the 8 corners and the skip value of that cell are the only gathers of an iteration.
-    """
-    shape = sf.shape
-    flat = sf.field.reshape(-1)
-    sflat = sf.cell_skip.reshape(-1)
-    h = float(step)
-    N = t0.shape[0]
-    inv_d = tuple(1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, 1e-12, d[a]) for a in range(3))
-    rays = {"o": tuple(o), "d": tuple(d), "inv_d": inv_d, "t0": t0, "kend": kend}
-
-    def position(r, k):
-        return _along(r["o"], r["d"], r["t0"] + jnp.minimum(k, r["kend"]).astype(jnp.float32) * h)
-
-    def fetch(base, p):
-        """Field at grid point p (lower corner flat index ``base``) and the skip value of its cell."""
-        _, frac = _cell(shape, p)
-        f = _lerp3(_corners(flat, shape, base), frac)
-        return f, sflat.at[base].get(mode="promise_in_bounds").astype(jnp.int32)
-
-    active = k0 <= kend
-    p0 = _along(o, d, t0 + jnp.minimum(k0, jnp.maximum(kend, k0)).astype(jnp.float32) * h)
-    f0, v0 = fetch(_cell(shape, p0)[0], p0)
-    if need_positive_before:
-        found = jnp.zeros_like(active)
-    else:
-        found = active & (f0 <= 0)
-        active = active & ~found
-    kn = k0 + _skip_steps(sf, p0, v0, d, inv_d, h)
-    pn = position(rays, kn)
-    state = {"k": k0, "kn": kn, "p": pn, "base": _cell(shape, pn)[0], "act": active, "found": found, "pos": f0 > 0}
-
-    def body(r, s):
-        f, v = fetch(s["base"], s["p"])
-        in_range = s["kn"] <= r["kend"]
-        neg = f <= 0
-        cross = s["act"] & in_range & neg
-        if need_positive_before:
-            cross = cross & s["pos"]
-        move = s["act"] & ~cross
-        act = move & in_range
-        kn = jnp.where(act, s["kn"] + _skip_steps(sf, s["p"], v, r["d"], r["inv_d"], h), s["kn"])
-        p = position(r, kn)
-        return {
-            "k": jnp.where(move, s["kn"], s["k"]),
-            "kn": kn,
-            "p": p,
-            "base": _cell(shape, p)[0],
-            "act": act,
-            "found": s["found"] | cross,
-            "pos": jnp.where(move, ~neg, s["pos"]),
-        }
-
-    cap = int(math.ceil(math.sqrt(3.0) * max(shape) / step)) + 8
-
-    def run(r, s, threshold):
-        def cond(c):
-            return (c[0] < cap) & (jnp.sum(c[1]["act"], dtype=jnp.int32) > threshold)
-
-        return jax.lax.while_loop(cond, lambda c: (c[0] + 1, body(r, c[1])), (jnp.int32(0), s))[1]
-
-    outs = ("found", "k", "kn")
-    sizes = [N]
-    while sizes[-1] // _COMPACT >= _MIN_COMPACT:
-        sizes.append(sizes[-1] // _COMPACT)
-    sizes.append(0)
-    state = run(rays, state, sizes[1])
-    result = {n: state[n] for n in outs}
-    orig = jnp.arange(N, dtype=jnp.int32)
-    for M, nxt in itertools.pairwise(sizes):
-        idx = jnp.nonzero(state["act"], size=M, fill_value=0)[0]
-        valid = jnp.arange(M) < jnp.sum(state["act"], dtype=jnp.int32)
-        take = lambda x, idx=idx: x.at[idx].get(mode="promise_in_bounds")
-        state = jax.tree_util.tree_map(take, state)
-        state["act"] = state["act"] & valid
-        rays = jax.tree_util.tree_map(take, rays)
-        orig = jnp.where(valid, take(orig), N)
-        state = run(rays, state, nxt)
-        result = {n: result[n].at[orig].set(state[n], mode="drop") for n in outs}
-    return tuple(result[n] for n in outs)
-
-
-def _refine(sf: SurfaceField, o, d, t_a, t_b, f_a, f_b, n_bisect: int):
-    flat = sf.field.reshape(-1)
-    shape = sf.shape
-
-    def bisect(_, c):
-        t_a, t_b, f_a, f_b = c
-        m = 0.5 * (t_a + t_b)
-        fm = _field_at(flat, shape, _along(o, d, m))
-        neg = fm <= 0
-        return (jnp.where(neg, t_a, m), jnp.where(neg, m, t_b), jnp.where(neg, f_a, fm), jnp.where(neg, fm, f_b))
-
-    t_a, t_b, f_a, f_b = jax.lax.fori_loop(0, n_bisect, bisect, (t_a, t_b, f_a, f_b))
-    denom = f_a - f_b
-    frac = jnp.where(denom > 0, f_a / jnp.where(denom > 0, denom, 1.0), 0.5)
-    return t_a + (t_b - t_a) * jnp.clip(frac, 0.0, 1.0)
-
-
-def _normalized_rays(o_m, d_m):
-    norm = jnp.sqrt(d_m[0] ** 2 + d_m[1] ** 2 + d_m[2] ** 2)
-    finite = jnp.isfinite(norm) & (norm > 0)
-    for a in range(3):
-        finite = finite & jnp.isfinite(o_m[a])
-    safe = jnp.where(finite, norm, 1.0)
-    d = tuple(jnp.where(finite, d_m[a] / safe, 1.0 if a == 2 else 0.0) for a in range(3))
-    o = tuple(jnp.where(finite, o_m[a], 0.0) for a in range(3))
-    return o, d, finite
+    return field_at(sf.field.reshape(-1), sf.shape, to_soa(g)).reshape(batch)
 
 
 def cast_rays(
@@ -483,61 +233,11 @@ def cast_rays(
     origins = jnp.asarray(origins, jnp.float32)
     directions = jnp.asarray(directions, jnp.float32)
     batch = jnp.broadcast_shapes(origins.shape, directions.shape)[:-1]
-    o = _soa(jnp.broadcast_to(origins, batch + (3,)).reshape(-1, 3))
-    d = _soa(jnp.broadcast_to(directions, batch + (3,)).reshape(-1, 3))
-    hit, t, point, normal, var = _cast_soa(sf, o, d, step, n_bisect)
-    out = RayHits(hit=hit, t=t, point=_aos(point), normal=_aos(normal), variance=var)
+    o = to_soa(jnp.broadcast_to(origins, batch + (3,)).reshape(-1, 3))
+    d = to_soa(jnp.broadcast_to(directions, batch + (3,)).reshape(-1, 3))
+    hit, t, point, normal, var = cast_soa(sf, o, d, step, n_bisect)
+    out = RayHits(hit=hit, t=t, point=to_aos(point), normal=to_aos(normal), variance=var)
     return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), out)
-
-
-def _cast_soa(sf: SurfaceField, o_m, d_m, step, n_bisect):
-    """SoA core of :func:`cast_rays`: object-frame (x, y, z) origins/directions of N rays."""
-    o, d, found, t_a, t_b = _primary_march(sf, o_m, d_m, step)
-    t, point, normal, var = _hit_geometry(sf, o, d, t_a, t_b, n_bisect)
-    return found, jnp.where(found, t, jnp.inf), point, normal, jnp.where(found, var, 0.0)
-
-
-def _primary_march(sf: SurfaceField, o_m, d_m, step):
-    """March N rays (object-frame SoA origins, directions) to their first crossing.
-
-    Returns the rays in grid units (origins ``o``, unit directions ``d``), whether each hits, and the
-    bracket [t_a, t_b] (grid units along ``d``) of lattice samples around the crossing."""
-    o_m, d, finite = _normalized_rays(o_m, d_m)
-    vs = sf.voxel_size
-    o = tuple((o_m[a] - sf.origin[a]) * (1.0 / vs) for a in range(3))
-    upper = [n - 1.0 for n in sf.shape]
-    t_in, t_out = _slab([0.0, 0.0, 0.0], upper, o, d)
-    t0 = jnp.maximum(t_in, 0.0)
-    h = jnp.float32(step)
-    kmax = jnp.floor((t_out - t0) * (1.0 / h)).astype(jnp.int32)
-    kmax = jnp.where((t_in <= t_out) & (t_out >= 0) & finite & sf.has_surface, kmax, -1)
-    b_in, b_out = _surface_span(sf, o, d)
-    k0 = jnp.maximum(jnp.floor((b_in - t0) * (1.0 / h)).astype(jnp.int32) - 1, 0)
-    kend = jnp.minimum(kmax, jnp.floor((b_out - t0) * (1.0 / h)).astype(jnp.int32) + 1)
-    kend = jnp.where(b_in <= b_out, kend, -1)
-    found, k_lo, k_hi = _march(sf, o, d, t0, k0, kend, True, step)
-    return o, d, found, t0 + k_lo.astype(jnp.float32) * h, t0 + k_hi.astype(jnp.float32) * h
-
-
-def _hit_geometry(sf: SurfaceField, o, d, t_a, t_b, n_bisect):
-    """Refine brackets [t_a, t_b] (grid units, from :func:`_primary_march`) to the crossing: its
-    distance (m), point (object frame), outward unit normal and interpolated variance (m^2)."""
-    flat = sf.field.reshape(-1)
-    f_lo, f_hi = _field_at(flat, sf.shape, _along(o, d, t_a)), _field_at(flat, sf.shape, _along(o, d, t_b))
-    t_hit = _refine(sf, o, d, t_a, t_b, f_lo, f_hi, n_bisect)
-    p = _along(o, d, t_hit)
-    base, f = _cell(sf.shape, p)
-    grad = _grad3(_corners(flat, sf.shape, base), f)
-    var = 1.0 / _lerp3(
-        [1.0 / v for v in _corners(sf.variance.reshape(-1), sf.shape, base)], f
-    )  # surface.interpolated_variance's rule
-    gnorm = jnp.sqrt(grad[0] ** 2 + grad[1] ** 2 + grad[2] ** 2)
-    good = gnorm > 1e-12
-    inv = 1.0 / jnp.where(good, gnorm, 1.0)
-    normal = tuple(jnp.where(good, grad[a] * inv, -d[a]) for a in range(3))
-    vs = sf.voxel_size
-    point = tuple(sf.origin[a] + p[a] * vs for a in range(3))
-    return t_hit * vs, point, normal, var
 
 
 def segment_blocked(
@@ -553,27 +253,6 @@ def segment_blocked(
     starts = jnp.asarray(starts, jnp.float32)
     ends = jnp.asarray(ends, jnp.float32)
     batch = jnp.broadcast_shapes(starts.shape, ends.shape)[:-1]
-    s = _soa(jnp.broadcast_to(starts, batch + (3,)).reshape(-1, 3))
-    e = _soa(jnp.broadcast_to(ends, batch + (3,)).reshape(-1, 3))
-    return _blocked_soa(sf, s, e, offset, step).reshape(batch)
-
-
-def _blocked_soa(sf: SurfaceField, s_m, e_m, offset, step):
-    vs = sf.voxel_size
-    o = tuple((s_m[a] - sf.origin[a]) * (1.0 / vs) for a in range(3))
-    v = tuple((e_m[a] - s_m[a]) * (1.0 / vs) for a in range(3))
-    length = jnp.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-    o, d, ok = _normalized_rays(o, v)
-    upper = [n - 1.0 for n in sf.shape]
-    h = jnp.float32(step)
-    t0 = jnp.full_like(length, offset)
-    t_in, t_out = _slab([0.0, 0.0, 0.0], upper, o, d)
-    t_stop = jnp.minimum(jnp.where(ok, length, 0.0), t_out)
-    kmax = jnp.floor((t_stop - t0) * (1.0 / h)).astype(jnp.int32)
-    kmax = jnp.where(ok & (t_in <= t_out) & (t_in <= t0) & sf.has_surface, kmax, -1)
-    b_in, b_out = _surface_span(sf, o, d)
-    k0 = jnp.maximum(jnp.floor((b_in - t0) * (1.0 / h)).astype(jnp.int32) - 1, 0)
-    kend = jnp.minimum(kmax, jnp.floor((b_out - t0) * (1.0 / h)).astype(jnp.int32) + 1)
-    kend = jnp.where(b_in <= b_out, kend, -1)
-    found, *_ = _march(sf, o, d, t0, k0, kend, False, step)
-    return found
+    s = to_soa(jnp.broadcast_to(starts, batch + (3,)).reshape(-1, 3))
+    e = to_soa(jnp.broadcast_to(ends, batch + (3,)).reshape(-1, 3))
+    return blocked_soa(sf, s, e, offset, step).reshape(batch)

@@ -281,7 +281,7 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="gain"):
         view_gains(sf, pose([0, 0, 1.0])[None], SENSOR, gain="nope")
     with pytest.raises(ValueError, match="SurfaceField"):
-        view_gains(np.zeros(3), pose([0, 0, 1.0])[None], SENSOR)
+        view_gains(np.zeros(3), pose([0, 0, 1.0])[None], SENSOR)  # pyright: ignore[reportArgumentType]
     # Nothing observed at all: no surface, every gain exactly 0.
     blank = surface_field(Volume.create([-0.1] * 3, [0.1] * 3, 0.008), brick=4)
     assert not bool(blank.has_surface)

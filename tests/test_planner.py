@@ -10,7 +10,7 @@ import pytest
 from analytic import look_at_matrix, sphere_depth
 
 from nbvjax import DepthSensor, Volume, integrate
-from nbvjax.planner import select_view
+from nbvjax.planner import DEFAULT_CONFIG, PlanConfig, select_grasp, select_view
 from nbvjax.raycast import surface_field
 from nbvjax.views import fibonacci_directions
 
@@ -40,9 +40,9 @@ def test_best_view_looks_at_the_unscanned_side():
     d = np.asarray(res.table.directions[res.index])
     assert np.degrees(np.arccos(-d[2])) < 30  # within 30 deg of the opposite of the scan direction
     # The t_theta filter removes the used direction itself.
-    used = select_view(
-        sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,), used_directions=d[None]
-    )
+    # The same options as a PlanConfig (keyword overrides and config= are interchangeable).
+    config = PlanConfig(n_rolls=1, ranges=(0.7,))
+    used = select_view(sf, SENSOR, directions=fibonacci_directions(128), config=config, used_directions=d[None])
     assert int(used.index) != int(res.index) and not bool(used.table.allowed[res.index])
 
 
@@ -52,6 +52,33 @@ def test_bad_inputs():
         select_view(sf, SENSOR, directions=np.zeros((0, 3)))
     with pytest.raises(ValueError, match="finite"):
         select_view(sf, SENSOR, directions=np.array([[np.nan, 0, 1.0]]))
+
+
+def test_plan_config_defaults_validation_and_overrides():
+    # Sequences and numpy integers are normalised to tuples and ints (hashable, as the annotations say).
+    cfg = PlanConfig(ranges=[0.7, 0.8], window=[16, 20], stride=np.int64(4))  # pyright: ignore[reportArgumentType]
+    assert cfg.ranges == (0.7, 0.8) and cfg.window == (16, 20) and type(cfg.stride) is int
+    assert hash(cfg) == hash(PlanConfig(ranges=(0.7, 0.8), window=(16, 20), stride=4))
+    assert DEFAULT_CONFIG == PlanConfig() and DEFAULT_CONFIG.n_directions == 256 and DEFAULT_CONFIG.t_q == 0.005
+    assert cfg.replace(t_q=0.0).t_q == 0.0 and cfg.t_q == 0.005
+    bad = {
+        "n_rolls": 0,
+        "stride": 2.0,
+        "ranges": (),
+        "t_q": -1.0,
+        "alpha_cost": float("nan"),
+        "t_theta": 4.0,
+        "gain": "nope",
+        "window": (0, 4),
+        "hand_link": "",
+        "ik_steps": 0,
+    }
+    for name, value in bad.items():
+        with pytest.raises(ValueError, match=name):
+            PlanConfig(**{name: value})
+    for fn in (select_view, select_grasp):  # an unknown option is refused before any work, naming the options
+        with pytest.raises(TypeError, match="strid.*the options are n_directions"):
+            fn(None, None, None, None, None, strid=4)  # pyright: ignore[reportArgumentType]
 
 
 @pytest.mark.slow
