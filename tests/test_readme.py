@@ -33,7 +33,7 @@ def test_block_extraction_finds_marked_and_unmarked_blocks():
         "intro\n```python\nx = 1\n```\n\n" + NO_RUN + "\n```python\nraise SystemExit(1)\n```\n"
         "```bash\nls\n```\n```py\ny = 2\n```\n"
     )
-    assert python_blocks(text) == [(2, "x = 1\n"), (12, "y = 2\n")]
+    assert python_blocks(text) == [(2, "x = 1\n"), (13, "y = 2\n")]
 
 
 BLOCKS = python_blocks(README.read_text(encoding="utf-8"))
