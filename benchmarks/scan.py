@@ -112,9 +112,9 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         seconds=st.seconds,
         timings=st.timings,
         stop_reason=st.stop_reason,
-        entropy=[v["mean_entropy"] for v in st.views],
-        coverage_curve=[v["coverage"] for v in st.views],
-        view_grasps=[v["grasp"] for v in st.views],
+        entropy=[v.mean_entropy for v in st.views],
+        coverage_curve=[v.coverage for v in st.views],
+        view_grasps=[v.grasp for v in st.views],
         truth_visible=m.get("truth_visible"),
     )
 
@@ -177,7 +177,7 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument(
         "--objects", nargs="*", default=None, help="YCB object names (default: all in ../shared/data/ycb)"
     )
@@ -344,8 +344,9 @@ def paired_table(rows: list[dict], reference: str = "information") -> str:
         for name in objects:
             mine = [a for (o, _), a in zip(keys, ref) if o == name]
             theirs = [b for (o, _), b in zip(keys, oth) if o == name]
-            lower += int(_mean(mine) is not None and (_mean(theirs) is None or _mean(mine) < _mean(theirs)))
-        p = wilcoxon(diffs, alternative="greater").pvalue if any(diffs) else float("nan")
+            mean_mine, mean_theirs = _mean(mine), _mean(theirs)
+            lower += int(mean_mine is not None and (mean_theirs is None or mean_mine < mean_theirs))
+        p = wilcoxon(diffs, alternative="greater").pvalue if any(diffs) else float("nan")  # type: ignore[attr-defined]
         mean = f"{_mean(diffs):+.2f}" if diffs else "—"
         lines.append(
             f"| {other} | {len(keys)} | {fewer} / {len(keys) - fewer - more} / {more} | "

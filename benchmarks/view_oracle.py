@@ -131,7 +131,7 @@ def _matrix_text(title: str, names: list, M: list) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--object", default="003_cracker_box", help="YCB object name (../shared/data/ycb) or mesh path")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(

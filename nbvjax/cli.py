@@ -7,9 +7,13 @@ Exit codes: 0 success; 1 the scan could not go on (e.g. no feasible view; what w
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import os
 import sys
 from pathlib import Path
+
+__all__ = ["build_parser", "main", "scan_config"]
 
 
 def _enable_compilation_cache() -> None:
@@ -24,9 +28,17 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def _figure(value: float, spec: str, unit: str = "") -> str:
+    """``value`` formatted, or "none" where it is not finite (an empty model has no Chamfer distance)."""
+    return f"{value:{spec}}{unit}" if math.isfinite(value) else "none"
+
+
 def _summary_table(result) -> str:
+    from nbvjax.surface import EMPTY_MESH_MESSAGE
+
     s, m = result.state, result.metrics
     t = s.timings
+    empty = [("model", EMPTY_MESH_MESSAGE)] if result.mesh.is_empty else []
     rows = [
         ("object", s.object_name),
         ("gain", s.config.gain),
@@ -34,11 +46,12 @@ def _summary_table(result) -> str:
         ("grasps", len(s.grasps)),
         ("views", len(s.views)),
         ("stopped", s.stop_reason),
+        *empty,
         ("coverage", f"{100 * m['coverage']:.2f} %"),
         ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
         ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"),
-        ("Chamfer", f"{m['chamfer_mm']:.2f} mm"),
-        ("mean entropy", f"{m['mean_entropy']:.3f} nats"),
+        ("Chamfer", _figure(m["chamfer_mm"], ".2f", " mm")),
+        ("mean entropy", _figure(m["mean_entropy"], ".3f", " nats")),
         (
             "truth visible",
             f"{100 * m['truth_visible']:.2f} % of its area"
@@ -57,15 +70,14 @@ def scan_config(args):
     """The ``ScanConfig`` of parsed ``nbvjax scan`` arguments (ValueError for bad values)."""
     from nbvjax.scan import ScanConfig
 
-    extra = dict(t_q_final_per_area=None) if args.paper_stop else {}
-    return ScanConfig(
+    config = ScanConfig(
         max_grasps=args.grasps,
         max_views=args.max_views,
         gain=args.gain,
         seed=args.seed,
         evaluate_views=not args.no_eval_views,
-        **extra,
     )
+    return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
 
 
 def _scan(args) -> int:

@@ -4,13 +4,20 @@
 the time split); ``history.json`` every grasp and view (poses 4x4 ``T_a_b`` in metres, joints in
 radians, qualities, costs in seconds, mean per-vertex entropy in nats, coverage 0..1); ``mesh.ply`` the
 final confidence mesh; ``meshes/view_XXX.ply`` the mesh after each view; ``entropy.png`` and
-``coverage.png`` the curves of the paper's Fig. 5.
+``coverage.png`` the curves of the paper's Fig. 5. The scan state (``state/``, for resuming) is the scan's
+own to write (``nbvjax.scan.save_state``; ``nbvjax.scan.write_checkpoint`` writes both): this module sits
+below the loop and never imports it.
+
+An empty final mesh (no vertices: nothing observed) is written as a valid empty PLY; its figures are
+those ``nbvjax.metrics.evaluate`` gives it (coverage 0, Chamfer and entropy null in JSON).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,11 +27,17 @@ from nbvjax.rundir import (
     HISTORY,
     HISTORY_VERSION,
     MESH,
-    STATE_DIR,
+    MESHES_DIR,
     SUMMARY,
     view_mesh_name,
 )
 from nbvjax.surface import ConfidenceMesh
+
+if TYPE_CHECKING:  # annotations only: the loop imports this module, not the other way round
+    from nbvjax.scan.records import ViewRecord
+    from nbvjax.scan.state import ScanState
+
+__all__ = ["history_document", "plot_curves", "summary_document", "views_to", "write_run"]
 
 
 def _json_safe(x):
@@ -44,10 +57,10 @@ def _write_json(path: Path, doc: dict) -> None:
     tmp.replace(path)
 
 
-def history_document(state, joint_names) -> dict:
+def history_document(state: ScanState, joint_names: Sequence[str]) -> dict:
     """The ``history.json`` document of a scan state."""
     vol = state.volume
-    views = [dict(v, mesh=view_mesh_name(v["index"])) for v in state.views]
+    views = [dict(v.to_json(), mesh=view_mesh_name(v.index)) for v in state.views]
     volume = (
         None
         if vol is None
@@ -63,13 +76,13 @@ def history_document(state, joint_names) -> dict:
         joint_names=list(joint_names),
         urdf=None,
         volume=volume,
-        grasps=state.grasps,
+        grasps=[g.to_json() for g in state.grasps],
         views=views,
         stop_reason=state.stop_reason,
     )
 
 
-def summary_document(state, metrics: dict | None, seconds: float) -> dict:
+def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> dict:
     """The ``summary.json`` document: final metrics (None before the final evaluation)."""
     metrics = metrics or {}
     return dict(
@@ -94,15 +107,15 @@ def summary_document(state, metrics: dict | None, seconds: float) -> dict:
     )
 
 
-def views_to(views: list, target: float) -> int | None:
+def views_to(views: Sequence[ViewRecord], target: float) -> int | None:
     """Number of views after which coverage first reached ``target`` (None if never / not evaluated)."""
     for k, v in enumerate(views):
-        if v.get("coverage") is not None and v["coverage"] >= target:
+        if v.coverage is not None and v.coverage >= target:
             return k + 1
     return None
 
 
-def plot_curves(views: list, out_dir: Path) -> None:
+def plot_curves(views: Sequence[ViewRecord], out_dir: Path) -> None:
     """``entropy.png`` and ``coverage.png``: mean per-vertex entropy and coverage against views (Fig. 5)."""
     import matplotlib
 
@@ -112,14 +125,14 @@ def plot_curves(views: list, out_dir: Path) -> None:
     if not views:
         return
     x = np.arange(1, len(views) + 1)
-    grasp_starts = [k + 1 for k in range(1, len(views)) if views[k]["grasp"] != views[k - 1]["grasp"]]
-    for key, name, label in (
-        ("mean_entropy", ENTROPY_PLOT, "mean per-vertex entropy (nats)"),
-        ("coverage", COVERAGE_PLOT, "coverage"),
+    grasp_starts = [k + 1 for k in range(1, len(views)) if views[k].grasp != views[k - 1].grasp]
+    for values, name, label, colour in (
+        ([v.mean_entropy for v in views], ENTROPY_PLOT, "mean per-vertex entropy (nats)", "tab:red"),
+        ([v.coverage for v in views], COVERAGE_PLOT, "coverage", "tab:blue"),
     ):
-        y = np.array([np.nan if v.get(key) is None else v[key] for v in views], np.float64)
+        y = np.array([np.nan if value is None else value for value in values], np.float64)
         fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
-        ax.plot(x, y, "o-", color="tab:red" if key == "mean_entropy" else "tab:blue")
+        ax.plot(x, y, "o-", color=colour)
         for s in grasp_starts:
             ax.axvline(s - 0.5, color="grey", ls="--", lw=0.8)
         ax.set_xlabel("view")
@@ -131,25 +144,23 @@ def plot_curves(views: list, out_dir: Path) -> None:
 
 
 def write_run(
-    out_dir,
-    state,
-    joint_names,
+    out_dir: str | Path,
+    state: ScanState,
+    joint_names: Sequence[str],
     *,
     mesh: ConfidenceMesh | None = None,
     metrics: dict | None = None,
     seconds: float = 0.0,
     plots: bool = False,
 ) -> None:
-    """Write (or update) ``out_dir`` from ``state``: the scan state (for resuming), the history, the
-    summary, the newest view's mesh (``mesh``, also as ``mesh.ply``) and, with ``plots``, the curves."""
-    from nbvjax.scan import save_state
-
+    """Write (or update) ``out_dir`` from ``state``: the history, the summary, the newest view's mesh
+    (``mesh``, also as ``mesh.ply``; an empty mesh too) and, with ``plots``, the curves. Not the scan state
+    (module docstring)."""
     out = Path(out_dir)
-    (out / "meshes").mkdir(parents=True, exist_ok=True)
-    save_state(state, out / STATE_DIR)
+    (out / MESHES_DIR).mkdir(parents=True, exist_ok=True)
     if mesh is not None:
         if state.views:
-            mesh.save_ply(out / view_mesh_name(state.views[-1]["index"]))
+            mesh.save_ply(out / view_mesh_name(state.views[-1].index))
         mesh.save_ply(out / MESH)
     _write_json(out / HISTORY, history_document(state, joint_names))
     _write_json(out / SUMMARY, summary_document(state, metrics, seconds))

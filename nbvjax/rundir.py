@@ -20,9 +20,28 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
+
+__all__ = [
+    "COVERAGE_PLOT",
+    "ENTROPY_PLOT",
+    "HISTORY",
+    "HISTORY_VERSION",
+    "MESH",
+    "MESHES_DIR",
+    "STATE_DIR",
+    "SUMMARY",
+    "SUMMARY_KEYS",
+    "TIMING_KEYS",
+    "VOLUME",
+    "Candidates",
+    "Run",
+    "RunDirError",
+    "load_run",
+    "view_mesh_name",
+]
 
 SUMMARY = "summary.json"
 HISTORY = "history.json"
@@ -50,7 +69,10 @@ SUMMARY_KEYS = (
     "complete",
     "stop_reason",
 )
-TIMING_KEYS = ("integration", "planning", "ik", "rendering", "other")
+TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "other")
+"""The scan's time split: keys of ``summary.json``'s ``timings`` and of each view's ``timings`` (seconds,
+cumulative). Not checked on reading: run directories written before "grasping" and "evaluation" were
+split off hold the first four and "other"."""
 _GRASP_KEYS = ("index", "T_hand_obj", "T_obj_hand", "hand_q", "T_world_obj_rest", "first_view", "candidates")
 _VIEW_KEYS = ("index", "grasp", "T_obj_cam", "T_world_cam", "q", "quality", "mesh", "candidates")
 _CANDIDATE_KEYS = ("T_obj_cam", "quality", "reachable", "chosen")
@@ -63,6 +85,15 @@ def view_mesh_name(index: int) -> str:
 
 class RunDirError(ValueError):
     """A run directory that is missing, incomplete or malformed; the message names the file."""
+
+
+class Candidates(TypedDict):
+    """The candidate views of one view (:meth:`Run.candidates`)."""
+
+    T_obj_cam: np.ndarray  # (D, 4, 4)
+    quality: np.ndarray  # (D,), nan where the history holds null
+    reachable: np.ndarray  # (D,) bool
+    chosen: int  # -1: none
 
 
 @dataclass
@@ -120,7 +151,7 @@ class Run:
             return np.zeros((0, 3))
         return np.stack([np.asarray(v["T_obj_cam"], np.float64)[:3, 2] for v in views])
 
-    def candidates(self, index: int) -> dict[str, np.ndarray | int]:
+    def candidates(self, index: int) -> Candidates:
         """Candidates of view ``index``: T_obj_cam (D, 4, 4), quality (D,), reachable (D,), chosen (-1: none)."""
         c = self.view(index)["candidates"]
         T = np.asarray(c["T_obj_cam"], np.float64).reshape(-1, 4, 4)

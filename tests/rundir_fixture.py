@@ -11,11 +11,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 from analytic import fibonacci_directions, look_at_matrix, sphere_depth
 
 from nbvjax import DepthSensor, Volume, extract_mesh, integrate
 from nbvjax.rundir import HISTORY, MESH, SUMMARY, VOLUME, view_mesh_name
+
+OLD_TIMING_KEYS = ("integration", "planning", "ik", "rendering", "other")
+"""The time split of run directories written before "grasping" and "evaluation" (``rundir.TIMING_KEYS``):
+they still load."""
 
 RADIUS = 0.05
 RANGE = 0.7
@@ -78,7 +83,7 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
         T_obj_cam = _camera(direction)
         depth = sphere_depth(T_obj_cam, np.zeros(3), RADIUS, sensor.intrinsics, room_radius=2.0).astype(np.float32)
         for _ in range(FRAMES):  # a view fuses several frames, as along a trajectory
-            volume = integrate(volume, depth, T_obj_cam, sensor)
+            volume = integrate(volume, jnp.asarray(depth), T_obj_cam, sensor)
         mesh = extract_mesh(volume)
         mesh.save_ply(root / view_mesh_name(i))
         T_world_obj = T_world_hand[i] @ T_hand_obj
@@ -96,7 +101,7 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
                 "frames": FRAMES,
                 "mean_entropy": float(mesh.entropy.mean()),
                 "coverage": None,
-                "timings": {k: 0.1 for k in ("integration", "planning", "ik", "rendering", "other")},
+                "timings": {k: 0.1 for k in OLD_TIMING_KEYS},
                 "mesh": view_mesh_name(i),
                 "candidates": cand,
             }
@@ -136,7 +141,7 @@ def write_run_dir(root: str | Path, n_views: int = 3) -> Path:
         "views": n_views,
         "grasps": 1,
         "seconds": 1.0,
-        "timings": {k: 0.2 for k in ("integration", "planning", "ik", "rendering", "other")},
+        "timings": {k: 0.2 for k in OLD_TIMING_KEYS},
         "complete": False,
         "stop_reason": "max_views",
     }

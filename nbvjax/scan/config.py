@@ -1,0 +1,151 @@
+"""The settings of one scan: :class:`ScanConfig`, the view strategies (``GAINS``) and their thresholds.
+
+Thresholds: ``t_q`` (the paper's, an absolute amount of information, eq. 9: nats x m^2) for the
+``information`` gain; the other strategies take a view, or a re-grasp, while it sees anything
+(``SEES_ANYTHING``). ``ScanConfig.to_json``/``from_json`` are the form the saved scan state holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.planner import ALPHA_COST, T_Q
+from nbvjax.views import T_THETA
+
+__all__ = ["GAINS", "GAIN_OF_STRATEGY", "SEES_ANYTHING", "ScanConfig", "planner_gain"]
+
+GAINS = ("information", "unknown_area", "average_entropy", "random", "planetarium")
+"""View strategies: the gain functions of ``nbvjax.gain``; ``planetarium`` is Connolly's (1985) planetarium
+criterion, the view that sees the most unknown (hole-filled) surface area (``gain.unknown_area``).
+Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything,
+end a grasp on the view budget and re-grasp while a candidate grasp sees anything."""
+SEES_ANYTHING = 1e-9  # the quality threshold of the strategies other than information
+GAIN_OF_STRATEGY = {"planetarium": "unknown_area"}
+"""Strategies whose planner gain has another name in ``nbvjax.gain``."""
+
+
+def planner_gain(strategy):
+    """The ``gain`` argument of the planner for a strategy of ``GAINS`` (a gain function passes through)."""
+    return GAIN_OF_STRATEGY.get(strategy, strategy) if isinstance(strategy, str) else strategy
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Settings of one scan (defaults: the paper's thresholds, sized for a CPU).
+
+    Attributes:
+        max_grasps: grasps in all (the initial one included).
+        max_views: views in all; max_views_per_grasp: views with one grasp.
+        gain: one of ``GAINS``.
+        seed: seeds the sensor noise, the random gain and the grasp sampler.
+        grid: voxels per side of the (cubic) volume, whose side is 1.25 x the largest extent of the object
+            seen on the table plus 2 margins; the voxel size follows (side / grid), unless ``voxel_size``
+            (m) is given. A fixed grid keeps one compiled shape for every object.
+        margin: m of free space around the estimated object in the volume.
+        thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``: 1.5
+            head-on sigmas, at least a voxel), so that walls a few millimetres thick (a bowl's) keep their
+            place.
+        n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
+            ``select_view``).
+        t_q_final_per_area: the completion threshold per m^2 of model surface (the confidence mesh, hole-
+            filled parts included): the last grasp images down to t_c = min(t_q, t_q_final_per_area x area)
+            and the last re-grasp is made if it reaches t_c (module docstring). The default 0.025 leaves
+            t_q unchanged for objects of 0.2 m^2 or more and values a never-seen hole of ~0.7 % of the
+            surface at t_c (below the 1 % a 99 % coverage target leaves). None: the paper's t_q throughout.
+        rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
+        noise: sensor noise on; object_xy, object_yaw: where the object stands on the table (world m, rad).
+        lift_height: m the hand rises from the table before the first view of a grasp.
+        n_grasp_approaches, n_grasp_rolls, top_grasps: candidate re-grasps (``nbvjax.grasps``).
+        evaluate_views: compute coverage against the ground truth after every view (else only at the end).
+        stop_coverage: end the scan once the coverage reaches this fraction (benchmarks comparing how many
+            views strategies need; None: the paper's termination only).
+        n_eval_samples: surface samples of the metrics.
+    """
+
+    max_grasps: int = 3
+    max_views: int = 30
+    max_views_per_grasp: int = 12
+    gain: str = "information"
+    seed: int = 0
+    grid: int = 128
+    voxel_size: float | None = None
+    margin: float = 0.02
+    n_directions: int = 64
+    n_rolls: int = 4
+    ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
+    stride: int = 8
+    t_q: float = T_Q
+    t_q_final_per_area: float | None = 0.025
+    thin_walls: bool = True
+    t_theta: float = T_THETA
+    alpha_cost: float = ALPHA_COST
+    ik_steps: int = 30
+    rate_hz: float = 2.0
+    noise: bool = True
+    object_xy: tuple[float, float] = (0.6, 0.15)
+    object_yaw: float = 0.0
+    lift_height: float = 0.25
+    n_grasp_approaches: int = 48
+    n_grasp_rolls: int = 4
+    top_grasps: int = 10
+    evaluate_views: bool = True
+    stop_coverage: float | None = None
+    n_eval_samples: int = 20000
+
+    def __post_init__(self):
+        require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
+        for name in (
+            "max_grasps",
+            "max_views",
+            "max_views_per_grasp",
+            "n_directions",
+            "n_rolls",
+            "stride",
+            "top_grasps",
+        ):
+            v = getattr(self, name)
+            require(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        require(
+            self.voxel_size is None or (np.isfinite(self.voxel_size) and self.voxel_size > 0),
+            f"voxel_size must be positive or None, got {self.voxel_size!r}",
+        )
+        require(
+            isinstance(self.grid, (int, np.integer)) and self.grid >= 8,
+            f"grid must be an integer >= 8, got {self.grid!r}",
+        )
+        for name in ("rate_hz", "lift_height"):
+            v = getattr(self, name)
+            require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
+        require(
+            len(self.ranges) >= 1 and all(r > 0 for r in self.ranges),
+            f"ranges must be positive distances, got {self.ranges}",
+        )
+        require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
+        require(
+            self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
+            f"t_q_final_per_area must be positive or None, got {self.t_q_final_per_area!r}",
+        )
+
+    @property
+    def uses_t_q(self) -> bool:
+        """Whether the strategy's quality is on t_q's scale (eq. 9, the ``information`` gain)."""
+        return self.gain == "information"
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as a JSON object (tuples as lists), as the saved scan state holds them."""
+        d = asdict(self)
+        d["ranges"] = list(self.ranges)
+        d["object_xy"] = list(self.object_xy)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> ScanConfig:
+        """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys)."""
+        d = dict(d)
+        d["ranges"] = tuple(d["ranges"])
+        d["object_xy"] = tuple(d["object_xy"])
+        return cls(**d)

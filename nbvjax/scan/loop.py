@@ -1,0 +1,414 @@
+"""The autonomous modeling loop (paper Sec. III-V): :class:`Scanner` advances a ``ScanState`` step by step.
+
+One scan: look at the object on the table and take the initial grasp (Sec. V: table removal, PCA,
+approach perpendicular to the principal axis), lift it, then repeat Alg. 1 (``select_view``): move along
+the joint-space path to the chosen view, rendering and fusing frames all along the way, until no view
+reaches ``t_q`` (or a view budget); put the object back where it was taken, plan candidate grasps on the
+partial model and score every grasp's hand model with Alg. 1 at once (``select_grasp``); take the best
+grasp that reaches ``t_q`` and repeat, until none does or the grasp limit is reached.
+
+Completion (``ScanConfig.t_q_final_per_area``, a departure from the paper): ``t_q`` is an absolute amount
+of information (eq. 9 sums nats times m^2 of surface), so a never-seen patch smaller than about
+t_q / 3.6 m^-2 ~ 14 cm^2 never justifies a view; on a small object that is several per cent of its
+surface. The paper's t_q still ends each grasp's imaging and decides whether a re-grasp is worth it as
+one more round; the last grasp (the grasp limit, or the best re-grasp worth less than t_q) is imaged, and
+that last re-grasp is made at all, down to the completion threshold t_c = min(t_q, t_q_final_per_area x
+model area), which scales with the object. ``t_q_final_per_area=None`` is the paper's loop exactly.
+
+The pieces: ``SimWorld`` (the simulator and the ground truth), ``ScanPlanner`` (the planning calls),
+``nbvjax.scan.model`` (the volume and fusion), ``ScanState`` and its records (the bookkeeping); the
+Scanner decides, step by step, what to do with them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.grasps import Grasp
+from nbvjax.kinematics import set_joints
+from nbvjax.planner import GraspSelection, ViewSelection
+from nbvjax.robots import HAND_FINGER_JOINTS
+from nbvjax.scan.clock import Clock
+from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
+from nbvjax.scan.model import ModelFigures, fuse_capture, initial_volume, model_figures
+from nbvjax.scan.planning import ScanPlanner
+from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
+from nbvjax.scan.state import ScanError, ScanState
+from nbvjax.scan.world import SimWorld, object_name
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim.rig import RobotRig
+from nbvjax.sim.scene import Table
+from nbvjax.surface import ConfidenceMesh, extract_mesh
+
+__all__ = ["Scanner"]
+
+
+class Scanner:
+    """The simulated rig and the ground truth for one object (``world``), the planning calls
+    (``planner``); advances a :class:`ScanState`.
+
+    ``obj``: a procedural name, mesh path or Trimesh (object frame: z up, base at z = 0). Raises
+    ValueError for an unreadable or empty mesh or an object the hand cannot hold.
+    """
+
+    def __init__(
+        self,
+        obj,
+        config: ScanConfig = ScanConfig(),  # noqa: B008 (a frozen dataclass)
+        *,
+        rig: RobotRig | None = None,
+        sensor: DepthSensor | None = None,
+        table: Table = Table(),
+        progress=None,
+    ):
+        require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
+        self.config = config
+        self.world = SimWorld(
+            obj, object_xy=config.object_xy, object_yaw=config.object_yaw, rig=rig, sensor=sensor, table=table
+        )
+        self.object_name = object_name(obj)
+        self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
+        self.planner = ScanPlanner(config, self.world.sensor, self.world.robot, table_z=table.top_z)
+        self.last_mesh: ConfidenceMesh | None = None  # the model after the last view (until written)
+        self.progress = progress
+
+    # the world's parts, as the scan has always shown them
+    @property
+    def mesh(self):
+        """The true object (Trimesh, object frame)."""
+        return self.world.mesh
+
+    @property
+    def rig(self) -> RobotRig:
+        return self.world.rig
+
+    @property
+    def robot(self):
+        return self.world.robot
+
+    @property
+    def sensor(self) -> DepthSensor:
+        return self.world.sensor
+
+    @property
+    def table(self) -> Table:
+        return self.world.table
+
+    @property
+    def directions(self) -> np.ndarray:
+        """(n_directions, 3) candidate view directions."""
+        return self.planner.directions
+
+    # --- state ----------------------------------------------------------------------------------------
+    def new_state(self) -> ScanState:
+        rng = np.random.default_rng(self.config.seed)
+        return ScanState(
+            self.config,
+            self.object_name,
+            self.object_spec,
+            q=self.world.q_home.tolist(),
+            T_world_obj_rest=np.asarray(self.world.T_world_obj_rest, np.float64).tolist(),
+            rng_state=dict(rng.bit_generator.state),
+        )
+
+    def step(self, state: ScanState) -> ScanState:
+        """Advance by one step: the initial grasp, one view, or one re-grasp."""
+        require(state.config == self.config, "the state was made with another ScanConfig")
+        if state.phase == "start":
+            self._initial_grasp(state)
+        elif state.phase == "views":
+            self._view(state)
+        elif state.phase == "regrasp":
+            self._regrasp(state)
+        return state
+
+    def run(self, state: ScanState | None = None, *, on_step: Callable[[ScanState], None] | None = None) -> ScanState:
+        """Step until done; ``on_step(state)`` after every step (e.g. to save a checkpoint)."""
+        state = self.new_state() if state is None else state
+        while not state.done:
+            start = time.perf_counter()
+            self.step(state)
+            state.seconds += time.perf_counter() - start
+            if on_step is not None:
+                on_step(state)
+        return state
+
+    # --- thresholds -----------------------------------------------------------------------------------
+    def completion_threshold(self, state: ScanState) -> float:
+        """t_c = min(t_q, t_q_final_per_area x model area), the area of the model after the last view
+        (t_q before any view, or with ``t_q_final_per_area=None``)."""
+        cfg = self.config
+        area = state.views[-1].model_area if state.views else None
+        if cfg.t_q_final_per_area is None or area is None:
+            return float(cfg.t_q)
+        return float(min(cfg.t_q, cfg.t_q_final_per_area * area))
+
+    def view_threshold(self, state: ScanState) -> float:
+        """The quality a view of the current grasp must reach: t_c for the last grasp, else t_q."""
+        final = bool(state.grasps and state.grasps[-1].final)
+        return self.completion_threshold(state) if final else float(self.config.t_q)
+
+    def _regrasp_threshold(self, state: ScanState) -> float:
+        """Only eq. (9) is on t_q's scale; another strategy re-grasps, like it takes views, while it sees
+        anything."""
+        return self.completion_threshold(state) if self.config.uses_t_q else SEES_ANYTHING
+
+    # --- the scan's own planning and motion (public: benchmarks and notebooks call them) ----------------
+    def plan_view(self, state: ScanState, *, gain=None, timings: dict | None = None) -> ViewSelection:
+        """Alg. 1 for the current grasp of ``state`` (a ``ViewSelection``; the state is not changed): every
+        candidate direction not within t_theta of this grasp's views, with the threshold
+        ``view_threshold(state)``. ``gain``: a strategy of ``GAINS`` or a gain function (default: the
+        configured one). Seconds spent are added to ``timings`` ("planning", "ik") when given."""
+        return self.planner.view(state, self.view_threshold(state), gain=gain, timings=timings)
+
+    def fuse_motion(self, state: ScanState, q_to, q_from=None) -> tuple[int, float]:
+        """Move the held object from ``q_from`` (default ``state.q``) to ``q_to`` (full joints, rad),
+        rendering and fusing frames along the way. Updates ``state.volume``, its noise stream and timings,
+        not ``state.q``. Returns (frames fused, trajectory seconds)."""
+        clock = Clock(state.timings)
+        q_from = state.joints() if q_from is None else np.asarray(q_from, np.float64)
+        rng = state.rng()
+        with clock("rendering"):
+            cap = self.world.move_held_object(
+                q_from, q_to, state.hand_from_object(), rate_hz=self.config.rate_hz, noise=self.config.noise, rng=rng
+            )
+        state.keep_rng(rng)
+        with clock("integration"):
+            state.volume = fuse_capture(state.fused(), cap, self.sensor, self.robot, self.config.thin_walls)
+        return len(cap.times), float(cap.times[-1])
+
+    def _lift(self, state: ScanState, q_grasp) -> np.ndarray:
+        """Joints that raise the object ``lift_height`` off the table from ``q_grasp`` (``q_grasp`` itself
+        where IK fails)."""
+        q = self.planner.lift(q_grasp, state.timings)
+        return np.asarray(q_grasp, np.float64) if q is None else self.world.with_home_camera(q)
+
+    # --- step: the initial grasp ------------------------------------------------------------------------
+    def _initial_grasp(self, state: ScanState) -> None:
+        cfg, world = self.config, self.world
+        rng = state.rng()
+        # Look at the object on the table (the arm folded away), plan the grasp on that one depth image.
+        with Clock(state.timings)("rendering"):
+            depth, T_world_cam = world.look_at_object(rng, cfg.noise)
+        state.keep_rng(rng)
+        grasp = self.planner.initial_grasp(depth, T_world_cam, world.q_home, world.truth_sdf_rest, state.timings)
+        if grasp.q_arm is None or not grasp.valid:
+            state.finish("the initial grasp is not feasible (no reachable grasp with two finger contacts)")
+            raise ScanError(state.stop_reason)
+        T_obj_world = np.linalg.inv(world.T_world_obj_rest)
+        state.volume, state.window = initial_volume(
+            grasp.points @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
+            grid=cfg.grid,
+            voxel_size=cfg.voxel_size,
+            margin=cfg.margin,
+            min_range=min(cfg.ranges),
+            sensor=self.sensor,
+            stride=cfg.stride,
+        )
+        T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ world.T_world_obj_rest
+        state.T_hand_obj = T_hand_obj.tolist()
+        q_grasp = world.with_home_camera(grasp.q_arm)
+        state.grasps.append(
+            GraspRecord(
+                index=0,
+                T_hand_obj=T_hand_obj,
+                T_obj_hand=np.linalg.inv(T_hand_obj),
+                hand_q=np.asarray(grasp.hand_q, np.float64),
+                T_world_obj_rest=world.T_world_obj_rest,
+                q_grasp=q_grasp,
+                quality=None,
+                score=None,
+                first_view=len(state.views),
+                candidates=(),
+                mode=grasp.mode,
+                final=cfg.max_grasps == 1,
+            )
+        )
+        state.q = self._lift(state, q_grasp).tolist()
+        state.phase = "views"
+
+    # --- step: one view ---------------------------------------------------------------------------------
+    def _choose(self, state: ScanState, sel: ViewSelection) -> int:
+        """Index of the direction to take (-1: this grasp is done)."""
+        table = sel.table
+        eligible = np.asarray(table.allowed) & np.asarray(table.reachable)
+        if not eligible.any():
+            return -1
+        volume = state.fused()
+        if not state.grasp_views() and not bool(np.asarray(volume.observed).any() | np.asarray(volume.empty).any()):
+            # Nothing seen yet: every view is equally informative; take the cheapest (Alg. 1's cost term).
+            return int(np.argmin(np.where(eligible, np.asarray(table.motion_cost), np.inf)))
+        if not self.config.uses_t_q:  # no t_q on this gain's scale: take the best while it sees anything
+            index = int(sel.index)
+            return index if index >= 0 and float(np.asarray(table.quality)[index]) > 0 else -1
+        return int(sel.index) if bool(sel.found) else -1
+
+    def _view(self, state: ScanState) -> None:
+        cfg = self.config
+        if len(state.views) >= cfg.max_views:
+            return state.finish(f"view limit ({cfg.max_views}) reached")
+        if len(state.grasp_views()) >= cfg.max_views_per_grasp:
+            state.phase = "regrasp"
+            return None
+        threshold = self.view_threshold(state)
+        sel = self.plan_view(state, timings=state.timings)
+        index = self._choose(state, sel)
+        if index >= 0:
+            return self._take_view(state, sel, index, threshold)
+        if not state.views:
+            state.finish("no feasible view: no candidate camera pose is reachable with this grasp")
+            raise ScanError(state.stop_reason)
+        if not state.grasp_views():  # a re-grasp whose views, from the lifted pose, all fall below the threshold
+            state.update_grasp(no_view=True)
+        state.phase = "regrasp"
+
+    def _take_view(self, state: ScanState, sel: ViewSelection, index: int, threshold: float) -> None:
+        """Move to candidate ``index`` fusing frames, record the view and the model after it."""
+        table, cfg = sel.table, self.config
+        q_to = np.asarray(table.q[index], np.float64)
+        frames, duration = self.fuse_motion(state, q_to)
+        state.q = q_to.tolist()
+        figures, coverage = self._evaluate_model(state)
+        record = ViewRecord(
+            index=len(state.views),
+            grasp=len(state.grasps) - 1,
+            direction=np.asarray(table.directions[index]),
+            T_obj_cam=np.asarray(table.T_obj_cam[index]),
+            T_world_cam=self.world.camera_pose(q_to),
+            q=q_to,
+            quality=float(np.asarray(table.quality)[index]),
+            t_q=threshold,
+            cost=float(table.motion_cost[index]),
+            score=float(table.score[index]),
+            trajectory_time=duration,
+            frames=frames,
+            candidates=ViewCandidates.from_table(table, index),
+            mean_entropy=figures.mean_entropy,
+            hole_fraction=figures.hole_fraction,
+            model_area=figures.model_area,
+            coverage=coverage,
+            timings={k: float(v) for k, v in state.timings.items()},
+        )
+        state.views.append(record)
+        if cfg.stop_coverage is not None and coverage is not None and coverage >= cfg.stop_coverage:
+            state.finish(f"coverage {coverage:.3f} reached the target {cfg.stop_coverage}")
+
+    def _evaluate_model(self, state: ScanState) -> tuple[ModelFigures, float | None]:
+        """The model's figures and, with ``evaluate_views``, its coverage; its mesh is kept as ``last_mesh``."""
+        cfg = self.config
+        with Clock(state.timings)("evaluation"):
+            volume = state.fused()
+            mesh = self.last_mesh = extract_mesh(volume)
+            figures = model_figures(mesh)
+            coverage = None
+            if cfg.evaluate_views:
+                coverage = self.world.coverage(mesh, float(volume.voxel_size), cfg.n_eval_samples)
+        return figures, coverage
+
+    # --- step: one re-grasp -----------------------------------------------------------------------------
+    def _regrasp(self, state: ScanState) -> None:
+        cfg = self.config
+        if len(state.grasps) >= cfg.max_grasps:
+            return state.finish(f"grasp limit ({cfg.max_grasps}) reached")
+        # Put the object back where it was taken: the hand returns to the pose it grasped from.
+        q_place = np.asarray(state.grasps[-1].q_grasp, np.float64)
+        state.q = q_place.tolist()
+        q_open = set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4))
+        grasps = self.planner.regrasps(
+            state, self.world.T_world_obj_rest, np.asarray(q_open, np.float64), state.timings
+        )
+        if not grasps:
+            if not self._image_current_grasp_to_completion(state):
+                state.finish("no legal re-grasp on the partial model")
+            return None
+        q_grasps = self.world.with_home_camera(np.stack([np.asarray(g.q_arm, np.float64) for g in grasps]))
+        T_obj_hands = np.stack([np.asarray(g.T_obj_hand, np.float64) for g in grasps])
+        threshold = self._regrasp_threshold(state)
+        choice = self.planner.score_regrasps(state, q_grasps, T_obj_hands, threshold, state.timings)
+        quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
+        candidates = tuple(GraspCandidate.from_grasp(g, quality[k], score[k]) for k, g in enumerate(grasps))
+        if not bool(choice.found):
+            return self._no_regrasp_worth_it(state, candidates, threshold)
+        self._take_regrasp(state, grasps, q_grasps, choice, candidates, threshold)
+
+    def _no_regrasp_worth_it(self, state: ScanState, candidates: tuple[GraspCandidate, ...], threshold: float) -> None:
+        """No candidate re-grasp reaches ``threshold``: image the current grasp down to the completion
+        threshold if it stopped above it, else the model is complete."""
+        state.update_grasp(next_candidates=candidates)
+        if self._image_current_grasp_to_completion(state):
+            return
+        if not self.config.uses_t_q:
+            return state.finish("no candidate grasp sees anything new")
+        state.finish(
+            "no candidate grasp reaches t_q: the model is complete"
+            if threshold >= self.config.t_q
+            else f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete"
+        )
+
+    def _image_current_grasp_to_completion(self, state: ScanState) -> bool:
+        """With no re-grasp to take, pick the object up again with the grasp it was just put down from and
+        image it down to the completion threshold, if that grasp stopped at t_q above it (eq. (9) only).
+        Returns whether it did."""
+        current, cfg = state.grasps[-1], self.config
+        if (
+            not cfg.uses_t_q
+            or current.final
+            or current.no_view
+            or self.completion_threshold(state) >= cfg.t_q
+            or len(state.grasp_views()) >= cfg.max_views_per_grasp
+            or len(state.views) >= cfg.max_views
+        ):
+            return False
+        current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
+        state.q = self._lift(state, current.q_grasp).tolist()
+        state.phase = "views"
+        return True
+
+    def _take_regrasp(
+        self,
+        state: ScanState,
+        grasps: list[Grasp],
+        q_grasps: np.ndarray,
+        choice: GraspSelection,
+        candidates: tuple[GraspCandidate, ...],
+        threshold: float,
+    ) -> None:
+        """Execute the chosen re-grasp: the real fingers close on the true object (they may stop elsewhere
+        than planned); record it and lift the object."""
+        k = int(choice.index)
+        g = grasps[k]
+        quality, score = float(np.asarray(choice.quality)[k]), float(np.asarray(choice.score)[k])
+        with Clock(state.timings)("grasping"):
+            hand_q = self.world.close_fingers(q_grasps[k], g.T_obj_hand, spread=float(g.hand_q[0]))
+        q_arm = jnp.asarray(q_grasps[k], jnp.float32)
+        fingers = jnp.asarray(hand_q, jnp.float32)
+        q_grasp = np.asarray(set_joints(self.robot, q_arm, HAND_FINGER_JOINTS, fingers), np.float64)
+        T_obj_hand = np.asarray(g.T_obj_hand, np.float64)
+        T_hand_obj = np.linalg.inv(T_obj_hand)
+        state.T_hand_obj = T_hand_obj.tolist()
+        state.grasps.append(
+            GraspRecord(
+                index=len(state.grasps),
+                T_hand_obj=T_hand_obj,
+                T_obj_hand=T_obj_hand,
+                hand_q=np.asarray(hand_q, np.float64),
+                T_world_obj_rest=self.world.T_world_obj_rest,
+                q_grasp=q_grasp,
+                quality=quality,
+                score=score,
+                first_view=len(state.views),
+                candidates=candidates,
+                chosen=k,
+                mode="regrasp",
+                threshold=threshold,
+                final=len(state.grasps) + 1 >= self.config.max_grasps or quality < self.config.t_q,
+            )
+        )
+        state.q = self._lift(state, q_grasp).tolist()
+        state.phase = "views"

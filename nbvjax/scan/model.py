@@ -1,0 +1,101 @@
+"""The model a scan builds: the volume's extent, fusing the frames of a move, the figures of each view.
+
+The volume is a cube around the object's points seen on the table (object frame); every frame is fused
+with the hand and wrist (the planner's model) as its occluder, so that their measurements only carve and
+the space they fill is marked empty (paper Sec. IV).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+
+from nbvjax.gain import sphere_window
+from nbvjax.geometry import transform_occluder
+from nbvjax.geometry.manipulator import manipulator_occluder
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim.trajectory import Capture
+from nbvjax.surface import ConfidenceMesh
+from nbvjax.volume import Volume, integrate_frames
+
+__all__ = ["FRAME_BATCH", "ModelFigures", "fuse_capture", "initial_volume", "integrate_padded", "model_figures"]
+
+FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
+
+
+def initial_volume(
+    points_obj: np.ndarray, *, grid: int, voxel_size: float | None, margin: float, min_range: float, sensor, stride: int
+) -> tuple[Volume, list[int]]:
+    """The scan's volume, a cube around ``points_obj`` (N, 3; the object seen on the table, object frame)
+    whose side is 1.25 x their largest extent plus 2 ``margin`` (the unseen far side allowed for by the
+    cube's size), with ``grid`` voxels per side (or voxels of ``voxel_size``), and the planner's static ray
+    window for the object's bounding sphere seen from ``min_range``."""
+    lo, hi = points_obj.min(axis=0), points_obj.max(axis=0)
+    side = 1.25 * float(np.max(hi - lo)) + 2 * margin
+    centre = 0.5 * (lo + hi)
+    voxel = side / grid if voxel_size is None else voxel_size
+    n = grid if voxel_size is None else int(math.ceil(side / voxel))
+    lower = centre - n * voxel / 2
+    volume = Volume.create(lower, lower + n * voxel, voxel)
+    radius = 0.5 * math.sqrt(3) * 0.8 * side  # the object's bounding sphere lies well inside the cube's
+    return volume, list(sphere_window(radius, min_range, sensor.intrinsics, stride))
+
+
+@jax.jit
+def _posed_manipulator(robot, qs, T_obj_worlds):
+    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(
+        qs, T_obj_worlds
+    )
+
+
+def integrate_padded(
+    volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool
+) -> Volume:
+    """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
+    all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
+    wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
+    measurements only carve and their volume is marked empty, so the space the wrist fills right behind
+    the palm does not stay unknown."""
+    n = len(depths)
+    qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
+    for start in range(0, n, FRAME_BATCH):
+        idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
+        d = np.asarray(depths[idx], np.float32)
+        d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
+        occ = _posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
+        volume = integrate_frames(
+            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls
+        )
+    return jax.block_until_ready(volume)
+
+
+def fuse_capture(volume: Volume, cap: Capture, sensor: DepthSensor, robot, thin_walls: bool) -> Volume:
+    """Fuse every frame of a move (``nbvjax.sim.trajectory.Capture``), each at the object pose the robot
+    knows: the tracked camera pose and the kinematic camera (``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
+    T_obj_worlds = np.stack(
+        [T_oc @ np.linalg.inv(f.T_world_cam) for T_oc, f in zip(np.asarray(cap.T_obj_cams, np.float64), cap.frames)]
+    )
+    return integrate_padded(volume, cap.depths, cap.T_obj_cams, sensor, robot, cap.q, T_obj_worlds, thin_walls)
+
+
+class ModelFigures(NamedTuple):
+    """What a view record says of the model after it: mean per-vertex entropy (nats; nan for an empty
+    mesh), the fraction of hole-filled vertices (1 for an empty mesh) and the surface area (m^2)."""
+
+    mean_entropy: float
+    hole_fraction: float
+    model_area: float
+
+
+def model_figures(mesh: ConfidenceMesh) -> ModelFigures:
+    empty = mesh.is_empty
+    return ModelFigures(
+        mean_entropy=float(np.mean(mesh.entropy)) if not empty else float("nan"),
+        hole_fraction=float(np.mean(mesh.hole_filled)) if not empty else 1.0,
+        model_area=float(mesh.area),
+    )

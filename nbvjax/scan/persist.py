@@ -1,0 +1,59 @@
+"""Saving and resuming a scan: :func:`save_state` writes a ``ScanState`` to a directory (``volume.npz`` bit for
+bit and ``scan_state.json``: the settings, the history records, the joints, the sensor-noise generator's
+state), :func:`load_state` reads it back, so that a resumed scan continues exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from nbvjax._checks import require
+from nbvjax.scan.config import ScanConfig
+from nbvjax.scan.records import GraspRecord, ViewRecord
+from nbvjax.scan.state import ScanState
+from nbvjax.volume import Volume
+
+__all__ = ["STATE_FILE", "STATE_VERSION", "VOLUME_FILE", "load_state", "save_state"]
+
+STATE_VERSION = 1
+STATE_FILE = "scan_state.json"
+VOLUME_FILE = "volume.npz"
+
+
+def save_state(state: ScanState, state_dir: str | Path) -> None:
+    """Write ``state`` to ``state_dir`` (``volume.npz`` bit for bit and ``scan_state.json``)."""
+    state_dir = Path(state_dir)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    if state.volume is not None:
+        state.volume.save(state_dir / VOLUME_FILE)
+    doc = {k: v for k, v in vars(state).items() if k not in ("volume", "config")}
+    doc["views"] = [v.to_json() for v in state.views]
+    doc["grasps"] = [g.to_json() for g in state.grasps]
+    doc["config"] = state.config.to_json()
+    doc["version"] = STATE_VERSION
+    doc["has_volume"] = state.volume is not None
+    tmp = state_dir / (STATE_FILE + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    tmp.replace(state_dir / STATE_FILE)
+
+
+def load_state(state_dir: str | Path) -> ScanState:
+    """Read a state written by :func:`save_state` (ValueError if missing or malformed)."""
+    state_dir = Path(state_dir)
+    path = state_dir / STATE_FILE
+    require(path.is_file(), f"no saved scan state at {str(path)!r}")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{str(path)!r} is not valid JSON: {error}") from error
+    require(
+        doc.get("version") == STATE_VERSION,
+        f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}",
+    )
+    volume = Volume.load(state_dir / VOLUME_FILE) if doc.pop("has_volume") else None
+    doc.pop("version")
+    config = ScanConfig.from_json(doc.pop("config"))
+    doc["views"] = [ViewRecord.from_json(v) for v in doc["views"]]
+    doc["grasps"] = [GraspRecord.from_json(g) for g in doc["grasps"]]
+    return ScanState(config=config, volume=volume, **doc)

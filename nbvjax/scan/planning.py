@@ -1,0 +1,149 @@
+"""The planning calls of a scan: Alg. 1 for the next view, the initial grasp and the candidate re-grasps
+scored with Alg. 1 (Sec. IV), and the IK that lifts a grasped object off the table.
+
+:class:`ScanPlanner` holds what every call shares (the settings, the sensor and robot models, the
+candidate directions, the table height) and reads the model, never the true object, with one exception
+kept from the simulated rig: the initial grasp closes its fingers on ``sdf``, the object as it is.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax.grasps import IK_BATCH, IK_SEEDS, Grasp, InitialGrasp, candidate_grasps, initial_grasp, solve_arm
+from nbvjax.kinematics import link_poses
+from nbvjax.planner import GraspSelection, PlanConfig, ViewSelection, select_grasp, select_view
+from nbvjax.raycast import surface_field
+from nbvjax.robots import HAND_FINGER_JOINTS
+from nbvjax.scan.clock import Clock
+from nbvjax.scan.config import ScanConfig, planner_gain
+from nbvjax.scan.state import ScanState
+from nbvjax.sensor import DepthSensor
+from nbvjax.views import fibonacci_directions
+
+__all__ = ["ScanPlanner"]
+
+
+class ScanPlanner:
+    """The planning calls of one scan (``config``'s settings; ``robot`` the planner's robot model)."""
+
+    def __init__(self, config: ScanConfig, sensor: DepthSensor, robot, *, table_z: float):
+        self.config = config
+        self.sensor = sensor
+        self.robot = robot
+        self.table_z = float(table_z)
+        self.directions = np.asarray(fibonacci_directions(config.n_directions), np.float64)
+        self.plan_config = PlanConfig(
+            n_directions=config.n_directions,
+            n_rolls=config.n_rolls,
+            ranges=config.ranges,
+            t_theta=config.t_theta,
+            t_q=config.t_q,
+            alpha_cost=config.alpha_cost,
+            stride=config.stride,
+            gain=planner_gain(config.gain),
+            ik_steps=config.ik_steps,
+        )
+        """The planner's options (``select_view``, ``select_grasp``) at t_q, the ray window to come."""
+
+    def _plan_config(self, state: ScanState, t_q: float) -> PlanConfig:
+        """The planner's options with the threshold ``t_q`` and the state's static ray window."""
+        return self.plan_config.replace(t_q=t_q, window=state.ray_window())
+
+    def _key(self, state: ScanState) -> jax.Array:
+        """The random gain's key: one per view."""
+        return jax.random.PRNGKey(self.config.seed * 100003 + len(state.views))
+
+    def _field(self, state: ScanState, timings: dict | None):
+        with Clock(timings)("planning"):
+            return jax.block_until_ready(surface_field(state.fused()))
+
+    def view(self, state: ScanState, t_q: float, *, gain=None, timings: dict | None = None) -> ViewSelection:
+        """Alg. 1 for the current grasp of ``state`` (not changed) with the threshold ``t_q``: every
+        candidate direction not within t_theta of this grasp's views. ``gain``: a strategy of ``GAINS`` or
+        a gain function (default: the configured one)."""
+        config = self._plan_config(state, t_q)
+        if gain is not None:
+            config = config.replace(gain=planner_gain(gain))
+        field_ = self._field(state, timings)
+        used = np.array([v.direction for v in state.grasp_views()], np.float64).reshape(-1, 3)
+        T_obj_hand = np.linalg.inv(state.hand_from_object())
+        return select_view(
+            field_,
+            self.sensor,
+            self.robot,
+            state.joints().astype(np.float32),
+            T_obj_hand,
+            config=config,
+            directions=self.directions,
+            used_directions=used,
+            key=self._key(state),
+            timings=timings,
+        )
+
+    def initial_grasp(self, depth, T_world_cam, q_home, sdf, timings: dict) -> InitialGrasp:
+        """The paper's initial grasp (Sec. V) planned on one depth image of the object on the table."""
+        with Clock(timings)("grasping"):
+            return initial_grasp(depth, T_world_cam, self.sensor, self.robot, q_home, sdf=sdf, seed=self.config.seed)
+
+    def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
+        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). A flat or small
+        object may have no legal grasp on the first lattice of approach directions: one denser lattice
+        (twice the directions) before giving up."""
+        cfg = self.config
+        grasps: list[Grasp] = []
+        with Clock(timings)("grasping"):
+            for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
+                grasps = candidate_grasps(
+                    state.fused(),
+                    T_world_obj_rest,
+                    self.robot,
+                    q_open,
+                    table_z=self.table_z,
+                    n_approaches=n_approaches,
+                    n_rolls=cfg.n_grasp_rolls,
+                    top_k=cfg.top_grasps,
+                    seed=cfg.seed + len(state.grasps),
+                )
+                if grasps:
+                    break
+        return grasps
+
+    def score_regrasps(self, state: ScanState, q_grasps, T_obj_hands, t_q: float, timings: dict) -> GraspSelection:
+        """Every candidate re-grasp's best view (Alg. 1 with its hand model, Sec. IV), threshold ``t_q``."""
+        field_ = self._field(state, timings)
+        q = np.asarray(q_grasps, np.float32)
+        return select_grasp(
+            field_,
+            self.sensor,
+            self.robot,
+            q,
+            T_obj_hands,
+            config=self._plan_config(state, t_q),
+            directions=self.directions,
+            key=self._key(state),
+            timings=timings,
+        )
+
+    def lift(self, q_grasp, timings: dict) -> np.ndarray | None:
+        """Joints that raise the hand ``lift_height`` straight up from ``q_grasp`` (the IK solution nearest
+        to ``q_grasp``; solved with the grasp planner's IK batch, so no extra compilation), None where IK
+        fails."""
+        q_grasp = np.asarray(q_grasp, np.float64)
+        T = np.asarray(link_poses(self.robot, jnp.asarray(q_grasp, jnp.float32), ("bhand_grasp",))[0], np.float64)
+        T[2, 3] += self.config.lift_height
+        fingers = q_grasp[[self.robot.joint_index(j) for j in HAND_FINGER_JOINTS]]
+        with Clock(timings)("ik"):
+            q, ok = solve_arm(
+                self.robot,
+                np.asarray(q_grasp, np.float32),
+                T[None],
+                fingers[None],
+                self.table_z,
+                IK_BATCH,
+                IK_SEEDS,
+                self.config.seed,
+            )
+        return np.asarray(q[0], np.float64) if bool(ok[0]) else None

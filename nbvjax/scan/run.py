@@ -1,0 +1,143 @@
+"""One call, a whole scan: :func:`run_scan` scans an object in simulation from start to finish and writes
+its run directory (``nbvjax.rundir`` layout) after every step, so that an interrupted scan keeps what it
+did and resumes where it stopped (:func:`write_checkpoint`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from nbvjax._checks import require
+from nbvjax.report import write_run
+from nbvjax.rundir import STATE_DIR
+from nbvjax.scan.clock import Clock
+from nbvjax.scan.config import ScanConfig
+from nbvjax.scan.loop import Scanner
+from nbvjax.scan.persist import load_state, save_state
+from nbvjax.scan.state import ScanError, ScanState
+from nbvjax.scan.world import object_name
+from nbvjax.surface import ConfidenceMesh, extract_mesh
+
+__all__ = ["ScanResult", "run_scan", "write_checkpoint"]
+
+
+@dataclass
+class ScanResult:
+    """A finished scan: its state (history inside), the final mesh, metrics against the ground truth
+    (``nbvjax.metrics.evaluate``: coverage, chamfer_mm, fscore_2mm, ...) and the run directory (or None)."""
+
+    state: ScanState
+    mesh: ConfidenceMesh
+    metrics: dict
+    out: Path | None
+
+
+def write_checkpoint(
+    out_dir: str | Path,
+    state: ScanState,
+    joint_names: Sequence[str],
+    *,
+    mesh: ConfidenceMesh | None = None,
+    metrics: dict | None = None,
+    plots: bool = False,
+) -> None:
+    """Write the run directory ``out_dir`` of ``state``: the scan state (``state/``, to resume from) and
+    what ``nbvjax.report.write_run`` writes (history, summary, the newest mesh, with ``plots`` the curves)."""
+    out = Path(out_dir)
+    save_state(state, out / STATE_DIR)
+    write_run(out, state, joint_names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=plots)
+
+
+def _resumed_state(obj, config: ScanConfig, out: Path | None) -> tuple[ScanState, object]:
+    """The state saved in ``out`` (same settings and object required) and the object to scan."""
+    if out is None:
+        raise ValueError("resume needs the run directory (out)")
+    state = load_state(out / STATE_DIR)
+    require(state.config == config, f"the scan saved in {str(out)!r} used other settings: {state.config}")
+    require(
+        state.object_spec is None
+        or obj is None
+        or str(obj) == state.object_spec
+        or object_name(obj) == state.object_name,
+        f"the scan saved in {str(out)!r} is of {state.object_spec!r}, not {obj!r}",
+    )
+    return state, state.object_spec if obj is None else obj
+
+
+class _Progress:
+    """A tqdm bar over views (or nothing)."""
+
+    def __init__(self, on: bool, config: ScanConfig, state: ScanState, name: str):
+        self.bar = None
+        if on:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=config.max_views, initial=len(state.views), unit="view", desc=f"scan {name}")
+
+    def update(self, state: ScanState) -> None:
+        if self.bar is None:
+            return
+        self.bar.n = len(state.views)
+        last = state.views[-1] if state.views else None
+        quality = last.quality if last is not None else 0.0
+        self.bar.set_postfix(
+            grasp=len(state.grasps), q=f"{quality:.3f}", coverage=None if last is None else last.coverage
+        )
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_scan(
+    obj="box",
+    config: ScanConfig = ScanConfig(),  # noqa: B008 (a frozen dataclass)
+    *,
+    out=None,
+    resume: bool = False,
+    progress: bool = False,
+    scanner: Scanner | None = None,
+) -> ScanResult:
+    """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
+
+    With ``out`` the run directory (``nbvjax.rundir`` layout) is written after every step, so an
+    interrupted scan keeps what it did; ``resume=True`` continues the scan saved there (same settings
+    required) and gives the same result as an uninterrupted one. ``progress`` shows a tqdm bar over views.
+    Raises ValueError for a bad object (missing, not a mesh, too large to hold) and :class:`ScanError`
+    when the scan cannot go on (after saving).
+    """
+    out = None if out is None else Path(out)
+    saved = _resumed_state(obj, config, out) if resume else None
+    if saved is not None:
+        obj = saved[1]
+    scanner = Scanner(obj, config) if scanner is None else scanner
+    state = scanner.new_state() if saved is None else saved[0]
+    names = scanner.robot.joint_names
+    bar = _Progress(progress, config, state, scanner.object_name)
+
+    def on_step(st: ScanState) -> None:
+        bar.update(st)
+        if out is not None:
+            write_checkpoint(out, st, names, mesh=scanner.last_mesh)
+            scanner.last_mesh = None
+
+    try:
+        state = scanner.run(state, on_step=on_step)
+    except ScanError:
+        if out is not None:
+            write_checkpoint(out, state, names, mesh=scanner.last_mesh, plots=True)
+        raise
+    finally:
+        bar.close()
+    start = time.perf_counter()
+    with Clock(state.timings)("evaluation"):
+        volume = state.fused()
+        mesh = extract_mesh(volume)
+        metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples)
+    state.seconds += time.perf_counter() - start
+    if out is not None:
+        write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True)
+    return ScanResult(state, mesh, metrics, out)

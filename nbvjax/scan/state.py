@@ -1,0 +1,103 @@
+"""Where a scan stands: :class:`ScanState` (everything a scan needs to go on) and :class:`ScanError`.
+
+The state advances in steps (the initial grasp, one view, one re-grasp; ``nbvjax.scan.Scanner``) through
+the phases ``start -> views <-> regrasp -> done``. Its history is typed: ``views`` holds one
+``ViewRecord`` per view, ``grasps`` one ``GraspRecord`` per grasp. Frames: world = robot base (z up,
+metres); the volume and the poses in the records live in the object frame; radians, seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nbvjax.scan.clock import zero_timings
+from nbvjax.scan.config import ScanConfig
+from nbvjax.scan.records import GraspRecord, ViewRecord
+from nbvjax.volume import Volume
+
+__all__ = ["PHASES", "ScanError", "ScanState"]
+
+PHASES = ("start", "views", "regrasp", "done")
+
+
+class ScanError(RuntimeError):
+    """The scan cannot go on (e.g. no feasible view); what was done so far has been saved."""
+
+
+@dataclass
+class ScanState:
+    """Everything a scan needs to go on (see ``save_state``/``load_state``)."""
+
+    config: ScanConfig
+    object_name: str
+    object_spec: str | None = None  # procedural name or mesh path (to resume), None for an in-memory mesh
+    volume: Volume | None = None
+    phase: str = "start"  # one of PHASES
+    q: list[float] | None = None  # current full configuration (robot.joint_names order)
+    T_hand_obj: list | None = None  # the current grasp (object in the bhand_grasp frame, 4x4)
+    T_world_obj_rest: list | None = None  # where the object stands on the table (4x4)
+    window: list[int] | None = None  # static ray window of the planner
+    views: list[ViewRecord] = field(default_factory=list)
+    grasps: list[GraspRecord] = field(default_factory=list)
+    rng_state: dict[str, Any] | None = None  # the sensor-noise generator's (numpy bit generator state)
+    timings: dict[str, float] = field(default_factory=zero_timings)
+    stop_reason: str = ""
+    seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    def grasp_views(self) -> list[ViewRecord]:
+        """The views taken with the current grasp."""
+        return [v for v in self.views if v.grasp == len(self.grasps) - 1]
+
+    def finish(self, reason: str) -> None:
+        """End the scan, saying why."""
+        self.phase = "done"
+        self.stop_reason = reason
+
+    # --- typed access to what exists once the initial grasp is made ---------------------------------
+    def fused(self) -> Volume:
+        """The volume (RuntimeError before the initial grasp has made it)."""
+        if self.volume is None:
+            raise RuntimeError("the scan state has no volume yet (the initial grasp makes it)")
+        return self.volume
+
+    def joints(self) -> np.ndarray:
+        """The current full configuration (rad, float64)."""
+        if self.q is None:
+            raise RuntimeError("the scan state has no joint configuration")
+        return np.asarray(self.q, np.float64)
+
+    def hand_from_object(self) -> np.ndarray:
+        """T_hand_obj (4, 4) of the current grasp (RuntimeError before the initial grasp)."""
+        if self.T_hand_obj is None:
+            raise RuntimeError("the scan state has no grasp yet")
+        return np.asarray(self.T_hand_obj, np.float64)
+
+    def ray_window(self) -> tuple[int, ...]:
+        """The planner's static ray window (RuntimeError before the initial grasp has set it)."""
+        if self.window is None:
+            raise RuntimeError("the scan state has no ray window yet (the initial grasp sets it)")
+        return tuple(self.window)
+
+    # --- bookkeeping --------------------------------------------------------------------------------
+    def rng(self) -> np.random.Generator:
+        """The sensor-noise generator where the scan left it (store it back with :meth:`keep_rng`)."""
+        rng = np.random.default_rng()
+        if self.rng_state is not None:
+            rng.bit_generator.state = self.rng_state
+        return rng
+
+    def keep_rng(self, rng: np.random.Generator) -> None:
+        self.rng_state = dict(rng.bit_generator.state)
+
+    def update_grasp(self, **changes) -> GraspRecord:
+        """Replace the current grasp's record by a copy with ``changes``; returns it."""
+        self.grasps[-1] = dataclasses.replace(self.grasps[-1], **changes)
+        return self.grasps[-1]
