@@ -60,7 +60,7 @@ class Scanner:
     def __init__(
         self,
         obj,
-        config: ScanConfig = ScanConfig(),  # noqa: B008 (a frozen dataclass)
+        config: ScanConfig = ScanConfig(),
         *,
         rig: RobotRig | None = None,
         sensor: DepthSensor | None = None,

@@ -94,7 +94,7 @@ class _Progress:
 
 def run_scan(
     obj="box",
-    config: ScanConfig = ScanConfig(),  # noqa: B008 (a frozen dataclass)
+    config: ScanConfig = ScanConfig(),
     *,
     out=None,
     resume: bool = False,
