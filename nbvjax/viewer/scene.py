@@ -9,11 +9,6 @@ import numpy as np
 
 from nbvjax.surface import EMPTY_MESH_MESSAGE, ConfidenceMesh
 from nbvjax.viewer.framing import (
-    ASPECT,
-    FILL,
-    FRUSTUM_PER_RADIUS,
-    FRUSTUM_SCALE,
-    VIEW_FOV,
     frame_camera,
     framing_points,
     view_direction,
@@ -93,15 +88,10 @@ def show_mesh(
 
 __all__ = [
     "AMBIENT_LIGHT",
-    "ASPECT",
     "CHOSEN_COLOR",
-    "FILL",
-    "FRUSTUM_PER_RADIUS",
-    "FRUSTUM_SCALE",
     "HAND_LINK",
     "ROBOT_COLOR",
     "UNREACHABLE_COLOR",
-    "VIEW_FOV",
     "free_port",
     "make_server",
     "mesh_trimesh",
