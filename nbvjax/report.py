@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from nbvjax.plot import plot_view_curve
 from nbvjax.rundir import (
     COVERAGE_PLOT,
     ENTROPY_PLOT,
@@ -97,6 +98,13 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> 
         precision_2mm=metrics.get("precision_2mm"),
         recall_2mm=metrics.get("recall_2mm"),
         truth_visible=metrics.get("truth_visible"),
+        realism="ideal" if state.config.realism.is_ideal else "realistic",
+        tracking=state.config.tracking,
+        pose_error_mm=metrics.get("pose_error_mm"),
+        pose_error_deg=metrics.get("pose_error_deg"),
+        pose_error_p95_mm=metrics.get("pose_error_p95_mm"),
+        hand_error_mm=metrics.get("hand_error_mm"),
+        frames_rejected=metrics.get("frames_rejected", sum(v.frames_rejected for v in state.views)),
         views=len(state.views),
         grasps=len(state.grasps),
         seconds=float(seconds),
@@ -124,20 +132,13 @@ def plot_curves(views: Sequence[ViewRecord], out_dir: Path) -> None:
 
     if not views:
         return
-    x = np.arange(1, len(views) + 1)
-    grasp_starts = [k + 1 for k in range(1, len(views)) if views[k].grasp != views[k - 1].grasp]
+    grasps = [v.grasp for v in views]
     for values, name, label, colour in (
         ([v.mean_entropy for v in views], ENTROPY_PLOT, "mean per-vertex entropy (nats)", "tab:red"),
         ([v.coverage for v in views], COVERAGE_PLOT, "coverage", "tab:blue"),
     ):
-        y = np.array([np.nan if value is None else value for value in values], np.float64)
         fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
-        ax.plot(x, y, "o-", color=colour)
-        for s in grasp_starts:
-            ax.axvline(s - 0.5, color="grey", ls="--", lw=0.8)
-        ax.set_xlabel("view")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
+        plot_view_curve(ax, values, grasps, label, colour)
         fig.tight_layout()
         fig.savefig(out_dir / name)
         plt.close(fig)

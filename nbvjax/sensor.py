@@ -156,9 +156,11 @@ def _one_sided(dz_f, dz_b, ok_f, ok_b):
     return jnp.where(use_f, dz_f, jnp.where(ok_b, dz_b, 0.0)), ok_f | ok_b
 
 
-# arccos(x) = sqrt(1 - x) * poly(x) on [0, 1], |error| <= 2e-8 rad (Abramowitz & Stegun 4.4.46); XLA's
-# arccos on CPU is scalar code, about 20x slower than this polynomial over a whole image.
-_ACOS_COEFFS = (
+# arccos(x) = sqrt(1 - x) * poly(x) on [0, 1], |error| <= 2e-8 rad (Abramowitz & Stegun 4.4.46), the
+# polynomial's coefficients from x^0 up; XLA's arccos on CPU is scalar code, about 20x slower than this
+# polynomial over a whole image. The renderer's float32 NumPy arccos (``nbvjax.sim.render.numerics``) uses
+# the same coefficients.
+ACOS_COEFFS = (
     1.5707963050,
     -0.2145988016,
     0.0889789874,
@@ -172,8 +174,8 @@ _ACOS_COEFFS = (
 
 def _acos01(c):
     """arccos of ``c`` in [0, 1] (rad), to float32 precision."""
-    p = _ACOS_COEFFS[-1]
-    for coef in _ACOS_COEFFS[-2::-1]:
+    p = ACOS_COEFFS[-1]
+    for coef in ACOS_COEFFS[-2::-1]:
         p = p * c + coef
     return jnp.sqrt(1.0 - c) * p
 
@@ -300,4 +302,4 @@ def depth_variance(sensor: DepthSensor, depth: Float[Array, "h w"]) -> Float[Arr
     return jnp.where(valid, sigma**2 * factor, jnp.inf)
 
 
-__all__ = ["DepthSensor", "depth_variance"]
+__all__ = ["ACOS_COEFFS", "DepthSensor", "depth_variance"]

@@ -178,17 +178,8 @@ def integrate(
         thin_walls: the narrow band behind each measurement (module docstring), for objects with walls
             thinner than a few voxels; the in-hand scan uses it.
     """
-    _check_frame_inputs(volume, sensor, depth, T_obj_cam, occluder, t_hand, batched=False)
-    T = check_rigid(T_obj_cam, "T_obj_cam")
-    return _integrate_jit(
-        volume,
-        jnp.asarray(depth, jnp.float32),
-        T,
-        sensor,
-        occluder,
-        jnp.float32(t_hand),
-        mark_occluder_empty,
-        bool(thin_walls),
+    return _integrate_checked(
+        volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls, batched=False
     )
 
 
@@ -204,17 +195,8 @@ def integrate_frames(
 ) -> Volume:
     """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame); the
     other arguments as ``integrate``'s."""
-    _check_frame_inputs(volume, sensor, depths, T_obj_cams, occluders, t_hand, batched=True)
-    T = check_rigid(T_obj_cams, "T_obj_cams", batch_ndim=1)
-    return _integrate_frames_jit(
-        volume,
-        jnp.asarray(depths, jnp.float32),
-        T,
-        sensor,
-        occluders,
-        jnp.float32(t_hand),
-        mark_occluder_empty,
-        bool(thin_walls),
+    return _integrate_checked(
+        volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty, thin_walls, batched=True
     )
 
 
@@ -233,6 +215,26 @@ def mark_empty(volume: Volume, occluder: Occluder) -> Volume:
     require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
     require(isinstance(occluder, Occluder), f"occluder must be an Occluder, got {type(occluder).__name__}")
     return _mark_empty_jit(volume, occluder)
+
+
+def _integrate_checked(
+    volume, depth, T, sensor, occluder, t_hand, mark_occluder_empty, thin_walls, batched: bool
+) -> Volume:
+    """``integrate`` (one frame) or, ``batched``, ``integrate_frames`` (a stack of frames, poses and occluders):
+    the inputs checked, then fused by the jitted kernel."""
+    _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched=batched)
+    T = check_rigid(T, "T_obj_cams", batch_ndim=1) if batched else check_rigid(T, "T_obj_cam")
+    kernel = _integrate_frames_jit if batched else _integrate_jit
+    return kernel(
+        volume,
+        jnp.asarray(depth, jnp.float32),
+        T,
+        sensor,
+        occluder,
+        jnp.float32(t_hand),
+        mark_occluder_empty,
+        bool(thin_walls),
+    )
 
 
 # --- validation -------------------------------------------------------------------------------------

@@ -155,10 +155,7 @@ def candidate_grasps(
     Returns a list of :class:`Grasp` (``q_arm`` set unless ``q_rest`` is None), sorted by ``score``
     descending, at most ``top_k``. Raises ValueError for bad inputs (before anything is traced).
     """
-    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
-    T_wo = rigid64(T_world_obj, "T_world_obj")
-    q_rest = _check_robot(robot, q_rest)
-    half_voxel = 0.5 * float(volume.voxel_size)
+    T_wo, q_rest = _check_inputs(volume, T_world_obj, robot, q_rest)
     options = CandidateOptions(
         table_z=table_z,
         n_approaches=n_approaches,
@@ -170,12 +167,32 @@ def candidate_grasps(
         max_upward=max_upward,
         mu=mu,
         torsion=torsion,
-        penetration_tolerance=half_voxel if penetration_tolerance is None else float(penetration_tolerance),
-        contact_tolerance=half_voxel if contact_tolerance is None else float(contact_tolerance),
+        penetration_tolerance=_or_half_voxel(penetration_tolerance, volume),
+        contact_tolerance=_or_half_voxel(contact_tolerance, volume),
         ik_batch=ik_batch,
         ik_seeds=ik_seeds,
         chunk=chunk,
     ).checked()
+    return _best_grasps(volume, T_wo, robot, q_rest, options)
+
+
+def _check_inputs(volume: Volume, T_world_obj, robot: Robot, q_rest) -> tuple[np.ndarray, np.ndarray | None]:
+    """The checked object pose (float64) and rest configuration (:func:`_check_robot`)."""
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    T_wo = rigid64(T_world_obj, "T_world_obj")
+    return T_wo, _check_robot(robot, q_rest)
+
+
+def _or_half_voxel(tolerance: float | None, volume: Volume) -> float:
+    """``tolerance`` (m) as a float, or half the volume's voxel when it is None."""
+    return 0.5 * float(volume.voxel_size) if tolerance is None else float(tolerance)
+
+
+def _best_grasps(
+    volume: Volume, T_wo: np.ndarray, robot: Robot, q_rest: np.ndarray | None, options: CandidateOptions
+) -> list[Grasp]:
+    """Every candidate evaluated in one batch on ``volume``, ranked by quality, the first ``top_k`` legal
+    (and, with ``q_rest``, reachable) ones as :class:`Grasp` s (:func:`_select`)."""
     model = hand_model(robot)
     target = _target(volume)
     Rs, sp_index = _rotations(T_wo, options)

@@ -91,16 +91,14 @@ def initial_grasp(
         T_world_cam: (4, 4) camera pose (OpenCV camera frame) in the world (robot base frame, z up).
         sensor: the ``DepthSensor`` (its intrinsics back-project the pixels).
         robot: the WAM + BarrettHand robot; q_rest: (dof,) current configuration (IK starts there).
-        table_z: table height (m) if known; else a RANSAC plane fit (near-horizontal planes only, the
-            most inliers within ``table_tolerance`` (``ransac_iterations`` triples, seeded by ``seed``),
-            refined by least squares).
+        table_z: table height (m) if known; else a RANSAC plane fit (near-horizontal planes only, the most inliers
+            within ``table_tolerance`` (``ransac_iterations`` triples, seeded by ``seed``), refined by least squares).
         sdf: callable world points (N, 3) -> signed distance (N,) m (positive outside) the hand closes
             against (the simulator passes the true object's); None: the distance to the nearest object
             point minus ``proxy_radius`` (unsigned: the unseen back of the object is not there).
         spread: hand spread (rad); 0 puts F1/F2 side by side opposing F3.
-        max_height, cluster_radius: object points lie between ``table_tolerance`` and ``max_height``
-            above the plane, inside the table inliers' extent, in the largest cluster (points linked
-            within ``cluster_radius``).
+        max_height, cluster_radius: object points lie between ``table_tolerance`` and ``max_height`` above the plane,
+            inside the table inliers' extent, in the largest cluster (points linked within ``cluster_radius``).
         horizontal_threshold: the principal axis counts as near-horizontal when its angle to the table
             plane is below this; the hand then comes from above (approach = down, made perpendicular to
             the axis), else horizontally along the robot-to-object direction (made perpendicular to it).
@@ -113,19 +111,10 @@ def initial_grasp(
     depth image, no table plane, no points above the table, a non-rigid pose or a bad configuration.
     """
     depth, T_wc, q_rest = _check_inputs(depth, T_world_cam, sensor, robot, q_rest, table_z, spread, sdf)
-    rng = np.random.default_rng(seed)
     segmentation = SegmentationOptions(table_tolerance, max_height, cluster_radius, ransac_iterations)
-    obj = object_points(depth, T_wc, sensor, table_z, segmentation, rng)
-    obj_sdf = proxy_sdf(obj.points, proxy_radius) if sdf is None else sdf
+    obj, obj_sdf = _seen_object(depth, T_wc, sensor, table_z, segmentation, seed, sdf, proxy_radius)
     axes = _grasp_axes(obj, horizontal_threshold)
-    model = hand_model(robot)
-    placed = _place_hands(robot, model, q_rest, obj, axes, obj_sdf, spread, max_backoff)
-    Ts, hqs = np.stack([p.T for p in placed]), np.stack([p.hand_q for p in placed])
-    if ik:
-        q, ik_ok = solve_arm(robot, q_rest, Ts, hqs, axes.table_at, int(ik_batch), int(ik_seeds), seed)
-    else:
-        q, ik_ok = np.broadcast_to(q_rest, (len(placed), len(q_rest))).copy(), np.ones(len(placed), bool)
-    return _choose(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
+    return _grasp_along_axes(robot, q_rest, obj, axes, obj_sdf, spread, max_backoff, ik, ik_seeds, ik_batch, seed)
 
 
 def _check_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spread, sdf):
@@ -146,6 +135,33 @@ def _check_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spr
         check_sdf(sdf)
     require(np.any(np.isfinite(depth) & (depth > 0)), "depth has no valid pixels (all 0 or NaN)")
     return depth, T_wc, q_rest
+
+
+def _seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: SegmentationOptions, seed, sdf, proxy_radius):
+    """The object's points on the table (the plane fitted with a generator seeded by ``seed`` when ``table_z``
+    is None) and the distance field the hand closes against: ``sdf``, else the points' proxy."""
+    obj = object_points(depth, T_wc, sensor, table_z, segmentation, np.random.default_rng(seed))
+    return obj, (proxy_sdf(obj.points, proxy_radius) if sdf is None else sdf)
+
+
+def _grasp_along_axes(
+    robot, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff, ik: bool, ik_seeds, ik_batch, seed
+) -> InitialGrasp:
+    """The hand placed along every approach with both rolls, the arm solved for each (unless ``ik`` is
+    False) and the best placement chosen (:func:`_choose`)."""
+    model = hand_model(robot)
+    placed = _place_hands(robot, model, q_rest, obj, axes, obj_sdf, spread, max_backoff)
+    q, ik_ok = _arm_configurations(robot, q_rest, placed, axes.table_at, ik, ik_seeds, ik_batch, seed)
+    return _choose(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
+
+
+def _arm_configurations(robot, q_rest, placed, table_at: float, ik: bool, ik_seeds, ik_batch, seed):
+    """Each placement's arm configuration (n, dof) and whether the IK reached it (n,); without ``ik``,
+    ``q_rest`` for every placement, all counted as reached."""
+    Ts, hqs = np.stack([p.T for p in placed]), np.stack([p.hand_q for p in placed])
+    if ik:
+        return solve_arm(robot, q_rest, Ts, hqs, table_at, int(ik_batch), int(ik_seeds), seed)
+    return np.broadcast_to(q_rest, (len(placed), len(q_rest))).copy(), np.ones(len(placed), bool)
 
 
 def _grasp_axes(obj: TabletopObject, horizontal_threshold: float) -> _Axes:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from nbvjax.sensor import ACOS_COEFFS
+
 __all__ = ["ACOS", "ACOS_SHORT", "F32", "acos32", "c32", "closest_offset", "dot3", "lin", "norm2"]
 
 F32 = np.float32
@@ -48,20 +50,9 @@ def norm2(q):
     return out
 
 
-# arccos on [0, 1] (Abramowitz & Stegun 4.4.46, |error| <= 2e-8 rad): sqrt(1 - x) * P(x).
-ACOS = tuple(
-    np.float32(c)
-    for c in (
-        1.5707963050,
-        -0.2145988016,
-        0.0889789874,
-        -0.0501743046,
-        0.0308918810,
-        -0.0170881256,
-        0.0066700901,
-        -0.0012624911,
-    )
-)
+# arccos on [0, 1] (Abramowitz & Stegun 4.4.46, |error| <= 2e-8 rad): sqrt(1 - x) * P(x), the coefficients of
+# the sensor model's (JAX) arccos as float32.
+ACOS = tuple(np.float32(c) for c in ACOS_COEFFS)
 
 
 # The same to |error| <= 6.7e-5 rad (A&S 4.4.45).
