@@ -83,17 +83,30 @@ def _write_primitives(names: list[str] | None, root: Path) -> list[Path]:
 
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     from nbvjax.scan import ScanConfig, ScanError, run_scan
+    from nbvjax.sim import Realism
 
     config = ScanConfig(
-        max_grasps=args.grasps, max_views=args.max_views, gain=gain, seed=seed, stop_coverage=args.stop_coverage
+        max_grasps=args.grasps,
+        max_views=args.max_views,
+        gain=gain,
+        seed=seed,
+        stop_coverage=args.stop_coverage,
+        realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
+        tracking=args.tracking,
     )
-    out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}"
+    rig = f"{args.realism}{'' if args.tracking else '-notrack'}"
+    out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
     start = time.perf_counter()
     try:
         result = run_scan(str(mesh_path), config, out=out, progress=False)
     except ScanError as error:
         return dict(
-            object=mesh_path.parent.name, gain=gain, seed=seed, error=str(error), seconds=time.perf_counter() - start
+            object=mesh_path.parent.name,
+            gain=gain,
+            seed=seed,
+            rig=rig,
+            error=str(error),
+            seconds=time.perf_counter() - start,
         )
     st, m = result.state, result.metrics
     from nbvjax.report import views_to
@@ -116,27 +129,43 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         coverage_curve=[v.coverage for v in st.views],
         view_grasps=[v.grasp for v in st.views],
         truth_visible=m.get("truth_visible"),
+        rig=rig,
+        pose_error_mm=m.get("pose_error_mm"),
+        pose_error_deg=m.get("pose_error_deg"),
+        pose_error_p95_mm=m.get("pose_error_p95_mm"),
+        hand_error_mm=m.get("hand_error_mm"),
+        frames_rejected=m.get("frames_rejected"),
+        frames_unregistered=m.get("frames_unregistered"),
+        frames=sum(v.frames for v in st.views),
     )
+
+
+def _opt(value, spec: str) -> str:
+    return "—" if value is None else format(value, spec)
 
 
 def table(rows: list[dict]) -> str:
+    """One row per scan. Rig: ``ideal`` (the simulator agrees with the planner: an upper bound) or
+    ``realistic`` (``nbvjax.sim.Realism.realistic()``), ``-notrack`` without tracking; pose error: the
+    median camera-position error of the fused frames (mm); rejected: frames registration did not fuse."""
     head = (
-        "| object | gain | coverage % | F@2mm | F@5mm | Chamfer mm | views | grasps | views to 95 % | s "
-        "| integ / plan / IK / render / grasp / eval s |"
+        "| object | gain | rig | coverage % | F@2mm | F@5mm | Chamfer mm | views | grasps | views to 95 % "
+        "| pose err mm (p95) | rejected | s | integ / plan / IK / render / grasp / eval / track s |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
+        rig = r.get("rig", "ideal-notrack")
         if "error" in r:
-            lines.append(f"| {r['object']} | {r['gain']} | error: {r['error']} |" + " |" * 9)
+            lines.append(f"| {r['object']} | {r['gain']} | {rig} | error: {r['error']} |" + " |" * 10)
             continue
         t = r["timings"]
-        split = " / ".join(
-            f"{t.get(k, 0.0):.0f}" for k in ("integration", "planning", "ik", "rendering", "grasping", "evaluation")
-        )
+        keys = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "tracking")
+        split = " / ".join(f"{t.get(k, 0.0):.0f}" for k in keys)
+        pose = f"{_opt(r.get('pose_error_mm'), '.2f')} ({_opt(r.get('pose_error_p95_mm'), '.2f')})"
         lines.append(
-            f"| {r['object']} | {r['gain']} | {100 * r['coverage']:.2f} | {r['fscore_2mm']:.3f} | "
-            f"{r['fscore_5mm']:.3f} | "
-            f"{r['chamfer_mm']:.2f} | {r['views']} | {r['grasps']} | {r['views_to_95'] if r['views_to_95'] else '—'} | "
+            f"| {r['object']} | {r['gain']} | {rig} | {100 * r['coverage']:.2f} | {r['fscore_2mm']:.3f} | "
+            f"{r['fscore_5mm']:.3f} | {r['chamfer_mm']:.2f} | {r['views']} | {r['grasps']} | "
+            f"{r['views_to_95'] if r['views_to_95'] else '—'} | {pose} | {_opt(r.get('frames_rejected'), 'd')} | "
             f"{r['seconds']:.0f} | {split} |"
         )
     return "\n".join(lines)
@@ -173,6 +202,9 @@ def _summary(rows: list[dict]) -> dict:
         min_fscore_2mm=min((r["fscore_2mm"] for r in ok), default=None),
         mean_views_to_95={g: _mean([r["views_to_95"] for r in ok if r["gain"] == g]) for g in gains},
         seconds=sum(r["seconds"] for r in rows),
+        rigs=sorted({r.get("rig", "ideal-notrack") for r in rows}),
+        max_pose_error_mm=max((r["pose_error_mm"] for r in ok if r.get("pose_error_mm") is not None), default=None),
+        frames_rejected=sum(r.get("frames_rejected") or 0 for r in ok),
     )
 
 
@@ -191,6 +223,16 @@ def main(argv=None) -> int:
         "--stop-coverage", type=float, default=None, help="end each scan at this coverage (view-count comparisons)"
     )
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    parser.add_argument(
+        "--realism",
+        choices=("ideal", "realistic"),
+        default="ideal",
+        help="the simulator (nbvjax.sim.Realism presets; default ideal: its figures are an upper bound)",
+    )
+    parser.add_argument("--tracking", action="store_true", help="register every frame to the model (nbvjax.tracking)")
+    parser.add_argument(
+        "--no-tracking", dest="tracking", action="store_false", help="fuse at the kinematic poses (default)"
+    )
     parser.add_argument(
         "--seeds",
         nargs="*",

@@ -5,7 +5,8 @@ View Manipulation Planning" (ICRA 2011) as pure, jit-able functions over equinox
 
 What a notebook types is here: fusion (``Volume``, ``integrate``, ``extract_mesh``), view quality
 (``surface_field``, ``view_gains``), Alg. 1 and Sec. IV (``select_view``, ``select_grasp``, ``PlanConfig``),
-the whole loop (``run_scan``, ``ScanConfig``) and its metrics (``evaluate``). The simulator is
+the whole loop (``run_scan``, ``ScanConfig``; the simulator's ``Realism``), tracking (``register_frame``,
+``register_frames``) and the metrics (``evaluate``). The simulator is
 ``nbvjax.sim``, the browser viewer ``nbvjax.viewer``, plots ``nbvjax.plot``.
 """
 
@@ -17,7 +18,9 @@ from nbvjax.planner import PlanConfig, select_grasp, select_view
 from nbvjax.raycast import surface_field
 from nbvjax.scan import ScanConfig, run_scan
 from nbvjax.sensor import DepthSensor
+from nbvjax.sim.realism import Realism
 from nbvjax.surface import ConfidenceMesh, extract_mesh
+from nbvjax.tracking import register_frame, register_frames
 from nbvjax.views import fibonacci_directions
 from nbvjax.volume import Volume, integrate, integrate_frames
 
@@ -26,6 +29,7 @@ __all__ = [
     "DepthSensor",
     "Intrinsics",
     "PlanConfig",
+    "Realism",
     "Robot",
     "ScanConfig",
     "Volume",
@@ -38,6 +42,8 @@ __all__ = [
     "look_at",
     "pixel_rays",
     "project",
+    "register_frame",
+    "register_frames",
     "run_scan",
     "select_grasp",
     "select_view",

@@ -57,6 +57,9 @@ def _summary_table(result) -> str:
             f"{100 * m['truth_visible']:.2f} % of its area"
             + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored"),
         ),
+        ("realism", "ideal" if s.config.realism.is_ideal else "realistic"),
+        ("tracking", "on" if s.config.tracking else "off"),
+        *_tracking_rows(m),
         ("seconds", f"{s.seconds:.1f}"),
     ] + [(f"  {k}", f"{v:.1f} s") for k, v in t.items()]
     width = max(len(k) for k, _ in rows)
@@ -66,16 +69,39 @@ def _summary_table(result) -> str:
     return "\n".join(lines)
 
 
+def _tracking_rows(m: dict) -> list[tuple[str, str]]:
+    """The pose-error rows of the summary (absent before the final evaluation)."""
+    if m.get("pose_error_mm") is None:
+        return []
+    return [
+        (
+            "pose error",
+            f"{m['pose_error_mm']:.2f} mm, {m['pose_error_deg']:.3f} deg (median; p95 {m['pose_error_p95_mm']:.2f} mm)",
+        ),
+        ("hand occluder error", _figure(m["hand_error_mm"], ".2f", " mm (median)")),
+        ("frames rejected", str(m.get("frames_rejected", 0))),
+    ]
+
+
+REALISMS = ("ideal", "realistic")
+"""``nbvjax scan --realism``: the presets of ``nbvjax.sim.Realism``."""
+
+
 def scan_config(args):
     """The ``ScanConfig`` of parsed ``nbvjax scan`` arguments (ValueError for bad values)."""
     from nbvjax.scan import ScanConfig
+    from nbvjax.sim.realism import Realism
 
+    if args.realism not in REALISMS:
+        raise ValueError(f"--realism must be one of {', '.join(REALISMS)}, got {args.realism!r}")
     config = ScanConfig(
         max_grasps=args.grasps,
         max_views=args.max_views,
         gain=args.gain,
         seed=args.seed,
         evaluate_views=not args.no_eval_views,
+        realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
+        tracking=args.tracking,
     )
     return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
 
@@ -150,6 +176,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     scan.add_argument(
         "--no-eval-views", action="store_true", help="measure coverage only at the end, not after every view"
+    )
+    scan.add_argument(
+        "--realism",
+        default="ideal",
+        metavar="NAME",
+        help="the simulator: ideal (agrees with the planner by construction: an upper bound; default) or "
+        "realistic (kinematic error, in-hand slip, sensor artefacts)",
+    )
+    tracking = scan.add_mutually_exclusive_group()
+    tracking.add_argument(
+        "--tracking",
+        dest="tracking",
+        action="store_true",
+        default=False,
+        help="register every frame to the model (nbvjax.tracking) instead of trusting its kinematic pose",
+    )
+    tracking.add_argument(
+        "--no-tracking",
+        dest="tracking",
+        action="store_false",
+        help="fuse every frame at its kinematic pose (the default for now)",
     )
     scan.add_argument("--view", action="store_true", help="open the result in the browser viewer afterwards")
     scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")

@@ -105,6 +105,7 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> 
         pose_error_p95_mm=metrics.get("pose_error_p95_mm"),
         hand_error_mm=metrics.get("hand_error_mm"),
         frames_rejected=metrics.get("frames_rejected", sum(v.frames_rejected for v in state.views)),
+        frames_unregistered=metrics.get("frames_unregistered", sum(v.frames_unregistered for v in state.views)),
         views=len(state.views),
         grasps=len(state.grasps),
         seconds=float(seconds),

@@ -69,9 +69,9 @@ SUMMARY_KEYS = (
     "complete",
     "stop_reason",
 )
-TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "other")
+TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "tracking", "other")
 """The scan's time split: keys of ``summary.json``'s ``timings`` and of each view's ``timings`` (seconds,
-cumulative). Not checked on reading: run directories written before "grasping" and "evaluation" were
+cumulative). Not checked on reading: run directories written before "grasping", "evaluation" and "tracking" were
 split off hold the first four and "other"."""
 _GRASP_KEYS = ("index", "T_hand_obj", "T_obj_hand", "hand_q", "T_world_obj_rest", "first_view", "candidates")
 _VIEW_KEYS = ("index", "grasp", "T_obj_cam", "T_world_cam", "q", "quality", "mesh", "candidates")

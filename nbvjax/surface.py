@@ -12,6 +12,7 @@ frame, metres; variance in m^2; entropy of the Gaussian, 0.5 ln(2 pi e sigma^2),
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,6 +86,15 @@ class ConfidenceMesh:
     def is_empty(self) -> bool:
         """True when the mesh has no vertices (see ``EMPTY_MESH_MESSAGE``)."""
         return len(self.vertices) == 0
+
+    def transformed(self, T_new_old) -> ConfidenceMesh:
+        """The mesh moved by the rigid transform ``T_new_old`` (4, 4): vertices and normals expressed in the
+        new frame (same dtypes), faces and variances unchanged."""
+        T = np.asarray(T_new_old, np.float64)
+        require(T.shape == (4, 4) and np.all(np.isfinite(T)), f"T_new_old must be a finite 4x4, got {T.shape}")
+        v = np.asarray(self.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
+        n = np.asarray(self.normals, np.float64) @ T[:3, :3].T
+        return dataclasses.replace(self, vertices=v.astype(self.vertices.dtype), normals=n.astype(self.normals.dtype))
 
     def confidence(self, confident_sigma: float = CONFIDENT_SIGMA) -> np.ndarray:
         """0 for hole-filled, 1 for sigma <= confident_sigma, log-linear in sigma between."""

@@ -14,6 +14,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.planner import ALPHA_COST, T_Q
+from nbvjax.sim.realism import Realism
 from nbvjax.views import T_THETA
 
 __all__ = ["GAINS", "GAIN_OF_STRATEGY", "SEES_ANYTHING", "ScanConfig", "planner_gain"]
@@ -64,6 +65,13 @@ class ScanConfig:
         stop_coverage: end the scan once the coverage reaches this fraction (benchmarks comparing how many
             views strategies need; None: the paper's termination only).
         n_eval_samples: surface samples of the metrics.
+        realism: what the simulator does that the planner does not model (``nbvjax.sim.Realism``: kinematic
+            error, in-hand slip, sensor artefacts). The default, ``Realism.ideal()``, is the simulator that
+            agrees with the planner by construction (its figures are an upper bound); ``Realism.realistic()``
+            is the rig a real robot resembles.
+        tracking: estimate every frame's object pose by registering it to the model (``nbvjax.tracking``)
+            instead of trusting the kinematic pose; frames whose registration fails are not fused. Off by
+            default: on the realistic rig the registration does not yet hold (benchmarks/README.md).
     """
 
     max_grasps: int = 3
@@ -95,6 +103,8 @@ class ScanConfig:
     evaluate_views: bool = True
     stop_coverage: float | None = None
     n_eval_samples: int = 20000
+    realism: Realism = Realism.ideal()
+    tracking: bool = False
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
@@ -124,6 +134,11 @@ class ScanConfig:
             len(self.ranges) >= 1 and all(r > 0 for r in self.ranges),
             f"ranges must be positive distances, got {self.ranges}",
         )
+        require(
+            isinstance(self.realism, Realism),
+            f"realism must be an nbvjax.sim.Realism, got {type(self.realism).__name__}",
+        )
+        require(isinstance(self.tracking, bool), f"tracking must be a bool, got {self.tracking!r}")
         require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
         require(
             self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
@@ -140,12 +155,16 @@ class ScanConfig:
         d = asdict(self)
         d["ranges"] = list(self.ranges)
         d["object_xy"] = list(self.object_xy)
+        d["realism"] = self.realism.to_json()
         return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ScanConfig:
-        """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys)."""
+        """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys). Settings saved
+        before realism and tracking existed are those of the ideal rig without tracking."""
         d = dict(d)
+        d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
+        d.setdefault("tracking", False)
         d["ranges"] = tuple(d["ranges"])
         d["object_xy"] = tuple(d["object_xy"])
         return cls(**d)

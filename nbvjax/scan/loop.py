@@ -25,13 +25,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.grasps import Grasp
-from nbvjax.kinematics import set_joints
+from nbvjax.kinematics import link_poses, set_joints
 from nbvjax.planner import GraspSelection, ViewSelection
 from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
@@ -40,13 +41,27 @@ from nbvjax.scan.model import ModelFigures, fuse_capture, initial_volume, model_
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
 from nbvjax.scan.state import ScanError, ScanState
+from nbvjax.scan.tracked import fuse_tracked, hand_from_tracked
 from nbvjax.scan.world import SimWorld, object_name
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import Table
+from nbvjax.sim.trajectory import Capture
 from nbvjax.surface import ConfidenceMesh, extract_mesh
 
-__all__ = ["Scanner"]
+__all__ = ["FusedMove", "Scanner"]
+
+
+class FusedMove(NamedTuple):
+    """One move's frames (``capture``, what the robot knows of them), the ids and estimated T_obj_cam
+    (N, 4, 4) of those fused, how many the registration ``rejected`` and how many were fused at their
+    (corrected) kinematic pose, ``unregistered`` (all of them without tracking)."""
+
+    capture: Capture
+    frame_ids: np.ndarray
+    frame_poses: np.ndarray
+    rejected: int
+    unregistered: int
 
 
 class Scanner:
@@ -70,8 +85,16 @@ class Scanner:
         require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
         self.config = config
         self.world = SimWorld(
-            obj, object_xy=config.object_xy, object_yaw=config.object_yaw, rig=rig, sensor=sensor, table=table
+            obj,
+            object_xy=config.object_xy,
+            object_yaw=config.object_yaw,
+            rig=rig,
+            sensor=sensor,
+            table=table,
+            realism=config.realism,
+            seed=config.seed,
         )
+        self._world_state_of: int | None = None  # id of the ScanState whose simulator state the world holds
         self.object_name = object_name(obj)
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
         self.planner = ScanPlanner(config, self.world.sensor, self.world.robot, table_z=table.top_z)
@@ -113,20 +136,29 @@ class Scanner:
             self.object_name,
             self.object_spec,
             q=self.world.q_home.tolist(),
-            T_world_obj_rest=np.asarray(self.world.T_world_obj_rest, np.float64).tolist(),
             rng_state=dict(rng.bit_generator.state),
         )
 
     def step(self, state: ScanState) -> ScanState:
         """Advance by one step: the initial grasp, one view, or one re-grasp."""
         require(state.config == self.config, "the state was made with another ScanConfig")
+        self._sync_world(state)
         if state.phase == "start":
             self._initial_grasp(state)
         elif state.phase == "views":
             self._view(state)
         elif state.phase == "regrasp":
             self._regrasp(state)
+        state.sim_state = self.world.to_json()
+        self._world_state_of = id(state)
         return state
+
+    def _sync_world(self, state: ScanState) -> None:
+        """Give the simulator back its own state when ``state`` was saved and resumed (or is another scan's)."""
+        if self._world_state_of == id(state):
+            return
+        self.world.restore(state.sim_state if state.sim_state is not None else self.world.initial_state)
+        self._world_state_of = id(state)
 
     def run(self, state: ScanState | None = None, *, on_step: Callable[[ScanState], None] | None = None) -> ScanState:
         """Step until done; ``on_step(state)`` after every step (e.g. to save a checkpoint)."""
@@ -169,8 +201,14 @@ class Scanner:
 
     def fuse_motion(self, state: ScanState, q_to, q_from=None) -> tuple[int, float]:
         """Move the held object from ``q_from`` (default ``state.q``) to ``q_to`` (full joints, rad),
-        rendering and fusing frames along the way. Updates ``state.volume``, its noise stream and timings,
-        not ``state.q``. Returns (frames fused, trajectory seconds)."""
+        rendering and fusing frames along the way, each at its tracked pose (``ScanConfig.tracking``) or at
+        the kinematic one. Updates ``state.volume``, its noise stream, timings and, with tracking, the object
+        in the hand as tracked; not ``state.q``. Returns (frames rendered, trajectory seconds)."""
+        move = self.fuse_move(state, q_to, q_from)
+        return len(move.capture.times), float(move.capture.times[-1])
+
+    def fuse_move(self, state: ScanState, q_to, q_from=None) -> FusedMove:
+        """:meth:`fuse_motion`, returning the move's frames and what tracking made of them."""
         clock = Clock(state.timings)
         q_from = state.joints() if q_from is None else np.asarray(q_from, np.float64)
         rng = state.rng()
@@ -179,9 +217,33 @@ class Scanner:
                 q_from, q_to, state.hand_from_object(), rate_hz=self.config.rate_hz, noise=self.config.noise, rng=rng
             )
         state.keep_rng(rng)
-        with clock("integration"):
-            state.volume = fuse_capture(state.fused(), cap, self.sensor, self.robot, self.config.thin_walls)
-        return len(cap.times), float(cap.times[-1])
+        ids = np.asarray(cap.frame_ids, np.int64)
+        empty_model = state.first_frame is None
+        if empty_model:
+            state.first_frame = [int(ids[0]), np.asarray(cap.T_obj_cams[0], np.float64).tolist()]
+        if not self.config.tracking:
+            with clock("integration"):
+                state.volume = fuse_capture(state.fused(), cap, self.sensor, self.robot, self.config.thin_walls)
+            return FusedMove(cap, ids, np.asarray(cap.T_obj_cams, np.float64), 0, len(ids))
+        move = fuse_tracked(
+            state.fused(),
+            cap,
+            self.sensor,
+            self.robot,
+            self.config.thin_walls,
+            empty_model=empty_model,
+            anchored=state.tracking_anchored,
+            wide=state.register_wide,
+            seed=self.config.seed * 1009 + len(state.views),
+            timings=state.timings,
+        )
+        state.volume, state.register_wide, state.tracking_anchored = move.volume, False, move.anchored
+        T_hand_obj = hand_from_tracked(cap, move)
+        if T_hand_obj is not None:
+            state.T_hand_obj = T_hand_obj.tolist()
+        return FusedMove(
+            cap, ids[move.fused], move.T_obj_cams[move.fused], int((~move.fused).sum()), int(move.dead_reckoned.sum())
+        )
 
     def _lift(self, state: ScanState, q_grasp) -> np.ndarray:
         """Joints that raise the object ``lift_height`` off the table from ``q_grasp`` (``q_grasp`` itself
@@ -197,11 +259,13 @@ class Scanner:
         with Clock(state.timings)("rendering"):
             depth, T_world_cam = world.look_at_object(rng, cfg.noise)
         state.keep_rng(rng)
-        grasp = self.planner.initial_grasp(depth, T_world_cam, world.q_home, world.truth_sdf_rest, state.timings)
+        # The guarded approach and the closing fingers stop on the object itself (contact_sdf): a rig action.
+        grasp = self.planner.initial_grasp(depth, T_world_cam, world.q_home, world.contact_sdf(), state.timings)
         if grasp.q_arm is None or not grasp.valid:
             state.finish("the initial grasp is not feasible (no reachable grasp with two finger contacts)")
             raise ScanError(state.stop_reason)
-        T_obj_world = np.linalg.inv(world.T_world_obj_rest)
+        T_world_obj = world.rest_pose_estimate()  # the object frame the scan works in
+        T_obj_world = np.linalg.inv(T_world_obj)
         state.volume, state.window = initial_volume(
             grasp.points @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
             grid=cfg.grid,
@@ -211,8 +275,10 @@ class Scanner:
             sensor=self.sensor,
             stride=cfg.stride,
         )
-        T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ world.T_world_obj_rest
+        T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ T_world_obj
+        world.take_initial_grasp(grasp.T_world_hand)
         state.T_hand_obj = T_hand_obj.tolist()
+        state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
         q_grasp = world.with_home_camera(grasp.q_arm)
         state.grasps.append(
             GraspRecord(
@@ -220,7 +286,7 @@ class Scanner:
                 T_hand_obj=T_hand_obj,
                 T_obj_hand=np.linalg.inv(T_hand_obj),
                 hand_q=np.asarray(grasp.hand_q, np.float64),
-                T_world_obj_rest=world.T_world_obj_rest,
+                T_world_obj_rest=T_world_obj,
                 q_grasp=q_grasp,
                 quality=None,
                 score=None,
@@ -272,9 +338,9 @@ class Scanner:
         """Move to candidate ``index`` fusing frames, record the view and the model after it."""
         table, cfg = sel.table, self.config
         q_to = np.asarray(table.q[index], np.float64)
-        frames, duration = self.fuse_motion(state, q_to)
+        move = self.fuse_move(state, q_to)
         state.q = q_to.tolist()
-        figures, coverage = self._evaluate_model(state)
+        figures, coverage, errors = self._evaluate_model(state, move)
         record = ViewRecord(
             index=len(state.views),
             grasp=len(state.grasps) - 1,
@@ -286,30 +352,40 @@ class Scanner:
             t_q=threshold,
             cost=float(table.motion_cost[index]),
             score=float(table.score[index]),
-            trajectory_time=duration,
-            frames=frames,
+            trajectory_time=float(move.capture.times[-1]),
+            frames=len(move.capture.times),
             candidates=ViewCandidates.from_table(table, index),
             mean_entropy=figures.mean_entropy,
             hole_fraction=figures.hole_fraction,
             model_area=figures.model_area,
             coverage=coverage,
             timings={k: float(v) for k, v in state.timings.items()},
+            frames_rejected=move.rejected,
+            frames_unregistered=move.unregistered,
+            frame_ids=move.frame_ids,
+            frame_poses=move.frame_poses,
+            pose_error_mm=errors.get("pose_error_mm"),
+            pose_error_deg=errors.get("pose_error_deg"),
+            hand_error_mm=errors.get("hand_error_mm"),
         )
         state.views.append(record)
         if cfg.stop_coverage is not None and coverage is not None and coverage >= cfg.stop_coverage:
             state.finish(f"coverage {coverage:.3f} reached the target {cfg.stop_coverage}")
 
-    def _evaluate_model(self, state: ScanState) -> tuple[ModelFigures, float | None]:
-        """The model's figures and, with ``evaluate_views``, its coverage; its mesh is kept as ``last_mesh``."""
+    def _evaluate_model(self, state: ScanState, move: FusedMove) -> tuple[ModelFigures, float | None, dict]:
+        """The model's figures and, with ``evaluate_views``, its coverage and the errors of the move's fused
+        poses (against the truth: the metrics' channel); its mesh is kept as ``last_mesh``."""
         cfg = self.config
         with Clock(state.timings)("evaluation"):
             volume = state.fused()
             mesh = self.last_mesh = extract_mesh(volume)
             figures = model_figures(mesh)
-            coverage = None
+            coverage, errors = None, {}
             if cfg.evaluate_views:
-                coverage = self.world.coverage(mesh, float(volume.voxel_size), cfg.n_eval_samples)
-        return figures, coverage
+                first = state.first_fused_frame()
+                coverage = self.world.coverage(mesh, float(volume.voxel_size), cfg.n_eval_samples, first)
+                errors = self.world.pose_errors(move.frame_ids, move.frame_poses, first).summary()
+        return figures, coverage, errors
 
     # --- step: one re-grasp -----------------------------------------------------------------------------
     def _regrasp(self, state: ScanState) -> None:
@@ -319,10 +395,9 @@ class Scanner:
         # Put the object back where it was taken: the hand returns to the pose it grasped from.
         q_place = np.asarray(state.grasps[-1].q_grasp, np.float64)
         state.q = q_place.tolist()
+        self._put_down(state, q_place)
         q_open = set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4))
-        grasps = self.planner.regrasps(
-            state, self.world.T_world_obj_rest, np.asarray(q_open, np.float64), state.timings
-        )
+        grasps = self.planner.regrasps(state, state.rest_pose(), np.asarray(q_open, np.float64), state.timings)
         if not grasps:
             if not self._image_current_grasp_to_completion(state):
                 state.finish("no legal re-grasp on the partial model")
@@ -351,6 +426,24 @@ class Scanner:
             else f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete"
         )
 
+    def _put_down(self, state: ScanState, q_place: np.ndarray) -> None:
+        """Open the hand at ``q_place``. Where the robot believes the object now rests: with tracking, where
+        the tracked grasp puts it at the hand's kinematic pose; without, where it was taken from."""
+        self.world.put_down(q_place)
+        if self.config.tracking:
+            T_world_hand = np.asarray(
+                link_poses(self.robot, jnp.asarray(q_place, jnp.float32), ("bhand_grasp",))[0], np.float64
+            )
+            state.T_world_obj_rest = (T_world_hand @ state.hand_from_object()).tolist()
+
+    def _pick_up(self, state: ScanState, T_hand_obj) -> None:
+        """Close the hand with the object at ``T_hand_obj`` (hand frame) where the robot believes it rests;
+        the object's pose in the hand is then the planned one until tracking says otherwise."""
+        T_hand_obj = np.asarray(T_hand_obj, np.float64)
+        self.world.take_regrasp(T_hand_obj)
+        state.T_hand_obj = T_hand_obj.tolist()
+        state.register_wide = self.config.tracking
+
     def _image_current_grasp_to_completion(self, state: ScanState) -> bool:
         """With no re-grasp to take, pick the object up again with the grasp it was just put down from and
         image it down to the completion threshold, if that grasp stopped at t_q above it (eq. (9) only).
@@ -366,6 +459,7 @@ class Scanner:
         ):
             return False
         current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
+        self._pick_up(state, state.hand_from_object())
         state.q = self._lift(state, current.q_grasp).tolist()
         state.phase = "views"
         return True
@@ -391,14 +485,14 @@ class Scanner:
         q_grasp = np.asarray(set_joints(self.robot, q_arm, HAND_FINGER_JOINTS, fingers), np.float64)
         T_obj_hand = np.asarray(g.T_obj_hand, np.float64)
         T_hand_obj = np.linalg.inv(T_obj_hand)
-        state.T_hand_obj = T_hand_obj.tolist()
+        self._pick_up(state, T_hand_obj)
         state.grasps.append(
             GraspRecord(
                 index=len(state.grasps),
                 T_hand_obj=T_hand_obj,
                 T_obj_hand=T_obj_hand,
                 hand_q=np.asarray(hand_q, np.float64),
-                T_world_obj_rest=self.world.T_world_obj_rest,
+                T_world_obj_rest=state.rest_pose(),
                 q_grasp=q_grasp,
                 quality=quality,
                 score=score,

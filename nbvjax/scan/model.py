@@ -23,7 +23,15 @@ from nbvjax.sim.trajectory import Capture
 from nbvjax.surface import ConfidenceMesh
 from nbvjax.volume import Volume, integrate_frames
 
-__all__ = ["FRAME_BATCH", "ModelFigures", "fuse_capture", "initial_volume", "integrate_padded", "model_figures"]
+__all__ = [
+    "FRAME_BATCH",
+    "ModelFigures",
+    "fuse_capture",
+    "initial_volume",
+    "integrate_padded",
+    "model_figures",
+    "posed_manipulator",
+]
 
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
@@ -47,7 +55,9 @@ def initial_volume(
 
 
 @jax.jit
-def _posed_manipulator(robot, qs, T_obj_worlds):
+def posed_manipulator(robot, qs, T_obj_worlds):
+    """The planner's hand and wrist model at joints ``qs`` (N, dof) in the object frame (``T_obj_worlds``,
+    (N, 4, 4)): an ``Occluder`` with a leading axis N."""
     return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(
         qs, T_obj_worlds
     )
@@ -67,7 +77,7 @@ def integrate_padded(
         idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
-        occ = _posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
+        occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
         volume = integrate_frames(
             volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls
         )
@@ -76,9 +86,9 @@ def integrate_padded(
 
 def fuse_capture(volume: Volume, cap: Capture, sensor: DepthSensor, robot, thin_walls: bool) -> Volume:
     """Fuse every frame of a move (``nbvjax.sim.trajectory.Capture``), each at the object pose the robot
-    knows: the tracked camera pose and the kinematic camera (``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
+    believes (no tracking): its kinematic pose and camera (``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
     T_obj_worlds = np.stack(
-        [T_oc @ np.linalg.inv(f.T_world_cam) for T_oc, f in zip(np.asarray(cap.T_obj_cams, np.float64), cap.frames)]
+        [T_oc @ np.linalg.inv(T_wc) for T_oc, T_wc in zip(np.asarray(cap.T_obj_cams, np.float64), cap.T_world_cams)]
     )
     return integrate_padded(volume, cap.depths, cap.T_obj_cams, sensor, robot, cap.q, T_obj_worlds, thin_walls)
 

@@ -37,7 +37,8 @@ class _Record:
 
     def __post_init__(self) -> None:
         for name, (dtype, shape) in self._ARRAYS.items():
-            object.__setattr__(self, name, _array(getattr(self, name), dtype, shape))
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _array(getattr(self, name), dtype, shape))
 
     def to_json(self) -> dict[str, Any]:
         raise NotImplementedError
@@ -93,7 +94,13 @@ class ViewRecord(_Record):
     and ``score`` = quality - alpha cost), the move (``trajectory_time`` s, ``frames`` fused), the
     candidates, the model after it (``mean_entropy`` nats, nan for an empty mesh; ``hole_fraction`` of
     vertices hole-filled; ``model_area`` m^2; ``coverage`` 0..1 against the truth or None) and the scan's
-    cumulative ``timings`` (s) at its end."""
+    cumulative ``timings`` (s) at its end. Tracking: the move's frames the registration rejected
+    (``frames_rejected``, not fused), those fused at their kinematic pose corrected by the last registration
+    (``frames_unregistered``: too little overlap with the model; every frame without tracking), the fused
+    frames' ids (``frame_ids``, in the simulator's truth log)
+    and estimated poses (``frame_poses``, T_obj_cam), and, when the views are evaluated, the median errors
+    of those poses against the truth (``pose_error_mm`` camera position, ``pose_error_deg``) and of the
+    hand occluder's position (``hand_error_mm``)."""
 
     index: int
     grasp: int
@@ -113,13 +120,31 @@ class ViewRecord(_Record):
     model_area: float
     coverage: float | None
     timings: dict[str, float]
+    frames_rejected: int = 0
+    frames_unregistered: int = 0
+    frame_ids: np.ndarray | None = None
+    frame_poses: np.ndarray | None = None
+    pose_error_mm: float | None = None
+    pose_error_deg: float | None = None
+    hand_error_mm: float | None = None
 
     _ARRAYS: ClassVar = {
         "direction": (np.float64, (3,)),
         "T_obj_cam": (np.float64, (4, 4)),
         "T_world_cam": (np.float64, (4, 4)),
         "q": (np.float64, (-1,)),
+        "frame_ids": (np.int64, (-1,)),
+        "frame_poses": (np.float64, (-1, 4, 4)),
     }
+    _OPTIONAL: ClassVar = (
+        "frames_rejected",
+        "frames_unregistered",
+        "frame_ids",
+        "frame_poses",
+        "pose_error_mm",
+        "pose_error_deg",
+        "hand_error_mm",
+    )
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {}
@@ -131,7 +156,7 @@ class ViewRecord(_Record):
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ViewRecord:
-        fields = {f.name: d[f.name] for f in dataclasses.fields(cls)}
+        fields = {f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d or f.name not in cls._OPTIONAL}
         fields["candidates"] = ViewCandidates.from_json(d["candidates"])
         fields["timings"] = dict(d["timings"])
         return cls(**fields)

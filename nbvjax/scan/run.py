@@ -136,7 +136,11 @@ def run_scan(
     with Clock(state.timings)("evaluation"):
         volume = state.fused()
         mesh = extract_mesh(volume)
-        metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples)
+        first = state.first_fused_frame()
+        metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
+        metrics.update(scanner.world.pose_errors(*state.fused_frames(), first).summary())
+        metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
+        metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start
     if out is not None:
         write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True)

@@ -38,8 +38,8 @@ class ScanState:
     volume: Volume | None = None
     phase: str = "start"  # one of PHASES
     q: list[float] | None = None  # current full configuration (robot.joint_names order)
-    T_hand_obj: list | None = None  # the current grasp (object in the bhand_grasp frame, 4x4)
-    T_world_obj_rest: list | None = None  # where the object stands on the table (4x4)
+    T_hand_obj: list | None = None  # the current grasp as the robot believes it (object in the bhand_grasp frame)
+    T_world_obj_rest: list | None = None  # where the robot believes the object stands on the table (4x4)
     window: list[int] | None = None  # static ray window of the planner
     views: list[ViewRecord] = field(default_factory=list)
     grasps: list[GraspRecord] = field(default_factory=list)
@@ -47,6 +47,10 @@ class ScanState:
     timings: dict[str, float] = field(default_factory=zero_timings)
     stop_reason: str = ""
     seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
+    first_frame: list | None = None  # [frame id, T_obj_cam (4x4)] of the first fused frame: it fixes the model's frame
+    register_wide: bool = False  # the next move's first frame is registered with a wide basin (after a grasp)
+    tracking_anchored: bool = False  # a frame has registered to the model (until then failures are fused)
+    sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
 
     @property
     def done(self) -> bool:
@@ -79,6 +83,25 @@ class ScanState:
         if self.T_hand_obj is None:
             raise RuntimeError("the scan state has no grasp yet")
         return np.asarray(self.T_hand_obj, np.float64)
+
+    def rest_pose(self) -> np.ndarray:
+        """Where the robot believes the object rests on the table, T_world_obj (4, 4; RuntimeError before
+        the initial grasp)."""
+        if self.T_world_obj_rest is None:
+            raise RuntimeError("the scan state has no resting pose yet (the initial grasp estimates it)")
+        return np.asarray(self.T_world_obj_rest, np.float64)
+
+    def first_fused_frame(self) -> tuple[int, np.ndarray] | None:
+        """(frame id, T_obj_cam estimate) of the first frame fused, or None before any."""
+        if self.first_frame is None:
+            return None
+        return int(self.first_frame[0]), np.asarray(self.first_frame[1], np.float64)
+
+    def fused_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Ids (N,) and estimated T_obj_cam (N, 4, 4) of every frame fused so far (first frame included)."""
+        ids = [int(i) for v in self.views for i in (v.frame_ids if v.frame_ids is not None else ())]
+        poses = [T for v in self.views for T in (v.frame_poses if v.frame_poses is not None else ())]
+        return np.asarray(ids, np.int64), np.asarray(poses, np.float64).reshape(-1, 4, 4)
 
     def ray_window(self) -> tuple[int, ...]:
         """The planner's static ray window (RuntimeError before the initial grasp has set it)."""

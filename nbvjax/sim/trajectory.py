@@ -9,6 +9,7 @@ taken every 1 / ``rate_hz`` seconds from t = 0, plus the final configuration. Se
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,7 @@ import numpy as np
 from nbvjax._checks import require
 from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor
+from nbvjax.sim.realism import KinematicError, Realism, apply_depth_artifacts, joint_readings, true_joints
 from nbvjax.sim.render import Frame, as_rng, render
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import object_body
@@ -71,9 +73,14 @@ def joint_path(robot, q_start, q_end, rate_hz: float = 30.0, acceleration_limit:
 class Capture:
     """Frames captured along a trajectory, ready for ``volume.integrate_frames``.
 
-    times (N,) s; q (N, dof) rad; depths (N, H, W) float32 m; labels (N, H, W) int8; T_obj_cams
-    (N, 4, 4) float32 (tracker estimate); T_obj_cams_true (N, 4, 4) float64; occluders: the hand in the
-    estimated object frame with a leading axis N, or None; frames and tracks: the per-frame records.
+    What the robot knows: times (N,) s; q (N, dof) rad, the joint readings; depths (N, H, W) float32 m;
+    T_obj_cams (N, 4, 4) float32, the object pose the robot believes (the tracker model's estimate, or with
+    ``realism`` nominal forward kinematics of the readings composed with ``T_hand_obj_believed``);
+    T_world_cams and T_world_hands (N, 4, 4) float64, the camera and hand poses the readings give (NaN
+    hand poses for a fixed object).
+    What only the simulator knows: labels (N, H, W) int8; T_obj_cams_true (N, 4, 4) float64; occluders: the
+    hand in the estimated object frame with a leading axis N, or None; frames and tracks: the per-frame
+    records; frame_ids (N,) int64, the frames' ids in a scan's truth log (None outside a scan).
     """
 
     times: np.ndarray
@@ -85,6 +92,23 @@ class Capture:
     occluders: Occluder | None
     frames: tuple[Frame, ...]
     tracks: tuple[TrackerOutput, ...]
+    T_world_cams: np.ndarray
+    T_world_hands: np.ndarray
+    frame_ids: np.ndarray | None = None
+
+    def with_frame_ids(self, ids) -> Capture:
+        """This capture with the frames' ids in a truth log."""
+        return dataclasses.replace(self, frame_ids=np.asarray(ids, np.int64))
+
+
+def _believed_pose(rig: RobotRig, q_read, T_hand_obj_believed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the robot computes from joint readings: T_world_cam, T_world_hand (nominal forward kinematics)
+    and the object pose T_obj_cam its belief ``T_hand_obj_believed`` (or None: a fixed object) gives."""
+    st = rig.state(q_read)
+    if T_hand_obj_believed is None:
+        return st.T_world_cam, st.T_world_hand, np.full((4, 4), np.nan)
+    T_obj_cam = np.linalg.inv(st.T_world_hand @ T_hand_obj_believed) @ st.T_world_cam
+    return st.T_world_cam, st.T_world_hand, T_obj_cam
 
 
 def capture_trajectory(
@@ -101,31 +125,62 @@ def capture_trajectory(
     noise: bool = True,
     tracker_noise: TrackerNoise | None = None,
     rng=None,
+    realism: Realism | None = None,
+    joint_error: KinematicError | None = None,
+    T_hand_obj_believed=None,
     **scene_kwargs,
 ) -> Capture:
     """Move the rig from ``q_start`` to ``q_end`` and render every frame (at ``rate_hz``) with its tracker output.
 
     The object is held with ``T_hand_obj`` (grasp frame) or fixed at ``T_world_obj``; ``scene_kwargs``
     go to ``RobotRig.scene`` (table, room). ``rng``: numpy Generator or seed for sensor and tracker noise.
+
+    ``realism`` (``nbvjax.sim.Realism``, with the scan's ``joint_error``): the path is what the joint
+    readings follow; the rig is rendered at the true joints, the depth gets the sensor artefacts, and the
+    capture's poses are what the readings (with jitter) give by nominal kinematics, the held object placed
+    by ``T_hand_obj_believed`` (default ``T_hand_obj``). Without it, today's tracker model (``tracker_noise``).
     """
     require(isinstance(rig, RobotRig), f"rig must be a RobotRig, got {type(rig).__name__}")
     rng = as_rng(rng)
     body = object_body(obj)
     times, qs = joint_path(rig.robot, q_start, q_end, rate_hz, acceleration_limit)
-    frames, tracks = [], []
+    believed_hand = T_hand_obj if T_hand_obj_believed is None else np.asarray(T_hand_obj_believed, np.float64)
+    frames, tracks, depths, readings, cams, hands, estimates = [], [], [], [], [], [], []
+    active = realism if realism is not None and not realism.is_ideal else None  # None: the ideal rig
+    sensor_model = DepthSensor.primesense() if sensor is None else sensor
     for q in qs:
-        scene = rig.scene(q, body, T_hand_obj=T_hand_obj, T_world_obj=T_world_obj, **scene_kwargs)
-        frames.append(render(scene, sensor, noise=noise, rng=rng))
+        q_true = q if active is None or joint_error is None else true_joints(joint_error, q)
+        scene = rig.scene(q_true, body, T_hand_obj=T_hand_obj, T_world_obj=T_world_obj, **scene_kwargs)
+        frame = render(scene, sensor, noise=noise, rng=rng)
+        frames.append(frame)
         tracks.append(track(scene, tracker_noise, rng))
+        if active is None:
+            depths.append(frame.depth)
+            readings.append(q)
+            cams.append(frame.T_world_cam)
+            hands.append(scene.T_world_hand if scene.T_world_hand is not None else np.full((4, 4), np.nan))
+            estimates.append(tracks[-1].T_obj_cam)
+            continue
+        depths.append(apply_depth_artifacts(frame.depth, sensor_model, active, rng))
+        q_read = joint_readings(active, q_true, rng, error=joint_error) if joint_error is not None else q
+        T_world_cam, T_world_hand, T_obj_cam = _believed_pose(rig, q_read, believed_hand)
+        if not scene.held:
+            T_obj_cam = np.linalg.inv(scene.T_world_obj) @ T_world_cam
+        readings.append(q_read)
+        cams.append(T_world_cam)
+        hands.append(T_world_hand)
+        estimates.append(np.asarray(T_obj_cam, np.float32))
     occluders = stack_occluders([t.occluder for t in tracks]) if tracks[0].occluder is not None else None
     return Capture(
         times,
-        qs,
-        np.stack([f.depth for f in frames]),
+        np.stack(readings),
+        np.stack(depths),
         np.stack([f.labels for f in frames]),
-        np.stack([t.T_obj_cam for t in tracks]),
+        np.stack(estimates),
         np.stack([t.T_obj_cam_true for t in tracks]),
         occluders,
         tuple(frames),
         tuple(tracks),
+        np.stack(cams),
+        np.stack(hands),
     )

@@ -1,0 +1,204 @@
+"""Fusing a move's frames at the poses tracking estimates, not at the kinematic ones (paper Sec. II).
+
+The robot's kinematic pose of the held object (nominal forward kinematics of the joint readings composed
+with the grasp it believes) is only the prior. Frames are taken in chunks of ``FRAME_BATCH``: each chunk is
+registered to the model as it stands (``nbvjax.tracking.register_frames``, the model ray-cast from each
+prior), its converged frames are fused at their estimates, and the next chunk sees the grown model, so a
+move that turns the object far from what was seen still overlaps the model frame by frame. The correction
+the registration found (the object's offset from where the robot believed it in the hand) carries to the
+next chunk's priors. After a grasp the first frame is registered with a wide basin
+(``register_wide``: many perturbed starts), since the object may have slipped a centimetre and several
+degrees in the hand. A frame whose registration does not converge is not fused and is counted; a frame
+that sees too little of the model to be registered at all (fewer than ``min_inliers`` pairs: a move that
+turns the object faster than the frames overlap) is fused at its prior corrected by the last
+registration, dead reckoning, and counted too.
+
+The very first frame of a scan meets an empty model: it is fused at its prior, and that estimate defines
+the object frame the model lives in. Until a first registration has converged (``anchored``) the model
+may still be too small to register to (the first frames after the lift may see little of the object):
+frames that do not register are then fused at their priors instead of being rejected. Frames: object (the
+model's), OpenCV camera; metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from nbvjax.raycast import surface_field
+from nbvjax.scan.clock import Clock
+from nbvjax.scan.model import FRAME_BATCH, integrate_padded, posed_manipulator
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim.trajectory import Capture
+from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
+from nbvjax.volume import Volume
+
+__all__ = [
+    "WIDE_ROTATION",
+    "WIDE_STARTS",
+    "WIDE_TRANSLATION",
+    "TrackedMove",
+    "fuse_tracked",
+    "hand_from_tracked",
+    "model_field",
+]
+
+WIDE_STARTS = 16
+WIDE_TRANSLATION = 0.015  # m: the wide basin's start spread after a grasp
+WIDE_ROTATION = math.radians(8.0)
+
+
+@dataclass(frozen=True)
+class TrackedMove:
+    """A move fused with tracking: the model after it, every frame's estimated ``T_obj_cams`` (N, 4, 4)
+    float64 (the corrected prior where registration failed), which frames were ``fused`` (N,) bool,
+    ``registered`` (N,) bool (converged) and ``dead_reckoned`` (N,) bool (fused at the corrected prior), the
+    registrations' ``residual`` (N,) m (nan where none ran), and whether the scan is ``anchored`` (some
+    registration has converged) after it."""
+
+    volume: Volume
+    T_obj_cams: np.ndarray
+    fused: np.ndarray
+    registered: np.ndarray
+    dead_reckoned: np.ndarray
+    residual: np.ndarray
+    anchored: bool
+
+
+def model_field(volume: Volume):
+    """The model as registration sees it: ``surface_field`` of the volume, computed."""
+    return jax.block_until_ready(surface_field(volume))
+
+
+def _obj_worlds(T_obj_cams, cap: Capture, idx) -> np.ndarray:
+    """T_obj_world of frames ``idx``: their estimated T_obj_cam and the kinematic camera pose."""
+    return np.asarray(T_obj_cams, np.float64)[idx] @ np.linalg.inv(np.asarray(cap.T_world_cams, np.float64)[idx])
+
+
+def _chunk(n: int, start: int) -> np.ndarray:
+    """Frame indices of the chunk at ``start`` padded to ``FRAME_BATCH`` with the last frame."""
+    return np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
+
+
+def _register_chunk(field, cap: Capture, priors, idx, sensor, robot, config):
+    """Registrations of frames ``idx`` from ``priors`` (their hand occluder placed by the prior)."""
+    occluders = posed_manipulator(robot, np.asarray(cap.q, np.float32)[idx], _obj_worlds(priors, cap, idx))
+    regs = register_frames(
+        field, np.asarray(cap.depths, np.float32)[idx], priors[idx].astype(np.float32), sensor, occluders, config=config
+    )
+    return jax.device_get(regs)
+
+
+def _register_first_wide(field, cap: Capture, priors, sensor, robot, config, seed: int):
+    occluder = jax.tree_util.tree_map(
+        lambda x: x[0],
+        posed_manipulator(robot, np.asarray(cap.q[:1], np.float32), _obj_worlds(priors, cap, np.arange(1))),
+    )
+    reg = register_wide(
+        field,
+        np.asarray(cap.depths[0], np.float32),
+        priors[0].astype(np.float32),
+        sensor,
+        occluder,
+        config=config,
+        n_starts=WIDE_STARTS,
+        translation_spread=WIDE_TRANSLATION,
+        rotation_spread=WIDE_ROTATION,
+        seed=seed,
+    )
+    return jax.device_get(reg)
+
+
+def fuse_tracked(
+    volume: Volume,
+    cap: Capture,
+    sensor: DepthSensor,
+    robot,
+    thin_walls: bool,
+    *,
+    empty_model: bool,
+    anchored: bool,
+    wide: bool,
+    seed: int = 0,
+    config: TrackingConfig = DEFAULT_TRACKING,
+    timings: dict | None = None,
+) -> TrackedMove:
+    """Register and fuse every frame of ``cap`` (see the module docstring). ``empty_model``: nothing has
+    been fused yet (the first frame is fused at its prior); ``anchored``: a registration has converged
+    before (else frames that fail are fused at their priors); ``wide``: the first frame follows a grasp.
+    Seconds go to ``timings`` ("tracking": the model's field and the registrations; "integration")."""
+    clock = Clock(timings)
+    n = len(cap.times)
+    priors = np.asarray(cap.T_obj_cams, np.float64).copy()
+    estimates, fused, residual = priors.copy(), np.zeros(n, bool), np.full(n, np.nan)
+    registered, dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
+    correction = np.eye(4)
+
+    def fuse(idx):
+        with clock("integration"):
+            return integrate_padded(
+                volume,
+                cap.depths[idx],
+                estimates[idx],
+                sensor,
+                robot,
+                cap.q[idx],
+                _obj_worlds(estimates, cap, idx),
+                thin_walls,
+            )
+
+    start = 0
+    if empty_model:
+        volume = fuse(np.arange(1))
+        fused[0], start = True, 1
+    elif wide:
+        with clock("tracking"):
+            reg = _register_first_wide(model_field(volume), cap, priors, sensor, robot, config, seed)
+        residual[0] = float(reg.residual)
+        if bool(reg.converged):
+            estimates[0] = np.asarray(reg.T_obj_cam, np.float64)
+            correction = estimates[0] @ np.linalg.inv(priors[0])
+            registered[0] = anchored = True
+        else:
+            dead_reckoned[0] = not anchored or int(reg.inliers) < config.min_inliers
+        if registered[0] or dead_reckoned[0]:
+            volume = fuse(np.arange(1))
+            fused[0] = True
+        start = 1
+    for first in range(start, n, FRAME_BATCH):
+        idx = _chunk(n, first)
+        corrected = correction @ priors
+        with clock("tracking"):
+            regs = _register_chunk(model_field(volume), cap, corrected, idx, sensor, robot, config)
+        keep = []
+        for j, k in enumerate(idx[: min(FRAME_BATCH, n - first)]):
+            ok = bool(regs.converged[j])
+            estimates[k] = np.asarray(regs.T_obj_cam[j], np.float64) if ok else corrected[k]
+            residual[k] = float(regs.residual[j])
+            if ok:
+                correction = estimates[k] @ np.linalg.inv(priors[k])
+                registered[k] = True
+            else:
+                dead_reckoned[k] = not (anchored or registered.any()) or int(regs.inliers[j]) < config.min_inliers
+            if ok or dead_reckoned[k]:
+                keep.append(int(k))
+        anchored = anchored or bool(registered.any())
+        if keep:
+            volume = fuse(np.asarray(keep))
+            fused[keep] = True
+    return TrackedMove(volume, estimates, fused, registered, dead_reckoned, residual, anchored)
+
+
+def hand_from_tracked(cap: Capture, move: TrackedMove) -> np.ndarray | None:
+    """The object in the hand (T_hand_obj, 4x4) as the last registered frame of ``move`` puts it (with the
+    kinematic hand and camera poses of that frame), or None if no frame registered."""
+    registered = np.flatnonzero(move.registered)
+    if len(registered) == 0:
+        return None
+    k = int(registered[-1])
+    T_world_hand = np.asarray(cap.T_world_hands, np.float64)[k]
+    T_world_cam = np.asarray(cap.T_world_cams, np.float64)[k]
+    return np.linalg.inv(T_world_hand) @ T_world_cam @ np.linalg.inv(move.T_obj_cams[k])

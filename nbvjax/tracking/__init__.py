@@ -1,0 +1,38 @@
+"""Frame-to-model registration: where the camera was, from its depth frame and the current model.
+
+The kinematic camera pose is a prior, never the truth (the paper's arm had centimetres of error). Each
+frame is registered to the model as in KinectFusion: the model's vertex and normal maps are ray-cast
+from the guess (``model``), the frame's points at a pixel stride (``measure``) are paired with them by
+projective data association and aligned by point-to-plane Gauss-Newton with Huber weights, distance and
+normal-angle gates, coarse to fine (``solve``). Hand pixels are excluded (measured points near the
+occluder, model hits near or behind it), and so is hole-filled model surface (never measured).
+A :class:`Registration` reports the residual, the inlier fraction, the conditioning of the problem and
+whether it converged; a frame that did not converge should not be fused.
+
+* :func:`register_frame`: one frame from one guess;
+* :func:`register_frames`: N frames, each from its own guess, in one batch;
+* :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best by residual.
+
+Frames: ``T_obj_cam`` maps OpenCV camera-frame points (x right, y down, z forward) to the object frame,
+the volume's. Units: metres, radians; depth images in metres, 0 = invalid.
+"""
+
+from nbvjax.tracking.config import DEFAULT_TRACKING, Registration, TrackingConfig
+from nbvjax.tracking.measure import Samples, sample_depth
+from nbvjax.tracking.model import ModelMaps, lookup, predict_model
+from nbvjax.tracking.register import perturbed_starts, register_frame, register_frames, register_wide
+
+__all__ = [
+    "DEFAULT_TRACKING",
+    "ModelMaps",
+    "Registration",
+    "Samples",
+    "TrackingConfig",
+    "lookup",
+    "perturbed_starts",
+    "predict_model",
+    "register_frame",
+    "register_frames",
+    "register_wide",
+    "sample_depth",
+]

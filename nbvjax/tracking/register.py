@@ -1,0 +1,223 @@
+"""The public registration calls: one frame, a batch of frames, and a wide basin of perturbed starts.
+
+Each validates its inputs (ValueErrors naming the argument) before anything is traced, then runs one
+jitted program: the model's maps ray-cast from the guess, measured samples per level, and the
+coarse-to-fine Gauss-Newton of ``solve``. Frames: ``T_obj_cam`` maps OpenCV camera-frame points to the
+object frame (the volume's); depth in metres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jax.typing import ArrayLike
+from jaxtyping import Float
+
+from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax.geometry import Occluder
+from nbvjax.march import SurfaceField
+from nbvjax.sensor import DepthSensor
+from nbvjax.tracking.config import DEFAULT_TRACKING, Registration, TrackingConfig
+from nbvjax.tracking.measure import Samples, sample_depth
+from nbvjax.tracking.model import ModelMaps, predict_model
+from nbvjax.tracking.solve import Scene, align
+
+__all__ = ["perturbed_starts", "register_frame", "register_frames", "register_wide"]
+
+Pose = Float[ArrayLike, "4 4"] | jaxlie.SE3
+
+
+# --- validation -------------------------------------------------------------------------------------
+def _check_common(field, sensor, occluder, config) -> None:
+    require(
+        isinstance(field, SurfaceField),
+        f"field must be a SurfaceField (raycast.surface_field), got {type(field).__name__}",
+    )
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    require(
+        occluder is None or isinstance(occluder, Occluder),
+        f"occluder must be an Occluder or None, got {type(occluder).__name__}",
+    )
+    require(isinstance(config, TrackingConfig), f"config must be a TrackingConfig, got {type(config).__name__}")
+    intr = sensor.intrinsics
+    for s in (config.model_stride, *config.strides):
+        require(
+            intr.height // s >= 1 and intr.width // s >= 1,
+            f"stride {s} leaves no pixel of a {intr.width}x{intr.height} image",
+        )
+
+
+def _check_depth(depth, sensor: DepthSensor, name: str, batched: bool):
+    h, w = sensor.intrinsics.height, sensor.intrinsics.width
+    shape = (-1, h, w) if batched else (h, w)
+    as_float_array(depth, name, shape)
+    return jnp.asarray(depth, jnp.float32)
+
+
+# --- jitted programs --------------------------------------------------------------------------------
+def _levels(depth, sensor: DepthSensor, config: TrackingConfig) -> tuple[Samples, ...]:
+    return tuple(sample_depth(sensor, depth, s, config.normal_radius) for s in config.strides)
+
+
+def _scene(sf, maps: ModelMaps, sensor: DepthSensor, occluder) -> Scene:
+    return Scene(sf, maps, sensor.intrinsics, occluder)
+
+
+@eqx.filter_jit
+def _predict_jit(sf, T_guess, intrinsics, occluder, config):
+    return predict_model(sf, T_guess, intrinsics, occluder, config)
+
+
+@eqx.filter_jit
+def _align_jit(sf, maps, depth, T_start, sensor, occluder, config):
+    return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T_start, config)
+
+
+@eqx.filter_jit
+def _register_frames_jit(sf, depths, T_guesses, sensor, occluders, config):
+    maps = predict_model(sf, T_guesses, sensor.intrinsics, occluders, config)  # every frame's rays at once
+
+    def one(maps, depth, T, occluder):
+        return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T, config)
+
+    return jax.vmap(one)(maps, depths, T_guesses, occluders)
+
+
+@eqx.filter_jit
+def _align_wide_jit(sf, maps, depth, T_starts, sensor, occluder, config):
+    scene = _scene(sf, maps, sensor, occluder)
+    levels = _levels(depth, sensor, config)
+    results = jax.vmap(lambda T: align(scene, levels, T, config))(T_starts)
+    score = jnp.where(results.converged, results.residual, jnp.inf)
+    fallback = jnp.where(jnp.isfinite(results.residual), results.residual, jnp.inf)
+    best = jnp.where(jnp.any(results.converged), jnp.argmin(score), jnp.argmin(fallback))
+    return jax.tree_util.tree_map(lambda a: a[best], results)
+
+
+# --- public API -------------------------------------------------------------------------------------
+def register_frame(
+    field: SurfaceField,
+    depth: Float[ArrayLike, "h w"],
+    T_obj_cam_guess: Pose,
+    sensor: DepthSensor,
+    occluder: Occluder | None = None,
+    *,
+    config: TrackingConfig = DEFAULT_TRACKING,
+) -> Registration:
+    """Register one depth frame to the model (frame-to-model projective point-to-plane ICP).
+
+    Args:
+        field: the model, ``nbvjax.raycast.surface_field(volume)`` (object frame).
+        depth: (H, W) z-depth in metres matching ``sensor.intrinsics``; 0, NaN, inf and out-of-range
+            pixels are invalid.
+        T_obj_cam_guess: the predicted camera pose in the object frame (4, 4) or ``jaxlie.SE3``: the
+            model is ray-cast from it and the solve starts there.
+        sensor: the depth sensor (intrinsics, range limits, axial noise for the weights).
+        occluder: the hand (and arm) in the object frame, or None; its pixels are excluded.
+        config: the tracker's options (static under jit: one compilation per config).
+
+    Returns:
+        A :class:`Registration` with ``T_obj_cam`` (4, 4) float32; check ``converged`` before fusing.
+    """
+    _check_common(field, sensor, occluder, config)
+    depth = _check_depth(depth, sensor, "depth", batched=False)
+    T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
+    maps = _predict_jit(field, T, sensor.intrinsics, occluder, config)
+    return _align_jit(field, maps, depth, T, sensor, occluder, config)
+
+
+def register_frames(
+    field: SurfaceField,
+    depths: Float[ArrayLike, "n h w"],
+    T_obj_cam_guesses: Float[ArrayLike, "n 4 4"] | jaxlie.SE3,
+    sensor: DepthSensor,
+    occluders: Occluder | None = None,
+    *,
+    config: TrackingConfig = DEFAULT_TRACKING,
+) -> Registration:
+    """Register N frames at once, each from its own guess, all against the same model; ``occluders``
+    has a leading axis of N (one per frame), as ``nbvjax.volume.integrate_frames`` takes it. Returns a
+    :class:`Registration` with a leading axis of N."""
+    _check_common(field, sensor, occluders, config)
+    depths = _check_depth(depths, sensor, "depths", batched=True)
+    n = depths.shape[0]
+    require(n >= 1, "depths must hold at least one frame")
+    T = check_rigid(T_obj_cam_guesses, "T_obj_cam_guesses", batch_ndim=1)
+    require(
+        T.wxyz_xyz.shape[0] == n, f"T_obj_cam_guesses must have one pose per frame ({n}), got {T.wxyz_xyz.shape[0]}"
+    )
+    if occluders is not None:
+        lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluders)}
+        require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
+    return _register_frames_jit(field, depths, _f32(T), sensor, occluders, config)
+
+
+def perturbed_starts(
+    T_obj_cam: jaxlie.SE3,
+    center: Float[ArrayLike, 3],
+    n_starts: int,
+    translation_spread: float,
+    rotation_spread: float,
+    seed: int,
+) -> jaxlie.SE3:
+    """``n_starts`` poses around ``T_obj_cam`` (the first is ``T_obj_cam`` itself): each moves the object
+    frame by a rotation of angle uniform in [0, rotation_spread] (rad) about a uniform random axis
+    through ``center`` (object frame, m) and a translation uniform in the ball of radius
+    ``translation_spread`` (m). Deterministic in ``seed``."""
+    rng = np.random.default_rng(seed)
+    m = n_starts - 1
+    axes = rng.standard_normal((m, 3))
+    axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-12)
+    angles = rotation_spread * rng.uniform(0.0, 1.0, (m, 1))
+    dirs = rng.standard_normal((m, 3))
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+    radii = translation_spread * np.cbrt(rng.uniform(0.0, 1.0, (m, 1)))
+    omega = np.concatenate([np.zeros((1, 3)), axes * angles]).astype(np.float32)
+    shift = np.concatenate([np.zeros((1, 3)), dirs * radii]).astype(np.float32)
+    R = jaxlie.SO3.exp(jnp.asarray(omega))
+    c = jnp.asarray(center, jnp.float32)
+    delta = jaxlie.SE3.from_rotation_and_translation(R, c + jnp.asarray(shift) - R @ c)
+    return delta @ T_obj_cam
+
+
+def register_wide(
+    field: SurfaceField,
+    depth: Float[ArrayLike, "h w"],
+    T_obj_cam_guess: Pose,
+    sensor: DepthSensor,
+    occluder: Occluder | None = None,
+    *,
+    config: TrackingConfig = DEFAULT_TRACKING,
+    n_starts: int = 16,
+    translation_spread: float = 0.01,
+    rotation_spread: float = math.radians(5.0),
+    seed: int = 0,
+) -> Registration:
+    """Register one frame with a wide basin: ``n_starts`` perturbed starts (``perturbed_starts`` about
+    the model's centre, the guess among them) are solved in one batch against the model's maps cast
+    from the guess, and the converged one with the smallest residual is returned (if none converged,
+    the smallest residual, with ``converged=False``). For the first frames after a grasp, when the
+    object may sit in the hand ~1 cm / a few degrees away from where it was put down."""
+    _check_common(field, sensor, occluder, config)
+    depth = _check_depth(depth, sensor, "depth", batched=False)
+    T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
+    require(
+        isinstance(n_starts, (int, np.integer)) and not isinstance(n_starts, bool) and n_starts >= 1,
+        f"n_starts must be an integer >= 1, got {n_starts!r}",
+    )
+    for name, value in (("translation_spread", translation_spread), ("rotation_spread", rotation_spread)):
+        require(np.isfinite(value) and value >= 0, f"{name} must be finite and >= 0, got {value}")
+    require(isinstance(seed, (int, np.integer)), f"seed must be an integer, got {seed!r}")
+    center = np.asarray(field.center, np.float32)
+    starts = perturbed_starts(T, center, int(n_starts), float(translation_spread), float(rotation_spread), int(seed))
+    maps = _predict_jit(field, T, sensor.intrinsics, occluder, config)  # shared with register_frame
+    return _align_wide_jit(field, maps, depth, starts, sensor, occluder, config)
+
+
+def _f32(T: jaxlie.SE3) -> jaxlie.SE3:
+    return jaxlie.SE3(jnp.asarray(T.wxyz_xyz, jnp.float32))

@@ -1,0 +1,179 @@
+"""The scan's realistic rig and tracking: the truth log's errors against hand-made poses, the ideal rig's
+captures bit for bit the old ones, the simulator's true state through put-down and re-grasp, settings and
+CLI flags."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nbvjax.cli import build_parser, scan_config
+from nbvjax.scan import ScanConfig
+from nbvjax.scan.truth import FrameTruthLog, rotation_angle_deg
+from nbvjax.sim.realism import Realism
+
+
+def _pose(rotvec, translation) -> np.ndarray:
+    """A rigid transform from a rotation vector (Rodrigues' formula, float64) and a translation."""
+    w = np.asarray(rotvec, np.float64)
+    theta = np.linalg.norm(w)
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    T = np.eye(4)
+    if theta > 0:
+        T[:3, :3] += np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
+    T[:3, 3] = translation
+    return T
+
+
+def test_truth_log_errors_are_those_of_known_perturbations():
+    log = FrameTruthLog()
+    T_mesh_cam = np.stack([_pose([0.1, 0.2 * k, 0.0], [0.5, 0.1 * k, 0.2]) for k in range(3)])
+    T_mesh_hand = np.stack([_pose([0.0, 0.0, 0.3], [0.0, 0.0, 0.1])] * 3)
+    T_cam_hand = np.linalg.inv(T_mesh_cam) @ T_mesh_hand  # the robot's hand belief is exact
+    ids = log.add(T_mesh_cam, T_mesh_hand, T_cam_hand)
+    assert ids.tolist() == [0, 1, 2]
+    # The model's frame is the mesh's moved by M; frame 0 was fused at exactly its pose in that frame.
+    M = _pose([0.0, 0.0, 0.05], [0.01, -0.02, 0.0])  # T_mesh_model
+    T_model_cam_true = np.linalg.inv(M) @ T_mesh_cam
+    np.testing.assert_allclose(log.model_to_mesh(0, T_model_cam_true[0]), M, atol=1e-12)
+    # Frame 1 estimated 2 mm off along x, frame 2 rotated by 0.5 degrees about the camera's z.
+    est = T_model_cam_true.copy()
+    est[1, :3, 3] += [0.002, 0.0, 0.0]
+    est[2] = est[2] @ _pose([0.0, 0.0, math.radians(0.5)], [0.0, 0.0, 0.0])
+    errors = log.errors(ids, est, log.model_to_mesh(0, est[0]))
+    np.testing.assert_allclose(errors.translation_mm, [0.0, 2.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(errors.rotation_deg, [0.0, 0.0, 0.5], atol=1e-6)
+    # The hand is placed from the estimate: 2 mm off for frame 1, and rotated about the camera for frame 2.
+    lever = np.linalg.norm((np.linalg.inv(T_mesh_cam[2]) @ T_mesh_hand[2])[:2, 3])
+    np.testing.assert_allclose(errors.hand_mm[:2], [0.0, 2.0], atol=1e-9)
+    np.testing.assert_allclose(errors.hand_mm[2], 1000 * 2 * lever * math.sin(math.radians(0.25)), rtol=1e-6)
+    summary = errors.summary()
+    assert summary["pose_error_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert summary["pose_error_p95_mm"] == pytest.approx(np.percentile([0, 2, 0], 95))
+    restored = FrameTruthLog.from_json(log.to_json())
+    np.testing.assert_array_equal(np.stack(restored.T_mesh_cam), T_mesh_cam)
+
+
+def test_rotation_angle_matches_the_generating_angle():
+    angles = np.array([0.0, 0.3, 1.2, 3.0])
+    R = np.stack([_pose([0.0, a / math.sqrt(2), a / math.sqrt(2)], [0, 0, 0])[:3, :3] for a in angles])
+    np.testing.assert_allclose(rotation_angle_deg(R), np.degrees(angles), atol=1e-6)
+
+
+def test_model_frame_is_the_identity_for_exact_poses_rounded_to_float32():
+    log = FrameTruthLog()
+    T = _pose([0.3, -0.2, 0.1], [0.4, 0.2, 0.3])
+    log.add(T[None], np.eye(4)[None], np.eye(4)[None])
+    assert np.array_equal(log.model_to_mesh(0, T.astype(np.float32)), np.eye(4))
+
+
+def test_scan_config_carries_realism_and_tracking_through_json():
+    cfg = ScanConfig(realism=Realism.realistic(slip_translation_sigma_m=0.005), tracking=False)
+    assert ScanConfig.from_json(cfg.to_json()) == cfg
+    assert ScanConfig().realism == Realism.ideal() and not ScanConfig().tracking  # until tracking holds
+    old = ScanConfig().to_json()
+    del old["realism"], old["tracking"]
+    restored = ScanConfig.from_json(old)  # saved before realism existed: the ideal rig, no tracking
+    assert restored.realism.is_ideal and not restored.tracking
+    with pytest.raises(ValueError, match="realism"):
+        ScanConfig(realism="realistic")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="tracking"):
+        ScanConfig(tracking=1)  # type: ignore[arg-type]
+
+
+def test_cli_realism_and_tracking_flags():
+    parser = build_parser()
+    default = scan_config(parser.parse_args(["scan"]))
+    assert default.realism.is_ideal and not default.tracking
+    real = scan_config(parser.parse_args(["scan", "--realism", "realistic", "--tracking"]))
+    assert not real.realism.is_ideal and real.tracking
+    assert not scan_config(parser.parse_args(["scan", "--no-tracking"])).tracking
+    with pytest.raises(ValueError, match="--realism must be one of ideal, realistic"):
+        scan_config(parser.parse_args(["scan", "--realism", "exact"]))
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    from nbvjax.scan.world import SimWorld
+
+    kw = dict(object_xy=(0.6, 0.15), object_yaw=0.0)
+    return SimWorld("pill_bottle", **kw), SimWorld("pill_bottle", realism=Realism.realistic(), seed=3, **kw)
+
+
+def _lifted_grasp(world):
+    """A hand pose above the object on the table and joints that reach it (the scan's own planner)."""
+    from nbvjax.scan.planning import ScanPlanner
+
+    planner = ScanPlanner(ScanConfig(seed=0), world.sensor, world.robot, table_z=world.table.top_z)
+    depth, T_world_cam = world.look_at_object(np.random.default_rng(0), False)
+    grasp = planner.initial_grasp(depth, T_world_cam, world.q_home, world.contact_sdf(), {})
+    assert grasp.valid
+    return grasp
+
+
+def test_ideal_world_captures_bit_for_bit_what_the_plain_simulator_renders(worlds):
+    from nbvjax.sim.trajectory import capture_trajectory
+
+    ideal, _ = worlds
+    ideal.restore(ideal.initial_state)
+    grasp = _lifted_grasp(ideal)
+    ideal.take_initial_grasp(grasp.T_world_hand)
+    T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ ideal.rest_pose_estimate()
+    np.testing.assert_array_equal(ideal.T_hand_obj, T_hand_obj)  # the object where it was planned
+    q0 = ideal.with_home_camera(grasp.q_arm)
+    q1 = q0.copy()
+    q1[:7] += 0.2
+    cap = ideal.move_held_object(q0, q1, T_hand_obj, rate_hz=2.0, noise=True, rng=np.random.default_rng(5))
+    old = capture_trajectory(
+        ideal.rig,
+        ideal.body,
+        q0,
+        q1,
+        T_hand_obj=T_hand_obj,
+        sensor=ideal.sensor,
+        rate_hz=2.0,
+        rng=np.random.default_rng(5),
+    )
+    np.testing.assert_array_equal(cap.depths, old.depths)
+    np.testing.assert_array_equal(cap.T_obj_cams, old.T_obj_cams)
+    np.testing.assert_array_equal(cap.q, old.q)
+    ideal.put_down(q0)
+    np.testing.assert_array_equal(ideal.T_world_obj_rest, ideal.initial_state["T_world_obj_rest"])
+
+
+def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
+    _, real = worlds
+    real.restore(real.initial_state)
+    grasp = _lifted_grasp(real)
+    believed_rest = real.rest_pose_estimate()
+    T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ believed_rest
+    real.take_initial_grasp(grasp.T_world_hand)
+    q0 = real.with_home_camera(grasp.q_arm)
+    q1 = q0.copy()
+    q1[:7] += 0.2
+    cap = real.move_held_object(q0, q1, T_hand_obj, rate_hz=2.0, noise=False, rng=np.random.default_rng(5))
+    # What the robot believes is centimetres off the truth (kinematic error, perception, slip)...
+    M = real.model_to_mesh((int(cap.frame_ids[0]), cap.T_obj_cams[0]))
+    errors = real.pose_errors(cap.frame_ids, cap.T_obj_cams, (int(cap.frame_ids[0]), cap.T_obj_cams[0]))
+    assert errors.translation_mm[0] == pytest.approx(0.0, abs=1e-3)  # the first frame defines the model frame
+    assert not np.allclose(M, np.eye(4), atol=1e-3)
+    assert 0.3 < np.max(errors.translation_mm) < 60.0
+    # ...the readings carry jitter, and the depth the sensor artefacts (quantised disparity steps).
+    from nbvjax.sim.trajectory import joint_path
+
+    _, q_path = joint_path(real.robot, q0, q1, 2.0)
+    jitter = np.abs(cap.q[:, :7] - q_path[:, :7])
+    sigma = real.realism.joint_reading_jitter_rad
+    assert 0 < np.max(jitter) < 6 * sigma
+    z = cap.depths[cap.depths > 0].astype(np.float64)
+    f, b = float(real.sensor.intrinsics.fx), float(real.sensor.baseline)
+    steps = 8 * f * b / z
+    np.testing.assert_allclose(steps, np.round(steps), atol=2e-3)
+    before = real.T_world_obj_rest.copy()
+    real.put_down(q0)
+    moved = np.linalg.norm(real.T_world_obj_rest[:2, 3] - before[:2, 3])
+    assert 1e-4 < moved < 0.05  # back where it was taken, give or take slip and settling
+    np.testing.assert_allclose(real.T_world_obj_rest[2, 3], before[2, 3])  # still standing on the table
+    np.testing.assert_allclose(real.T_world_obj_rest[2, :3], before[2, :3], atol=1e-12)  # upright
