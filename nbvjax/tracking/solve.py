@@ -118,7 +118,9 @@ def step(pr: Pairs, gate: float, config: TrackingConfig):
     lam = config.damping * jnp.max(jnp.diag(A)) + 1e-30
     xi = jnp.linalg.solve(A + lam * jnp.eye(6, dtype=A.dtype), b)
     xi = jnp.where(jnp.all(jnp.isfinite(xi)), xi, 0.0)
-    reach = jnp.maximum(jnp.linalg.norm(xi[:3]), jnp.linalg.norm(xi[3:]))  # m: the scaled rotation moves points by L |w|
+    reach = jnp.maximum(
+        jnp.linalg.norm(xi[:3]), jnp.linalg.norm(xi[3:])
+    )  # m: the scaled rotation moves points by L |w|
     xi = xi * jnp.minimum(1.0, gate / jnp.maximum(reach, 1e-30))
     v, w = xi[:3], xi[3:] / L
     R = jaxlie.SO3.exp(w)
