@@ -1,0 +1,232 @@
+"""Frame-to-model registration (nbvjax.tracking) against simulated frames with known poses.
+
+The model is fused from frames rendered at their true poses (``nbvjax.sim``; analytic depth for the
+plane and sphere); a new frame is then registered from a guess perturbed by a known rigid motion and
+the estimate is compared with the true pose. Errors are measured on the object: the estimate maps the
+frame's points to E x_true with E = T_est T_true^-1, so the translation error is |E c - c| at the
+model's centre c and the rotation error is the angle of E (both computed here with NumPy/SciPy).
+
+All models share one grid (64^3 voxels of 2.5 mm) and one small sensor (160x120), so each jitted
+program compiles once for the whole file.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from analytic import camera_rays, fibonacci_directions, look_at_matrix, sphere_depth
+from scipy.spatial.transform import Rotation
+
+from nbvjax.camera import Intrinsics
+from nbvjax.geometry import Boxes, Occluder
+from nbvjax.raycast import surface_field
+from nbvjax.sensor import DepthSensor
+from nbvjax.sim import Room, make_scene, object_body, render
+from nbvjax.sim.objects import box
+from nbvjax.tracking import TrackingConfig, register_frame, register_frames, register_wide
+from nbvjax.volume import Volume, integrate_frames
+
+SENSOR = DepthSensor.primesense(Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120))
+VOXEL = 0.0025
+GRID = 64
+N_VIEWS = 12
+DISTANCE = 0.6
+CONFIG = TrackingConfig(model_stride=2, strides=(4, 1), iterations=(12, 12), max_distance=(0.03, 0.01))
+BOX = object_body(box((0.08, 0.06, 0.11)))
+CENTRE = np.array([0.0, 0.0, 0.055])
+ROOM = Room(center=tuple(CENTRE), half_extents=(2.0, 2.0, 2.0))
+CORNER = -np.array([1.0, 0.8, 0.9]) / np.linalg.norm([1.0, 0.8, 0.9])  # sees three faces of the box
+
+
+def camera(direction, target=CENTRE, distance=DISTANCE):
+    """T_obj_cam of a camera ``distance`` from ``target`` looking along ``direction``."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    return look_at_matrix(target - distance * d, target)
+
+
+def perturbed(T_obj_cam, translation, rotation_deg, seed, centre=CENTRE):
+    """The camera pose with the object frame moved by a known rigid motion: a rotation of
+    ``rotation_deg`` about a random axis through ``centre`` and a translation of ``translation`` m."""
+    rng = np.random.default_rng(seed)
+    axis, shift = rng.standard_normal(3), rng.standard_normal(3)
+    R = Rotation.from_rotvec(math.radians(rotation_deg) * axis / np.linalg.norm(axis)).as_matrix()
+    D = np.eye(4)
+    D[:3, :3] = R
+    D[:3, 3] = centre + translation * shift / np.linalg.norm(shift) - R @ centre
+    return D @ T_obj_cam
+
+
+def pose_error(T_est, T_true, centre=CENTRE):
+    """(translation at ``centre`` in m, rotation in degrees) of E = T_est T_true^-1."""
+    E = np.asarray(T_est, np.float64) @ np.linalg.inv(T_true)
+    moved = E[:3, :3] @ centre + E[:3, 3] - centre
+    return float(np.linalg.norm(moved)), float(np.degrees(Rotation.from_matrix(E[:3, :3]).magnitude()))
+
+
+def summary(result):
+    """The scalar fields of a Registration, for assertion messages."""
+    names = ("residual", "inlier_fraction", "inliers", "condition", "iterations", "converged")
+    return {name: np.asarray(getattr(result, name)).tolist() for name in names}
+
+
+def fuse(depths, poses, lower):
+    volume = Volume.create(lower, np.asarray(lower) + GRID * VOXEL, VOXEL)
+    volume = integrate_frames(volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(poses), jnp.float32), SENSOR)
+    return surface_field(volume)
+
+
+def render_box(T_obj_cam, hand=None, noise=False, seed=0):
+    scene = make_scene(BOX, T_obj_cam, T_world_obj=np.eye(4), table=None, room=ROOM, hand=hand)
+    return render(scene, SENSOR, noise=noise, rng=seed).depth
+
+
+@pytest.fixture(scope="module")
+def box_model():
+    """The box fused from 12 noise-free frames at their true poses (object frame = world frame)."""
+    poses = [camera(d) for d in fibonacci_directions(N_VIEWS)]
+    return fuse([render_box(T) for T in poses], poses, CENTRE - GRID * VOXEL / 2)
+
+
+def plane_depth(T_obj_cam):
+    """z-depth of the plane z = 0 (object frame) seen from ``T_obj_cam``; 0 where the ray misses it."""
+    intr = SENSOR.intrinsics
+    rays = camera_rays(intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height) @ T_obj_cam[:3, :3].T
+    s = -T_obj_cam[2, 3] / np.where(np.abs(rays[..., 2]) > 1e-9, rays[..., 2], np.inf)
+    return np.where(s > 0, s, 0.0).astype(np.float32)
+
+
+def test_recovers_a_perturbed_pose(box_model):
+    T_true = camera(CORNER)
+    depth = render_box(T_true)
+    for seed in range(2):
+        guess = perturbed(T_true, 0.01, 3.0, seed)
+        assert pose_error(guess, T_true)[0] > 0.009
+        result = register_frame(box_model, depth, guess.astype(np.float32), SENSOR, config=CONFIG)
+        dt, dr = pose_error(result.T_obj_cam, T_true)
+        assert bool(result.converged), summary(result)
+        assert dt <= 0.001 and dr <= 0.1, (dt, dr)
+        assert float(result.residual) < 0.001
+        assert float(result.inlier_fraction) > 0.9
+        assert int(result.iterations) >= 2
+
+
+def test_noisy_frame_close_to_the_truth(box_model):
+    T_true = camera(CORNER)
+    depth = render_box(T_true, noise=True, seed=3)
+    result = register_frame(box_model, depth, perturbed(T_true, 0.01, 3.0, 5).astype(np.float32), SENSOR, config=CONFIG)
+    dt, dr = pose_error(result.T_obj_cam, T_true)
+    assert bool(result.converged)
+    assert dt <= 0.0015 and dr <= 0.3, (dt, dr)
+
+
+def palm():
+    """A plate 4 mm thick lying on the box's +x face (object frame), in view of the corner camera: its
+    measured surface is 4 mm off the face, close enough to pull the fit if it were taken for the box."""
+    T = np.eye(4)
+    T[:3, 3] = [0.04 + 0.002, 0.0, 0.07]
+    return Occluder.from_parts(
+        boxes=Boxes(jnp.asarray(T[None], jnp.float32), jnp.asarray([[0.002, 0.025, 0.03]], jnp.float32))
+    )
+
+
+def test_hand_pixels_do_not_pull_the_estimate(box_model):
+    T_true = camera(CORNER)
+    hand = palm()
+    depth = render_box(T_true, hand=hand)
+    assert np.mean(render_box(T_true) != depth) > 0.01  # the palm hides part of the box
+    guess = perturbed(T_true, 0.01, 3.0, 7).astype(np.float32)
+    with_hand = register_frame(box_model, depth, guess, SENSOR, hand, config=CONFIG)
+    without = register_frame(box_model, depth, guess, SENSOR, config=CONFIG)
+    dt, dr = pose_error(with_hand.T_obj_cam, T_true)
+    assert bool(with_hand.converged)
+    assert dt <= 0.001 and dr <= 0.1, (dt, dr)
+    dt_without, dr_without = pose_error(without.T_obj_cam, T_true)
+    assert dt_without > 2 * dt or dr_without > 2 * dr, (dt, dr, dt_without, dr_without)
+
+
+def test_plane_is_not_converged():
+    target = np.zeros(3)
+    poses = [camera(d, target) for d in fibonacci_directions(2 * N_VIEWS)[N_VIEWS:]]  # all from above (z > 0)
+    poses = [T for T in poses if T[2, 3] > 0.2][:N_VIEWS]
+    poses += poses[: N_VIEWS - len(poses)]
+    model = fuse([plane_depth(T) for T in poses], poses, target - GRID * VOXEL / 2)
+    T_true = camera([0.2, -0.1, -1.0], target)
+    guess = perturbed(T_true, 0.005, 2.0, 1, target)
+    result = register_frame(model, plane_depth(T_true), guess.astype(np.float32), SENSOR, config=CONFIG)
+    print("plane", summary(result))
+    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction  # plenty of data, ...
+    assert int(result.inliers) >= CONFIG.min_inliers
+    assert float(result.condition) < CONFIG.min_condition  # ... but slides and spins in the plane are unseen
+    assert not bool(result.converged)
+
+
+def test_sphere_is_not_converged():
+    target, radius = np.zeros(3), 0.05
+    poses = [camera(d, target) for d in fibonacci_directions(N_VIEWS)]
+    depths = [sphere_depth(T, target, radius, SENSOR.intrinsics, room_radius=2.0).astype(np.float32) for T in poses]
+    model = fuse(depths, poses, target - GRID * VOXEL / 2)
+    T_true = camera([0.3, 0.5, -0.8], target)
+    depth = sphere_depth(T_true, target, radius, SENSOR.intrinsics, room_radius=2.0).astype(np.float32)
+    result = register_frame(
+        model, depth, perturbed(T_true, 0.005, 3.0, 2, target).astype(np.float32), SENSOR, config=CONFIG
+    )
+    print("sphere", summary(result))
+    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction
+    assert int(result.inliers) >= CONFIG.min_inliers
+    assert float(result.condition) < CONFIG.min_condition  # rotations about the centre are unseen
+    assert not bool(result.converged)
+    assert pose_error(result.T_obj_cam, T_true, target)[0] < 0.002  # the centre itself is found
+
+
+def test_register_frames_matches_register_frame(box_model):
+    T_a, T_b = camera(CORNER), camera([-0.9, 0.7, -0.8])
+    depths = np.stack([render_box(T_a), render_box(T_b)])
+    guesses = np.stack([perturbed(T_a, 0.008, 2.0, 11), perturbed(T_b, 0.008, 2.0, 12)]).astype(np.float32)
+    batch = register_frames(box_model, depths, guesses, SENSOR, config=CONFIG)
+    assert batch.T_obj_cam.shape == (2, 4, 4) and batch.converged.shape == (2,)
+    for k in range(2):
+        single = register_frame(box_model, depths[k], guesses[k], SENSOR, config=CONFIG)
+        np.testing.assert_allclose(np.asarray(batch.T_obj_cam[k]), np.asarray(single.T_obj_cam), atol=2e-4)
+        assert bool(batch.converged[k]) == bool(single.converged)
+    assert pose_error(batch.T_obj_cam[0], T_a)[0] <= 0.001
+
+
+def test_register_wide_after_a_slip(box_model):
+    T_true = camera(CORNER)
+    depth = render_box(T_true)
+    guess = perturbed(T_true, 0.01, 5.0, 21).astype(np.float32)
+    result = register_wide(box_model, depth, guess, SENSOR, config=CONFIG, n_starts=8)
+    assert result.T_obj_cam.shape == (4, 4)
+    dt, dr = pose_error(result.T_obj_cam, T_true)
+    assert bool(result.converged)
+    assert dt <= 0.001 and dr <= 0.1, (dt, dr)
+
+
+def test_bad_input_raises(box_model):
+    T = camera(CORNER).astype(np.float32)
+    depth = np.zeros((SENSOR.intrinsics.height, SENSOR.intrinsics.width), np.float32)
+    bad = T.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="T_obj_cam_guess"):
+        register_frame(box_model, depth, bad, SENSOR)
+    sheared = T.copy()
+    sheared[:3, :3] *= 1.1
+    with pytest.raises(ValueError, match="T_obj_cam_guess"):
+        register_frame(box_model, depth, sheared, SENSOR)
+    with pytest.raises(ValueError, match="T_obj_cam_guess"):
+        register_wide(box_model, depth, np.eye(3, dtype=np.float32), SENSOR)
+    with pytest.raises(ValueError, match="depth"):
+        register_frame(box_model, depth[:-1], T, SENSOR)
+    with pytest.raises(ValueError, match="depth"):
+        register_frame(box_model, depth.reshape(-1), T, SENSOR)
+    with pytest.raises(ValueError, match="depth"):
+        register_frame(box_model, depth.astype(np.uint16), T, SENSOR)
+    with pytest.raises(ValueError, match="T_obj_cam_guesses"):
+        register_frames(box_model, np.stack([depth, depth]), T[None], SENSOR)
+    with pytest.raises(ValueError, match="field"):
+        register_frame(None, depth, T, SENSOR)  # pyright: ignore[reportArgumentType]
+    with pytest.raises(ValueError, match="iterations"):
+        TrackingConfig(strides=(4, 2), iterations=(3,), max_distance=(0.01, 0.01))
