@@ -32,6 +32,7 @@ import math
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jaxlie
@@ -47,6 +48,8 @@ VOXEL = 0.02
 MARGIN = 0.4  # m around frame 0's points: the volume must hold what later frames see
 ROOM = TrackingConfig(  # room scale at 640x480: coarse model maps, normals over +-6 px, far walls not down-weighted
     model_stride=8,
+    march_step=1.0,
+    bisections=4,
     strides=(16, 8, 4),
     iterations=(15, 10, 10),
     max_distance=(0.3, 0.1, 0.04),
@@ -103,6 +106,11 @@ def pose_error(T_est, T_gt):
     return float(dt), float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+@eqx.filter_jit
+def _predict(sf, T, intrinsics, config, near):
+    return predict_model(sf, T, intrinsics, None, config, near)
+
+
 class Open3DPeer:
     """Open3D point-to-plane ICP on the same frame and guess, against the model's ray-cast points."""
 
@@ -117,7 +125,7 @@ class Open3DPeer:
     def target(self, sf, sensor: DepthSensor, T_guess: np.ndarray):
         """The model's ray-cast points and normals from the guess (world frame), as a PointCloud."""
         guess = jaxlie.SE3.from_matrix(jnp.asarray(T_guess, jnp.float32))
-        maps = predict_model(sf, guess, sensor.intrinsics, None, self.config, 0.5 * sensor.min_range)  # as ours
+        maps = _predict(sf, guess, sensor.intrinsics, self.config, 0.5 * sensor.min_range)  # as ours
         valid = np.asarray(maps.valid)
         cloud = self.o3d.geometry.PointCloud()
         cloud.points = self.o3d.utility.Vector3dVector(np.asarray(maps.points, np.float64)[:, valid].T)
@@ -151,7 +159,22 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - t0
 
 
-def track_sequence(intr, depths, poses, peer: Open3DPeer | None):
+def register_both(sf, sensor, depth, T_prev, peer: Open3DPeer | None, repeats: int):
+    """Ours and the peer's registration of one frame from ``T_prev``, each run ``repeats`` times in turn
+    (the same answer every time), with their best times: ((reg, seconds), (T_peer, seconds) or None)."""
+    ours, theirs = [], []
+    sources = target = None
+    if peer is not None:
+        sources, target = peer.sources(depth), peer.target(sf, sensor, T_prev)
+    for _ in range(repeats):
+        ours.append(timed(register_frame, sf, depth, T_prev, sensor, config=ROOM))
+        if peer is not None:
+            theirs.append(peer.register(sources, target, T_prev))
+    best = lambda runs: (runs[0][0], min(t for _, t in runs))
+    return best(ours), (best(theirs) if theirs else None)
+
+
+def track_sequence(intr, depths, poses, peer: Open3DPeer | None, repeats: int = 1):
     """One pass over the frames: register each to the model from the previous estimate, fuse it at the
     estimate when it converged; returns per-frame rows (errors, figures, seconds) of ours and the peer's."""
     sensor = DepthSensor.primesense(intr)
@@ -160,13 +183,13 @@ def track_sequence(intr, depths, poses, peer: Open3DPeer | None):
     rows = []
     for k in range(1, len(depths)):
         sf, t_model = timed(surface_field, volume)
-        reg, t_ours = timed(register_frame, sf, depths[k], T_prev, sensor, config=ROOM)
+        (reg, t_ours), other = register_both(sf, sensor, depths[k], T_prev, peer, repeats)
         row = dict(frame=k, ours_s=t_ours, model_s=t_model, converged=bool(reg.converged))
         row.update(residual_mm=float(reg.residual) * 1000, inliers=float(reg.inlier_fraction))
         row.update(condition=float(reg.condition), iterations=int(reg.iterations))
         row["dt_mm"], row["dr_deg"] = pose_error(reg.T_obj_cam, poses[k])
-        if peer is not None:
-            T_peer, row["o3d_s"] = peer.register(peer.sources(depths[k]), peer.target(sf, sensor, T_prev), T_prev)
+        if other is not None:
+            T_peer, row["o3d_s"] = other
             row["o3d_dt_mm"], row["o3d_dr_deg"] = pose_error(T_peer, poses[k])
         T_prev = np.asarray(reg.T_obj_cam)  # the best estimate guides the next frame; only converged ones are fused
         if reg.converged:
@@ -224,8 +247,9 @@ def summary(rows, grid, peer: bool) -> dict:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="the first 10 frames only")
+    parser.add_argument("--quick", action="store_true", help="the first 10 frames, one run each")
     parser.add_argument("--no-open3d", action="store_true", help="leave the Open3D peer out")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per frame of each method, best time kept")
     args = parser.parse_args()
     frames = load_frames()
     if frames is None:
@@ -233,13 +257,13 @@ def main():
         return
     intr, depths, poses = frames
     if args.quick:
-        depths, poses = depths[:10], poses[:10]
+        depths, poses, args.repeats = depths[:10], poses[:10], 1
     peer = None if args.no_open3d else Open3DPeer(intr, ROOM)
     print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}")
     t0 = time.perf_counter()
-    track_sequence(intr, depths, poses, peer)  # warm-up: every program compiles on this pass
-    print(f"warm-up pass (compiles included): {time.perf_counter() - t0:.1f} s")
-    rows, grid = track_sequence(intr, depths, poses, peer)
+    track_sequence(intr, depths[:3], poses[:3], peer)  # warm-up: every program compiles here (shapes are fixed)
+    print(f"warm-up (compiles included): {time.perf_counter() - t0:.1f} s")
+    rows, grid = track_sequence(intr, depths, poses, peer, repeats=args.repeats)
     print_table(rows, peer is not None)
     result = summary(rows, grid, peer is not None)
     line = f"ours {result['ms_per_frame']:.1f} ms/frame ({result['frames_per_s']:.1f} frames/s), "

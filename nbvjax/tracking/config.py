@@ -13,6 +13,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from nbvjax._checks import require
+from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP
 
 __all__ = ["DEFAULT_TRACKING", "Registration", "TrackingConfig"]
 
@@ -37,6 +38,10 @@ class TrackingConfig:
 
     model_stride: int = 2
     """Pixel stride of the model's ray-cast vertex and normal maps (>= 1)."""
+    march_step: float = DEFAULT_STEP
+    """Lattice step (voxels) of the model's ray march (``nbvjax.raycast.cast_rays``' ``step``)."""
+    bisections: int = DEFAULT_BISECT
+    """Bisections that refine each model hit (``cast_rays``' ``n_bisect``, >= 0)."""
     strides: tuple[int, ...] = (8, 4, 2)
     """Measured-pixel stride per level, coarse to fine (each >= 1)."""
     iterations: tuple[int, ...] = (12, 8, 8)
@@ -77,7 +82,7 @@ class TrackingConfig:
     """Levenberg damping of the scaled normal matrix, relative to its largest diagonal entry."""
 
     def __post_init__(self):
-        for name, least in (("model_stride", 1), ("normal_radius", 1), ("min_inliers", 0)):
+        for name, least in (("model_stride", 1), ("normal_radius", 1), ("min_inliers", 0), ("bisections", 0)):
             value = getattr(self, name)
             require(_is_int(value) and value >= least, f"{name} must be an integer >= {least}, got {value!r}")
             object.__setattr__(self, name, int(value))
@@ -99,7 +104,7 @@ class TrackingConfig:
         self._check_scalars()
 
     def _check_scalars(self):
-        positive = ("huber", "translation_tol", "rotation_tol")
+        positive = ("march_step", "huber", "translation_tol", "rotation_tol")
         non_negative = (
             "normal_step",
             "hand_margin",

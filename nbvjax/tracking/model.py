@@ -53,9 +53,13 @@ def predict_model(
     intrinsics: Intrinsics,
     occluder: Occluder | None,
     config: TrackingConfig,
+    near: float | Float[Array, ""] = 0.0,
 ) -> ModelMaps:
     """Ray-cast the model from ``T_obj_cam`` at ``config.model_stride`` (jit-side, unchecked).
 
+    Rays start ``near`` metres in front of the camera (the register functions use half the sensor's
+    ``min_range``): a fused camera's own centre sits where its frustum narrows to less than a voxel, in
+    unknown space, and a ray cast from there would stop at the hole-fill surface around it.
     ``T_obj_cam`` may carry one leading batch axis (one camera per frame, all rays cast in one batch);
     ``occluder`` then has the same leading axis, as ``nbvjax.volume.integrate_frames`` takes it.
     """
@@ -65,7 +69,7 @@ def predict_model(
     R = T_obj_cam.rotation().as_matrix()
     directions = jnp.einsum("...ij,mj->...mi", R, rays_cam.reshape(-1, 3))
     origin = jnp.broadcast_to(T_obj_cam.translation()[..., None, :], directions.shape)
-    hits = cast_rays(sf, origin, directions)
+    hits = cast_rays(sf, origin + near * directions, directions, config.march_step, config.bisections)
     normal = (
         hits.normal if config.normal_step <= 0 else _smooth_normals(sf, hits.point, hits.normal, config.normal_step)
     )
@@ -81,7 +85,7 @@ def predict_model(
 
         for _ in range(valid.ndim - 1):
             clear_of_hand = jax.vmap(clear_of_hand)
-        valid = valid & clear_of_hand(occluder, hits.point, origin, directions, hits.t)
+        valid = valid & clear_of_hand(occluder, hits.point, origin, directions, hits.t + near)
     soa = lambda a: jnp.swapaxes(jnp.where(valid[..., None], a, 0.0), -1, -2)
     return ModelMaps(soa(hits.point), soa(normal), valid, T_obj_cam, (rows, cols), stride)
 

@@ -68,9 +68,14 @@ def _scene(sf, maps: ModelMaps, sensor: DepthSensor, occluder) -> Scene:
     return Scene(sf, maps, sensor.intrinsics, occluder)
 
 
+def _near(sensor: DepthSensor):
+    """Where model rays start (m in front of the camera): half the nearest depth the sensor measures."""
+    return 0.5 * sensor.min_range
+
+
 @eqx.filter_jit
-def _predict_jit(sf, T_guess, intrinsics, occluder, config):
-    return predict_model(sf, T_guess, intrinsics, occluder, config)
+def _predict_jit(sf, T_guess, sensor, occluder, config):
+    return predict_model(sf, T_guess, sensor.intrinsics, occluder, config, _near(sensor))
 
 
 @eqx.filter_jit
@@ -80,7 +85,7 @@ def _align_jit(sf, maps, depth, T_start, sensor, occluder, config):
 
 @eqx.filter_jit
 def _register_frames_jit(sf, depths, T_guesses, sensor, occluders, config):
-    maps = predict_model(sf, T_guesses, sensor.intrinsics, occluders, config)  # every frame's rays at once
+    maps = predict_model(sf, T_guesses, sensor.intrinsics, occluders, config, _near(sensor))  # all rays at once
 
     def one(maps, depth, T, occluder):
         return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T, config)
@@ -127,7 +132,7 @@ def register_frame(
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
     T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
-    maps = _predict_jit(field, T, sensor.intrinsics, occluder, config)
+    maps = _predict_jit(field, T, sensor, occluder, config)
     return _align_jit(field, maps, depth, T, sensor, occluder, config)
 
 
@@ -215,7 +220,7 @@ def register_wide(
     require(isinstance(seed, (int, np.integer)), f"seed must be an integer, got {seed!r}")
     center = np.asarray(field.center, np.float32)
     starts = perturbed_starts(T, center, int(n_starts), float(translation_spread), float(rotation_spread), int(seed))
-    maps = _predict_jit(field, T, sensor.intrinsics, occluder, config)  # shared with register_frame
+    maps = _predict_jit(field, T, sensor, occluder, config)  # shared with register_frame
     return _align_wide_jit(field, maps, depth, starts, sensor, occluder, config)
 
 
