@@ -1,25 +1,27 @@
 """Frame-to-model tracking on real Kinect frames: nbvjax.tracking vs Open3D's point-to-plane ICP.
 
-    python benchmarks/tracking.py [--quick]
+    python benchmarks/tracking.py [--quick] [--repeats N] [--no-open3d]
 
 Data: the 20 Kinect v1 frames of ../shared/data/7scenes ("heads", frames 0, 10, ..., 190: about a third
 of a second apart, up to 12 cm and 7 degrees between frames). Frame 0 is fused at its dataset pose
 into a Volume over the room (2 cm voxels; the object frame here is the dataset's world frame). Each
 next frame is registered frame-to-model starting from the previous frame's *estimated* pose (no ground
 truth after frame 0), fused at the estimate when it converged, and its pose is compared with the
-dataset's: translation error |t_est - t_gt| (mm) and rotation error angle(R_gt^T R_est) (degrees).
+dataset's: translation error |t_est - t_gt| (mm) and rotation error angle(R_gt^T R_est) (degrees). The
+next frame starts from this estimate whether or not it converged.
 
 ours: ``register_frame`` (the model ray-cast from the guess, projective association, coarse-to-fine
-point-to-plane Gauss-Newton with Huber weights and gates), one jitted program per call.
+point-to-plane Gauss-Newton with Huber weights and gates) with the room-scale ``ROOM`` config.
 peer: Open3D's ``registration_icp`` with ``TransformationEstimationPointToPlane`` (Huber loss), run
 coarse to fine with the same schedule as ours (per level: the frame's points at the same pixel stride,
 the same maximum correspondence distance and iteration cap), from the same initial pose. Its target is
 the fair equivalent of our model: the model's ray-cast points *with the model's normals* from the same
 guess (the vertex and normal maps ours associates with, computed by nbvjax and given to Open3D for
 free); Open3D finds correspondences by nearest neighbour (a KD-tree built per call) instead of by
-projection. Both are timed warm (after a full warm-up pass over the same frames), ours with
-``block_until_ready``; the model update (``surface_field``) and fusion are timed separately and are
-not part of either figure.
+projection. Both are timed warm (after a warm-up pass over the first frames, which compiles every program:
+shapes are fixed), ours with ``block_until_ready`` and including the model ray cast; each frame is run
+``--repeats`` times by each in turn (the same answer every time) and the best time kept. The model update
+(``surface_field``) and fusion are timed separately and are part of neither figure.
 
 Prints a per-frame table and, last, one JSON line. Skips (exit 0, a message) when the data is absent.
 """

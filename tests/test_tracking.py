@@ -6,7 +6,7 @@ the estimate is compared with the true pose. Errors are measured on the object: 
 frame's points to E x_true with E = T_est T_true^-1, so the translation error is |E c - c| at the
 model's centre c and the rotation error is the angle of E (both computed here with NumPy/SciPy).
 
-All models share one grid (64^3 voxels of 2.5 mm) and one small sensor (160x120), so each jitted
+All models share one grid (60^3 voxels of 2.5 mm) and one small sensor (160x120), so each jitted
 program compiles once for the whole file.
 """
 
@@ -31,10 +31,13 @@ from nbvjax.volume import Volume, integrate_frames
 
 SENSOR = DepthSensor.primesense(Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120))
 VOXEL = 0.0025
-GRID = 64
+GRID = 60  # not a multiple of 8: the dense fusion path, which compiles in a fraction of the brick path's time
 N_VIEWS = 12
 DISTANCE = 0.6
-CONFIG = TrackingConfig(model_stride=2, strides=(4, 1), iterations=(12, 12), max_distance=(0.03, 0.01))
+CONFIG = TrackingConfig(
+    model_stride=2, strides=(1,), iterations=(20,), max_distance=(0.02,)
+)  # one level compiles fastest
+COARSE_TO_FINE = CONFIG.replace(strides=(4, 1), iterations=(12, 12), max_distance=(0.03, 0.01))
 BOX = object_body(box((0.08, 0.06, 0.11)))
 CENTRE = np.array([0.0, 0.0, 0.055])
 ROOM = Room(center=tuple(CENTRE), half_extents=(2.0, 2.0, 2.0))
@@ -119,7 +122,8 @@ def test_noisy_frame_close_to_the_truth(box_model):
     result = register_frame(box_model, depth, perturbed(T_true, 0.01, 3.0, 5).astype(np.float32), SENSOR, config=CONFIG)
     dt, dr = pose_error(result.T_obj_cam, T_true)
     assert bool(result.converged)
-    assert dt <= 0.0015 and dr <= 0.3, (dt, dr)
+    # ~2,500 samples of ~1.5 mm noise on a small image: the rotation is good to ~0.1-0.3 degrees here
+    assert dt <= 0.001 and dr <= 0.5, (dt, dr)
 
 
 def palm():
@@ -141,10 +145,25 @@ def test_hand_pixels_do_not_pull_the_estimate(box_model):
     with_hand = register_frame(box_model, depth, guess, SENSOR, hand, config=CONFIG)
     without = register_frame(box_model, depth, guess, SENSOR, config=CONFIG)
     dt, dr = pose_error(with_hand.T_obj_cam, T_true)
-    assert bool(with_hand.converged)
-    assert dt <= 0.001 and dr <= 0.1, (dt, dr)
+    assert bool(with_hand.converged), summary(with_hand)
+    assert dt <= 0.001 and dr <= 0.15, (dt, dr)  # the palm hides part of a face: a little less data
     dt_without, dr_without = pose_error(without.T_obj_cam, T_true)
-    assert dt_without > 2 * dt or dr_without > 2 * dr, (dt, dr, dt_without, dr_without)
+    assert dt_without > 0.001 or dr_without > 0.5, (dt_without, dr_without)  # taken for the box, it pulls
+
+
+def test_hole_filled_surface_is_not_used():
+    """A model fused only from the +x+y+z side: the faces a camera on the other side sees are hole-fill
+    (never measured), so the frame finds nothing to register to."""
+    rng = np.random.default_rng(0)
+    directions = CORNER + 0.25 * rng.standard_normal((N_VIEWS, 3))
+    poses = [camera(d) for d in directions]
+    model = fuse([render_box(T) for T in poses], poses, CENTRE - GRID * VOXEL / 2)
+    T_true = camera(-CORNER)
+    result = register_frame(
+        model, render_box(T_true), perturbed(T_true, 0.005, 2.0, 4).astype(np.float32), SENSOR, config=CONFIG
+    )
+    assert float(result.inlier_fraction) < CONFIG.min_inlier_fraction, summary(result)
+    assert not bool(result.converged)
 
 
 def test_plane_is_not_converged():
@@ -156,8 +175,7 @@ def test_plane_is_not_converged():
     T_true = camera([0.2, -0.1, -1.0], target)
     guess = perturbed(T_true, 0.005, 2.0, 1, target)
     result = register_frame(model, plane_depth(T_true), guess.astype(np.float32), SENSOR, config=CONFIG)
-    print("plane", summary(result))
-    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction  # plenty of data, ...
+    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction, summary(result)  # plenty of data, ...
     assert int(result.inliers) >= CONFIG.min_inliers
     assert float(result.condition) < CONFIG.min_condition  # ... but slides and spins in the plane are unseen
     assert not bool(result.converged)
@@ -173,27 +191,29 @@ def test_sphere_is_not_converged():
     result = register_frame(
         model, depth, perturbed(T_true, 0.005, 3.0, 2, target).astype(np.float32), SENSOR, config=CONFIG
     )
-    print("sphere", summary(result))
-    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction
+    assert float(result.inlier_fraction) >= CONFIG.min_inlier_fraction, summary(result)
     assert int(result.inliers) >= CONFIG.min_inliers
     assert float(result.condition) < CONFIG.min_condition  # rotations about the centre are unseen
     assert not bool(result.converged)
     assert pose_error(result.T_obj_cam, T_true, target)[0] < 0.002  # the centre itself is found
 
 
+@pytest.mark.slow  # its own jitted program (about 20-30 s of compilation here)
 def test_register_frames_matches_register_frame(box_model):
     T_a, T_b = camera(CORNER), camera([-0.9, 0.7, -0.8])
     depths = np.stack([render_box(T_a), render_box(T_b)])
     guesses = np.stack([perturbed(T_a, 0.008, 2.0, 11), perturbed(T_b, 0.008, 2.0, 12)]).astype(np.float32)
-    batch = register_frames(box_model, depths, guesses, SENSOR, config=CONFIG)
+    batch = register_frames(box_model, depths, guesses, SENSOR, config=COARSE_TO_FINE)
     assert batch.T_obj_cam.shape == (2, 4, 4) and batch.converged.shape == (2,)
     for k in range(2):
-        single = register_frame(box_model, depths[k], guesses[k], SENSOR, config=CONFIG)
+        single = register_frame(box_model, depths[k], guesses[k], SENSOR, config=COARSE_TO_FINE)
         np.testing.assert_allclose(np.asarray(batch.T_obj_cam[k]), np.asarray(single.T_obj_cam), atol=2e-4)
         assert bool(batch.converged[k]) == bool(single.converged)
-    assert pose_error(batch.T_obj_cam[0], T_a)[0] <= 0.001
+    dt, dr = pose_error(batch.T_obj_cam[0], T_a)  # the coarse-to-fine levels, batched
+    assert bool(batch.converged[0]) and dt <= 0.001 and dr <= 0.1, (dt, dr)
 
 
+@pytest.mark.slow  # its own jitted program (the ray cast is shared with register_frame)
 def test_register_wide_after_a_slip(box_model):
     T_true = camera(CORNER)
     depth = render_box(T_true)

@@ -32,8 +32,10 @@ class TrackingConfig:
 
     The Gauss-Newton solve runs in coarse-to-fine *levels*: level ``l`` uses every ``strides[l]``-th
     measured pixel, at most ``iterations[l]`` steps and the distance gate ``max_distance[l]``. The model
-    is ray-cast once per frame, from the guess, at ``model_stride``. Invalid values raise a ValueError
-    naming the field; ``config.replace(...)`` gives a changed copy.
+    is ray-cast once per frame, from the guess, at ``model_stride``. The defaults suit an object at
+    0.5-1 m in a 640x480 frame, a guess within ~1-2 cm and a few degrees (``benchmarks/tracking.py`` has a
+    room-scale set). Invalid values raise a ValueError naming the field; ``config.replace(...)`` gives a
+    changed copy.
     """
 
     model_stride: int = 2
@@ -44,11 +46,11 @@ class TrackingConfig:
     """Bisections that refine each model hit (``cast_rays``' ``n_bisect``, >= 0)."""
     strides: tuple[int, ...] = (8, 4, 2)
     """Measured-pixel stride per level, coarse to fine (each >= 1)."""
-    iterations: tuple[int, ...] = (12, 8, 8)
+    iterations: tuple[int, ...] = (12, 8, 10)
     """Most Gauss-Newton steps per level (each >= 1); a level stops early once a step is below tolerance."""
     max_distance: tuple[float, ...] = (0.03, 0.015, 0.008)
-    """Distance gate per level (m): a measured point farther than this from its model point is an outlier."""
-    max_normal_angle: float = math.radians(30.0)
+    """Distance gate per level (m): pairs farther apart than this (see ``plane_gate``) are outliers."""
+    max_normal_angle: float = math.radians(45.0)
     """Largest angle (rad) between a measured normal and its model normal for a pair to count."""
     max_incidence: float = math.radians(80.0)
     """Model hits seen at a larger angle (rad) between the ray and the model normal are not used."""
@@ -72,11 +74,13 @@ class TrackingConfig:
     """Converged needs at least this fraction of the considered measured pixels to be inliers."""
     min_inliers: int = 100
     """Converged needs at least this many inliers at the finest level."""
-    min_condition: float = 0.02
-    """Converged needs the scaled 6x6 normal matrix's smallest/largest eigenvalue ratio at least this."""
-    translation_tol: float = 1e-4
+    min_condition: float = 0.04
+    """Converged needs the scaled 6x6 normal matrix's smallest/largest eigenvalue ratio at least this
+    (``Registration.condition``: ~0.1-0.2 for a box seen on three faces or a room, ~0.05 for a mug whose
+    handle shows; ~0.001-0.01 for a plane or a sphere, up to ~0.03 with noisy model normals)."""
+    translation_tol: float = 2e-4
     """A step moving the model by less than this (m) and ..."""
-    rotation_tol: float = 5e-4
+    rotation_tol: float = 1e-3
     """... turning it by less than this (rad) ends a level; at the finest level it means converged."""
     damping: float = 1e-3
     """Levenberg damping of the scaled normal matrix, relative to its largest diagonal entry."""
@@ -86,6 +90,9 @@ class TrackingConfig:
             value = getattr(self, name)
             require(_is_int(value) and value >= least, f"{name} must be an integer >= {least}, got {value!r}")
             object.__setattr__(self, name, int(value))
+        for name in ("strides", "iterations", "max_distance"):
+            value = getattr(self, name)
+            require(isinstance(value, (tuple, list)), f"{name} must be a tuple (one entry per level), got {value!r}")
         levels = {name: tuple(getattr(self, name)) for name in ("strides", "iterations", "max_distance")}
         n = len(levels["strides"])
         require(n >= 1, f"strides must name at least one level, got {self.strides!r}")

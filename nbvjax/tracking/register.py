@@ -1,9 +1,11 @@
 """The public registration calls: one frame, a batch of frames, and a wide basin of perturbed starts.
 
-Each validates its inputs (ValueErrors naming the argument) before anything is traced, then runs one
-jitted program: the model's maps ray-cast from the guess, measured samples per level, and the
-coarse-to-fine Gauss-Newton of ``solve``. Frames: ``T_obj_cam`` maps OpenCV camera-frame points to the
-object frame (the volume's); depth in metres.
+Each validates its inputs (ValueErrors naming the argument) before anything is traced, then runs jitted
+programs on the device, with no host transfer between them: the model's maps ray-cast from the guess
+(one program, shared by ``register_frame`` and ``register_wide``), then the measured samples per level
+and the coarse-to-fine Gauss-Newton of ``solve`` (``register_frames`` does both in one program, every
+frame's rays cast in one batch). Frames: ``T_obj_cam`` maps OpenCV camera-frame points to the object
+frame (the volume's); depth in metres.
 """
 
 from __future__ import annotations
@@ -73,6 +75,27 @@ def _near(sensor: DepthSensor):
     return 0.5 * sensor.min_range
 
 
+_PREDICTION_FIELDS = (
+    "model_stride",
+    "march_step",
+    "bisections",
+    "normal_step",
+    "max_incidence",
+    "hole_fraction",
+    "hand_margin",
+)  # what predict_model reads
+
+
+def _prediction_config(config: TrackingConfig) -> TrackingConfig:
+    """``config`` with every option the model prediction does not read at its default, so that configs
+    differing only in the solver's options share one compiled ray cast."""
+    return TrackingConfig(**{name: getattr(config, name) for name in _PREDICTION_FIELDS})
+
+
+def _predict(sf, T_guess, sensor, occluder, config):
+    return _predict_jit(sf, T_guess, sensor, occluder, _prediction_config(config))
+
+
 @eqx.filter_jit
 def _predict_jit(sf, T_guess, sensor, occluder, config):
     return predict_model(sf, T_guess, sensor.intrinsics, occluder, config, _near(sensor))
@@ -132,7 +155,7 @@ def register_frame(
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
     T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
-    maps = _predict_jit(field, T, sensor, occluder, config)
+    maps = _predict(field, T, sensor, occluder, config)
     return _align_jit(field, maps, depth, T, sensor, occluder, config)
 
 
@@ -220,7 +243,7 @@ def register_wide(
     require(isinstance(seed, (int, np.integer)), f"seed must be an integer, got {seed!r}")
     center = np.asarray(field.center, np.float32)
     starts = perturbed_starts(T, center, int(n_starts), float(translation_spread), float(rotation_spread), int(seed))
-    maps = _predict_jit(field, T, sensor, occluder, config)  # shared with register_frame
+    maps = _predict(field, T, sensor, occluder, config)  # shared with register_frame
     return _align_wide_jit(field, maps, depth, starts, sensor, occluder, config)
 
 

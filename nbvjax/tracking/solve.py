@@ -2,17 +2,19 @@
 
 For the current estimate T = T_obj_cam each measured sample q (camera frame) becomes x = T q (object
 frame); x is projected into the camera of the model maps and paired with the model point p and outward
-normal n there (``model.lookup``). A pair is an inlier when |x - p| is within the level's distance
-gate, the measured normal (rotated by T) is within ``max_normal_angle`` of n, and x is clear of the hand.
-Residual r = n . (x - p); weight = Huber(r / sigma) (/ sigma^2 with variance weighting), sigma the
-sensor's axial sigma at the measured depth.
+normal n there (``model.lookup``). Residual r = n . (x - p). A pair is an inlier when it is within the
+level's distance gate g (|r| <= g and |x - p| <= 3 g with ``plane_gate``, else |x - p| <= g), the
+measured normal (rotated by T) is within ``max_normal_angle`` of n, x lies in the model's bounding
+sphere grown by g, and x is clear of the hand. Weight = Huber(r / sigma) (/ sigma^2 with variance
+weighting), sigma the sensor's axial sigma at the measured depth.
 
 The step is a rigid motion of the object-frame points about the inliers' weighted centroid c:
 x -> R(w) (x - c) + c + v, linearised as x + v + w x (x - c), so J = [n, (x - c) x n]. The rotation
 columns are divided by the inliers' RMS radius L about c, which makes the 6x6 normal matrix unitless:
 its smallest/largest eigenvalue ratio (``Registration.condition``) is ~0 when some motion leaves every
 residual unchanged (in-plane slides and spins of a plane, rotations of a sphere), whatever the scene's
-size. The step solves the damped normal equations and is applied as T <- Delta T with Delta in SE(3).
+size. The step solves the damped (Levenberg) normal equations, is shortened so that it moves the inliers
+by at most g (the pairs hold only that far), and is applied as T <- Delta T with Delta in SE(3).
 
 Frames: object frame for x, p, n, c; OpenCV camera frame for q. Units: metres, radians.
 """
