@@ -32,7 +32,8 @@ def tables_for(depth, T, vol, carve_only_rows=None):
     return Tj, _fusion.FrameTables.from_pixels(depth, valid, variance, near, behind)
 
 
-@pytest.mark.parametrize("chunk", [512, 7])  # one chunk holds all active bricks; a ragged last chunk
+# one chunk holds all active bricks (only with -m slow); a ragged last chunk (also the default suite)
+@pytest.mark.parametrize("chunk", [pytest.param(512, marks=pytest.mark.slow), 7])
 def test_brick_sparse_equals_dense(chunk):
     vol = Volume.create([-0.096] * 3, [0.096] * 3, 0.003)  # 64^3: 8^3 bricks
     assert _fusion.brick_sparse_supported(vol.shape)
@@ -56,6 +57,7 @@ def test_brick_sparse_equals_dense(chunk):
     assert np.asarray(vol.observed).sum() > 1000 and np.asarray(vol.empty).sum() > 1000
 
 
+@pytest.mark.slow
 def test_classification_is_conservative_and_useful():
     vol = Volume.create([-0.096] * 3, [0.096] * 3, 0.003)
     depth, T = frame(fibonacci_directions(5)[0], 0.6)

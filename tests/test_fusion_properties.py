@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from analytic import camera_rays, look_at_matrix
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -40,6 +41,7 @@ def fuse(*frames_):
     return vol
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(frames(), frames())
 def test_weights_and_carving_only_grow_and_sdf_stays_in_band(a, b):
@@ -53,6 +55,7 @@ def test_weights_and_carving_only_grow_and_sdf_stays_in_band(a, b):
     assert np.all(np.isfinite(np.asarray(two.sdf)))
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(frames(), frames())
 def test_fusion_is_order_independent(a, b):
@@ -62,6 +65,7 @@ def test_fusion_is_order_independent(a, b):
     np.testing.assert_array_equal(np.asarray(ab.empty), np.asarray(ba.empty))
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(frames())
 def test_the_same_frame_twice_doubles_weight_and_keeps_the_mean(a):
@@ -119,6 +123,7 @@ def _plane_crossing(plane_z: float, thin_walls: bool, n_frames: int = 160, seed:
     return float(np.mean(crossings)), sigma
 
 
+@pytest.mark.slow
 def test_band_holds_the_noise_so_the_surface_stays_put(monkeypatch):
     """A running mean over [-b, mu] drops the measurements that fell more than b short, which moves the
     zero crossing behind the surface: E[n | n > x - b] = x at x = 0.52 sigma for b = sigma, 0.2 sigma for

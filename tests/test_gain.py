@@ -96,6 +96,7 @@ def test_matches_numpy_reference_on_random_volumes(seed):
         assert float(view_gains(sf, T[None], SENSOR, stride=STRIDE)[0]) == pytest.approx(float(img.total), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_matches_reference_with_hand_in_the_way():
     vol = random_volume(5)
     sf = surface_field(vol, brick=4)
@@ -158,6 +159,7 @@ def analytic_hole_gain(T, sensor, radius=R_SPHERE, n=800, paper_area=True):
     return np.sum(np.where(ok, 0.5 * np.log1p(0.05**2 / sig**2) * w * dA, 0.0))
 
 
+@pytest.mark.slow
 def test_never_seen_sphere_gives_the_analytic_value(hole_sphere):
     T = pose([0.2, 0.5, 1.0])
     img = gain_image(hole_sphere, T, SENSOR, stride=2)
@@ -169,6 +171,7 @@ def test_never_seen_sphere_gives_the_analytic_value(hole_sphere):
     assert np.allclose(np.asarray(img.variance)[counted], 0.05**2, rtol=2e-3)
 
 
+@pytest.mark.slow
 def test_fully_confident_surface_gains_about_zero(hole_sphere):
     T = pose([0.2, 0.5, 1.0])
     sf = surface_field(sdf_volume(voxel=0.004, weight=1e14), brick=4)
@@ -177,6 +180,7 @@ def test_fully_confident_surface_gains_about_zero(hole_sphere):
     assert 0 <= g < 1e-6 * g_hole
 
 
+@pytest.mark.slow
 def test_criterion_no_hit_looking_away():
     sf = surface_field(sdf_volume(), brick=4)
     T = pose([0, 0, 1.0], target=(0.0, 0.6, 0.0))  # aims 0.6 m beside the sphere
@@ -192,6 +196,7 @@ def _one_capsule(a, b, r):
     )
 
 
+@pytest.mark.slow
 def test_criterion_hand_first_and_near_hand():
     vol = sdf_volume()
     sf = surface_field(vol, brick=4)
@@ -213,6 +218,7 @@ def test_criterion_hand_first_and_near_hand():
     assert reasons_of(gain_image(sf, T, SENSOR, inner, stride=STRIDE, t_hand=0.0))[NEAR_HAND] == 0
 
 
+@pytest.mark.slow
 def test_criterion_grazing():
     sf = surface_field(sdf_volume(), brick=4)
     T = pose([0, 0, 1.0])
@@ -229,6 +235,7 @@ def test_criterion_grazing():
     assert lateral.max() <= R_SPHERE * math.sin(math.radians(30)) + 0.008
 
 
+@pytest.mark.slow
 def test_criterion_projector_angle_and_blocking():
     vol = sdf_volume()
     sf = surface_field(vol, brick=4)
@@ -249,6 +256,7 @@ def test_criterion_projector_angle_and_blocking():
     assert shadow[PROJECTOR] > plain[PROJECTOR] and shadow[HAND_FIRST] == 0
 
 
+@pytest.mark.slow
 def test_hand_in_the_way_scores_lower():
     sf = surface_field(sdf_volume(), brick=4)
     T = pose([0.1, 0.2, 1.0])
@@ -271,6 +279,7 @@ def test_alternative_gains_share_the_interface():
     assert set(GAIN_FUNCTIONS) >= {"information", "unknown_area", "average_entropy", "random"}
 
 
+@pytest.mark.slow
 def test_bad_inputs():
     sf = surface_field(sdf_volume(), brick=4)
     assert view_gains(sf, np.zeros((0, 4, 4)), SENSOR).shape == (0,)

@@ -2,6 +2,7 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+import pytest
 import trimesh
 
 from nbvjax.geometry import Boxes, Capsules, Occluder, box_signed_distance, capsule_signed_distance, transform_occluder
@@ -92,6 +93,7 @@ def test_ray_capsules_handle_spheres_and_short_capsules():
         np.testing.assert_allclose(got[hit], expected[hit], atol=1e-4)  # float32 near tangency
 
 
+@pytest.mark.slow
 def test_robot_occluder_rays_match_trimesh_ray_casting():
     """The WAM + BarrettHand occluder at a pose (capsules, wrist spheres and the palm box) against ray
     casting on its tessellated mesh with trimesh: the same rays are blocked, at the same distance."""

@@ -192,6 +192,7 @@ def brute_force_close(robot, q, sphere_c, sphere_r, spread, step=math.radians(0.
     return np.array(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spread", [0.0, math.pi / 3])
 def test_close_fingers_matches_brute_force_scan(wam, q_home, spread):
     # The sphere sits in front of the palm; the hand is at the world origin's grasp frame via q_home FK.
@@ -206,6 +207,7 @@ def test_close_fingers_matches_brute_force_scan(wam, q_home, spread):
     np.testing.assert_allclose(hq[1:], ref, atol=math.radians(1.0))
 
 
+@pytest.mark.slow
 def test_close_fingers_box_and_missing_finger(wam, q_home):
     # A slab on the F3 side only (+y of the hand): F3 stops on it, F1/F2 close fully.
     sdf_slab = box_sdf([0.05, 0.01, 0.05])
@@ -247,6 +249,7 @@ def box_grasps(wam, box_volume, box_pose):
     return grasps.candidate_grasps(box_volume, box_pose, wam, None, n_approaches=32, n_rolls=4, top_k=10)
 
 
+@pytest.mark.slow
 def test_candidate_grasps_are_legal_sorted_and_on_the_surface(wam, box_grasps, box_pose):
     gs = box_grasps
     assert 1 <= len(gs) <= 10
@@ -309,6 +312,7 @@ def _assert_above(wam, gs, box_pose, top_z):
         assert all(min(s[2], e[2]) - r >= top_z - 1.5e-3 for s, e, r in caps)
 
 
+@pytest.mark.slow
 def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     few = grasps.candidate_grasps(box_volume, box_pose, wam, None, n_approaches=32, n_rolls=4, top_k=3)
     assert len(few) == 3
@@ -325,6 +329,7 @@ def test_candidate_grasps_top_k_and_table_rejection(wam, box_volume, box_pose):
     _assert_above(wam, gs, box_pose, high)
 
 
+@pytest.mark.slow
 def test_candidate_grasps_standoff_grasps_low_objects(wam, box_volume, box_pose):
     """The box sunk to mid-height sticks out 7 cm, less than the fingers are long: a hand whose palm
     rests on it closes its fingers through the table, so only hands backed off from the first contact
@@ -388,6 +393,7 @@ def _render_on_table(extents, yaw, pitch_lying):
     return frame, q, T_world_obj[:3, :3] @ long_axis_obj, sdf_world, rig.robot
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lying", [False, True])
 def test_initial_grasp_perpendicular_and_touching(lying):
     frame, q, long_axis, sdf, robot = _render_on_table((0.06, 0.05, 0.16), yaw=0.4, pitch_lying=lying)

@@ -35,7 +35,7 @@ def mimic_table(path):
     return out
 
 
-@pytest.mark.parametrize("name", list(URDFS))
+@pytest.mark.parametrize("name", ["wam", *(pytest.param(n, marks=pytest.mark.slow) for n in URDFS if n != "wam")])
 def test_fk_matches_pytorch_kinematics(name):
     torch = pytest.importorskip("torch")
     pk = pytest.importorskip("pytorch_kinematics")
@@ -56,6 +56,7 @@ def test_fk_matches_pytorch_kinematics(name):
     assert err <= 1e-4, err
 
 
+@pytest.mark.slow
 def test_fk_float64_matches_pytorch_kinematics():
     torch = pytest.importorskip("torch")
     pk = pytest.importorskip("pytorch_kinematics")
@@ -100,6 +101,7 @@ WAM_DH = [
 ]
 
 
+@pytest.mark.slow
 def test_wam_fk_matches_dh_table():
     robot = Robot.from_urdf(URDFS["wam"])
     q = random_q(robot, 16, seed=3)
@@ -126,6 +128,7 @@ def test_committed_urdf_is_the_generated_one():
     assert (Path(__file__).parents[1] / "robots" / "wam_bhand.urdf").read_text() == wam_bhand_urdf_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["wam", "branching"])
 def test_jacobian_matches_jacfwd_and_finite_differences(name):
     robot = Robot.from_urdf(URDFS[name])
@@ -155,6 +158,7 @@ def test_jacobian_matches_jacfwd_and_finite_differences(name):
         np.testing.assert_allclose((Tp[:3, 3] - Tm[:3, 3]) / (2 * eps), J[0, :3, k], atol=2e-3)
 
 
+@pytest.mark.slow
 def test_fk_jit_vmap_grad():
     robot = Robot.from_urdf(URDFS["wam"])
     q = jnp.asarray(random_q(robot, 3, seed=5), jnp.float32)

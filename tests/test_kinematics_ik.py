@@ -50,6 +50,7 @@ def _check(robot, n, seed):
     return ok.mean()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [11, 3, 0])  # seed 3: an unlucky set of 8 shared seeds (95% with 8 seeds alone)
 def test_ik_1000_reachable_targets(wam, seed):
     # The issue's criterion: >= 99.5% of 1,000 random reachable targets within 1 mm / 0.01 rad, all in limits.
@@ -65,6 +66,7 @@ def test_ik_1000_reachable_targets(wam, seed):
         (DATA / "branching.urdf", "finger_slide"),
     ],
 )
+@pytest.mark.slow
 def test_unrolled_chain_matches_fk_and_jacobian(path, link):
     """The IK inner loop's FK/Jacobian (fixed joints folded, Rodrigues as M0 + sin M1 + cos M2, mimic
     columns summed) equals forward_kinematics / jacobian, incl. prismatic and mimic joints."""
@@ -122,6 +124,7 @@ def test_ik_solver_is_an_optimistix_least_squares_solver(wam):
     np.testing.assert_allclose(sol.value, y_true, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_ik_per_target_seeds_and_reference(wam):
     # Per-target seeds (B, S, dof) and q_reference: every seed is tried and the nearest success wins.
     q, seeds = _targets(wam, 50, 21)
@@ -134,6 +137,7 @@ def test_ik_per_target_seeds_and_reference(wam):
     np.testing.assert_allclose(np.asarray(res.q)[:, arm], q[:, arm], atol=2e-3)
 
 
+@pytest.mark.slow
 def test_ik_unreachable_targets_fail_without_raising(wam):
     _, seeds = _targets(wam, 1, 12)
     T = np.tile(np.eye(4, dtype=np.float32), (3, 1, 1))

@@ -30,7 +30,11 @@ def test_notebook_is_committed_without_outputs(name):
     )
 
 
-@pytest.mark.parametrize("name", NAMES)
+# The quick start runs by default; the other two (1.5 min each here) only with -m slow.
+RUNS = [NAMES[0], *(pytest.param(name, marks=pytest.mark.slow) for name in NAMES[1:])]
+
+
+@pytest.mark.parametrize("name", RUNS)
 def test_notebook_runs_at_small_settings(name, monkeypatch):
     monkeypatch.setenv("NBVJAX_SMALL", "1")  # the kernel inherits this process's environment
     monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))

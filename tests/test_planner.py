@@ -33,6 +33,7 @@ def one_side_sphere():
     return vol
 
 
+@pytest.mark.slow
 def test_best_view_looks_at_the_unscanned_side():
     sf = surface_field(one_side_sphere(), brick=4)
     res = select_view(sf, SENSOR, directions=fibonacci_directions(128), n_rolls=1, ranges=(0.7,))
@@ -113,6 +114,7 @@ def test_sharding_over_two_host_devices_gives_the_same_choice():
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_select_view_with_the_wam_is_consistent_with_its_kinematics():
     """Alg. 1 on the bundled WAM: the chosen joints put the hand where the chosen camera pose needs it
     (checked with forward kinematics), and the cost is the trajectory time from the current joints."""

@@ -43,6 +43,7 @@ def test_readme_has_python_blocks():
     assert BLOCKS, "README.md has no Python block to run"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("line, source", BLOCKS, ids=[f"README.md:{line}" for line, _ in BLOCKS])
 def test_readme_block_runs(line: int, source: str, tmp_path):
     """Run the block in a fresh interpreter, in an empty working directory (files it writes land there)."""

@@ -38,6 +38,7 @@ def scene_cube(intr, depths, poses, sensor):
     return lo, resolution
 
 
+@pytest.mark.slow
 def test_seven_scenes_matches_open3d_uniform_tsdf():
     intr, depths, poses = load_frames()
     assert len(depths) == 20

@@ -103,6 +103,7 @@ def test_mean_entropy_falls_view_after_view(uninterrupted):
     assert np.all(np.diff(entropy) < 0.05), entropy
 
 
+@pytest.mark.slow
 def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
     # Interrupt after the initial grasp and one view, save, and resume in a fresh scanner.
     scanner = Scanner(OBJECT, SMALL)
@@ -126,6 +127,7 @@ def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, 
     assert resumed.metrics == uninterrupted.metrics
 
 
+@pytest.mark.slow
 def test_another_seed_gives_another_history(uninterrupted):
     other = Scanner(OBJECT, ScanConfig(**{**SMALL.__dict__, "seed": 1, "max_views": 1}))
     state = other.new_state()
@@ -137,6 +139,7 @@ def test_another_seed_gives_another_history(uninterrupted):
     )
 
 
+@pytest.mark.slow
 def test_no_feasible_view_stops_with_a_clear_error_and_saves(tmp_path):
     far = ScanConfig(**{**SMALL.__dict__, "ranges": (3.0,)})  # no camera pose 3 m from the object is reachable
     out = tmp_path / "far"
@@ -201,6 +204,7 @@ def test_cli_paper_stop_turns_the_completion_threshold_off():
     assert scan_config(build_parser().parse_args(["scan", "--paper-stop"])).t_q_final_per_area is None
 
 
+@pytest.mark.slow
 def test_a_regrasp_without_any_view_above_the_threshold_ends_that_grasp_not_the_scan(monkeypatch, tmp_path):
     """select_grasp scores each grasp with the first grasp's camera joints; from the real lifted pose a chosen
     re-grasp may have no view above its threshold. That grasp ends without views and the loop goes on."""
@@ -230,6 +234,7 @@ def test_a_regrasp_without_any_view_above_the_threshold_ends_that_grasp_not_the_
     assert "grasp limit" in st.stop_reason or "no candidate grasp" in st.stop_reason or "no legal" in st.stop_reason
 
 
+@pytest.mark.slow
 def test_with_no_re_grasp_the_grasp_just_put_down_is_imaged_down_to_the_completion_threshold(monkeypatch, tmp_path):
     import nbvjax.scan.planning as planning
 
@@ -246,6 +251,7 @@ def test_with_no_re_grasp_the_grasp_just_put_down_is_imaged_down_to_the_completi
     assert st.stop_reason in ("no legal re-grasp on the partial model", "view limit (6) reached")
 
 
+@pytest.mark.slow
 def test_plan_view_is_what_the_next_view_chooses_from():
     """Scanner.plan_view on a mid-scan state gives the candidate table the next step records and chooses
     from; fuse_motion fuses the same frames the step fuses, without moving state.q."""

@@ -113,6 +113,7 @@ def _lifted_grasp(world):
     return grasp
 
 
+@pytest.mark.slow
 def test_ideal_world_captures_bit_for_bit_what_the_plain_simulator_renders(worlds):
     from nbvjax.sim.trajectory import capture_trajectory
 
@@ -143,6 +144,7 @@ def test_ideal_world_captures_bit_for_bit_what_the_plain_simulator_renders(world
     np.testing.assert_array_equal(ideal.T_world_obj_rest, ideal.initial_state["T_world_obj_rest"])
 
 
+@pytest.mark.slow
 def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
     _, real = worlds
     real.restore(real.initial_state)

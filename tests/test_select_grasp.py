@@ -54,6 +54,7 @@ def grasp_pose(approach_obj, up_obj):
     return T
 
 
+@pytest.mark.slow
 def test_a_grasp_covering_the_old_contacts_ranks_below_one_that_leaves_them_visible():
     robot = Robot.from_urdf(wam_bhand_urdf_path())
     volume = sphere_with_unknown_cap()

@@ -68,6 +68,7 @@ def _check(name, thin_walls=False):
     return error
 
 
+@pytest.mark.slow
 @needs_data
 @pytest.mark.parametrize("name", ["061_foam_brick"])
 def test_fused_ycb_model_within_2mm(name):
@@ -77,8 +78,8 @@ def test_fused_ycb_model_within_2mm(name):
 # The bowl's wall is ~0.9 mm thick: under Curless-Levoy's symmetric +-mu band the outside and inside views'
 # behind-the-surface updates overlap with opposite signs and the wall vanishes (3.3 mm); the volume update
 # keeps the band behind a measurement to its sigma (at least 2 voxels), which gives ~1.3 mm, and with
-# thin_walls (the scan's setting: 1.5 head-on sigmas, at least a voxel) less. The bowl is in the default suite
-# for that reason.
+# thin_walls (the scan's setting: 1.5 head-on sigmas, at least a voxel) less. (With -m slow: about 12 s here.)
+@pytest.mark.slow
 @needs_data
 @pytest.mark.parametrize("name", ["024_bowl"])
 def test_thin_walled_bowl_within_2mm(name):

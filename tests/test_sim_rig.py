@@ -54,6 +54,7 @@ def test_hand_and_arm_pixels_lie_on_their_primitives(rig):
     assert dist.max() < 1e-4
 
 
+@pytest.mark.slow
 def test_tracker_output_is_consistent_and_noise_has_its_std(rig):
     q = np.asarray(wam_default_configuration(rig.robot), np.float64)
     scene = rig.scene(q, "mug", T_hand_obj=T_HAND_OBJ)

@@ -136,6 +136,7 @@ def palm():
     )
 
 
+@pytest.mark.slow
 def test_hand_pixels_do_not_pull_the_estimate(box_model):
     T_true = camera(CORNER)
     hand = palm()

@@ -40,6 +40,7 @@ def test_paper_colours_mask_on_reference_colours():
 @pytest.mark.skipif(
     CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)"
 )
+@pytest.mark.slow
 def test_browser_screenshot_shows_confident_and_hole_filled_colours(run_dir, tmp_path):
     """The page as a browser renders it (WebGL in software): the framed mesh shows both paper colours;
     moving the timeline from the server re-renders the scene in the browser."""
@@ -295,6 +296,7 @@ def test_model_rows_ignores_small_patches():
 @pytest.mark.skipif(
     CHROMIUM is None, reason="needs Debian's `chromium` for the headless screenshot (.ci/run installs it)"
 )
+@pytest.mark.slow
 def test_finished_scan_opens_framed_on_the_model(small_scan_result, tmp_path):
     """A real scan's run directory (``nbvjax scan --out``) in headless Chromium at 1280x800: the default view
     shows the model (its paper colours) over at least a third of the view's height, and does so within a few

@@ -147,6 +147,7 @@ def jax_tile(tree, n):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), tree)
 
 
+@pytest.mark.slow
 def test_fig3_hand_handling(finger_frames):
     a = extract_mesh(fuse_finger(finger_frames, None, False))
     b = extract_mesh(fuse_finger(finger_frames, FINGER, False))
@@ -174,7 +175,8 @@ def test_fig3_hand_handling(finger_frames):
     assert np.all(np.sqrt(c.variance[far]) < 0.01)
 
 
-@pytest.mark.parametrize("voxel", [0.004, 0.0025])  # 50^3 (slab by slab) and 80^3 (whole 8^3 bricks)
+# 50^3 (slab by slab) and 80^3 (whole 8^3 bricks; only with -m slow)
+@pytest.mark.parametrize("voxel", [0.004, pytest.param(0.0025, marks=pytest.mark.slow)])
 def test_mark_empty_clears_voxels_inside_the_hand(voxel):
     vol = sphere_volume(voxel)
     T = view([0, 0, -1])  # from above
