@@ -42,16 +42,22 @@ def test_truth_log_errors_are_those_of_known_perturbations():
     est = T_model_cam_true.copy()
     est[1, :3, 3] += [0.002, 0.0, 0.0]
     est[2] = est[2] @ _pose([0.0, 0.0, math.radians(0.5)], [0.0, 0.0, 0.0])
-    errors = log.errors(ids, est, log.model_to_mesh(0, est[0]))
-    np.testing.assert_allclose(errors.translation_mm, [0.0, 2.0, 0.0], atol=1e-9)
+    center = np.array([0.01, 0.02, 0.05])  # the object's centre in the mesh frame
+    errors = log.errors(ids, est, log.model_to_mesh(0, est[0]), center)
+    # Translation: how far the error moves the object's centre. The shift moves it 2 mm; the turn about
+    # the camera's optical axis moves it along a chord, 2 r sin(0.25 deg) at its distance r from that axis.
+    r = np.linalg.norm((np.linalg.inv(T_mesh_cam[2]) @ np.append(center, 1.0))[:2])
+    np.testing.assert_allclose(
+        errors.translation_mm, [0.0, 2.0, 1000 * 2 * r * math.sin(math.radians(0.25))], atol=1e-9
+    )
     np.testing.assert_allclose(errors.rotation_deg, [0.0, 0.0, 0.5], atol=1e-6)
     # The hand is placed from the estimate: 2 mm off for frame 1, and rotated about the camera for frame 2.
     lever = np.linalg.norm((np.linalg.inv(T_mesh_cam[2]) @ T_mesh_hand[2])[:2, 3])
     np.testing.assert_allclose(errors.hand_mm[:2], [0.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(errors.hand_mm[2], 1000 * 2 * lever * math.sin(math.radians(0.25)), rtol=1e-6)
     summary = errors.summary()
-    assert summary["pose_error_mm"] == pytest.approx(0.0, abs=1e-9)
-    assert summary["pose_error_p95_mm"] == pytest.approx(np.percentile([0, 2, 0], 95))
+    assert summary["pose_error_mm"] == pytest.approx(float(np.median(errors.translation_mm)))
+    assert summary["pose_error_p95_mm"] == pytest.approx(np.percentile(errors.translation_mm, 95))
     restored = FrameTruthLog.from_json(log.to_json())
     np.testing.assert_array_equal(np.stack(restored.T_mesh_cam), T_mesh_cam)
 

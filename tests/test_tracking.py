@@ -251,3 +251,52 @@ def test_bad_input_raises(box_model):
         register_frame(None, depth, T, SENSOR)  # pyright: ignore[reportArgumentType]
     with pytest.raises(ValueError, match="iterations"):
         TrackingConfig(strides=(4, 2), iterations=(3,), max_distance=(0.01, 0.01))
+
+
+def test_plane_with_a_kinematic_prior_keeps_the_guess_where_the_data_is_blind():
+    """With a prior the estimate is the maximum a posteriori pose: the plane's distance (seen) is
+    corrected, its in-plane slide (unseen) stays where the guess put it, and the frame converges."""
+    target = np.zeros(3)
+    poses = [camera(d, target) for d in fibonacci_directions(2 * N_VIEWS)[N_VIEWS:]]
+    poses = [T for T in poses if T[2, 3] > 0.2][:N_VIEWS]
+    poses += poses[: N_VIEWS - len(poses)]
+    model = fuse([plane_depth(T) for T in poses], poses, target - GRID * VOXEL / 2)
+    T_true = camera([0.2, -0.1, -1.0], target)
+    shift = np.eye(4)
+    shift[:3, 3] = [0.004, 0.0, 0.004]  # 4 mm along the plane (x) and 4 mm off it (z), object frame
+    guess = (shift @ T_true).astype(np.float32)
+    plain = register_frame(model, plane_depth(T_true), guess, SENSOR, config=CONFIG)
+    result = register_frame(model, plane_depth(T_true), guess, SENSOR, config=CONFIG, prior_sigma=(0.002, 0.002))
+    assert not bool(plain.converged) and bool(result.converged), (summary(plain), summary(result))
+    E = np.asarray(result.T_obj_cam, np.float64) @ np.linalg.inv(T_true)
+    assert abs(E[2, 3]) < 5e-4, E[:3, 3]  # the distance to the plane is measured
+    assert abs(E[0, 3] - 0.004) < 1e-3 and abs(E[1, 3]) < 1e-3, E[:3, 3]  # the slide is the prior's
+    assert pose_error(result.T_obj_cam, guess, target)[1] < 0.2  # no spin appears from nowhere
+    with pytest.raises(ValueError, match="prior_sigma"):
+        register_frame(model, plane_depth(T_true), guess, SENSOR, prior_sigma=(0.002, -1.0))
+
+
+@pytest.mark.slow  # renders the WAM at 640x480 and compiles the hand registration (~30 s here)
+def test_register_to_hand_recovers_a_perturbed_camera():
+    import jax
+
+    from nbvjax.robots import wam_default_configuration
+    from nbvjax.sim.rig import RobotRig
+    from nbvjax.tracking.hand import register_to_hand
+
+    sensor = DepthSensor.primesense()
+    rig = RobotRig()
+    q = np.asarray(wam_default_configuration(rig.robot), np.float64)
+    st = rig.state(q)
+    hand = st.T_world_hand[:3, 3]
+    T_world_cam = look_at_matrix(hand + np.array([0.0, -0.7, -0.15]), hand - np.array([0.0, 0.0, 0.1]))
+    T_hand_obj = np.eye(4)
+    T_hand_obj[2, 3] = 0.04
+    depth = render(rig.scene(q, "bottle", T_hand_obj=T_hand_obj, T_world_cam=T_world_cam), sensor, noise=False).depth
+    occluders = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], st.hand)  # world frame, one frame
+    guess = perturbed(T_world_cam, 0.015, 2.0, 3, hand)[None].astype(np.float32)
+    result = register_to_hand(occluders, depth[None], guess, sensor)
+    dt, dr = pose_error(result.T_obj_cam[0], T_world_cam, hand)
+    assert bool(result.converged[0]) and dt <= 0.002 and dr <= 0.3, (dt, dr, summary(result))
+    with pytest.raises(ValueError, match="depths"):
+        register_to_hand(occluders, depth[None, :10], guess, sensor)

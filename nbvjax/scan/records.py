@@ -99,7 +99,8 @@ class ViewRecord(_Record):
     (``frames_unregistered``: too little overlap with the model; every frame without tracking), the fused
     frames' ids (``frame_ids``, in the simulator's truth log)
     and estimated poses (``frame_poses``, T_obj_cam), and, when the views are evaluated, the median errors
-    of those poses against the truth (``pose_error_mm`` camera position, ``pose_error_deg``) and of the
+    of those poses against the truth (``pose_error_mm`` at the object's centre, ``pose_error_deg``; see
+    ``nbvjax.scan.truth.PoseErrors``) and of the
     hand occluder's position (``hand_error_mm``)."""
 
     index: int

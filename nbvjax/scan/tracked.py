@@ -13,6 +13,11 @@ that sees too little of the model to be registered at all (fewer than ``min_inli
 turns the object faster than the frames overlap) is fused at its prior corrected by the last
 registration, dead reckoning, and counted too.
 
+Every registration but the wide one carries the kinematic prior (``KinematicPrior``): the corrected
+prior is the mean of a Gaussian whose spread grows with the joint motion since the last registered frame
+(the kinematic error changes smoothly with the configuration), so a face seen alone, which the data
+cannot pin down in its own plane, keeps the kinematics there instead of sliding (maximum a posteriori).
+
 The very first frame of a scan meets an empty model: it is fused at its prior, and that estimate defines
 the object frame the model lives in. Until a first registration has converged (``anchored``) the model
 may still be too small to register to (the first frames after the lift may see little of the object):
@@ -37,9 +42,11 @@ from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, r
 from nbvjax.volume import Volume
 
 __all__ = [
+    "DEFAULT_PRIOR",
     "WIDE_ROTATION",
     "WIDE_STARTS",
     "WIDE_TRANSLATION",
+    "KinematicPrior",
     "TrackedMove",
     "fuse_tracked",
     "hand_from_tracked",
@@ -52,12 +59,38 @@ WIDE_ROTATION = math.radians(8.0)
 
 
 @dataclass(frozen=True)
+class KinematicPrior:
+    """How far the kinematic object pose, corrected by the last registration, may be off at a frame:
+    standard deviations (per axis) of ``translation`` m + ``translation_per_rad`` m per radian of joint
+    motion since that registration (the Euclidean norm over all joints), and the same for the rotation
+    (rad). The defaults suit the simulated WAM's realistic rig (``Realism.realistic``: joint offsets of
+    0.0185 rad per joint move the hand's error by ~2-3 cm and ~3° per radian of motion; reading jitter
+    of 0.5 mrad is ~1 mm at the object); a real robot sets them from its calibration."""
+
+    translation: float = 0.0015
+    translation_per_rad: float = 0.025
+    rotation: float = 0.0015
+    rotation_per_rad: float = 0.05
+
+    def sigmas(self, joint_motion) -> np.ndarray:
+        """(N, 2) standard deviations (m, rad) after ``joint_motion`` (N,) rad of motion."""
+        m = np.asarray(joint_motion, np.float64)
+        return np.stack(
+            [self.translation + self.translation_per_rad * m, self.rotation + self.rotation_per_rad * m], -1
+        )
+
+
+DEFAULT_PRIOR = KinematicPrior()
+
+
+@dataclass(frozen=True)
 class TrackedMove:
     """A move fused with tracking: the model after it, every frame's estimated ``T_obj_cams`` (N, 4, 4)
     float64 (the corrected prior where registration failed), which frames were ``fused`` (N,) bool,
     ``registered`` (N,) bool (converged) and ``dead_reckoned`` (N,) bool (fused at the corrected prior), the
-    registrations' ``residual`` (N,) m (nan where none ran), and whether the scan is ``anchored`` (some
-    registration has converged) after it."""
+    registrations' ``residual`` (N,) m (nan where none ran), whether the scan is ``anchored`` (some
+    registration has converged) after it, and ``q_registered``, the joints of the last registered frame
+    (None if none registered)."""
 
     volume: Volume
     T_obj_cams: np.ndarray
@@ -66,6 +99,7 @@ class TrackedMove:
     dead_reckoned: np.ndarray
     residual: np.ndarray
     anchored: bool
+    q_registered: np.ndarray | None = None
 
 
 def model_field(volume: Volume):
@@ -83,11 +117,18 @@ def _chunk(n: int, start: int) -> np.ndarray:
     return np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
 
 
-def _register_chunk(field, cap: Capture, priors, idx, sensor, robot, config):
-    """Registrations of frames ``idx`` from ``priors`` (their hand occluder placed by the prior)."""
+def _register_chunk(field, cap: Capture, priors, idx, sensor, robot, config, prior_sigma):
+    """Registrations of frames ``idx`` from ``priors`` (their hand occluder placed by the prior), each with
+    its prior's spread ``prior_sigma`` (len(idx), 2)."""
     occluders = posed_manipulator(robot, np.asarray(cap.q, np.float32)[idx], _obj_worlds(priors, cap, idx))
     regs = register_frames(
-        field, np.asarray(cap.depths, np.float32)[idx], priors[idx].astype(np.float32), sensor, occluders, config=config
+        field,
+        np.asarray(cap.depths, np.float32)[idx],
+        priors[idx].astype(np.float32),
+        sensor,
+        occluders,
+        config=config,
+        prior_sigma=prior_sigma,
     )
     return jax.device_get(regs)
 
@@ -124,18 +165,24 @@ def fuse_tracked(
     wide: bool,
     seed: int = 0,
     config: TrackingConfig = DEFAULT_TRACKING,
+    prior: KinematicPrior = DEFAULT_PRIOR,
+    q_registered=None,
     timings: dict | None = None,
 ) -> TrackedMove:
     """Register and fuse every frame of ``cap`` (see the module docstring). ``empty_model``: nothing has
     been fused yet (the first frame is fused at its prior); ``anchored``: a registration has converged
-    before (else frames that fail are fused at their priors); ``wide``: the first frame follows a grasp.
-    Seconds go to ``timings`` ("tracking": the model's field and the registrations; "integration")."""
+    before (else frames that fail are fused at their priors); ``wide``: the first frame follows a grasp;
+    ``q_registered``: the joints of the last registered frame before this move (the kinematic prior's
+    spread grows with the motion from there; None: from the move's first frame). Seconds go to
+    ``timings`` ("tracking": the model's field and the registrations; "integration")."""
     clock = Clock(timings)
     n = len(cap.times)
     priors = np.asarray(cap.T_obj_cams, np.float64).copy()
     estimates, fused, residual = priors.copy(), np.zeros(n, bool), np.full(n, np.nan)
     registered, dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
     correction = np.eye(4)
+    q = np.asarray(cap.q, np.float64)
+    q_anchor = q[0] if q_registered is None else np.asarray(q_registered, np.float64)
 
     def fuse(idx):
         with clock("integration"):
@@ -162,6 +209,7 @@ def fuse_tracked(
             estimates[0] = np.asarray(reg.T_obj_cam, np.float64)
             correction = estimates[0] @ np.linalg.inv(priors[0])
             registered[0] = anchored = True
+            q_anchor = q[0]
         else:
             dead_reckoned[0] = not anchored or int(reg.inliers) < config.min_inliers
         if registered[0] or dead_reckoned[0]:
@@ -171,8 +219,9 @@ def fuse_tracked(
     for first in range(start, n, FRAME_BATCH):
         idx = _chunk(n, first)
         corrected = correction @ priors
+        sigma = prior.sigmas(np.linalg.norm(q[idx] - q_anchor, axis=1))
         with clock("tracking"):
-            regs = _register_chunk(model_field(volume), cap, corrected, idx, sensor, robot, config)
+            regs = _register_chunk(model_field(volume), cap, corrected, idx, sensor, robot, config, sigma)
         keep = []
         for j, k in enumerate(idx[: min(FRAME_BATCH, n - first)]):
             ok = bool(regs.converged[j])
@@ -181,6 +230,7 @@ def fuse_tracked(
             if ok:
                 correction = estimates[k] @ np.linalg.inv(priors[k])
                 registered[k] = True
+                q_anchor = q[k]
             else:
                 dead_reckoned[k] = not (anchored or registered.any()) or int(regs.inliers[j]) < config.min_inliers
             if ok or dead_reckoned[k]:
@@ -189,7 +239,9 @@ def fuse_tracked(
         if keep:
             volume = fuse(np.asarray(keep))
             fused[keep] = True
-    return TrackedMove(volume, estimates, fused, registered, dead_reckoned, residual, anchored)
+    last = np.flatnonzero(registered)
+    q_last = q[int(last[-1])] if len(last) else (None if q_registered is None else np.asarray(q_registered))
+    return TrackedMove(volume, estimates, fused, registered, dead_reckoned, residual, anchored, q_last)
 
 
 def hand_from_tracked(cap: Capture, move: TrackedMove) -> np.ndarray | None:

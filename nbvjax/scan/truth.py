@@ -40,9 +40,16 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PoseErrors:
-    """Per fused frame: camera position error ``translation_mm`` and orientation error ``rotation_deg`` of
-    the estimated against the true T_obj_cam (both in the model's frame), and the error of the hand the
-    occluder was placed from, ``hand_mm`` (its position in the model's frame)."""
+    """Per fused frame, the error E = T_obj_cam(estimated) inv(T_obj_cam(true)) (both in the model's frame):
+    E is the object-frame motion that puts the frame's true surface where the estimate fuses it.
+    ``translation_mm`` is how far E moves the true object's centre (its bounding-box centre), and
+    ``rotation_deg`` its angle; ``hand_mm`` is the error of the hand the occluder was placed from (its
+    position in the model's frame).
+
+    Why at the object's centre and not at the camera: the camera's own position error is the rotation
+    error times the ~0.7 m stand-off plus the translation, which overstates by an order of magnitude how
+    far the fused surface is displaced (a 0.1 degree turn about the object moves the camera 1.2 mm but
+    the surface 0.2 mm at 10 cm from the centre)."""
 
     translation_mm: np.ndarray
     rotation_deg: np.ndarray
@@ -91,9 +98,10 @@ class FrameTruthLog:
         T = self.T_mesh_cam[int(first_id)] @ np.linalg.inv(np.asarray(T_model_cam_first, np.float64))
         return np.eye(4) if np.allclose(T, np.eye(4), atol=IDENTITY_ATOL) else T
 
-    def errors(self, ids, T_model_cam, T_mesh_model) -> PoseErrors:
+    def errors(self, ids, T_model_cam, T_mesh_model, center_mesh=(0.0, 0.0, 0.0)) -> PoseErrors:
         """Errors of the estimates ``T_model_cam`` (N, 4, 4) of frames ``ids`` (N,), the model's frame being
-        ``T_mesh_model`` in the mesh's (:meth:`model_to_mesh`)."""
+        ``T_mesh_model`` in the mesh's (:meth:`model_to_mesh`); ``center_mesh`` (3,) the object's centre in
+        the mesh frame (m)."""
         ids = np.asarray(ids, np.int64).reshape(-1)
         est = np.asarray(T_model_cam, np.float64).reshape(-1, 4, 4)
         if len(ids) == 0:
@@ -103,8 +111,10 @@ class FrameTruthLog:
         true_cam = T_model_mesh @ np.stack([self.T_mesh_cam[i] for i in ids])
         true_hand = T_model_mesh @ np.stack([self.T_mesh_hand[i] for i in ids])
         est_hand = est @ np.stack([self.T_cam_hand_believed[i] for i in ids])
-        translation = 1000.0 * np.linalg.norm(est[:, :3, 3] - true_cam[:, :3, 3], axis=1)
-        rotation = rotation_angle_deg(np.swapaxes(est[:, :3, :3], 1, 2) @ true_cam[:, :3, :3])
+        E = est @ np.linalg.inv(true_cam)
+        c = T_model_mesh[:3, :3] @ np.asarray(center_mesh, np.float64) + T_model_mesh[:3, 3]
+        translation = 1000.0 * np.linalg.norm(E[:, :3, :3] @ c + E[:, :3, 3] - c, axis=1)
+        rotation = rotation_angle_deg(E[:, :3, :3])
         hand = 1000.0 * np.linalg.norm(est_hand[:, :3, 3] - true_hand[:, :3, 3], axis=1)
         return PoseErrors(translation, rotation, hand)
 

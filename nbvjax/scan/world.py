@@ -314,7 +314,8 @@ class SimWorld:
 
     def pose_errors(self, frame_ids, T_obj_cams, first_frame) -> PoseErrors:
         """Errors of the fused frames' estimated poses (``nbvjax.scan.truth``)."""
-        return self.frames.errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame))
+        center = np.asarray(self.mesh.bounds, np.float64).mean(axis=0)
+        return self.frames.errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame), center)
 
     # --- the simulator's own checkpoint -----------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:

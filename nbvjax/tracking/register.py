@@ -102,18 +102,32 @@ def _predict_jit(sf, T_guess, sensor, occluder, config):
 
 
 @eqx.filter_jit
-def _align_jit(sf, maps, depth, T_start, sensor, occluder, config):
-    return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T_start, config)
+def _align_jit(sf, maps, depth, T_start, sensor, occluder, config, prior_sigma):
+    return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T_start, config, prior_sigma)
 
 
 @eqx.filter_jit
-def _register_frames_jit(sf, depths, T_guesses, sensor, occluders, config):
+def _register_frames_jit(sf, depths, T_guesses, sensor, occluders, config, prior_sigmas):
     maps = predict_model(sf, T_guesses, sensor.intrinsics, occluders, config, _near(sensor))  # all rays at once
 
-    def one(maps, depth, T, occluder):
-        return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T, config)
+    def one(maps, depth, T, occluder, prior_sigma):
+        return align(_scene(sf, maps, sensor, occluder), _levels(depth, sensor, config), T, config, prior_sigma)
 
-    return jax.vmap(one)(maps, depths, T_guesses, occluders)
+    return jax.vmap(one)(maps, depths, T_guesses, occluders, prior_sigmas)
+
+
+def _check_prior(prior_sigma, n: int | None):
+    """``prior_sigma`` as a float32 (2,) (``n`` None) or (n, 2) array of positive (m, rad), or None."""
+    if prior_sigma is None:
+        return None
+    shape = (2,) if n is None else (n, 2)
+    a = np.asarray(prior_sigma, np.float64)
+    per_frame = "" if n is None else f" or one such pair per frame ({n}, 2)"
+    require(
+        a.shape in ((2,), shape), f"prior_sigma must be (translation m, rotation rad){per_frame}, got shape {a.shape}"
+    )
+    require(bool(np.all(np.isfinite(a) & (a > 0))), f"prior_sigma must be positive and finite, got {a.tolist()}")
+    return jnp.asarray(np.broadcast_to(a, shape), jnp.float32)
 
 
 @eqx.filter_jit
@@ -136,6 +150,7 @@ def register_frame(
     occluder: Occluder | None = None,
     *,
     config: TrackingConfig = DEFAULT_TRACKING,
+    prior_sigma=None,
 ) -> Registration:
     """Register one depth frame to the model (frame-to-model projective point-to-plane ICP).
 
@@ -148,6 +163,10 @@ def register_frame(
         sensor: the depth sensor (intrinsics, range limits, axial noise for the weights).
         occluder: the hand (and arm) in the object frame, or None; its pixels are excluded.
         config: the tracker's options (static under jit: one compilation per config).
+        prior_sigma: None, or (translation m, rotation rad): standard deviations of a Gaussian prior
+            centred on the guess (the motion of the inliers' centroid and the rotation, per axis), as a
+            robot's kinematics give it. The estimate is then the maximum a posteriori pose: what the
+            data cannot see keeps the guess, and conditioning no longer decides ``converged``.
 
     Returns:
         A :class:`Registration` with ``T_obj_cam`` (4, 4) float32; check ``converged`` before fusing.
@@ -155,8 +174,9 @@ def register_frame(
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
     T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
+    prior = _check_prior(prior_sigma, None)
     maps = _predict(field, T, sensor, occluder, config)
-    return _align_jit(field, maps, depth, T, sensor, occluder, config)
+    return _align_jit(field, maps, depth, T, sensor, occluder, config, prior)
 
 
 def register_frames(
@@ -167,9 +187,11 @@ def register_frames(
     occluders: Occluder | None = None,
     *,
     config: TrackingConfig = DEFAULT_TRACKING,
+    prior_sigma=None,
 ) -> Registration:
     """Register N frames at once, each from its own guess, all against the same model; ``occluders``
-    has a leading axis of N (one per frame), as ``nbvjax.volume.integrate_frames`` takes it. Returns a
+    has a leading axis of N (one per frame), as ``nbvjax.volume.integrate_frames`` takes it;
+    ``prior_sigma`` as in :func:`register_frame`, one pair for all frames or (N, 2). Returns a
     :class:`Registration` with a leading axis of N."""
     _check_common(field, sensor, occluders, config)
     depths = _check_depth(depths, sensor, "depths", batched=True)
@@ -182,7 +204,8 @@ def register_frames(
     if occluders is not None:
         lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluders)}
         require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
-    return _register_frames_jit(field, depths, _f32(T), sensor, occluders, config)
+    prior = _check_prior(prior_sigma, n)
+    return _register_frames_jit(field, depths, _f32(T), sensor, occluders, config, prior)
 
 
 def perturbed_starts(

@@ -16,6 +16,12 @@ residual unchanged (in-plane slides and spins of a plane, rotations of a sphere)
 size. The step solves the damped (Levenberg) normal equations, is shortened so that it moves the inliers
 by at most g (the pairs hold only that far), and is applied as T <- Delta T with Delta in SE(3).
 
+An optional Gaussian prior (``Prior``: the start pose as its mean, standard deviations for the motion of
+the centroid c and for the rotation) adds its precision to the normal matrix and its pull to the right-hand
+side, so that the estimate is the maximum a posteriori pose: directions the data cannot see (the in-plane
+slides of a face seen alone) keep the prior instead of drifting. The data term is on the scale of
+1/sigma^2 (with variance weighting; else the prior is scaled by the inliers' mean sigma^2 to match).
+
 Frames: object frame for x, p, n, c; OpenCV camera frame for q. Units: metres, radians.
 """
 
@@ -35,7 +41,7 @@ from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples
 from nbvjax.tracking.model import ModelMaps, lookup
 
-__all__ = ["Pairs", "align", "pairs", "step"]
+__all__ = ["Pairs", "Prior", "align", "condition_number", "gauss_newton_level", "pairs", "step"]
 
 
 class Pairs(NamedTuple):
@@ -51,6 +57,17 @@ class Pairs(NamedTuple):
     weight: Float[Array, " n"]
     inlier: Bool[Array, " n"]
     considered: Bool[Array, " n"]
+    variance: Float[Array, " n"]
+
+
+class Prior(NamedTuple):
+    """A Gaussian prior on the estimate: the object-frame motion from ``T_mean`` moves the inliers' centroid
+    by a translation of standard deviation ``translation_sigma`` (m, per axis) and turns it by a rotation
+    of standard deviation ``rotation_sigma`` (rad, per axis)."""
+
+    T_mean: jaxlie.SE3
+    translation_sigma: Float[Array, ""]
+    rotation_sigma: Float[Array, ""]
 
 
 class Scene(NamedTuple):
@@ -93,7 +110,9 @@ def pairs(scene: Scene, samples: Samples, T: jaxlie.SE3, gate: float, config: Tr
     huber = jnp.where(e <= config.huber, 1.0, config.huber / jnp.maximum(e, 1e-30))
     weight = huber / samples.sigma**2 if config.variance_weighting else huber
     weight = jnp.where(inlier, weight, 0.0)
-    return Pairs(jnp.stack(x), jnp.stack(n), jnp.where(inlier, r, 0.0), huber, weight, inlier, considered)
+    return Pairs(
+        jnp.stack(x), jnp.stack(n), jnp.where(inlier, r, 0.0), huber, weight, inlier, considered, samples.sigma**2
+    )
 
 
 def normal_equations(pr: Pairs):
@@ -112,11 +131,32 @@ def normal_equations(pr: Pairs):
     return Jw @ J.T, -(Jw @ pr.residual), c, L
 
 
-def step(pr: Pairs, gate: float, config: TrackingConfig):
+def prior_terms(pr: Pairs, T: jaxlie.SE3, prior: Prior, c, L, config: TrackingConfig):
+    """The prior's precision P (6x6 diagonal) and pull -P xi in the scaled coordinates of
+    ``normal_equations`` (translation of the centroid ``c``, rotation times ``L``), at the estimate ``T``."""
+    D = T @ prior.T_mean.inverse()  # the object-frame motion from the prior's mean
+    R = D.rotation()
+    xi = jnp.concatenate([R @ c + D.translation() - c, L * R.log()])
+    if config.variance_weighting:
+        scale = 1.0
+    else:  # the data term is sum(huber r^2): bring the prior to the same scale (multiply by sigma^2)
+        scale = jnp.sum(jnp.where(pr.inlier, pr.variance, 0.0)) / jnp.maximum(jnp.sum(pr.inlier), 1)
+    p_t = scale / prior.translation_sigma**2
+    p_r = scale / (prior.rotation_sigma * L) ** 2
+    P = jnp.diag(jnp.stack([p_t, p_t, p_t, p_r, p_r, p_r]))
+    return P, -(P @ xi)
+
+
+def step(pr: Pairs, gate: float, config: TrackingConfig, T: jaxlie.SE3 | None = None, prior: Prior | None = None):
     """The damped Gauss-Newton increment as an SE(3) motion of the object frame, and its translation (m)
     and rotation (rad) sizes. The pairs hold only within the distance gate, so a step that would move
-    the inliers farther than ``gate`` (at their RMS radius) is shortened to that length."""
+    the inliers farther than ``gate`` (at their RMS radius) is shortened to that length. With a ``prior``
+    (and the current estimate ``T``) the increment is the maximum a posteriori one."""
     A, b, c, L = normal_equations(pr)
+    if prior is not None:
+        assert T is not None, "step: a prior needs the current estimate T"
+        P, pull = prior_terms(pr, T, prior, c, L, config)
+        A, b = A + P, b + pull
     lam = config.damping * jnp.max(jnp.diag(A)) + 1e-30
     xi = jnp.linalg.solve(A + lam * jnp.eye(6, dtype=A.dtype), b)
     xi = jnp.where(jnp.all(jnp.isfinite(xi)), xi, 0.0)
@@ -130,34 +170,53 @@ def step(pr: Pairs, gate: float, config: TrackingConfig):
     return delta, jnp.linalg.norm(v), jnp.linalg.norm(w)
 
 
-def _level(scene: Scene, samples: Samples, T: jaxlie.SE3, level: int, config: TrackingConfig):
+def _level(scene: Scene, samples: Samples, T: jaxlie.SE3, level: int, config: TrackingConfig, prior: Prior | None):
     """Run one level's Gauss-Newton loop; returns the estimate, steps taken and whether it converged."""
     gate = config.max_distance[level]
+    return gauss_newton_level(
+        lambda T: pairs(scene, samples, T, gate, config), T, gate, config.iterations[level], config, prior
+    )
+
+
+def gauss_newton_level(associate, T: jaxlie.SE3, gate: float, iterations: int, config: TrackingConfig, prior):
+    """At most ``iterations`` damped Gauss-Newton steps from ``T``, the pairs at each estimate given by
+    ``associate(T) -> Pairs``, stopping once a step is below tolerance; returns (estimate, steps, whether
+    the last step was below tolerance)."""
 
     def cond(state):
         _, k, done = state
-        return (k < config.iterations[level]) & ~done
+        return (k < iterations) & ~done
 
     def body(state):
         T, k, _ = state
-        delta, dt, dr = step(pairs(scene, samples, T, gate, config), gate, config)
+        delta, dt, dr = step(associate(T), gate, config, T, prior)
         done = (dt < config.translation_tol) & (dr < config.rotation_tol)
         return delta @ T, k + 1, done
 
     return jax.lax.while_loop(cond, body, (T, jnp.int32(0), jnp.bool_(False)))
 
 
-def _condition(A):
+def condition_number(A):
+    """Smallest / largest eigenvalue of the symmetric 6x6 ``A`` (0 when it vanishes)."""
     eig = jnp.linalg.eigvalsh(A)
     return jnp.where(eig[-1] > 0, jnp.maximum(eig[0], 0.0) / jnp.where(eig[-1] > 0, eig[-1], 1.0), 0.0)
 
 
-def align(scene: Scene, levels: tuple[Samples, ...], T_start: jaxlie.SE3, config: TrackingConfig) -> Registration:
+def align(
+    scene: Scene,
+    levels: tuple[Samples, ...],
+    T_start: jaxlie.SE3,
+    config: TrackingConfig,
+    prior_sigma: Float[Array, " 2"] | None = None,
+) -> Registration:
     """Coarse-to-fine registration of measured samples (one ``Samples`` per level) from ``T_start``,
-    with the statistics of the returned pose (jit-side; one frame, one start)."""
+    with the statistics of the returned pose (jit-side; one frame, one start). ``prior_sigma`` (m, rad):
+    a Gaussian prior centred on ``T_start`` (``Prior``); the conditioning then does not decide
+    convergence, since what the data cannot see keeps the prior."""
+    prior = None if prior_sigma is None else Prior(T_start, prior_sigma[0], prior_sigma[1])
     T, total, done = T_start, jnp.int32(0), jnp.bool_(False)
     for level, samples in enumerate(levels):
-        T, k, done = _level(scene, samples, T, level, config)
+        T, k, done = _level(scene, samples, T, level, config, prior)
         total = total + k
     final = pairs(scene, levels[-1], T, config.max_distance[-1], config)
     A = normal_equations(final)[0]
@@ -166,10 +225,10 @@ def align(scene: Scene, levels: tuple[Samples, ...], T_start: jaxlie.SE3, config
     hw = jnp.where(final.inlier, final.huber, 0.0)
     residual = jnp.sqrt(jnp.sum(hw * final.residual**2) / jnp.maximum(jnp.sum(hw), 1e-30))
     fraction = inliers / jnp.maximum(considered, 1)
-    condition = _condition(A)
+    condition = condition_number(A)
     converged = (
         done
-        & (condition >= config.min_condition)
+        & ((condition >= config.min_condition) | (prior is not None))
         & (fraction >= config.min_inlier_fraction)
         & (inliers >= config.min_inliers)
         & (inliers > 0)
