@@ -32,7 +32,7 @@ from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples, sample_depth
 from nbvjax.tracking.solve import Pairs, Prior, condition_number, gauss_newton_level, normal_equations
 
-__all__ = ["DEFAULT_HAND_TRACKING", "hand_pairs", "register_to_hand"]
+__all__ = ["DEFAULT_HAND_TRACKING", "HAND_SAMPLES", "hand_pairs", "nearest_samples", "register_to_hand"]
 
 DEFAULT_HAND_TRACKING = TrackingConfig(
     strides=(4, 4, 2),
@@ -68,11 +68,28 @@ def hand_pairs(occluder: Occluder, samples: Samples, T: jaxlie.SE3, gate: float,
     return Pairs(x, g, jnp.where(inlier, sdf, 0.0), huber, weight, inlier, considered, samples.sigma**2)
 
 
+HAND_SAMPLES = 2048
+"""Per level, the solve keeps the valid samples nearest the hand at the start (by |sdf|), at most this
+many: the hand covers a few per cent of the frame, so the rest would only be gated away each step."""
+
+
+def nearest_samples(occluder: Occluder, samples: Samples, T: jaxlie.SE3, count: int) -> Samples:
+    """The ``count`` valid samples nearest the hand at the estimate ``T`` (invalid ones fill up the rest)."""
+    if samples.valid.shape[0] <= count:
+        return samples
+    x = T.rotation().as_matrix() @ samples.points + T.translation()[:, None]
+    far = jnp.where(samples.valid, jnp.abs(occluder.signed_distance(x.T)), jnp.inf)
+    _, keep = jax.lax.top_k(-far, count)
+    return Samples(samples.points[:, keep], samples.normals[:, keep], samples.sigma[keep], samples.valid[keep])
+
+
 def _align_to_hand(occluder, levels, T_start, config: TrackingConfig, prior_sigma) -> Registration:
     prior = None if prior_sigma is None else Prior(T_start, prior_sigma[0], prior_sigma[1])
     T, total, done = T_start, jnp.int32(0), jnp.bool_(False)
     for level, samples in enumerate(levels):
         gate = config.max_distance[level]
+        samples = nearest_samples(occluder, samples, T, HAND_SAMPLES)
+        levels = levels[:level] + (samples,) + levels[level + 1 :]
         T, k, done = gauss_newton_level(
             lambda T, s=samples, g=gate: hand_pairs(occluder, s, T, g, config),
             T,
