@@ -11,18 +11,25 @@ whether it converged; a frame that did not converge should not be fused.
 
 * :func:`register_frame`: one frame from one guess;
 * :func:`register_frames`: N frames, each from its own guess, in one batch;
-* :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best by residual.
+* :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best by residual;
+* :func:`register_to_hand`: N frames registered to the robot's own hand (its known primitives), which
+  stays in view when the object shows sides the model has not seen.
+
+``register_frame`` and ``register_frames`` take an optional ``prior_sigma``: a Gaussian prior on the
+guess (as a robot's kinematics give it), which makes the estimate the maximum a posteriori pose.
 
 Frames: ``T_obj_cam`` maps OpenCV camera-frame points (x right, y down, z forward) to the object frame,
 the volume's. Units: metres, radians; depth images in metres, 0 = invalid.
 """
 
 from nbvjax.tracking.config import DEFAULT_TRACKING, Registration, TrackingConfig
+from nbvjax.tracking.hand import DEFAULT_HAND_TRACKING, register_to_hand
 from nbvjax.tracking.measure import Samples, sample_depth
 from nbvjax.tracking.model import ModelMaps, lookup, predict_model
 from nbvjax.tracking.register import perturbed_starts, register_frame, register_frames, register_wide
 
 __all__ = [
+    "DEFAULT_HAND_TRACKING",
     "DEFAULT_TRACKING",
     "ModelMaps",
     "Registration",
@@ -33,6 +40,7 @@ __all__ = [
     "predict_model",
     "register_frame",
     "register_frames",
+    "register_to_hand",
     "register_wide",
     "sample_depth",
 ]
