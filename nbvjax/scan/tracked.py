@@ -153,6 +153,38 @@ def _register_first_wide(field, cap: Capture, priors, sensor, robot, config, see
     return jax.device_get(reg)
 
 
+class _Track:
+    """The per-frame bookkeeping of one move: estimates (the priors until registered), what was fused,
+    registered or dead-reckoned, residuals, the carried correction and the joints of the last registration."""
+
+    def __init__(self, cap: Capture, q_registered):
+        n = len(cap.times)
+        self.priors = np.asarray(cap.T_obj_cams, np.float64).copy()
+        self.estimates, self.fused, self.residual = self.priors.copy(), np.zeros(n, bool), np.full(n, np.nan)
+        self.registered, self.dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
+        self.correction = np.eye(4)
+        self.q = np.asarray(cap.q, np.float64)
+        self.q_anchor = self.q[0] if q_registered is None else np.asarray(q_registered, np.float64)
+
+    def corrected(self) -> np.ndarray:
+        """Every frame's prior corrected by the last registration (N, 4, 4)."""
+        return self.correction @ self.priors
+
+    def record(self, k: int, T_obj_cam, converged: bool, inliers: int, residual: float, *, anchored: bool, config):
+        """Take frame ``k``'s registration; returns whether the frame is to be fused (registered, or dead
+        reckoned: too little model to register to, or no registration has ever converged)."""
+        self.residual[k] = residual
+        if converged:
+            self.estimates[k] = np.asarray(T_obj_cam, np.float64)
+            self.correction = self.estimates[k] @ np.linalg.inv(self.priors[k])
+            self.registered[k] = True
+            self.q_anchor = self.q[k]
+        else:
+            self.estimates[k] = self.corrected()[k]
+            self.dead_reckoned[k] = not (anchored or self.registered.any()) or inliers < config.min_inliers
+        return bool(self.registered[k] or self.dead_reckoned[k])
+
+
 def fuse_tracked(
     volume: Volume,
     cap: Capture,
@@ -177,71 +209,52 @@ def fuse_tracked(
     ``timings`` ("tracking": the model's field and the registrations; "integration")."""
     clock = Clock(timings)
     n = len(cap.times)
-    priors = np.asarray(cap.T_obj_cams, np.float64).copy()
-    estimates, fused, residual = priors.copy(), np.zeros(n, bool), np.full(n, np.nan)
-    registered, dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
-    correction = np.eye(4)
-    q = np.asarray(cap.q, np.float64)
-    q_anchor = q[0] if q_registered is None else np.asarray(q_registered, np.float64)
+    track = _Track(cap, q_registered)
 
     def fuse(idx):
+        track.fused[idx] = True
         with clock("integration"):
+            T = track.estimates
             return integrate_padded(
-                volume,
-                cap.depths[idx],
-                estimates[idx],
-                sensor,
-                robot,
-                cap.q[idx],
-                _obj_worlds(estimates, cap, idx),
-                thin_walls,
+                volume, cap.depths[idx], T[idx], sensor, robot, cap.q[idx], _obj_worlds(T, cap, idx), thin_walls
             )
 
-    start = 0
+    start = 0 if not (empty_model or wide) else 1
     if empty_model:
         volume = fuse(np.arange(1))
-        fused[0], start = True, 1
     elif wide:
         with clock("tracking"):
-            reg = _register_first_wide(model_field(volume), cap, priors, sensor, robot, config, seed)
-        residual[0] = float(reg.residual)
-        if bool(reg.converged):
-            estimates[0] = np.asarray(reg.T_obj_cam, np.float64)
-            correction = estimates[0] @ np.linalg.inv(priors[0])
-            registered[0] = anchored = True
-            q_anchor = q[0]
-        else:
-            dead_reckoned[0] = not anchored or int(reg.inliers) < config.min_inliers
-        if registered[0] or dead_reckoned[0]:
+            reg = _register_first_wide(model_field(volume), cap, track.priors, sensor, robot, config, seed)
+        ok = bool(reg.converged)
+        if track.record(0, reg.T_obj_cam, ok, int(reg.inliers), float(reg.residual), anchored=anchored, config=config):
             volume = fuse(np.arange(1))
-            fused[0] = True
-        start = 1
+        anchored = anchored or ok
     for first in range(start, n, FRAME_BATCH):
         idx = _chunk(n, first)
-        corrected = correction @ priors
-        sigma = prior.sigmas(np.linalg.norm(q[idx] - q_anchor, axis=1))
+        sigma = prior.sigmas(np.linalg.norm(track.q[idx] - track.q_anchor, axis=1))
         with clock("tracking"):
-            regs = _register_chunk(model_field(volume), cap, corrected, idx, sensor, robot, config, sigma)
-        keep = []
-        for j, k in enumerate(idx[: min(FRAME_BATCH, n - first)]):
-            ok = bool(regs.converged[j])
-            estimates[k] = np.asarray(regs.T_obj_cam[j], np.float64) if ok else corrected[k]
-            residual[k] = float(regs.residual[j])
-            if ok:
-                correction = estimates[k] @ np.linalg.inv(priors[k])
-                registered[k] = True
-                q_anchor = q[k]
-            else:
-                dead_reckoned[k] = not (anchored or registered.any()) or int(regs.inliers[j]) < config.min_inliers
-            if ok or dead_reckoned[k]:
-                keep.append(int(k))
-        anchored = anchored or bool(registered.any())
+            regs = _register_chunk(model_field(volume), cap, track.corrected(), idx, sensor, robot, config, sigma)
+        keep = [
+            int(k)
+            for j, k in enumerate(idx[: min(FRAME_BATCH, n - first)])
+            if track.record(
+                int(k),
+                regs.T_obj_cam[j],
+                bool(regs.converged[j]),
+                int(regs.inliers[j]),
+                float(regs.residual[j]),
+                anchored=anchored,
+                config=config,
+            )
+        ]
+        anchored = anchored or bool(track.registered.any())
         if keep:
             volume = fuse(np.asarray(keep))
-            fused[keep] = True
-    last = np.flatnonzero(registered)
-    q_last = q[int(last[-1])] if len(last) else (None if q_registered is None else np.asarray(q_registered))
-    return TrackedMove(volume, estimates, fused, registered, dead_reckoned, residual, anchored, q_last)
+    last = np.flatnonzero(track.registered)
+    q_last = track.q[int(last[-1])] if len(last) else (None if q_registered is None else np.asarray(q_registered))
+    return TrackedMove(
+        volume, track.estimates, track.fused, track.registered, track.dead_reckoned, track.residual, anchored, q_last
+    )
 
 
 def hand_from_tracked(cap: Capture, move: TrackedMove) -> np.ndarray | None:
