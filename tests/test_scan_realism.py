@@ -185,3 +185,23 @@ def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
     assert 1e-4 < moved < 0.05  # back where it was taken, give or take slip and settling
     np.testing.assert_allclose(real.T_world_obj_rest[2, 3], before[2, 3])  # still standing on the table
     np.testing.assert_allclose(real.T_world_obj_rest[2, :3], before[2, :3], atol=1e-12)  # upright
+
+
+@pytest.mark.slow
+def test_tracking_on_the_ideal_rig_keeps_the_exact_poses():
+    """The tracked fusion end to end (chunks, hand occluders, kinematic prior, bookkeeping) on the rig whose
+    kinematic poses are exact: the frames are fused, most of them registered, and registration moves the
+    estimates no farther from the truth than its own accuracy (the truth log answers)."""
+    from nbvjax.scan import Scanner
+
+    cfg = ScanConfig(tracking=True, max_grasps=1, max_views=2, grid=64, n_directions=16, n_rolls=1, rate_hz=4.0)
+    scanner = Scanner("pill_bottle", cfg)
+    state = scanner.run()
+    ids, poses = state.fused_frames()
+    assert len(ids) >= 4
+    rejected = sum(v.frames_rejected for v in state.views)
+    unregistered = sum(v.frames_unregistered for v in state.views)
+    assert rejected + unregistered <= len(ids) // 2, (rejected, unregistered, len(ids))
+    errors = scanner.world.pose_errors(ids, poses, state.first_fused_frame())
+    assert np.median(errors.translation_mm) < 2.0 and np.max(errors.translation_mm) < 6.0, errors.translation_mm
+    assert np.median(errors.rotation_deg) < 0.5, errors.rotation_deg
