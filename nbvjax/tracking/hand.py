@@ -30,7 +30,7 @@ from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples, sample_depth
-from nbvjax.tracking.solve import Pairs, Prior, condition_number, gauss_newton_level, normal_equations
+from nbvjax.tracking.solve import Pairs, Prior, gauss_newton_level, summarize
 
 __all__ = ["DEFAULT_HAND_TRACKING", "HAND_SAMPLES", "hand_pairs", "nearest_samples", "register_to_hand"]
 
@@ -100,21 +100,7 @@ def _align_to_hand(occluder, levels, T_start, config: TrackingConfig, prior_sigm
         )
         total = total + k
     final = hand_pairs(occluder, levels[-1], T, config.max_distance[-1], config)
-    inliers = jnp.sum(final.inlier, dtype=jnp.int32)
-    hw = jnp.where(final.inlier, final.huber, 0.0)
-    residual = jnp.sqrt(jnp.sum(hw * final.residual**2) / jnp.maximum(jnp.sum(hw), 1e-30))
-    condition = condition_number(normal_equations(final)[0])
-    fraction = inliers / jnp.maximum(jnp.sum(final.considered, dtype=jnp.int32), 1)
-    converged = done & (inliers >= config.min_inliers) & (condition >= config.min_condition)
-    return Registration(
-        T_obj_cam=T.as_matrix(),
-        residual=jnp.where(inliers > 0, residual, jnp.inf),
-        inlier_fraction=fraction.astype(jnp.float32),
-        inliers=inliers,
-        condition=condition,
-        iterations=total,
-        converged=converged,
-    )
+    return summarize(final, T, total, done, config, condition_decides=True)  # a hand seen edge-on fails
 
 
 @eqx.filter_jit

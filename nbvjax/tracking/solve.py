@@ -41,7 +41,7 @@ from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples
 from nbvjax.tracking.model import ModelMaps, lookup
 
-__all__ = ["Pairs", "Prior", "align", "condition_number", "gauss_newton_level", "pairs", "step"]
+__all__ = ["Pairs", "Prior", "align", "condition_number", "gauss_newton_level", "pairs", "step", "summarize"]
 
 
 class Pairs(NamedTuple):
@@ -219,16 +219,24 @@ def align(
         T, k, done = _level(scene, samples, T, level, config, prior)
         total = total + k
     final = pairs(scene, levels[-1], T, config.max_distance[-1], config)
-    A = normal_equations(final)[0]
+    return summarize(final, T, total, done, config, condition_decides=prior is None)
+
+
+def summarize(
+    final: Pairs, T: jaxlie.SE3, iterations, done, config: TrackingConfig, *, condition_decides: bool
+) -> Registration:
+    """The :class:`Registration` of the estimate ``T`` from its pairs ``final`` at the finest level:
+    converged when the last step was below tolerance (``done``), with enough inliers (``min_inliers``,
+    ``min_inlier_fraction``) and, if ``condition_decides``, the conditioning ``min_condition``."""
     inliers = jnp.sum(final.inlier, dtype=jnp.int32)
     considered = jnp.sum(final.considered, dtype=jnp.int32)
     hw = jnp.where(final.inlier, final.huber, 0.0)
     residual = jnp.sqrt(jnp.sum(hw * final.residual**2) / jnp.maximum(jnp.sum(hw), 1e-30))
     fraction = inliers / jnp.maximum(considered, 1)
-    condition = condition_number(A)
+    condition = condition_number(normal_equations(final)[0])
     converged = (
         done
-        & ((condition >= config.min_condition) | (prior is not None))
+        & ((condition >= config.min_condition) | (not condition_decides))
         & (fraction >= config.min_inlier_fraction)
         & (inliers >= config.min_inliers)
         & (inliers > 0)
@@ -239,6 +247,6 @@ def align(
         inlier_fraction=fraction.astype(jnp.float32),
         inliers=inliers,
         condition=condition,
-        iterations=total,
+        iterations=iterations,
         converged=converged,
     )
