@@ -111,6 +111,22 @@ def _believed_pose(rig: RobotRig, q_read, T_hand_obj_believed) -> tuple[np.ndarr
     return st.T_world_cam, st.T_world_hand, T_obj_cam
 
 
+def _what_the_robot_knows(rig: RobotRig, scene, frame, tracked, q, q_true, sensor, active, joint_error, believed, rng):
+    """One frame as the robot sees it: (depth, joint reading, T_world_cam, T_world_hand, T_obj_cam). The
+    ideal rig (``active`` None) knows the rendered frame, the path's joints and the tracker model's pose;
+    a realistic one gets the sensor artefacts, jittered readings and the nominal kinematics of them, the held
+    object placed by the grasp it believes (``believed``)."""
+    if active is None:
+        hand = scene.T_world_hand if scene.T_world_hand is not None else np.full((4, 4), np.nan)
+        return frame.depth, q, frame.T_world_cam, hand, tracked.T_obj_cam
+    depth = apply_depth_artifacts(frame.depth, sensor, active, rng)
+    q_read = joint_readings(active, q_true, rng, error=joint_error) if joint_error is not None else q
+    T_world_cam, T_world_hand, T_obj_cam = _believed_pose(rig, q_read, believed)
+    if not scene.held:
+        T_obj_cam = np.linalg.inv(scene.T_world_obj) @ T_world_cam
+    return depth, q_read, T_world_cam, T_world_hand, np.asarray(T_obj_cam, np.float32)
+
+
 def capture_trajectory(
     rig: RobotRig,
     obj,
@@ -154,22 +170,11 @@ def capture_trajectory(
         frame = render(scene, sensor, noise=noise, rng=rng)
         frames.append(frame)
         tracks.append(track(scene, tracker_noise, rng))
-        if active is None:
-            depths.append(frame.depth)
-            readings.append(q)
-            cams.append(frame.T_world_cam)
-            hands.append(scene.T_world_hand if scene.T_world_hand is not None else np.full((4, 4), np.nan))
-            estimates.append(tracks[-1].T_obj_cam)
-            continue
-        depths.append(apply_depth_artifacts(frame.depth, sensor_model, active, rng))
-        q_read = joint_readings(active, q_true, rng, error=joint_error) if joint_error is not None else q
-        T_world_cam, T_world_hand, T_obj_cam = _believed_pose(rig, q_read, believed_hand)
-        if not scene.held:
-            T_obj_cam = np.linalg.inv(scene.T_world_obj) @ T_world_cam
-        readings.append(q_read)
-        cams.append(T_world_cam)
-        hands.append(T_world_hand)
-        estimates.append(np.asarray(T_obj_cam, np.float32))
+        known = _what_the_robot_knows(
+            rig, scene, frame, tracks[-1], q, q_true, sensor_model, active, joint_error, believed_hand, rng
+        )
+        for out, value in zip((depths, readings, cams, hands, estimates), known):
+            out.append(value)
     occluders = stack_occluders([t.occluder for t in tracks]) if tracks[0].occluder is not None else None
     return Capture(
         times,
