@@ -21,7 +21,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jaxlie
-import numpy as np
 from jax.typing import ArrayLike
 from jaxtyping import Float
 
@@ -30,6 +29,7 @@ from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples, sample_depth
+from nbvjax.tracking.register import check_prior_sigma
 from nbvjax.tracking.solve import Pairs, Prior, gauss_newton_level, summarize
 
 __all__ = ["DEFAULT_HAND_TRACKING", "HAND_SAMPLES", "hand_pairs", "nearest_samples", "register_to_hand"]
@@ -153,11 +153,6 @@ def register_to_hand(
     )
     lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluders)}
     require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
-    prior = None
-    if prior_sigma is not None:
-        a = np.asarray(prior_sigma, np.float64)
-        require(a.shape in ((2,), (n, 2)), f"prior_sigma must be (2,) or ({n}, 2), got shape {a.shape}")
-        require(bool(np.all(np.isfinite(a) & (a > 0))), f"prior_sigma must be positive and finite, got {a.tolist()}")
-        prior = jnp.asarray(np.broadcast_to(a, (n, 2)), jnp.float32)
+    prior = check_prior_sigma(prior_sigma, n)
     T = jaxlie.SE3(jnp.asarray(T.wxyz_xyz, jnp.float32))
     return _register_to_hand_jit(occluders, depths, T, sensor, config, prior)

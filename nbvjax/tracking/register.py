@@ -29,7 +29,7 @@ from nbvjax.tracking.measure import Samples, sample_depth
 from nbvjax.tracking.model import ModelMaps, predict_model
 from nbvjax.tracking.solve import Scene, align
 
-__all__ = ["perturbed_starts", "register_frame", "register_frames", "register_wide"]
+__all__ = ["check_prior_sigma", "perturbed_starts", "register_frame", "register_frames", "register_wide"]
 
 Pose = Float[ArrayLike, "4 4"] | jaxlie.SE3
 
@@ -116,7 +116,7 @@ def _register_frames_jit(sf, depths, T_guesses, sensor, occluders, config, prior
     return jax.vmap(one)(maps, depths, T_guesses, occluders, prior_sigmas)
 
 
-def _check_prior(prior_sigma, n: int | None):
+def check_prior_sigma(prior_sigma, n: int | None):
     """``prior_sigma`` as a float32 (2,) (``n`` None) or (n, 2) array of positive (m, rad), or None."""
     if prior_sigma is None:
         return None
@@ -174,7 +174,7 @@ def register_frame(
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
     T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
-    prior = _check_prior(prior_sigma, None)
+    prior = check_prior_sigma(prior_sigma, None)
     maps = _predict(field, T, sensor, occluder, config)
     return _align_jit(field, maps, depth, T, sensor, occluder, config, prior)
 
@@ -204,7 +204,7 @@ def register_frames(
     if occluders is not None:
         lead = {leaf.shape[0] if leaf.ndim else None for leaf in jax.tree_util.tree_leaves(occluders)}
         require(lead == {n}, f"occluders must have a leading axis of {n} (one per frame), got {sorted(map(str, lead))}")
-    prior = _check_prior(prior_sigma, n)
+    prior = check_prior_sigma(prior_sigma, n)
     return _register_frames_jit(field, depths, _f32(T), sensor, occluders, config, prior)
 
 
