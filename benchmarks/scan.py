@@ -98,7 +98,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
     start = time.perf_counter()
     try:
-        result = run_scan(str(mesh_path), config, out=out, progress=False)
+        result = run_scan(str(mesh_path), config, out=out, overwrite=True, progress=False)
     except ScanError as error:
         return dict(
             object=mesh_path.parent.name,

@@ -68,8 +68,9 @@ class Scanner:
     """The simulated rig and the ground truth for one object (``world``), the planning calls
     (``planner``); advances a :class:`ScanState`.
 
-    ``obj``: a procedural name, mesh path or Trimesh (object frame: z up, base at z = 0). Raises
-    ValueError for an unreadable or empty mesh or an object the hand cannot hold.
+    ``obj``: a procedural name, mesh path or Trimesh (object frame: z up, base at z = 0); ``name``: what the
+    records call it (default ``object_name(obj)``). Raises ValueError for an unreadable or empty mesh or an
+    object the hand cannot hold.
     """
 
     def __init__(
@@ -81,6 +82,7 @@ class Scanner:
         sensor: DepthSensor | None = None,
         table: Table = Table(),
         progress=None,
+        name: str | None = None,
     ):
         require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
         self.config = config
@@ -95,7 +97,11 @@ class Scanner:
             seed=config.seed,
         )
         self._world_state_of: int | None = None  # id of the ScanState whose simulator state the world holds
-        self.object_name = object_name(obj)
+        require(
+            name is None or (isinstance(name, str) and name.strip() != ""),
+            f"name must be a non-empty str, got {name!r}",
+        )
+        self.object_name = object_name(obj) if name is None else name
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
         self.planner = ScanPlanner(config, self.world.sensor, self.world.robot, table_z=table.top_z)
         self.last_mesh: ConfidenceMesh | None = None  # the model after the last view (until written)

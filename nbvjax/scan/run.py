@@ -4,6 +4,7 @@ did and resumes where it stopped (:func:`write_checkpoint`)."""
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -11,7 +12,7 @@ from pathlib import Path
 
 from nbvjax._checks import require
 from nbvjax.report import write_run
-from nbvjax.rundir import STATE_DIR
+from nbvjax.rundir import STATE_DIR, SUMMARY
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.loop import Scanner
@@ -20,7 +21,39 @@ from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.scan.world import object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
 
-__all__ = ["ScanResult", "run_scan", "write_checkpoint"]
+__all__ = ["RunDirectoryExists", "ScanResult", "prepare_run_directory", "run_scan", "write_checkpoint"]
+
+
+class RunDirectoryExists(ValueError):
+    """The run directory already holds something and neither resume nor overwrite was asked for."""
+
+
+def _is_run_directory(out: Path) -> bool:
+    return (out / STATE_DIR).is_dir() or (out / SUMMARY).is_file()
+
+
+def prepare_run_directory(out: Path, *, resume: bool, overwrite: bool) -> None:
+    """Check ``out`` before a scan writes there: a new or empty directory is used as it is; an existing run
+    (``state/`` or ``summary.json``) is continued with ``resume``, or deleted first with ``overwrite``;
+    anything else raises :class:`RunDirectoryExists` saying which flag would do what. A non-empty
+    directory that is not a run is never deleted."""
+    require(not (resume and overwrite), "resume and overwrite exclude each other: pass one of them")
+    if resume or not out.exists():
+        return
+    if not out.is_dir():
+        raise RunDirectoryExists(f"the run directory {str(out)!r} is a file")
+    if not any(out.iterdir()):
+        return
+    if not _is_run_directory(out):
+        raise RunDirectoryExists(
+            f"the run directory {str(out)!r} is not empty and holds no scan; choose another directory"
+        )
+    if not overwrite:
+        raise RunDirectoryExists(
+            f"the run directory {str(out)!r} already holds a scan: resume it (resume=True, --resume), "
+            "replace it (overwrite=True, --overwrite) or choose another directory"
+        )
+    shutil.rmtree(out)
 
 
 @dataclass
@@ -98,22 +131,30 @@ def run_scan(
     *,
     out=None,
     resume: bool = False,
+    overwrite: bool = False,
     progress: bool = False,
     scanner: Scanner | None = None,
+    name: str | None = None,
 ) -> ScanResult:
     """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
 
     With ``out`` the run directory (``nbvjax.rundir`` layout) is written after every step, so an
     interrupted scan keeps what it did; ``resume=True`` continues the scan saved there (same settings
-    required) and gives the same result as an uninterrupted one. ``progress`` shows a tqdm bar over views.
-    Raises ValueError for a bad object (missing, not a mesh, too large to hold) and :class:`ScanError`
-    when the scan cannot go on (after saving).
+    required) and gives the same result as an uninterrupted one. A run directory that already holds a
+    scan is never written over unless ``overwrite=True`` (:func:`prepare_run_directory`). ``progress``
+    shows a tqdm bar over views. ``name``: the object's name in the records (default
+    ``nbvjax.scan.world.object_name(obj)``).
+    Raises ValueError for a bad object (missing, not a mesh, too large to hold), :class:`RunDirectoryExists`
+    (a ValueError) for an occupied run directory, and :class:`ScanError` when the scan cannot go on (after
+    saving).
     """
     out = None if out is None else Path(out)
+    if out is not None:
+        prepare_run_directory(out, resume=resume, overwrite=overwrite)
     saved = _resumed_state(obj, config, out) if resume else None
     if saved is not None:
         obj = saved[1]
-    scanner = Scanner(obj, config) if scanner is None else scanner
+    scanner = Scanner(obj, config, name=name) if scanner is None else scanner
     state = scanner.new_state() if saved is None else saved[0]
     names = scanner.robot.joint_names
     bar = _Progress(progress, config, state, scanner.object_name)

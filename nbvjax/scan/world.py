@@ -53,20 +53,48 @@ from nbvjax.sim.scene import Table, object_body, resting_pose
 from nbvjax.sim.trajectory import Capture, capture_trajectory
 from nbvjax.surface import ConfidenceMesh
 
-__all__ = ["SimWorld", "object_name", "signed_distance"]
+__all__ = ["GENERIC_PATH_NAMES", "SimWorld", "object_name", "signed_distance"]
 
 _EVENT_KINEMATICS, _EVENT_PERCEPTION, _EVENT_SLIP, _EVENT_SETTLE = 1, 2, 3, 4
 
 
+GENERIC_PATH_NAMES = frozenset(
+    {
+        "nontextured",
+        "textured",
+        "textured_simple",
+        "model",
+        "models",
+        "model_normalized",
+        "mesh",
+        "meshes",
+        "google_16k",
+        "google_64k",
+        "google_512k",
+        "poisson",
+        "tsdf",
+        "clouds",
+    }
+)
+"""Path components that name a file's format or variant rather than the object (YCB, ShapeNet layouts)."""
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".dae")
+
+
 def object_name(spec) -> str:
-    """The name a scan reports for an object given as a procedural name, a mesh path or a Trimesh."""
-    if isinstance(spec, (str, Path)):
-        return (
-            Path(str(spec)).stem
-            if str(spec).endswith((".stl", ".obj", ".ply", ".off", ".glb")) or "/" in str(spec)
-            else str(spec)
-        )
-    return "mesh"
+    """The name a scan reports for an object given as a procedural name, a mesh path or a Trimesh.
+
+    For a path, the first component, from the file's stem upwards, that is not generic
+    (``GENERIC_PATH_NAMES``): ``ycb/022_windex_bottle/google_16k/textured.obj`` is ``022_windex_bottle``.
+    A path made only of generic components keeps its stem; a Trimesh is ``mesh``.
+    """
+    if not isinstance(spec, (str, Path)):
+        return "mesh"
+    text = str(spec)
+    if not (text.lower().endswith(MESH_SUFFIXES) or "/" in text):
+        return text
+    path = Path(text)
+    parts = [path.stem, *(p.name for p in path.parents if p.name)]
+    return next((p for p in parts if p.lower() not in GENERIC_PATH_NAMES), path.stem)
 
 
 def signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float = 0.03):
