@@ -1,0 +1,486 @@
+"""Volumetric information gains of Isler, Sabzevari, Delmerico & Scaramuzza (ICRA 2016).
+
+"An Information Gain Formulation for Active Volumetric 3D Reconstruction" scores a view by casting one
+ray per (strided) pixel through a probabilistic occupancy grid and summing, per ray, voxel information
+weighted by the probability that the voxel is visible. This module gives that family on nbvjax's
+:class:`~nbvjax.volume.Volume`:
+
+1. :func:`occupancy_belief` turns the Curless-Levoy volume into an occupancy probability per voxel (host
+   side, once per volume): an :class:`OccupancyBelief`;
+2. :func:`volumetric_gains` (checked) or :func:`evaluate_volumetric` (traceable, for use inside another
+   jit) score camera poses with one of :data:`VOLUMETRIC_GAINS`.
+
+Frames and units: the object frame (metres); cameras are OpenCV (x right, y down, z forward) with poses
+``T_obj_cam``. Entropies are in nats.
+
+**Rays.** Per view, one ray through the centre of every ``stride`` x ``stride`` pixel block (exactly the
+pixel set of ``nbvjax.gain``, from :func:`nbvjax.camera.pixel_rays`), unit direction d in the object frame,
+origin the camera centre o. With d_z the camera-z component of d, a ray spans the distances
+``t0 = max(min_range / d_z, box entry, 0)`` to ``t1 = min(max_range / d_z, box exit, occluder entry)``
+(metres along the unit ray; the box is the volume's, the occluder entry that of
+``nbvjax.geometry.rays.ray_occluder``). **Sampling rule**: sample k (k = 0, 1, ...) lies at Euclidean distance
+``t_k = t0 + (k + 1/2) * voxel_size`` along the unit ray and exists while ``t_k < t1``; it reads the voxel
+containing the point (nearest voxel centre: ``floor((o + t_k d - lower) / voxel_size)``), and samples
+outside the grid (rounding at the box faces) are skipped. A ray ends at its first occupied sample, which
+is included (OctoMap's ``castRay``); samples at or beyond the occluder's entry distance do not count.
+
+**Visibility** of the n-th sample of a ray: P_v(n) = prod_{i<n} (1 - p_i) over the ray's earlier samples,
+the probability that nothing before it is occupied (the paper's definition; the reference implementation,
+uzh-rpg/rpg_ig_active_reconstruction, multiplies by p_i instead, which contradicts it: we follow the
+paper). h(p) = -p ln p - (1 - p) ln(1 - p) is the occupancy entropy (nats).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from jaxtyping import Array, Bool, Float
+from scipy.ndimage import distance_transform_edt
+from scipy.special import ndtr
+
+from nbvjax._checks import check_rigid, is_traced, require
+from nbvjax.camera import pixel_rays
+from nbvjax.gain import occluder_is_batched
+from nbvjax.geometry import Occluder
+from nbvjax.geometry.rays import ray_occluder
+from nbvjax.sensor import DepthSensor
+from nbvjax.volume import Volume
+
+__all__ = [
+    "DEFAULT_PROXIMITY_VOXELS",
+    "LANES_PER_CHUNK",
+    "OCCUPIED_THRESHOLD",
+    "P_FREE",
+    "P_OCC_MAX",
+    "P_UNKNOWN",
+    "RAY_BATCH",
+    "VOLUMETRIC_GAINS",
+    "OccupancyBelief",
+    "all_volumetric_gains",
+    "evaluate_volumetric",
+    "evaluate_volumetric_all",
+    "occupancy_belief",
+    "occupancy_entropy",
+    "volumetric_gains",
+]
+
+VOLUMETRIC_GAINS: tuple[str, ...] = (
+    "occlusion_aware",
+    "unobserved_voxel",
+    "rear_side_voxel",
+    "rear_side_entropy",
+    "proximity_count",
+)
+P_UNKNOWN = 0.5  # prior occupancy of a voxel nothing has seen
+P_FREE = 0.12  # OctoMap's default clamping minimum (OcTreeBaseImpl: clamping_thres_min = 0.1192)
+P_OCC_MAX = 0.97  # OctoMap's default clamping maximum (clamping_thres_max = 0.971)
+OCCUPIED_THRESHOLD = 0.5  # OctoMap's default occupancy threshold: occupied where p > 0.5
+DEFAULT_PROXIMITY_VOXELS = 8  # d_max of the proximity count, in voxels, when not given
+LANES_PER_CHUNK = 1 << 19  # at most this many rays (views x rays per view) are set up at once
+RAY_BATCH = 1 << 15  # rays that reach the volume box are marched this many at a time (in lock step)
+
+_UNKNOWN_CODE, _OCCUPIED_CODE = 1.0, 2.0
+
+
+class OccupancyBelief(eqx.Module):
+    """Per-voxel occupancy belief on the grid of a :class:`~nbvjax.volume.Volume` (object frame, metres).
+
+    Voxel (i, j, k) has its centre at ``lower + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``. ``p_occ`` is the
+    occupancy probability, ``unknown`` marks voxels neither observed nor carved, ``occupied`` those with
+    ``p_occ > 0.5``, ``proximity`` is Isler's proximity weight (m; 0 except at unknown voxels).
+    """
+
+    p_occ: Float[Array, "nx ny nz"]
+    unknown: Bool[Array, "nx ny nz"]
+    occupied: Bool[Array, "nx ny nz"]
+    proximity: Float[Array, "nx ny nz"]
+    lower: Float[Array, 3]
+    voxel_size: float = eqx.field(static=True)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        nx, ny, nz = self.p_occ.shape
+        return nx, ny, nz
+
+    @property
+    def upper(self) -> Float[Array, 3]:
+        return self.lower + jnp.asarray(self.shape, jnp.float32) * self.voxel_size
+
+    def entropy(self) -> Float[Array, "nx ny nz"]:
+        """h(p_occ) per voxel (nats)."""
+        return occupancy_entropy(self.p_occ)
+
+
+def occupancy_entropy(p: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """Binary entropy h(p) = -p ln p - (1 - p) ln(1 - p) (nats; 0 at p = 0 and p = 1)."""
+    p = jnp.asarray(p, jnp.float32)
+    return jax.scipy.special.entr(p) + jax.scipy.special.entr(1.0 - p)
+
+
+def occupancy_belief(volume: Volume, *, proximity_max: float | None = None) -> OccupancyBelief:
+    """The occupancy belief of ``volume`` (host side: NumPy and SciPy, not traceable; returns device arrays).
+
+    Per voxel, with W the accumulated weight (1/m^2, an inverse variance) and D the signed distance (m,
+    positive in front of the surface):
+
+    * unknown (W = 0, not carved): p = 0.5;
+    * carved and never observed: p = ``P_FREE`` = 0.12 (OctoMap's default clamping minimum);
+    * observed (W > 0): p = Phi(-D / sigma) with sigma = 1 / sqrt(W), the probability that the voxel lies
+      behind the surface (inside the object) under a Gaussian surface-position error, clipped to
+      [``P_FREE``, ``P_OCC_MAX`` = 0.97] (OctoMap's default clamping bounds);
+    * occupied where p > 0.5 (OctoMap's occupancy threshold);
+    * proximity (Isler et al.'s proximity count): at unknown voxels max(0, d_max - d_occ), d_occ the
+      Euclidean distance (m) from the voxel centre to the nearest occupied voxel centre (a SciPy Euclidean
+      distance transform) and d_max = ``proximity_max`` (m; default 8 voxels); 0 elsewhere, and 0 everywhere
+      when nothing is occupied.
+
+    Build it once per volume, outside jit; the gains take it as a pytree.
+    """
+    require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
+    require(not is_traced(volume), "volume must be concrete: occupancy_belief runs on the host, outside jit")
+    vs = float(volume.voxel_size)
+    if proximity_max is None:
+        proximity_max = DEFAULT_PROXIMITY_VOXELS * vs
+    require(
+        isinstance(proximity_max, (int, float, np.integer, np.floating))
+        and not isinstance(proximity_max, bool)
+        and math.isfinite(proximity_max)
+        and proximity_max >= 0,
+        f"proximity_max must be a non-negative distance (m) or None, got {proximity_max!r}",
+    )
+    weight = np.asarray(volume.weight, np.float64)
+    sdf = np.asarray(volume.sdf, np.float64)
+    empty = np.asarray(volume.empty, bool)
+    observed = weight > 0
+    unknown = ~observed & ~empty
+    p_obs = np.clip(ndtr(-sdf * np.sqrt(np.maximum(weight, 0.0))), P_FREE, P_OCC_MAX)
+    p = np.where(observed, p_obs, np.where(empty, P_FREE, P_UNKNOWN))
+    occupied = p > OCCUPIED_THRESHOLD
+    if occupied.any():
+        d_occ = np.asarray(distance_transform_edt(~occupied, sampling=vs), np.float64)
+        proximity = np.where(unknown, np.maximum(0.0, float(proximity_max) - d_occ), 0.0)
+    else:
+        proximity = np.zeros(p.shape)
+    return OccupancyBelief(
+        p_occ=jnp.asarray(p, jnp.float32),
+        unknown=jnp.asarray(unknown),
+        occupied=jnp.asarray(occupied),
+        proximity=jnp.asarray(proximity, jnp.float32),
+        lower=jnp.asarray(volume.lower, jnp.float32),
+        voxel_size=vs,
+    )
+
+
+# --- per-voxel table and the march ---------------------------------------------------------------------
+_ALL = "all"  # the static formulation of all_volumetric_gains: the five accumulators in one march
+
+
+def _names(formulation: str) -> tuple[str, ...]:
+    return VOLUMETRIC_GAINS if formulation == _ALL else (formulation,)
+
+
+def _voxel_table(belief: OccupancyBelief, formulation: str) -> Float[Array, "n c"]:
+    """Per voxel (C order, flattened) what a sample reads: 1 - p, a term weight w and a state code (1
+    unknown, 2 occupied, 0 otherwise). w is h(p) (occlusion_aware, rear_side_entropy), h(p) at unknown
+    voxels (unobserved_voxel), the proximity at unknown voxels (proximity_count) or 0 (rear_side_voxel);
+    for all five at once the columns are (1 - p, h(p), code, proximity at unknown voxels)."""
+    p = belief.p_occ.astype(jnp.float32)
+    h = occupancy_entropy(p)
+    unknown = belief.unknown
+    prox = jnp.where(unknown, belief.proximity, 0.0)
+    code = jnp.where(belief.occupied, _OCCUPIED_CODE, jnp.where(unknown, _UNKNOWN_CODE, 0.0))
+    if formulation == _ALL:
+        return jnp.stack([1.0 - p, h, code, prox], axis=-1).reshape(-1, 4)
+    weights = {
+        "occlusion_aware": h,
+        "unobserved_voxel": jnp.where(unknown, h, 0.0),
+        "rear_side_voxel": jnp.zeros_like(p),
+        "rear_side_entropy": h,
+        "proximity_count": prox,
+    }
+    return jnp.stack([1.0 - p, weights[formulation], code], axis=-1).reshape(-1, 3)
+
+
+def _accumulate(formulation: str, acc, row, valid, vis, prev_unknown, run):
+    """One sample's update of the per-ray accumulators (one per name of ``formulation``) and of the run
+    of unknown samples before it; ``row`` the sample's table row (see ``_voxel_table``)."""
+    q, w, code = row[:, 0], row[:, 1], row[:, 2]
+    hit = valid & (code == _OCCUPIED_CODE)
+    is_unknown = code == _UNKNOWN_CODE
+    if formulation == _ALL:
+        terms = {"occlusion_aware": w, "unobserved_voxel": jnp.where(is_unknown, w, 0.0), "proximity_count": row[:, 3]}
+    else:
+        terms = {formulation: w}
+    rear_hit = hit & prev_unknown
+    out = []
+    for name, a in zip(_names(formulation), acc):
+        if name == "rear_side_voxel":
+            out.append(a + jnp.where(rear_hit, 1.0, 0.0))
+        elif name == "rear_side_entropy":
+            out.append(a + jnp.where(rear_hit, run, 0.0))
+        else:
+            out.append(a + jnp.where(valid, vis * terms[name], 0.0))
+    run = jnp.where(valid, jnp.where(is_unknown, run + vis * w, 0.0), run)  # w = h(p) where it matters
+    prev_unknown = jnp.where(valid, is_unknown, prev_unknown)
+    return tuple(out), hit, jnp.where(valid, vis * q, vis), prev_unknown, run
+
+
+def _march_batch(table, shape, g0, d, s0, s1, formulation: str, max_steps: int) -> Float[Array, "b n"]:
+    """Per-ray values of ``formulation`` (one column, or five for all) for B rays marched in lock step.
+
+    Grid units (voxels; the grid's corner at 0): origins ``g0`` and unit directions ``d`` as (x, y, z)
+    tuples of (B,) arrays, span ``s0``-``s1`` (B,); sample k at s0 + k + 1/2 while below s1. The loop
+    stops after ``max_steps`` samples or when every ray has ended.
+    """
+    nx, ny, nz = shape
+    B = s0.shape[0]
+    zeros = jnp.zeros((B,), jnp.float32)
+    acc0 = tuple(zeros for _ in _names(formulation))
+    init = (jnp.int32(0), s0 + 0.5 < s1, jnp.ones((B,), jnp.float32), acc0, jnp.zeros((B,), bool), zeros)
+
+    def cond(c):
+        return (c[0] < max_steps) & jnp.any(c[1])
+
+    def body(c):
+        k, alive, vis, acc, prev_unknown, run = c
+        s = s0 + (k.astype(jnp.float32) + 0.5)
+        alive = alive & (s < s1)
+        ix, iy, iz = (jnp.floor(g0[a] + s * d[a]).astype(jnp.int32) for a in range(3))
+        valid = alive & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
+        row = table.at[jnp.where(valid, (ix * ny + iy) * nz + iz, 0)].get(mode="promise_in_bounds")
+        acc, hit, vis, prev_unknown, run = _accumulate(formulation, acc, row, valid, vis, prev_unknown, run)
+        return k + 1, alive & ~hit, vis, acc, prev_unknown, run
+
+    return jnp.stack(jax.lax.while_loop(cond, body, init)[3], axis=-1)
+
+
+def _box_span(g0, d, shape):
+    """Entry and exit (grid units) of rays (SoA, grid units, unit ``d``) through the grid box [0, shape]."""
+    near, far = [], []
+    for a in range(3):
+        inv = 1.0 / jnp.where(jnp.abs(d[a]) < 1e-12, jnp.where(d[a] < 0, -1e-12, 1e-12), d[a])
+        t1, t2 = (0.0 - g0[a]) * inv, (shape[a] - g0[a]) * inv
+        near.append(jnp.minimum(t1, t2))
+        far.append(jnp.maximum(t1, t2))
+    return jnp.maximum(jnp.maximum(near[0], near[1]), near[2]), jnp.minimum(jnp.minimum(far[0], far[1]), far[2])
+
+
+def _rotation_matrices(wxyz: Float[Array, "c 4"]) -> Float[Array, "c 3 3"]:
+    """Rotation matrices of (not necessarily unit) quaternions w, x, y, z: jaxlie's ``SO3.as_matrix``, written
+    out (it compiles several times faster)."""
+    s = 2.0 / jnp.sum(wxyz * wxyz, axis=-1)
+    w, x, y, z = (wxyz[:, i] for i in range(4))
+    rows = (
+        (1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)),
+        (s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)),
+        (s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)),
+    )
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def _chunk_lanes(belief: OccupancyBelief, poses7, sensor: DepthSensor, stride: int):
+    """The rays of C views (C, 7) as flat lanes (C * R): object-frame camera origins per view (C, 3), unit
+    directions (SoA, object frame), span s0-s1 (grid units), view index and whether the ray has a sample
+    (its pose finite and its span at least half a voxel long)."""
+    C = poses7.shape[0]
+    finite = jnp.all(jnp.isfinite(poses7), axis=-1)
+    poses7 = jnp.where(finite[:, None], poses7, jnp.array([1.0, 0, 0, 0, 0, 0, 0], poses7.dtype))
+    R, origin = _rotation_matrices(poses7[:, :4]), poses7[:, 4:]  # (C, 3, 3), (C, 3)
+    d_cam = pixel_rays(sensor.intrinsics, stride, normalize=True).reshape(-1, 3)  # (R, 3)
+    n_rays = d_cam.shape[0]
+    vs = belief.voxel_size
+    g_origin = (origin - belief.lower) / vs  # (C, 3) grid units
+    d = tuple((R[:, a, 0:1] * d_cam[:, 0] + R[:, a, 1:2] * d_cam[:, 1] + R[:, a, 2:3] * d_cam[:, 2]) for a in range(3))
+    g0 = tuple(jnp.broadcast_to(g_origin[:, a : a + 1], (C, n_rays)) for a in range(3))
+    s_in, s_out = _box_span(g0, d, belief.shape)
+    s0 = jnp.maximum(jnp.maximum(s_in, sensor.min_range / (d_cam[:, 2] * vs)), 0.0)
+    s1 = jnp.minimum(s_out, sensor.max_range / (d_cam[:, 2] * vs))
+    has = finite[:, None] & (s0 + 0.5 < s1)
+    view = jnp.broadcast_to(jnp.arange(C, dtype=jnp.int32)[:, None], (C, n_rays))
+    lanes = {"d": jnp.stack([x.reshape(-1) for x in d], -1), "s0": s0.reshape(-1), "s1": s1.reshape(-1)}
+    lanes["view"] = view.reshape(-1)
+    return origin, g_origin, lanes, has.reshape(-1)
+
+
+def _chunk_gains(belief, table, poses7, sensor, occluder, batched: bool, formulation: str, stride: int):
+    """(C,) gains of C views (C, 7): the rays with a sample are compacted and marched ``RAY_BATCH`` at a
+    time (work in proportion to the rays that reach the volume), their values summed per view."""
+    C = poses7.shape[0]
+    origin, g_origin, lanes, has = _chunk_lanes(belief, poses7, sensor, stride)
+    N = has.shape[0]
+    size = min(N, RAY_BATCH)
+    n = jnp.sum(has, dtype=jnp.int32)
+    order = jnp.nonzero(has, size=-(-N // size) * size, fill_value=0)[0].astype(jnp.int32)
+    vs = belief.voxel_size
+    max_steps = math.ceil(math.sqrt(sum(s * s for s in belief.shape))) + 2
+
+    def body(j, totals):
+        idx = jax.lax.dynamic_slice(order, (j * size,), (size,))
+        valid = j * size + jnp.arange(size, dtype=jnp.int32) < n
+        lane = jax.tree_util.tree_map(lambda x: x.at[idx].get(mode="promise_in_bounds"), lanes)
+        v, d = lane["view"], lane["d"]
+        s1 = lane["s1"]
+        if occluder is not None:
+            occ = jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if batched else occluder
+            hit_occ = jax.vmap(ray_occluder)(occ, origin[v], d) if batched else ray_occluder(occ, origin[v], d)
+            s1 = jnp.minimum(s1, hit_occ / vs)
+        s1 = jnp.where(valid, s1, -jnp.inf)
+        g0 = tuple(g_origin[v, a] for a in range(3))
+        acc = _march_batch(
+            table, belief.shape, g0, tuple(d[:, a] for a in range(3)), lane["s0"], s1, formulation, max_steps
+        )
+        return totals.at[v].add(jnp.where(valid[:, None], acc, 0.0))
+
+    totals = jnp.zeros((C, len(_names(formulation))), jnp.float32)
+    return jax.lax.fori_loop(0, (n + size - 1) // size, body, totals)
+
+
+def _evaluate(belief, poses7, sensor, occluder, batched: bool, formulation: str, stride: int):
+    """(V, n) per-view gains of ``formulation`` (n = 1, or 5 for all), views in chunks of at most
+    ``LANES_PER_CHUNK`` rays (``lax.map``), padded with NaN poses (which score 0)."""
+    V = poses7.shape[0]
+    n = len(_names(formulation))
+    if V == 0:
+        return jnp.zeros((0, n), jnp.float32)
+    poses7 = jnp.asarray(poses7, jnp.float32)
+    table = _voxel_table(belief, formulation)
+    rows, cols = sensor.intrinsics.strided_shape(stride)
+    chunk = max(1, min(V, LANES_PER_CHUNK // max(1, rows * cols)))
+    n_chunks = -(-V // chunk)
+    chunk = -(-V // n_chunks)  # as even as possible: few padding views
+    pad = n_chunks * chunk - V
+    poses_p = jnp.concatenate([poses7, jnp.full((pad, 7), jnp.nan, poses7.dtype)]) if pad else poses7
+
+    def pad_leaf(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+
+    resh = lambda x: x.reshape((n_chunks, chunk) + x.shape[1:])
+    if batched:
+        occ_p = jax.tree_util.tree_map(lambda x: resh(pad_leaf(x)), occluder)
+        fn = lambda a: _chunk_gains(belief, table, a[0], sensor, a[1], True, formulation, stride)
+        out = jax.lax.map(fn, (resh(poses_p), occ_p))
+    else:
+        fn = lambda p: _chunk_gains(belief, table, p, sensor, occluder, False, formulation, stride)
+        out = jax.lax.map(fn, resh(poses_p))
+    return out.reshape(-1, n)[:V]
+
+
+# --- public API ----------------------------------------------------------------------------------------
+def evaluate_volumetric(
+    belief: OccupancyBelief,
+    poses7: Float[Array, "views 7"],
+    sensor: DepthSensor,
+    occluder: Occluder | None,
+    batched: bool,
+    formulation: str,
+    stride: int,
+) -> Float[Array, " views"]:
+    """Traceable core of :func:`volumetric_gains` (unchecked; callable inside another jit).
+
+    ``poses7``: (V, 7) ``T_obj_cam`` as jaxlie ``wxyz_xyz`` (V static); a non-finite pose scores 0.
+    ``occluder``: None, one :class:`~nbvjax.geometry.Occluder` or, ``batched``, one per view (leading axis
+    V), in the object frame. ``formulation`` (one of :data:`VOLUMETRIC_GAINS`) and ``stride`` are static.
+    Views are processed ``LANES_PER_CHUNK // rays_per_view`` at a time (``lax.map``), so memory stays
+    bounded for any V; within a chunk only rays that reach the volume are marched, ``RAY_BATCH`` at a time.
+    """
+    require(formulation in VOLUMETRIC_GAINS, f"formulation must be one of {VOLUMETRIC_GAINS}, got {formulation!r}")
+    return _evaluate(belief, poses7, sensor, occluder, batched, formulation, stride)[:, 0]
+
+
+def evaluate_volumetric_all(
+    belief: OccupancyBelief,
+    poses7: Float[Array, "views 7"],
+    sensor: DepthSensor,
+    occluder: Occluder | None,
+    batched: bool,
+    stride: int,
+) -> Float[Array, "views 5"]:
+    """All five formulations from one march, columns in :data:`VOLUMETRIC_GAINS` order (the traceable core
+    of :func:`all_volumetric_gains`; arguments as :func:`evaluate_volumetric`'s)."""
+    return _evaluate(belief, poses7, sensor, occluder, batched, _ALL, stride)
+
+
+@eqx.filter_jit
+def _volumetric_jit(belief, poses7, sensor, occluder, batched, formulation, stride):
+    return _evaluate(belief, poses7, sensor, occluder, batched, formulation, stride)
+
+
+def _checked(belief, T_obj_cams, sensor, stride, occluder):
+    """The public entries' checks: (V, 7) poses and whether ``occluder`` is one per view."""
+    require(
+        isinstance(belief, OccupancyBelief),
+        f"belief must be an OccupancyBelief (nbvjax.gain_volumetric.occupancy_belief(volume)), "
+        f"got {type(belief).__name__}",
+    )
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    require(
+        isinstance(stride, (int, np.integer)) and not isinstance(stride, bool) and stride >= 1,
+        f"stride must be an integer >= 1, got {stride!r}",
+    )
+    if not isinstance(T_obj_cams, jaxlie.SE3):
+        ndim = len(getattr(T_obj_cams, "shape", np.shape(T_obj_cams)))
+        require(ndim in (2, 3), f"T_obj_cams must have shape (V, 4, 4) or (4, 4), got ndim {ndim}")
+    T = check_rigid(T_obj_cams, "T_obj_cams")
+    require(len(T.get_batch_axes()) <= 1, f"T_obj_cams must have at most one batch axis, got {T.get_batch_axes()}")
+    poses = jnp.asarray(T.wxyz_xyz, jnp.float32).reshape(-1, 7)
+    batched = occluder_is_batched(occluder)
+    if batched:
+        V = poses.shape[0]
+        lead = {leaf.shape[0] for leaf in jax.tree_util.tree_leaves(occluder)}
+        require(lead == {V}, f"occluder must have a leading axis of {V} (one per view), got {sorted(lead)}")
+    return poses, batched
+
+
+def volumetric_gains(
+    belief: OccupancyBelief,
+    T_obj_cams,
+    sensor: DepthSensor,
+    formulation: str,
+    *,
+    stride: int = 8,
+    occluder: Occluder | None = None,
+) -> Float[Array, " views"]:
+    """Isler et al.'s volumetric gain ``formulation`` of every camera pose (object frame, OpenCV camera).
+
+    ``T_obj_cams``: a ``jaxlie.SE3`` (one or a batch), (V, 4, 4) or (4, 4). ``occluder``: None, one
+    Occluder for all views, or one per view (leading axis V), object frame. Returns (V,) gains (one for a
+    single pose): a sum over the view's rays (module docstring: rays, sampling rule, visibility P_v):
+
+    * ``occlusion_aware``: sum_n P_v(n) h(p_n) over all samples (nats; Isler et al. Sec. IV-A, the
+      occlusion-aware total entropy);
+    * ``unobserved_voxel``: sum_n P_v(n) h(p_n) over unknown samples only (nats; Sec. IV-B);
+    * ``rear_side_voxel``: the number of rays whose end point is an occupied sample whose previous sample
+      is unknown: surface so far seen only from its other side (Sec. IV-C);
+    * ``rear_side_entropy``: over those rays, sum of P_v(n) h(p_n) over the contiguous run of unknown
+      samples just before the occupied end point; 0 for other rays (nats; Sec. IV-D);
+    * ``proximity_count``: sum_n P_v(n) * proximity_n over unknown samples (m; Sec. IV-E, proximity as in
+      :func:`occupancy_belief`).
+
+    Raises ValueError naming the argument for a wrong belief, sensor, formulation, stride, pose or occluder.
+    """
+    require(
+        isinstance(formulation, str) and formulation in VOLUMETRIC_GAINS,
+        f"formulation must be one of {VOLUMETRIC_GAINS}, got {formulation!r}",
+    )
+    poses, batched = _checked(belief, T_obj_cams, sensor, stride, occluder)
+    return _volumetric_jit(belief, poses, sensor, occluder, batched, formulation, int(stride))[:, 0]
+
+
+def all_volumetric_gains(
+    belief: OccupancyBelief,
+    T_obj_cams,
+    sensor: DepthSensor,
+    *,
+    stride: int = 8,
+    occluder: Occluder | None = None,
+) -> Float[Array, "views 5"]:
+    """(V, 5): every formulation of :func:`volumetric_gains` from one march, columns in
+    :data:`VOLUMETRIC_GAINS` order (one compilation for all five; each column equals the single
+    formulation's value up to float rounding)."""
+    poses, batched = _checked(belief, T_obj_cams, sensor, stride, occluder)
+    return _volumetric_jit(belief, poses, sensor, occluder, batched, _ALL, int(stride))
