@@ -1,7 +1,10 @@
-"""Command line: ``nbvjax scan`` (the whole autonomous loop in simulation) and ``nbvjax view RUN_DIR``.
+"""Command line: ``nbvjax scan`` (the whole autonomous loop in simulation), ``nbvjax view RUN_DIR`` and
+``nbvjax bench`` (a sweep of objects × strategies × seeds × rigs, ``nbvjax.bench``).
 
-Exit codes: 0 success; 1 the scan could not go on (e.g. no feasible view; what was done is saved);
-2 bad input (object path missing or not a mesh, object too large to hold, bad RUN_DIR).
+Exit codes: 0 success; 1 the scan could not go on (e.g. no feasible view; what was done is saved), or
+some bench runs failed (the others are saved; run the same command again to retry them);
+2 bad input (object path missing or not a mesh, object too large to hold, bad RUN_DIR; for bench an
+unknown strategy or rig, a missing object, a bad TOML, ...: one line naming the argument).
 """
 
 from __future__ import annotations
@@ -142,6 +145,98 @@ def _view(args) -> int:
     return cli_view(args.run_dir, port=args.port)
 
 
+def _bench(args) -> int:
+    """``nbvjax bench``: run (or resume) the sweep, then write its report."""
+    from nbvjax.bench import SpecError, SweepError, SweepSpec, load_rows, run_sweep, write_report
+    from nbvjax.bench.sweep import RUNS_FILE
+
+    out = Path(args.out)
+    if args.report_only:
+        rows = load_rows(out / RUNS_FILE)
+        if not rows:
+            print(f"nbvjax bench: --out: no runs in {out / RUNS_FILE}", file=sys.stderr)
+            return 2
+        write_report(rows, out)
+        print(f"{len(rows)} runs; report in {out / 'report.md'}")
+        return 0
+    given: dict = dict(
+        objects=args.objects, strategies=args.strategies, seeds=args.seeds, rigs=args.rig, views=args.views, out=out
+    )
+    try:
+        if args.config is not None:
+            spec = SweepSpec.from_toml(args.config, **given)
+        else:
+            spec = SweepSpec.build(**given)
+        rows = run_sweep(
+            spec, workers=args.workers, address=args.address, backend=args.backend, progress=not args.quiet
+        )
+    except SpecError as e:
+        print(f"nbvjax bench: {_bench_culprit(e.field, args, given)}: {e.message}", file=sys.stderr)
+        return 2
+    except SweepError as e:
+        write_report(load_rows(out / RUNS_FILE), out)
+        print(f"nbvjax bench: {e}. Run the same command again to retry them.", file=sys.stderr)
+        return 1
+    write_report(rows, out)
+    print(f"{len(rows)} runs; rows in {out / RUNS_FILE}, report in {out / 'report.md'}")
+    return 0
+
+
+def _bench_culprit(field: str, args, given: dict) -> str:
+    """The argument a bad sweep setting came from: its flag, or the TOML file (and key) it was read from."""
+    if field == "config":
+        return "--config"
+    from_file = args.config is not None and given.get(field) is None and field not in ("workers", "address", "backend")
+    return f"--config {args.config}: {field}" if from_file else _BENCH_FLAGS.get(field, field)
+
+
+_BENCH_FLAGS = {
+    "objects": "--objects",
+    "strategies": "--strategies",
+    "seeds": "--seeds",
+    "rigs": "--rig",
+    "views": "--views",
+    "workers": "--workers",
+    "address": "--address",
+    "backend": "--backend",
+    "out": "--out",
+}
+"""``nbvjax bench``: the flag of each sweep setting (error messages name the flag)."""
+
+
+def _add_bench(sub) -> None:
+    bench = sub.add_parser(
+        "bench",
+        help="sweep objects x strategies x seeds x rigs (resumable), then write runs.jsonl, report.md and plots",
+    )
+    bench.add_argument(
+        "--config", default=None, metavar="FILE.toml", help="the sweep as TOML (flags given override it)"
+    )
+    lists = (
+        ("--objects", "YCB names, 'ycb' (all of them), built-in names or mesh paths"),
+        ("--strategies", "strategy names (nbvjax.strategies.STRATEGIES) or 'all'"),
+        ("--seeds", "integer seeds"),
+        ("--rig", "free (camera anywhere on the sphere) or wam (the in-hand loop); default free"),
+    )
+    for flag, text in lists:
+        bench.add_argument(
+            flag, action="append", default=None, metavar="A,B", help=f"{text}; repeatable or comma lists"
+        )
+    bench.add_argument("--views", type=int, default=None, metavar="N", help="views per run (every rig's max_views)")
+    bench.add_argument("--workers", type=int, default=2, metavar="N", help="parallel runs (default 2)")
+    bench.add_argument("--address", default=None, metavar="ADDR", help="join this Ray cluster (needs nbvjax[ray])")
+    bench.add_argument(
+        "--backend",
+        default="auto",
+        metavar="NAME",
+        help="auto (Ray if installed, else processes), ray, process, inline",
+    )
+    bench.add_argument("--out", required=True, metavar="DIR", help="the sweep directory (runs.jsonl, report.md, plots)")
+    bench.add_argument("--report-only", action="store_true", help="only write the report of the runs in --out")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.set_defaults(func=_bench)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011)."
@@ -206,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("run_dir", metavar="RUN_DIR")
     view.add_argument("--port", type=int, default=None)
     view.set_defaults(func=_view)
+    _add_bench(sub)
     return parser
 
 
