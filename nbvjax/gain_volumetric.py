@@ -59,6 +59,7 @@ __all__ = [
     "P_OCC_MAX",
     "P_UNKNOWN",
     "RAY_BATCH",
+    "VIS_CUTOFF",
     "VOLUMETRIC_GAINS",
     "OccupancyBelief",
     "all_volumetric_gains",
@@ -67,6 +68,7 @@ __all__ = [
     "occupancy_belief",
     "occupancy_entropy",
     "volumetric_gains",
+    "voxel_rows",
 ]
 
 VOLUMETRIC_GAINS: tuple[str, ...] = (
@@ -82,9 +84,12 @@ P_OCC_MAX = 0.97  # OctoMap's default clamping maximum (clamping_thres_max = 0.9
 OCCUPIED_THRESHOLD = 0.5  # OctoMap's default occupancy threshold: occupied where p > 0.5
 DEFAULT_PROXIMITY_VOXELS = 8  # d_max of the proximity count, in voxels, when not given
 LANES_PER_CHUNK = 1 << 19  # at most this many rays (views x rays per view) are set up at once
+VIS_CUTOFF = 1e-6  # occlusion_aware, unobserved_voxel, proximity_count: a ray ends once P_v falls below this
 RAY_BATCH = 1 << 15  # rays that reach the volume box are marched this many at a time (in lock step)
 
-_UNKNOWN_CODE, _OCCUPIED_CODE = 1.0, 2.0
+_UNKNOWN_CODE, _OCCUPIED_CODE, _NO_SAMPLE_CODE = 1.0, 2.0, 3.0
+_LEVEL_FACTOR = 4  # a marched batch shrinks by this factor once that few of its rays are alive
+_MIN_LEVEL = 4096  # ... but not below this many lanes (each level costs compile time)
 
 
 class OccupancyBelief(eqx.Module):
@@ -92,7 +97,9 @@ class OccupancyBelief(eqx.Module):
 
     Voxel (i, j, k) has its centre at ``lower + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``. ``p_occ`` is the
     occupancy probability, ``unknown`` marks voxels neither observed nor carved, ``occupied`` those with
-    ``p_occ > 0.5``, ``proximity`` is Isler's proximity weight (m; 0 except at unknown voxels).
+    ``p_occ > 0.5``, ``proximity`` is Isler's proximity weight (m; 0 except at unknown voxels). ``rows``
+    (optional) caches what the ray march reads per voxel (:func:`voxel_rows` of the fields above, with
+    h(p) in float64); :func:`occupancy_belief` fills it, and without it each evaluation builds it.
     """
 
     p_occ: Float[Array, "nx ny nz"]
@@ -101,6 +108,7 @@ class OccupancyBelief(eqx.Module):
     proximity: Float[Array, "nx ny nz"]
     lower: Float[Array, 3]
     voxel_size: float = eqx.field(static=True)
+    rows: Float[Array, "n 4"] | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -166,7 +174,9 @@ def occupancy_belief(volume: Volume, *, proximity_max: float | None = None) -> O
         proximity = np.where(unknown, np.maximum(0.0, float(proximity_max) - d_occ), 0.0)
     else:
         proximity = np.zeros(p.shape)
+    p = p.astype(np.float32)
     return OccupancyBelief(
+        rows=jnp.asarray(voxel_rows(p, unknown, occupied, proximity, xp=np)),
         p_occ=jnp.asarray(p, jnp.float32),
         unknown=jnp.asarray(unknown),
         occupied=jnp.asarray(occupied),
@@ -178,44 +188,51 @@ def occupancy_belief(volume: Volume, *, proximity_max: float | None = None) -> O
 
 # --- per-voxel table and the march ---------------------------------------------------------------------
 _ALL = "all"  # the static formulation of all_volumetric_gains: the five accumulators in one march
+# Formulations whose every term carries the factor P_v: a ray whose visibility is below VIS_CUTOFF can add at
+# most VIS_CUTOFF * max_term / min(p) more (< 6e-6 nats with every p >= P_FREE), so it ends there.
+_VISIBILITY_WEIGHTED = ("occlusion_aware", "unobserved_voxel", "proximity_count")
 
 
 def _names(formulation: str) -> tuple[str, ...]:
     return VOLUMETRIC_GAINS if formulation == _ALL else (formulation,)
 
 
-def _voxel_table(belief: OccupancyBelief, formulation: str) -> Float[Array, "n c"]:
-    """Per voxel (C order, flattened) what a sample reads: 1 - p, a term weight w and a state code (1
-    unknown, 2 occupied, 0 otherwise). w is h(p) (occlusion_aware, rear_side_entropy), h(p) at unknown
-    voxels (unobserved_voxel), the proximity at unknown voxels (proximity_count) or 0 (rear_side_voxel);
-    for all five at once the columns are (1 - p, h(p), code, proximity at unknown voxels)."""
-    p = belief.p_occ.astype(jnp.float32)
-    h = occupancy_entropy(p)
-    unknown = belief.unknown
-    prox = jnp.where(unknown, belief.proximity, 0.0)
-    code = jnp.where(belief.occupied, _OCCUPIED_CODE, jnp.where(unknown, _UNKNOWN_CODE, 0.0))
-    if formulation == _ALL:
-        return jnp.stack([1.0 - p, h, code, prox], axis=-1).reshape(-1, 4)
-    weights = {
-        "occlusion_aware": h,
-        "unobserved_voxel": jnp.where(unknown, h, 0.0),
-        "rear_side_voxel": jnp.zeros_like(p),
-        "rear_side_entropy": h,
-        "proximity_count": prox,
-    }
-    return jnp.stack([1.0 - p, weights[formulation], code], axis=-1).reshape(-1, 3)
-
-
-def _accumulate(formulation: str, acc, row, valid, vis, prev_unknown, run):
-    """One sample's update of the per-ray accumulators (one per name of ``formulation``) and of the run
-    of unknown samples before it; ``row`` the sample's table row (see ``_voxel_table``)."""
-    q, w, code = row[:, 0], row[:, 1], row[:, 2]
-    hit = valid & (code == _OCCUPIED_CODE)
-    is_unknown = code == _UNKNOWN_CODE
-    if formulation == _ALL:
-        terms = {"occlusion_aware": w, "unobserved_voxel": jnp.where(is_unknown, w, 0.0), "proximity_count": row[:, 3]}
+def voxel_rows(p_occ, unknown, occupied, proximity, xp=jnp) -> Float[Array, "n 4"]:
+    """What a sample reads per voxel (C order, flattened): (1 - p, h(p), state code, proximity at unknown
+    voxels), the code 1 for unknown, 2 for occupied, 0 otherwise; a last row (1, 0, 3, 0) is read where
+    there is no sample (the ray has ended or the point is outside the grid). ``xp``: numpy (host, float64
+    entropy, as ``occupancy_belief`` builds it) or jax.numpy."""
+    p = xp.asarray(p_occ).reshape(-1)
+    unknown, occupied = xp.asarray(unknown).reshape(-1), xp.asarray(occupied).reshape(-1)
+    if xp is np:
+        pc = np.clip(p.astype(np.float64), 1e-300, 1.0)
+        qc = np.clip(1.0 - p.astype(np.float64), 1e-300, 1.0)
+        h = -(p * np.log(pc)) - (1.0 - p) * np.log(qc)
     else:
-        terms = {formulation: w}
+        h = occupancy_entropy(p)
+    code = xp.where(occupied, _OCCUPIED_CODE, xp.where(unknown, _UNKNOWN_CODE, 0.0))
+    prox = xp.where(unknown, xp.asarray(proximity).reshape(-1), 0.0)
+    rows = xp.stack([1.0 - p, h, code, prox], axis=-1).astype(xp.float32)
+    return xp.concatenate([rows, xp.asarray([[1.0, 0.0, _NO_SAMPLE_CODE, 0.0]], xp.float32)])
+
+
+def _voxel_table(belief: OccupancyBelief) -> Float[Array, "n 4"]:
+    """The belief's ``rows`` (see :func:`voxel_rows`), computed here when it has none."""
+    if belief.rows is not None:
+        return belief.rows
+    return voxel_rows(belief.p_occ.astype(jnp.float32), belief.unknown, belief.occupied, belief.proximity)
+
+
+def _accumulate(formulation: str, acc, row, vis, prev_unknown, run):
+    """One sample's update of the per-ray accumulators (one per name of ``formulation``), the visibility
+    and the run of unknown samples before it; ``row`` the sample's table row (see ``_voxel_table``: the
+    no-sample row leaves everything as it was). Everything derives from ``row`` so that XLA does not
+    recompute the sample's index in every consumer."""
+    q, h, code, prox = row[:, 0], row[:, 1], row[:, 2], row[:, 3]
+    valid = code != _NO_SAMPLE_CODE
+    hit = code == _OCCUPIED_CODE
+    is_unknown = code == _UNKNOWN_CODE
+    terms = {"occlusion_aware": h, "unobserved_voxel": jnp.where(is_unknown, h, 0.0), "proximity_count": prox}
     rear_hit = hit & prev_unknown
     out = []
     for name, a in zip(_names(formulation), acc):
@@ -224,39 +241,70 @@ def _accumulate(formulation: str, acc, row, valid, vis, prev_unknown, run):
         elif name == "rear_side_entropy":
             out.append(a + jnp.where(rear_hit, run, 0.0))
         else:
-            out.append(a + jnp.where(valid, vis * terms[name], 0.0))
-    run = jnp.where(valid, jnp.where(is_unknown, run + vis * w, 0.0), run)  # w = h(p) where it matters
+            out.append(a + vis * terms[name])  # 0 for the no-sample row
+    run = jnp.where(valid, jnp.where(is_unknown, run + vis * h, 0.0), run)
     prev_unknown = jnp.where(valid, is_unknown, prev_unknown)
-    return tuple(out), hit, jnp.where(valid, vis * q, vis), prev_unknown, run
+    return tuple(out), hit, vis * q, prev_unknown, run
 
 
-def _march_batch(table, shape, g0, d, s0, s1, formulation: str, max_steps: int) -> Float[Array, "b n"]:
-    """Per-ray values of ``formulation`` (one column, or five for all) for B rays marched in lock step.
+def _march_steps(table, shape, k, state, formulation: str, max_steps: int, stop_at: int):
+    """March the rays of ``state`` in lock step from sample ``k`` until sample ``max_steps``, or until at
+    most ``stop_at`` rays are alive (0: none); returns (k, state).
 
-    Grid units (voxels; the grid's corner at 0): origins ``g0`` and unit directions ``d`` as (x, y, z)
-    tuples of (B,) arrays, span ``s0``-``s1`` (B,); sample k at s0 + k + 1/2 while below s1. The loop
-    stops after ``max_steps`` samples or when every ray has ended.
+    ``state`` holds per ray (B lanes): grid-unit origin ``g0`` and unit direction ``d`` (B, 3; voxels, the
+    grid's corner at 0), span ``s0``-``s1`` (sample k at s0 + k + 1/2 while below s1), ``alive``, the
+    visibility ``vis``, the accumulators ``acc`` (B, n), ``prev_unknown`` and ``run`` (the rear-side terms).
     """
     nx, ny, nz = shape
-    B = s0.shape[0]
-    zeros = jnp.zeros((B,), jnp.float32)
-    acc0 = tuple(zeros for _ in _names(formulation))
-    init = (jnp.int32(0), s0 + 0.5 < s1, jnp.ones((B,), jnp.float32), acc0, jnp.zeros((B,), bool), zeros)
+    g0, d, s0, s1 = state["g0"], state["d"], state["s0"], state["s1"]
 
     def cond(c):
-        return (c[0] < max_steps) & jnp.any(c[1])
+        return (c[0] < max_steps) & (jnp.sum(c[1], dtype=jnp.int32) > stop_at)
 
     def body(c):
         k, alive, vis, acc, prev_unknown, run = c
         s = s0 + (k.astype(jnp.float32) + 0.5)
         alive = alive & (s < s1)
-        ix, iy, iz = (jnp.floor(g0[a] + s * d[a]).astype(jnp.int32) for a in range(3))
+        ix, iy, iz = (jnp.floor(g0[:, a] + s * d[:, a]).astype(jnp.int32) for a in range(3))
         valid = alive & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
-        row = table.at[jnp.where(valid, (ix * ny + iy) * nz + iz, 0)].get(mode="promise_in_bounds")
-        acc, hit, vis, prev_unknown, run = _accumulate(formulation, acc, row, valid, vis, prev_unknown, run)
-        return k + 1, alive & ~hit, vis, acc, prev_unknown, run
+        flat = jnp.where(valid, (ix * ny + iy) * nz + iz, nx * ny * nz)  # the last row: no sample
+        row = table.at[flat].get(mode="promise_in_bounds")
+        acc, hit, vis, prev_unknown, run = _accumulate(formulation, acc, row, vis, prev_unknown, run)
+        alive = alive & ~hit
+        if formulation in _VISIBILITY_WEIGHTED:
+            alive = alive & (vis >= VIS_CUTOFF)
+        return k + 1, alive, vis, acc, prev_unknown, run
 
-    return jnp.stack(jax.lax.while_loop(cond, body, init)[3], axis=-1)
+    names = ("alive", "vis", "acc", "prev_unknown", "run")
+    acc = tuple(state["acc"][:, i] for i in range(state["acc"].shape[1]))
+    init = (k, state["alive"], state["vis"], acc, state["prev_unknown"], state["run"])
+    out = jax.lax.while_loop(cond, body, init)
+    new = dict(zip(names, out[1:]))
+    new["acc"] = jnp.stack(new["acc"], axis=-1)
+    return out[0], {**state, **new}
+
+
+def _march_levels(table, shape, state, formulation: str, max_steps: int, totals):
+    """March ``state``'s rays (see ``_march_steps``) to their ends and add each ray's values to
+    ``totals[view]``. Rays end at different depths: whenever at most a quarter of the batch is alive,
+    the live rays are compacted into a batch a quarter the size (down to ``_MIN_LEVEL`` lanes), so the
+    lock-step march wastes little work on ended rays."""
+    k = jnp.int32(0)
+    size = state["s0"].shape[0]
+    while True:
+        nxt = size // _LEVEL_FACTOR
+        if nxt < _MIN_LEVEL:
+            k, state = _march_steps(table, shape, k, state, formulation, max_steps, 0)
+            return totals.at[state["view"]].add(state["acc"])
+        k, state = _march_steps(table, shape, k, state, formulation, max_steps, nxt)
+        ended = ~state["alive"]
+        totals = totals.at[state["view"]].add(jnp.where(ended[:, None], state["acc"], 0.0))
+        idx = jnp.nonzero(state["alive"], size=nxt, fill_value=0)[0]
+        kept = jnp.arange(nxt) < jnp.sum(state["alive"], dtype=jnp.int32)
+        state = {key: value[idx] for key, value in state.items()}
+        state["alive"] = state["alive"] & kept
+        state["acc"] = jnp.where(kept[:, None], state["acc"], 0.0)
+        size = nxt
 
 
 def _box_span(g0, d, shape):
@@ -330,11 +378,20 @@ def _chunk_gains(belief, table, poses7, sensor, occluder, batched: bool, formula
             hit_occ = jax.vmap(ray_occluder)(occ, origin[v], d) if batched else ray_occluder(occ, origin[v], d)
             s1 = jnp.minimum(s1, hit_occ / vs)
         s1 = jnp.where(valid, s1, -jnp.inf)
-        g0 = tuple(g_origin[v, a] for a in range(3))
-        acc = _march_batch(
-            table, belief.shape, g0, tuple(d[:, a] for a in range(3)), lane["s0"], s1, formulation, max_steps
-        )
-        return totals.at[v].add(jnp.where(valid[:, None], acc, 0.0))
+        zeros = jnp.zeros((size,), jnp.float32)
+        state = {
+            "g0": g_origin[v],
+            "d": d,
+            "s0": lane["s0"],
+            "s1": s1,
+            "view": v,
+            "alive": lane["s0"] + 0.5 < s1,
+            "vis": jnp.ones((size,), jnp.float32),
+            "acc": jnp.zeros((size, totals.shape[1]), jnp.float32),
+            "prev_unknown": jnp.zeros((size,), bool),
+            "run": zeros,
+        }
+        return _march_levels(table, belief.shape, state, formulation, max_steps, totals)
 
     totals = jnp.zeros((C, len(_names(formulation))), jnp.float32)
     return jax.lax.fori_loop(0, (n + size - 1) // size, body, totals)
@@ -348,7 +405,7 @@ def _evaluate(belief, poses7, sensor, occluder, batched: bool, formulation: str,
     if V == 0:
         return jnp.zeros((0, n), jnp.float32)
     poses7 = jnp.asarray(poses7, jnp.float32)
-    table = _voxel_table(belief, formulation)
+    table = _voxel_table(belief)
     rows, cols = sensor.intrinsics.strided_shape(stride)
     chunk = max(1, min(V, LANES_PER_CHUNK // max(1, rows * cols)))
     n_chunks = -(-V // chunk)

@@ -111,6 +111,12 @@ def test_belief_matches_reference(mixed):
     np.testing.assert_allclose(np.asarray(belief.proximity), proximity, atol=1e-6)
     assert unknown.any() and occupied.any() and (proximity > 0).any() and (p == ref.P_FREE).any()
     assert belief.shape == (24, 24, 24) and belief.voxel_size == VOXEL
+    rows = np.asarray(belief.rows)
+    assert rows.shape == (24**3 + 1, 4)
+    np.testing.assert_allclose(rows[:-1, 0], 1.0 - p.ravel(), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(rows[:-1, 1], [ref.entropy(x) for x in p.ravel()], rtol=1e-5, atol=1e-7)
+    traced = gv.voxel_rows(belief.p_occ, belief.unknown, belief.occupied, belief.proximity)  # the jnp fallback
+    np.testing.assert_allclose(np.asarray(traced), rows, rtol=1e-5, atol=1e-6)
     custom = occupancy_belief(volume, proximity_max=0.03)
     np.testing.assert_allclose(np.asarray(custom.proximity), reference_grid(volume, 0.03)[3], atol=1e-6)
 
@@ -201,6 +207,19 @@ def test_each_formulation_equals_its_column(mixed, name):
     np.testing.assert_allclose(one, both, rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.slow
+def test_belief_without_rows(mixed):
+    """A belief built by hand (no cached rows) scores as occupancy_belief's."""
+    _, belief = mixed
+    bare = OccupancyBelief(belief.p_occ, belief.unknown, belief.occupied, belief.proximity, belief.lower, VOXEL)
+    np.testing.assert_allclose(
+        np.asarray(all_volumetric_gains(bare, POSES, SENSOR, stride=STRIDE)),
+        np.asarray(all_volumetric_gains(belief, POSES, SENSOR, stride=STRIDE)),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
 def test_traced_core_chunks_and_pose_forms(mixed, monkeypatch):
     """evaluate_volumetric inside a user's jit, over several view chunks and ray batches, with a padded
     per-view occluder, equals the checked entry; SE3 and (4, 4) poses; a NaN pose scores 0."""
@@ -211,7 +230,8 @@ def test_traced_core_chunks_and_pose_forms(mixed, monkeypatch):
     occ = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *[occ_a, occ_b, occ_a, occ_b, occ_b])
     expected = reference_gains(volume, poses, occluders=[desc_a, desc_b, desc_a, desc_b, desc_b])[:, 3]
     monkeypatch.setattr(gv, "LANES_PER_CHUNK", 600)  # 2 views per chunk, 3 chunks (one padding view)
-    monkeypatch.setattr(gv, "RAY_BATCH", 64)
+    monkeypatch.setattr(gv, "RAY_BATCH", 64)  # several ray batches per chunk ...
+    monkeypatch.setattr(gv, "_MIN_LEVEL", 8)  # ... each shrunk from 64 to 16 lanes once 16 rays are alive
     poses7 = jnp.asarray(jaxlie.SE3.from_matrix(poses).wxyz_xyz, jnp.float32)
     fn = jax.jit(lambda b, p, o: evaluate_volumetric(b, p, SENSOR, o, True, "rear_side_entropy", STRIDE))
     np.testing.assert_allclose(np.asarray(fn(belief, poses7, occ)), expected, rtol=1e-4, atol=1e-5)
