@@ -8,6 +8,7 @@ strategies' compile time; the real strategies (``nbvjax.strategies.score_views``
 import itertools
 import json
 import math
+from dataclasses import replace
 
 import jax
 import numpy as np
@@ -26,6 +27,8 @@ from nbvjax.bench.free_camera import (
     resolve_object,
     run_free_camera,
 )
+from nbvjax.ray_window import sphere_window
+from nbvjax.sensor import DepthSensor
 from nbvjax.sim import make_object
 from nbvjax.volume import Volume
 
@@ -199,6 +202,23 @@ def test_same_seed_same_result_other_seed_other_noise(box_run, stand_in):
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     other = run_free_camera("box", "information", seed=4, config=SMALL)
     assert other.mean_entropy != result.mean_entropy  # the seed seeds the sensor noise
+
+
+def test_a_static_window_is_passed_where_score_views_takes_one(monkeypatch):
+    windows = []
+    scorer = UnknownSideScorer()
+
+    def with_window(volume, T_obj_cams, sensor, strategy, *, stride=8, occluder=None, key=None, window="auto"):
+        windows.append(window)
+        return scorer(volume, T_obj_cams, sensor, strategy, stride=stride, key=key)
+
+    monkeypatch.setattr(fc, "_score_views", lambda: with_window)
+    run_free_camera("box", "information", seed=0, config=replace(SMALL, max_views=3))
+    mesh = make_object("box")
+    side = 1.25 * float(np.max(mesh.extents)) + 2 * SMALL.margin
+    radius = 0.5 * math.sqrt(3) * 0.8 * side  # the scan's window sphere (nbvjax.scan.model.initial_volume)
+    expected = sphere_window(radius, SMALL.distance, DepthSensor.primesense().intrinsics, SMALL.stride)
+    assert windows == [tuple(expected)] * 2
 
 
 def test_wide_t_theta_stops_when_no_candidate_is_left(stand_in):
