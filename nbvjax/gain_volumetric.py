@@ -8,7 +8,8 @@ weighted by the probability that the voxel is visible. This module gives that fa
 1. :func:`occupancy_belief` turns the Curless-Levoy volume into an occupancy probability per voxel (host
    side, once per volume): an :class:`OccupancyBelief`;
 2. :func:`volumetric_gains` (checked) or :func:`evaluate_volumetric` (traceable, for use inside another
-   jit) score camera poses with one of :data:`VOLUMETRIC_GAINS`.
+   jit) score camera poses with one of :data:`VOLUMETRIC_GAINS`; :func:`all_volumetric_gains` /
+   :func:`evaluate_volumetric_all` give all five from one march.
 
 Frames and units: the object frame (metres); cameras are OpenCV (x right, y down, z forward) with poses
 ``T_obj_cam``. Entropies are in nats.
@@ -17,7 +18,7 @@ Frames and units: the object frame (metres); cameras are OpenCV (x right, y down
 pixel set of ``nbvjax.gain``, from :func:`nbvjax.camera.pixel_rays`), unit direction d in the object frame,
 origin the camera centre o. With d_z the camera-z component of d, a ray spans the distances
 ``t0 = max(min_range / d_z, box entry, 0)`` to ``t1 = min(max_range / d_z, box exit, occluder entry)``
-(metres along the unit ray; the box is the volume's, the occluder entry that of
+(metres along the unit ray; the box is the volume's, the occluder entry by the rule of
 ``nbvjax.geometry.rays.ray_occluder``). **Sampling rule**: sample k (k = 0, 1, ...) lies at Euclidean distance
 ``t_k = t0 + (k + 1/2) * voxel_size`` along the unit ray and exists while ``t_k < t1``; it reads the voxel
 containing the point (nearest voxel centre: ``floor((o + t_k d - lower) / voxel_size)``), and samples
@@ -28,6 +29,11 @@ is included (OctoMap's ``castRay``); samples at or beyond the occluder's entry d
 the probability that nothing before it is occupied (the paper's definition; the reference implementation,
 uzh-rpg/rpg_ig_active_reconstruction, multiplies by p_i instead, which contradicts it: we follow the
 paper). h(p) = -p ln p - (1 - p) ln(1 - p) is the occupancy entropy (nats).
+
+**Early end.** For the formulations whose every term carries P_v (occlusion_aware, unobserved_voxel,
+proximity_count) a ray also ends once P_v < ``VIS_CUTOFF`` = 1e-6: with every p >= ``P_FREE`` (as
+:func:`occupancy_belief` makes them) the terms it drops sum to less than 1e-6 * ln 2 / 0.12 < 6e-6 nats
+per ray. The rear-side formulations (and :func:`all_volumetric_gains`) march every ray to its end.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ from nbvjax._checks import check_rigid, is_traced, require
 from nbvjax.camera import pixel_rays
 from nbvjax.gain import occluder_is_batched
 from nbvjax.geometry import Occluder
-from nbvjax.geometry.rays import ray_occluder
+from nbvjax.geometry.rays import capsule_entry
 from nbvjax.sensor import DepthSensor
 from nbvjax.volume import Volume
 
@@ -79,7 +85,7 @@ VOLUMETRIC_GAINS: tuple[str, ...] = (
     "proximity_count",
 )
 P_UNKNOWN = 0.5  # prior occupancy of a voxel nothing has seen
-P_FREE = 0.12  # OctoMap's default clamping minimum (OcTreeBaseImpl: clamping_thres_min = 0.1192)
+P_FREE = 0.12  # OctoMap's default clamping minimum (AbstractOccupancyOcTree: clamping_thres_min = 0.1192)
 P_OCC_MAX = 0.97  # OctoMap's default clamping maximum (clamping_thres_max = 0.971)
 OCCUPIED_THRESHOLD = 0.5  # OctoMap's default occupancy threshold: occupied where p > 0.5
 DEFAULT_PROXIMITY_VOXELS = 8  # d_max of the proximity count, in voxels, when not given
@@ -355,6 +361,33 @@ def _chunk_lanes(belief: OccupancyBelief, poses7, sensor: DepthSensor, stride: i
     return origin, g_origin, lanes, has.reshape(-1)
 
 
+def _occluder_entry(occ: Occluder, o, d):
+    """First-hit distance (m) of B rays (object-frame SoA origins ``o``, unit directions ``d``, (B,) each)
+    to ``occ``: ``nbvjax.geometry.rays.ray_occluder``'s rule (0 for an origin inside, inf for a miss),
+    written per coordinate over a (B, parts) broadcast, so that an occluder with a leading lane axis (one
+    per ray) costs elementwise work and no part is unrolled."""
+    caps, boxes = occ.capsules, occ.boxes
+    o, d = tuple(x[:, None] for x in o), tuple(x[:, None] for x in d)  # (B, 1) against (parts,) or (B, parts)
+    t = jnp.full(o[0].shape[:1], jnp.inf, o[0].dtype)
+    if caps.radius.shape[-1]:
+        start = tuple(caps.start[..., c] for c in range(3))
+        axis = tuple(caps.end[..., c] - start[c] for c in range(3))
+        t = jnp.minimum(t, jnp.min(capsule_entry(start, axis, caps.radius**2, o, d), axis=-1))
+    if boxes.half_extents.shape[-2]:
+        T, h = boxes.T_frame_box, boxes.half_extents
+        rel = tuple(o[r] - T[..., r, 3] for r in range(3))
+        near, far = -jnp.inf, jnp.inf
+        for c in range(3):  # the slab of box axis c, in the box frame (R^T of the rigid T_frame_box)
+            lo = sum(T[..., r, c] * rel[r] for r in range(3))
+            ld = sum(T[..., r, c] * d[r] for r in range(3))
+            ld = jnp.where(jnp.abs(ld) < 1e-12, 1e-12, ld)
+            t1, t2 = (-h[..., c] - lo) / ld, (h[..., c] - lo) / ld
+            near, far = jnp.maximum(near, jnp.minimum(t1, t2)), jnp.minimum(far, jnp.maximum(t1, t2))
+        t_box = jnp.where((near <= far) & (far >= 0), jnp.maximum(near, 0.0), jnp.inf)
+        t = jnp.minimum(t, jnp.min(t_box, axis=-1))
+    return t
+
+
 def _chunk_gains(belief, table, poses7, sensor, occluder, batched: bool, formulation: str, stride: int):
     """(C,) gains of C views (C, 7): the rays with a sample are compacted and marched ``RAY_BATCH`` at a
     time (work in proportion to the rays that reach the volume), their values summed per view."""
@@ -375,8 +408,10 @@ def _chunk_gains(belief, table, poses7, sensor, occluder, batched: bool, formula
         s1 = lane["s1"]
         if occluder is not None:
             occ = jax.tree_util.tree_map(lambda leaf: leaf[v], occluder) if batched else occluder
-            hit_occ = jax.vmap(ray_occluder)(occ, origin[v], d) if batched else ray_occluder(occ, origin[v], d)
-            s1 = jnp.minimum(s1, hit_occ / vs)
+            o = origin[v]
+            s1 = jnp.minimum(
+                s1, _occluder_entry(occ, tuple(o[:, a] for a in range(3)), tuple(d[:, a] for a in range(3))) / vs
+            )
         s1 = jnp.where(valid, s1, -jnp.inf)
         zeros = jnp.zeros((size,), jnp.float32)
         state = {
