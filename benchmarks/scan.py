@@ -272,9 +272,9 @@ def main(argv=None) -> int:
     os.environ.setdefault("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
     import jax
 
-    from nbvjax.cli import _enable_compilation_cache
+    from nbvjax.compile_cache import enable_compilation_cache
 
-    _enable_compilation_cache()
+    enable_compilation_cache()
     gains = args.gains
     if args.primitives:
         meshes = _write_primitives(args.objects, Path(args.out) / "primitives")

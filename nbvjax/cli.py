@@ -12,23 +12,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import os
 import sys
 from pathlib import Path
 
+from nbvjax.compile_cache import enable_compilation_cache
+
 __all__ = ["build_parser", "main", "scan_config"]
-
-
-def _enable_compilation_cache() -> None:
-    """Persist XLA compilations across runs (``NBVJAX_JAX_CACHE``, default ~/.cache/nbvjax/jax; set it
-    to an empty string to disable)."""
-    path = os.environ.get("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
-    if not path:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _figure(value: float, spec: str, unit: str = "") -> str:
@@ -115,16 +104,21 @@ def _scan(args) -> int:
     if args.gain not in GAINS:
         print(f"nbvjax scan: --gain must be one of {', '.join(GAINS)}, got {args.gain!r}", file=sys.stderr)
         return 2
+    from nbvjax.scan.world import object_name
+
     obj = args.object or "box"
-    out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{Path(obj).stem}-{args.gain}-seed{args.seed}"
+    name = args.name or object_name(obj)
+    out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{name}-{args.gain}-seed{args.seed}"
     try:
         config = scan_config(args)
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
-    _enable_compilation_cache()
+    enable_compilation_cache()
     try:
-        result = run_scan(obj, config, out=out, resume=args.resume, progress=not args.quiet)
+        result = run_scan(
+            obj, config, out=out, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet, name=args.name
+        )
     except ScanError as e:
         print(f"nbvjax scan: the scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
         return 1
@@ -257,13 +251,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--gain",
         default="information",
         metavar="NAME",
-        help="information (eq. 9), unknown_area, average_entropy, random or planetarium",
+        help="the view strategy (nbvjax.strategies): information (eq. 9, default), planetarium, average_entropy, "
+        "random, or Isler et al.'s occlusion_aware, unobserved_voxel, rear_side_voxel, rear_side_entropy, "
+        "proximity_count",
     )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
     scan.add_argument(
         "--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)"
     )
-    scan.add_argument("--resume", action="store_true", help="continue the scan saved in --out")
+    scan.add_argument(
+        "--name", default=None, metavar="NAME", help="the object's name in the records and the default --out"
+    )
+    existing = scan.add_mutually_exclusive_group()
+    existing.add_argument("--resume", action="store_true", help="continue the scan saved in --out")
+    existing.add_argument("--overwrite", action="store_true", help="replace the scan saved in --out")
     scan.add_argument(
         "--paper-stop",
         action="store_true",

@@ -12,6 +12,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.gain import DEFAULT_T_HAND, GAIN_FUNCTIONS, GainFunction
+from nbvjax.gain_volumetric import VOLUMETRIC_GAINS
 from nbvjax.views import DEFAULT_RANGES, T_THETA
 
 __all__ = ["ALPHA_COST", "DEFAULT_CONFIG", "T_Q", "PlanConfig"]
@@ -50,7 +51,9 @@ class PlanConfig:
     t_hand: float = DEFAULT_T_HAND
     """Hits within this distance (m, >= 0) of the hand/arm occluder do not count (criterion 3)."""
     gain: str | GainFunction = "information"
-    """The view-quality function: a name of ``nbvjax.gain.GAIN_FUNCTIONS`` or a callable (terms, key) -> q."""
+    """The view-quality function: a name of ``nbvjax.gain.GAIN_FUNCTIONS`` or a callable (terms, key) -> q,
+    or a volumetric formulation of ``nbvjax.gain_volumetric.VOLUMETRIC_GAINS`` (Isler et al. 2016; the
+    planner then needs the ``Volume``)."""
     hand_link: str = "bhand_grasp"
     """The robot link whose pose in the object frame is ``T_obj_hand`` (the grasp frame)."""
     camera_link: str = "camera_optical_frame"
@@ -88,9 +91,10 @@ class PlanConfig:
             require(np.isfinite(value) and value >= 0, f"{name} must be finite and >= 0, got {value}")
             object.__setattr__(self, name, float(value))
         require(self.t_theta <= math.pi, f"t_theta must be an angle in [0, pi], got {self.t_theta}")
+        names = sorted(GAIN_FUNCTIONS) + list(VOLUMETRIC_GAINS)
         require(
-            callable(self.gain) or self.gain in GAIN_FUNCTIONS,
-            f"unknown gain {self.gain!r}; choose one of {sorted(GAIN_FUNCTIONS)} or pass a callable",
+            callable(self.gain) or self.gain in names,
+            f"unknown gain {self.gain!r}; choose one of {names} or pass a callable",
         )
         for name in ("hand_link", "camera_link"):
             value = getattr(self, name)

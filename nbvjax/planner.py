@@ -29,6 +29,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from nbvjax._checks import as_float_array, check_rigid, require
 from nbvjax.gain import evaluate_poses, occluder_is_batched, resolve_gain, window_shape
+from nbvjax.gain_volumetric import VOLUMETRIC_GAINS, OccupancyBelief, evaluate_volumetric, occupancy_belief
 from nbvjax.geometry import Occluder, transform_occluder
 from nbvjax.plan_config import ALPHA_COST, DEFAULT_CONFIG, T_Q, PlanConfig
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, surface_field
@@ -55,7 +56,9 @@ __all__ = [
     "IKReach",
     "ManipulatorOccluder",
     "PlanConfig",
+    "PlanningField",
     "ViewSelection",
+    "planning_field",
     "select_grasp",
     "select_view",
 ]
@@ -101,6 +104,39 @@ class ViewSelection(eqx.Module):
     table: CandidateTable
 
 
+class PlanningField(eqx.Module):
+    """What the planner scores views on: the hole-filled surface (every strategy: it also fixes the object
+    centre and the ray window) and, for the volumetric strategies of ``nbvjax.gain_volumetric``, the
+    voxels' occupancy belief (None otherwise). Object frame, metres."""
+
+    surface: SurfaceField
+    belief: OccupancyBelief | None = None
+
+
+def planning_field(field, gain=None) -> PlanningField:
+    """The :class:`PlanningField` of ``field`` (a ``Volume``, ``SurfaceField`` or ``PlanningField``) for
+    ``gain`` (a name or a gain function): the occupancy belief is built only for a volumetric gain, which
+    needs the ``Volume`` (a bare ``SurfaceField`` no longer holds the voxel states)."""
+    volumetric = isinstance(gain, str) and gain in VOLUMETRIC_GAINS
+    if isinstance(field, PlanningField):
+        require(
+            not volumetric or field.belief is not None,
+            f"field: the volumetric gain {gain!r} needs a PlanningField with an occupancy belief",
+        )
+        return field
+    if isinstance(field, Volume):
+        return PlanningField(surface_field(field), occupancy_belief(field) if volumetric else None)
+    require(
+        isinstance(field, SurfaceField),
+        f"field must be a Volume, SurfaceField or PlanningField, got {type(field).__name__}",
+    )
+    require(
+        not volumetric,
+        f"field: the volumetric gain {gain!r} needs the Volume (or a PlanningField), not a SurfaceField",
+    )
+    return PlanningField(field)
+
+
 def _configured(config: PlanConfig, options: dict) -> PlanConfig:
     require(isinstance(config, PlanConfig), f"config must be a PlanConfig, got {type(config).__name__}")
     return config.replace(**options)
@@ -121,7 +157,7 @@ class _PerCall(NamedTuple):
 
 
 def select_view(
-    field: SurfaceField | Volume,
+    field: SurfaceField | Volume | PlanningField,
     sensor: DepthSensor,
     robot=None,
     q_current=None,
@@ -142,7 +178,8 @@ def select_view(
     """Choose the next best view (Alg. 1) over every direction x roll x range at once.
 
     Args:
-        field: a ``SurfaceField`` (or a ``Volume``, converted with ``surface_field``).
+        field: a ``Volume`` (converted with :func:`planning_field`), a ``SurfaceField`` (surface
+            strategies only) or a ``PlanningField``.
         sensor: the depth camera model.
         robot: an ``nbvjax.kinematics.Robot`` (e.g. the bundled WAM rig) or None. With None every
             candidate is reachable at zero cost (pure view-quality planning; the object frame is then
@@ -171,17 +208,10 @@ def select_view(
     """
     config = _configured(config, options)
     call = _PerCall(occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings)
-    return _select_one(_as_surface_field(field), sensor, robot, q_current, T_obj_hand, config, call)
+    return _select_one(planning_field(field, config.gain), sensor, robot, q_current, T_obj_hand, config, call)
 
 
 # --- Alg. 1 for one grasp: inputs, reachability, the ray window, then the two jitted stages ---------------
-def _as_surface_field(field) -> SurfaceField:
-    if isinstance(field, Volume):
-        field = surface_field(field)
-    require(isinstance(field, SurfaceField), f"field must be a SurfaceField or Volume, got {type(field).__name__}")
-    return field
-
-
 class _Candidates(NamedTuple):
     """The candidate set: D viewing directions, R rolls, G ranges, and which directions pass t_theta."""
 
@@ -227,9 +257,10 @@ def _ray_window(field: SurfaceField, sensor: DepthSensor, cands: _Candidates, co
     return min(window[0], rows), min(window[1], cols)
 
 
-def _select_one(field, sensor, robot, q_current, T_obj_hand, config: PlanConfig, call: _PerCall) -> ViewSelection:
+def _select_one(
+    field: PlanningField, sensor, robot, q_current, T_obj_hand, config: PlanConfig, call: _PerCall
+) -> ViewSelection:
     """Alg. 1 for one grasp (hand pose ``T_obj_hand``, joints ``q_current``): check, reach, score."""
-    field = _as_surface_field(field)
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
     cands = _candidate_set(config, call.directions, call.used_directions)
     if call.occluder is not None:
@@ -237,7 +268,7 @@ def _select_one(field, sensor, robot, q_current, T_obj_hand, config: PlanConfig,
             isinstance(call.occluder, Occluder) and not occluder_is_batched(call.occluder),
             "occluder must be one unbatched Occluder",
         )
-    gain_fn = resolve_gain(config.gain)
+    gain_fn = config.gain if _is_volumetric(config.gain) else resolve_gain(config.gain)
     if robot is not None:
         reach = robot_reach(robot, q_current, T_obj_hand, call.ik_seeds, call.occluder_fn, config)
     else:
@@ -245,7 +276,7 @@ def _select_one(field, sensor, robot, q_current, T_obj_hand, config: PlanConfig,
     T_oh = jaxlie.SE3.identity() if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
     if call.reach is not None:
         reach = reach._replace(fn=UserReach(call.reach))
-    window = _ray_window(field, sensor, cands, config)
+    window = _ray_window(field.surface, sensor, cands, config)
     devices = tuple(jax.devices() if call.devices is None else call.devices)
     key = jax.random.PRNGKey(0) if call.key is None else call.key
     st = _Static(reach.occluder_fn, gain_fn, config.stride, window, config.chunk, devices)
@@ -258,7 +289,7 @@ def _run_stages(field, sensor, cands, reach: Reach, T_oh, occluder, key, consts,
     clock = time.perf_counter()
     T_root_cam7, T_oh7 = reach.T_root_cam.wxyz_xyz, T_oh.wxyz_xyz
     reached = reach_candidates(
-        cands.dirs, cands.rolls, cands.ranges, field.center, T_root_cam7, T_oh7, reach.q0, reach.fn
+        cands.dirs, cands.rolls, cands.ranges, field.surface.center, T_root_cam7, T_oh7, reach.q0, reach.fn
     )
     clock = _add_time(timings, "ik", reached, clock)
     out = _quality_jit(field, sensor, cands, occluder, key, reached, consts, st)
@@ -279,7 +310,7 @@ class _Static(eqx.Module):
     """The quality stage's compile-time options (and the per-candidate occluder function, a pytree)."""
 
     occluder_fn: Callable | None
-    gain_fn: Callable = eqx.field(static=True)
+    gain_fn: Callable | str = eqx.field(static=True)  # a str: a volumetric formulation
     stride: int = eqx.field(static=True)
     window: tuple = eqx.field(static=True)
     chunk: int = eqx.field(static=True)
@@ -371,13 +402,21 @@ def _view_selection(cands: _Candidates, reached: Reached, chosen: _Chosen, eligi
     )
 
 
-def _sharded_gains(field, poses7, sensor, occ, batched, t_hand, key, st: _Static):
-    """Eq. (9) for every chosen candidate; the candidate axis is sharded over ``st.devices``."""
+def _is_volumetric(gain) -> bool:
+    return isinstance(gain, str) and gain in VOLUMETRIC_GAINS
+
+
+def _sharded_gains(field: PlanningField, poses7, sensor, occ, batched, t_hand, key, st: _Static):
+    """The gain (eq. 9 or another strategy's) of every chosen candidate; the candidate axis is sharded over
+    ``st.devices``."""
     D = poses7.shape[0]
 
     def run(p, o, k):
+        if isinstance(st.gain_fn, str):
+            assert field.belief is not None  # planning_field built it
+            return evaluate_volumetric(field.belief, p, sensor, o, batched, st.gain_fn, st.stride)
         return evaluate_poses(
-            field,
+            field.surface,
             p,
             sensor,
             o,
@@ -433,7 +472,7 @@ class GraspSelection(eqx.Module):
 
 
 def select_grasp(
-    field: SurfaceField | Volume,
+    field: SurfaceField | Volume | PlanningField,
     sensor: DepthSensor,
     robot,
     q_grasps,
@@ -471,8 +510,7 @@ def select_grasp(
         robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
         "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart",
     )
-    if isinstance(field, Volume):
-        field = surface_field(field)  # once for all grasps
+    field = planning_field(field, config.gain)  # once for all grasps
     T_oh = check_rigid(T_obj_hands, "T_obj_hands", batch_ndim=1).as_matrix()
     K = T_oh.shape[0]
     require(K >= 1, "no candidate grasps (T_obj_hands is empty)")

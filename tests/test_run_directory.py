@@ -70,3 +70,16 @@ def test_run_scan_refuses_before_any_work(tmp_path):
     _fake_run(out)
     with pytest.raises(RunDirectoryExists):
         run_scan("box", out=out)  # raises before the simulator is even built
+
+
+def test_cli_exits_2_and_says_which_flag(tmp_path, capsys):
+    from nbvjax.cli import main
+
+    out = tmp_path / "run"
+    _fake_run(out)
+    assert main(["scan", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a scan" in err and "--resume" in err and "--overwrite" in err
+    assert (out / "summary.json").is_file()
+    with pytest.raises(SystemExit):  # argparse: the two flags exclude each other
+        main(["scan", "--out", str(out), "--resume", "--overwrite"])

@@ -36,12 +36,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from nbvjax.compile_cache import enable_compilation_cache
+
 __all__ = [
     "RIGS",
     "RIGS_ENV",
     "WALL_CLOCK_FIELDS",
     "RunKey",
-    "enable_compilation_cache",
     "rig_from_env",
     "run_one",
     "run_wam",
@@ -118,18 +119,6 @@ def resolve_object(name: str) -> str:
         return name
     mesh = ycb_mesh(name)
     return str(mesh) if mesh is not None else name
-
-
-def enable_compilation_cache() -> None:
-    """Persist XLA compilations across runs and workers, as ``nbvjax scan`` does (``NBVJAX_JAX_CACHE``,
-    default ~/.cache/nbvjax/jax; an empty string disables it)."""
-    path = os.environ.get("NBVJAX_JAX_CACHE", str(Path.home() / ".cache" / "nbvjax" / "jax"))
-    if not path:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def worker_env(workers: int, cpus: int | None = None) -> dict[str, str]:

@@ -15,13 +15,15 @@ import numpy as np
 from nbvjax._checks import require
 from nbvjax.planner import ALPHA_COST, T_Q
 from nbvjax.sim.realism import Realism
+from nbvjax.strategies import STRATEGIES
 from nbvjax.views import T_THETA
 
 __all__ = ["GAINS", "GAIN_OF_STRATEGY", "SEES_ANYTHING", "ScanConfig", "planner_gain"]
 
-GAINS = ("information", "unknown_area", "average_entropy", "random", "planetarium")
-"""View strategies: the gain functions of ``nbvjax.gain``; ``planetarium`` is Connolly's (1985) planetarium
-criterion, the view that sees the most unknown (hole-filled) surface area (``gain.unknown_area``).
+GAINS = STRATEGIES
+"""View strategies (``nbvjax.strategies``): the surface gains of ``nbvjax.gain`` (``planetarium`` is Connolly's
+(1985) planetarium criterion, the view that sees the most unknown (hole-filled) surface area,
+``gain.unknown_area``) and Isler et al.'s (2016) volumetric formulations (``nbvjax.gain_volumetric``).
 Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything,
 end a grasp on the view budget and re-grasp while a candidate grasp sees anything."""
 SEES_ANYTHING = 1e-9  # the quality threshold of the strategies other than information

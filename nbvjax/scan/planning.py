@@ -14,8 +14,15 @@ import numpy as np
 
 from nbvjax.grasps import IK_BATCH, IK_SEEDS, Grasp, InitialGrasp, candidate_grasps, initial_grasp, solve_arm
 from nbvjax.kinematics import link_poses
-from nbvjax.planner import GraspSelection, PlanConfig, ViewSelection, select_grasp, select_view
-from nbvjax.raycast import surface_field
+from nbvjax.planner import (
+    GraspSelection,
+    PlanConfig,
+    PlanningField,
+    ViewSelection,
+    planning_field,
+    select_grasp,
+    select_view,
+)
 from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig, planner_gain
@@ -56,9 +63,10 @@ class ScanPlanner:
         """The random gain's key: one per view."""
         return jax.random.PRNGKey(self.config.seed * 100003 + len(state.views))
 
-    def _field(self, state: ScanState, timings: dict | None):
+    def _field(self, state: ScanState, config: PlanConfig, timings: dict | None) -> PlanningField:
+        """The model's surface (and, for a volumetric strategy, its occupancy belief) to plan on."""
         with Clock(timings)("planning"):
-            return jax.block_until_ready(surface_field(state.fused()))
+            return jax.block_until_ready(planning_field(state.fused(), config.gain))
 
     def view(self, state: ScanState, t_q: float, *, gain=None, timings: dict | None = None) -> ViewSelection:
         """Alg. 1 for the current grasp of ``state`` (not changed) with the threshold ``t_q``: every
@@ -67,7 +75,7 @@ class ScanPlanner:
         config = self._plan_config(state, t_q)
         if gain is not None:
             config = config.replace(gain=planner_gain(gain))
-        field_ = self._field(state, timings)
+        field_ = self._field(state, config, timings)
         used = np.array([v.direction for v in state.grasp_views()], np.float64).reshape(-1, 3)
         T_obj_hand = np.linalg.inv(state.hand_from_object())
         return select_view(
@@ -113,7 +121,8 @@ class ScanPlanner:
 
     def score_regrasps(self, state: ScanState, q_grasps, T_obj_hands, t_q: float, timings: dict) -> GraspSelection:
         """Every candidate re-grasp's best view (Alg. 1 with its hand model, Sec. IV), threshold ``t_q``."""
-        field_ = self._field(state, timings)
+        config = self._plan_config(state, t_q)
+        field_ = self._field(state, config, timings)
         q = np.asarray(q_grasps, np.float32)
         return select_grasp(
             field_,
@@ -121,7 +130,7 @@ class ScanPlanner:
             self.robot,
             q,
             T_obj_hands,
-            config=self._plan_config(state, t_q),
+            config=config,
             directions=self.directions,
             key=self._key(state),
             timings=timings,
