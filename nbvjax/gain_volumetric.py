@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float
 from scipy.ndimage import distance_transform_edt
 from scipy.special import ndtr
@@ -389,8 +390,9 @@ def _occluder_entry(occ: Occluder, o, d):
 
 
 def _chunk_gains(belief, table, poses7, sensor, occluder, batched: bool, formulation: str, stride: int):
-    """(C,) gains of C views (C, 7): the rays with a sample are compacted and marched ``RAY_BATCH`` at a
-    time (work in proportion to the rays that reach the volume), their values summed per view."""
+    """(C, n) gains of C views (C, 7; n = 1, or 5 for all): the rays with a sample are compacted and
+    marched ``RAY_BATCH`` at a time (work in proportion to the rays that reach the volume), their values
+    summed per view."""
     C = poses7.shape[0]
     origin, g_origin, lanes, has = _chunk_lanes(belief, poses7, sensor, stride)
     N = has.shape[0]
@@ -530,7 +532,7 @@ def _checked(belief, T_obj_cams, sensor, stride, occluder):
 
 def volumetric_gains(
     belief: OccupancyBelief,
-    T_obj_cams,
+    T_obj_cams: Float[ArrayLike, "*views 4 4"] | jaxlie.SE3,
     sensor: DepthSensor,
     formulation: str,
     *,
@@ -565,7 +567,7 @@ def volumetric_gains(
 
 def all_volumetric_gains(
     belief: OccupancyBelief,
-    T_obj_cams,
+    T_obj_cams: Float[ArrayLike, "*views 4 4"] | jaxlie.SE3,
     sensor: DepthSensor,
     *,
     stride: int = 8,
