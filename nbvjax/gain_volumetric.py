@@ -32,7 +32,7 @@ paper). h(p) = -p ln p - (1 - p) ln(1 - p) is the occupancy entropy (nats).
 
 **Early end.** For the formulations whose every term carries P_v (occlusion_aware, unobserved_voxel,
 proximity_count) a ray also ends once P_v < ``VIS_CUTOFF`` = 1e-6: with every p >= ``P_FREE`` (as
-:func:`occupancy_belief` makes them) the terms it drops sum to less than 1e-6 * ln 2 / 0.12 < 6e-6 nats
+:func:`occupancy_belief` makes them) the terms it drops sum to less than 1e-6 * ln 2 / 0.001 < 7e-4 nats
 per ray. The rear-side formulations (and :func:`all_volumetric_gains`) march every ray to its end.
 """
 
@@ -86,7 +86,7 @@ VOLUMETRIC_GAINS: tuple[str, ...] = (
     "proximity_count",
 )
 P_UNKNOWN = 0.5  # prior occupancy of a voxel nothing has seen
-P_FREE = 0.12  # OctoMap's default clamping minimum (AbstractOccupancyOcTree: clamping_thres_min = 0.1192)
+P_FREE = 0.001  # carved space: near certainly free (not OctoMap's clamp of 0.1192: see occupancy_belief)
 P_OCC_MAX = 0.97  # OctoMap's default clamping maximum (clamping_thres_max = 0.971)
 OCCUPIED_THRESHOLD = 0.5  # OctoMap's default occupancy threshold: occupied where p > 0.5
 DEFAULT_PROXIMITY_VOXELS = 8  # d_max of the proximity count, in voxels, when not given
@@ -144,10 +144,15 @@ def occupancy_belief(volume: Volume, *, proximity_max: float | None = None) -> O
     positive in front of the surface):
 
     * unknown (W = 0, not carved): p = 0.5;
-    * carved and never observed: p = ``P_FREE`` = 0.12 (OctoMap's default clamping minimum);
+    * carved and never observed: p = ``P_FREE`` = 0.001. Carving is a hard decision here (the voxel was
+      seen more than mu in front of a measurement), so the belief is near certainty. OctoMap's default
+      clamp, 0.12, leaves 0.37 nats in every free voxel and lets 88 % of the visibility through it, so long
+      carved paths outweigh unknown space (0.69 nats, half the visibility): a sphere fused from one side
+      scored higher under occlusion_aware from its seen side than from its unseen one (932 against 839,
+      ``tests/test_strategies.py``), the opposite of what the formulation is for;
     * observed (W > 0): p = Phi(-D / sigma) with sigma = 1 / sqrt(W), the probability that the voxel lies
       behind the surface (inside the object) under a Gaussian surface-position error, clipped to
-      [``P_FREE``, ``P_OCC_MAX`` = 0.97] (OctoMap's default clamping bounds);
+      [``P_FREE``, ``P_OCC_MAX`` = 0.97] (0.97: OctoMap's default clamping maximum);
     * occupied where p > 0.5 (OctoMap's occupancy threshold);
     * proximity (Isler et al.'s proximity count): at unknown voxels max(0, d_max - d_occ), d_occ the
       Euclidean distance (m) from the voxel centre to the nearest occupied voxel centre (a SciPy Euclidean
@@ -196,7 +201,7 @@ def occupancy_belief(volume: Volume, *, proximity_max: float | None = None) -> O
 # --- per-voxel table and the march ---------------------------------------------------------------------
 _ALL = "all"  # the static formulation of all_volumetric_gains: the five accumulators in one march
 # Formulations whose every term carries the factor P_v: a ray whose visibility is below VIS_CUTOFF can add at
-# most VIS_CUTOFF * max_term / min(p) more (< 6e-6 nats with every p >= P_FREE), so it ends there.
+# most VIS_CUTOFF * max_term / min(p) more (< 7e-4 nats with every p >= P_FREE), so it ends there.
 _VISIBILITY_WEIGHTED = ("occlusion_aware", "unobserved_voxel", "proximity_count")
 
 

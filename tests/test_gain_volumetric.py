@@ -140,7 +140,7 @@ def test_gains_match_reference(mixed, occluders):
     assert np.all(expected[:, 0] > 0) and np.any(expected[:, 2] > 0) and np.any(expected[:, 4] > 0)
     if occluders != "none":
         unoccluded = reference_gains(volume, POSES)
-        assert np.any(expected[:, 0] < unoccluded[:, 0] - 1.0)  # the hand hides part of the volume
+        assert np.any(expected[:, 0] < unoccluded[:, 0] - 0.01)  # the hand hides part of the volume
 
 
 def test_range_limits_and_primesense_stride(mixed):

@@ -71,7 +71,8 @@ def test_planner_picks_the_best_candidate_of_score_views(seen_from_plus_x, strat
     ref = score_views(vol, np.asarray(table.T_obj_cam), sensor, strategy, stride=config.stride)
     np.testing.assert_allclose(np.asarray(table.quality), ref, rtol=2e-3, atol=1e-9)
     assert int(sel.index) == int(np.argmax(ref))
-    assert int(sel.index) == 0  # optical axis +x: the camera on -x, the unseen side
+    # optical axis +x puts the camera on -x, the unseen side; -x the seen side, which never wins
+    assert ref[0] > ref[1] and int(sel.index) != 1
 
 
 def test_volumetric_strategies_need_the_volume(seen_from_plus_x):

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.special import ndtr
 
-P_FREE, P_OCC_MAX = 0.12, 0.97
+P_FREE, P_OCC_MAX = 0.001, 0.97
 NAMES = ("occlusion_aware", "unobserved_voxel", "rear_side_voxel", "rear_side_entropy", "proximity_count")
 
 
