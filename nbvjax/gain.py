@@ -586,14 +586,3 @@ def ray_terms(
     )
     return jax.tree_util.tree_map(lambda x: x.reshape(shape), terms)
 
-
-_STRATEGY_NAMES = ("STRATEGIES", "VOLUMETRIC_GAINS", "is_volumetric", "score_views")
-
-
-def __getattr__(name: str):
-    """Every strategy behind one interface: ``score_views``, ``STRATEGIES`` (``nbvjax.strategies``, lazy)."""
-    if name in _STRATEGY_NAMES:
-        from nbvjax import strategies
-
-        return getattr(strategies, "VOLUMETRIC_STRATEGIES" if name == "VOLUMETRIC_GAINS" else name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

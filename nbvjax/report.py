@@ -110,7 +110,7 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> 
         grasps=len(state.grasps),
         seconds=float(seconds),
         timings={k: float(v) for k, v in state.timings.items()},
-        complete=bool(state.done),
+        complete=state.complete,
         stop_reason=state.stop_reason,
         views_to_95=views_to(state.views, 0.95),
     )

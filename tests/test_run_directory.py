@@ -83,3 +83,17 @@ def test_cli_exits_2_and_says_which_flag(tmp_path, capsys):
     assert (out / "summary.json").is_file()
     with pytest.raises(SystemExit):  # argparse: the two flags exclude each other
         main(["scan", "--out", str(out), "--resume", "--overwrite"])
+
+
+def test_complete_only_when_the_scan_ended_by_its_own_rule_after_a_view():
+    from nbvjax.scan import ScanConfig
+    from nbvjax.scan.state import ScanState
+
+    state = ScanState(config=ScanConfig(), object_name="plate")
+    state.finish("the initial grasp is not feasible (no reachable grasp with two finger contacts)", failed=True)
+    assert state.done and not state.complete
+    quiet = ScanState(config=ScanConfig(), object_name="plate")
+    quiet.finish("no candidate grasp reaches t_q: the model is complete")
+    assert not quiet.complete  # no view was ever taken
+    quiet.views.append(object())  # type: ignore[arg-type]  # one view taken
+    assert quiet.complete

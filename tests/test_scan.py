@@ -148,6 +148,7 @@ def test_no_feasible_view_stops_with_a_clear_error_and_saves(tmp_path):
     saved = load_state(out / "state")
     assert saved.done and "no feasible view" in saved.stop_reason and len(saved.grasps) == 1
     assert (out / "history.json").is_file() and (out / "summary.json").is_file()
+    assert json.loads((out / "summary.json").read_text())["complete"] is False
 
 
 def test_cli_bad_objects_exit_non_zero_with_a_message(tmp_path, capsys):

@@ -268,7 +268,7 @@ class Scanner:
         # The guarded approach and the closing fingers stop on the object itself (contact_sdf): a rig action.
         grasp = self.planner.initial_grasp(depth, T_world_cam, world.q_home, world.contact_sdf(), state.timings)
         if grasp.q_arm is None or not grasp.valid:
-            state.finish("the initial grasp is not feasible (no reachable grasp with two finger contacts)")
+            state.finish("the initial grasp is not feasible (no reachable grasp with two finger contacts)", failed=True)
             raise ScanError(state.stop_reason)
         T_world_obj = world.rest_pose_estimate()  # the object frame the scan works in
         T_obj_world = np.linalg.inv(T_world_obj)
@@ -334,7 +334,7 @@ class Scanner:
         if index >= 0:
             return self._take_view(state, sel, index, threshold)
         if not state.views:
-            state.finish("no feasible view: no candidate camera pose is reachable with this grasp")
+            state.finish("no feasible view: no candidate camera pose is reachable with this grasp", failed=True)
             raise ScanError(state.stop_reason)
         if not state.grasp_views():  # a re-grasp whose views, from the lifted pose, all fall below the threshold
             state.update_grasp(no_view=True)

@@ -46,6 +46,7 @@ class ScanState:
     rng_state: dict[str, Any] | None = None  # the sensor-noise generator's (numpy bit generator state)
     timings: dict[str, float] = field(default_factory=zero_timings)
     stop_reason: str = ""
+    failed: bool = False  # the scan stopped because it could not go on (ScanError), not by its own rule
     seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
     first_frame: list | None = None  # [frame id, T_obj_cam (4x4)] of the first fused frame: it fixes the model's frame
     register_wide: bool = False  # the next move's first frame is registered with a wide basin (after a grasp)
@@ -60,10 +61,16 @@ class ScanState:
         """The views taken with the current grasp."""
         return [v for v in self.views if v.grasp == len(self.grasps) - 1]
 
-    def finish(self, reason: str) -> None:
-        """End the scan, saying why."""
+    def finish(self, reason: str, *, failed: bool = False) -> None:
+        """End the scan, saying why; ``failed``: it could not go on (no initial grasp, no feasible view)."""
         self.phase = "done"
         self.stop_reason = reason
+        self.failed = bool(failed)
+
+    @property
+    def complete(self) -> bool:
+        """The scan ended by its own rule (threshold, limits, coverage target) after at least one view."""
+        return self.done and not self.failed and len(self.views) > 0
 
     # --- typed access to what exists once the initial grasp is made ---------------------------------
     def fused(self) -> Volume:
