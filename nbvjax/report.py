@@ -38,23 +38,23 @@ if TYPE_CHECKING:  # annotations only: the loop imports this module, not the oth
     from nbvjax.scan.records import ViewRecord
     from nbvjax.scan.state import ScanState
 
-__all__ = ["history_document", "plot_curves", "summary_document", "views_to", "write_run"]
+__all__ = ["history_document", "json_safe", "plot_curves", "summary_document", "views_to", "write_run"]
 
 
-def _json_safe(x):
+def json_safe(x):
     """NaN/inf -> None (JSON has no such numbers), recursively."""
     if isinstance(x, float):
         return x if np.isfinite(x) else None
     if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
+        return [json_safe(v) for v in x]
     return x
 
 
 def _write_json(path: Path, doc: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(doc), indent=1))
+    tmp.write_text(json.dumps(json_safe(doc), indent=1))
     tmp.replace(path)
 
 

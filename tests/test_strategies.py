@@ -37,7 +37,14 @@ def _poses(*directions, distance=0.7):
     return np.stack([look_at_matrix(distance * np.asarray(d, float), (0.0, 0.0, 0.0)) for d in directions])
 
 
-@pytest.mark.parametrize("strategy", [s for s in STRATEGIES if s not in ("random", "average_entropy")])
+DEFAULT_SET = ("information", "occlusion_aware", "rear_side_entropy")  # the others compile under -m slow
+
+
+def _fast_or_slow(strategies):
+    return [s if s in DEFAULT_SET else pytest.param(s, marks=pytest.mark.slow) for s in strategies]
+
+
+@pytest.mark.parametrize("strategy", _fast_or_slow([s for s in STRATEGIES if s not in ("random", "average_entropy")]))
 def test_unseen_side_scores_above_the_seen_side(seen_from_plus_x, strategy):
     vol, sensor = seen_from_plus_x
     seen, unseen = score_views(vol, _poses((1, 0, 0), (-1, 0, 0)), sensor, strategy)
@@ -45,6 +52,7 @@ def test_unseen_side_scores_above_the_seen_side(seen_from_plus_x, strategy):
     assert np.isfinite(seen) and seen >= 0.0
 
 
+@pytest.mark.slow
 def test_average_entropy_is_higher_on_the_unseen_side(seen_from_plus_x):
     """The mean entropy of what a view sees: never-observed (hole-filled) surface is the most uncertain."""
     vol, sensor = seen_from_plus_x
@@ -59,7 +67,7 @@ def test_random_scores_views_that_see_anything(seen_from_plus_x):
     assert scores[0] == 0.0 and 0.0 < scores[1] < 1.0
 
 
-@pytest.mark.parametrize("strategy", ["information", "occlusion_aware", "rear_side_entropy"])
+@pytest.mark.parametrize("strategy", _fast_or_slow(["information", "occlusion_aware", "unobserved_voxel"]))
 def test_planner_picks_the_best_candidate_of_score_views(seen_from_plus_x, strategy):
     """Alg. 1 without a robot: every direction reachable at zero cost, so the winner is the argmax of the
     strategy's scores over the candidate poses the planner itself reports."""

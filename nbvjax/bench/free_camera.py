@@ -39,6 +39,7 @@ import jax
 import numpy as np
 import trimesh
 
+from nbvjax.bench.objects import ycb_dir, ycb_mesh
 from nbvjax.metrics import evaluate
 from nbvjax.scan.model import initial_volume
 from nbvjax.scan.world import object_name
@@ -52,7 +53,6 @@ from nbvjax.volume import Volume, integrate
 __all__ = [
     "DEFAULT_FIRST_DIRECTION",
     "METRIC_KEYS",
-    "YCB_DIR",
     "FreeCameraConfig",
     "FreeCameraResult",
     "allowed_candidates",
@@ -62,10 +62,6 @@ __all__ = [
     "resolve_object",
     "run_free_camera",
 ]
-
-YCB_DIR = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "ycb"
-"""Where YCB names (``"003_cracker_box"``) are looked up: ``<YCB_DIR>/<name>/nontextured.stl`` (the
-workplace's ``../shared/data/ycb`` next to the repository, as ``benchmarks/scan.py`` reads it)."""
 
 DEFAULT_FIRST_DIRECTION = (-1.0, 0.0, -0.3)
 """The first view's viewing direction before normalising: the camera on the object's +x side, about 17
@@ -221,7 +217,7 @@ class FreeCameraResult:
 # --- objects ------------------------------------------------------------------------------------------
 def resolve_object(obj) -> tuple[str, trimesh.Trimesh]:
     """``(name, mesh)`` of a Trimesh (name ``"mesh"``), a procedural name (``nbvjax.sim.PROCEDURAL``), a
-    YCB name (``<YCB_DIR>/<name>/nontextured.stl``) or a mesh file path (named as the scan names it,
+    YCB name (``nbvjax.bench.objects.ycb_mesh``) or a mesh file path (named as the scan names it,
     ``nbvjax.scan.world.object_name``: ``.../003_cracker_box/nontextured.stl`` is ``003_cracker_box``).
     ValueError naming ``obj`` otherwise."""
     if isinstance(obj, trimesh.Trimesh):
@@ -232,13 +228,14 @@ def resolve_object(obj) -> tuple[str, trimesh.Trimesh]:
     if text in PROCEDURAL:
         return text, PROCEDURAL[text]()
     path = Path(text)
-    if not path.is_file() and "/" not in text and (YCB_DIR / text / "nontextured.stl").is_file():
-        path = YCB_DIR / text / "nontextured.stl"
+    ycb = ycb_mesh(text)
+    if not path.is_file() and ycb is not None:
+        path = ycb
     if not path.is_file():
         raise _fail(
             "obj",
             f"{text!r} is neither a procedural object ({sorted(PROCEDURAL)}), a YCB object in "
-            f"{YCB_DIR.resolve()} nor a mesh file",
+            f"{ycb_dir().resolve()} nor a mesh file",
         )
     try:
         return object_name(path), load_mesh(path, "obj")

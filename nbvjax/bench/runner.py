@@ -33,9 +33,9 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
+from nbvjax.bench.objects import object_spec
 from nbvjax.compile_cache import enable_compilation_cache
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "WALL_CLOCK_FIELDS",
     "RunKey",
     "rig_from_env",
+    "rig_options",
     "run_one",
     "run_wam",
     "worker_env",
@@ -109,18 +110,6 @@ def _call_target(target: str, key: RunKey, options: dict[str, Any]) -> dict[str,
     return _load_callable(target)(key, options)
 
 
-def resolve_object(name: str) -> str:
-    """The spec the rigs load for an object name: a mesh path as given, a procedural name
-    (``nbvjax.sim.objects.PROCEDURAL``), or a YCB name resolved to ``<ycb dir>/<name>/nontextured.stl``
-    (``nbvjax.bench.sweep.ycb_dir``). Unknown names pass through (the rig reports them)."""
-    from nbvjax.bench.sweep import ycb_mesh
-
-    if Path(name).is_file():
-        return name
-    mesh = ycb_mesh(name)
-    return str(mesh) if mesh is not None else name
-
-
 def worker_env(workers: int, cpus: int | None = None) -> dict[str, str]:
     """Environment for one of ``workers`` processes sharing ``cpus`` cores (default: all of this machine's):
     BLAS/OpenMP pools of ``cpus // workers`` threads and, when that is one, XLA's CPU client without its
@@ -142,19 +131,25 @@ def _cumulative(values) -> list[float]:
     return out
 
 
+def rig_options(options: dict[str, Any], config_type: type, rig: str) -> dict[str, Any]:
+    """A rig's options as fields of its settings dataclass ``config_type`` (``views`` = ``max_views``);
+    ValueError naming ``options.<rig>`` for a field the dataclass does not have."""
+    opts = dict(options)
+    if "views" in opts:
+        opts["max_views"] = opts.pop("views")
+    unknown = sorted(set(opts) - {f.name for f in dataclasses.fields(config_type)})
+    if unknown:
+        raise ValueError(f"options.{rig}: unknown {config_type.__name__} fields {unknown}")
+    return opts
+
+
 def _wam_config(key: RunKey, options: dict[str, Any]):
     """The ``ScanConfig`` of a WAM run: ``options`` are ScanConfig fields (``views`` = ``max_views``,
     ``realism`` "ideal" or "realistic"); per-view evaluation is on."""
     from nbvjax.scan import ScanConfig
     from nbvjax.sim.realism import Realism
 
-    fields = {f.name for f in dataclasses.fields(ScanConfig)}
-    opts = dict(options)
-    if "views" in opts:
-        opts["max_views"] = opts.pop("views")
-    unknown = sorted(set(opts) - fields)
-    if unknown:
-        raise ValueError(f"options.wam: unknown ScanConfig fields {unknown}")
+    opts = rig_options(options, ScanConfig, "wam")
     if isinstance(opts.get("realism"), str):
         opts["realism"] = Realism.realistic() if opts["realism"] == "realistic" else Realism.ideal()
     for name in ("ranges", "object_xy"):
@@ -206,7 +201,7 @@ def run_wam(key: RunKey, options: dict[str, Any]) -> dict[str, Any]:
     start = time.perf_counter()
     row: dict[str, Any] = dict(object=key.object, strategy=key.strategy, seed=int(key.seed), rig="wam")
     try:
-        result = run_scan(resolve_object(key.object), config, progress=False)
+        result = run_scan(object_spec(key.object), config, progress=False)
     except ScanError as e:
         row.update(views=0, error=str(e), final={}, wall_s=time.perf_counter() - start, config=config.to_json())
         return row
@@ -234,17 +229,11 @@ def run_free(key: RunKey, options: dict[str, Any]) -> dict[str, Any]:
     and ``motion_unit`` "rad"."""
     from nbvjax.bench.free_camera import FreeCameraConfig, run_free_camera
 
-    fields = {f.name for f in dataclasses.fields(FreeCameraConfig)}
-    opts = dict(options)
-    if "views" in opts:
-        opts["max_views"] = opts.pop("views")
-    unknown = sorted(set(opts) - fields)
-    if unknown:
-        raise ValueError(f"options.free: unknown FreeCameraConfig fields {unknown}")
+    opts = rig_options(options, FreeCameraConfig, "free")
     settings: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in opts.items()}
     config = FreeCameraConfig(**settings)
     enable_compilation_cache()
-    result = run_free_camera(resolve_object(key.object), key.strategy, seed=int(key.seed), config=config)
+    result = run_free_camera(object_spec(key.object), key.strategy, seed=int(key.seed), config=config)
     row = dict(result.to_json())
     row.update(object=key.object, strategy=key.strategy, seed=int(key.seed), rig="free")
     row.setdefault("motion_unit", "rad")

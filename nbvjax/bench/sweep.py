@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import sys
 import tomllib
@@ -35,7 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nbvjax.bench.objects import ycb_dir, ycb_mesh, ycb_names
 from nbvjax.bench.runner import RIGS, RunKey, run_one, worker_env
+from nbvjax.report import json_safe
 
 __all__ = [
     "BACKENDS",
@@ -94,26 +95,6 @@ def all_strategies() -> tuple[str, ...]:
     except ImportError:
         return FALLBACK_STRATEGIES
     return tuple(STRATEGIES)
-
-
-def ycb_dir() -> Path:
-    """Where the YCB meshes are: ``NBVJAX_YCB_DIR`` or ``../shared/data/ycb`` beside the repository."""
-    env = os.environ.get("NBVJAX_YCB_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "ycb"
-
-
-def ycb_mesh(name: str) -> Path | None:
-    """The mesh of the YCB object ``name`` (``<ycb dir>/<name>/nontextured.stl``), None if absent."""
-    if not name or "/" in name or name in (".", ".."):
-        return None
-    path = ycb_dir() / name / "nontextured.stl"
-    return path if path.is_file() else None
-
-
-def ycb_names() -> list[str]:
-    """The YCB objects present, sorted (empty when the data is absent)."""
-    root = ycb_dir()
-    return sorted(p.name for p in root.iterdir() if (p / "nontextured.stl").is_file()) if root.is_dir() else []
 
 
 def split_list(values: Iterable[Any] | str | None) -> list[str]:
@@ -292,17 +273,6 @@ class SweepSpec:
         )
 
 
-def _finite(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
 def load_rows(path: str | Path) -> list[dict[str, Any]]:
     """The rows of a ``runs.jsonl`` (empty if it does not exist). A trailing line without its newline (a
     write cut short) is ignored, and so, with a warning, is any line that is not a JSON object."""
@@ -337,7 +307,7 @@ class _RunsFile:
             os.ftruncate(self.fd, data.rfind(b"\n") + 1)
 
     def append(self, row: dict[str, Any]) -> None:
-        line = (json.dumps(_finite(row), allow_nan=False) + "\n").encode()
+        line = (json.dumps(json_safe(row), allow_nan=False) + "\n").encode()
         written = os.write(self.fd, line)  # one write: O_APPEND puts the whole line at the end
         while written < len(line):  # only if the disk is full or the like
             written += os.write(self.fd, line[written:])
@@ -348,7 +318,7 @@ class _RunsFile:
 
 
 def _same_options(row: dict[str, Any], options: dict[str, Any]) -> bool:
-    return json.dumps(row.get("options", {}), sort_keys=True) == json.dumps(_finite(options), sort_keys=True)
+    return json.dumps(row.get("options", {}), sort_keys=True) == json.dumps(json_safe(options), sort_keys=True)
 
 
 @contextlib.contextmanager
@@ -469,9 +439,9 @@ def run_sweep(
     bar = _progress(progress, len(keys), len(finished))
 
     def on_row(row: dict[str, Any]) -> None:
-        row = dict(row, options=_finite(spec.rig_options(row["rig"])))
+        row = dict(row, options=json_safe(spec.rig_options(row["rig"])))
         runs.append(row)
-        finished[row["id"]] = _finite(row)
+        finished[row["id"]] = json_safe(row)
         if bar is not None:
             bar.update(1)
 
