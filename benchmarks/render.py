@@ -5,7 +5,13 @@ Not a test: prints figures. The last line is a JSON object with at least ``frame
 ``threads`` (bands rendered concurrently; default ``nbvjax.sim.default_threads()``) and, for
 comparison, the same with noise on one thread (``frames_per_s_1_thread``, ``cpu_ms_per_frame_1_thread``),
 and the minor page faults per noisy frame (``page_faults_per_frame``).
-Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH] [--threads N]
+
+Peer, side by side in the same run: the same scene's triangles (every body, primitives tessellated as the
+renderer's exact surfaces are) in one Open3D ``RaycastingScene`` (Embree), one ray per pixel from the same
+camera, z-depth out: no noise, no projector shadows, no incidence dropout. ``ratio_vs_open3d`` is our noisy
+frames/s over its frames/s (``open3d_frames_per_s``), both wall clock on the same threads' budget;
+``open3d_depth_agreement`` is the fraction of pixels both return that agree within 1 mm (noise-free).
+Usage: python benchmarks/render.py [--quick] [--frames N] [--object NAME_OR_PATH] [--threads N] [--no-open3d]
 """
 
 from __future__ import annotations
@@ -73,6 +79,45 @@ def _time_renders(scene, sensor, rng, n, threads):
     return results, cpu_ms, faults
 
 
+class Open3DPeer:
+    """The scene's triangles in an Open3D RaycastingScene; ``depth()`` casts one ray per pixel (z-depth, m)."""
+
+    def __init__(self, scene, sensor):
+        import open3d as o3d
+
+        self.o3d = o3d
+        self.raycasting = o3d.t.geometry.RaycastingScene()
+        for placed in scene.placed:
+            tri = placed.body.triangles.reshape(-1, 3)
+            world = tri @ placed.T_world_body[:3, :3].T + placed.T_world_body[:3, 3]
+            faces = np.arange(len(world), dtype=np.uint32).reshape(-1, 3)
+            self.raycasting.add_triangles(o3d.core.Tensor(world.astype(np.float32)), o3d.core.Tensor(faces))
+        intr = sensor.intrinsics
+        u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
+        d_cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
+        R, t = scene.T_world_cam[:3, :3], scene.T_world_cam[:3, 3]
+        self.z_per_t = 1.0 / np.linalg.norm(d_cam, axis=1)
+        d_world = (d_cam * self.z_per_t[:, None]) @ R.T
+        rays = np.concatenate([np.broadcast_to(t, d_world.shape), d_world], axis=1).astype(np.float32)
+        self.rays = o3d.core.Tensor(rays)
+        self.shape = (intr.height, intr.width)
+        self.min_range, self.max_range = sensor.min_range, sensor.max_range
+
+    def depth(self) -> np.ndarray:
+        t_hit = self.raycasting.cast_rays(self.rays)["t_hit"].numpy()
+        z = (t_hit * self.z_per_t).reshape(self.shape)
+        return np.where(np.isfinite(z) & (z >= self.min_range) & (z <= self.max_range), z, 0.0)
+
+
+def _time_open3d(peer: Open3DPeer, n: int) -> float:
+    start = time.perf_counter()
+    for _ in range(n):
+        peer.depth()
+    fps = n / (time.perf_counter() - start)
+    print(f"Open3D RaycastingScene (no noise, no projector): {fps:.2f} frames/s over {n} frames (640x480)")
+    return fps
+
+
 def _scene_ms(rig, q, body, T_hand_obj, T_world_cam, n):
     """Milliseconds to assemble the scene (forward kinematics and occluders), over ``n`` tries."""
     start = time.perf_counter()
@@ -87,6 +132,7 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--object", default="mug")
     parser.add_argument("--threads", type=int, default=None, help="render threads (default: default_threads())")
+    parser.add_argument("--no-open3d", action="store_true", help="skip the Open3D RaycastingScene peer")
     args = parser.parse_args(argv)
     n = args.frames or (8 if args.quick else 40)
     threads = args.threads or default_threads()
@@ -103,6 +149,20 @@ def main(argv=None):
     results, cpu_ms, faults = _time_renders(scene, sensor, rng, n, threads)
     scene_ms = _scene_ms(*rebuild, max(2, n // 4))
     print(f"scene assembly (FK + occluders): {scene_ms:.1f} ms")
+    peer_figures = {}
+    if not args.no_open3d:
+        peer = Open3DPeer(scene, sensor)
+        ours = render(scene, sensor, noise=False, rng=rng).depth
+        theirs = peer.depth()
+        both = (ours > 0) & (theirs > 0)
+        agreement = float(np.mean(np.abs(ours[both] - theirs[both]) < 1e-3)) if both.any() else 0.0
+        o3d_fps = _time_open3d(peer, n)
+        peer_figures = {
+            "open3d_frames_per_s": round(o3d_fps, 3),
+            "ratio_vs_open3d": round(results[True] / o3d_fps, 3),
+            "ratio_vs_open3d_noise_free": round(results[False] / o3d_fps, 3),
+            "open3d_depth_agreement": round(agreement, 4),
+        }
     print(
         json.dumps(
             {
@@ -119,6 +179,7 @@ def main(argv=None):
                 "frames": n,
                 "scene_ms": round(scene_ms, 2),
                 "labels": counts,
+                **peer_figures,
             }
         )
     )
