@@ -79,6 +79,11 @@ def _time_renders(scene, sensor, rng, n, threads):
     return results, cpu_ms, faults
 
 
+def _tensor(o3d, array: np.ndarray):
+    """An Open3D tensor of a NumPy array (the bindings take arrays; their type stubs do not say so)."""
+    return o3d.core.Tensor(array)  # pyright: ignore[reportCallIssue, reportArgumentType]
+
+
 class Open3DPeer:
     """The scene's triangles in an Open3D RaycastingScene; ``depth()`` casts one ray per pixel (z-depth, m)."""
 
@@ -99,7 +104,7 @@ class Open3DPeer:
         self.z_per_t = 1.0 / np.linalg.norm(d_cam, axis=1)
         d_world = (d_cam * self.z_per_t[:, None]) @ R.T
         rays = np.concatenate([np.broadcast_to(t, d_world.shape), d_world], axis=1).astype(np.float32)
-        self.rays = o3d.core.Tensor(rays)
+        self.rays = _tensor(o3d, rays)
         self.shape = (intr.height, intr.width)
         self.min_range, self.max_range = sensor.min_range, sensor.max_range
 
