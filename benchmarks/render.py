@@ -96,7 +96,7 @@ class Open3DPeer:
             tri = placed.body.triangles.reshape(-1, 3)
             world = tri @ placed.T_world_body[:3, :3].T + placed.T_world_body[:3, 3]
             faces = np.arange(len(world), dtype=np.uint32).reshape(-1, 3)
-            self.raycasting.add_triangles(o3d.core.Tensor(world.astype(np.float32)), o3d.core.Tensor(faces))
+            self.raycasting.add_triangles(_tensor(o3d, world.astype(np.float32)), _tensor(o3d, faces))
         intr = sensor.intrinsics
         u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
         d_cam = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1).reshape(-1, 3)
