@@ -585,4 +585,3 @@ def ray_terms(
         PROJECTOR_OFFSET,
     )
     return jax.tree_util.tree_map(lambda x: x.reshape(shape), terms)
-
