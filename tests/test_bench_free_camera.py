@@ -60,7 +60,7 @@ class UnknownSideScorer:
     def __init__(self):
         self.calls = []
 
-    def __call__(self, volume, T_obj_cams, sensor, strategy, *, stride=8, occluder=None, key=None):
+    def __call__(self, volume, T_obj_cams, sensor, strategy, *, stride=8, occluder=None, key=None, window="auto"):
         assert isinstance(volume, Volume)
         self.calls.append(dict(strategy=strategy, stride=stride, key=np.asarray(key), poses=np.asarray(T_obj_cams)))
         centres = np.asarray(volume.centers()).reshape(-1, 3)
@@ -204,7 +204,7 @@ def test_same_seed_same_result_other_seed_other_noise(box_run, stand_in):
     assert other.mean_entropy != result.mean_entropy  # the seed seeds the sensor noise
 
 
-def test_a_static_window_is_passed_where_score_views_takes_one(monkeypatch):
+def test_a_static_window_is_passed_to_score_views(monkeypatch):
     windows = []
     scorer = UnknownSideScorer()
 

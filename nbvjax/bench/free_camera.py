@@ -28,7 +28,6 @@ by a real sensor in a room (a scene without background leaves the volume's unsee
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -293,16 +292,6 @@ def _score_views():
     return score_views
 
 
-def _window_options(score_views, window: tuple[int, int]) -> dict[str, Any]:
-    """``window=`` for a ``score_views`` that takes a static ray window (else nothing): one compiled shape
-    for the whole run instead of one per window the growing surface needs."""
-    try:
-        takes = "window" in inspect.signature(score_views).parameters
-    except (TypeError, ValueError):
-        takes = False
-    return {"window": tuple(window)} if takes else {}
-
-
 def _strategies() -> tuple[str, ...]:
     from nbvjax.strategies import STRATEGIES
 
@@ -353,10 +342,8 @@ class _Run:
         if not allowed.any():
             return None
         key = jax.random.fold_in(jax.random.PRNGKey(self.seed), len(self.used))
-        score_views = _score_views()
-        options = _window_options(score_views, self.window)
-        scores = score_views(
-            self.volume, self.poses, self.sensor, strategy, stride=self.config.stride, key=key, **options
+        scores = _score_views()(
+            self.volume, self.poses, self.sensor, strategy, stride=self.config.stride, key=key, window=self.window
         )
         k = _choose(np.asarray(scores), allowed)
         self.decision_s.append(time.perf_counter() - start)
