@@ -47,6 +47,7 @@ from nbvjax.sensor import DepthSensor
 from nbvjax.surface import is_hole_filled
 
 __all__ = [
+    "AVERAGE_ENTROPY_REFERENCE_SIGMA",
     "COUNTED",
     "DEFAULT_T_HAND",
     "GAIN_FUNCTIONS",
@@ -120,10 +121,17 @@ def unknown_area(terms: RayTerms, key=None) -> Array:
     return jnp.sum(jnp.where(terms.counted & terms.hole_filled, terms.area, 0.0), axis=-1)
 
 
+AVERAGE_ENTROPY_REFERENCE_SIGMA = 1e-6  # m: average_entropy is the surface's entropy above a 1 um one's
+
+
 def average_entropy(terms: RayTerms, key=None) -> Array:
-    """Mean Gaussian entropy 0.5 ln(2 pi e sigma_t^2) of the surface over counted rays (nats), 0 when
-    none counts (Isler et al. 2016 "average entropy" style). Not comparable with t_q."""
-    ent = 0.5 * jnp.log(2.0 * jnp.pi * jnp.e * jnp.maximum(terms.variance, 1e-30))
+    """Mean Gaussian entropy of the surface over counted rays, measured above that of a surface known to
+    1 um: 0.5 ln(2 pi e sigma_t^2) - 0.5 ln(2 pi e (1 um)^2) = ln(sigma_t / 1 um) nats (Isler et al. 2016
+    "average entropy" style). The offset keeps every real surface positive, so that 0 means "sees
+    nothing" (the scan's threshold for this strategy); the ranking of views is the plain mean entropy's.
+    Not comparable with t_q."""
+    ref = AVERAGE_ENTROPY_REFERENCE_SIGMA**2
+    ent = 0.5 * jnp.log(jnp.maximum(terms.variance, 1e-30) / ref)
     n = jnp.sum(terms.counted, axis=-1)
     return jnp.where(n > 0, jnp.sum(jnp.where(terms.counted, ent, 0.0), axis=-1) / jnp.maximum(n, 1), 0.0)
 

@@ -10,7 +10,8 @@ is the next view. Two families share the interface:
     sum over counted rays of 0.5 ln(1 + sigma_t^2 / sigma_z^2) x area (nats m^2);
   - ``planetarium`` (alias ``unknown_area``): the visible never-observed (hole-filled) surface area, m^2
     (Connolly 1985);
-  - ``average_entropy``: the mean Gaussian entropy 0.5 ln(2 pi e sigma_t^2) of the surface the view sees
+  - ``average_entropy``: the mean Gaussian entropy of the surface the view sees, above that of a surface
+    known to 1 um: ln(sigma_t / 1 um) (so that it is positive wherever the view sees anything)
     (Kriegel et al. style, as listed by Isler et al. 2016);
   - ``random``: a uniform score for every view that sees anything (the baseline);
 

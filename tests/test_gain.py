@@ -273,7 +273,8 @@ def test_alternative_gains_share_the_interface():
     # Hole-filled everywhere: the visible unknown area is a fraction of the sphere's 2 pi R^2 cap, 0 looking away.
     assert 0.3 * 2 * np.pi * R_SPHERE**2 < float(area[0]) < 1.1 * 2 * np.pi * R_SPHERE**2 and float(area[1]) == 0.0
     ent = view_gains(sf, T, SENSOR, stride=STRIDE, gain="average_entropy")
-    assert float(ent[0]) == pytest.approx(0.5 * np.log(2 * np.pi * np.e * 0.05**2), rel=1e-3) and float(ent[1]) == 0.0
+    # sigma_t = 5 cm everywhere: ln(sigma_t / 1 um), the Gaussian entropy above a 1 um surface's
+    assert float(ent[0]) == pytest.approx(np.log(0.05 / 1e-6), rel=1e-3) and float(ent[1]) == 0.0
     rnd = view_gains(sf, T, SENSOR, stride=STRIDE, gain="random", key=jax.random.PRNGKey(3))
     assert 0 <= float(rnd[0]) < 1 and float(rnd[1]) == 0.0
     assert set(GAIN_FUNCTIONS) >= {"information", "unknown_area", "average_entropy", "random"}

@@ -112,3 +112,14 @@ def test_bad_input_names_the_argument(seen_from_plus_x):
         score_views(vol, np.full((1, 4, 4), np.nan), sensor, "information")
     with pytest.raises(ValueError, match="stride"):
         score_views(vol, _poses((1, 0, 0)), sensor, "information", stride=0)
+
+
+def test_average_entropy_is_positive_wherever_the_view_sees_the_surface(seen_from_plus_x):
+    """The scan takes a view of the strategies other than eq. (9) while its score exceeds SEES_ANYTHING: a
+    view of well-observed surface (sigma of a millimetre, whose Gaussian entropy is negative) must pass."""
+    from nbvjax.scan import SEES_ANYTHING
+
+    vol, sensor = seen_from_plus_x
+    T_away = look_at_matrix((0.7, 0.0, 0.0), (1.4, 0.0, 0.0))
+    seen, away = score_views(vol, np.stack([_poses((1, 0, 0))[0], T_away]), sensor, "average_entropy")
+    assert seen > SEES_ANYTHING and away == 0.0
