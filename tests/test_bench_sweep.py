@@ -41,6 +41,15 @@ def fake_rig(key, options):
     stop_after = os.environ.get("NBVJAX_FAKE_STOP_AFTER")
     if stop_after and len(Path(os.environ["NBVJAX_FAKE_LOG"]).read_text().split()) > int(stop_after):
         raise KeyboardInterrupt  # as if the sweep were stopped by hand during this run
+    crash_once = os.environ.get("NBVJAX_FAKE_CRASH_ONCE")  # a file: the first run to create it dies
+    if crash_once and key.seed == 1:
+        try:
+            fd = os.open(crash_once, os.O_CREAT | os.O_EXCL)
+        except FileExistsError:
+            pass
+        else:
+            os.close(fd)
+            os._exit(139)  # as a segfault in native code does: the worker is gone, the pool broken
     time.sleep(float(os.environ.get("NBVJAX_FAKE_SLEEP", "0")))
     n = int(options.get("max_views", 6))
     rate = 0.1 + (zlib.crc32(key.strategy.encode()) % 7) / 10 + 0.01 * key.seed
@@ -75,6 +84,7 @@ def fake(monkeypatch):
     monkeypatch.delenv("NBVJAX_FAKE_SLEEP", raising=False)
     monkeypatch.delenv("NBVJAX_FAKE_LOG", raising=False)
     monkeypatch.delenv("NBVJAX_FAKE_STOP_AFTER", raising=False)
+    monkeypatch.delenv("NBVJAX_FAKE_CRASH_ONCE", raising=False)
 
 
 def _spec(out, strategies=("information", "random", "planetarium"), seeds=(0, 1), objects=("box", "mug")):
@@ -146,6 +156,17 @@ def test_process_pool_sweep_runs_every_run(fake, tmp_path):
     inline = run_sweep(_spec(tmp_path / "inline"), backend="inline", progress=False)
     assert _timeless(rows) == _timeless(inline)
     assert rows[0]["options"] == {"max_views": 6}
+
+
+def test_a_worker_that_dies_does_not_lose_the_sweep(fake, tmp_path, monkeypatch):
+    """A crash in native code kills its worker and breaks the whole process pool: the runs it had not
+    finished go to a new pool, and the sweep ends with every row, each run saved once."""
+    monkeypatch.setenv("NBVJAX_FAKE_CRASH_ONCE", str(tmp_path / "crashed"))
+    spec = _spec(tmp_path / "sweep")
+    rows = run_sweep(spec, workers=2, backend="process", progress=False)
+    assert (tmp_path / "crashed").exists()  # one worker did die
+    ids = [r["id"] for r in load_rows(tmp_path / "sweep" / "runs.jsonl")]
+    assert len(rows) == len(ids) == len(set(ids)) == 2 * 3 * 2
 
 
 def test_partial_trailing_line_is_ignored_and_cut_off(fake, tmp_path):

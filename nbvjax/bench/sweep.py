@@ -365,23 +365,47 @@ def _run_inline(jobs, on_row, on_error, workers, address) -> None:
             on_row(row)
 
 
-def _run_processes(jobs, on_row, on_error, workers, address) -> None:
+POOL_RESTARTS = 3
+"""A process pool whose worker dies (a crash in native code breaks the whole pool) is started again this
+many times for the runs it had not finished; after that they are reported as failed (and retried by the
+next ``nbvjax bench`` of the same sweep)."""
+
+
+def _run_pool(jobs, on_row, on_error, workers: int, last: bool) -> list:
+    """Run ``jobs`` on one spawn pool; the jobs lost to a broken pool are returned (unless ``last``)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    with _environment(worker_env(workers)):
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        try:
-            futures = {pool.submit(run_one, key, options): key for key, options in jobs}
-            for future in as_completed(futures):
-                try:
-                    row = future.result()
-                except Exception as e:
-                    on_error(futures[future], e)
+    lost = []
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {pool.submit(run_one, key, options): (key, options) for key, options in jobs}
+        for future in as_completed(futures):
+            try:
+                row = future.result()
+            except BrokenProcessPool as e:
+                if last:
+                    on_error(futures[future][0], e)
                 else:
-                    on_row(row)
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+                    lost.append(futures[future])
+            except Exception as e:
+                on_error(futures[future][0], e)
+            else:
+                on_row(row)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return lost
+
+
+def _run_processes(jobs, on_row, on_error, workers, address) -> None:
+    pending = list(jobs)
+    with _environment(worker_env(workers)):
+        for attempt in range(POOL_RESTARTS + 1):
+            pending = _run_pool(pending, on_row, on_error, workers, last=attempt == POOL_RESTARTS)
+            if not pending:
+                return
+            print(f"nbvjax bench: a worker died; {len(pending)} run(s) go to a new pool", file=sys.stderr)
 
 
 def _run_ray(jobs, on_row, on_error, workers, address) -> None:
