@@ -340,7 +340,7 @@ def _choose_backend(backend: str, address: str | None) -> str:
     if backend not in BACKENDS:
         raise SpecError("backend", f"one of {', '.join(BACKENDS)}, got {backend!r}")
     try:
-        import ray  # noqa: F401
+        import ray  # noqa: F401  # pyright: ignore[reportMissingImports]
 
         has_ray = True
     except ImportError:
@@ -409,7 +409,7 @@ def _run_processes(jobs, on_row, on_error, workers, address) -> None:
 
 
 def _run_ray(jobs, on_row, on_error, workers, address) -> None:
-    import ray
+    import ray  # pyright: ignore[reportMissingImports]
 
     started = not ray.is_initialized()
     if started and address is not None:
