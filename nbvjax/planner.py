@@ -117,7 +117,7 @@ def planning_field(field, gain=None) -> PlanningField:
     """The :class:`PlanningField` of ``field`` (a ``Volume``, ``SurfaceField`` or ``PlanningField``) for
     ``gain`` (a name or a gain function): the occupancy belief is built only for a volumetric gain, which
     needs the ``Volume`` (a bare ``SurfaceField`` no longer holds the voxel states)."""
-    volumetric = isinstance(gain, str) and gain in VOLUMETRIC_GAINS
+    volumetric = _is_volumetric(gain)
     if isinstance(field, PlanningField):
         require(
             not volumetric or field.belief is not None,

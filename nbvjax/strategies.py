@@ -43,7 +43,9 @@ from nbvjax.sensor import DepthSensor
 from nbvjax.volume import Volume
 
 __all__ = [
+    "GAIN_OF_STRATEGY",
     "STRATEGIES",
+    "STRATEGY_ALIASES",
     "SURFACE_STRATEGIES",
     "VOLUMETRIC_STRATEGIES",
     "is_volumetric",
@@ -57,7 +59,10 @@ VOLUMETRIC_STRATEGIES: tuple[str, ...] = tuple(VOLUMETRIC_GAINS)
 """Isler et al. (2016)'s volumetric formulations (``nbvjax.gain_volumetric``)."""
 STRATEGIES: tuple[str, ...] = SURFACE_STRATEGIES + VOLUMETRIC_STRATEGIES
 """Every strategy :func:`score_views` (and the scan, the planner and ``nbvjax bench``) accepts."""
-_SURFACE_GAIN_NAMES = {"planetarium": "unknown_area"}
+GAIN_OF_STRATEGY: dict[str, str] = {"planetarium": "unknown_area"}
+"""Strategies whose surface gain has another name in ``nbvjax.gain.GAIN_FUNCTIONS``."""
+STRATEGY_ALIASES: tuple[str, ...] = tuple(GAIN_OF_STRATEGY.values())
+"""Names in ``STRATEGIES`` that only repeat another strategy (``unknown_area`` is ``planetarium``)."""
 
 
 def check_strategy(strategy, name: str = "strategy") -> str:
@@ -77,7 +82,7 @@ def is_volumetric(strategy: str) -> bool:
 def surface_gain_name(strategy: str) -> str:
     """The name in ``nbvjax.gain.GAIN_FUNCTIONS`` of a surface strategy (``planetarium`` -> ``unknown_area``)."""
     require(check_strategy(strategy) in SURFACE_STRATEGIES, f"strategy {strategy!r} is not a surface strategy")
-    return _SURFACE_GAIN_NAMES.get(strategy, strategy)
+    return GAIN_OF_STRATEGY.get(strategy, strategy)
 
 
 def score_views(

@@ -392,3 +392,8 @@ def test_wam_and_free_rows_share_the_schema(tmp_path):
         assert all(len(row[k]) == n for k in (*keys, "directions")), row
         assert row["final"]["coverage"] == pytest.approx(row["coverage"][-1])
         assert all(b >= a for a, b in zip(row["motion_cost"], row["motion_cost"][1:]))
+
+
+def test_a_misspelt_wam_realism_is_an_error_not_the_ideal_rig():
+    with pytest.raises(ValueError, match="options.wam: realism"):
+        run_one(RunKey("box", "information", 0, "wam"), {"realism": "realstic"})

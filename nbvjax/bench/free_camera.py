@@ -45,6 +45,7 @@ from nbvjax.scan.world import object_name
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim import Body, Realism, apply_depth_artifacts, bounding_radius, make_scene, object_body, render
 from nbvjax.sim.objects import PROCEDURAL, load_mesh, validate_mesh
+from nbvjax.strategies import STRATEGIES
 from nbvjax.surface import extract_mesh
 from nbvjax.views import candidate_poses, fibonacci_lattice
 from nbvjax.volume import Volume, integrate
@@ -292,12 +293,6 @@ def _score_views():
     return score_views
 
 
-def _strategies() -> tuple[str, ...]:
-    from nbvjax.strategies import STRATEGIES
-
-    return tuple(STRATEGIES)
-
-
 # --- a run --------------------------------------------------------------------------------------------
 @dataclass
 class _Run:
@@ -355,9 +350,8 @@ def _check_run_inputs(strategy, seed, config) -> None:
         raise _fail("config", f"must be a FreeCameraConfig, got {type(config).__name__}")
     if not _is_int(seed) or seed < 0:
         raise _fail("seed", f"must be a non-negative int, got {seed!r}")
-    known = _strategies()
-    if not isinstance(strategy, str) or strategy not in known:
-        raise _fail("strategy", f"must be one of {list(known)}, got {strategy!r}")
+    if not isinstance(strategy, str) or strategy not in STRATEGIES:
+        raise _fail("strategy", f"must be one of {list(STRATEGIES)}, got {strategy!r}")
 
 
 def _start(mesh: trimesh.Trimesh, seed: int, config: FreeCameraConfig, sensor: DepthSensor) -> _Run:

@@ -123,14 +123,6 @@ def worker_env(workers: int, cpus: int | None = None) -> dict[str, str]:
     return {k: v for k, v in env.items() if k not in os.environ}
 
 
-def _cumulative(values) -> list[float]:
-    total, out = 0.0, []
-    for v in values:
-        total += float(v)
-        out.append(total)
-    return out
-
-
 def rig_options(options: dict[str, Any], config_type: type, rig: str) -> dict[str, Any]:
     """A rig's options as fields of its settings dataclass ``config_type`` (``views`` = ``max_views``);
     ValueError naming ``options.<rig>`` for a field the dataclass does not have."""
@@ -151,7 +143,10 @@ def _wam_config(key: RunKey, options: dict[str, Any]):
 
     opts = rig_options(options, ScanConfig, "wam")
     if isinstance(opts.get("realism"), str):
-        opts["realism"] = Realism.realistic() if opts["realism"] == "realistic" else Realism.ideal()
+        presets = {"ideal": Realism.ideal, "realistic": Realism.realistic}
+        if opts["realism"] not in presets:
+            raise ValueError(f"options.wam: realism must be one of {sorted(presets)}, got {opts['realism']!r}")
+        opts["realism"] = presets[opts["realism"]]()
     for name in ("ranges", "object_xy"):
         if name in opts:
             opts[name] = tuple(opts[name])
@@ -176,8 +171,8 @@ def _wam_views(views) -> dict[str, Any]:
         fscore_2mm=[None] * len(views),
         fscore_5mm=[None] * len(views),
         mean_entropy=[None if not math.isfinite(v.mean_entropy) else v.mean_entropy for v in views],
-        motion_cost=_cumulative(v.trajectory_time for v in views),
-        path_length=_cumulative(steps),
+        motion_cost=list(itertools.accumulate(float(v.trajectory_time) for v in views)),
+        path_length=list(itertools.accumulate(steps)),
         decision_s=decided,
         directions=[np.asarray(v.direction).tolist() for v in views],
         view_grasps=[v.grasp for v in views],

@@ -37,10 +37,10 @@ from typing import Any
 from nbvjax.bench.objects import ycb_dir, ycb_mesh, ycb_names
 from nbvjax.bench.runner import RIGS, RunKey, run_one, worker_env
 from nbvjax.report import json_safe
+from nbvjax.strategies import STRATEGIES, STRATEGY_ALIASES
 
 __all__ = [
     "BACKENDS",
-    "FALLBACK_STRATEGIES",
     "RUNS_FILE",
     "SpecError",
     "SweepError",
@@ -56,19 +56,6 @@ __all__ = [
 
 RUNS_FILE = "runs.jsonl"
 BACKENDS = ("auto", "ray", "process", "inline")
-FALLBACK_STRATEGIES = (
-    "information",
-    "planetarium",
-    "average_entropy",
-    "random",
-    "occlusion_aware",
-    "unobserved_voxel",
-    "rear_side_voxel",
-    "rear_side_entropy",
-    "proximity_count",
-)
-"""The strategies used where ``nbvjax.strategies`` cannot be imported."""
-_ALIASES = ("unknown_area",)  # other names of strategies already in the list ("all" leaves them out)
 
 
 class SpecError(ValueError):
@@ -89,11 +76,7 @@ class SweepError(RuntimeError):
 
 
 def all_strategies() -> tuple[str, ...]:
-    """Every strategy name (``nbvjax.strategies.STRATEGIES``, or :data:`FALLBACK_STRATEGIES`)."""
-    try:
-        from nbvjax.strategies import STRATEGIES
-    except ImportError:
-        return FALLBACK_STRATEGIES
+    """Every strategy name (``nbvjax.strategies.STRATEGIES``)."""
     return tuple(STRATEGIES)
 
 
@@ -139,7 +122,7 @@ def _expand_strategies(strategies: Iterable[str]) -> tuple[str, ...]:
     out: list[str] = []
     for name in strategies:
         if name == "all":
-            out.extend(s for s in known if s not in _ALIASES)
+            out.extend(s for s in known if s not in STRATEGY_ALIASES)
         elif name in known:
             out.append(name)
         else:

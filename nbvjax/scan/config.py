@@ -15,7 +15,7 @@ import numpy as np
 from nbvjax._checks import require
 from nbvjax.planner import ALPHA_COST, T_Q
 from nbvjax.sim.realism import Realism
-from nbvjax.strategies import STRATEGIES
+from nbvjax.strategies import GAIN_OF_STRATEGY, STRATEGIES
 from nbvjax.views import T_THETA
 
 __all__ = ["GAINS", "GAIN_OF_STRATEGY", "SEES_ANYTHING", "ScanConfig", "planner_gain"]
@@ -27,8 +27,6 @@ GAINS = STRATEGIES
 Only ``information`` (eq. 9) is on the scale of t_q; the others take a view as long as it sees anything,
 end a grasp on the view budget and re-grasp while a candidate grasp sees anything."""
 SEES_ANYTHING = 1e-9  # the quality threshold of the strategies other than information
-GAIN_OF_STRATEGY = {"planetarium": "unknown_area"}
-"""Strategies whose planner gain has another name in ``nbvjax.gain``."""
 
 
 def planner_gain(strategy):
