@@ -87,6 +87,27 @@ def test_scan_config_carries_realism_and_tracking_through_json():
         ScanConfig(realism="realistic")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="tracking"):
         ScanConfig(tracking=1)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="tracking_joint_step"):
+        ScanConfig(tracking_joint_step=0.0)
+
+
+def test_tracking_rate_keeps_every_joint_step_small():
+    """Frames along a tracked move: no joint moves more than the step between two of them (the path is
+    timed by the slowest joint; checked on the frames ``joint_path`` then takes), up to the sensor's rate."""
+    from nbvjax.kinematics import Robot
+    from nbvjax.robots import wam_bhand_urdf_path, wam_default_configuration
+    from nbvjax.scan.tracked import TRACKING_MAX_RATE_HZ, tracking_rate
+    from nbvjax.sim.trajectory import joint_path
+
+    robot = Robot.from_urdf(wam_bhand_urdf_path())
+    q0 = np.asarray(wam_default_configuration(robot), np.float64)
+    q1 = q0.copy()
+    q1[:7] += (0.3, -0.2, 0.4, 0.5, -1.0, 0.6, 2.5)
+    rate = tracking_rate(robot, q0, q1, 2.0, 0.1)
+    times, qs = joint_path(robot, q0, q1, rate)
+    assert rate > 2.0 and np.max(np.abs(np.diff(qs, axis=0))) <= 0.1 + 1e-9
+    assert tracking_rate(robot, q0, q0, 2.0, 0.1) == 2.0  # no motion: the configured rate
+    assert tracking_rate(robot, q0, q1, 2.0, 1e-4) == TRACKING_MAX_RATE_HZ  # capped at the sensor's rate
 
 
 def test_cli_realism_and_tracking_flags():

@@ -72,6 +72,10 @@ class ScanConfig:
         tracking: estimate every frame's object pose by registering it to the model (``nbvjax.tracking``)
             instead of trusting the kinematic pose; frames whose registration fails are not fused. Off by
             default: on the realistic rig the registration does not yet hold (benchmarks/README.md).
+        tracking_joint_step: with tracking, no joint moves more than this (rad) between two frames taken
+            along a move: the frame rate rises above ``rate_hz`` as a move needs, up to the sensor's
+            ``TRACKING_MAX_RATE_HZ`` (the arm's error changes with the configuration, and registration
+            follows it only in small steps).
     """
 
     max_grasps: int = 3
@@ -105,6 +109,7 @@ class ScanConfig:
     n_eval_samples: int = 20000
     realism: Realism = Realism.ideal()
     tracking: bool = False
+    tracking_joint_step: float = 0.1
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
@@ -127,7 +132,7 @@ class ScanConfig:
             isinstance(self.grid, (int, np.integer)) and self.grid >= 8,
             f"grid must be an integer >= 8, got {self.grid!r}",
         )
-        for name in ("rate_hz", "lift_height"):
+        for name in ("rate_hz", "lift_height", "tracking_joint_step"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
         require(

@@ -41,13 +41,14 @@ from nbvjax.scan.model import ModelFigures, fuse_capture, initial_volume, model_
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
 from nbvjax.scan.state import ScanError, ScanState
-from nbvjax.scan.tracked import fuse_tracked, hand_from_tracked
+from nbvjax.scan.tracked import fuse_tracked, tracking_rate
 from nbvjax.scan.world import SimWorld, object_name
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import Table
 from nbvjax.sim.trajectory import Capture
 from nbvjax.surface import ConfidenceMesh, extract_mesh
+from nbvjax.tracking.articulated import add_grasp, corrected_joints, new_calibration
 
 __all__ = ["FusedMove", "Scanner"]
 
@@ -60,6 +61,7 @@ class FusedMove(NamedTuple):
     capture: Capture
     frame_ids: np.ndarray
     frame_poses: np.ndarray
+    frame_hand_poses: np.ndarray
     rejected: int
     unregistered: int
 
@@ -219,8 +221,11 @@ class Scanner:
         q_from = state.joints() if q_from is None else np.asarray(q_from, np.float64)
         rng = state.rng()
         with clock("rendering"):
+            rate = self.config.rate_hz
+            if self.config.tracking:
+                rate = tracking_rate(self.robot, q_from, q_to, rate, self.config.tracking_joint_step)
             cap = self.world.move_held_object(
-                q_from, q_to, state.hand_from_object(), rate_hz=self.config.rate_hz, noise=self.config.noise, rng=rng
+                q_from, q_to, state.hand_from_object(), rate_hz=rate, noise=self.config.noise, rng=rng
             )
         state.keep_rng(rng)
         ids = np.asarray(cap.frame_ids, np.int64)
@@ -230,13 +235,16 @@ class Scanner:
         if not self.config.tracking:
             with clock("integration"):
                 state.volume = fuse_capture(state.fused(), cap, self.sensor, self.robot, self.config.thin_walls)
-            return FusedMove(cap, ids, np.asarray(cap.T_obj_cams, np.float64), 0, len(ids))
+            T_obj_cams = np.asarray(cap.T_obj_cams, np.float64)
+            T_obj_hands = T_obj_cams @ np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
+            return FusedMove(cap, ids, T_obj_cams, T_obj_hands, 0, len(ids))
         move = fuse_tracked(
             state.fused(),
             cap,
             self.sensor,
             self.robot,
             self.config.thin_walls,
+            calibration=state.calibration(),
             empty_model=empty_model,
             anchored=state.tracking_anchored,
             wide=state.register_wide,
@@ -244,11 +252,15 @@ class Scanner:
             timings=state.timings,
         )
         state.volume, state.register_wide, state.tracking_anchored = move.volume, False, move.anchored
-        T_hand_obj = hand_from_tracked(cap, move)
-        if T_hand_obj is not None:
-            state.T_hand_obj = T_hand_obj.tolist()
+        state.arm_calibration = move.calibration.to_json()
+        state.T_hand_obj = move.calibration.hand_from_object().tolist()
         return FusedMove(
-            cap, ids[move.fused], move.T_obj_cams[move.fused], int((~move.fused).sum()), int(move.dead_reckoned.sum())
+            cap,
+            ids[move.fused],
+            move.T_obj_cams[move.fused],
+            move.T_obj_hands[move.fused],
+            int((~move.fused).sum()),
+            int(move.dead_reckoned.sum()),
         )
 
     def _lift(self, state: ScanState, q_grasp) -> np.ndarray:
@@ -284,6 +296,8 @@ class Scanner:
         T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ T_world_obj
         world.take_initial_grasp(grasp.T_world_hand)
         state.T_hand_obj = T_hand_obj.tolist()
+        if cfg.tracking:
+            state.arm_calibration = new_calibration(self.robot, T_hand_obj).to_json()
         state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
         q_grasp = world.with_home_camera(grasp.q_arm)
         state.grasps.append(
@@ -370,6 +384,7 @@ class Scanner:
             frames_unregistered=move.unregistered,
             frame_ids=move.frame_ids,
             frame_poses=move.frame_poses,
+            frame_hand_poses=move.frame_hand_poses,
             pose_error_mm=errors.get("pose_error_mm"),
             pose_error_deg=errors.get("pose_error_deg"),
             hand_error_mm=errors.get("hand_error_mm"),
@@ -390,7 +405,9 @@ class Scanner:
             if cfg.evaluate_views:
                 first = state.first_fused_frame()
                 coverage = self.world.coverage(mesh, float(volume.voxel_size), cfg.n_eval_samples, first)
-                errors = self.world.pose_errors(move.frame_ids, move.frame_poses, first).summary()
+                errors = self.world.pose_errors(
+                    move.frame_ids, move.frame_poses, first, move.frame_hand_poses
+                ).summary()
         return figures, coverage, errors
 
     # --- step: one re-grasp -----------------------------------------------------------------------------
@@ -434,11 +451,13 @@ class Scanner:
 
     def _put_down(self, state: ScanState, q_place: np.ndarray) -> None:
         """Open the hand at ``q_place``. Where the robot believes the object now rests: with tracking, where
-        the tracked grasp puts it at the hand's kinematic pose; without, where it was taken from."""
+        the tracked grasp puts it with the hand at the corrected joints (the estimated offsets added);
+        without, where it was taken from."""
         self.world.put_down(q_place)
         if self.config.tracking:
+            q = corrected_joints(self.robot, state.calibration(), q_place)
             T_world_hand = np.asarray(
-                link_poses(self.robot, jnp.asarray(q_place, jnp.float32), ("bhand_grasp",))[0], np.float64
+                link_poses(self.robot, jnp.asarray(q, jnp.float32), ("bhand_grasp",))[0], np.float64
             )
             state.T_world_obj_rest = (T_world_hand @ state.hand_from_object()).tolist()
 
@@ -449,6 +468,8 @@ class Scanner:
         self.world.take_regrasp(T_hand_obj)
         state.T_hand_obj = T_hand_obj.tolist()
         state.register_wide = self.config.tracking
+        if self.config.tracking:
+            state.arm_calibration = add_grasp(state.calibration(), T_hand_obj).to_json()
 
     def _image_current_grasp_to_completion(self, state: ScanState) -> bool:
         """With no re-grasp to take, pick the object up again with the grasp it was just put down from and

@@ -95,10 +95,11 @@ class ViewRecord(_Record):
     candidates, the model after it (``mean_entropy`` nats, nan for an empty mesh; ``hole_fraction`` of
     vertices hole-filled; ``model_area`` m^2; ``coverage`` 0..1 against the truth or None) and the scan's
     cumulative ``timings`` (s) at its end. Tracking: the move's frames the registration rejected
-    (``frames_rejected``, not fused), those fused at their kinematic pose corrected by the last registration
-    (``frames_unregistered``: too little overlap with the model; every frame without tracking), the fused
+    (``frames_rejected``, not fused), those fused at the arm's prediction without a registration
+    (``frames_unregistered``; every frame without tracking), the fused
     frames' ids (``frame_ids``, in the simulator's truth log)
-    and estimated poses (``frame_poses``, T_obj_cam), and, when the views are evaluated, the median errors
+    and estimated poses (``frame_poses``, T_obj_cam), where their hand occluders were placed
+    (``frame_hand_poses``, T_obj_hand), and, when the views are evaluated, the median errors
     of those poses against the truth (``pose_error_mm`` at the object's centre, ``pose_error_deg``; see
     ``nbvjax.scan.truth.PoseErrors``) and of the
     hand occluder's position (``hand_error_mm``)."""
@@ -125,6 +126,7 @@ class ViewRecord(_Record):
     frames_unregistered: int = 0
     frame_ids: np.ndarray | None = None
     frame_poses: np.ndarray | None = None
+    frame_hand_poses: np.ndarray | None = None
     pose_error_mm: float | None = None
     pose_error_deg: float | None = None
     hand_error_mm: float | None = None
@@ -136,12 +138,14 @@ class ViewRecord(_Record):
         "q": (np.float64, (-1,)),
         "frame_ids": (np.int64, (-1,)),
         "frame_poses": (np.float64, (-1, 4, 4)),
+        "frame_hand_poses": (np.float64, (-1, 4, 4)),
     }
     _OPTIONAL: ClassVar = (
         "frames_rejected",
         "frames_unregistered",
         "frame_ids",
         "frame_poses",
+        "frame_hand_poses",
         "pose_error_mm",
         "pose_error_deg",
         "hand_error_mm",

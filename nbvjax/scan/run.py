@@ -179,7 +179,7 @@ def run_scan(
         mesh = extract_mesh(volume)
         first = state.first_fused_frame()
         metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
-        metrics.update(scanner.world.pose_errors(*state.fused_frames(), first).summary())
+        metrics.update(scanner.world.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())
         metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start

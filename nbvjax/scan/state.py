@@ -17,6 +17,7 @@ import numpy as np
 from nbvjax.scan.clock import zero_timings
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.records import GraspRecord, ViewRecord
+from nbvjax.tracking.articulated import ArmCalibration
 from nbvjax.volume import Volume
 
 __all__ = ["PHASES", "ScanError", "ScanState"]
@@ -50,8 +51,15 @@ class ScanState:
     seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
     first_frame: list | None = None  # [frame id, T_obj_cam (4x4)] of the first fused frame: it fixes the model's frame
     register_wide: bool = False  # the next move's first frame is registered with a wide basin (after a grasp)
-    tracking_anchored: bool = False  # a frame has registered to the model (until then failures are fused)
+    tracking_anchored: bool = False  # a frame has registered to the model
+    arm_calibration: dict | None = None  # with tracking: the arm's estimated joint offsets and grasps (JSON)
     sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
+
+    def calibration(self):
+        """The arm's estimate (``nbvjax.tracking.articulated.ArmCalibration``; RuntimeError without tracking)."""
+        if self.arm_calibration is None:
+            raise RuntimeError("the scan has no arm calibration: it runs without tracking or has not grasped yet")
+        return ArmCalibration.from_json(self.arm_calibration)
 
     @property
     def done(self) -> bool:
@@ -109,6 +117,14 @@ class ScanState:
         ids = [int(i) for v in self.views for i in (v.frame_ids if v.frame_ids is not None else ())]
         poses = [T for v in self.views for T in (v.frame_poses if v.frame_poses is not None else ())]
         return np.asarray(ids, np.int64), np.asarray(poses, np.float64).reshape(-1, 4, 4)
+
+    def fused_hand_poses(self) -> np.ndarray | None:
+        """Where the hand occluder was placed (T_obj_hand, (N, 4, 4)) for every frame of
+        :meth:`fused_frames`, or None if a view did not record it (saved before it was recorded)."""
+        if any(v.frame_ids is not None and v.frame_hand_poses is None for v in self.views):
+            return None
+        poses = [T for v in self.views for T in (v.frame_hand_poses if v.frame_hand_poses is not None else ())]
+        return np.asarray(poses, np.float64).reshape(-1, 4, 4)
 
     def ray_window(self) -> tuple[int, ...]:
         """The planner's static ray window (RuntimeError before the initial grasp has set it)."""

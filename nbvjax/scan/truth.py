@@ -98,10 +98,11 @@ class FrameTruthLog:
         T = self.T_mesh_cam[int(first_id)] @ np.linalg.inv(np.asarray(T_model_cam_first, np.float64))
         return np.eye(4) if np.allclose(T, np.eye(4), atol=IDENTITY_ATOL) else T
 
-    def errors(self, ids, T_model_cam, T_mesh_model, center_mesh=(0.0, 0.0, 0.0)) -> PoseErrors:
+    def errors(self, ids, T_model_cam, T_mesh_model, center_mesh=(0.0, 0.0, 0.0), T_model_hand=None) -> PoseErrors:
         """Errors of the estimates ``T_model_cam`` (N, 4, 4) of frames ``ids`` (N,), the model's frame being
         ``T_mesh_model`` in the mesh's (:meth:`model_to_mesh`); ``center_mesh`` (3,) the object's centre in
-        the mesh frame (m)."""
+        the mesh frame (m). ``T_model_hand`` (N, 4, 4): where the loop placed the hand occluder (model
+        frame); default: the estimate composed with the believed (nominal) camera-to-hand pose."""
         ids = np.asarray(ids, np.int64).reshape(-1)
         est = np.asarray(T_model_cam, np.float64).reshape(-1, 4, 4)
         if len(ids) == 0:
@@ -110,7 +111,10 @@ class FrameTruthLog:
         T_model_mesh = np.linalg.inv(T_mesh_model)
         true_cam = T_model_mesh @ np.stack([self.T_mesh_cam[i] for i in ids])
         true_hand = T_model_mesh @ np.stack([self.T_mesh_hand[i] for i in ids])
-        est_hand = est @ np.stack([self.T_cam_hand_believed[i] for i in ids])
+        if T_model_hand is None:
+            est_hand = est @ np.stack([self.T_cam_hand_believed[i] for i in ids])
+        else:
+            est_hand = np.asarray(T_model_hand, np.float64).reshape(-1, 4, 4)
         E = est @ np.linalg.inv(true_cam)
         c = T_model_mesh[:3, :3] @ np.asarray(center_mesh, np.float64) + T_model_mesh[:3, 3]
         translation = 1000.0 * np.linalg.norm(E[:, :3, :3] @ c + E[:, :3, 3] - c, axis=1)

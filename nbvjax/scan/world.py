@@ -340,10 +340,11 @@ class SimWorld:
         """``nbvjax.metrics.evaluate`` of the model ``mesh`` (mapped as in :meth:`coverage`)."""
         return evaluate(self.mesh, self._in_mesh_frame(mesh, first_frame), voxel_size, n_samples=n_samples)
 
-    def pose_errors(self, frame_ids, T_obj_cams, first_frame) -> PoseErrors:
-        """Errors of the fused frames' estimated poses (``nbvjax.scan.truth``)."""
+    def pose_errors(self, frame_ids, T_obj_cams, first_frame, T_obj_hands=None) -> PoseErrors:
+        """Errors of the fused frames' estimated poses and, with ``T_obj_hands``, of the hand occluders as
+        the loop placed them (``nbvjax.scan.truth``)."""
         center = np.asarray(self.mesh.bounds, np.float64).mean(axis=0)
-        return self.frames.errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame), center)
+        return self.frames.errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame), center, T_obj_hands)
 
     # --- the simulator's own checkpoint -----------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:

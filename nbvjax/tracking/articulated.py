@@ -1,0 +1,367 @@
+"""Articulated tracking: the arm's joint-angle offsets and the object's pose in the hand, estimated from the
+frames that registration has placed (paper Sec. II: its tracker, ref. [6], estimated the WAM's joint-angle
+offsets from the depth images in the same way).
+
+A cable-driven arm's error is not noise: every joint sits a nearly constant angle away from what its encoder
+reads, so the error of the camera relative to the hand changes with the configuration, by centimetres over a
+single move. Frame-to-model registration measures a frame's pose only where the frame overlaps the model;
+between such frames the robot needs a prediction much better than nominal kinematics. The model is
+
+    T_obj_cam(q) = (T_world_hand(q + S d) H_g)^-1 T_world_cam(q + S d),   H_g = Hbar_g exp(xi_g),
+
+with ``d`` the offsets of the joints that move the hand or the camera (``S`` puts them into q), and ``H_g``
+the object in the hand during grasp g: ``Hbar_g`` as the robot planned or believed it, ``xi_g`` (6,) its
+correction (translation, rotation vector in the object frame). :func:`fit_calibration` finds ``d`` and every
+``xi_g`` by Gauss-Newton on the registered poses, maximum a posteriori (Gaussian priors: zero offsets, the
+believed grasps) with Huber weights (a registration that converged to a wrong pose loses its pull); the
+inverse of the normal matrix is the estimate's covariance, from which :func:`predict_poses` gives every
+predicted pose's spread (plus the encoders' per-frame jitter). The scan uses the spread as the registration's
+prior and to decide whether a frame that could not be registered may be fused at its prediction.
+
+The very first frame of a scan, fused at its kinematic pose, defines the model's object frame; it enters as
+a measurement like any other, which fixes the gauge (the model frame) of the grasp corrections.
+
+Frames: world = robot base (the URDF root), object = the model's frame, OpenCV camera; metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+
+from nbvjax._checks import require
+from nbvjax.kinematics import Robot
+from nbvjax.kinematics.fk import fk_se3
+
+__all__ = [
+    "DEFAULT_ARM_ERROR",
+    "ArmCalibration",
+    "ArmErrorModel",
+    "PosePrediction",
+    "add_grasp",
+    "add_measurements",
+    "corrected_joints",
+    "fit_calibration",
+    "new_calibration",
+    "predict_poses",
+]
+
+
+@dataclass(frozen=True)
+class ArmErrorModel:
+    """What the robot knows of its own errors (standard deviations; a real robot sets them from its calibration).
+
+    Attributes:
+        joint_offset_sigma: prior spread of each estimated joint's offset, rad (the simulated WAM's
+            ``Realism.realistic`` draws 0.0185 rad).
+        grasp_translation_sigma, grasp_rotation_sigma: prior spread of the object in the hand about the
+            grasp as planned, per axis, m and rad (slip, and where the object stood when it was picked up).
+        measurement_translation_sigma, measurement_rotation_sigma: a registered pose's error, per axis, m
+            and rad, including the encoders' jitter at that frame.
+        reading_jitter: the encoders' per-frame noise, rad per joint (added to every prediction's spread).
+        huber: Huber threshold on a measurement's whitened residual norm.
+        max_measurements: registered poses kept per grasp (evenly thinned beyond it; the first kept).
+        iterations: Gauss-Newton iterations per fit.
+        hand_link, camera_link: the links whose poses the model composes (the grasp frame and the camera's
+            optical frame).
+    """
+
+    joint_offset_sigma: float = 0.02
+    grasp_translation_sigma: float = 0.015
+    grasp_rotation_sigma: float = math.radians(8.0)
+    measurement_translation_sigma: float = 0.0015
+    measurement_rotation_sigma: float = 0.0025
+    reading_jitter: float = 0.0005
+    huber: float = 3.0
+    max_measurements: int = 48
+    iterations: int = 6
+    hand_link: str = "bhand_grasp"
+    camera_link: str = "camera_optical_frame"
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_link"):
+                require(isinstance(value, str) and value, f"ArmErrorModel.{f.name} must be a link name, got {value!r}")
+            elif f.name in ("max_measurements", "iterations"):
+                require(
+                    isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                    f"ArmErrorModel.{f.name} must be a positive int, got {value!r}",
+                )
+            else:
+                require(
+                    isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+                    f"ArmErrorModel.{f.name} must be positive and finite, got {value!r}",
+                )
+
+
+DEFAULT_ARM_ERROR = ArmErrorModel()
+
+
+@dataclass(frozen=True, eq=False)
+class ArmCalibration:
+    """One scan's estimate (numpy, float64; replace-only, see the module functions).
+
+    Attributes:
+        joints: the estimated joints (names, ``robot.joint_names`` order).
+        offsets: (J,) rad, their estimated offsets (true = read + offset).
+        grasps: (G, 4, 4) the believed grasps Hbar_g (object in the hand frame).
+        corrections: (G, 6) their corrections xi_g (translation m, rotation vector rad; object frame).
+        covariance: (J + 6 G, J + 6 G) of (offsets, corrections) after the last fit.
+        q: (M, dof) rad, the joint readings of the registered frames; T_obj_cam: (M, 4, 4) their poses;
+        grasp: (M,) int, the grasp each was taken in.
+        model: the ``ArmErrorModel``.
+    """
+
+    joints: tuple[str, ...]
+    offsets: np.ndarray
+    grasps: np.ndarray
+    corrections: np.ndarray
+    covariance: np.ndarray
+    q: np.ndarray
+    T_obj_cam: np.ndarray
+    grasp: np.ndarray
+    model: ArmErrorModel = field(default=DEFAULT_ARM_ERROR)
+
+    @property
+    def num_grasps(self) -> int:
+        return int(self.grasps.shape[0])
+
+    def hand_from_object(self, g: int = -1) -> np.ndarray:
+        """The estimated object in the hand during grasp ``g`` (default the latest), T_hand_obj (4, 4)."""
+        g = g % self.num_grasps
+        return self.grasps[g] @ np.asarray(jaxlie.SE3.exp(jnp.asarray(self.corrections[g])).as_matrix(), np.float64)
+
+    def to_json(self) -> dict:
+        """Plain JSON: every array as nested lists (float64 round-trips exactly)."""
+        d = {k: getattr(self, k).tolist() for k in ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam")}
+        d["grasp"] = self.grasp.tolist()
+        d["dof"] = int(self.q.shape[1])
+        d["joints"] = list(self.joints)
+        d["model"] = {f.name: getattr(self.model, f.name) for f in fields(self.model)}
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> ArmCalibration:
+        require(isinstance(d, dict) and "offsets" in d, "ArmCalibration JSON must be a dict from to_json")
+        dof = int(d["dof"])
+        return cls(
+            tuple(d["joints"]),
+            np.asarray(d["offsets"], np.float64),
+            np.asarray(d["grasps"], np.float64).reshape(-1, 4, 4),
+            np.asarray(d["corrections"], np.float64).reshape(-1, 6),
+            np.asarray(d["covariance"], np.float64),
+            np.asarray(d["q"], np.float64).reshape(-1, dof),
+            np.asarray(d["T_obj_cam"], np.float64).reshape(-1, 4, 4),
+            np.asarray(d["grasp"], np.int64),
+            ArmErrorModel(**d["model"]),
+        )
+
+
+class PosePrediction(NamedTuple):
+    """Predicted ``T_obj_cam`` (N, 4, 4) float64 and their spread ``sigma`` (N, 2): the largest per-axis
+    standard deviation of the translation (m, at the object frame's origin) and of the rotation (rad)."""
+
+    T_obj_cam: np.ndarray
+    sigma: np.ndarray
+
+
+def _joint_indices(robot: Robot, names) -> np.ndarray:
+    return np.array([robot.joint_index(n) for n in names], np.int64)
+
+
+def new_calibration(robot: Robot, T_hand_obj, model: ArmErrorModel = DEFAULT_ARM_ERROR, joints=None) -> ArmCalibration:
+    """A scan's first estimate: zero offsets, one grasp ``T_hand_obj`` (4, 4) as believed, no measurement.
+    ``joints``: the joints to estimate (default: every joint that moves ``model.hand_link`` or
+    ``model.camera_link``)."""
+    require(isinstance(robot, Robot), f"robot must be an nbvjax Robot, got {type(robot).__name__}")
+    require(isinstance(model, ArmErrorModel), f"model must be an ArmErrorModel, got {type(model).__name__}")
+    if joints is None:
+        used = set(robot.chain_joints(model.hand_link)) | set(robot.chain_joints(model.camera_link))
+        joints = tuple(n for n in robot.joint_names if n in used)
+    joints = tuple(joints)
+    _joint_indices(robot, joints)  # unknown names raise, naming the robot's joints
+    J = len(joints)
+    cov = np.diag(np.full(J, model.joint_offset_sigma**2))
+    calib = ArmCalibration(
+        joints,
+        np.zeros(J),
+        np.zeros((0, 4, 4)),
+        np.zeros((0, 6)),
+        cov,
+        np.zeros((0, robot.num_joints)),
+        np.zeros((0, 4, 4)),
+        np.zeros(0, np.int64),
+        model,
+    )
+    return add_grasp(calib, T_hand_obj)
+
+
+def add_grasp(calib: ArmCalibration, T_hand_obj) -> ArmCalibration:
+    """A new grasp, believed at ``T_hand_obj`` (4, 4), with its prior spread; later measurements belong to it."""
+    H = np.asarray(T_hand_obj, np.float64)
+    require(H.shape == (4, 4) and np.all(np.isfinite(H)), f"T_hand_obj must be a finite 4x4 pose, got {H.shape}")
+    m = calib.model
+    P = calib.covariance.shape[0]
+    cov = np.zeros((P + 6, P + 6))
+    cov[:P, :P] = calib.covariance
+    cov[P:, P:] = np.diag([m.grasp_translation_sigma**2] * 3 + [m.grasp_rotation_sigma**2] * 3)
+    return replace(
+        calib,
+        grasps=np.concatenate([calib.grasps, H[None]]),
+        corrections=np.vstack([calib.corrections, np.zeros(6)]),
+        covariance=cov,
+    )
+
+
+def add_measurements(calib: ArmCalibration, q, T_obj_cam) -> ArmCalibration:
+    """Registered poses ``T_obj_cam`` (N, 4, 4) at joint readings ``q`` (N, dof), taken in the latest grasp
+    (not yet fitted: call :func:`fit_calibration`). Each grasp keeps at most ``model.max_measurements``."""
+    q = np.asarray(q, np.float64).reshape(-1, calib.q.shape[1])
+    T = np.asarray(T_obj_cam, np.float64).reshape(-1, 4, 4)
+    require(len(q) == len(T), f"q and T_obj_cam must have as many rows, got {len(q)} and {len(T)}")
+    require(bool(np.all(np.isfinite(q)) and np.all(np.isfinite(T))), "q and T_obj_cam must be finite")
+    g = calib.num_grasps - 1
+    qs, Ts = np.vstack([calib.q, q]), np.concatenate([calib.T_obj_cam, T])
+    gs = np.concatenate([calib.grasp, np.full(len(q), g, np.int64)])
+    mine = np.flatnonzero(gs == g)
+    if len(mine) > calib.model.max_measurements:
+        keep = mine[np.unique(np.round(np.linspace(0, len(mine) - 1, calib.model.max_measurements)).astype(int))]
+        rows = np.concatenate([np.flatnonzero(gs != g), keep])
+        qs, Ts, gs = qs[rows], Ts[rows], gs[rows]
+    return replace(calib, q=qs, T_obj_cam=Ts, grasp=gs)
+
+
+# --- the model and its Jacobians (jitted) -----------------------------------------------------------
+def _pose(robot, links, joint_idx, q, offsets, Hbar, xi):
+    """T_obj_cam (jaxlie.SE3) at readings q with the offsets and the corrected grasp."""
+    poses = fk_se3(robot, q.at[joint_idx].add(offsets))
+    hand = jaxlie.SE3(poses.wxyz_xyz[links[0]])
+    cam = jaxlie.SE3(poses.wxyz_xyz[links[1]])
+    T_world_obj = hand @ jaxlie.SE3.from_matrix(Hbar) @ jaxlie.SE3.exp(xi)
+    return T_world_obj.inverse() @ cam
+
+
+@jax.jit
+def _residuals(robot, links, joint_idx, q, offsets, Hbar, xi, T_ref):
+    """Per row: r = log(T(q, offsets, xi) T_ref^-1) (6,) and its Jacobians wrt the offsets (6, J) and xi (6, 6)."""
+
+    def r(offsets, xi, q, Hbar, T_ref):
+        T = _pose(robot, links, joint_idx, q, offsets, Hbar, xi)
+        return (T @ jaxlie.SE3.from_matrix(T_ref).inverse()).log()
+
+    jac = jax.jacfwd(r, argnums=(0, 1))
+    res = jax.vmap(r, in_axes=(None, 0, 0, 0, 0))(offsets, xi, q, Hbar, T_ref)
+    Jd, Jx = jax.vmap(jac, in_axes=(None, 0, 0, 0, 0))(offsets, xi, q, Hbar, T_ref)
+    return res, Jd, Jx
+
+
+@jax.jit
+def _poses_at(robot, links, joint_idx, q, offsets, Hbar, xi):
+    return jax.vmap(lambda q, H, x: _pose(robot, links, joint_idx, q, offsets, H, x).as_matrix())(q, Hbar, xi)
+
+
+def _bucket(n: int) -> int:
+    """Rows padded to a power of two (>= 8): few compiled shapes."""
+    return max(8, 1 << (max(n, 1) - 1).bit_length())
+
+
+def _model_args(robot: Robot, calib: ArmCalibration, q: np.ndarray, grasp: np.ndarray):
+    """The jitted model's arguments for rows (q, grasp), padded to ``_bucket`` rows, and the padding."""
+    pad = np.minimum(np.arange(_bucket(len(q))), len(q) - 1)
+    links = (robot.link_index(calib.model.hand_link), robot.link_index(calib.model.camera_link))
+    args = (
+        robot,
+        links,
+        jnp.asarray(_joint_indices(robot, calib.joints), jnp.int32),
+        jnp.asarray(q[pad], jnp.float32),
+        jnp.asarray(calib.offsets, jnp.float32),
+        jnp.asarray(calib.grasps[grasp[pad]], jnp.float32),
+        jnp.asarray(calib.corrections[grasp[pad]], jnp.float32),
+    )
+    return args, pad
+
+
+def _evaluate(robot: Robot, calib: ArmCalibration, q, grasp, T_ref):
+    """Residuals and Jacobians (float64 numpy) of rows (q, grasp) against T_ref."""
+    args, pad = _model_args(robot, calib, q, grasp)
+    out = _residuals(*args, jnp.asarray(T_ref[pad], jnp.float32))
+    return tuple(np.asarray(a, np.float64)[: len(q)] for a in out)
+
+
+def _sigmas_vector(model: ArmErrorModel) -> np.ndarray:
+    return np.array([model.measurement_translation_sigma] * 3 + [model.measurement_rotation_sigma] * 3)
+
+
+def _normal_equations(calib: ArmCalibration, res, Jd, Jx):
+    """Whitened, Huber-weighted normal matrix and right-hand side with the priors (mean 0 for both)."""
+    m = calib.model
+    J, G = len(calib.joints), calib.num_grasps
+    w6 = 1.0 / _sigmas_vector(m)
+    r, Jd, Jx = res * w6, Jd * w6[:, None], Jx * w6[:, None]
+    norm = np.linalg.norm(r, axis=1)
+    w = np.where(norm > m.huber, m.huber / np.maximum(norm, 1e-12), 1.0)
+    A = np.zeros((J + 6 * G, J + 6 * G))
+    b = np.zeros(J + 6 * G)
+    A[:J, :J] = np.einsum("k,kai,kaj->ij", w, Jd, Jd) + np.eye(J) / m.joint_offset_sigma**2
+    b[:J] = -np.einsum("k,kai,ka->i", w, Jd, r) - calib.offsets / m.joint_offset_sigma**2
+    prior_g = 1.0 / np.array([m.grasp_translation_sigma**2] * 3 + [m.grasp_rotation_sigma**2] * 3)
+    for g in range(G):
+        s = slice(J + 6 * g, J + 6 * g + 6)
+        k = calib.grasp == g
+        A[s, s] = np.einsum("k,kai,kaj->ij", w[k], Jx[k], Jx[k]) + np.diag(prior_g)
+        A[:J, s] = np.einsum("k,kai,kaj->ij", w[k], Jd[k], Jx[k])
+        A[s, :J] = A[:J, s].T
+        b[s] = -np.einsum("k,kai,ka->i", w[k], Jx[k], r[k]) - prior_g * calib.corrections[g]
+    return A, b
+
+
+def fit_calibration(robot: Robot, calib: ArmCalibration) -> ArmCalibration:
+    """Offsets and grasp corrections fitted to every measurement (Gauss-Newton from the current estimate,
+    ``model.iterations`` steps); the covariance is the inverse of the final normal matrix."""
+    if len(calib.q) == 0:
+        return calib
+    J = len(calib.joints)
+    for _ in range(calib.model.iterations):
+        A, b = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam))
+        step = np.linalg.solve(A, b)
+        calib = replace(
+            calib, offsets=calib.offsets + step[:J], corrections=calib.corrections + step[J:].reshape(-1, 6)
+        )
+        if np.max(np.abs(step)) < 1e-7:
+            break
+    A, _ = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam))
+    return replace(calib, covariance=np.linalg.inv(A))
+
+
+def predict_poses(robot: Robot, calib: ArmCalibration, q, grasp: int = -1) -> PosePrediction:
+    """T_obj_cam at joint readings ``q`` (N, dof) during grasp ``grasp`` (default the latest), with the
+    spread of each: the estimate's covariance carried through the model, plus the readings' jitter."""
+    q = np.asarray(q, np.float64).reshape(-1, calib.q.shape[1])
+    require(bool(np.all(np.isfinite(q))), "q must be finite")
+    g = grasp % calib.num_grasps
+    gs = np.full(len(q), g, np.int64)
+    args, _ = _model_args(robot, calib, q, gs)
+    T = np.asarray(_poses_at(*args), np.float64)[: len(q)]
+    _, Jd, Jx = _evaluate(robot, calib, q, gs, T)
+    J = len(calib.joints)
+    s = np.r_[0:J, J + 6 * g : J + 6 * g + 6]
+    Jfull = np.concatenate([Jd, Jx], axis=2)  # (N, 6, J + 6)
+    cov = np.einsum("kai,ij,kbj->kab", Jfull, calib.covariance[np.ix_(s, s)], Jfull)
+    cov += calib.model.reading_jitter**2 * np.einsum("kai,kbi->kab", Jd, Jd)
+    var = np.diagonal(cov, axis1=1, axis2=2)
+    sigma = np.sqrt(np.stack([var[:, :3].max(axis=1), var[:, 3:].max(axis=1)], axis=1))
+    return PosePrediction(T, sigma)
+
+
+def corrected_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:
+    """The joint readings ``q`` (..., dof) with the estimated offsets added: where the joints really are."""
+    q = np.array(q, np.float64)
+    q[..., _joint_indices(robot, calib.joints)] += calib.offsets
+    return q
