@@ -251,13 +251,7 @@ class Scanner:
             seed=self.config.seed * 1009 + len(state.views),
             timings=state.timings,
         )
-        if empty_model:  # the move's last frame (the first view) was fused first: it defines the model's frame
-            key = len(ids) - 1
-            state.first_frame = [int(ids[key]), move.T_obj_cams[key].tolist()]
-            self.world.anchor_model(int(ids[key]), move.T_obj_cams[key])
-        state.volume, state.tracking_anchored = move.volume, move.anchored
-        # After a grasp the wide basin is kept until a frame of the new grasp has registered.
-        state.register_wide = state.register_wide and not bool(move.registered.any())
+        state.volume, state.register_wide, state.tracking_anchored = move.volume, False, move.anchored
         state.arm_calibration = move.calibration.to_json()
         state.T_hand_obj = move.calibration.hand_from_object().tolist()
         return FusedMove(

@@ -12,21 +12,15 @@ Frames are taken in chunks of ``FRAME_BATCH``: each chunk is predicted, register
 (ray-cast from each prediction), its converged registrations (those within ``GATE_SIGMAS`` spreads of the
 prediction) refit the arm's estimate, and its frames are fused: at the registered pose, or, where the
 registration did not converge, at the prediction if its spread is at most ``DEAD_RECKON_SIGMA``
-(``dead_reckoned``), or whatever its spread until some registration of the scan has converged (``anchored``:
-a model too small to register to, as when the hand hides most of the object in the first view, must grow
-from the arm's predictions or not at all). Other frames are not fused and are counted. The next chunk sees
-the grown model and the refitted arm, so a move that turns the object to sides the model has never seen is
-carried by the arm's prediction, which the frames registered so far have calibrated, instead of by nominal
-kinematics.
+(``dead_reckoned``). Other frames are not fused and are counted. The next chunk sees the grown model and
+the refitted arm, so a move that turns the object to sides the model has never seen is carried by the arm's
+prediction, which the frames registered so far have calibrated, instead of by nominal kinematics.
 
-The move's key frame is its last, the view the planner chose to see the object (the first frames after a
-lift may see little of it past the hand). After a grasp the object may have slipped a centimetre and
-several degrees: the key frame is then registered first, with a wide basin (``register_wide``: many
-perturbed starts around the prediction), and a converged result enters the fit like any other. On an empty
-model (the scan's first move) the key frame is fused first at its prediction (nominal kinematics and the
-believed grasp): it defines the object frame the model lives in and enters the fit as its first
-measurement. In both cases the move's other frames then follow backwards in time, each next to a frame
-already fused.
+After a grasp the object may have slipped a centimetre and several degrees: the move's first frame is then
+registered with a wide basin (``register_wide``: many perturbed starts around the prediction), and a
+converged result enters the fit like any other. The very first frame of a scan meets an empty model: it is
+fused at its prediction (nominal kinematics and the believed grasp), which defines the object frame the
+model lives in, and enters the fit as its first measurement.
 
 The hand and wrist occluders are placed at the corrected joints (readings plus estimated offsets), in the
 object frame of each frame's estimate. Frames: object (the model's), OpenCV camera; metres, radians.
@@ -120,6 +114,11 @@ def model_field(volume: Volume):
     return jax.block_until_ready(surface_field(volume))
 
 
+def _chunk(n: int, start: int) -> np.ndarray:
+    """Frame indices of the chunk at ``start`` padded to ``FRAME_BATCH`` with the last frame."""
+    return np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
+
+
 def _pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """|translation| (m, at the object frame's origin) and angle (rad) of T_a T_b^-1."""
     E = T_a @ np.linalg.inv(T_b)
@@ -154,13 +153,9 @@ class _Track:
         T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0])
         return qc, T_obj_world, T_obj_world @ T[:, 1]
 
-    def record(
-        self, k: int, T_obj_cam, converged: bool, residual: float, *, gate: bool = True, anchored: bool = True
-    ) -> bool:
+    def record(self, k: int, T_obj_cam, converged: bool, residual: float, *, gate: bool = True) -> bool:
         """Take frame ``k``'s registration; returns whether the frame is to be fused. ``gate``: refuse a
-        registration too far from the prediction (off for the wide basin, whose starts span the slip);
-        ``anchored``: some registration has converged in this scan (until then, with a model too small to
-        register to, a frame that does not register is fused at its prediction, however wide its spread)."""
+        registration too far from the prediction (off for the wide basin, whose starts span the slip)."""
         self.residual[k] = residual
         T = np.asarray(T_obj_cam, np.float64)
         moved, turned = _pose_change(T, self.estimates[k])
@@ -170,8 +165,7 @@ class _Track:
             self.estimates[k] = T
             self.registered[k] = True
         else:
-            close = bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
-            self.dead_reckoned[k] = gate and (close or not (anchored or self.registered.any()))
+            self.dead_reckoned[k] = gate and bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
         return bool(self.registered[k] or self.dead_reckoned[k])
 
     def refit(self, idx) -> None:
@@ -203,9 +197,9 @@ def fuse_tracked(
 ) -> TrackedMove:
     """Register and fuse every frame of ``cap`` (see the module docstring). ``calibration``: the arm's
     estimate so far, its latest grasp the one holding the object; ``empty_model``: nothing has been fused
-    yet (the key frame is fused at its prediction and defines the model's frame); ``anchored``: a
-    registration has converged before; ``wide``: the move follows a grasp. Seconds go to ``timings``
-    ("tracking": the model's field, the registrations and the arm's fit; "integration")."""
+    yet (the first frame is fused at its prediction); ``anchored``: a registration has converged before;
+    ``wide``: the first frame follows a grasp. Seconds go to ``timings`` ("tracking": the model's field,
+    the registrations and the arm's fit; "integration")."""
     clock = Clock(timings)
     n = len(cap.times)
     track = _Track(cap, robot, calibration)
@@ -218,25 +212,20 @@ def fuse_tracked(
                 volume, cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds, thin_walls
             )
 
-    # The key frame, the move's last (the view the planner chose to see the object), comes first after a
-    # grasp or on an empty model; the others then follow it backwards in time, each near a fused one.
-    key = n - 1
-    order = np.arange(n) if not (empty_model or wide) else np.arange(n - 2, -1, -1)
+    start = 0 if not (empty_model or wide) else 1
     if empty_model:
-        track.predict(np.array([key]))  # the key frame defines the object frame: its own measurement
-        track.calib = fit_calibration(
-            robot, add_measurements(track.calib, track.q[key : key + 1], track.estimates[key : key + 1])
-        )
-        volume = fuse(np.array([key]))
+        track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
+        track.calib = fit_calibration(robot, add_measurements(track.calib, track.q[:1], track.estimates[:1]))
+        volume = fuse(np.arange(1))
     elif wide:
         with clock("tracking"):
-            track.predict(np.array([key]))
-            occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, np.array([key])))
+            track.predict(np.arange(1))
+            occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, np.arange(1)))
             reg = jax.device_get(
                 register_wide(
                     model_field(volume),
-                    np.asarray(cap.depths[key], np.float32),
-                    track.estimates[key].astype(np.float32),
+                    np.asarray(cap.depths[0], np.float32),
+                    track.estimates[0].astype(np.float32),
                     sensor,
                     occluder,
                     config=config,
@@ -246,13 +235,13 @@ def fuse_tracked(
                     seed=seed,
                 )
             )
-            keep = track.record(key, reg.T_obj_cam, bool(reg.converged), float(reg.residual), gate=False)
-            track.refit([key])
+            keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), gate=False)
+            track.refit([0])
         if keep:
-            volume = fuse(np.array([key]))
-    for first in range(0, len(order), FRAME_BATCH):
-        frames = order[first : first + FRAME_BATCH]
-        idx = np.concatenate([frames, np.full(FRAME_BATCH - len(frames), frames[-1])])
+            volume = fuse(np.arange(1))
+    for first in range(start, n, FRAME_BATCH):
+        idx = _chunk(n, first)
+        frames = idx[: min(FRAME_BATCH, n - first)]
         with clock("tracking"):
             prior_sigma = track.predict(idx)
             regs = jax.device_get(
@@ -269,14 +258,12 @@ def fuse_tracked(
             keep = [
                 int(k)
                 for j, k in enumerate(frames)
-                if track.record(
-                    int(k), regs.T_obj_cam[j], bool(regs.converged[j]), float(regs.residual[j]), anchored=anchored
-                )
+                if track.record(int(k), regs.T_obj_cam[j], bool(regs.converged[j]), float(regs.residual[j]))
             ]
             track.refit(frames)
         if keep:
             volume = fuse(np.asarray(keep))
-    anchored = anchored or bool(track.registered.any())
+    anchored = anchored or bool(track.registered[start:].any())
     return TrackedMove(
         volume,
         track.estimates,

@@ -313,15 +313,9 @@ class SimWorld:
         T_cam_hands = np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
         ids = self.frames.add(cap.T_obj_cams_true, T_mesh_hand, T_cam_hands)
         if ids[0] == 0:  # the scan's first frame is fused at its kinematic pose: that fixes the model's frame
-            self.anchor_model(0, cap.T_obj_cams[0])
+            T = self.frames.model_to_mesh(0, cap.T_obj_cams[0])
+            self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
         return cap.with_frame_ids(ids)
-
-    def anchor_model(self, frame_id: int, T_obj_cam) -> None:
-        """The scan's model frame is the one frame ``frame_id`` was first fused at, ``T_obj_cam`` (the
-        robot's estimate; by default the scan's first frame at its kinematic pose): the simulator maps
-        the poses the robot plans in the model's frame (grasps) into the true object's by its known error."""
-        T = self.frames.model_to_mesh(int(frame_id), np.asarray(T_obj_cam, np.float64))
-        self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
 
     def camera_pose(self, q) -> np.ndarray:
         """T_world_cam (4, 4) the robot believes at joints ``q`` (nominal forward kinematics)."""
