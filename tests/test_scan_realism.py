@@ -55,6 +55,13 @@ def test_truth_log_errors_are_those_of_known_perturbations():
     lever = np.linalg.norm((np.linalg.inv(T_mesh_cam[2]) @ T_mesh_hand[2])[:2, 3])
     np.testing.assert_allclose(errors.hand_mm[:2], [0.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(errors.hand_mm[2], 1000 * 2 * lever * math.sin(math.radians(0.25)), rtol=1e-6)
+    # Where the loop says it placed the hand (model frame) wins over the believed camera-to-hand pose:
+    # the true hands, one moved 3 mm along y.
+    placed = np.linalg.inv(M) @ T_mesh_hand
+    placed[1, 1, 3] += 0.003
+    np.testing.assert_allclose(
+        log.errors(ids, est, log.model_to_mesh(0, est[0]), center, placed).hand_mm, [0.0, 3.0, 0.0], atol=1e-9
+    )
     summary = errors.summary()
     assert summary["pose_error_mm"] == pytest.approx(float(np.median(errors.translation_mm)))
     assert summary["pose_error_p95_mm"] == pytest.approx(np.percentile(errors.translation_mm, 95))

@@ -69,9 +69,12 @@ class ScanConfig:
             error, in-hand slip, sensor artefacts). The default, ``Realism.ideal()``, is the simulator that
             agrees with the planner by construction (its figures are an upper bound); ``Realism.realistic()``
             is the rig a real robot resembles.
-        tracking: estimate every frame's object pose by registering it to the model (``nbvjax.tracking``)
-            instead of trusting the kinematic pose; frames whose registration fails are not fused. Off by
-            default: on the realistic rig the registration does not yet hold (benchmarks/README.md).
+        tracking: estimate every frame's object pose instead of trusting nominal kinematics: the arm's
+            joint offsets and the object's pose in the hand are fitted to the registered frames
+            (``nbvjax.tracking.articulated``), every frame is predicted from them and registered to the
+            model from that prediction (``nbvjax.scan.tracked``); frames that neither register nor are
+            predicted well enough are not fused. Off by default: on the realistic rig it holds for some
+            objects and not yet for others (benchmarks/README.md).
         tracking_joint_step: with tracking, no joint moves more than this (rad) between two frames taken
             along a move: the frame rate rises above ``rate_hz`` as a move needs, up to the sensor's
             ``TRACKING_MAX_RATE_HZ`` (the arm's error changes with the configuration, and registration
