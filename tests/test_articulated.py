@@ -75,7 +75,7 @@ def test_offsets_recovered_and_predictions_beat_nominal_kinematics(world):
 
 
 def test_no_measurement_prediction_is_nominal_with_the_prior_spread(world):
-    robot, _, H_believed, q0, qs, _, nominal = world
+    robot, _, H_believed, _, qs, _, nominal = world
     calib = new_calibration(robot, H_believed)
     pred = predict_poses(robot, calib, qs[:3])
     for T, q in zip(pred.T_obj_cam, qs[:3]):
@@ -85,7 +85,7 @@ def test_no_measurement_prediction_is_nominal_with_the_prior_spread(world):
 
 
 def test_corrected_joints_and_new_grasp(world):
-    robot, _, H_believed, q0, qs, truth, nominal = world
+    robot, _, H_believed, q0, qs, truth, _ = world
     calib = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:6], truth[:6]))
     qc = corrected_joints(robot, calib, q0)
     k = [robot.joint_index(n) for n in calib.joints]

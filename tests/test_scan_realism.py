@@ -111,7 +111,7 @@ def test_tracking_rate_keeps_every_joint_step_small():
     q1 = q0.copy()
     q1[:7] += (0.3, -0.2, 0.4, 0.5, -1.0, 0.6, 2.5)
     rate = tracking_rate(robot, q0, q1, 2.0, 0.1)
-    times, qs = joint_path(robot, q0, q1, rate)
+    _, qs = joint_path(robot, q0, q1, rate)
     assert rate > 2.0 and np.max(np.abs(np.diff(qs, axis=0))) <= 0.1 + 1e-9
     assert tracking_rate(robot, q0, q0, 2.0, 0.1) == 2.0  # no motion: the configured rate
     assert tracking_rate(robot, q0, q1, 2.0, 1e-4) == TRACKING_MAX_RATE_HZ  # capped at the sensor's rate
