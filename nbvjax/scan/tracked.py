@@ -153,9 +153,13 @@ class _Track:
         T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0])
         return qc, T_obj_world, T_obj_world @ T[:, 1]
 
-    def record(self, k: int, T_obj_cam, converged: bool, residual: float, *, gate: bool = True) -> bool:
+    def record(
+        self, k: int, T_obj_cam, converged: bool, residual: float, *, gate: bool = True, anchored: bool = True
+    ) -> bool:
         """Take frame ``k``'s registration; returns whether the frame is to be fused. ``gate``: refuse a
-        registration too far from the prediction (off for the wide basin, whose starts span the slip)."""
+        registration too far from the prediction (off for the wide basin, whose starts span the slip);
+        ``anchored``: some registration of the scan has converged (until then a frame that does not register
+        is fused at its prediction whatever its spread: a model too small to register to must grow)."""
         self.residual[k] = residual
         T = np.asarray(T_obj_cam, np.float64)
         moved, turned = _pose_change(T, self.estimates[k])
@@ -165,7 +169,8 @@ class _Track:
             self.estimates[k] = T
             self.registered[k] = True
         else:
-            self.dead_reckoned[k] = gate and bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
+            close = bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
+            self.dead_reckoned[k] = gate and (close or not (anchored or self.registered.any()))
         return bool(self.registered[k] or self.dead_reckoned[k])
 
     def refit(self, idx) -> None:
@@ -258,7 +263,9 @@ def fuse_tracked(
             keep = [
                 int(k)
                 for j, k in enumerate(frames)
-                if track.record(int(k), regs.T_obj_cam[j], bool(regs.converged[j]), float(regs.residual[j]))
+                if track.record(
+                    int(k), regs.T_obj_cam[j], bool(regs.converged[j]), float(regs.residual[j]), anchored=anchored
+                )
             ]
             track.refit(frames)
         if keep:
