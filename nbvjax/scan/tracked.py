@@ -39,6 +39,7 @@ from nbvjax.kinematics import link_poses, trajectory_time
 from nbvjax.raycast import surface_field
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.model import FRAME_BATCH, integrate_padded, posed_manipulator
+from nbvjax.scan.truth import rotation_angle_deg
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.trajectory import Capture
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
@@ -122,7 +123,7 @@ def _chunk(n: int, start: int) -> np.ndarray:
 def _pose_change(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """|translation| (m, at the object frame's origin) and angle (rad) of T_a T_b^-1."""
     E = T_a @ np.linalg.inv(T_b)
-    return float(np.linalg.norm(E[:3, 3])), float(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(E[:3, 3])), float(np.radians(rotation_angle_deg(E[:3, :3])))
 
 
 class _Track:
@@ -132,7 +133,6 @@ class _Track:
     def __init__(self, cap: Capture, robot, calibration: ArmCalibration):
         n = len(cap.times)
         self.robot, self.calib, self.q = robot, calibration, np.asarray(cap.q, np.float64)
-        self.camera_link = calibration.model.camera_link
         self.estimates, self.sigma = np.zeros((n, 4, 4)), np.zeros((n, 2))
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
         self.fused, self.residual = np.zeros(n, bool), np.full(n, np.nan)
@@ -148,7 +148,7 @@ class _Track:
         """Corrected joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx``
         from their estimates and the camera and hand at the corrected joints."""
         qc = corrected_joints(self.robot, self.calib, self.q[idx])
-        links = (self.camera_link, self.calib.model.hand_link)
+        links = (self.calib.model.camera_link, self.calib.model.hand_link)
         T = np.asarray(link_poses(self.robot, jnp.asarray(qc, jnp.float32), links), np.float64)
         T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0])
         return qc, T_obj_world, T_obj_world @ T[:, 1]
