@@ -14,6 +14,7 @@ from nbvjax.tracking.articulated import (
     ArmCalibration,
     ArmErrorModel,
     add_grasp,
+    add_joint_measurements,
     add_measurements,
     corrected_joints,
     fit_calibration,
@@ -103,7 +104,12 @@ def test_json_round_trip_is_exact(world):
     robot, _, H_believed, _, qs, truth, _ = world
     calib = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:4], truth[:4]))
     back = ArmCalibration.from_json(json.loads(json.dumps(calib.to_json())))
-    for name in ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam", "grasp"):
+    J = len(calib.joints)
+    calib = add_joint_measurements(robot, calib, qs[:2], qs[:2] + 0.001, np.broadcast_to(1e-6 * np.eye(J), (2, J, J)))
+    calib = add_measurements(fit_calibration(robot, calib), qs[4:5], truth[4:5], tracked=True, weight=3.0)
+    back = ArmCalibration.from_json(json.loads(json.dumps(calib.to_json())))
+    names = ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam", "grasp", "weight", "tracked")
+    for name in names + ("joint_information", "joint_vector"):
         assert np.array_equal(getattr(back, name), getattr(calib, name)), name
     assert back.joints == calib.joints and back.model == calib.model
 
@@ -130,3 +136,43 @@ def test_bad_input(world):
     bad[0, 0] = math.nan
     with pytest.raises(ValueError, match="q must be finite"):
         predict_poses(robot, calib, bad)
+
+
+def test_joint_measurements_give_the_offsets(world):
+    """Measured joints alone (z = q_true - q_read plus noise) recover the offsets within their spread, and the
+    information is forgotten over ``joint_memory`` frames (a constant offset is still found)."""
+    robot, error, H_believed, _, qs, _, _ = world
+    calib = new_calibration(robot, H_believed)
+    J = len(calib.joints)
+    k = [robot.joint_index(n) for n in calib.joints]
+    rng = np.random.default_rng(0)
+    sd = 0.002
+    q_true = qs + error.joint_offsets
+    measured = q_true.copy()
+    measured[:, k] += rng.normal(0.0, sd, (len(qs), J))
+    C = np.broadcast_to(sd**2 * np.eye(J), (len(qs), J, J))
+    calib = fit_calibration(robot, add_joint_measurements(robot, calib, qs, measured, C))
+    err = calib.offsets - error.joint_offsets[k]
+    spread = np.sqrt(np.diag(calib.covariance)[:J])
+    assert np.all(np.abs(err) <= 4 * spread), (err, spread)
+    # Forgetting: the information is that of about joint_memory frames, not of all 24.
+    single = 1.0 / (sd**2 + calib.model.reading_jitter**2)
+    assert np.all(np.diag(calib.joint_information) < 1.01 * calib.model.joint_memory * single)
+    assert np.all(np.diag(calib.joint_information) > 0.5 * calib.model.joint_memory * single)
+
+
+def test_tracked_rows_inform_the_grasp_only(world):
+    """A pose measured at measured joints pins the grasp, not the offsets; predicting at measured joints uses
+    their covariance."""
+    robot, error, H_believed, _, qs, truth, _ = world
+    calib = new_calibration(robot, H_believed)
+    J = len(calib.joints)
+    q_true = qs + error.joint_offsets
+    calib = fit_calibration(robot, add_measurements(calib, q_true[:8], truth[:8], tracked=True))
+    np.testing.assert_allclose(calib.offsets, 0.0, atol=1e-9)  # nothing said about the offsets
+    C = np.broadcast_to(1e-8 * np.eye(J), (4, J, J))
+    pred = predict_poses(robot, calib, q_true[8:12], tracked=np.ones(4, bool), joint_covariance=C)
+    assert max(_error_mm(T, Tt) for T, Tt in zip(pred.T_obj_cam, truth[8:12])) < 0.3
+    assert np.all(pred.sigma[:, 0] < 2e-3)
+    with pytest.raises(ValueError, match="joint_covariance"):
+        predict_poses(robot, calib, q_true[:1], tracked=np.ones(1, bool))

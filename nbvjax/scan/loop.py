@@ -252,6 +252,9 @@ class Scanner:
             timings=state.timings,
         )
         state.volume, state.register_wide, state.tracking_anchored = move.volume, False, move.anchored
+        if empty_model:  # the first frame was fused where tracking placed it: that is the model's frame
+            state.first_frame = [int(ids[0]), np.asarray(move.T_obj_cams[0], np.float64).tolist()]
+            self.world.fix_model_frame(int(ids[0]), move.T_obj_cams[0])
         state.arm_calibration = move.calibration.to_json()
         state.T_hand_obj = move.calibration.hand_from_object().tolist()
         return FusedMove(

@@ -43,8 +43,11 @@ from nbvjax.scan.truth import rotation_angle_deg
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.trajectory import Capture
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
+from nbvjax.tracking.arm import register_arm
 from nbvjax.tracking.articulated import (
+    DEFINING_WEIGHT,
     ArmCalibration,
+    add_joint_measurements,
     add_measurements,
     corrected_joints,
     fit_calibration,
@@ -130,24 +133,78 @@ class _Track:
     """The per-frame bookkeeping of one move: the predictions and estimates, what was fused, registered or
     dead-reckoned, residuals, and the arm's calibration as the move's registrations refit it."""
 
-    def __init__(self, cap: Capture, robot, calibration: ArmCalibration):
+    def __init__(self, cap: Capture, robot, calibration: ArmCalibration, sensor: DepthSensor):
         n = len(cap.times)
         self.robot, self.calib, self.q = robot, calibration, np.asarray(cap.q, np.float64)
+        self.depths, self.sensor = cap.depths, sensor
+        J = len(calibration.joints)
+        self.q_measured, self.joint_cov = self.q.copy(), np.zeros((n, J, J))
+        self.arm_tracked = np.zeros(n, bool)  # the robot's registration measured the frame's joints
         self.estimates, self.sigma = np.zeros((n, 4, 4)), np.zeros((n, 2))
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
         self.fused, self.residual = np.zeros(n, bool), np.full(n, np.nan)
         self.registered, self.dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
 
+    def measure_joints(self, idx, field=None) -> None:
+        """Register frames ``idx`` to the robot (``register_arm``) from the corrected joints, with the offsets'
+        spread plus the jitter as the prior; a converged answer within ``GATE_SIGMAS`` spreads (+ 1 mrad) of
+        the prediction measures the frame's joints and refits the offsets. ``field``: the object's model
+        (its pixels are left out), posed at each frame's prediction (:meth:`predict` first)."""
+        calib = self.calib
+        J = len(calib.joints)
+        q_pred = corrected_joints(self.robot, calib, self.q[idx])
+        prior = np.sqrt(np.diag(calib.covariance)[:J] + calib.model.reading_jitter**2)
+        arm = jax.device_get(
+            register_arm(
+                self.robot,
+                np.asarray(self.depths, np.float32)[idx],
+                q_pred,
+                self.sensor,
+                joints=calib.joints,
+                prior_sigma=prior,
+                camera_link=calib.model.camera_link,
+                object_field=field,
+                T_obj_cams=None if field is None else self.estimates[idx],
+            )
+        )
+        cols = [self.robot.joint_index(name) for name in calib.joints]
+        q_arm = np.asarray(arm.q, np.float64)
+        near = np.all(np.abs(q_arm[:, cols] - q_pred[:, cols]) <= GATE_SIGMAS * prior + 1e-3, axis=1)
+        ok = np.asarray(arm.converged, bool) & near
+        frames = np.asarray(idx)[ok]
+        _, first = np.unique(frames, return_index=True)  # a padded chunk repeats its last frame
+        frames, rows = frames[first], np.flatnonzero(ok)[first]
+        self.q_measured[frames], self.joint_cov[frames] = q_arm[rows], np.asarray(arm.covariance, np.float64)[rows]
+        self.arm_tracked[frames] = True
+        if len(frames):
+            calib = add_joint_measurements(self.robot, calib, self.q[frames], q_arm[rows], self.joint_cov[frames])
+            self.calib = fit_calibration(self.robot, calib)
+
+    def joints(self, idx) -> np.ndarray:
+        """Frames ``idx``' joints: measured where the robot registered, else the readings plus the offsets."""
+        idx = np.asarray(idx)
+        q = corrected_joints(self.robot, self.calib, self.q[idx])
+        return np.where(self.arm_tracked[idx, None], self.q_measured[idx], q)
+
     def predict(self, idx) -> np.ndarray:
         """Predict frames ``idx`` from the current calibration (estimates and spreads); their priors."""
-        pred = predict_poses(self.robot, self.calib, self.q[idx])
+        tracked = self.arm_tracked[idx]
+        q = np.where(tracked[:, None], self.q_measured[idx], self.q[idx])
+        pred = predict_poses(self.robot, self.calib, q, tracked=tracked, joint_covariance=self.joint_cov[idx])
         self.estimates[idx], self.sigma[idx] = pred.T_obj_cam, pred.sigma
         return np.maximum(pred.sigma, MIN_PRIOR_SIGMA)
 
+    def measurement(self, frames, weight=1.0) -> None:
+        """Add the estimates of ``frames`` to the calibration's pose measurements (not refitted)."""
+        frames = np.asarray(frames)
+        tracked = self.arm_tracked[frames]
+        q = np.where(tracked[:, None], self.q_measured[frames], self.q[frames])
+        self.calib = add_measurements(self.calib, q, self.estimates[frames], tracked=tracked, weight=weight)
+
     def placement(self, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Corrected joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx``
-        from their estimates and the camera and hand at the corrected joints."""
-        qc = corrected_joints(self.robot, self.calib, self.q[idx])
+        """Joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx`` from their
+        estimates and the camera and hand at those joints (``joints``)."""
+        qc = self.joints(idx)
         links = (self.calib.model.camera_link, self.calib.model.hand_link)
         T = np.asarray(link_poses(self.robot, jnp.asarray(qc, jnp.float32), links), np.float64)
         T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0])
@@ -175,9 +232,10 @@ class _Track:
 
     def refit(self, idx) -> None:
         """Refit the calibration with the registered frames among ``idx``."""
-        new = [int(k) for k in idx if self.registered[k]]
+        new = sorted({int(k) for k in idx if self.registered[k]})
         if new:
-            self.calib = fit_calibration(self.robot, add_measurements(self.calib, self.q[new], self.estimates[new]))
+            self.measurement(new)
+            self.calib = fit_calibration(self.robot, self.calib)
 
 
 def _occluders(track: _Track, idx):
@@ -207,7 +265,7 @@ def fuse_tracked(
     the registrations and the arm's fit; "integration")."""
     clock = Clock(timings)
     n = len(cap.times)
-    track = _Track(cap, robot, calibration)
+    track = _Track(cap, robot, calibration, sensor)
 
     def fuse(idx):
         track.fused[idx] = True
@@ -219,16 +277,23 @@ def fuse_tracked(
 
     start = 0 if not (empty_model or wide) else 1
     if empty_model:
-        track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
-        track.calib = fit_calibration(robot, add_measurements(track.calib, track.q[:1], track.estimates[:1]))
+        with clock("tracking"):
+            track.predict(np.arange(1))
+            track.measure_joints(np.arange(1), model_field(volume))
+            track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
+            track.measurement([0], weight=DEFINING_WEIGHT)
+            track.calib = fit_calibration(robot, track.calib)
         volume = fuse(np.arange(1))
     elif wide:
         with clock("tracking"):
+            field = model_field(volume)
+            track.predict(np.arange(1))
+            track.measure_joints(np.arange(1), field)
             track.predict(np.arange(1))
             occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, np.arange(1)))
             reg = jax.device_get(
                 register_wide(
-                    model_field(volume),
+                    field,
                     np.asarray(cap.depths[0], np.float32),
                     track.estimates[0].astype(np.float32),
                     sensor,
@@ -248,10 +313,13 @@ def fuse_tracked(
         idx = _chunk(n, first)
         frames = idx[: min(FRAME_BATCH, n - first)]
         with clock("tracking"):
+            field = model_field(volume)
+            track.predict(idx)
+            track.measure_joints(idx, field)
             prior_sigma = track.predict(idx)
             regs = jax.device_get(
                 register_frames(
-                    model_field(volume),
+                    field,
                     np.asarray(cap.depths, np.float32)[idx],
                     track.estimates[idx].astype(np.float32),
                     sensor,

@@ -317,6 +317,12 @@ class SimWorld:
             self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
         return cap.with_frame_ids(ids)
 
+    def fix_model_frame(self, frame_id: int, T_obj_cam_estimate) -> None:
+        """The scan's first frame was fused at ``T_obj_cam_estimate`` (not at its kinematic pose, as
+        :meth:`move_held_object` assumes: tracking placed it): that estimate fixes the model's frame."""
+        T = self.frames.model_to_mesh(int(frame_id), np.asarray(T_obj_cam_estimate, np.float64))
+        self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
+
     def camera_pose(self, q) -> np.ndarray:
         """T_world_cam (4, 4) the robot believes at joints ``q`` (nominal forward kinematics)."""
         return np.asarray(self.rig.state(q).T_world_cam, np.float64)

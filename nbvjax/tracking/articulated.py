@@ -18,8 +18,18 @@ inverse of the normal matrix is the estimate's covariance, from which :func:`pre
 predicted pose's spread (plus the encoders' per-frame jitter). The scan uses the spread as the registration's
 prior and to decide whether a frame that could not be registered may be fused at its prediction.
 
-The very first frame of a scan, fused at its kinematic pose, defines the model's object frame; it enters as
-a measurement like any other, which fixes the gauge (the model frame) of the grasp corrections.
+Two kinds of measurement enter the fit:
+
+* registered object poses (:func:`add_measurements`) at the frame's joint readings, or, for a frame whose
+  joints the robot's own registration measured (``nbvjax.tracking.arm``; ``tracked``), at those joints, which
+  already hold the offsets and the frame's jitter (such a row informs the grasp only);
+* measured joints (:func:`add_joint_measurements`): z = q_measured - q_read = d - jitter, Gaussian with the
+  registration's covariance plus the jitter's, kept as their summed information (the model is linear in d).
+
+The very first frame of a scan, fused at its prediction, defines the model's object frame; it enters as a
+measurement with a large ``weight`` (``DEFINING_WEIGHT``), which fixes the gauge (the model frame) of the
+first grasp's correction: while the arm's joints are measured, the first grasp's frames are then placed by
+the arm alone, and do not drift with a young model.
 
 Frames: world = robot base (the URDF root), object = the model's frame, OpenCV camera; metres, radians.
 """
@@ -41,10 +51,12 @@ from nbvjax.kinematics.fk import fk_se3
 
 __all__ = [
     "DEFAULT_ARM_ERROR",
+    "DEFINING_WEIGHT",
     "ArmCalibration",
     "ArmErrorModel",
     "PosePrediction",
     "add_grasp",
+    "add_joint_measurements",
     "add_measurements",
     "corrected_joints",
     "fit_calibration",
@@ -65,6 +77,10 @@ class ArmErrorModel:
         measurement_translation_sigma, measurement_rotation_sigma: a registered pose's error, per axis, m
             and rad, including the encoders' jitter at that frame.
         reading_jitter: the encoders' per-frame noise, rad per joint (added to every prediction's spread).
+        joint_memory: the joint measurements are remembered with exponential forgetting over about this many
+            frames: their errors are not independent (the same links seen the same way) and the offsets model
+            is only locally right (link stretch changes with the configuration), so the most recent
+            configurations speak for the offsets, not every frame of the scan.
         huber: Huber threshold on a measurement's whitened residual norm.
         max_measurements: registered poses kept per grasp (evenly thinned beyond it; the first kept).
         iterations: Gauss-Newton iterations per fit.
@@ -78,6 +94,7 @@ class ArmErrorModel:
     measurement_translation_sigma: float = 0.0015
     measurement_rotation_sigma: float = 0.0025
     reading_jitter: float = 0.0005
+    joint_memory: float = 3.0
     huber: float = 3.0
     max_measurements: int = 48
     iterations: int = 6
@@ -103,6 +120,9 @@ class ArmErrorModel:
 
 DEFAULT_ARM_ERROR = ArmErrorModel()
 
+DEFINING_WEIGHT = 400.0
+"""Information multiplier of the measurement that defines the model frame (its sigmas / 20)."""
+
 
 @dataclass(frozen=True, eq=False)
 class ArmCalibration:
@@ -117,6 +137,10 @@ class ArmCalibration:
         q: (M, dof) rad, the joint readings of the registered frames; T_obj_cam: (M, 4, 4) their poses;
         grasp: (M,) int, the grasp each was taken in.
         model: the ``ArmErrorModel``.
+        weight: (M,) information multiplier of each pose measurement (1; ``DEFINING_WEIGHT`` for the first).
+        tracked: (M,) bool, the row's ``q`` are measured joints (offsets and jitter included), not readings.
+        joint_information: (J, J) summed information of the joint measurements (rad^-2).
+        joint_vector: (J,) the information-weighted sum of their z = q_measured - q_read.
     """
 
     joints: tuple[str, ...]
@@ -128,6 +152,21 @@ class ArmCalibration:
     T_obj_cam: np.ndarray
     grasp: np.ndarray
     model: ArmErrorModel = field(default=DEFAULT_ARM_ERROR)
+    weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tracked: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    joint_information: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    joint_vector: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self):
+        J, M = len(self.joints), len(self.q)
+        if len(self.weight) != M:
+            object.__setattr__(self, "weight", np.ones(M))
+        if len(self.tracked) != M:
+            object.__setattr__(self, "tracked", np.zeros(M, bool))
+        if self.joint_information.shape != (J, J):
+            object.__setattr__(self, "joint_information", np.zeros((J, J)))
+        if self.joint_vector.shape != (J,):
+            object.__setattr__(self, "joint_vector", np.zeros(J))
 
     @property
     def num_grasps(self) -> int:
@@ -140,8 +179,11 @@ class ArmCalibration:
 
     def to_json(self) -> dict:
         """Plain JSON: every array as nested lists (float64 round-trips exactly)."""
-        d = {k: getattr(self, k).tolist() for k in ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam")}
+        keys = ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam", "weight", "joint_vector")
+        d = {k: getattr(self, k).tolist() for k in keys}
+        d["joint_information"] = self.joint_information.tolist()
         d["grasp"] = self.grasp.tolist()
+        d["tracked"] = self.tracked.tolist()
         d["dof"] = int(self.q.shape[1])
         d["joints"] = list(self.joints)
         d["model"] = {f.name: getattr(self.model, f.name) for f in fields(self.model)}
@@ -151,6 +193,15 @@ class ArmCalibration:
     def from_json(cls, d: dict) -> ArmCalibration:
         require(isinstance(d, dict) and "offsets" in d, "ArmCalibration JSON must be a dict from to_json")
         dof = int(d["dof"])
+        J = len(d["joints"])
+        extra = {}
+        if "weight" in d:  # written before joint measurements existed: no such rows
+            extra = dict(
+                weight=np.asarray(d["weight"], np.float64),
+                tracked=np.asarray(d["tracked"], bool),
+                joint_information=np.asarray(d["joint_information"], np.float64).reshape(J, J),
+                joint_vector=np.asarray(d["joint_vector"], np.float64),
+            )
         return cls(
             tuple(d["joints"]),
             np.asarray(d["offsets"], np.float64),
@@ -161,6 +212,7 @@ class ArmCalibration:
             np.asarray(d["T_obj_cam"], np.float64).reshape(-1, 4, 4),
             np.asarray(d["grasp"], np.int64),
             ArmErrorModel(**d["model"]),
+            **extra,
         )
 
 
@@ -220,28 +272,65 @@ def add_grasp(calib: ArmCalibration, T_hand_obj) -> ArmCalibration:
     )
 
 
-def add_measurements(calib: ArmCalibration, q, T_obj_cam) -> ArmCalibration:
-    """Registered poses ``T_obj_cam`` (N, 4, 4) at joint readings ``q`` (N, dof), taken in the latest grasp
-    (not yet fitted: call :func:`fit_calibration`). Each grasp keeps at most ``model.max_measurements``."""
+def add_measurements(
+    calib: ArmCalibration, q, T_obj_cam, *, tracked: bool | np.ndarray = False, weight: float | np.ndarray = 1.0
+) -> ArmCalibration:
+    """Registered poses ``T_obj_cam`` (N, 4, 4) at joints ``q`` (N, dof), taken in the latest grasp (not yet
+    fitted: call :func:`fit_calibration`). ``tracked`` (bool or (N,)): ``q`` are measured joints, not readings;
+    ``weight`` (> 0, or (N,)): information multiplier. Each grasp keeps at most ``model.max_measurements``
+    (evenly thinned; its first row always kept)."""
     q = np.asarray(q, np.float64).reshape(-1, calib.q.shape[1])
     T = np.asarray(T_obj_cam, np.float64).reshape(-1, 4, 4)
     require(len(q) == len(T), f"q and T_obj_cam must have as many rows, got {len(q)} and {len(T)}")
     require(bool(np.all(np.isfinite(q)) and np.all(np.isfinite(T))), "q and T_obj_cam must be finite")
+    tracked = np.broadcast_to(np.asarray(tracked, bool), (len(q),))
+    weight = np.broadcast_to(np.asarray(weight, np.float64), (len(q),))
+    require(bool(np.all(np.isfinite(weight)) and np.all(weight > 0)), "weight must be positive and finite")
     g = calib.num_grasps - 1
     qs, Ts = np.vstack([calib.q, q]), np.concatenate([calib.T_obj_cam, T])
     gs = np.concatenate([calib.grasp, np.full(len(q), g, np.int64)])
+    ws, tr = np.concatenate([calib.weight, weight]), np.concatenate([calib.tracked, tracked])
     mine = np.flatnonzero(gs == g)
     if len(mine) > calib.model.max_measurements:
         keep = mine[np.unique(np.round(np.linspace(0, len(mine) - 1, calib.model.max_measurements)).astype(int))]
         rows = np.concatenate([np.flatnonzero(gs != g), keep])
-        qs, Ts, gs = qs[rows], Ts[rows], gs[rows]
-    return replace(calib, q=qs, T_obj_cam=Ts, grasp=gs)
+        qs, Ts, gs, ws, tr = qs[rows], Ts[rows], gs[rows], ws[rows], tr[rows]
+    return replace(calib, q=qs, T_obj_cam=Ts, grasp=gs, weight=ws, tracked=tr)
+
+
+def add_joint_measurements(robot: Robot, calib: ArmCalibration, q_read, q_measured, covariance) -> ArmCalibration:
+    """Measured joints ``q_measured`` (N, dof) of frames read as ``q_read`` (N, dof), with the measurement's
+    ``covariance`` (N, J, J) over ``calib.joints`` (rad^2): each adds z = q_measured - q_read with the
+    information inv(covariance + jitter^2 I), what came before being forgotten by 1 / ``model.joint_memory``
+    per measurement (not yet fitted: call :func:`fit_calibration`)."""
+    dof = calib.q.shape[1]
+    q_read = np.asarray(q_read, np.float64).reshape(-1, dof)
+    q_measured = np.asarray(q_measured, np.float64).reshape(-1, dof)
+    J = len(calib.joints)
+    C = np.asarray(covariance, np.float64).reshape(-1, J, J)
+    require(
+        len(q_read) == len(q_measured) == len(C),
+        f"q_read, q_measured and covariance must have as many rows, got {len(q_read)}, {len(q_measured)}, {len(C)}",
+    )
+    require(
+        bool(np.all(np.isfinite(q_read)) and np.all(np.isfinite(q_measured)) and np.all(np.isfinite(C))),
+        "q_read, q_measured and covariance must be finite",
+    )
+    idx = _joint_indices(robot, calib.joints)
+    z = (q_measured - q_read)[:, idx]
+    W = np.linalg.inv(C + calib.model.reading_jitter**2 * np.eye(J))
+    keep = 1.0 - 1.0 / max(calib.model.joint_memory, 1.0)
+    info, vector = calib.joint_information, calib.joint_vector
+    for Wk, zk in zip(W, z):  # in order: the older, the more forgotten
+        info, vector = keep * info + Wk, keep * vector + Wk @ zk
+    return replace(calib, joint_information=info, joint_vector=vector)
 
 
 # --- the model and its Jacobians (jitted) -----------------------------------------------------------
-def _pose(robot, links, joint_idx, q, offsets, Hbar, xi):
-    """T_obj_cam (jaxlie.SE3) at readings q with the offsets and the corrected grasp."""
-    poses = fk_se3(robot, q.at[joint_idx].add(offsets))
+def _pose(robot, links, joint_idx, q, offsets, Hbar, xi, use):
+    """T_obj_cam (jaxlie.SE3) at readings q with the offsets (times ``use``: 0 where q are measured joints)
+    and the corrected grasp."""
+    poses = fk_se3(robot, q.at[joint_idx].add(offsets * use))
     hand = jaxlie.SE3(poses.wxyz_xyz[links[0]])
     cam = jaxlie.SE3(poses.wxyz_xyz[links[1]])
     T_world_obj = hand @ jaxlie.SE3.from_matrix(Hbar) @ jaxlie.SE3.exp(xi)
@@ -249,22 +338,24 @@ def _pose(robot, links, joint_idx, q, offsets, Hbar, xi):
 
 
 @jax.jit
-def _residuals(robot, links, joint_idx, q, offsets, Hbar, xi, T_ref):
+def _residuals(robot, links, joint_idx, q, offsets, Hbar, xi, use, T_ref):
     """Per row: r = log(T(q, offsets, xi) T_ref^-1) (6,) and its Jacobians wrt the offsets (6, J) and xi (6, 6)."""
 
-    def r(offsets, xi, q, Hbar, T_ref):
-        T = _pose(robot, links, joint_idx, q, offsets, Hbar, xi)
+    def r(offsets, xi, q, Hbar, use, T_ref):
+        T = _pose(robot, links, joint_idx, q, offsets, Hbar, xi, use)
         return (T @ jaxlie.SE3.from_matrix(T_ref).inverse()).log()
 
     jac = jax.jacfwd(r, argnums=(0, 1))
-    res = jax.vmap(r, in_axes=(None, 0, 0, 0, 0))(offsets, xi, q, Hbar, T_ref)
-    Jd, Jx = jax.vmap(jac, in_axes=(None, 0, 0, 0, 0))(offsets, xi, q, Hbar, T_ref)
+    res = jax.vmap(r, in_axes=(None, 0, 0, 0, 0, 0))(offsets, xi, q, Hbar, use, T_ref)
+    Jd, Jx = jax.vmap(jac, in_axes=(None, 0, 0, 0, 0, 0))(offsets, xi, q, Hbar, use, T_ref)
     return res, Jd, Jx
 
 
 @jax.jit
-def _poses_at(robot, links, joint_idx, q, offsets, Hbar, xi):
-    return jax.vmap(lambda q, H, x: _pose(robot, links, joint_idx, q, offsets, H, x).as_matrix())(q, Hbar, xi)
+def _poses_at(robot, links, joint_idx, q, offsets, Hbar, xi, use):
+    return jax.vmap(lambda q, H, x, u: _pose(robot, links, joint_idx, q, offsets, H, x, u).as_matrix())(
+        q, Hbar, xi, use
+    )
 
 
 def _bucket(n: int) -> int:
@@ -272,8 +363,10 @@ def _bucket(n: int) -> int:
     return max(8, 1 << (max(n, 1) - 1).bit_length())
 
 
-def _model_args(robot: Robot, calib: ArmCalibration, q: np.ndarray, grasp: np.ndarray):
-    """The jitted model's arguments for rows (q, grasp), padded to ``_bucket`` rows, and the padding."""
+def _model_args(robot: Robot, calib: ArmCalibration, q: np.ndarray, grasp: np.ndarray, use=None):
+    """The jitted model's arguments for rows (q, grasp; ``use`` (rows,): 1 where q are readings, 0 where
+    they are measured joints), padded to ``_bucket`` rows, and the padding."""
+    use = np.ones(len(q)) if use is None else np.asarray(use, np.float64)
     pad = np.minimum(np.arange(_bucket(len(q))), len(q) - 1)
     links = (robot.link_index(calib.model.hand_link), robot.link_index(calib.model.camera_link))
     args = (
@@ -284,13 +377,14 @@ def _model_args(robot: Robot, calib: ArmCalibration, q: np.ndarray, grasp: np.nd
         jnp.asarray(calib.offsets, jnp.float32),
         jnp.asarray(calib.grasps[grasp[pad]], jnp.float32),
         jnp.asarray(calib.corrections[grasp[pad]], jnp.float32),
+        jnp.asarray(use[pad], jnp.float32),
     )
     return args, pad
 
 
-def _evaluate(robot: Robot, calib: ArmCalibration, q, grasp, T_ref):
-    """Residuals and Jacobians (float64 numpy) of rows (q, grasp) against T_ref."""
-    args, pad = _model_args(robot, calib, q, grasp)
+def _evaluate(robot: Robot, calib: ArmCalibration, q, grasp, T_ref, use=None):
+    """Residuals and Jacobians (float64 numpy) of rows (q, grasp, use) against T_ref."""
+    args, pad = _model_args(robot, calib, q, grasp, use)
     out = _residuals(*args, jnp.asarray(T_ref[pad], jnp.float32))
     return tuple(np.asarray(a, np.float64)[: len(q)] for a in out)
 
@@ -306,11 +400,16 @@ def _normal_equations(calib: ArmCalibration, res, Jd, Jx):
     w6 = 1.0 / _sigmas_vector(m)
     r, Jd, Jx = res * w6, Jd * w6[:, None], Jx * w6[:, None]
     norm = np.linalg.norm(r, axis=1)
-    w = np.where(norm > m.huber, m.huber / np.maximum(norm, 1e-12), 1.0)
+    w = np.where(norm > m.huber, m.huber / np.maximum(norm, 1e-12), 1.0) * calib.weight
     A = np.zeros((J + 6 * G, J + 6 * G))
     b = np.zeros(J + 6 * G)
-    A[:J, :J] = np.einsum("k,kai,kaj->ij", w, Jd, Jd) + np.eye(J) / m.joint_offset_sigma**2
-    b[:J] = -np.einsum("k,kai,ka->i", w, Jd, r) - calib.offsets / m.joint_offset_sigma**2
+    A[:J, :J] = np.einsum("k,kai,kaj->ij", w, Jd, Jd) + np.eye(J) / m.joint_offset_sigma**2 + calib.joint_information
+    b[:J] = (
+        -np.einsum("k,kai,ka->i", w, Jd, r)
+        - calib.offsets / m.joint_offset_sigma**2
+        + calib.joint_vector
+        - calib.joint_information @ calib.offsets
+    )
     prior_g = 1.0 / np.array([m.grasp_translation_sigma**2] * 3 + [m.grasp_rotation_sigma**2] * 3)
     for g in range(G):
         s = slice(J + 6 * g, J + 6 * g + 6)
@@ -325,36 +424,56 @@ def _normal_equations(calib: ArmCalibration, res, Jd, Jx):
 def fit_calibration(robot: Robot, calib: ArmCalibration) -> ArmCalibration:
     """Offsets and grasp corrections fitted to every measurement (Gauss-Newton from the current estimate,
     ``model.iterations`` steps); the covariance is the inverse of the final normal matrix."""
-    if len(calib.q) == 0:
-        return calib
     J = len(calib.joints)
+    if len(calib.q) == 0:  # the joint measurements alone: linear in the offsets
+        m = calib.model
+        A = calib.joint_information + np.eye(J) / m.joint_offset_sigma**2
+        offsets = np.linalg.solve(A, calib.joint_vector)
+        cov = calib.covariance.copy()
+        cov[:J, :J] = np.linalg.inv(A)
+        return replace(calib, offsets=offsets, covariance=cov)
+    use = (~calib.tracked).astype(np.float64)
     for _ in range(calib.model.iterations):
-        A, b = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam))
+        A, b = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam, use))
         step = np.linalg.solve(A, b)
         calib = replace(
             calib, offsets=calib.offsets + step[:J], corrections=calib.corrections + step[J:].reshape(-1, 6)
         )
         if np.max(np.abs(step)) < 1e-7:
             break
-    A, _ = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam))
+    A, _ = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam, use))
     return replace(calib, covariance=np.linalg.inv(A))
 
 
-def predict_poses(robot: Robot, calib: ArmCalibration, q, grasp: int = -1) -> PosePrediction:
+def predict_poses(
+    robot: Robot, calib: ArmCalibration, q, grasp: int = -1, *, tracked=None, joint_covariance=None
+) -> PosePrediction:
     """T_obj_cam at joint readings ``q`` (N, dof) during grasp ``grasp`` (default the latest), with the
-    spread of each: the estimate's covariance carried through the model, plus the readings' jitter."""
+    spread of each: the estimate's covariance carried through the model, plus the readings' jitter.
+    ``tracked`` (N,) bool: rows whose ``q`` are measured joints, with ``joint_covariance`` (N, J, J) (rad^2,
+    over ``calib.joints``); their spread is the grasp's and the measurement's."""
     q = np.asarray(q, np.float64).reshape(-1, calib.q.shape[1])
     require(bool(np.all(np.isfinite(q))), "q must be finite")
+    J = len(calib.joints)
+    tracked = np.zeros(len(q), bool) if tracked is None else np.asarray(tracked, bool).reshape(len(q))
+    if tracked.any():
+        require(joint_covariance is not None, "joint_covariance is needed for tracked rows")
+        C = np.asarray(joint_covariance, np.float64).reshape(len(q), J, J)
+        q = q.copy()  # as readings: the offsets added back make the measured joints
+        q[np.ix_(tracked, _joint_indices(robot, calib.joints))] -= calib.offsets
     g = grasp % calib.num_grasps
     gs = np.full(len(q), g, np.int64)
     args, _ = _model_args(robot, calib, q, gs)
     T = np.asarray(_poses_at(*args), np.float64)[: len(q)]
     _, Jd, Jx = _evaluate(robot, calib, q, gs, T)
-    J = len(calib.joints)
     s = np.r_[0:J, J + 6 * g : J + 6 * g + 6]
     Jfull = np.concatenate([Jd, Jx], axis=2)  # (N, 6, J + 6)
     cov = np.einsum("kai,ij,kbj->kab", Jfull, calib.covariance[np.ix_(s, s)], Jfull)
     cov += calib.model.reading_jitter**2 * np.einsum("kai,kbi->kab", Jd, Jd)
+    if tracked.any():  # the grasp's spread and the joints' measured one instead
+        Sx = calib.covariance[J + 6 * g : J + 6 * g + 6, J + 6 * g : J + 6 * g + 6]
+        measured = np.einsum("kai,ij,kbj->kab", Jx, Sx, Jx) + np.einsum("kai,kij,kbj->kab", Jd, C, Jd)
+        cov[tracked] = measured[tracked]
     var = np.diagonal(cov, axis1=1, axis2=2)
     sigma = np.sqrt(np.stack([var[:, :3].max(axis=1), var[:, 3:].max(axis=1)], axis=1))
     return PosePrediction(T, sigma)
