@@ -8,6 +8,11 @@ Where the held object is, frame by frame, comes from two sources that check each
 * frame-to-model registration (``nbvjax.tracking.register_frames``), started at the prediction with the
   prediction's spread as its Gaussian prior (maximum a posteriori: what the frame cannot see, the arm keeps).
 
+Each frame's joints are measured first (``nbvjax.tracking.arm.register_arm``: the robot's visible links fitted to
+the frame, the held object's pixels left out by the model's field at the prediction); where that converges
+within ``GATE_SIGMAS`` spreads of the readings plus the estimated offsets, the frame is predicted from the
+measured joints (its spread: the grasp's and the measurement's), and the measurement refits the offsets.
+
 Frames are taken in chunks of ``FRAME_BATCH``: each chunk is predicted, registered to the model as it stands
 (ray-cast from each prediction), its converged registrations (those within ``GATE_SIGMAS`` spreads of the
 prediction) refit the arm's estimate, and its frames are fused: at the registered pose, or, where the
@@ -243,6 +248,34 @@ def _occluders(track: _Track, idx):
     return posed_manipulator(track.robot, jnp.asarray(qc, jnp.float32), jnp.asarray(T_obj_worlds, jnp.float32))
 
 
+def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig, seed: int) -> bool:
+    """Register the move's first frame with the wide basin (``register_wide``) after its joints are measured;
+    a converged result enters the fit. Returns whether the frame is to be fused."""
+    field = model_field(volume)
+    first = np.arange(1)
+    track.predict(first)
+    track.measure_joints(first, field)
+    track.predict(first)
+    occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, first))
+    reg = jax.device_get(
+        register_wide(
+            field,
+            np.asarray(track.depths[0], np.float32),
+            track.estimates[0].astype(np.float32),
+            track.sensor,
+            occluder,
+            config=config,
+            n_starts=WIDE_STARTS,
+            translation_spread=WIDE_TRANSLATION,
+            rotation_spread=WIDE_ROTATION,
+            seed=seed,
+        )
+    )
+    keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), gate=False)
+    track.refit(first)
+    return keep
+
+
 def fuse_tracked(
     volume: Volume,
     cap: Capture,
@@ -286,27 +319,7 @@ def fuse_tracked(
         volume = fuse(np.arange(1))
     elif wide:
         with clock("tracking"):
-            field = model_field(volume)
-            track.predict(np.arange(1))
-            track.measure_joints(np.arange(1), field)
-            track.predict(np.arange(1))
-            occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, np.arange(1)))
-            reg = jax.device_get(
-                register_wide(
-                    field,
-                    np.asarray(cap.depths[0], np.float32),
-                    track.estimates[0].astype(np.float32),
-                    sensor,
-                    occluder,
-                    config=config,
-                    n_starts=WIDE_STARTS,
-                    translation_spread=WIDE_TRANSLATION,
-                    rotation_spread=WIDE_ROTATION,
-                    seed=seed,
-                )
-            )
-            keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), gate=False)
-            track.refit([0])
+            keep = _register_after_grasp(track, volume, config, seed)
         if keep:
             volume = fuse(np.arange(1))
     for first in range(start, n, FRAME_BATCH):
