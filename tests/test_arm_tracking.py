@@ -63,12 +63,16 @@ def test_visible_links_leave_out_the_camera_mount(rig):
     assert not any(name.startswith(("ptu_pan", "ptu_tilt", "camera_")) for name in links)
 
 
-def test_recovers_the_hand_from_offset_readings(rig):
+def test_recovers_the_hand_from_offset_readings_and_keeps_the_guess_when_blind(rig):
+    """Two rendered frames and an empty one in one batch (one compile): the hand is recovered in the first
+    two; nothing is seen in the third, which is not converged and keeps its guess."""
     reads, trues, depths, joints = _frames(rig, 2, seed=3)
+    reads = np.concatenate([reads, reads[:1]])
+    depths = np.concatenate([depths, np.zeros_like(depths[:1])])
     result = jax.device_get(
         register_arm(rig.robot, depths, reads, SENSOR, joints=joints, prior_sigma=0.02, camera_link=CAMERA)
     )
-    assert result.q.shape == reads.shape and result.covariance.shape == (2, len(joints), len(joints))
+    assert result.q.shape == reads.shape and result.covariance.shape == (3, len(joints), len(joints))
     idx = [rig.robot.joint_index(j) for j in joints]
     for k in range(2):
         E0 = np.linalg.inv(_cam_hand(rig, trues[k])) @ _cam_hand(rig, reads[k])
@@ -79,14 +83,8 @@ def test_recovers_the_hand_from_offset_readings(rig):
         err = np.asarray(result.q[k], np.float64)[idx] - trues[k][idx]
         sd = np.sqrt(np.diag(result.covariance[k]))
         assert np.all(np.abs(err) <= 3 * sd), (err, sd)  # the covariance covers the error
-
-
-def test_no_robot_in_view_is_not_converged(rig):
-    reads, _, depths, joints = _frames(rig, 1, seed=5)
-    empty = np.zeros_like(depths)
-    result = register_arm(rig.robot, empty, reads, SENSOR, joints=joints, prior_sigma=0.02, camera_link=CAMERA)
-    assert not bool(result.converged[0])
-    np.testing.assert_allclose(np.asarray(result.q), reads, atol=1e-6)  # nothing seen: the guess is kept
+    assert not bool(result.converged[2])
+    np.testing.assert_allclose(np.asarray(result.q[2]), reads[2], atol=1e-6)
 
 
 def test_bad_input_raises(rig):

@@ -251,7 +251,10 @@ class Scanner:
             seed=self.config.seed * 1009 + len(state.views),
             timings=state.timings,
         )
-        state.volume, state.register_wide, state.tracking_anchored = move.volume, False, move.anchored
+        state.volume, state.tracking_anchored = move.volume, move.anchored
+        # After a grasp, the wide basin is kept for the next moves' first frames until one of the grasp's
+        # frames registers: the slip is unknown until then, and a narrow registration cannot find it.
+        state.register_wide = state.register_wide and not bool(move.registered.any())
         if empty_model:  # the first frame was fused where tracking placed it: that is the model's frame
             state.first_frame = [int(ids[0]), np.asarray(move.T_obj_cams[0], np.float64).tolist()]
             self.world.fix_model_frame(int(ids[0]), move.T_obj_cams[0])

@@ -50,7 +50,7 @@ class ScanState:
     failed: bool = False  # the scan stopped because it could not go on (ScanError), not by its own rule
     seconds: float = 0.0  # wall-clock seconds spent stepping, over all sessions
     first_frame: list | None = None  # [frame id, T_obj_cam (4x4)] of the first fused frame: it fixes the model's frame
-    register_wide: bool = False  # the next move's first frame is registered with a wide basin (after a grasp)
+    register_wide: bool = False  # a move's first frame gets the wide basin (after a grasp, until one registers)
     tracking_anchored: bool = False  # a frame has registered to the model
     arm_calibration: dict | None = None  # with tracking: the arm's estimated joint offsets and grasps (JSON)
     sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
