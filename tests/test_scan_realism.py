@@ -238,3 +238,18 @@ def test_tracking_on_the_ideal_rig_keeps_the_exact_poses():
     errors = scanner.world.pose_errors(ids, poses, state.first_fused_frame())
     assert np.median(errors.translation_mm) < 2.0 and np.max(errors.translation_mm) < 6.0, errors.translation_mm
     assert np.median(errors.rotation_deg) < 0.5, errors.rotation_deg
+
+
+def test_blend_weighs_the_prediction_and_the_registration_by_their_spreads():
+    from nbvjax.scan.tracked import blend
+
+    T_pred = np.eye(4)
+    T_reg = np.eye(4)
+    T_reg[:3, 3] = (0.004, 0.0, 0.0)
+    c, s = math.cos(0.01), math.sin(0.01)
+    T_reg[:2, :2] = [[c, -s], [s, c]]
+    half = blend(T_pred, T_reg, (0.001, 0.002), (0.001, 0.002))
+    np.testing.assert_allclose(half[:3, 3], 0.5 * T_reg[:3, 3], atol=2e-5)  # equal spreads: halfway
+    assert abs(math.atan2(half[1, 0], half[0, 0]) - 0.005) < 1e-5
+    np.testing.assert_allclose(blend(T_pred, T_reg, (1.0, 1.0), (0.001, 0.002)), T_reg, atol=1e-5)
+    np.testing.assert_allclose(blend(T_pred, T_reg, (1e-6, 1e-6), (0.001, 0.002)), T_pred, atol=1e-5)

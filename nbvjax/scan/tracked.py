@@ -17,9 +17,12 @@ Frames are taken in chunks of ``FRAME_BATCH``: each chunk is predicted, register
 (ray-cast from each prediction), its converged registrations (those within ``GATE_SIGMAS`` spreads of the
 prediction) refit the arm's estimate, and its frames are fused: at the registered pose, or, where the
 registration did not converge, at the prediction if its spread is at most ``DEAD_RECKON_SIGMA``
-(``dead_reckoned``). Other frames are not fused and are counted. The next chunk sees the grown model and
-the refitted arm, so a move that turns the object to sides the model has never seen is carried by the arm's
-prediction, which the frames registered so far have calibrated, instead of by nominal kinematics.
+(``dead_reckoned``). Other frames are not fused and are counted. A registered frame is fused between the
+registration and the prediction, each weighted by its spread (``blend``): with the joints measured, the arm
+then holds the model against the drift of registering to a young model of itself. The next chunk sees the
+grown model and the refitted arm, so a move that turns the object to sides the model has never seen is
+carried by the arm's prediction, which the frames registered so far have calibrated, instead of by nominal
+kinematics.
 
 After a grasp the object may have slipped a centimetre and several degrees: the move's first frame is then
 registered with a wide basin (``register_wide``: many perturbed starts around the prediction), and a
@@ -38,6 +41,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import jaxlie
 import numpy as np
 
 from nbvjax.kinematics import link_poses, trajectory_time
@@ -69,6 +73,7 @@ __all__ = [
     "WIDE_STARTS",
     "WIDE_TRANSLATION",
     "TrackedMove",
+    "blend",
     "fuse_tracked",
     "model_field",
     "tracking_rate",
@@ -123,6 +128,25 @@ def model_field(volume: Volume):
     return jax.block_until_ready(surface_field(volume))
 
 
+def _registration_sigma(calib: ArmCalibration) -> tuple[float, float]:
+    return calib.model.measurement_translation_sigma, calib.model.measurement_rotation_sigma
+
+
+def blend(T_predicted: np.ndarray, T_registered: np.ndarray, sigma_predicted, sigma_registered) -> np.ndarray:
+    """The pose between a prediction and a registration, weighted by their spreads (m, rad; each a (2,)
+    translation, rotation pair): T = exp(K log(T_reg T_pred^-1)) T_pred with the gain K = s_p^2 / (s_p^2 + s_r^2)
+    per part (a Kalman update with isotropic spreads). A registration's data term claims far more certainty
+    than it has (its errors are the model's, and correlated), so its spread is the one the arm's fit assumes
+    for a registered pose (``ArmErrorModel.measurement_*_sigma``), not its solver's covariance."""
+    sp, sr = np.asarray(sigma_predicted, np.float64), np.asarray(sigma_registered, np.float64)
+    gain = sp**2 / (sp**2 + sr**2)
+    step = np.asarray(
+        jaxlie.SE3.from_matrix(jnp.asarray(T_registered @ np.linalg.inv(T_predicted), jnp.float32)).log(), np.float64
+    )
+    step = np.concatenate([gain[0] * step[:3], gain[1] * step[3:]])
+    return np.asarray(jaxlie.SE3.exp(jnp.asarray(step)).as_matrix(), np.float64) @ T_predicted
+
+
 def _chunk(n: int, start: int) -> np.ndarray:
     """Frame indices of the chunk at ``start`` padded to ``FRAME_BATCH`` with the last frame."""
     return np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
@@ -148,6 +172,7 @@ class _Track:
         self.estimates, self.sigma = np.zeros((n, 4, 4)), np.zeros((n, 2))
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
         self.fused, self.residual = np.zeros(n, bool), np.full(n, np.nan)
+        self.measured = np.zeros((n, 4, 4))  # what the fit is told: the registration itself, else the estimate
         self.registered, self.dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
 
     def measure_joints(self, idx, field=None) -> None:
@@ -204,7 +229,8 @@ class _Track:
         frames = np.asarray(frames)
         tracked = self.arm_tracked[frames]
         q = np.where(tracked[:, None], self.q_measured[frames], self.q[frames])
-        self.calib = add_measurements(self.calib, q, self.estimates[frames], tracked=tracked, weight=weight)
+        T = np.where(self.registered[frames, None, None], self.measured[frames], self.estimates[frames])
+        self.calib = add_measurements(self.calib, q, T, tracked=tracked, weight=weight)
 
     def placement(self, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx`` from their
@@ -228,7 +254,8 @@ class _Track:
         limit_t = GATE_SIGMAS * self.sigma[k, 0] + 2 * MIN_PRIOR_SIGMA[0]
         limit_r = GATE_SIGMAS * self.sigma[k, 1] + 2 * MIN_PRIOR_SIGMA[1]
         if converged and (not gate or (moved <= limit_t and turned <= limit_r)):
-            self.estimates[k] = T
+            self.measured[k] = T
+            self.estimates[k] = blend(self.estimates[k], T, self.sigma[k], _registration_sigma(self.calib))
             self.registered[k] = True
         else:
             close = bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
