@@ -178,9 +178,8 @@ class _Track:
     def measure_joints(self, idx, field=None) -> None:
         """Register frames ``idx`` to the robot (``register_arm``) from the corrected joints, with the offsets'
         spread plus the jitter as the prior; a converged answer within ``GATE_SIGMAS`` spreads (+ 1 mrad) of
-        the prediction measures the frame's joints (the offsets are refitted with the chunk's registrations,
-        :meth:`refit`). ``field``: the object's model (its pixels are left out), posed at each frame's
-        prediction (:meth:`predict` first)."""
+        the prediction measures the frame's joints and refits the offsets. ``field``: the object's model
+        (its pixels are left out), posed at each frame's prediction (:meth:`predict` first)."""
         calib = self.calib
         J = len(calib.joints)
         q_pred = corrected_joints(self.robot, calib, self.q[idx])
@@ -207,8 +206,9 @@ class _Track:
         frames, rows = frames[first], np.flatnonzero(ok)[first]
         self.q_measured[frames], self.joint_cov[frames] = q_arm[rows], np.asarray(arm.covariance, np.float64)[rows]
         self.arm_tracked[frames] = True
-        if len(frames):  # fitted with the chunk's registrations (``refit``)
-            self.calib = add_joint_measurements(self.robot, calib, self.q[frames], q_arm[rows], self.joint_cov[frames])
+        if len(frames):
+            calib = add_joint_measurements(self.robot, calib, self.q[frames], q_arm[rows], self.joint_cov[frames])
+            self.calib = fit_calibration(self.robot, calib)
 
     def joints(self, idx) -> np.ndarray:
         """Frames ``idx``' joints: measured where the robot registered, else the readings plus the offsets."""
@@ -263,11 +263,10 @@ class _Track:
         return bool(self.registered[k] or self.dead_reckoned[k])
 
     def refit(self, idx) -> None:
-        """Refit the calibration with the registered frames among ``idx`` and their measured joints."""
+        """Refit the calibration with the registered frames among ``idx``."""
         new = sorted({int(k) for k in idx if self.registered[k]})
         if new:
             self.measurement(new)
-        if new or self.arm_tracked[idx].any():
             self.calib = fit_calibration(self.robot, self.calib)
 
 

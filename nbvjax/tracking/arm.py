@@ -60,7 +60,7 @@ __all__ = [
 
 DEFAULT_ARM_TRACKING = TrackingConfig(
     strides=(8, 4, 2),
-    iterations=(8, 6, 6),
+    iterations=(10, 8, 8),
     max_distance=(0.05, 0.015, 0.006),
     min_inliers=300,
     min_inlier_fraction=0.0,
@@ -80,7 +80,7 @@ EMPTY_LEVEL = 0.999
 """Samples where the object model's combined field (+1 empty, -1 unknown, D / mu near the surface) is below
 this are the object's or may be: excluded."""
 
-ROBOT_SAMPLES = 3072
+ROBOT_SAMPLES = 4096
 """Per level, the solve keeps at most this many valid samples, those nearest the links at its start."""
 
 

@@ -439,7 +439,7 @@ def fit_calibration(robot: Robot, calib: ArmCalibration) -> ArmCalibration:
         calib = replace(
             calib, offsets=calib.offsets + step[:J], corrections=calib.corrections + step[J:].reshape(-1, 6)
         )
-        if np.max(np.abs(step)) < 1e-6:  # a micrometre / microradian: the incremental refits stop after ~2
+        if np.max(np.abs(step)) < 1e-7:
             break
     A, _ = _normal_equations(calib, *_evaluate(robot, calib, calib.q, calib.grasp, calib.T_obj_cam, use))
     return replace(calib, covariance=np.linalg.inv(A))
