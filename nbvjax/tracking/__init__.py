@@ -13,7 +13,10 @@ whether it converged; a frame that did not converge should not be fused.
 * :func:`register_frames`: N frames, each from its own guess, in one batch;
 * :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best by residual;
 * :func:`register_to_hand`: N frames registered to the robot's own hand (its known primitives), which
-  stays in view when the object shows sides the model has not seen.
+  stays in view when the object shows sides the model has not seen;
+* :func:`register_arm` (``nbvjax.tracking.arm``): N frames registered to the whole visible robot, solving
+  for the joints' angles (the paper's articulated tracker, its ref. [6]); ``nbvjax.tracking.articulated``
+  turns such measurements and registered object poses into the arm's calibration and predictions.
 
 ``register_frame`` and ``register_frames`` take an optional ``prior_sigma``: a Gaussian prior on the
 guess (as a robot's kinematics give it), which makes the estimate the maximum a posteriori pose.
@@ -22,6 +25,7 @@ Frames: ``T_obj_cam`` maps OpenCV camera-frame points (x right, y down, z forwar
 the volume's. Units: metres, radians; depth images in metres, 0 = invalid.
 """
 
+from nbvjax.tracking.arm import DEFAULT_ARM_TRACKING, ArmRegistration, register_arm, visible_links
 from nbvjax.tracking.config import DEFAULT_TRACKING, Registration, TrackingConfig
 from nbvjax.tracking.hand import DEFAULT_HAND_TRACKING, register_to_hand
 from nbvjax.tracking.measure import Samples, sample_depth
@@ -29,8 +33,10 @@ from nbvjax.tracking.model import ModelMaps, lookup, predict_model
 from nbvjax.tracking.register import perturbed_starts, register_frame, register_frames, register_wide
 
 __all__ = [
+    "DEFAULT_ARM_TRACKING",
     "DEFAULT_HAND_TRACKING",
     "DEFAULT_TRACKING",
+    "ArmRegistration",
     "ModelMaps",
     "Registration",
     "Samples",
@@ -38,9 +44,11 @@ __all__ = [
     "lookup",
     "perturbed_starts",
     "predict_model",
+    "register_arm",
     "register_frame",
     "register_frames",
     "register_to_hand",
     "register_wide",
     "sample_depth",
+    "visible_links",
 ]
