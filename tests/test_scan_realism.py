@@ -215,12 +215,7 @@ def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
     np.testing.assert_allclose(real.T_world_obj_rest[2, :3], before[2, :3], atol=1e-12)  # upright
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="session 13: the articulated tracker's registrations to a young model move the ideal rig's exact "
-    "poses by ~3 mm (median) on the pill bottle; benchmarks/README.md 'Session 13'",
-)
+@pytest.mark.slow  # ~4 min here; xfail in session 13 (median 3.0 mm), passes since the arm is measured
 def test_tracking_on_the_ideal_rig_keeps_the_exact_poses():
     """The tracked fusion end to end (chunks, hand occluders, kinematic prior, bookkeeping) on the rig whose
     kinematic poses are exact: the frames are fused, most of them registered, and registration moves the
