@@ -215,6 +215,12 @@ class Scanner:
         move = self.fuse_move(state, q_to, q_from)
         return len(move.capture.times), float(move.capture.times[-1])
 
+    def _fix_model_frame(self, state: ScanState, frame_id: int, T_obj_cam) -> None:
+        """The scan's first fused frame ``frame_id``, at ``T_obj_cam``, fixes the model's frame: the state
+        records it and the simulator plans its grasps' landing in it."""
+        state.first_frame = [frame_id, np.asarray(T_obj_cam, np.float64).tolist()]
+        self.world.fix_model_frame(frame_id, T_obj_cam)
+
     def fuse_move(self, state: ScanState, q_to, q_from=None) -> FusedMove:
         """:meth:`fuse_motion`, returning the move's frames and what tracking made of them."""
         clock = Clock(state.timings)
@@ -230,12 +236,12 @@ class Scanner:
         state.keep_rng(rng)
         ids = np.asarray(cap.frame_ids, np.int64)
         empty_model = state.first_frame is None
-        if empty_model:
-            state.first_frame = [int(ids[0]), np.asarray(cap.T_obj_cams[0], np.float64).tolist()]
         if not self.config.tracking:
             with clock("integration"):
                 state.volume = fuse_capture(state.fused(), cap, self.sensor, self.robot, self.config.thin_walls)
             T_obj_cams = np.asarray(cap.T_obj_cams, np.float64)
+            if empty_model:
+                self._fix_model_frame(state, int(ids[0]), T_obj_cams[0])
             T_obj_hands = T_obj_cams @ np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
             return FusedMove(cap, ids, T_obj_cams, T_obj_hands, 0, len(ids))
         move = fuse_tracked(
@@ -255,9 +261,8 @@ class Scanner:
         # After a grasp, the wide basin is kept for the next moves' first frames until one of the grasp's
         # frames registers: the slip is unknown until then, and a narrow registration cannot find it.
         state.register_wide = state.register_wide and not bool(move.registered.any())
-        if empty_model:  # the first frame was fused where tracking placed it: that is the model's frame
-            state.first_frame = [int(ids[0]), np.asarray(move.T_obj_cams[0], np.float64).tolist()]
-            self.world.fix_model_frame(int(ids[0]), move.T_obj_cams[0])
+        if empty_model:
+            self._fix_model_frame(state, int(ids[0]), move.T_obj_cams[0])
         state.arm_calibration = move.calibration.to_json()
         state.T_hand_obj = move.calibration.hand_from_object().tolist()
         return FusedMove(

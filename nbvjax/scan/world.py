@@ -312,14 +312,11 @@ class SimWorld:
         T_mesh_hand = np.broadcast_to(np.linalg.inv(self.T_hand_obj), (len(cap.times), 4, 4))
         T_cam_hands = np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
         ids = self.frames.add(cap.T_obj_cams_true, T_mesh_hand, T_cam_hands)
-        if ids[0] == 0:  # the scan's first frame is fused at its kinematic pose: that fixes the model's frame
-            T = self.frames.model_to_mesh(0, cap.T_obj_cams[0])
-            self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
         return cap.with_frame_ids(ids)
 
     def fix_model_frame(self, frame_id: int, T_obj_cam_estimate) -> None:
-        """The scan's first frame was fused at ``T_obj_cam_estimate`` (not at its kinematic pose, as
-        :meth:`move_held_object` assumes: tracking placed it): that estimate fixes the model's frame."""
+        """The scan's first frame ``frame_id`` was fused at ``T_obj_cam_estimate`` (its kinematic pose, or
+        where tracking placed it): that estimate fixes the model's frame, in which grasps are planned."""
         T = self.frames.model_to_mesh(int(frame_id), np.asarray(T_obj_cam_estimate, np.float64))
         self.T_mesh_model = None if np.array_equal(T, np.eye(4)) else T
 

@@ -38,7 +38,7 @@ import numpy as np
 from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float, Int
 
-from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax._checks import check_rigid, require
 from nbvjax.geometry.manipulator import manipulator_occluder
 from nbvjax.kinematics import Robot
 from nbvjax.kinematics.fk import check_q, fk_se3
@@ -46,7 +46,9 @@ from nbvjax.march import SurfaceField
 from nbvjax.raycast import sample_field
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.config import TrackingConfig
+from nbvjax.tracking.hand import nearest_samples
 from nbvjax.tracking.measure import Samples, sample_depth
+from nbvjax.tracking.register import check_depth_frames
 
 __all__ = [
     "COVARIANCE_INFLATION",
@@ -115,15 +117,6 @@ def visible_links(robot: Robot, camera_link: str) -> tuple[str, ...]:
     )
 
 
-def _nearest(occ, samples: Samples, T_world_cam: jaxlie.SE3, count: int) -> Samples:
-    if samples.valid.shape[0] <= count:
-        return samples
-    x = (T_world_cam.rotation().as_matrix() @ samples.points + T_world_cam.translation()[:, None]).T
-    far = jnp.where(samples.valid, jnp.abs(occ.signed_distance(x)), jnp.inf)
-    _, keep = jax.lax.top_k(-far, count)
-    return Samples(samples.points[:, keep], samples.normals[:, keep], samples.sigma[keep], samples.valid[keep])
-
-
 def _clear_of_object(samples: Samples, object_field: SurfaceField | None, T_obj_cam) -> Samples:
     """``samples`` with those the object model does not know to be empty space made invalid."""
     if object_field is None:
@@ -179,12 +172,12 @@ def _solve_frame(robot, links, joint_idx, cam, depth, q0, prior_sigma, sensor, c
     gates = jnp.asarray(np.repeat(config.max_distance, config.iterations), jnp.float32)
     level_of = np.repeat(np.arange(len(config.iterations)), config.iterations)
     last_level = jnp.asarray(level_of == len(config.iterations) - 1)
-    level_start = jnp.asarray(np.r_[True, level_of[1:] != level_of[:-1]])
+    level_start = jnp.asarray(np.r_[False, level_of[1:] != level_of[:-1]])  # the first level's are the init's
     levels = jnp.asarray(level_of, jnp.int32)
 
     def reselect(level, delta):
         occ, T_wc = posed(delta)
-        branches = [lambda o, T, s=s: _nearest(o, s, T, ROBOT_SAMPLES) for s in strided]
+        branches = [lambda o, T, s=s: nearest_samples(o, s, T, ROBOT_SAMPLES) for s in strided]
         return jax.lax.switch(level, branches, occ, T_wc)
 
     def body(k, state):
@@ -264,12 +257,8 @@ def register_arm(
         An :class:`ArmRegistration` with a leading axis of N.
     """
     require(isinstance(robot, Robot), f"robot must be an nbvjax Robot, got {type(robot).__name__}")
-    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    require(isinstance(config, TrackingConfig), f"config must be a TrackingConfig, got {type(config).__name__}")
-    intr = sensor.intrinsics
-    depths = jnp.asarray(as_float_array(depths, "depths", (-1, intr.height, intr.width)), jnp.float32)
+    depths = check_depth_frames(depths, sensor, config)
     n = depths.shape[0]
-    require(n >= 1, "depths must hold at least one frame")
     q0 = np.asarray(check_q(robot, q_guesses, "q_guesses"), np.float32)
     require(q0.shape == (n, robot.num_joints), f"q_guesses must have shape ({n}, {robot.num_joints}), got {q0.shape}")
     require(bool(np.all(np.isfinite(q0))), "q_guesses must be finite")

@@ -24,12 +24,12 @@ import jaxlie
 from jax.typing import ArrayLike
 from jaxtyping import Float
 
-from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax._checks import check_rigid, require
 from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples, sample_depth
-from nbvjax.tracking.register import check_prior_sigma
+from nbvjax.tracking.register import check_depth_frames, check_prior_sigma
 from nbvjax.tracking.solve import Pairs, Prior, gauss_newton_level, summarize
 
 __all__ = ["DEFAULT_HAND_TRACKING", "HAND_SAMPLES", "hand_pairs", "nearest_samples", "register_to_hand"]
@@ -141,12 +141,8 @@ def register_to_hand(
         object, or seen edge-on, fails).
     """
     require(isinstance(occluders, Occluder), f"occluders must be an Occluder, got {type(occluders).__name__}")
-    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
-    require(isinstance(config, TrackingConfig), f"config must be a TrackingConfig, got {type(config).__name__}")
-    intr = sensor.intrinsics
-    depths = jnp.asarray(as_float_array(depths, "depths", (-1, intr.height, intr.width)), jnp.float32)
+    depths = check_depth_frames(depths, sensor, config)
     n = depths.shape[0]
-    require(n >= 1, "depths must hold at least one frame")
     T = check_rigid(T_obj_cam_guesses, "T_obj_cam_guesses", batch_ndim=1)
     require(
         T.wxyz_xyz.shape[0] == n, f"T_obj_cam_guesses must have one pose per frame ({n}), got {T.wxyz_xyz.shape[0]}"

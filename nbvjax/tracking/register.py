@@ -29,7 +29,14 @@ from nbvjax.tracking.measure import Samples, sample_depth
 from nbvjax.tracking.model import ModelMaps, predict_model
 from nbvjax.tracking.solve import Scene, align
 
-__all__ = ["check_prior_sigma", "perturbed_starts", "register_frame", "register_frames", "register_wide"]
+__all__ = [
+    "check_depth_frames",
+    "check_prior_sigma",
+    "perturbed_starts",
+    "register_frame",
+    "register_frames",
+    "register_wide",
+]
 
 Pose = Float[ArrayLike, "4 4"] | jaxlie.SE3
 
@@ -59,6 +66,16 @@ def _check_depth(depth, sensor: DepthSensor, name: str, batched: bool):
     shape = (-1, h, w) if batched else (h, w)
     as_float_array(depth, name, shape)
     return jnp.asarray(depth, jnp.float32)
+
+
+def check_depth_frames(depths, sensor, config) -> jnp.ndarray:
+    """``depths`` (N >= 1, H, W) matching ``sensor``'s intrinsics as float32, after checking that ``sensor``
+    is a DepthSensor and ``config`` a TrackingConfig (ValueError naming the argument otherwise)."""
+    require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
+    require(isinstance(config, TrackingConfig), f"config must be a TrackingConfig, got {type(config).__name__}")
+    depths = _check_depth(depths, sensor, "depths", batched=True)
+    require(depths.shape[0] >= 1, "depths must hold at least one frame")
+    return depths
 
 
 # --- jitted programs --------------------------------------------------------------------------------
