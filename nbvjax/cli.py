@@ -1,9 +1,11 @@
-"""Command line: ``nbvjax scan`` (the whole autonomous loop in simulation), ``nbvjax view RUN_DIR`` and
+"""Command line: ``nbvjax scan`` (the whole autonomous loop in simulation), ``nbvjax view RUN_DIR``,
+``nbvjax fuse DIR --out RUN_DIR`` (a recorded or 7-Scenes-style sequence fused into a model, ``nbvjax.fuse``) and
 ``nbvjax bench`` (a sweep of objects × strategies × seeds × rigs, ``nbvjax.bench``).
 
 Exit codes: 0 success; 1 the scan could not go on (e.g. no feasible view; what was done is saved), or
 some bench runs failed (the others are saved; run the same command again to retry them);
-2 bad input (object path missing or not a mesh, object too large to hold, bad RUN_DIR; for bench an
+2 bad input (object path missing or not a mesh, object too large to hold, bad RUN_DIR; for fuse a missing
+or unreadable sequence, a bad voxel size, a grid too large, an occupied --out; for bench an
 unknown strategy or rig, a missing object, a bad TOML, ...: one line naming the argument).
 """
 
@@ -139,6 +141,95 @@ def _view(args) -> int:
     return cli_view(args.run_dir, port=args.port)
 
 
+def _fuse_out_problem(out: Path) -> str | None:
+    """Why ``nbvjax fuse`` must not write to ``out`` (None: it may): only a new or empty directory, or one
+    holding an earlier fused run (its files are replaced), is written."""
+    import json
+
+    from nbvjax.rundir import HISTORY
+
+    if not out.exists():
+        return None
+    if not out.is_dir():
+        return f"{str(out)!r} is a file"
+    if not any(out.iterdir()):
+        return None
+    try:
+        fused = json.loads((out / HISTORY).read_text()).get("kind") == "fused"
+    except (OSError, ValueError, AttributeError):
+        fused = False
+    return None if fused else f"{str(out)!r} is not empty and holds no fused run; choose another directory"
+
+
+def _fuse_error(where: str, what: str) -> int:
+    """Print ``nbvjax fuse`` bad-input line naming the argument; the exit status 2."""
+    print(f"nbvjax fuse: {where}: {what}", file=sys.stderr)
+    return 2
+
+
+def _fuse(args) -> int:
+    """``nbvjax fuse DIR --out RUN_DIR [--voxel-size M]``: fuse, extract the confidence mesh, write the run."""
+    import time
+
+    voxel = args.voxel_size
+    if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
+        return _fuse_error("--voxel-size", f"must be a positive number of metres, got {voxel}")
+    out = Path(args.out)
+    problem = _fuse_out_problem(out)
+    if problem is not None:
+        return _fuse_error("--out", problem)
+    from nbvjax.fuse import GridTooLarge, scene_volume, sequence_sensor
+    from nbvjax.recording import load_sequence
+
+    start = time.perf_counter()
+    try:
+        recording = load_sequence(args.dir)
+        sensor = sequence_sensor(recording)
+        volume = scene_volume(recording, sensor, voxel)
+    except GridTooLarge as e:
+        return _fuse_error("--voxel-size", str(e))
+    except ValueError as e:
+        return _fuse_error("DIR", str(e))
+    return _fuse_and_write(args, recording, sensor, volume, out, time.perf_counter() - start)
+
+
+def _fuse_and_write(args, recording, sensor, volume, out: Path, read_s: float) -> int:
+    import time
+
+    from nbvjax.fuse import fuse_recording
+    from nbvjax.report import write_fused_run
+    from nbvjax.surface import extract_mesh
+
+    enable_compilation_cache()
+    shape = "x".join(map(str, volume.shape))
+    print(
+        f"{recording.num_frames} frames ({recording.layout}) from {args.dir}; volume {shape} of {volume.voxel_size} m"
+    )
+    t0 = time.perf_counter()
+    volume = fuse_recording(recording, sensor=sensor, volume=volume)
+    volume.weight.block_until_ready()
+    t1 = time.perf_counter()
+    mesh = extract_mesh(volume)
+    t2 = time.perf_counter()
+    source = str(Path(args.dir).resolve())
+    write_fused_run(
+        out,
+        mesh,
+        volume,
+        name=Path(source).name,
+        source=source,
+        layout=recording.layout,
+        frames=recording.num_frames,
+        seconds=read_s + time.perf_counter() - t0,
+        timings={"integration": t1 - t0, "other": read_s + time.perf_counter() - t1},
+    )
+    print(
+        f"fused in {t1 - t0:.1f} s, mesh in {t2 - t1:.1f} s: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
+        f"{mesh.hole_filled.mean() if len(mesh.vertices) else 0.0:.0%} hole-filled\nrun directory  {out}"
+    )
+    return 0
+
+
 def _bench(args) -> int:
     """``nbvjax bench``: run (or resume) the sweep, then write its report."""
     from nbvjax.bench import SpecError, SweepError, SweepSpec, load_rows, run_sweep, write_report
@@ -196,6 +287,25 @@ _BENCH_FLAGS = {
     "out": "--out",
 }
 """``nbvjax bench``: the flag of each sweep setting (error messages name the flag)."""
+
+
+def _add_fuse(sub) -> None:
+    fuse = sub.add_parser(
+        "fuse",
+        help="fuse a recorded sequence (nbvjax.recording, or 7-Scenes-style frame-*.depth.png + frame-*.pose.txt) "
+        "into a volume and a confidence mesh, written as a run directory for `nbvjax view`",
+    )
+    fuse.add_argument("dir", metavar="DIR", help="the sequence: a recording (index.json) or a 7-Scenes-style folder")
+    fuse.add_argument("--out", required=True, metavar="RUN_DIR", help="the run directory to write (new or empty)")
+    fuse.add_argument(
+        "--voxel-size",
+        type=float,
+        default=None,
+        metavar="M",
+        help="voxel edge in metres (default: the robust box of the frames' points in about 2^24 voxels, whole "
+        "millimetres: about 0.01 for a room of a few metres)",
+    )
+    fuse.set_defaults(func=_fuse)
 
 
 def _add_bench(sub) -> None:
@@ -302,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("run_dir", metavar="RUN_DIR")
     view.add_argument("--port", type=int, default=None)
     view.set_defaults(func=_view)
+    _add_fuse(sub)
     _add_bench(sub)
     return parser
 

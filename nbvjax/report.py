@@ -8,6 +8,10 @@ final confidence mesh; ``meshes/view_XXX.ply`` the mesh after each view; ``entro
 own to write (``nbvjax.scan.save_state``; ``nbvjax.scan.write_checkpoint`` writes both): this module sits
 below the loop and never imports it.
 
+A fused run (``nbvjax fuse``; ``write_fused_run``) has the same files without views, grasps or plots: its history
+says ``kind: "fused"`` and where the frames came from, its summary holds null for what needs a ground truth or a
+planner (coverage, F-scores, Chamfer, gain, seed, complete) and the mean entropy of its mesh.
+
 An empty final mesh (no vertices: nothing observed) is written as a valid empty PLY; its figures are
 those ``nbvjax.metrics.evaluate`` gives it (coverage 0, Chamfer and entropy null in JSON).
 """
@@ -21,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from nbvjax.metrics import mean_entropy
 from nbvjax.plot import plot_view_curve
 from nbvjax.rundir import (
     COVERAGE_PLOT,
@@ -30,15 +35,26 @@ from nbvjax.rundir import (
     MESH,
     MESHES_DIR,
     SUMMARY,
+    TIMING_KEYS,
     view_mesh_name,
 )
 from nbvjax.surface import ConfidenceMesh
+from nbvjax.volume import Volume
 
 if TYPE_CHECKING:  # annotations only: the loop imports this module, not the other way round
     from nbvjax.scan.records import ViewRecord
     from nbvjax.scan.state import ScanState
 
-__all__ = ["history_document", "json_safe", "plot_curves", "summary_document", "views_to", "write_run"]
+__all__ = [
+    "history_document",
+    "json_safe",
+    "plot_curves",
+    "summary_document",
+    "views_to",
+    "volume_document",
+    "write_fused_run",
+    "write_run",
+]
 
 
 def json_safe(x):
@@ -58,19 +74,20 @@ def _write_json(path: Path, doc: dict) -> None:
     tmp.replace(path)
 
 
+def volume_document(volume: Volume) -> dict:
+    """The history's ``volume`` entry: ``lower``, ``upper`` (m) and ``voxel_size``."""
+    return dict(
+        lower=np.asarray(volume.lower, np.float64).tolist(),
+        upper=np.asarray(volume.upper, np.float64).tolist(),
+        voxel_size=float(volume.voxel_size),
+    )
+
+
 def history_document(state: ScanState, joint_names: Sequence[str]) -> dict:
     """The ``history.json`` document of a scan state."""
     vol = state.volume
     views = [dict(v.to_json(), mesh=view_mesh_name(v.index)) for v in state.views]
-    volume = (
-        None
-        if vol is None
-        else dict(
-            lower=np.asarray(vol.lower, np.float64).tolist(),
-            upper=np.asarray(vol.upper, np.float64).tolist(),
-            voxel_size=float(vol.voxel_size),
-        )
-    )
+    volume = None if vol is None else volume_document(vol)
     return dict(
         version=HISTORY_VERSION,
         object=state.object_name,
@@ -168,3 +185,61 @@ def write_run(
     _write_json(out / SUMMARY, summary_document(state, metrics, seconds))
     if plots:
         plot_curves(state.views, out)
+
+
+def write_fused_run(
+    out_dir: str | Path,
+    mesh: ConfidenceMesh,
+    volume: Volume,
+    *,
+    name: str,
+    source: str,
+    layout: str,
+    frames: int,
+    seconds: float,
+    timings: dict[str, float],
+) -> None:
+    """Write the run directory of a fused sequence (module docstring): ``mesh.ply``, ``history.json`` and
+    ``summary.json``. ``volume``: the fused volume (its box and voxel size are recorded); ``source`` the
+    sequence's directory, ``layout`` its kind (``nbvjax.recording.Recording.layout``), ``frames`` how many
+    were fused; ``timings`` seconds by ``TIMING_KEYS`` (the others are written as 0)."""
+    out = Path(out_dir)
+    (out / MESHES_DIR).mkdir(parents=True, exist_ok=True)
+    mesh.save_ply(out / MESH)
+    stop = f"fused {frames} frames of {source}"
+    history = dict(
+        version=HISTORY_VERSION,
+        kind="fused",
+        object=name,
+        source=source,
+        layout=layout,
+        frames=int(frames),
+        joint_names=[],
+        urdf=None,
+        volume=volume_document(volume),
+        grasps=[],
+        views=[],
+        stop_reason=stop,
+    )
+    _write_json(out / HISTORY, history)
+    no_figure = ("coverage", "fscore_2mm", "fscore_5mm", "chamfer_mm", "precision_2mm", "recall_2mm", "truth_visible")
+    summary = dict(
+        kind="fused",
+        object=name,
+        source=source,
+        gain=None,
+        seed=None,
+        **dict.fromkeys(no_figure),
+        mean_entropy=mean_entropy(mesh),
+        vertices=len(mesh.vertices),
+        faces=len(mesh.faces),
+        frames=int(frames),
+        voxel_size=float(volume.voxel_size),
+        views=0,
+        grasps=0,
+        seconds=float(seconds),
+        timings={k: float(timings.get(k, 0.0)) for k in TIMING_KEYS},
+        complete=None,
+        stop_reason=stop,
+    )
+    _write_json(out / SUMMARY, summary)

@@ -9,6 +9,10 @@ Layout (file names are the constants below; the writer should use them too)::
     RUN_DIR/state/volume.npz      ``Volume.save`` of the last volume (optional: the live next-view button)
     RUN_DIR/entropy.png, coverage.png   plots (optional)
 
+A run is of one of ``RUN_KINDS`` (``history.json``'s ``kind``; absent: ``"scan"``): ``"scan"`` (``nbvjax scan``)
+or ``"fused"`` (``nbvjax fuse``: a recorded sequence fused into one model, no views or grasps; its ``object`` is the
+sequence's name, its ``source`` the sequence's directory; the figures that need a ground truth or a planner are null).
+
 Poses are 4x4 ``T_a_b`` (``p_a = T_a_b @ p_b``) in metres: ``T_hand_obj`` is the object in the
 ``bhand_grasp`` frame, ``T_obj_cam`` a camera in the object frame, ``T_world_*`` in the robot's root frame.
 ``load_run`` checks the directory and raises :class:`RunDirError` naming the missing or bad file.
@@ -31,6 +35,7 @@ __all__ = [
     "HISTORY_VERSION",
     "MESH",
     "MESHES_DIR",
+    "RUN_KINDS",
     "STATE_DIR",
     "SUMMARY",
     "SUMMARY_KEYS",
@@ -52,6 +57,7 @@ VOLUME = f"{STATE_DIR}/volume.npz"
 ENTROPY_PLOT = "entropy.png"
 COVERAGE_PLOT = "coverage.png"
 HISTORY_VERSION = 1
+RUN_KINDS = ("scan", "fused")
 
 SUMMARY_KEYS = (
     "object",
@@ -113,6 +119,11 @@ class Run:
     @property
     def grasps(self) -> list[dict[str, Any]]:
         return self.history["grasps"]
+
+    @property
+    def kind(self) -> str:
+        """One of ``RUN_KINDS``: ``"scan"`` or ``"fused"`` (module docstring)."""
+        return self.history.get("kind", "scan")
 
     @property
     def num_views(self) -> int:
@@ -296,6 +307,8 @@ def _check_history(h: dict, file: Path) -> None:
     _require_keys(h, ("version", "joint_names", "volume", "grasps", "views"), file, "the history")
     if h["version"] != HISTORY_VERSION:
         _fail(file, f"unsupported history version {h['version']!r} (this nbvjax reads version {HISTORY_VERSION})")
+    if h.get("kind", "scan") not in RUN_KINDS:
+        _fail(file, f"'kind' must be one of {list(RUN_KINDS)}, got {h['kind']!r}")
     names = h["joint_names"]
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         _fail(file, "'joint_names' must be a list of strings")
@@ -307,6 +320,8 @@ def _check_history(h: dict, file: Path) -> None:
     for kind in ("grasps", "views"):
         if not isinstance(h[kind], list):
             _fail(file, f"{kind!r} must be a list")
+    if h.get("kind") == "fused" and (h["views"] or h["grasps"]):
+        _fail(file, "a fused run ('kind': 'fused') has no views or grasps")
     for g, grasp in enumerate(h["grasps"]):
         where = f"grasps[{g}]"
         _require_keys(grasp, _GRASP_KEYS, file, where)

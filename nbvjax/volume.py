@@ -41,6 +41,9 @@ from nbvjax.geometry import Occluder
 from nbvjax.sensor import DepthSensor, depth_variance
 
 UNKNOWN, EMPTY, OBSERVED = 0, 1, 2
+BRICK = _fusion.BRICK
+"""A grid whose every side is a multiple of BRICK (and at least BRICK) fuses brick-sparse: work in proportion to
+the bricks near the measured surface, not to the whole grid."""
 _FORMAT = "nbvjax.Volume/1"
 
 
@@ -335,6 +338,7 @@ def _mark_empty_jit(volume, occluder):
 
 
 __all__ = [
+    "BRICK",
     "EMPTY",
     "OBSERVED",
     "UNKNOWN",

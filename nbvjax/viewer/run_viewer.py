@@ -110,7 +110,9 @@ class RunViewer:
             "View", min=0, max=max(n - 1, 0), step=1, initial_value=max(n - 1, 0), disabled=n <= 1
         )
         self.follow = g.add_checkbox("Follow object", initial_value=True)
-        self.show_robot = g.add_checkbox("Show robot", initial_value=True)
+        fused = self.run.kind == "fused"  # a fused sequence (nbvjax fuse): no robot took it, none is shown
+        self.show_robot = g.add_checkbox("Show robot", initial_value=not fused)
+        self.robot.show_visual = not fused
         self.show_candidates = g.add_checkbox("Show candidates", initial_value=True)
         self.chosen_only = g.add_checkbox(
             "Chosen view only", initial_value=False, hint="hide the candidate views that were not taken"
@@ -199,6 +201,8 @@ class RunViewer:
                 self._follow(T_old, T)
 
     def _info_text(self, index: int) -> str:
+        if self.run.kind == "fused":
+            return f"fused from {self.run.history.get('frames')} frames of `{self.run.history.get('source')}`"
         if self.run.num_views == 0:
             return "no views recorded"
         v = self.run.view(index)
