@@ -1,8 +1,30 @@
-"""Analytic depth images of spheres and planes (a reference independent of the library's code)."""
+"""Analytic depth images of spheres and planes, and 4x4 rigid transforms (a reference independent of the
+library's code)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+def rot_z(t):
+    """Rotation by ``t`` rad about z, 4x4."""
+    c, s = math.cos(t), math.sin(t)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def rot_x(t):
+    """Rotation by ``t`` rad about x, 4x4."""
+    c, s = math.cos(t), math.sin(t)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def translate(x, y, z):
+    """Translation by (x, y, z), 4x4."""
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
 
 
 def camera_rays(fx, fy, cx, cy, width, height):

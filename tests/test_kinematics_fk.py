@@ -9,6 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from analytic import rot_x as _rx
+from analytic import rot_z as _rz
+from analytic import translate as _t
 
 from nbvjax import Robot, forward_kinematics
 from nbvjax.kinematics import jacobian, link_poses
@@ -71,22 +74,6 @@ def test_fk_float64_matches_pytorch_kinematics():
     ref = chain.forward_kinematics(th)
     err = max(np.abs(ref[ln].get_matrix().numpy() - T[:, i]).max() for i, ln in enumerate(robot.link_names))
     assert err <= 1e-5, err
-
-
-def _rz(t):
-    c, s = math.cos(t), math.sin(t)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def _rx(t):
-    c, s = math.cos(t), math.sin(t)
-    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
-
-
-def _t(x, y, z):
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
 
 
 # Written out again from shared/facts.md (not imported from nbvjax.robots).

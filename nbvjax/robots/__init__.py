@@ -1,9 +1,58 @@
-"""Robot descriptions: the bundled Barrett WAM + BarrettHand rig (``wam``).
+"""Robot descriptions: ``RobotSpec`` (a robot as data, read from TOML) and the bundled robots.
 
-Every public name of the former single module ``nbvjax/robots.py`` is re-exported here, so
+- ``spec``: ``RobotSpec.load(path)`` / ``RobotSpec.from_dict``, ``RobotSpecError`` (a ValueError naming the
+  key and the file), ``to_dict`` / ``to_toml`` / ``save`` for the round trip.
+- ``wam``: the Barrett WAM + BarrettHand + pan-tilt camera rig (``robots/wam_bhand.urdf``, ``wam_bhand.toml``).
+- ``panda``: the Franka Emika Panda + Franka Hand with a fixed camera (``robots/panda.urdf``, ``panda.toml``).
+- ``bundled``: where those files are (``bundled_spec_path("wam" | "panda")``); ``urdf_writer``: the URDF
+  text helpers both generators use.
+
+Every public name of the former single module ``nbvjax/robots.py`` (now ``wam``) is re-exported here, so
 ``from nbvjax.robots import X`` keeps working.
 """
 
+from nbvjax.robots.bundled import (
+    BUNDLED_SPECS,
+    ROBOTS_DIR,
+    bundled_spec_path,
+)
+from nbvjax.robots.panda import (
+    FRANKA_FINGER_BOXES,
+    FRANKA_FINGER_EFFORT,
+    FRANKA_FINGER_MAX,
+    FRANKA_FINGER_VELOCITY,
+    FRANKA_FINGER_Z,
+    FRANKA_HAND_YAW,
+    FRANKA_TCP_Z,
+    PANDA_ARM_JOINTS,
+    PANDA_CAMERA_TILT,
+    PANDA_CAPSULES,
+    PANDA_DH,
+    PANDA_EFFORT,
+    PANDA_FINGER_JOINTS,
+    PANDA_FLANGE_D,
+    PANDA_HAND_LINKS,
+    PANDA_HOME,
+    PANDA_LOWER,
+    PANDA_OBJECT_XY,
+    PANDA_TABLE_HEIGHT,
+    PANDA_UPPER,
+    PANDA_VELOCITY,
+    PANDA_VIEW_RANGE,
+    PANDA_VIEW_TARGET,
+    panda_camera_pose,
+    panda_urdf_path,
+    panda_urdf_text,
+)
+from nbvjax.robots.spec import (
+    HANDS,
+    LIMIT_TOLERANCE,
+    OPTIONAL_KEYS,
+    REQUIRED_KEYS,
+    SPEC_KEYS,
+    RobotSpec,
+    RobotSpecError,
+)
 from nbvjax.robots.wam import (
     ARM_LINKS,
     BH_A1,
@@ -71,9 +120,36 @@ __all__ = [
     "BH_PROXIMAL_MAX",
     "BH_SPREAD_MAX",
     "BH_VELOCITY",
+    "BUNDLED_SPECS",
     "CAMERA_IN_TILT",
+    "FRANKA_FINGER_BOXES",
+    "FRANKA_FINGER_EFFORT",
+    "FRANKA_FINGER_MAX",
+    "FRANKA_FINGER_VELOCITY",
+    "FRANKA_FINGER_Z",
+    "FRANKA_HAND_YAW",
+    "FRANKA_TCP_Z",
+    "HANDS",
     "HAND_FINGER_JOINTS",
     "HAND_LINKS",
+    "LIMIT_TOLERANCE",
+    "OPTIONAL_KEYS",
+    "PANDA_ARM_JOINTS",
+    "PANDA_CAMERA_TILT",
+    "PANDA_CAPSULES",
+    "PANDA_DH",
+    "PANDA_EFFORT",
+    "PANDA_FINGER_JOINTS",
+    "PANDA_FLANGE_D",
+    "PANDA_HAND_LINKS",
+    "PANDA_HOME",
+    "PANDA_LOWER",
+    "PANDA_OBJECT_XY",
+    "PANDA_TABLE_HEIGHT",
+    "PANDA_UPPER",
+    "PANDA_VELOCITY",
+    "PANDA_VIEW_RANGE",
+    "PANDA_VIEW_TARGET",
     "PTU_BASE_XYZ",
     "PTU_BASE_YAW",
     "PTU_DEFAULT",
@@ -81,9 +157,12 @@ __all__ = [
     "PTU_TILT_HEIGHT",
     "PTU_TILT_LIMIT",
     "PTU_VELOCITY",
+    "REQUIRED_KEYS",
+    "ROBOTS_DIR",
     "SCAN_OBJECT_OFFSET",
     "SCAN_RANGE",
     "SCAN_TARGET",
+    "SPEC_KEYS",
     "WAM_ARM_JOINTS",
     "WAM_BASE_HEIGHT",
     "WAM_DH",
@@ -95,8 +174,14 @@ __all__ = [
     "WAM_UPPER",
     "WAM_VELOCITY",
     "WRIST_LINKS",
+    "RobotSpec",
+    "RobotSpecError",
+    "bundled_spec_path",
     "dh_modified",
     "dh_standard",
+    "panda_camera_pose",
+    "panda_urdf_path",
+    "panda_urdf_text",
     "wam_bhand_urdf_path",
     "wam_bhand_urdf_text",
     "wam_default_configuration",
