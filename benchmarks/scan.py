@@ -93,8 +93,9 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         stop_coverage=args.stop_coverage,
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
+        thin_walls=args.thin_walls,
     )
-    rig = f"{args.realism}{'' if args.tracking else '-notrack'}"
+    rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
     start = time.perf_counter()
     try:
@@ -232,6 +233,12 @@ def main(argv=None) -> int:
     parser.add_argument("--tracking", action="store_true", help="register every frame to the model (nbvjax.tracking)")
     parser.add_argument(
         "--no-tracking", dest="tracking", action="store_false", help="fuse at the kinematic poses (default)"
+    )
+    parser.add_argument(
+        "--no-thin-walls",
+        dest="thin_walls",
+        action="store_false",
+        help="fuse with the full band behind each measurement (ScanConfig.thin_walls=False)",
     )
     parser.add_argument(
         "--seeds",
