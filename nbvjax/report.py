@@ -3,7 +3,10 @@
 ``summary.json`` holds the final figures (coverage, F-scores, Chamfer in mm, views, grasps, seconds and
 the time split); ``history.json`` every grasp and view (poses 4x4 ``T_a_b`` in metres, joints in
 radians, qualities, costs in seconds, mean per-vertex entropy in nats, coverage 0..1); ``mesh.ply`` the
-final confidence mesh; ``meshes/view_XXX.ply`` the mesh after each view; ``entropy.png`` and
+final confidence mesh, all of it; ``object_mesh.ply`` its object part alone (``nbvjax.components``: what lies
+farther than a few voxels from the object, and islands of hole-filled surface alone, are left out and counted in
+the summary's ``stray_components``, ``stray_vertices`` and ``hole_filled_islands``); ``meshes/view_XXX.ply`` the
+mesh after each view; ``entropy.png`` and
 ``coverage.png`` the curves of the paper's Fig. 5. The scan state (``state/``, for resuming) is the scan's
 own to write (``nbvjax.scan.save_state``; ``nbvjax.scan.write_checkpoint`` writes both): this module sits
 below the loop and never imports it.
@@ -25,6 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from nbvjax.components import split_components
 from nbvjax.metrics import mean_entropy
 from nbvjax.plot import plot_view_curve
 from nbvjax.rundir import (
@@ -34,6 +38,8 @@ from nbvjax.rundir import (
     HISTORY_VERSION,
     MESH,
     MESHES_DIR,
+    OBJECT_MESH,
+    STRAY_KEYS,
     SUMMARY,
     TIMING_KEYS,
     view_mesh_name,
@@ -100,9 +106,11 @@ def history_document(state: ScanState, joint_names: Sequence[str]) -> dict:
     )
 
 
-def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> dict:
-    """The ``summary.json`` document: final metrics (None before the final evaluation)."""
+def summary_document(state: ScanState, metrics: dict | None, seconds: float, components: dict | None = None) -> dict:
+    """The ``summary.json`` document: final metrics (None before the final evaluation); ``components`` the
+    mesh's stray figures (``ModelComponents.summary()``: ``STRAY_KEYS``; None where no mesh was split)."""
     metrics = metrics or {}
+    components = components or {}
     return dict(
         object=state.object_name,
         gain=state.config.gain,
@@ -130,6 +138,7 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float) -> 
         complete=state.complete,
         stop_reason=state.stop_reason,
         views_to_95=views_to(state.views, 0.95),
+        **{k: components.get(k) for k in STRAY_KEYS},
     )
 
 
@@ -173,18 +182,41 @@ def write_run(
     plots: bool = False,
 ) -> None:
     """Write (or update) ``out_dir`` from ``state``: the history, the summary, the newest view's mesh
-    (``mesh``, also as ``mesh.ply``; an empty mesh too) and, with ``plots``, the curves. Not the scan state
-    (module docstring)."""
+    (``mesh``, also as ``mesh.ply``; an empty mesh too), its object part (``object_mesh.ply``, split at the
+    state's voxel size) and, with ``plots``, the curves. Not the scan state (module docstring). Without a
+    ``mesh`` the summary keeps the stray figures it held (those of the ``mesh.ply`` already there)."""
     out = Path(out_dir)
     (out / MESHES_DIR).mkdir(parents=True, exist_ok=True)
+    components = _previous_components(out)
     if mesh is not None:
         if state.views:
             mesh.save_ply(out / view_mesh_name(state.views[-1].index))
         mesh.save_ply(out / MESH)
+        components = _write_object_mesh(out, mesh, None if state.volume is None else float(state.volume.voxel_size))
     _write_json(out / HISTORY, history_document(state, joint_names))
-    _write_json(out / SUMMARY, summary_document(state, metrics, seconds))
+    _write_json(out / SUMMARY, summary_document(state, metrics, seconds, components))
     if plots:
         plot_curves(state.views, out)
+
+
+def _write_object_mesh(out: Path, mesh: ConfidenceMesh, voxel_size: float | None) -> dict | None:
+    """Write ``object_mesh.ply`` (the object part of ``mesh``) and return the stray figures; without a voxel
+    size (no volume yet) only an empty mesh can be split (at any voxel), so otherwise nothing is written."""
+    if voxel_size is None and not mesh.is_empty:
+        (out / OBJECT_MESH).unlink(missing_ok=True)
+        return None
+    parts = split_components(mesh, 1.0 if voxel_size is None else voxel_size)
+    parts.object_mesh.save_ply(out / OBJECT_MESH)
+    return parts.summary()
+
+
+def _previous_components(out: Path) -> dict | None:
+    """The stray figures of the summary already in ``out`` (None if there is none or it cannot be read)."""
+    try:
+        old = json.loads((out / SUMMARY).read_text())
+    except (OSError, ValueError):
+        return None
+    return {k: old.get(k) for k in STRAY_KEYS} if isinstance(old, dict) else None
 
 
 def write_fused_run(

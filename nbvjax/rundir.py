@@ -5,6 +5,7 @@ Layout (file names are the constants below; the writer should use them too)::
     RUN_DIR/summary.json          the run's figures: object, gain, seed, coverage, F-scores, views, ...
     RUN_DIR/history.json          every grasp and view: poses, joints, candidates (format HISTORY_VERSION)
     RUN_DIR/mesh.ply              the final ConfidenceMesh (binary PLY with per-vertex 'variance')
+    RUN_DIR/object_mesh.ply       its object part alone (``nbvjax.components``; optional: older runs lack it)
     RUN_DIR/meshes/view_XXX.ply   the mesh after view XXX (for replay)
     RUN_DIR/state/volume.npz      ``Volume.save`` of the last volume (optional: the live next-view button)
     RUN_DIR/entropy.png, coverage.png   plots (optional)
@@ -15,6 +16,9 @@ sequence's name, its ``source`` the sequence's directory; the figures that need 
 
 Poses are 4x4 ``T_a_b`` (``p_a = T_a_b @ p_b``) in metres: ``T_hand_obj`` is the object in the
 ``bhand_grasp`` frame, ``T_obj_cam`` a camera in the object frame, ``T_world_*`` in the robot's root frame.
+``summary.json`` may also hold ``STRAY_KEYS`` (``stray_components``, ``stray_vertices``, ``hole_filled_islands``:
+what ``object_mesh.ply`` leaves out of ``mesh.ply``; counts, or null where no mesh was split); runs written before
+them lack them and still load.
 ``load_run`` checks the directory and raises :class:`RunDirError` naming the missing or bad file.
 """
 
@@ -35,8 +39,10 @@ __all__ = [
     "HISTORY_VERSION",
     "MESH",
     "MESHES_DIR",
+    "OBJECT_MESH",
     "RUN_KINDS",
     "STATE_DIR",
+    "STRAY_KEYS",
     "SUMMARY",
     "SUMMARY_KEYS",
     "TIMING_KEYS",
@@ -51,6 +57,7 @@ __all__ = [
 SUMMARY = "summary.json"
 HISTORY = "history.json"
 MESH = "mesh.ply"
+OBJECT_MESH = "object_mesh.ply"
 MESHES_DIR = "meshes"
 STATE_DIR = "state"
 VOLUME = f"{STATE_DIR}/volume.npz"
@@ -75,6 +82,8 @@ SUMMARY_KEYS = (
     "complete",
     "stop_reason",
 )
+STRAY_KEYS = ("stray_components", "stray_vertices", "hole_filled_islands")
+"""Optional counts in ``summary.json`` (module docstring): checked, when present, to be integers >= 0 or null."""
 TIMING_KEYS = ("integration", "planning", "ik", "rendering", "grasping", "evaluation", "tracking", "other")
 """The scan's time split: keys of ``summary.json``'s ``timings`` and of each view's ``timings`` (seconds,
 cumulative). Not checked on reading: run directories written before "grasping", "evaluation" and "tracking" were
@@ -185,6 +194,15 @@ class Run:
         return self.path / MESH
 
     @property
+    def object_mesh_path(self) -> Path:
+        return self.path / OBJECT_MESH
+
+    @property
+    def has_object_mesh(self) -> bool:
+        """Whether the run holds ``object_mesh.ply`` (runs written before it do not)."""
+        return self.object_mesh_path.is_file()
+
+    @property
     def volume_path(self) -> Path:
         return self.path / VOLUME
 
@@ -199,6 +217,10 @@ class Run:
     def final_mesh(self):
         """The final ``ConfidenceMesh`` (``mesh.ply``)."""
         return self._load_mesh(self.final_mesh_path)
+
+    def object_mesh(self):
+        """The final mesh's object part (``object_mesh.ply``; RunDirError where the run has none)."""
+        return self._load_mesh(self.object_mesh_path)
 
     def load_volume(self):
         """The saved ``Volume`` (``state/volume.npz``)."""
@@ -301,6 +323,10 @@ def _check_summary(s: dict, file: Path) -> None:
     _require_keys(s, SUMMARY_KEYS, file, "the summary")
     if not isinstance(s["timings"], dict):
         _fail(file, "'timings' must be an object of seconds")
+    for k in STRAY_KEYS:
+        v = s.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            _fail(file, f"{k!r} must be a count (an integer >= 0) or null, got {v!r}")
 
 
 def _check_history(h: dict, file: Path) -> None:

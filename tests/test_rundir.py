@@ -111,3 +111,15 @@ def test_unreadable_mesh_and_missing_volume(copy):
     assert not run.has_volume
     with pytest.raises(RunDirError, match="no saved volume"):
         run.load_volume()
+
+
+def test_runs_without_the_object_mesh_load_and_stray_counts_are_checked(copy):
+    run = load_run(copy)  # written like a run from before object_mesh.ply and the stray counts
+    assert not run.has_object_mesh and "stray_components" not in run.summary
+    with pytest.raises(RunDirError, match="object_mesh.ply"):
+        run.object_mesh()
+    _edit(copy / SUMMARY, lambda s: s.update(stray_components=None, stray_vertices=12, hole_filled_islands=0))
+    assert load_run(copy).summary["stray_vertices"] == 12
+    _edit(copy / SUMMARY, lambda s: s.update(stray_vertices=-1))
+    with pytest.raises(RunDirError, match="'stray_vertices' must be a count"):
+        load_run(copy)

@@ -83,6 +83,10 @@ def test_scan_runs_the_whole_loop_and_writes_the_run_directory(uninterrupted):
         assert key in summary
     assert summary["views"] == len(st.views) and summary["grasps"] == len(st.grasps)
     assert 0.0 < summary["coverage"] <= 1.0 and summary["chamfer_mm"] > 0
+    # mesh.ply is the whole model; object_mesh.ply its object part, the rest counted (nbvjax.components)
+    whole, alone = len(run.final_mesh().vertices), len(run.object_mesh().vertices)
+    assert isinstance(summary["stray_components"], int) and isinstance(summary["hole_filled_islands"], int)
+    assert 0 < alone and alone + summary["stray_vertices"] <= whole
     assert (
         (res.out / "mesh.ply").is_file()
         and (res.out / "entropy.png").is_file()

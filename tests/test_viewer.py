@@ -317,3 +317,35 @@ def test_finished_scan_opens_framed_on_the_model(small_scan_result, tmp_path):
     finally:
         server.stop()
     assert shown_after is not None, f"the model never spanned a third of the view's height: rows {spans}"
+
+
+def test_object_only_hides_a_far_stray_part_and_the_toggle_shows_it(run_dir, tmp_path):
+    """A far observed blob added to the last view's mesh: hidden by default (and said so), shown when
+    'Object only' is unticked."""
+    import trimesh
+
+    from nbvjax.rundir import view_mesh_name
+    from nbvjax.surface import ConfidenceMesh
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    mesh = load_run(copy).mesh_at(2)
+    blob = trimesh.creation.icosphere(subdivisions=2, radius=0.01)
+    blob.apply_translation((0.3, 0.0, 0.0))
+    n = len(mesh.vertices)
+    ConfidenceMesh(
+        np.concatenate([mesh.vertices, np.float32(blob.vertices)]),
+        np.concatenate([mesh.faces, blob.faces + n]),
+        np.concatenate([mesh.normals, np.float32(blob.vertex_normals)]),
+        np.concatenate([mesh.variance, np.full(len(blob.vertices), 1e-6, np.float32)]),
+    ).save_ply(copy / view_mesh_name(2))
+    viewer = RunViewer(copy)
+    try:
+        assert viewer.object_only.value and len(viewer.shown_mesh(2).vertices) == n
+        assert f"stray parts 1 ({len(blob.vertices)} vertices)" in viewer.info.content
+        glb = viewer.mesh_handle.glb_data
+        viewer.object_only.value = False  # as the browser's checkbox would
+        assert len(viewer.shown_mesh(2).vertices) == n + len(blob.vertices)
+        assert viewer.mesh_handle.glb_data != glb and "stray" not in viewer.info.content
+    finally:
+        viewer.stop()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nbvjax.components import ModelComponents, split_components
 from nbvjax.rundir import Run, RunDirError, load_run
 from nbvjax.surface import EMPTY_MESH_MESSAGE
 from nbvjax.viewer.framing import bounds, camera_ready, frame_camera, framing_points, frustum_scale, view_direction
@@ -19,7 +20,9 @@ class RunViewer:
     """The viewer of one run directory; ``server`` is the ``viser.ViserServer``.
 
     GUI: ``timeline`` (int slider over view indices), ``follow`` (keep the camera on the object when the
-    timeline moves), ``show_robot``, ``show_candidates``, ``next_view_button``; ``info`` (markdown).
+    timeline moves), ``object_only`` (on by default: the mesh's object part, ``nbvjax.components``; off: the
+    whole mesh, stray parts and hole-filled islands too), ``show_robot``, ``show_candidates``,
+    ``next_view_button``; ``info`` (markdown).
     Scene nodes: ``/robot`` (URDF), ``/object`` (frame at T_world_obj) with ``/object/mesh`` and the
     frustums ``/object/candidates/*`` and ``/object/next/*``.
     """
@@ -54,6 +57,7 @@ class RunViewer:
         self.view_index = -1
         # Index of the chosen frustum among the drawn candidates (and among the live next-view ones); -1: none.
         self.chosen_index = self.next_chosen_index = -1
+        self._object_parts: dict[int, ModelComponents] = {}  # view index (-1: the final mesh) -> ModelComponents
         self._T_world_obj = np.eye(4)
         self._camera = None
         self._build_scene()
@@ -110,6 +114,9 @@ class RunViewer:
             "View", min=0, max=max(n - 1, 0), step=1, initial_value=max(n - 1, 0), disabled=n <= 1
         )
         self.follow = g.add_checkbox("Follow object", initial_value=True)
+        self.object_only = g.add_checkbox(
+            "Object only", initial_value=True, hint="off: the whole mesh, with what is not the object"
+        )
         fused = self.run.kind == "fused"  # a fused sequence (nbvjax fuse): no robot took it, none is shown
         self.show_robot = g.add_checkbox("Show robot", initial_value=not fused)
         self.robot.show_visual = not fused
@@ -132,6 +139,10 @@ class RunViewer:
         @self.timeline.on_update
         def _(_event) -> None:
             self.set_view(int(self.timeline.value))
+
+        @self.object_only.on_update
+        def _(_event) -> None:
+            self.set_view(self.view_index)
 
         @self.show_robot.on_update
         def _(_event) -> None:
@@ -172,12 +183,24 @@ class RunViewer:
         v = self.run.view(index)  # a robot without the hand link: the recorded camera pose fixes the object
         return np.asarray(v["T_world_cam"], np.float64) @ np.linalg.inv(np.asarray(v["T_obj_cam"], np.float64))
 
+    def shown_mesh(self, index: int):
+        """The mesh after view ``index`` (the final one in a run without views), its object part alone while
+        ``object_only`` is on (split at the run's voxel size, once per view)."""
+        n = self.run.num_views
+        mesh = self.run.mesh_at(index) if n else self.run.final_mesh()
+        if not self.object_only.value:
+            return mesh
+        key = index if n else -1
+        if key not in self._object_parts:
+            self._object_parts[key] = split_components(mesh, float(self.run.history["volume"]["voxel_size"]))
+        return self._object_parts[key].object_mesh
+
     def set_view(self, index: int, frame: bool = False) -> None:
         """Show the scene after view ``index``: robot joints, object pose, mesh, candidates."""
         with self._lock:
             n = self.run.num_views
             index = int(np.clip(index, 0, max(n - 1, 0)))
-            mesh = self.run.mesh_at(index) if n else self.run.final_mesh()
+            mesh = self.shown_mesh(index)
             self.robot.update_cfg(self._robot_cfg(index))
             T_old, had_view = self._T_world_obj, self.view_index >= 0
             T = self._object_pose(index)
@@ -192,13 +215,24 @@ class RunViewer:
                 self.mesh_handle = self.server.scene.add_mesh_trimesh("/object/mesh", mesh_trimesh(mesh))
             self._draw_candidates(index)
             self.view_index = index
-            self.info.content = self._info_text(index) + (
-                f"  \n**Empty model** — {EMPTY_MESH_MESSAGE}." if mesh.is_empty else ""
+            self.info.content = (
+                self._info_text(index)
+                + (f"  \n**Empty model** — {EMPTY_MESH_MESSAGE}." if mesh.is_empty else "")
+                + self._left_out_text(index)
             )
             if frame:
                 self.frame_object()
             elif self.follow.value and had_view:
                 self._follow(T_old, T)
+
+    def _left_out_text(self, index: int) -> str:
+        parts = self._object_parts.get(index if self.run.num_views else -1) if self.object_only.value else None
+        if parts is None or not (parts.stray or parts.hole_filled):
+            return ""
+        return (
+            f"  \nNot shown, not the object: stray parts {len(parts.stray)} ({parts.stray_vertices} vertices), "
+            f"hole-filled islands {len(parts.hole_filled)}; untick *Object only* to see them."
+        )
 
     def _info_text(self, index: int) -> str:
         if self.run.kind == "fused":
@@ -295,7 +329,7 @@ class RunViewer:
     # --- camera -------------------------------------------------------------------------------------------
     def frame_object(self) -> None:
         """Point every browser camera (and the initial camera) at the current mesh."""
-        mesh = self.run.mesh_at(self.view_index) if self.run.num_views else self.run.final_mesh()
+        mesh = self.shown_mesh(self.view_index)
         T = self._T_world_obj
         points = framing_points(mesh) @ T[:3, :3].T + T[:3, 3]
         points = points if len(points) else T[None, :3, 3]
@@ -368,6 +402,7 @@ class RunViewer:
         """Re-read the run directory (e.g. while a scan writes it) and extend the timeline."""
         with self._lock:
             self.run = load_run(self.run.path)
+            self._object_parts.clear()
             n = self.run.num_views
             self.timeline.max = max(n - 1, 0)
             self.timeline.disabled = n <= 1
