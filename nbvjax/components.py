@@ -129,12 +129,24 @@ def split_components(mesh: ConfidenceMesh, voxel_size: float, *, min_gap: float 
     if seen.any():
         joined = np.array([int(np.argmax(observed_area))])
         parts = [_Part(vertices, faces, m) for m in members]
+        edges = np.array([part.longest_edge for part in parts])
         while len(joined):  # single-link growth: a component near any part of the object joins it
             in_object[joined] = True
             newest = _Part(vertices, faces, np.flatnonzero(np.isin(labels, joined)))
-            for k in np.flatnonzero(~in_object):  # the gap to a union is the least gap to its members
+            # A surface gap is at least the closest vertex pair's distance less both parts' longest edges, so
+            # only components whose vertices come that close can join; the gap to a union is the least gap to
+            # its members.
+            rest = np.flatnonzero(~in_object[labels])
+            nearest = np.full(count, np.inf)
+            np.minimum.at(nearest, labels[rest], newest.tree.query(vertices[rest])[0])
+            for k in np.flatnonzero(~in_object & (nearest <= gap_limit + newest.longest_edge + edges)):
                 gaps[k] = min(gaps[k], _gap(newest, parts[k]))
             joined = np.flatnonzero(seen & ~in_object & (gaps <= gap_limit))
+        unmeasured = np.flatnonzero(~in_object & ~np.isfinite(gaps))
+        if len(unmeasured):  # components too far to join: their gap to the whole object, measured once
+            whole = _Part(vertices, faces, np.flatnonzero(in_object[labels]))
+            for k in unmeasured:
+                gaps[k] = _gap(whole, parts[k])
 
     def component(k: int) -> StrayComponent:
         centroid = vertices[members[k]].mean(axis=0)

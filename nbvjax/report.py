@@ -136,6 +136,7 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float, com
         seconds=float(seconds),
         timings={k: float(v) for k, v in state.timings.items()},
         complete=state.complete,
+        clipped=state.clipped,
         stop_reason=state.stop_reason,
         views_to_95=views_to(state.views, 0.95),
         **{k: components.get(k) for k in STRAY_KEYS},
@@ -180,11 +181,14 @@ def write_run(
     metrics: dict | None = None,
     seconds: float = 0.0,
     plots: bool = False,
+    split: bool | None = None,
 ) -> None:
     """Write (or update) ``out_dir`` from ``state``: the history, the summary, the newest view's mesh
-    (``mesh``, also as ``mesh.ply``; an empty mesh too), its object part (``object_mesh.ply``, split at the
-    state's voxel size) and, with ``plots``, the curves. Not the scan state (module docstring). Without a
-    ``mesh`` the summary keeps the stray figures it held (those of the ``mesh.ply`` already there)."""
+    (``mesh``, also as ``mesh.ply``; an empty mesh too), with ``split`` (default: ``plots``, the final write)
+    its object part (``object_mesh.ply``, split at the state's voxel size: seconds for a realistic scan's
+    hundreds of strays, so not at every view's checkpoint) and, with ``plots``, the curves. Not the scan
+    state (module docstring). Without a ``mesh`` the summary keeps the stray figures it held (those of the
+    ``mesh.ply`` already there); a new mesh that is not split removes a stale ``object_mesh.ply``."""
     out = Path(out_dir)
     (out / MESHES_DIR).mkdir(parents=True, exist_ok=True)
     components = _previous_components(out)
@@ -192,7 +196,12 @@ def write_run(
         if state.views:
             mesh.save_ply(out / view_mesh_name(state.views[-1].index))
         mesh.save_ply(out / MESH)
-        components = _write_object_mesh(out, mesh, None if state.volume is None else float(state.volume.voxel_size))
+        if plots if split is None else split:
+            voxel = None if state.volume is None else float(state.volume.voxel_size)
+            components = _write_object_mesh(out, mesh, voxel)
+        else:
+            (out / OBJECT_MESH).unlink(missing_ok=True)
+            components = None
     _write_json(out / HISTORY, history_document(state, joint_names))
     _write_json(out / SUMMARY, summary_document(state, metrics, seconds, components))
     if plots:

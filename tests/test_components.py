@@ -197,7 +197,7 @@ def test_the_run_directory_holds_the_object_mesh_and_the_stray_figures(tmp_path)
     state = ScanState(config=ScanConfig(), object_name="box")
     state.volume = Volume.create((-0.1, -0.1, -0.1), (0.3, 0.1, 0.1), 0.004)
     out = tmp_path / "run"
-    write_run(out, state, [], mesh=mesh)
+    write_run(out, state, [], mesh=mesh, split=True)
     summary = json.loads((out / "summary.json").read_text())
     assert set(SUMMARY_KEYS) <= set(summary)
     assert {k: summary[k] for k in STRAY_KEYS} == {
@@ -211,3 +211,8 @@ def test_the_run_directory_holds_the_object_mesh_and_the_stray_figures(tmp_path)
     np.testing.assert_allclose(run.object_mesh().vertices, np.float32(b.vertices))
     write_run(out, state, [])  # a step without a new mesh keeps the figures of the mesh.ply there
     assert json.loads((out / "summary.json").read_text())["stray_vertices"] == len(s.vertices)
+    write_run(out, state, [], mesh=mesh)  # a view's checkpoint (no plots) does not split: nothing stale is left
+    assert not load_run(out).has_object_mesh
+    assert json.loads((out / "summary.json").read_text())["stray_vertices"] is None
+    write_run(out, state, [], mesh=mesh, plots=True)  # the final write splits
+    assert load_run(out).has_object_mesh

@@ -24,6 +24,7 @@ from nbvjax.surface import ConfidenceMesh
 from nbvjax.volume import Volume, integrate_frames
 
 __all__ = [
+    "CLIP_MARGIN_VOXELS",
     "FRAME_BATCH",
     "ModelFigures",
     "fuse_capture",
@@ -31,8 +32,10 @@ __all__ = [
     "integrate_padded",
     "model_figures",
     "posed_manipulator",
+    "touches_boundary",
 ]
 
+CLIP_MARGIN_VOXELS = 2.0  # observed surface this close (voxels) to the volume's faces is cut off by them
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 
 
@@ -109,3 +112,21 @@ def model_figures(mesh: ConfidenceMesh) -> ModelFigures:
         hole_fraction=float(np.mean(mesh.hole_filled)) if not empty else 1.0,
         model_area=float(mesh.area),
     )
+
+
+def touches_boundary(mesh: ConfidenceMesh, volume: Volume, margin_voxels: float = CLIP_MARGIN_VOXELS) -> bool:
+    """Whether the *observed* surface of ``mesh`` (vertices that are not hole-filled) comes within
+    ``margin_voxels`` voxels of a face of the volume's box (object frame): the object then goes on past the
+    volume and its model is cut off there. Hole-filled surface near a face is the unknown space's own edge and
+    does not count. Pass the object part of the model (``nbvjax.components.object_only``): stray parts (robot
+    links, the room) are not the object, and a realistic scan's strays reach the faces."""
+    if not (np.isfinite(margin_voxels) and margin_voxels >= 0):
+        raise ValueError(f"margin_voxels must be finite and >= 0, got {margin_voxels}")
+    observed = np.asarray(mesh.vertices, np.float64)[~np.asarray(mesh.hole_filled, bool)]
+    if len(observed) == 0:
+        return False
+    voxel = float(volume.voxel_size)
+    lower = np.asarray(volume.lower, np.float64)
+    upper = lower + np.asarray(volume.sdf.shape, np.float64) * voxel
+    gap = np.minimum(observed - lower, upper - observed).min(axis=1)
+    return bool(np.any(gap <= margin_voxels * voxel))

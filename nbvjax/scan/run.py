@@ -11,11 +11,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nbvjax._checks import require
+from nbvjax.components import object_only
 from nbvjax.report import write_run
 from nbvjax.rundir import STATE_DIR, SUMMARY
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.loop import Scanner
+from nbvjax.scan.model import touches_boundary
 from nbvjax.scan.persist import load_state, save_state
 from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.scan.world import object_name
@@ -177,6 +179,8 @@ def run_scan(
     with Clock(state.timings)("evaluation"):
         volume = state.fused()
         mesh = extract_mesh(volume)
+        object_part = object_only(mesh, float(volume.voxel_size)) if len(mesh.faces) else mesh
+        state.clipped = state.clipped or touches_boundary(object_part, volume)
         first = state.first_fused_frame()
         metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
         metrics.update(scanner.world.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())

@@ -53,6 +53,7 @@ class ScanState:
     register_wide: bool = False  # a move's first frame gets the wide basin (after a grasp, until one registers)
     tracking_anchored: bool = False  # a frame has registered to the model
     arm_calibration: dict | None = None  # with tracking: the arm's estimated joint offsets and grasps (JSON)
+    clipped: bool = False  # the object's observed surface reached the volume's faces (scan.model.touches_boundary)
     sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
 
     def calibration(self):
@@ -77,8 +78,9 @@ class ScanState:
 
     @property
     def complete(self) -> bool:
-        """The scan ended by its own rule (threshold, limits, coverage target) after at least one view."""
-        return self.done and not self.failed and len(self.views) > 0
+        """The scan ended by its own rule (threshold, limits, coverage target) after at least one view, and
+        its model was never cut off by the volume's faces (``clipped``)."""
+        return self.done and not self.failed and len(self.views) > 0 and not self.clipped
 
     # --- typed access to what exists once the initial grasp is made ---------------------------------
     def fused(self) -> Volume:
