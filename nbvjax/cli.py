@@ -19,12 +19,15 @@ from pathlib import Path
 
 from nbvjax.compile_cache import enable_compilation_cache
 
-__all__ = ["build_parser", "main", "scan_config"]
+__all__ = ["CLIPPED_MESSAGE", "build_parser", "main", "scan_config"]
 
 
 def _figure(value: float, spec: str, unit: str = "") -> str:
     """``value`` formatted, or "none" where it is not finite (an empty model has no Chamfer distance)."""
     return f"{value:{spec}}{unit}" if math.isfinite(value) else "none"
+
+
+CLIPPED_MESSAGE = "the object reaches the volume's faces: its model is cut off there (the volume does not grow yet)"
 
 
 def _summary_table(result) -> str:
@@ -41,6 +44,7 @@ def _summary_table(result) -> str:
         ("views", len(s.views)),
         ("stopped", s.stop_reason),
         *empty,
+        *([("clipped", CLIPPED_MESSAGE)] if s.clipped else []),
         ("coverage", f"{100 * m['coverage']:.2f} %"),
         ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
         ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"),

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from scan_fixture import OBJECT, SMALL_SETTINGS
 
-from nbvjax.cli import _summary_table, build_parser, main, scan_config
+from nbvjax.cli import CLIPPED_MESSAGE, _summary_table, build_parser, main, scan_config
 from nbvjax.rundir import load_run
 from nbvjax.scan import (
     GraspRecord,
@@ -322,6 +322,9 @@ def test_an_empty_final_model_is_written_and_the_cli_says_so(tmp_path):
     rows = _rows(_summary_table(ScanResult(state, empty, metrics, out)))
     assert rows["model"] == EMPTY_MESH_MESSAGE
     assert rows["Chamfer"] == "none" and rows["mean entropy"] == "none" and rows["coverage"] == "0.00 %"
+    assert "clipped" not in rows
+    state.clipped = True  # a model cut off by the volume's faces (tests/test_clipping.py) is said so
+    assert _rows(_summary_table(ScanResult(state, empty, metrics, out)))["clipped"] == CLIPPED_MESSAGE
 
 
 def test_the_report_sits_below_the_loop_and_the_time_split_has_one_definition():
