@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from nbvjax.components import split_components
+from nbvjax.components import ModelComponents, split_components
 from nbvjax.metrics import mean_entropy
 from nbvjax.plot import plot_view_curve
 from nbvjax.rundir import (
@@ -182,13 +182,15 @@ def write_run(
     seconds: float = 0.0,
     plots: bool = False,
     split: bool | None = None,
+    parts: ModelComponents | None = None,
 ) -> None:
     """Write (or update) ``out_dir`` from ``state``: the history, the summary, the newest view's mesh
     (``mesh``, also as ``mesh.ply``; an empty mesh too), with ``split`` (default: ``plots``, the final write)
     its object part (``object_mesh.ply``, split at the state's voxel size: seconds for a realistic scan's
     hundreds of strays, so not at every view's checkpoint) and, with ``plots``, the curves. Not the scan
     state (module docstring). Without a ``mesh`` the summary keeps the stray figures it held (those of the
-    ``mesh.ply`` already there); a new mesh that is not split removes a stale ``object_mesh.ply``."""
+    ``mesh.ply`` already there); a new mesh that is not split removes a stale ``object_mesh.ply``. ``parts``:
+    the split of ``mesh`` the caller has made already (written as it is, not split again)."""
     out = Path(out_dir)
     (out / MESHES_DIR).mkdir(parents=True, exist_ok=True)
     components = _previous_components(out)
@@ -198,7 +200,7 @@ def write_run(
         mesh.save_ply(out / MESH)
         if plots if split is None else split:
             voxel = None if state.volume is None else float(state.volume.voxel_size)
-            components = _write_object_mesh(out, mesh, voxel)
+            components = _write_object_mesh(out, mesh, voxel, parts)
         else:
             (out / OBJECT_MESH).unlink(missing_ok=True)
             components = None
@@ -208,13 +210,17 @@ def write_run(
         plot_curves(state.views, out)
 
 
-def _write_object_mesh(out: Path, mesh: ConfidenceMesh, voxel_size: float | None) -> dict | None:
-    """Write ``object_mesh.ply`` (the object part of ``mesh``) and return the stray figures; without a voxel
-    size (no volume yet) only an empty mesh can be split (at any voxel), so otherwise nothing is written."""
-    if voxel_size is None and not mesh.is_empty:
+def _write_object_mesh(
+    out: Path, mesh: ConfidenceMesh, voxel_size: float | None, parts: ModelComponents | None = None
+) -> dict | None:
+    """Write ``object_mesh.ply`` (the object part of ``mesh``: ``parts``, or split here) and return the stray
+    figures; without a voxel size (no volume yet) only an empty mesh can be split (at any voxel), so otherwise
+    nothing is written."""
+    if parts is None and voxel_size is None and not mesh.is_empty:
         (out / OBJECT_MESH).unlink(missing_ok=True)
         return None
-    parts = split_components(mesh, 1.0 if voxel_size is None else voxel_size)
+    if parts is None:
+        parts = split_components(mesh, 1.0 if voxel_size is None else voxel_size)
     parts.object_mesh.save_ply(out / OBJECT_MESH)
     return parts.summary()
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nbvjax._checks import require
-from nbvjax.components import object_only
+from nbvjax.components import ModelComponents, split_components
 from nbvjax.report import write_run
 from nbvjax.rundir import STATE_DIR, SUMMARY
 from nbvjax.scan.clock import Clock
@@ -77,12 +77,14 @@ def write_checkpoint(
     mesh: ConfidenceMesh | None = None,
     metrics: dict | None = None,
     plots: bool = False,
+    parts: ModelComponents | None = None,
 ) -> None:
     """Write the run directory ``out_dir`` of ``state``: the scan state (``state/``, to resume from) and
-    what ``nbvjax.report.write_run`` writes (history, summary, the newest mesh, with ``plots`` the curves)."""
+    what ``nbvjax.report.write_run`` writes (history, summary, the newest mesh, with ``plots`` the curves and
+    the mesh's object part: ``parts`` where the caller has split it already)."""
     out = Path(out_dir)
     save_state(state, out / STATE_DIR)
-    write_run(out, state, joint_names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=plots)
+    write_run(out, state, joint_names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=plots, parts=parts)
 
 
 def _resumed_state(obj, config: ScanConfig, out: Path | None) -> tuple[ScanState, object]:
@@ -179,8 +181,8 @@ def run_scan(
     with Clock(state.timings)("evaluation"):
         volume = state.fused()
         mesh = extract_mesh(volume)
-        object_part = object_only(mesh, float(volume.voxel_size)) if len(mesh.faces) else mesh
-        state.clipped = state.clipped or touches_boundary(object_part, volume)
+        parts = split_components(mesh, float(volume.voxel_size))
+        state.clipped = state.clipped or touches_boundary(parts.object_mesh, volume)
         first = state.first_fused_frame()
         metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
         metrics.update(scanner.world.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())
@@ -188,5 +190,5 @@ def run_scan(
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start
     if out is not None:
-        write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True)
+        write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True, parts=parts)
     return ScanResult(state, mesh, metrics, out)
