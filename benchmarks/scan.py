@@ -40,6 +40,13 @@ def _box(extents, center=(0.0, 0.0, 0.0)):
     return trimesh.creation.box(extents).apply_translation(center)
 
 
+def _hammer():
+    """A 33 cm hammer-like shape lying on the table: a 3 cm-thick handle along x and a head across it."""
+    import trimesh
+
+    return trimesh.util.concatenate([_box((0.30, 0.03, 0.03)), _box((0.03, 0.11, 0.035), (0.165, 0.0, 0.0))])
+
+
 def _two_box_l():
     import trimesh
 
@@ -50,7 +57,7 @@ def _primitives() -> dict:
     """Objects of sizes and shapes the YCB set lacks, in metres, z up as they stand on the table."""
     import trimesh.creation as tc
 
-    from nbvjax.sim.objects import PROCEDURAL
+    from nbvjax.sim.objects import PROCEDURAL, bottle
 
     return {
         "torus": lambda: tc.torus(major_radius=0.05, minor_radius=0.02),
@@ -62,6 +69,12 @@ def _primitives() -> dict:
         "ball": lambda: tc.icosphere(subdivisions=4, radius=0.035),
         "two_box_L": _two_box_l,
         "flat_plate": lambda: _box((0.16, 0.07, 0.015)),
+        # size classes the shared data lacks (issue 22): tall, long, wide, low
+        "tall_bottle_30cm": lambda: bottle(radius=0.04, height=0.30),
+        "hammer_33cm": _hammer,
+        "wide_box_22cm": lambda: _box((0.22, 0.20, 0.05)),
+        "sponge_2cm": lambda: _box((0.11, 0.08, 0.02)),
+        "brick_2_5cm": lambda: _box((0.064, 0.032, 0.025)),
         **{name: make for name, make in PROCEDURAL.items()},  # nbvjax's own: box, pill_bottle, bottle, mug
     }
 
