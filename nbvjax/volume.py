@@ -186,6 +186,33 @@ def integrate(
     )
 
 
+def grow(volume: Volume, below: Sequence[int] | np.ndarray, above: Sequence[int] | np.ndarray) -> Volume:
+    """The volume extended by ``below[a]`` voxels before its first cell and ``above[a]`` after its last along
+    each axis a (non-negative integers): the same voxel size and truncation, every existing cell kept bit
+    for bit at the same place in the object frame, the new cells unknown (weight 0, not carved). Host-side
+    (the new shape is a new compiled shape for every jitted consumer)."""
+    pads = []
+    for name, values in (("below", below), ("above", above)):
+        v = np.asarray(values)
+        require(
+            v.shape == (3,) and np.issubdtype(v.dtype, np.integer) and bool(np.all(v >= 0)),
+            f"{name} must be 3 non-negative integers (voxels per axis), got {values!r}",
+        )
+        pads.append(v.astype(np.int64))
+    widths = tuple((int(b), int(a)) for b, a in zip(*pads))
+    lower = np.asarray(volume.lower, np.float64) - pads[0] * float(volume.voxel_size)
+    shape = tuple(n + b + a for n, (b, a) in zip(volume.shape, widths))
+    require(int(np.prod(shape)) <= 2**31 - 1, f"grid {shape} is too large")
+    return Volume(
+        lower=jnp.asarray(lower, jnp.float32),
+        sdf=jnp.pad(volume.sdf, widths),
+        weight=jnp.pad(volume.weight, widths),
+        empty=jnp.pad(volume.empty, widths),
+        voxel_size=volume.voxel_size,
+        truncation=volume.truncation,
+    )
+
+
 def integrate_frames(
     volume: Volume,
     depths: Float[ArrayLike, "n h w"],
@@ -344,6 +371,7 @@ __all__ = [
     "UNKNOWN",
     "Volume",
     "carve",
+    "grow",
     "integrate",
     "integrate_frames",
     "mark_empty",

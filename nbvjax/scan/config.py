@@ -47,6 +47,10 @@ class ScanConfig:
             seen on the table plus 2 margins; the voxel size follows (side / grid), unless ``voxel_size``
             (m) is given. A fixed grid keeps one compiled shape for every object.
         margin: m of free space around the estimated object in the volume.
+        grow_volume: the volume follows the object: when the object's observed surface reaches a face after
+            a view, that face moves out (``nbvjax.scan.model.growth_step``; same voxel size), up to
+            ``max_volume_side`` (m) per axis. A face the object reaches with no room left marks the scan
+            ``clipped``. False: the volume stays as the first look on the table sized it.
         thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``: 1.5
             head-on sigmas, at least a voxel), so that walls a few millimetres thick (a bowl's) keep their
             place.
@@ -89,6 +93,8 @@ class ScanConfig:
     grid: int = 128
     voxel_size: float | None = None
     margin: float = 0.02
+    grow_volume: bool = True
+    max_volume_side: float = 0.6
     n_directions: int = 64
     n_rolls: int = 4
     ranges: tuple[float, ...] = (0.7, 0.8, 0.6)
@@ -135,7 +141,8 @@ class ScanConfig:
             isinstance(self.grid, (int, np.integer)) and self.grid >= 8,
             f"grid must be an integer >= 8, got {self.grid!r}",
         )
-        for name in ("rate_hz", "lift_height", "tracking_joint_step"):
+        require(isinstance(self.grow_volume, bool), f"grow_volume must be a bool, got {self.grow_volume!r}")
+        for name in ("rate_hz", "lift_height", "tracking_joint_step", "max_volume_side"):
             v = getattr(self, name)
             require(np.isfinite(v) and v > 0, f"{name} must be positive, got {v!r}")
         require(
@@ -169,8 +176,10 @@ class ScanConfig:
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ScanConfig:
         """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys). Settings saved
-        before realism and tracking existed are those of the ideal rig without tracking."""
+        before realism and tracking existed are those of the ideal rig without tracking, and those saved
+        before the volume could grow keep a fixed volume."""
         d = dict(d)
+        d.setdefault("grow_volume", False)
         d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
         d.setdefault("tracking", False)
         d["ranges"] = tuple(d["ranges"])

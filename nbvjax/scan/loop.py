@@ -37,7 +37,7 @@ from nbvjax.planner import GraspSelection, ViewSelection
 from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
-from nbvjax.scan.model import ModelFigures, fuse_capture, initial_volume, model_figures
+from nbvjax.scan.model import ModelFigures, box_window, follow_object, fuse_capture, initial_volume, model_figures
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
 from nbvjax.scan.state import ScanError, ScanState
@@ -401,8 +401,33 @@ class Scanner:
             hand_error_mm=errors.get("hand_error_mm"),
         )
         state.views.append(record)
+        if self.last_mesh is not None:
+            self._follow_object(state, self.last_mesh)
         if cfg.stop_coverage is not None and coverage is not None and coverage >= cfg.stop_coverage:
             state.finish(f"coverage {coverage:.3f} reached the target {cfg.stop_coverage}")
+
+    def _follow_object(self, state: ScanState, mesh: ConfidenceMesh) -> None:
+        """Grow the volume where the object's observed surface (``mesh``, the model after the last view)
+        reaches its faces (``ScanConfig.grow_volume``, ``nbvjax.scan.model.follow_object``); where a face
+        has no room left the scan is clipped."""
+        cfg = self.config
+        if not cfg.grow_volume:
+            return
+        with Clock(state.timings)("evaluation"):
+            growth = follow_object(state.fused(), mesh, cfg.max_volume_side)
+        state.clipped = state.clipped or growth.clipped
+        if growth.volume is None:
+            return
+        state.volume = growth.volume
+        state.window = box_window(growth.volume, min(cfg.ranges), self.sensor, cfg.stride)
+        state.volume_growth.append(
+            dict(
+                view=len(state.views) - 1,
+                below=growth.below.tolist(),
+                above=growth.above.tolist(),
+                shape=list(growth.volume.shape),
+            )
+        )
 
     def _evaluate_model(self, state: ScanState, move: FusedMove) -> tuple[ModelFigures, float | None, dict]:
         """The model's figures and, with ``evaluate_views``, its coverage and the errors of the move's fused

@@ -1,8 +1,12 @@
 """The model a scan builds: the volume's extent, fusing the frames of a move, the figures of each view.
 
-The volume is a cube around the object's points seen on the table (object frame); every frame is fused
-with the hand and wrist (the planner's model) as its occluder, so that their measurements only carve and
-the space they fill is marked empty (paper Sec. IV).
+The volume starts as a cube around the object's points seen on the table (object frame) and follows the
+object: when the object's observed surface comes within ``CLIP_MARGIN_VOXELS`` of a face, that face moves
+out (:func:`growth_step`, ``nbvjax.volume.grow``) at the same voxel size, so the model keeps its resolution
+(F@2mm depends on the voxel, a coarser grid would lose it) at the price of a new compiled shape per growth
+(steps of a quarter of the side, so a scan grows once or twice). Every frame is fused with the robot's
+links (``FUSION_LINKS``: the hand, as in paper Sec. IV, and the whole arm) as its occluder, so that their
+measurements only carve and the space they fill is marked empty.
 """
 
 from __future__ import annotations
@@ -15,28 +19,56 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 
+from nbvjax._checks import require
+from nbvjax.components import split_components
 from nbvjax.gain import sphere_window
 from nbvjax.geometry import transform_occluder
 from nbvjax.geometry.manipulator import manipulator_occluder
+from nbvjax.robots import ARM_LINKS, HAND_LINKS
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.trajectory import Capture
 from nbvjax.surface import ConfidenceMesh
-from nbvjax.volume import Volume, integrate_frames
+from nbvjax.volume import BRICK, Volume, grow, integrate_frames
 
 __all__ = [
     "CLIP_MARGIN_VOXELS",
     "FRAME_BATCH",
+    "FUSION_LINKS",
+    "GROWTH_FRACTION",
+    "Growth",
     "ModelFigures",
+    "boundary_faces",
+    "box_window",
+    "follow_object",
     "fuse_capture",
+    "growth_step",
     "initial_volume",
     "integrate_padded",
     "model_figures",
     "posed_manipulator",
+    "ray_window",
     "touches_boundary",
 ]
 
 CLIP_MARGIN_VOXELS = 2.0  # observed surface this close (voxels) to the volume's faces is cut off by them
+FUSION_LINKS = HAND_LINKS + ARM_LINKS
+"""The links every fused frame holds as its occluder: the hand and every arm link (base to wrist), since any of
+them can pass through the volume behind or beside the object (issue 22 found a 33 cm hammer's model holding
+blobs of the arm). Not the camera's own mount, which the camera cannot see."""
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
+GROWTH_FRACTION = 0.25  # a face that the object reaches moves out by this fraction of the axis (whole bricks)
+
+
+def ray_window(radius: float, min_range: float, sensor: DepthSensor, stride: int) -> list[int]:
+    """The planner's static ray window for a bounding sphere of ``radius`` (m) seen from ``min_range`` (m)."""
+    return list(sphere_window(radius, min_range, sensor.intrinsics, stride))
+
+
+def box_window(volume: Volume, min_range: float, sensor: DepthSensor, stride: int) -> list[int]:
+    """:func:`ray_window` of the sphere :func:`initial_volume` gives a cube: 0.8 of the half-diagonal of the
+    volume's box."""
+    diagonal = float(np.linalg.norm(np.asarray(volume.shape, np.float64) * float(volume.voxel_size)))
+    return ray_window(0.4 * diagonal, min_range, sensor, stride)
 
 
 def initial_volume(
@@ -54,26 +86,27 @@ def initial_volume(
     lower = centre - n * voxel / 2
     volume = Volume.create(lower, lower + n * voxel, voxel)
     radius = 0.5 * math.sqrt(3) * 0.8 * side  # the object's bounding sphere lies well inside the cube's
-    return volume, list(sphere_window(radius, min_range, sensor.intrinsics, stride))
+    return volume, ray_window(radius, min_range, sensor, stride)
 
 
 @jax.jit
 def posed_manipulator(robot, qs, T_obj_worlds):
-    """The planner's hand and wrist model at joints ``qs`` (N, dof) in the object frame (``T_obj_worlds``,
-    (N, 4, 4)): an ``Occluder`` with a leading axis N."""
-    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q)))(
-        qs, T_obj_worlds
-    )
+    """The robot's links that the camera can see (``FUSION_LINKS``: the hand and the whole arm) at joints
+    ``qs`` (N, dof) in the object frame (``T_obj_worlds``, (N, 4, 4)): an ``Occluder`` with a leading axis N.
+    Every one of them that enters the volume only carves there; a link outside it costs a distance test."""
+    return jax.vmap(
+        lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q, FUSION_LINKS))
+    )(qs, T_obj_worlds)
 
 
 def integrate_padded(
     volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool
 ) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
-    all-invalid frames at the last pose, which change nothing). Each frame's occluder is the hand and
-    wrist (the planner's model) at its joints ``qs`` in the object frame (``T_obj_worlds``): their
-    measurements only carve and their volume is marked empty, so the space the wrist fills right behind
-    the palm does not stay unknown."""
+    all-invalid frames at the last pose, which change nothing). Each frame's occluder is the robot
+    (``posed_manipulator``) at its joints ``qs`` in the object frame (``T_obj_worlds``): their measurements
+    only carve and their volume is marked empty, so the space the wrist fills right behind the palm does not
+    stay unknown."""
     n = len(depths)
     qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
@@ -114,19 +147,79 @@ def model_figures(mesh: ConfidenceMesh) -> ModelFigures:
     )
 
 
-def touches_boundary(mesh: ConfidenceMesh, volume: Volume, margin_voxels: float = CLIP_MARGIN_VOXELS) -> bool:
-    """Whether the *observed* surface of ``mesh`` (vertices that are not hole-filled) comes within
-    ``margin_voxels`` voxels of a face of the volume's box (object frame): the object then goes on past the
-    volume and its model is cut off there. Hole-filled surface near a face is the unknown space's own edge and
-    does not count. Pass the object part of the model (``nbvjax.components.object_only``): stray parts (robot
-    links, the room) are not the object, and a realistic scan's strays reach the faces."""
+def boundary_faces(mesh: ConfidenceMesh, volume: Volume, margin_voxels: float = CLIP_MARGIN_VOXELS) -> np.ndarray:
+    """Which faces of the volume's box the *observed* surface of ``mesh`` (vertices that are not
+    hole-filled) comes within ``margin_voxels`` voxels of: (2, 3) bool, row 0 the lower face of each axis,
+    row 1 the upper. Hole-filled surface near a face is the unknown space's own edge and does not count."""
     if not (np.isfinite(margin_voxels) and margin_voxels >= 0):
         raise ValueError(f"margin_voxels must be finite and >= 0, got {margin_voxels}")
     observed = np.asarray(mesh.vertices, np.float64)[~np.asarray(mesh.hole_filled, bool)]
     if len(observed) == 0:
-        return False
+        return np.zeros((2, 3), bool)
     voxel = float(volume.voxel_size)
     lower = np.asarray(volume.lower, np.float64)
-    upper = lower + np.asarray(volume.sdf.shape, np.float64) * voxel
-    gap = np.minimum(observed - lower, upper - observed).min(axis=1)
-    return bool(np.any(gap <= margin_voxels * voxel))
+    upper = lower + np.asarray(volume.shape, np.float64) * voxel
+    reach = margin_voxels * voxel
+    return np.stack([(observed - lower).min(axis=0) <= reach, (upper - observed).min(axis=0) <= reach])
+
+
+def touches_boundary(mesh: ConfidenceMesh, volume: Volume, margin_voxels: float = CLIP_MARGIN_VOXELS) -> bool:
+    """Whether the observed surface of ``mesh`` reaches any face (:func:`boundary_faces`): the object then
+    goes on past the volume and its model is cut off there. Pass the object part of the model
+    (``nbvjax.components.object_only``): stray parts (robot links, the room) are not the object, and a
+    realistic scan's strays reach the faces."""
+    return bool(boundary_faces(mesh, volume, margin_voxels).any())
+
+
+def growth_step(volume: Volume, faces: np.ndarray, max_side: float) -> tuple[np.ndarray, np.ndarray]:
+    """Voxels to add below and above (each (3,) int) so that the faces ``faces`` ((2, 3) bool,
+    :func:`boundary_faces`) move out: ``GROWTH_FRACTION`` of the axis's length in whole ``BRICK``s (at least
+    one brick), within ``max_side`` (m) per axis, shared between both faces of an axis when both grow. A
+    face with no room left gets 0: the model stays clipped there."""
+    faces = np.asarray(faces, bool)
+    require(faces.shape == (2, 3), f"faces must be (2, 3) bool, got shape {faces.shape}")
+    require(np.isfinite(max_side) and max_side > 0, f"max_side must be positive, got {max_side}")
+    added = np.zeros((2, 3), np.int64)
+    for axis, n in enumerate(volume.shape):
+        wanted = faces[:, axis]
+        room = int(max_side / float(volume.voxel_size)) - n
+        room -= room % BRICK
+        if not wanted.any() or room <= 0:
+            continue
+        step = BRICK * max(1, math.ceil(GROWTH_FRACTION * n / BRICK))
+        share = min(step, room // int(wanted.sum()))
+        share -= share % BRICK
+        added[wanted, axis] = share
+    return added[0], added[1]
+
+
+class Growth(NamedTuple):
+    """What :func:`follow_object` did: the grown ``volume`` (None: unchanged), the voxels added ``below``
+    and ``above`` each axis ((3,) int) and whether the object reached a face that could not move
+    (``clipped``)."""
+
+    volume: Volume | None
+    below: np.ndarray
+    above: np.ndarray
+    clipped: bool
+
+
+def follow_object(
+    volume: Volume, mesh: ConfidenceMesh, max_side: float, margin_voxels: float = CLIP_MARGIN_VOXELS
+) -> Growth:
+    """Grow ``volume`` where the object's observed surface in ``mesh`` (the model extracted from it) comes
+    within ``margin_voxels`` of a face (:func:`boundary_faces`, :func:`growth_step`). Only the object part
+    counts (``nbvjax.components``: strays such as robot links or the room do not grow the volume); the split
+    runs only when some observed surface is that close, so a model well inside its volume costs one pass
+    over its vertices."""
+    none = np.zeros(3, np.int64)
+    if not boundary_faces(mesh, volume, margin_voxels).any():
+        return Growth(None, none, none, False)
+    faces = boundary_faces(split_components(mesh, float(volume.voxel_size)).object_mesh, volume, margin_voxels)
+    if not faces.any():
+        return Growth(None, none, none, False)
+    below, above = growth_step(volume, faces, max_side)
+    clipped = bool((faces & (np.stack([below, above]) == 0)).any())
+    if not (below.any() or above.any()):
+        return Growth(None, below, above, clipped)
+    return Growth(grow(volume, below, above), below, above, clipped)

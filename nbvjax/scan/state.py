@@ -54,6 +54,8 @@ class ScanState:
     tracking_anchored: bool = False  # a frame has registered to the model
     arm_calibration: dict | None = None  # with tracking: the arm's estimated joint offsets and grasps (JSON)
     clipped: bool = False  # the object's observed surface reached the volume's faces (scan.model.touches_boundary)
+    # and the volume could not grow there; one entry per growth: {"view", "below", "above", "shape"}
+    volume_growth: list[dict[str, Any]] = field(default_factory=list)
     sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
 
     def calibration(self):
