@@ -30,6 +30,15 @@ from nbvjax.grasps.evaluation import CandidateBatch, EvaluationScene, SearchStep
 from nbvjax.grasps.field import metric_field
 from nbvjax.grasps.hand import HandModel, hand_model, hand_tables
 from nbvjax.grasps.inputs import rigid64, values_in
+from nbvjax.grasps.pinch import (
+    PINCH_SPREAD,
+    TABLE_CLEARANCE,
+    footprint_axes,
+    lowest_per_frame,
+    model_height,
+    pinch_frames,
+    pinch_standoffs,
+)
 from nbvjax.grasps.results import Grasp
 from nbvjax.kinematics import Robot
 from nbvjax.kinematics.fk import check_q
@@ -37,7 +46,7 @@ from nbvjax.robots import BH_SPREAD_MAX
 from nbvjax.views import fibonacci_lattice
 from nbvjax.volume import Volume
 
-__all__ = ["TABLE_Z", "CandidateOptions", "candidate_grasps"]
+__all__ = ["TABLE_Z", "CandidateOptions", "candidate_grasps", "pinch_grasps"]
 
 TABLE_Z = 0.0  # default table-top height (m, world z): the simulator's Table().top_z
 
@@ -188,18 +197,96 @@ def _or_half_voxel(tolerance: float | None, volume: Volume) -> float:
     return 0.5 * float(volume.voxel_size) if tolerance is None else float(tolerance)
 
 
-def _best_grasps(
-    volume: Volume, T_wo: np.ndarray, robot: Robot, q_rest: np.ndarray | None, options: CandidateOptions
+def pinch_grasps(
+    volume: Volume,
+    T_world_obj,
+    robot: Robot,
+    q_rest,
+    *,
+    table_z: float = TABLE_Z,
+    top_k: int = 10,
+    seed: int = 0,
+    mu: float = 0.5,
+    torsion: float = 0.005,
+    penetration_tolerance: float | None = None,
+    contact_tolerance: float | None = None,
+    ik_batch: int = IK_BATCH,
+    ik_seeds: int = IK_SEEDS,
+    chunk: int = 16,
 ) -> list[Grasp]:
-    """Every candidate evaluated in one batch on ``volume``, ranked by quality, the first ``top_k`` legal
-    (and, with ``q_rest``, reachable) ones as :class:`Grasp` s (:func:`_select`)."""
+    """The best ``top_k`` legal fingertip pinches (:mod:`nbvjax.grasps.pinch`) on the partial model
+    ``volume``, best first: :func:`candidate_grasps` with the pinch's frames (from above, across and along
+    the seen footprint, tilted by 0 and +-``PINCH_TILT``), spread ``PINCH_SPREAD``, the palm raised by every
+    one of ``pinch_standoffs()`` above the open hand's first contact, the approach and the closing fingers
+    stopping on the table as on the model, and the closed hand at least ``TABLE_CLEARANCE`` above the
+    table. Arguments as :func:`candidate_grasps`'. Raises ValueError for bad inputs."""
+    T_wo, q_rest = _check_inputs(volume, T_world_obj, robot, q_rest)
+    options = CandidateOptions(
+        table_z=table_z,
+        n_approaches=1,
+        n_rolls=1,
+        spreads=(PINCH_SPREAD,),
+        standoffs=pinch_standoffs(),
+        top_k=top_k,
+        seed=seed,
+        max_upward=math.sin(math.radians(20.0)),  # unused: the pinch has its own frames
+        mu=mu,
+        torsion=torsion,
+        penetration_tolerance=_or_half_voxel(penetration_tolerance, volume),
+        contact_tolerance=_or_half_voxel(contact_tolerance, volume),
+        ik_batch=ik_batch,
+        ik_seeds=ik_seeds,
+        chunk=chunk,
+    ).checked()
+    return _best_grasps(volume, T_wo, robot, q_rest, options, pinch=True)
+
+
+def _pinch_rotations(volume: Volume, T_world_obj: np.ndarray) -> np.ndarray:
+    """The pinch's hand rotations (n, 3, 3) in the object frame, from the seen surface's footprint."""
+    R_ow = T_world_obj[:3, :3].T
+    vox = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    if not vox.any():
+        vox = np.asarray(volume.combined_field()) <= 0
+    pts = np.asarray(volume.centers(), np.float64)[vox] @ T_world_obj[:3, :3].T + T_world_obj[:3, 3]
+    up = np.array([0.0, 0.0, 1.0])
+    long, short = footprint_axes(pts, up)
+    return R_ow @ pinch_frames(long, short, up)
+
+
+def _best_grasps(
+    volume: Volume,
+    T_wo: np.ndarray,
+    robot: Robot,
+    q_rest: np.ndarray | None,
+    options: CandidateOptions,
+    pinch: bool = False,
+) -> list[Grasp]:
+    """Every candidate (with ``pinch``: the pinch's frames, the table stopping the hand, the model cut off
+    above the seen object's top, only the lowest legal palm height of each frame) evaluated in one batch
+    on ``volume``, ranked by quality, the first ``top_k`` legal (and, with ``q_rest``, reachable) ones as
+    :class:`Grasp` s (:func:`_select`)."""
     model = hand_model(robot)
     target = _target(volume)
-    Rs, sp_index = _rotations(T_wo, options)
-    batch = _evaluate(model, volume, target, Rs, sp_index, T_wo, options)
+    if pinch:
+        Rs = _pinch_rotations(volume, T_wo)
+        sp_index = np.zeros(len(Rs), np.int32)
+    else:
+        Rs, sp_index = _rotations(T_wo, options)
+    ceiling = None
+    if pinch:  # the seen object's top (a voxel above it): higher up the model is the last hand's own volume
+        ceiling = options.table_z + model_height(volume, T_wo, options.table_z) + float(volume.voxel_size)
+    batch = _evaluate(model, volume, target, Rs, sp_index, T_wo, options, ceiling)
     order, scores = rank(
-        batch, options.penetration_tolerance, target.center, target.radius, mu=options.mu, torsion=options.torsion
+        batch,
+        options.penetration_tolerance,
+        target.center,
+        target.radius,
+        mu=options.mu,
+        torsion=options.torsion,
+        min_z_low=TABLE_CLEARANCE if pinch else -1e-3,
     )
+    if pinch:
+        order = lowest_per_frame(order, len(options.standoffs))
     sp = np.repeat(np.asarray(options.spreads, np.float32)[sp_index], len(options.standoffs))
     return _select(batch, order, scores, sp, robot, q_rest, T_wo, options)
 
@@ -264,9 +351,18 @@ def _rotations(T_world_obj: np.ndarray, options: CandidateOptions) -> tuple[np.n
 
 
 def _evaluate(
-    model: HandModel, volume: Volume, target: _Target, Rs, sp_index, T_world_obj, options: CandidateOptions
+    model: HandModel,
+    volume: Volume,
+    target: _Target,
+    Rs,
+    sp_index,
+    T_world_obj,
+    options: CandidateOptions,
+    pinch_ceiling: float | None = None,
 ) -> CandidateBatch:
-    """Every candidate at every standoff, evaluated in one jitted call on the volume's metric field (NumPy)."""
+    """Every candidate at every standoff, evaluated in one jitted call on the volume's metric field (NumPy;
+    with ``pinch_ceiling`` the pinch's scene: the hand stops on the table too, the model is free above that
+    world height)."""
     tabs = [hand_tables(model, jnp.float32(v)) for v in options.spreads]
     tables, statics = jnp.stack([t[0] for t in tabs]), jnp.stack([t[1] for t in tabs])
     steps = SearchSteps(n_approach=target.n_approach, n_close=48, n_bisect=10, chunk=int(options.chunk))
@@ -280,6 +376,8 @@ def _evaluate(
         h_normal=jnp.float32(0.5 * float(volume.voxel_size)),
         contact_tol=jnp.float32(options.contact_tolerance),
         standoffs=jnp.asarray(options.standoffs, jnp.float32),
+        table_stops=pinch_ceiling is not None,
+        ceiling=math.inf if pinch_ceiling is None else jnp.float32(pinch_ceiling),
     )
     out = evaluate_batch(model, steps, scene, tables, statics, jnp.asarray(Rs, jnp.float32), jnp.asarray(sp_index))
     return jax.tree_util.tree_map(np.asarray, out)

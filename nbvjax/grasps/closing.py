@@ -126,6 +126,7 @@ def close_fingers(
     bisections: int = 12,
     max_angle: float = BH_PROXIMAL_MAX,
     samples_per_link: int = 8,
+    table_z: float | None = None,
 ) -> np.ndarray:
     """Close the BarrettHand's fingers until they touch the surface ``sdf`` (zero level set).
 
@@ -139,6 +140,8 @@ def close_fingers(
         spread: hand spread (rad, 0..pi); default the value in ``q``.
         steps, bisections: the proximal angle is scanned at ``steps + 1`` angles from 0 to ``max_angle``,
             then bisected ``bisections`` times between the last free and the first touching angle.
+        table_z: the height (m, z of the frame of ``sdf``) of a table top the fingers stop on as on the
+            surface (a finger that reaches it first rests there); None: ``sdf`` alone.
 
     Returns (4,) float64 ``HAND_FINGER_JOINTS`` values: spread and each finger's proximal angle at first
     contact (its links at ``sdf - radius <= 0`` within the bisection resolution); 0 for a finger already
@@ -149,6 +152,10 @@ def close_fingers(
     T = rigid64(T_frame_hand, "T_frame_hand")
     check_sdf(sdf)
     spread = _check_closing(robot, q, spread, steps, bisections, max_angle)
+    if table_z is not None:
+        require(np.isfinite(table_z), f"table_z must be a finite height (m) or None, got {table_z!r}")
+        surface, top = sdf, float(table_z)
+        sdf = lambda p: np.minimum(np.asarray(surface(p), np.float64), np.asarray(p, np.float64)[..., 2] - top)
     model = hand_model(robot, samples_per_link)
     R, t = jnp.asarray(T[:3, :3], jnp.float32), jnp.asarray(T[:3, 3], jnp.float32)
     radius = model.moving_radius.reshape(3, -1)

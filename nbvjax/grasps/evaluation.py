@@ -8,6 +8,8 @@ applies the checks and the Ferrari-Canny quality on the host. Metres, radians; o
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -59,7 +61,12 @@ class EvaluationScene(eqx.Module):
     ``field``: the volume's surface field (``metric_field``) whose samples times ``truncation`` (m,
     static) are signed distances; ``target`` (3,) the point every approach line goes through; ``s_max``
     the approach start's distance from it; ``T_world_obj`` (4, 4) and ``table_z`` (world z of the table
-    top); ``h_normal`` the normals' central-difference step; ``contact_tol``; ``standoffs`` (K,) back-offs.
+    top); ``h_normal`` the normals' central-difference step; ``contact_tol``; ``standoffs`` (K,) back-offs;
+    ``table_stops`` (static): the fingertip pinch's scene (:mod:`nbvjax.grasps.pinch`): the approach and
+    the closing fingers stop on the table top as on the object (False: the object alone, the table only
+    checked after), and the model counts as free above the world height ``ceiling`` (m): the seen
+    object's top, above which the unknown space is what the last grasp's hand hid (its own volume), not
+    the object.
     """
 
     field: SurfaceField
@@ -71,6 +78,25 @@ class EvaluationScene(eqx.Module):
     h_normal: jax.Array
     contact_tol: jax.Array
     standoffs: jax.Array
+    table_stops: bool = eqx.field(static=True, default=False)
+    ceiling: jax.Array | float = math.inf
+
+    def _world_z(self, p):
+        return transform_points(self.T_world_obj[:3, :3], self.T_world_obj[:3, 3], p)[..., 2]
+
+    def object_field(self, field_fn):
+        """The object's distance (object frame points -> m): ``field_fn``, with ``table_stops`` cut off
+        above ``ceiling``."""
+        if not self.table_stops:
+            return field_fn
+        return lambda p: jnp.maximum(field_fn(p), self._world_z(p) - self.ceiling)
+
+    def stopping_field(self, field_fn):
+        """What the hand stops on: ``field_fn`` (object frame points -> m), with ``table_stops`` its minimum
+        with the height above the table top."""
+        if not self.table_stops:
+            return field_fn
+        return lambda p: jnp.minimum(field_fn(p), self._world_z(p) - self.table_z)
 
 
 def _finite_normal(field_fn, p, h):
@@ -86,7 +112,8 @@ def _at_standoff(model: HandModel, steps: SearchSteps, scene: EvaluationScene, f
     s_rad = model.static_radius
     m_rad = model.moving_radius.reshape(3, -1)
     pts_fn = lambda ang: transform_points(R, t, interp_fingers(table, ang))
-    angles, _ = close_until_contact(field_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, steps.n_close, steps.n_bisect, jax_loop)
+    stop_fn = scene.stopping_field(field_fn)
+    angles, _ = close_until_contact(stop_fn, pts_fn, m_rad, BH_PROXIMAL_MAX, steps.n_close, steps.n_bisect, jax_loop)
     fingers = pts_fn(angles)  # (3, Pm, 3)
     d_f = field_fn(fingers) - m_rad  # (3, Pm)
     static_obj = transform_points(R, t, static)
@@ -120,8 +147,9 @@ def _evaluate_direction(model: HandModel, steps: SearchSteps, scene: EvaluationS
     c = scene.target
     all_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
     all_rad = jnp.concatenate([model.static_radius, model.moving_radius])
+    stop_fn = scene.stopping_field(field_fn)
     s, ok = approach_until_contact(
-        field_fn, all_open, all_rad, R, c, a, scene.s_max, steps.n_approach, steps.n_bisect, jax_loop
+        stop_fn, all_open, all_rad, R, c, a, scene.s_max, steps.n_approach, steps.n_bisect, jax_loop
     )
     at = lambda standoff: _at_standoff(model, steps, scene, field_fn, table, static, R, ok, c - (s + standoff) * a)
     return jax.vmap(at)(scene.standoffs)
@@ -132,7 +160,7 @@ def evaluate_batch(model: HandModel, steps: SearchSteps, scene: EvaluationScene,
     """All candidates (rotations R (N, 3, 3), ``spread_index`` (N,) into ``tables`` (S, N_TABLE, 3, Pm, 3)
     and ``statics`` (S, Ps, 3)) at every standoff: a :class:`CandidateBatch` with leading axis N * K, the
     standoffs of one rotation consecutive."""
-    field_fn = lambda p: scene.truncation * sample_field(scene.field, p)
+    field_fn = scene.object_field(lambda p: scene.truncation * sample_field(scene.field, p))
 
     def one(args):
         Ri, si = args
@@ -142,15 +170,19 @@ def evaluate_batch(model: HandModel, steps: SearchSteps, scene: EvaluationScene,
     return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
-def rank(batch: CandidateBatch, pen_tol: float, center, radius: float, mu: float, torsion: float):
+def rank(
+    batch: CandidateBatch, pen_tol: float, center, radius: float, mu: float, torsion: float, min_z_low: float = -1e-3
+):
     """Checks and quality of evaluated candidates (NumPy ``batch``): returns (order, scores (N,)).
 
     A candidate is legal when its approach touched, no primitive penetrates the object by more than
-    ``pen_tol``, none is below the table top (1 mm tolerance) and at least two fingers touch; its score is
+    ``pen_tol``, none is lower than ``min_z_low`` above the table top (default: 1 mm below it is tolerated;
+    the pinch asks for a clearance, so that no finger rests on the table) and at least two fingers touch;
+    its score is
     the Ferrari-Canny epsilon of its touching fingers and palm (torques about ``center`` scaled by
     ``radius``), 0 otherwise. ``order``: the legal candidates with a positive score, best first (stable).
     """
-    legal = batch.ok & (batch.penetration <= pen_tol) & (batch.z_low >= -1e-3) & (batch.touch.sum(axis=1) >= 2)
+    legal = batch.ok & (batch.penetration <= pen_tol) & (batch.z_low >= min_z_low) & (batch.touch.sum(axis=1) >= 2)
     scores = np.zeros(len(legal))
     for i in np.flatnonzero(legal):
         use = np.concatenate([batch.touch[i], [batch.palm_touch[i]]])

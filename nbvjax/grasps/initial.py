@@ -15,7 +15,7 @@ then the narrowest grip, then the one nearest to ``q_rest`` wins. World frame, m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax.numpy as jnp
 import numpy as np
@@ -26,6 +26,15 @@ from nbvjax.grasps.closing import approach_until_contact, close_fingers, host_fi
 from nbvjax.grasps.hand import HandModel, hand_model, hand_tables, interp_fingers
 from nbvjax.grasps.inputs import check_sdf, rigid64
 from nbvjax.grasps.perception import SegmentationOptions, TabletopObject, object_points, proxy_sdf
+from nbvjax.grasps.pinch import (
+    PINCH_SPREAD,
+    TABLE_CLEARANCE,
+    PinchSearch,
+    footprint_axes,
+    hand_clearance,
+    lowest_pinch,
+    pinch_frames,
+)
 from nbvjax.grasps.results import InitialGrasp
 from nbvjax.kinematics import Robot
 from nbvjax.kinematics.fk import check_q
@@ -152,7 +161,46 @@ def _grasp_along_axes(
     model = hand_model(robot)
     placed = _place_hands(robot, model, q_rest, obj, axes, obj_sdf, spread, max_backoff)
     q, ik_ok = _arm_configurations(robot, q_rest, placed, axes.table_at, ik, ik_seeds, ik_batch, seed)
-    return _choose(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
+    best = _choose(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
+    if best.valid:
+        return best
+    # No ordinary grasp: the object may be lower than the fingers are long (nbvjax.grasps.pinch).
+    pinches = _place_pinches(robot, model, q_rest, obj, axes, obj_sdf)
+    if not pinches:
+        return best
+    q, ik_ok = _arm_configurations(robot, q_rest, pinches, axes.table_at, ik, ik_seeds, ik_batch, seed)
+    pinch = _choose(model, obj, replace(axes, mode="pinch"), pinches, q, ik_ok, q_rest, obj_sdf, ik)
+    return pinch if pinch.valid else best
+
+
+def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf) -> list[_Placed]:
+    """The fingertip pinches (:mod:`nbvjax.grasps.pinch`) from straight above, closing across the short and
+    along the long side of the footprint, F3 on either side: the open hand slides down until it touches the
+    object or the table, the palm rises to the lowest pinch, and the fingers close against the object and
+    the table (a pinch whose closed hand is not clear of the table is marked not ok)."""
+    n_tab, d_tab = obj.normal, obj.offset
+    table_fn = lambda p: np.asarray(p, np.float64).reshape(-1, 3) @ n_tab - d_tab
+    env_fn = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))
+    search = PinchSearch(env_fn, obj_sdf, table_fn, model)
+    table, static = hand_tables(model, jnp.float32(PINCH_SPREAD))
+    pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
+    rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
+    s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
+    long, short = footprint_axes(obj.points, n_tab)
+    placed = []
+    for R in pinch_frames(long, short, n_tab, tilts=(0.0,)):
+        a = R[:, 2]
+        Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, axes.centre, a))
+        s0, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, s_max, 128, 12)
+        s = lowest_pinch(search, R, axes.centre, a, float(s0))
+        if s is None:
+            continue
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, axes.centre - s * a
+        hq = close_fingers(robot, q_rest, T, env_fn, spread=PINCH_SPREAD)
+        clear = hand_clearance(search, T, hq) >= 0.5 * TABLE_CLEARANCE
+        placed.append(_Placed(T, hq, bool(ok) and clear, a))
+    return placed
 
 
 def _arm_configurations(robot, q_rest, placed, table_at: float, ik: bool, ik_seeds, ik_batch, seed):

@@ -12,7 +12,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nbvjax.grasps import IK_BATCH, IK_SEEDS, Grasp, InitialGrasp, candidate_grasps, initial_grasp, solve_arm
+from nbvjax.grasps import (
+    IK_BATCH,
+    IK_SEEDS,
+    LOW_OBJECT_HEIGHT,
+    Grasp,
+    InitialGrasp,
+    candidate_grasps,
+    initial_grasp,
+    model_height,
+    pinch_grasps,
+    solve_arm,
+)
 from nbvjax.kinematics import link_poses
 from nbvjax.planner import (
     GraspSelection,
@@ -97,13 +108,25 @@ class ScanPlanner:
             return initial_grasp(depth, T_world_cam, self.sensor, self.robot, q_home, sdf=sdf, seed=self.config.seed)
 
     def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
-        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). A flat or small
-        object may have no legal grasp on the first lattice of approach directions: one denser lattice
-        (twice the directions) before giving up."""
+        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). A model lower
+        than ``LOW_OBJECT_HEIGHT`` above the table is pinched first (``pinch_grasps``: the fingertip pinch,
+        the family for objects lower than the fingers are long). A flat or small object may have no legal
+        grasp on the first lattice of approach directions: one denser lattice (twice the directions) before
+        giving up."""
         cfg = self.config
         grasps: list[Grasp] = []
         with Clock(timings)("grasping"):
-            for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
+            if model_height(state.fused(), T_world_obj_rest, self.table_z) < LOW_OBJECT_HEIGHT:
+                grasps = pinch_grasps(
+                    state.fused(),
+                    T_world_obj_rest,
+                    self.robot,
+                    q_open,
+                    table_z=self.table_z,
+                    top_k=cfg.top_grasps,
+                    seed=cfg.seed + len(state.grasps),
+                )
+            for n_approaches in () if grasps else (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
                 grasps = candidate_grasps(
                     state.fused(),
                     T_world_obj_rest,
