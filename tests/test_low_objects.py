@@ -284,7 +284,7 @@ def test_a_2cm_box_scans_to_completion(tmp_path):
 
     from nbvjax.scan import ScanConfig, run_scan
 
-    settings = dict(
+    config = ScanConfig(
         max_grasps=2,
         max_views=6,
         max_views_per_grasp=3,
@@ -296,11 +296,16 @@ def test_a_2cm_box_scans_to_completion(tmp_path):
         top_grasps=3,
         n_eval_samples=3000,
     )
-    result = run_scan(trimesh.creation.box((0.11, 0.08, 0.02)), ScanConfig(**settings), out=tmp_path / "run")
+    mesh = tmp_path / "box_2cm" / "mesh.stl"
+    mesh.parent.mkdir()
+    trimesh.creation.box((0.11, 0.08, 0.02)).export(mesh)
+    result = run_scan(str(mesh), config, out=tmp_path / "run")
     state = result.state
     assert not state.failed, state.stop_reason
     assert len(state.views) >= 1 and state.complete
     assert state.grasps[0].mode == "pinch"
+    for g in state.grasps:  # the real fingers closed on the true object: at least two stopped on it
+        assert np.sum(np.asarray(g.hand_q)[1:] < BH_PROXIMAL_MAX - 1e-3) >= 2
 
 
 def test_close_fingers_stop_on_the_table(wam):
