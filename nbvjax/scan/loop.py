@@ -37,6 +37,7 @@ from nbvjax.planner import GraspSelection, ViewSelection
 from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
+from nbvjax.scan.looks import first_look, near
 from nbvjax.scan.model import ModelFigures, box_window, follow_object, fuse_capture, initial_volume, model_figures
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
@@ -281,13 +282,33 @@ class Scanner:
         return np.asarray(q_grasp, np.float64) if q is None else self.world.with_home_camera(q)
 
     # --- step: the initial grasp ------------------------------------------------------------------------
-    def _initial_grasp(self, state: ScanState) -> None:
+    def _look_at_table(self, state: ScanState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The first looks (``nbvjax.scan.looks``): one where the object was put, one at what it showed.
+        Returns the second look's depth and believed camera pose and the first look's object points
+        (world). A first look that shows no object on the table ends the scan (ScanError)."""
         cfg, world = self.config, self.world
         rng = state.rng()
-        # Look at the object on the table (the arm folded away), plan the grasp on that one depth image.
         with Clock(state.timings)("rendering"):
-            depth, T_world_cam = world.look_at_object(rng, cfg.noise)
+            try:
+                seen = first_look(
+                    lambda target: world.look_at(target, rng, cfg.noise),
+                    self.sensor,
+                    cfg.object_xy,
+                    self.table.top_z,
+                    cfg.seed,
+                )
+            except ValueError as error:
+                state.keep_rng(rng)
+                state.finish(f"no object seen where it was put, at {tuple(cfg.object_xy)}: {error}", failed=True)
+                raise ScanError(state.stop_reason) from error
+            depth, T_world_cam = world.look_at(seen.target, rng, cfg.noise)
         state.keep_rng(rng)
+        return near(depth, T_world_cam, self.sensor, seen.target[:2]), T_world_cam, seen.points
+
+    def _initial_grasp(self, state: ScanState) -> None:
+        cfg, world = self.config, self.world
+        # Look at the object on the table (the arm folded away) twice, plan the grasp on the second look.
+        depth, T_world_cam, first_points = self._look_at_table(state)
         # The guarded approach and the closing fingers stop on the object itself (contact_sdf): a rig action.
         grasp = self.planner.initial_grasp(depth, T_world_cam, world.q_home, world.contact_sdf(), state.timings)
         if grasp.q_arm is None or not grasp.valid:
@@ -295,8 +316,9 @@ class Scanner:
             raise ScanError(state.stop_reason)
         T_world_obj = world.rest_pose_estimate()  # the object frame the scan works in
         T_obj_world = np.linalg.inv(T_world_obj)
+        seen = np.concatenate([first_points, np.asarray(grasp.points, np.float64)])  # both looks' object points
         state.volume, state.window = initial_volume(
-            grasp.points @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
+            seen @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
             grid=cfg.grid,
             voxel_size=cfg.voxel_size,
             margin=cfg.margin,

@@ -202,12 +202,12 @@ class SimWorld:
         return np.asarray(true_joints(self.joint_error, np.asarray(q, np.float64)), np.float64)
 
     # --- the simulator --------------------------------------------------------------------------------
-    def look_at_object(self, rng: np.random.Generator, noise: bool) -> tuple[np.ndarray, np.ndarray]:
-        """One depth image (float32, m; 0 = no return) of the object on the table, the arm folded away and
-        the camera aimed at it, and the camera pose ``T_world_cam`` the robot believes. Self-filtered, as on
-        a real robot: pixels on the robot's own links (known from its kinematics) are dropped."""
-        centre = self.T_world_obj_rest[:3, :3] @ (0.5 * self.mesh.bounds.sum(axis=0)) + self.T_world_obj_rest[:3, 3]
-        q_look = self.rig.aim_camera(self.q_home, centre)
+    def look_at(self, target, rng: np.random.Generator, noise: bool) -> tuple[np.ndarray, np.ndarray]:
+        """One depth image (float32, m; 0 = no return) with the arm folded away and the camera aimed at
+        ``target`` (the world point the robot chose, m), and the camera pose ``T_world_cam`` the robot
+        believes. Self-filtered, as on a real robot: pixels on the robot's own links (known from its
+        kinematics) are dropped. The last look's kinematic error is the one the initial grasp inherits."""
+        q_look = self.rig.aim_camera(self.q_home, np.asarray(target, np.float64))
         q_true = self._true(q_look)
         scene = self.rig.scene(q_true, self.body, T_world_obj=self.T_world_obj_rest, table=self.table)
         frame = render(scene, self.sensor, noise=noise, rng=rng)
@@ -219,6 +219,12 @@ class SimWorld:
         T_world_cam = self.camera_pose(q_look)
         self.T_believed_true_look = T_world_cam @ np.linalg.inv(frame.T_world_cam)
         return depth, T_world_cam
+
+    def look_at_object(self, rng: np.random.Generator, noise: bool) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`look_at` the true object's centre: a test convenience (the simulator knows where the object
+        is; the scan aims its looks from what it has seen, ``nbvjax.scan.looks``)."""
+        centre = self.T_world_obj_rest[:3, :3] @ (0.5 * self.mesh.bounds.sum(axis=0)) + self.T_world_obj_rest[:3, 3]
+        return self.look_at(centre, rng, noise)
 
     def _seen_rest_pose(self) -> np.ndarray:
         """The true resting pose as the robot's camera saw it at the first look (its believed world)."""
