@@ -297,4 +297,8 @@ def test_urdf_with_mesh_collisions_loads(tmp_path):
     assert spec.arm_joints == ("j1", "j2") and spec.finger_joints == ("fa", "fb")
     robot = spec.load_robot()
     assert robot.num_joints == 3 and robot.link_index("finger_b") > 0
-    # Today's loader keeps only primitive collisions: the meshes load without error and are not used.
+    # The box-shaped meshes become boxes (a box holds them exactly; a capsule would not be as tight).
+    boxes = {robot.link_names[k]: np.sort(np.asarray(h)) for k, h in zip(robot.box_link, robot.box_half_extents)}
+    assert set(boxes) == {"l1", "l2", "finger_a", "finger_b"} and not robot.capsule_link
+    np.testing.assert_allclose(boxes["l1"], [0.025, 0.025, 0.15], atol=1e-6)
+    np.testing.assert_allclose(boxes["finger_b"], [0.005, 0.01, 0.025], atol=1e-6)

@@ -95,16 +95,18 @@ class Robot(eqx.Module):
         return tuple(tuple(level) for level in levels)
 
     @classmethod
-    def from_urdf(cls, path, dtype: DTypeLike = np.float32) -> Robot:
+    def from_urdf(cls, path, dtype: DTypeLike = np.float32, *, collision_meshes: bool = True) -> Robot:
         """Load a URDF file (or an already loaded ``yourdfpy.URDF``) into a ``Robot``.
 
-        Supports revolute, continuous, prismatic, fixed and mimic joints; mesh files named in the URDF are
-        never opened, so kinematics load when they are absent. Collision cylinders, spheres and boxes are
-        kept as primitives (cylinder -> capsule of the same overall length, sphere -> zero-length capsule);
-        collision meshes are ignored. Raises ValueError for a missing or malformed file or an unsupported
-        joint type (floating, planar).
+        Supports revolute, continuous, prismatic, fixed and mimic joints; visual meshes are never opened.
+        Collision cylinders, spheres and boxes are kept as primitives (cylinder -> capsule of the same
+        overall length, sphere -> zero-length capsule); collision meshes become the tighter of a bounding
+        capsule and box (``nbvjax.kinematics.mesh_fit``; files found relative to the URDF, ``package://``
+        and ``file://`` too), or are left out with ``collision_meshes=False`` (the kinematics alone). Raises
+        ValueError for a missing or malformed file, a collision mesh that cannot be found or read (naming
+        the link and the file), or an unsupported joint type (floating, planar).
         """
-        return cls(**parse_urdf(path, dtype))
+        return cls(**parse_urdf(path, dtype, collision_meshes))
 
     def __repr__(self) -> str:
         return (

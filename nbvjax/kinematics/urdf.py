@@ -1,8 +1,10 @@
-"""URDF -> the fields of a ``Robot`` (plain arrays and tuples) through yourdfpy; no meshes are loaded.
+"""URDF -> the fields of a ``Robot`` (plain arrays and tuples) through yourdfpy.
 
 ``parse_urdf`` returns the keyword arguments of ``Robot``: links in depth-first topological order (root
 first, children in file order), the joint above each link, the actuated joints (movable, not mimic, in file
-order) with their limits, and the collision primitives. ``Robot.from_urdf`` builds the module from them.
+order) with their limits, and the collision primitives (cylinders as capsules of the same length, spheres, boxes,
+and meshes as their tighter bounding capsule or box, ``nbvjax.kinematics.mesh_fit``). ``Robot.from_urdf``
+builds the module from them.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nbvjax.kinematics.joint_types import FIXED, URDF_JOINT_TYPES
+from nbvjax.kinematics.mesh_fit import fit_primitive, load_collision_mesh
 
 
 def _load(path):
@@ -61,8 +64,10 @@ def as_arrays(dtype, **arrays) -> dict[str, Any]:
     return {k: jnp.asarray(np.asarray(v, dtype=np.float64), dtype=dtype) for k, v in arrays.items()}
 
 
-def _primitives(link):
-    """Collision capsules ``(start, end, radius)`` and boxes ``(T_link_box, half_extents)`` of one link."""
+def _primitives(link, base: Path | None, meshes: bool):
+    """Collision capsules ``(start, end, radius)`` and boxes ``(T_link_box, half_extents)`` of one link; a
+    mesh becomes the tighter bounding capsule or box (``nbvjax.kinematics.mesh_fit``, files found from the
+    URDF's folder ``base``)."""
     caps, boxes = [], []
     for col in link.collisions or []:
         g = col.geometry
@@ -78,6 +83,10 @@ def _primitives(link):
             caps.append((T[:3, 3], T[:3, 3], float(g.sphere.radius)))
         elif g.box is not None:
             boxes.append((T, np.asarray(g.box.size, float) / 2))
+        elif g.mesh is not None and meshes:
+            points = load_collision_mesh(g.mesh.filename, g.mesh.scale, T, base, link.name)
+            kind, primitive = fit_primitive(points)
+            (caps if kind == "capsule" else boxes).append(primitive)
     return caps, boxes
 
 
@@ -159,8 +168,8 @@ class _LinkTable:
         self.mult, self.offs = np.zeros(n), np.zeros(n)
         self.parent, self.jnames, self.types, self.qidx = [-1] * n, [""] * n, [FIXED] * n, [-1] * n
 
-    def add_primitives(self, i: int, link) -> None:
-        c, b = _primitives(link)
+    def add_primitives(self, i: int, link, base: Path | None, meshes: bool) -> None:
+        c, b = _primitives(link, base, meshes)
         self.caps += c
         self.boxes += b
         self.cap_link += [i] * len(c)
@@ -201,13 +210,15 @@ class _LinkTable:
         }
 
 
-def parse_urdf(path, dtype) -> dict[str, Any]:
+def parse_urdf(path, dtype, collision_meshes: bool = True) -> dict[str, Any]:
     """The keyword arguments of ``Robot`` for the URDF at ``path`` (or a loaded ``yourdfpy.URDF``).
+    ``collision_meshes=False`` leaves collision meshes out (the kinematics alone, without their files).
 
     Arrays are jnp arrays of ``dtype``; names and topology are tuples. Raises ValueError for a missing or
     malformed file, an unsupported joint type, inverted limits, a zero axis or a mimic of a non-actuated joint.
     """
     urdf, name = _load(path)
+    base = Path(path).resolve().parent if isinstance(path, (str, Path)) else None
     robot = urdf.robot
     links = [lk.name for lk in robot.links]
     if len(set(links)) != len(links):
@@ -220,7 +231,7 @@ def parse_urdf(path, dtype) -> dict[str, Any]:
     table = _LinkTable(len(order))
     link_by_name = {lk.name: lk for lk in robot.links}
     for i, ln in enumerate(order):
-        table.add_primitives(i, link_by_name[ln])
+        table.add_primitives(i, link_by_name[ln], base, collision_meshes)
         if i > 0:
             table.set_joint(i, by_child[ln], order, joint_by_name, actuated)
     arrays = as_arrays(
