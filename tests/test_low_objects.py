@@ -126,16 +126,17 @@ def box_on_table(extents, xy=(0.6, 0.15), yaw=0.3):
     return half, T
 
 
-def check_side_contacts(robot, T_world_hand, hand_q, half, T_box, tol_touch=3e-3):
+def check_side_contacts(robot, T_world_hand, hand_q, half, T_box, tol_touch=3e-3, tol_inside=CLOSURE_TOL + 1e-4):
     """At least two fingers touch the box within ``tol_touch``, each touching one on a side face (the
-    nearest box point strictly below the top face, on a vertical face), none inside it by more than the
-    closure's resolution; nothing of the hand below the table. Returns the fingers touching."""
+    nearest box point strictly below the top face, on a vertical face), none inside it by more than
+    ``tol_inside`` (default: the closure's resolution); nothing of the hand below the table. Returns the
+    fingers touching."""
     caps, corners = hand_primitives(robot, T_world_hand, hand_q)
     sdf = box_sdf(half, T_box)
     touching = []
     for k in (1, 2, 3):
         d, p = finger_contact(caps, k, sdf)
-        assert d >= -CLOSURE_TOL - 1e-4, f"finger {k} inside the box by {-d:.2e} m"
+        assert d >= -tol_inside, f"finger {k} inside the box by {-d:.2e} m"
         if d <= tol_touch:
             touching.append(k)
             q = nearest_on_box(p, half, T_box)
@@ -160,14 +161,15 @@ def test_pinch_frames_and_standoffs():
     long, short = pinch.footprint_axes(np.random.default_rng(0).normal(size=(500, 3)) * [0.08, 0.03, 0.01], up)
     assert abs(long @ up) < 1e-12 and abs(short @ up) < 1e-12 and abs(long @ short) < 1e-12
     assert abs(long[0]) > 0.99  # the points spread most along x
-    Rs = pinch.pinch_frames(long, short, up)
+    assert pinch.pinch_frames(long, short, up).shape == (4, 3, 3)  # straight down: across +-, along +-
+    tilt = math.radians(10.0)
+    Rs = pinch.pinch_frames(long, short, up, tilts=(0.0, tilt, -tilt))
     assert Rs.shape == (12, 3, 3)
     for k, R in enumerate(Rs):
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)
         assert abs(R[:, 1] @ up) < 1e-12  # the fingers close horizontally
-        tilt = [0.0, pinch.PINCH_TILT, pinch.PINCH_TILT][k % 3]
-        assert math.acos(-R[:, 2] @ up) == pytest.approx(tilt, abs=1e-9)  # the approach: down, tilted
+        assert math.acos(-R[:, 2] @ up) == pytest.approx([0.0, tilt, tilt][k % 3], abs=1e-7)  # down, tilted
         assert abs(R[:, 1] @ (short if k < 6 else long)) == pytest.approx(1.0)
     offs = pinch.pinch_standoffs()
     assert offs[0] == 0.0 and offs[-1] == pytest.approx(pinch.PINCH_RISE)
@@ -243,9 +245,10 @@ def test_pinch_grasps_on_a_low_box_volume(wam):
     assert [g.score for g in gs] == sorted((g.score for g in gs), reverse=True)
     for g in gs:
         T_world_hand = T_box @ g.T_obj_hand
-        assert T_world_hand[2, 2] < -math.cos(pinch.PINCH_TILT) + 1e-6  # from above
-        # the model's distance is within a voxel of the truth: contacts on side faces to that tolerance
-        check_side_contacts(wam, T_world_hand, g.hand_q, half + 0.001, T_box, tol_touch=0.003)
+        assert T_world_hand[2, 2] == pytest.approx(-1.0, abs=1e-6)  # straight from above
+        # planned on the model: a legal grasp penetrates the model's field by at most half a voxel, and
+        # the field (trilinear in exact distances) is exact on a face, off by less than a voxel at an edge
+        check_side_contacts(wam, T_world_hand, g.hand_q, half, T_box, tol_inside=float(volume.voxel_size))
         check_sweep_above_table(wam, T_world_hand, g.hand_q)
     # the ordinary family has no grasp there: every one closes its fingers into the table
     assert grasps.candidate_grasps(volume, T_box, wam, None, table_z=0.0, n_approaches=32, n_rolls=4) == []

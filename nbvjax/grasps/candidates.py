@@ -31,11 +31,12 @@ from nbvjax.grasps.field import metric_field
 from nbvjax.grasps.hand import HandModel, hand_model, hand_tables
 from nbvjax.grasps.inputs import rigid64, values_in
 from nbvjax.grasps.pinch import (
-    PINCH_SPREAD,
+    PINCH_SPREADS,
     TABLE_CLEARANCE,
     footprint_axes,
     lowest_per_frame,
     model_height,
+    on_seen_surface,
     pinch_frames,
     pinch_standoffs,
 )
@@ -216,7 +217,7 @@ def pinch_grasps(
 ) -> list[Grasp]:
     """The best ``top_k`` legal fingertip pinches (:mod:`nbvjax.grasps.pinch`) on the partial model
     ``volume``, best first: :func:`candidate_grasps` with the pinch's frames (from above, across and along
-    the seen footprint, tilted by 0 and +-``PINCH_TILT``), spread ``PINCH_SPREAD``, the palm raised by every
+    the seen footprint, straight down), spreads ``PINCH_SPREADS``, the palm raised by every
     one of ``pinch_standoffs()`` above the open hand's first contact, the approach and the closing fingers
     stopping on the table as on the model, and the closed hand at least ``TABLE_CLEARANCE`` above the
     table. Arguments as :func:`candidate_grasps`'. Raises ValueError for bad inputs."""
@@ -225,7 +226,7 @@ def pinch_grasps(
         table_z=table_z,
         n_approaches=1,
         n_rolls=1,
-        spreads=(PINCH_SPREAD,),
+        spreads=PINCH_SPREADS,
         standoffs=pinch_standoffs(),
         top_k=top_k,
         seed=seed,
@@ -261,15 +262,17 @@ def _best_grasps(
     options: CandidateOptions,
     pinch: bool = False,
 ) -> list[Grasp]:
-    """Every candidate (with ``pinch``: the pinch's frames, the table stopping the hand, the model cut off
-    above the seen object's top, only the lowest legal palm height of each frame) evaluated in one batch
+    """Every candidate (with ``pinch``: the pinch's frames and spreads, the table stopping the hand, the
+    model cut off above the seen object's top, the fingertips on the seen surface, only the lowest legal
+    palm height of each frame) evaluated in one batch
     on ``volume``, ranked by quality, the first ``top_k`` legal (and, with ``q_rest``, reachable) ones as
     :class:`Grasp` s (:func:`_select`)."""
     model = hand_model(robot)
     target = _target(volume)
     if pinch:
-        Rs = _pinch_rotations(volume, T_wo)
-        sp_index = np.zeros(len(Rs), np.int32)
+        frames = _pinch_rotations(volume, T_wo)
+        Rs = np.concatenate([frames] * len(options.spreads))
+        sp_index = np.repeat(np.arange(len(options.spreads), dtype=np.int32), len(frames))
     else:
         Rs, sp_index = _rotations(T_wo, options)
     ceiling = None
@@ -286,7 +289,8 @@ def _best_grasps(
         min_z_low=TABLE_CLEARANCE if pinch else -1e-3,
     )
     if pinch:
-        order = lowest_per_frame(order, len(options.standoffs))
+        seen = lambda i: bool(np.all(on_seen_surface(volume, batch.contacts[i][:3][batch.touch[i]])))
+        order = lowest_per_frame([i for i in order if seen(i)], len(options.standoffs))
     sp = np.repeat(np.asarray(options.spreads, np.float32)[sp_index], len(options.standoffs))
     return _select(batch, order, scores, sp, robot, q_rest, T_wo, options)
 

@@ -188,7 +188,7 @@ def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _
     s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
     long, short = footprint_axes(obj.points, n_tab)
     placed = []
-    for R in pinch_frames(long, short, n_tab, tilts=(0.0,)):
+    for R in pinch_frames(long, short, n_tab):
         a = R[:, 2]
         Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, axes.centre, a))
         s0, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, s_max, 128, 12)

@@ -7,10 +7,13 @@ of the palm at a proximal angle of 60 degrees, before it curls back towards the 
 2.5 cm high, a hand whose palm rests on (or a few cm above) its top closes its fingertips into the table,
 and with a side approach the palm and knuckles hit the table first: there is no ordinary grasp at all.
 
-What. The hand comes from (nearly) straight above, spread 0 (F1 and F2 side by side, F3 opposing them),
-closing across the object's footprint (its short side or its long side, F3 on either side), the
-approach tilted by 0 or +-``PINCH_TILT`` about the closing direction. The palm is raised above the open
-hand's first contact by ``rise`` in [0, ``PINCH_RISE``]; at each height the fingers close until contact
+What. The hand comes from straight above, spread 0 (F1 and F2 side by side, F3 opposing them), closing
+across the object's footprint (its short side or its long side, F3 on either side). It is not tilted: a
+tilt t about the closing direction puts F1's tip 5 cm x sin(t) above F2's (they sit 5 cm apart), more
+than the few millimetres of side face that a 1.5 cm object offers between the table and its top edge (a
+tip there pinches the top edge instead); about the other axis F3 and F1/F2 part by twice that. The palm
+is raised above the open hand's first contact by ``rise`` in [0, ``PINCH_RISE``]; at each height the
+fingers close until contact
 with the object *or the table*, whichever comes first. A height is a pinch when at least two fingers
 stop on the object and the closed hand stays ``TABLE_CLEARANCE`` above the table (a finger that the table
 stopped rests on it and fails this), so nothing of the hand passes through the table during the sweep.
@@ -21,6 +24,11 @@ Of the other ways to grasp a low object (a grasp at the table's edge after slidi
 regrasp after a first non-prehensile push) this one needs no other motion than the ordinary grasps'
 approach, keeps the object where it lies (the scan puts it back there) and hides only the fingertips'
 contact patches, so the views see nearly all of it in the first grasp.
+
+The re-grasps also try spread pi / 2 (F1 and F2 opposing each other, F3 across them): their fingertips
+then rest on other faces than the initial pinch's, so that what one grasp's fingertips hide the next one
+shows; and a re-grasp's fingertips must touch the surface the camera saw (:func:`on_seen_surface`), not
+the unknown volume the last grasp's own fingers left beside the object.
 
 Used by the initial grasp (:func:`nbvjax.grasps.initial_grasp`, when no ordinary grasp is valid:
 :func:`lowest_pinch`) and the re-grasp candidates (:func:`nbvjax.grasps.pinch_grasps`, chosen by the scan
@@ -46,8 +54,8 @@ __all__ = [
     "LOW_OBJECT_HEIGHT",
     "PINCH_RISE",
     "PINCH_SPREAD",
+    "PINCH_SPREADS",
     "PINCH_STEP",
-    "PINCH_TILT",
     "TABLE_CLEARANCE",
     "PinchSearch",
     "footprint_axes",
@@ -55,14 +63,15 @@ __all__ = [
     "lowest_per_frame",
     "lowest_pinch",
     "model_height",
+    "on_seen_surface",
     "pinch_frames",
     "pinch_standoffs",
 ]
 
 PINCH_RISE = 0.12  # m, the highest palm rise above the open hand's first contact that is tried
 PINCH_STEP = 0.0025  # m, the palm heights' spacing for the candidates (the initial grasp refines to 1 mm)
-PINCH_TILT = math.radians(15.0)  # approach tilt about the closing direction (the candidates' tilted frames)
-PINCH_SPREAD = 0.0  # rad: F1 and F2 side by side, opposing F3
+PINCH_SPREAD = 0.0  # rad: F1 and F2 side by side, opposing F3 (the initial grasp's pinch)
+PINCH_SPREADS = (0.0, math.pi / 2)  # the re-grasps' spreads; pi / 2: F1 opposing F2, F3 across them (a T)
 TABLE_CLEARANCE = 0.001  # m, the closed hand's lowest point above the table (no finger rests on it)
 LOW_OBJECT_HEIGHT = 0.035  # m: a model lower than this above the table is re-grasped with the pinch first
 _CONTACT_TOL = 0.003  # m, a finger this close to the object touches it (as the initial grasp's check)
@@ -98,7 +107,7 @@ def footprint_axes(points: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.n
     return long, np.cross(up, long)
 
 
-def pinch_frames(long: np.ndarray, short: np.ndarray, up: np.ndarray, tilts=(0.0, PINCH_TILT, -PINCH_TILT)):
+def pinch_frames(long: np.ndarray, short: np.ndarray, up: np.ndarray, tilts=(0.0,)):
     """Hand rotations (n, 3, 3) (columns x, y = closing direction, z = approach) of the pinch: approach
     down (-``up``) tilted by each of ``tilts`` about the closing direction, closing across the short side
     (y = +-``short``) and along the long side (y = +-``long``). Order: closing direction, sign, tilt."""
@@ -127,6 +136,21 @@ def model_height(volume: Volume, T_world_obj, table_z: float) -> float:
         return 0.0
     z = centers[pick] @ T[2, :3] + T[2, 3]
     return float(z.max() - table_z)
+
+
+def on_seen_surface(volume: Volume, points) -> np.ndarray:
+    """Whether each point (N, 3) (the volume's frame) lies within a voxel of the seen surface (observed
+    voxels with |D| below the truncation): a contact there is on the object as the camera saw it, not
+    on the boundary of unknown space (e.g. the volume a previous grasp's fingers hid)."""
+    from scipy.ndimage import binary_dilation
+
+    seen = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    seen = binary_dilation(seen, iterations=1)
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    idx = np.floor((p - np.asarray(volume.lower, np.float64)) / float(volume.voxel_size)).astype(int)
+    inside = np.all((idx >= 0) & (idx < np.asarray(seen.shape)), axis=1)
+    idx = np.clip(idx, 0, np.asarray(seen.shape) - 1)
+    return inside & seen[idx[:, 0], idx[:, 1], idx[:, 2]]
 
 
 @dataclass(frozen=True)
