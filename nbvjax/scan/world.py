@@ -268,9 +268,12 @@ class SimWorld:
         """Finger joints where the real fingers stop on the true object standing on the table, the hand
         landing at ``T_obj_hand`` (the model's object frame) on it (the arm at ``q_arm``). A grasp is
         compliant: the guarded approach and the closing fingers put the hand where it was planned relative
-        to the object, whatever the arm's kinematic error; the fingers then push the object by the slip."""
+        to the object, whatever the arm's kinematic error; the fingers then push the object by the slip.
+        A finger that meets the table first stops there (the table is as solid as the object)."""
         T_world_hand = self.T_world_obj_rest @ self._from_model(np.asarray(T_obj_hand, np.float64))
-        return close_fingers(self.robot, q_arm, T_world_hand, self.truth_sdf_rest, spread=spread)
+        return close_fingers(
+            self.robot, q_arm, T_world_hand, self.truth_sdf_rest, spread=spread, table_z=self.table.top_z
+        )
 
     def take_regrasp(self, T_hand_obj_planned) -> None:
         """The hand closes at ``T_hand_obj_planned`` (the object, model frame, in the hand frame) on the
