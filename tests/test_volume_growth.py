@@ -166,3 +166,39 @@ def test_a_scan_whose_first_volume_misses_the_top_grows_it_and_models_the_whole_
     # today's fixed volume keeps the model cut at the face, and says so
     state, mesh, top = scan_with_a_short_first_volume(grow_volume=False)
     assert not state.volume_growth and float(np.max(mesh.vertices[:, 2])) < 0.6 * top + voxel
+
+
+def with_observed_bar(volume: Volume, x0: float, x1: float, y: float, z: float, half: float = 0.006) -> Volume:
+    """``volume`` with an observed square bar (cross-section 2 ``half``) from x0 to x1 at (y, z): a core
+    behind its surface and a shell in front (as a robot link fused where no occluder covered it)."""
+    x = np.asarray(volume.centers())
+    along = (x[..., 0] >= x0) & (x[..., 0] <= x1)
+    off = np.maximum(np.abs(x[..., 1] - y), np.abs(x[..., 2] - z))
+    core, shell = along & (off < half), along & (off >= half) & (off < half + 0.008)
+    sdf, weight = np.asarray(volume.sdf).copy(), np.asarray(volume.weight).copy()
+    sdf[core], weight[core] = -0.001, 1e6
+    sdf[shell], weight[shell] = 0.004, 1e6
+    return Volume(
+        lower=volume.lower,
+        sdf=jnp.asarray(sdf),
+        weight=jnp.asarray(weight),
+        empty=volume.empty,
+        voxel_size=volume.voxel_size,
+        truncation=volume.truncation,
+    )
+
+
+def test_robot_surface_joined_to_the_object_through_the_hand_does_not_grow_the_volume():
+    from nbvjax.geometry import Capsules, Occluder
+
+    volume = fuse_into(Volume.create((-0.08, -0.08, -0.03), (0.16, 0.08, 0.16), 0.004))
+    volume = with_observed_bar(volume, 0.03, 0.17, 0.0, 0.05)  # from the box's +x side through the +x face
+    mesh = extract_mesh(volume)
+    alone = follow_object(volume, mesh, max_side=0.6)
+    assert alone.volume is not None and alone.above[0] > 0  # joined to the box, the bar grows the volume
+    # a hand holding the box where the bar meets it: what lies beside the hand is left out of the split
+    hand = Occluder.from_parts(
+        Capsules(jnp.asarray([[0.045, 0.0, 0.04]]), jnp.asarray([[0.045, 0.0, 0.06]]), jnp.asarray([0.005])), None
+    )
+    held = follow_object(volume, mesh, max_side=0.6, hand=hand)
+    assert held.volume is None and not held.clipped

@@ -38,7 +38,15 @@ from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
 from nbvjax.scan.looks import first_look, near
-from nbvjax.scan.model import ModelFigures, box_window, follow_object, fuse_capture, initial_volume, model_figures
+from nbvjax.scan.model import (
+    ModelFigures,
+    box_window,
+    follow_object,
+    fuse_capture,
+    held_hand,
+    initial_volume,
+    model_figures,
+)
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
 from nbvjax.scan.state import ScanError, ScanState
@@ -435,21 +443,15 @@ class Scanner:
         cfg = self.config
         if not cfg.grow_volume:
             return
+        hand = held_hand(self.robot, state.joints(), state.hand_from_object())
         with Clock(state.timings)("evaluation"):
-            growth = follow_object(state.fused(), mesh, cfg.max_volume_side)
+            growth = follow_object(state.fused(), mesh, cfg.max_volume_side, hand=hand)
         state.clipped = state.clipped or growth.clipped
         if growth.volume is None:
             return
         state.volume = growth.volume
         state.window = box_window(growth.volume, min(cfg.ranges), self.sensor, cfg.stride)
-        state.volume_growth.append(
-            dict(
-                view=len(state.views) - 1,
-                below=growth.below.tolist(),
-                above=growth.above.tolist(),
-                shape=list(growth.volume.shape),
-            )
-        )
+        state.volume_growth.append(growth.record(view=len(state.views) - 1))
 
     def _evaluate_model(self, state: ScanState, move: FusedMove) -> tuple[ModelFigures, float | None, dict]:
         """The model's figures and, with ``evaluate_views``, its coverage and the errors of the move's fused

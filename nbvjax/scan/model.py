@@ -35,13 +35,16 @@ __all__ = [
     "FRAME_BATCH",
     "FUSION_LINKS",
     "GROWTH_FRACTION",
+    "HAND_REGION_MARGIN",
     "Growth",
     "ModelFigures",
+    "away_from",
     "boundary_faces",
     "box_window",
     "follow_object",
     "fuse_capture",
     "growth_step",
+    "held_hand",
     "initial_volume",
     "integrate_padded",
     "model_figures",
@@ -56,6 +59,7 @@ FUSION_LINKS = HAND_LINKS + ARM_LINKS
 them can pass through the volume behind or beside the object (issue 22 found a 33 cm hammer's model holding
 blobs of the arm). Not the camera's own mount, which the camera cannot see."""
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
+HAND_REGION_MARGIN = 0.03  # m: t_hand (1 cm) plus a real arm's kinematic error at the hand (1-2 cm)
 GROWTH_FRACTION = 0.25  # a face that the object reaches moves out by this fraction of the axis (whole bricks)
 
 
@@ -203,19 +207,55 @@ class Growth(NamedTuple):
     above: np.ndarray
     clipped: bool
 
+    def record(self, view: int) -> dict:
+        """The history's entry for this growth after view ``view``: the voxels added and the new shape."""
+        shape = None if self.volume is None else list(self.volume.shape)
+        return dict(view=int(view), below=self.below.tolist(), above=self.above.tolist(), shape=shape)
+
+
+def held_hand(robot, q, T_hand_obj):
+    """The hand and wrist (the planner's model, ``manipulator_occluder``) at joints ``q`` (rad) in the object
+    frame of the grasp ``T_hand_obj`` (4, 4; the object in the ``bhand_grasp`` frame, as the robot believes)."""
+    from nbvjax.kinematics import link_poses
+
+    q = jnp.asarray(q, jnp.float32)
+    T_world_hand = np.asarray(link_poses(robot, q, ("bhand_grasp",))[0], np.float64)
+    T_obj_world = np.linalg.inv(T_world_hand @ np.asarray(T_hand_obj, np.float64))
+    T = jaxlie.SE3.from_matrix(jnp.asarray(T_obj_world, jnp.float32))
+    return transform_occluder(T, manipulator_occluder(robot, q))
+
+
+def away_from(mesh: ConfidenceMesh, occluder, margin: float) -> ConfidenceMesh:
+    """``mesh`` without the vertices within ``margin`` (m) of ``occluder`` (object frame) and the faces that use
+    them."""
+    distance = np.asarray(occluder.signed_distance(jnp.asarray(mesh.vertices, jnp.float32)), np.float64)
+    keep = np.asarray(mesh.faces)[(distance > margin)[np.asarray(mesh.faces)].all(axis=1)]
+    used = np.unique(keep)
+    index = np.full(len(mesh.vertices), -1, np.int64)
+    index[used] = np.arange(len(used))
+    pick = lambda a: np.asarray(a)[used]
+    return ConfidenceMesh(pick(mesh.vertices), index[keep], pick(mesh.normals), pick(mesh.variance))
+
 
 def follow_object(
-    volume: Volume, mesh: ConfidenceMesh, max_side: float, margin_voxels: float = CLIP_MARGIN_VOXELS
+    volume: Volume,
+    mesh: ConfidenceMesh,
+    max_side: float,
+    margin_voxels: float = CLIP_MARGIN_VOXELS,
+    hand=None,
 ) -> Growth:
     """Grow ``volume`` where the object's observed surface in ``mesh`` (the model extracted from it) comes
     within ``margin_voxels`` of a face (:func:`boundary_faces`, :func:`growth_step`). Only the object part
     counts (``nbvjax.components``: strays such as robot links or the room do not grow the volume); the split
     runs only when some observed surface is that close, so a model well inside its volume costs one pass
-    over its vertices."""
+    over its vertices. ``hand``: the holding hand's occluder in the object frame, or None; surface within
+    ``HAND_REGION_MARGIN`` of it is left out of the split, so that robot surface fused beside the hand (the
+    believed hand and arm are centimetres off on a real robot) does not join the object through it."""
     none = np.zeros(3, np.int64)
     if not boundary_faces(mesh, volume, margin_voxels).any():
         return Growth(None, none, none, False)
-    faces = boundary_faces(split_components(mesh, float(volume.voxel_size)).object_mesh, volume, margin_voxels)
+    candidate = mesh if hand is None else away_from(mesh, hand, HAND_REGION_MARGIN)
+    faces = boundary_faces(split_components(candidate, float(volume.voxel_size)).object_mesh, volume, margin_voxels)
     if not faces.any():
         return Growth(None, none, none, False)
     below, above = growth_step(volume, faces, max_side)
