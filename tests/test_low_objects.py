@@ -26,22 +26,12 @@ from nbvjax.robots import (
     BH_D3,
     BH_PROXIMAL_MAX,
     HAND_FINGER_JOINTS,
+    HAND_LINKS,
     wam_bhand_urdf_path,
     wam_default_configuration,
 )
 from nbvjax.volume import Volume
 
-HAND_LINKS = (
-    "bhand_palm",
-    "bhand_f1_link1",
-    "bhand_f2_link1",
-    "bhand_f1_link2",
-    "bhand_f1_link3",
-    "bhand_f2_link2",
-    "bhand_f2_link3",
-    "bhand_f3_link2",
-    "bhand_f3_link3",
-)
 FINGERS = {1: ("bhand_f1_link2", "bhand_f1_link3"), 2: ("bhand_f2_link2", "bhand_f2_link3")}
 FINGERS[3] = ("bhand_f3_link2", "bhand_f3_link3")
 # The closure's resolution: 48 scan steps over the proximal range, 12 bisections; a point of a finger at most

@@ -111,23 +111,7 @@ def test_a_stray_near_a_face_does_not_grow_the_volume_and_a_full_volume_is_clipp
     mesh, volume = fused_box(0.16)  # the box fits
     assert follow_object(volume, mesh, 0.6).volume is None
     # a separate observed blob (a robot link, say) at the +x face is not the object
-    blob = Volume.create(volume.lower, volume.upper, volume.voxel_size)
-    x = np.asarray(volume.centers())
-    inside = (np.abs(x[..., 0] - 0.075) < 0.006) & (np.abs(x[..., 1]) < 0.006) & (np.abs(x[..., 2] - 0.05) < 0.006)
-    sdf = np.asarray(volume.sdf).copy()
-    weight = np.asarray(volume.weight).copy()
-    sdf[inside], weight[inside] = -0.001, 1e6
-    ring = (np.abs(x[..., 0] - 0.075) < 0.014) & (np.abs(x[..., 1]) < 0.014) & (np.abs(x[..., 2] - 0.05) < 0.014)
-    shell = ring & ~inside
-    sdf[shell], weight[shell] = 0.004, 1e6
-    stray = Volume(
-        lower=blob.lower,
-        sdf=jnp.asarray(sdf),
-        weight=jnp.asarray(weight),
-        empty=volume.empty,
-        voxel_size=volume.voxel_size,
-        truncation=volume.truncation,
-    )
+    stray = with_observed_block(volume, (0.069, -0.006, 0.044), (0.081, 0.006, 0.056))
     stray_mesh = extract_mesh(stray)
     assert boundary_faces(stray_mesh, stray)[1, 0]  # the blob reaches the +x face
     growth = follow_object(stray, stray_mesh, 0.6)
@@ -168,16 +152,15 @@ def test_a_scan_whose_first_volume_misses_the_top_grows_it_and_models_the_whole_
     assert not state.volume_growth and float(np.max(mesh.vertices[:, 2])) < 0.6 * top + voxel
 
 
-def with_observed_bar(volume: Volume, x0: float, x1: float, y: float, z: float, half: float = 0.006) -> Volume:
-    """``volume`` with an observed square bar (cross-section 2 ``half``) from x0 to x1 at (y, z): a core
-    behind its surface and a shell in front (as a robot link fused where no occluder covered it)."""
+def with_observed_block(volume: Volume, lower, upper, shell: float = 0.008) -> Volume:
+    """``volume`` with an observed axis-aligned block from ``lower`` to ``upper`` (m): a core behind its surface
+    and a ``shell`` (m) in front, as a robot link fused where no occluder covered it."""
     x = np.asarray(volume.centers())
-    along = (x[..., 0] >= x0) & (x[..., 0] <= x1)
-    off = np.maximum(np.abs(x[..., 1] - y), np.abs(x[..., 2] - z))
-    core, shell = along & (off < half), along & (off >= half) & (off < half + 0.008)
+    outside = np.max(np.maximum(np.asarray(lower) - x, x - np.asarray(upper)), axis=-1)  # < 0 inside the block
+    core, front = outside < 0, (outside >= 0) & (outside < shell)
     sdf, weight = np.asarray(volume.sdf).copy(), np.asarray(volume.weight).copy()
     sdf[core], weight[core] = -0.001, 1e6
-    sdf[shell], weight[shell] = 0.004, 1e6
+    sdf[front], weight[front] = 0.004, 1e6
     return Volume(
         lower=volume.lower,
         sdf=jnp.asarray(sdf),
@@ -192,7 +175,7 @@ def test_robot_surface_joined_to_the_object_through_the_hand_does_not_grow_the_v
     from nbvjax.geometry import Capsules, Occluder
 
     volume = fuse_into(Volume.create((-0.08, -0.08, -0.03), (0.16, 0.08, 0.16), 0.004))
-    volume = with_observed_bar(volume, 0.03, 0.17, 0.0, 0.05)  # from the box's +x side through the +x face
+    volume = with_observed_block(volume, (0.03, -0.006, 0.044), (0.17, 0.006, 0.056))  # box's +x side out of +x
     mesh = extract_mesh(volume)
     alone = follow_object(volume, mesh, max_side=0.6)
     assert alone.volume is not None and alone.above[0] > 0  # joined to the box, the bar grows the volume
