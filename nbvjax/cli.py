@@ -27,7 +27,10 @@ def _figure(value: float, spec: str, unit: str = "") -> str:
     return f"{value:{spec}}{unit}" if math.isfinite(value) else "none"
 
 
-CLIPPED_MESSAGE = "the object reaches the volume's faces: its model is cut off there (the volume does not grow yet)"
+CLIPPED_MESSAGE = (
+    "the object reaches the volume's faces and the volume could not grow further (ScanConfig.max_volume_side): "
+    "its model is cut off there"
+)
 
 
 def _summary_table(result) -> str:
@@ -45,16 +48,7 @@ def _summary_table(result) -> str:
         ("stopped", s.stop_reason),
         *empty,
         *([("clipped", CLIPPED_MESSAGE)] if s.clipped else []),
-        ("coverage", f"{100 * m['coverage']:.2f} %"),
-        ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
-        ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"),
-        ("Chamfer", _figure(m["chamfer_mm"], ".2f", " mm")),
-        ("mean entropy", _figure(m["mean_entropy"], ".3f", " nats")),
-        (
-            "truth visible",
-            f"{100 * m['truth_visible']:.2f} % of its area"
-            + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored"),
-        ),
+        *_truth_rows(m),
         ("realism", "ideal" if s.config.realism.is_ideal else "realistic"),
         ("tracking", "on" if s.config.tracking else "off"),
         *_tracking_rows(m),
@@ -65,6 +59,24 @@ def _summary_table(result) -> str:
     if result.out is not None:
         lines.append(f"{'run directory':<{width}}  {result.out}")
     return "\n".join(lines)
+
+
+def _truth_rows(m: dict) -> list[tuple[str, str]]:
+    """The rows measured against the ground truth (none for a replayed or real scan: no truth there)."""
+    if m.get("coverage") is None:
+        return [("metrics", "none: no ground truth (a replayed or real rig)")]
+    return [
+        ("coverage", f"{100 * m['coverage']:.2f} %"),
+        ("F-score @ 2 mm", f"{m['fscore_2mm']:.3f}"),
+        ("F-score @ 5 mm", f"{m['fscore_5mm']:.3f}"),
+        ("Chamfer", _figure(m["chamfer_mm"], ".2f", " mm")),
+        ("mean entropy", _figure(m["mean_entropy"], ".3f", " nats")),
+        (
+            "truth visible",
+            f"{100 * m['truth_visible']:.2f} % of its area"
+            + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored"),
+        ),
+    ]
 
 
 def _tracking_rows(m: dict) -> list[tuple[str, str]]:
@@ -107,10 +119,15 @@ def scan_config(args):
 def _scan(args) -> int:
     from nbvjax.scan import GAINS, ScanError, run_scan
 
+    if args.replay is not None:
+        return _replay(args)
+    if args.record is not None and args.resume:
+        print("nbvjax scan: --record starts a new scan; it cannot --resume one", file=sys.stderr)
+        return 2
     if args.gain not in GAINS:
         print(f"nbvjax scan: --gain must be one of {', '.join(GAINS)}, got {args.gain!r}", file=sys.stderr)
         return 2
-    from nbvjax.scan.world import object_name
+    from nbvjax.sim.world import object_name
 
     obj = args.object or "box"
     name = args.name or object_name(obj)
@@ -123,7 +140,14 @@ def _scan(args) -> int:
     enable_compilation_cache()
     try:
         result = run_scan(
-            obj, config, out=out, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet, name=args.name
+            obj,
+            config,
+            out=out,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+            name=args.name,
+            record=args.record,
         )
     except ScanError as e:
         print(f"nbvjax scan: the scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
@@ -136,6 +160,30 @@ def _scan(args) -> int:
         from nbvjax.viewer import cli_view
 
         return cli_view(out, port=args.port)
+    return 0
+
+
+def _replay(args) -> int:
+    """``nbvjax scan --replay DIR``: play a recorded scan back with its recorded settings."""
+    from nbvjax.scan import ScanError
+    from nbvjax.scan.run import replay_scan
+
+    if args.object is not None or args.record is not None or args.resume:
+        print(
+            "nbvjax scan: --replay plays a recorded scan back: not with --object, --record or --resume", file=sys.stderr
+        )
+        return 2
+    out = Path(args.out) if args.out else Path(args.replay) / "replayed"
+    enable_compilation_cache()
+    try:
+        result = replay_scan(args.replay, out=out, overwrite=args.overwrite, progress=not args.quiet)
+    except ScanError as e:
+        print(f"nbvjax scan: the replayed scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
+        return 1
+    except ValueError as e:
+        print(f"nbvjax scan: {e}", file=sys.stderr)
+        return 2
+    print(_summary_table(result))
     return 0
 
 
@@ -407,6 +455,20 @@ def build_parser() -> argparse.ArgumentParser:
         dest="tracking",
         action="store_false",
         help="fuse every frame at its kinematic pose (the default for now)",
+    )
+    scan.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        help="record what the rig saw and did into the new directory DIR (depth PNGs in mm, joints, poses, "
+        "grasp outcomes: nbvjax.rig.RecordingRig), for --replay",
+    )
+    scan.add_argument(
+        "--replay",
+        default=None,
+        metavar="DIR",
+        help="play back the scan recorded in DIR (nbvjax.rig.ReplayRig) with its recorded settings: the same "
+        "model, bit for bit, without ground truth (default --out DIR/replayed)",
     )
     scan.add_argument("--view", action="store_true", help="open the result in the browser viewer afterwards")
     scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")

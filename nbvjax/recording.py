@@ -209,19 +209,25 @@ class RecordingWriter:
     def close(self) -> Path:
         """Write ``index.json`` (atomically: a temporary file renamed); returns the directory."""
         if not self.closed:
-            tmp = self.out / (INDEX + ".tmp")
-            doc = dict(
-                format=FORMAT,
-                version=VERSION,
-                intrinsics=self._intrinsics,
-                depth_scale=self.depth_scale,
-                joint_names=list(self.joint_names),
-                frames=self._frames,
-            )
-            tmp.write_text(json.dumps(doc, indent=1))
-            os.replace(tmp, self.out / INDEX)
+            self.flush()
             self.closed = True
         return self.out
+
+    def flush(self) -> None:
+        """Write ``index.json`` with the frames so far (atomically), and go on appending: a recording cut
+        short keeps every frame it listed."""
+        require(not self.closed, f"the recording {str(self.out)!r} is closed")
+        tmp = self.out / (INDEX + ".tmp")
+        doc = dict(
+            format=FORMAT,
+            version=VERSION,
+            intrinsics=self._intrinsics,
+            depth_scale=self.depth_scale,
+            joint_names=list(self.joint_names),
+            frames=self._frames,
+        )
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, self.out / INDEX)
 
     def __enter__(self) -> RecordingWriter:
         return self

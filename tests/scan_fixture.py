@@ -1,5 +1,6 @@
 """The short end-to-end scan the default test suite runs once: the built-in pill bottle at small settings
-(2 grasps, 4 views), written to a run directory. ``tests/test_viewer.py`` screenshots its run directory.
+(2 grasps, 4 views), written to a run directory, its rig recorded beside it (``recording``, which
+``tests/test_rig_replay.py`` plays back). ``tests/test_viewer.py`` screenshots its run directory.
 (nbvjax.scan is imported when the scan runs, not when the test session starts.)"""
 
 from __future__ import annotations
@@ -23,10 +24,11 @@ _DONE: dict = {}
 
 
 def small_scan(tmp_path_factory):
-    """The ``ScanResult`` of ``run_scan(OBJECT, ScanConfig(**SMALL_SETTINGS), out=...)``, run once per session."""
+    """The ``ScanResult`` of ``run_scan(OBJECT, ScanConfig(**SMALL_SETTINGS), out=..., record=...)``, run once
+    per session: the run directory is ``result.out``, the recording ``result.out.parent / "recording"``."""
     from nbvjax.scan import ScanConfig, run_scan
 
     if "result" not in _DONE:
-        out = tmp_path_factory.mktemp("scan") / "run"
-        _DONE["result"] = run_scan(OBJECT, ScanConfig(**SMALL_SETTINGS), out=out)
+        root = tmp_path_factory.mktemp("scan")
+        _DONE["result"] = run_scan(OBJECT, ScanConfig(**SMALL_SETTINGS), out=root / "run", record=root / "recording")
     return _DONE["result"]

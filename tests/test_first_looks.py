@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from nbvjax.scan.looks import LOOK_HEIGHT, first_look
-from nbvjax.scan.world import SimWorld
+from nbvjax.sim.world import SimRig
 
 
 @pytest.fixture(scope="module")
 def world():
-    return SimWorld("bottle", object_xy=(0.66, 0.1), object_yaw=0.0)  # 22 cm tall, 6 cm off the prior
+    return SimRig("bottle", object_xy=(0.66, 0.1), object_yaw=0.0)  # 22 cm tall, 6 cm off the prior
 
 
 def true_box(world):
@@ -29,7 +29,8 @@ def test_the_first_look_aims_at_the_prior_and_finds_the_object_off_it(world):
 
     def look(target):
         aims.append(np.asarray(target, np.float64))
-        return world.look_at(target, np.random.default_rng(0), True)
+        seen = world.look_at(target)
+        return seen.depth, seen.T_world_cam
 
     prior = (0.6, 0.15)
     seen = first_look(look, world.sensor, prior, world.table.top_z, seed=0)
@@ -44,7 +45,8 @@ def test_the_first_look_aims_at_the_prior_and_finds_the_object_off_it(world):
 
 def test_a_first_look_at_an_empty_table_is_a_clear_error(world):
     def look(target):
-        return world.look_at(target, np.random.default_rng(0), False)
+        seen = world.look_at(target)
+        return seen.depth, seen.T_world_cam
 
     with pytest.raises(ValueError, match="no object points above the table|cluster"):
         first_look(look, world.sensor, (0.4, 0.45), world.table.top_z, seed=0)  # 0.44 m from the object
@@ -54,7 +56,8 @@ def test_near_keeps_what_lies_within_the_radius_of_the_aim(world):
     from nbvjax.grasps.perception import backproject
     from nbvjax.scan.looks import near
 
-    depth, T_world_cam = world.look_at([0.66, 0.1, 0.1], np.random.default_rng(0), False)
+    seen = world.look_at([0.66, 0.1, 0.1])
+    depth, T_world_cam = seen.depth, seen.T_world_cam
     kept = near(depth, T_world_cam, world.sensor, (0.66, 0.1), radius=0.2)
     assert np.all((kept == depth) | (kept == 0)) and 0 < np.count_nonzero(kept) < np.count_nonzero(depth)
     inside = backproject(kept, T_world_cam, world.sensor)

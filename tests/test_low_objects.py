@@ -246,24 +246,31 @@ def test_pinch_grasps_on_a_low_box_volume(wam):
 
 @pytest.mark.slow
 def test_initial_grasp_pinches_a_rendered_low_box(wam):
+    """Planned on the seen points alone, executed by the simulated rig's guarded approach on the true box:
+    the fingertips pinch its sides, nothing of the hand or arm below the table."""
     import trimesh
 
-    from nbvjax.scan.world import SimWorld
+    from nbvjax.rig import GraspRequest
+    from nbvjax.scan.loop import APPROACH_OVERTRAVEL, APPROACH_STANDOFF, MAX_BACKOFF
+    from nbvjax.sim.world import SimRig
 
     extents = (0.11, 0.08, 0.02)
-    world = SimWorld(trimesh.creation.box(extents), object_xy=(0.6, 0.15), object_yaw=0.3)
-    depth, T_world_cam = world.look_at_object(np.random.default_rng(0), False)
-    g = grasps.initial_grasp(
-        depth, T_world_cam, world.sensor, world.robot, world.q_home, sdf=world.contact_sdf(), seed=0
-    )
+    world = SimRig(trimesh.creation.box(extents), object_xy=(0.6, 0.15), object_yaw=0.3, noise=False)
+    look = world.look_at_object()
+    g = grasps.initial_grasp(look.depth, look.T_world_cam, world.sensor, world.robot, world.q_home, seed=0)
     assert g.valid and g.mode == "pinch" and g.q_arm is not None
+    request = GraspRequest(
+        np.asarray(g.q_arm), float(g.hand_q[0]), APPROACH_STANDOFF, APPROACH_OVERTRAVEL, MAX_BACKOFF, g.mode
+    )
+    result = world.grasp(request)
+    assert result.holds
     half = 0.5 * np.asarray(extents)
     T_box = np.asarray(world.T_world_obj_rest, np.float64)  # the box mesh is centred on its frame
-    check_side_contacts(wam, g.T_world_hand, g.hand_q, half, T_box)
-    check_sweep_above_table(wam, g.T_world_hand, g.hand_q)
-    # the arm's IK reaches the grasp, and no link of the robot's hand or arm is below the table there
-    Tq = np.asarray(forward_kinematics(wam, jnp.asarray(g.q_arm, jnp.float32)), np.float64)
-    np.testing.assert_allclose(Tq[wam.link_index("bhand_grasp")][:3, 3], g.T_world_hand[:3, 3], atol=2e-3)
+    check_side_contacts(wam, result.T_world_hand, result.hand_q, half, T_box)
+    check_sweep_above_table(wam, result.T_world_hand, result.hand_q)
+    # the joints where the hand stopped reach it, and no link of the hand or arm is below the table there
+    Tq = np.asarray(forward_kinematics(wam, jnp.asarray(result.q_arm, jnp.float32)), np.float64)
+    np.testing.assert_allclose(Tq[wam.link_index("bhand_grasp")][:3, 3], result.T_world_hand[:3, 3], atol=2e-3)
     for k, li in enumerate(wam.capsule_link):
         if wam.link_names[li].startswith(("bhand", "wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7")):
             s = Tq[li, :3, :3] @ np.asarray(wam.capsule_start[k]) + Tq[li, :3, 3]

@@ -6,7 +6,7 @@ import pytest
 
 from nbvjax.scan import run_scan
 from nbvjax.scan.run import RunDirectoryExists, prepare_run_directory
-from nbvjax.scan.world import object_name
+from nbvjax.sim.world import object_name
 
 
 @pytest.mark.parametrize(

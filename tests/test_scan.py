@@ -96,7 +96,7 @@ def test_scan_runs_the_whole_loop_and_writes_the_run_directory(uninterrupted):
     scanner = Scanner(OBJECT, SMALL)
     for view in st.views:
         grasp = st.grasps[view.grasp]
-        rig_state = scanner.rig.state(view.q)
+        rig_state = scanner.rig.bodies.state(view.q)
         T_world_obj = rig_state.T_world_hand @ grasp.T_hand_obj
         np.testing.assert_allclose(np.linalg.inv(T_world_obj) @ rig_state.T_world_cam, view.T_obj_cam, atol=5e-3)
 
@@ -117,7 +117,7 @@ def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, 
     out = tmp_path / "resumed"
     write_checkpoint(out, state, scanner.robot.joint_names, mesh=scanner.last_mesh)
     reloaded = load_state(out / "state")
-    assert reloaded.rng_state == state.rng_state and reloaded.q == state.q
+    assert reloaded.sim_state == state.sim_state and reloaded.q == state.q
     assert reloaded.views == state.views and reloaded.grasps == state.grasps
     np.testing.assert_array_equal(np.asarray(reloaded.fused().sdf), np.asarray(state.fused().sdf))
     resumed = run_scan(OBJECT, SMALL, out=out, resume=True)

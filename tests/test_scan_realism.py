@@ -11,8 +11,8 @@ import pytest
 
 from nbvjax.cli import build_parser, scan_config
 from nbvjax.scan import ScanConfig
-from nbvjax.scan.truth import FrameTruthLog, rotation_angle_deg
 from nbvjax.sim.realism import Realism
+from nbvjax.sim.truth import FrameTruthLog, rotation_angle_deg
 
 
 def _pose(rotvec, translation) -> np.ndarray:
@@ -130,69 +130,79 @@ def test_cli_realism_and_tracking_flags():
 
 @pytest.fixture(scope="module")
 def worlds():
-    from nbvjax.scan.world import SimWorld
+    from nbvjax.sim.world import SimRig
 
     kw = dict(object_xy=(0.6, 0.15), object_yaw=0.0)
-    return SimWorld("pill_bottle", **kw), SimWorld("pill_bottle", realism=Realism.realistic(), seed=3, **kw)
+    return SimRig("pill_bottle", **kw), SimRig("pill_bottle", realism=Realism.realistic(), seed=3, **kw)
 
 
-def _lifted_grasp(world):
-    """A hand pose above the object on the table and joints that reach it (the scan's own planner)."""
+def _grasped(world):
+    """Plan the initial grasp on a look at the object (the scan's own planner, on the seen points) and have
+    the rig execute it with a guarded approach; returns the plan and the rig's result."""
+    from nbvjax.rig import GraspRequest
+    from nbvjax.scan.loop import APPROACH_OVERTRAVEL, APPROACH_STANDOFF, MAX_BACKOFF
     from nbvjax.scan.planning import ScanPlanner
 
-    planner = ScanPlanner(ScanConfig(seed=0), world.sensor, world.robot, table_z=world.table.top_z)
-    depth, T_world_cam = world.look_at_object(np.random.default_rng(0), False)
-    grasp = planner.initial_grasp(depth, T_world_cam, world.q_home, world.contact_sdf(), {})
-    assert grasp.valid
-    return grasp
+    planner = ScanPlanner(ScanConfig(seed=0), world.sensor, world.robot, table_z=world.table_z)
+    look = world.look_at_object()
+    plan = planner.initial_grasps(look.depth, look.T_world_cam, world.q_home, {})[0]
+    assert plan.valid
+    request = GraspRequest(
+        np.asarray(plan.q_arm), float(plan.hand_q[0]), APPROACH_STANDOFF, APPROACH_OVERTRAVEL, MAX_BACKOFF, plan.mode
+    )
+    result = world.grasp(request)
+    assert result.holds
+    return plan, result
 
 
 @pytest.mark.slow
 def test_ideal_world_captures_bit_for_bit_what_the_plain_simulator_renders(worlds):
+    from nbvjax.scan.model import believed_object_poses
     from nbvjax.sim.trajectory import capture_trajectory
 
     ideal, _ = worlds
-    ideal.restore(ideal.initial_state)
-    grasp = _lifted_grasp(ideal)
-    ideal.take_initial_grasp(grasp.T_world_hand)
-    T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ ideal.rest_pose_estimate()
-    np.testing.assert_array_equal(ideal.T_hand_obj, T_hand_obj)  # the object where it was planned
-    q0 = ideal.with_home_camera(grasp.q_arm)
+    ideal.restore(None)
+    plan, result = _grasped(ideal)
+    # The guarded approach stopped along the planned approach, where the hand truly is; the object is held
+    # where that leaves it (the ideal rig: exactly where the robot believes).
+    T_hand_obj = np.linalg.inv(result.T_world_hand) @ ideal.T_world_obj_rest
+    np.testing.assert_allclose(ideal.T_hand_obj, T_hand_obj, atol=1e-12)
+    D = np.linalg.inv(plan.T_world_hand) @ result.T_world_hand
+    assert np.linalg.norm(D[:2, 3]) < 2e-3 and abs(D[2, 3]) < 0.08, D  # along the approach (IK's 1 mm aside)
+    q0 = np.asarray(result.q_arm, np.float64)
+    q0[[ideal.robot.joint_index("ptu_pan"), ideal.robot.joint_index("ptu_tilt")]] = ideal.q_home[ideal.ptu_index]
     q1 = q0.copy()
     q1[:7] += 0.2
-    cap = ideal.move_held_object(q0, q1, T_hand_obj, rate_hz=2.0, noise=True, rng=np.random.default_rng(5))
+    rng = np.random.default_rng()
+    rng.bit_generator.state = ideal.rng.bit_generator.state
+    frames = ideal.observe(q0, q1, 2.0)
     old = capture_trajectory(
-        ideal.rig,
-        ideal.body,
-        q0,
-        q1,
-        T_hand_obj=T_hand_obj,
-        sensor=ideal.sensor,
-        rate_hz=2.0,
-        rng=np.random.default_rng(5),
+        ideal.bodies, ideal.body, q0, q1, T_hand_obj=T_hand_obj, sensor=ideal.sensor, rate_hz=2.0, rng=rng
     )
-    np.testing.assert_array_equal(cap.depths, old.depths)
-    np.testing.assert_array_equal(cap.T_obj_cams, old.T_obj_cams)
-    np.testing.assert_array_equal(cap.q, old.q)
-    ideal.put_down(q0)
+    np.testing.assert_array_equal(frames.depths, old.depths)
+    np.testing.assert_array_equal(frames.q, old.q)
+    np.testing.assert_allclose(believed_object_poses(frames, T_hand_obj), old.T_obj_cams, atol=1e-5)
+    ideal.place(q0)
     np.testing.assert_array_equal(ideal.T_world_obj_rest, ideal.initial_state["T_world_obj_rest"])
 
 
 @pytest.mark.slow
 def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
+    from nbvjax.scan.model import believed_object_poses
+
     _, real = worlds
-    real.restore(real.initial_state)
-    grasp = _lifted_grasp(real)
-    believed_rest = real.rest_pose_estimate()
-    T_hand_obj = np.linalg.inv(np.asarray(grasp.T_world_hand, np.float64)) @ believed_rest
-    real.take_initial_grasp(grasp.T_world_hand)
-    q0 = real.with_home_camera(grasp.q_arm)
+    real.restore(None)
+    _, result = _grasped(real)
+    T_hand_obj = np.linalg.inv(result.T_world_hand) @ real.T_world_obj_rest  # (what a perfect perception gives)
+    q0 = real.with_home_camera(result.q_arm)
     q1 = q0.copy()
     q1[:7] += 0.2
-    cap = real.move_held_object(q0, q1, T_hand_obj, rate_hz=2.0, noise=False, rng=np.random.default_rng(5))
-    # What the robot believes is centimetres off the truth (kinematic error, perception, slip)...
-    M = real.model_to_mesh((int(cap.frame_ids[0]), cap.T_obj_cams[0]))
-    errors = real.pose_errors(cap.frame_ids, cap.T_obj_cams, (int(cap.frame_ids[0]), cap.T_obj_cams[0]))
+    frames = real.observe(q0, q1, 2.0)
+    T_obj_cams = believed_object_poses(frames, T_hand_obj)
+    # What the robot believes is centimetres off the truth (kinematic error, slip)...
+    first = (int(frames.frame_ids[0]), T_obj_cams[0])
+    M = real.truth.model_to_mesh(first)
+    errors = real.truth.pose_errors(frames.frame_ids, T_obj_cams, first)
     assert errors.translation_mm[0] == pytest.approx(0.0, abs=1e-3)  # the first frame defines the model frame
     assert not np.allclose(M, np.eye(4), atol=1e-3)
     assert 0.3 < np.max(errors.translation_mm) < 60.0
@@ -200,15 +210,15 @@ def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
     from nbvjax.sim.trajectory import joint_path
 
     _, q_path = joint_path(real.robot, q0, q1, 2.0)
-    jitter = np.abs(cap.q[:, :7] - q_path[:, :7])
+    jitter = np.abs(frames.q[:, :7] - q_path[:, :7])
     sigma = real.realism.joint_reading_jitter_rad
     assert 0 < np.max(jitter) < 6 * sigma
-    z = cap.depths[cap.depths > 0].astype(np.float64)
+    z = frames.depths[frames.depths > 0].astype(np.float64)
     f, b = float(real.sensor.intrinsics.fx), float(real.sensor.baseline)
     steps = 8 * f * b / z
     np.testing.assert_allclose(steps, np.round(steps), atol=2e-3)
     before = real.T_world_obj_rest.copy()
-    real.put_down(q0)
+    real.place(q0)
     moved = np.linalg.norm(real.T_world_obj_rest[:2, 3] - before[:2, 3])
     assert 1e-4 < moved < 0.05  # back where it was taken, give or take slip and settling
     np.testing.assert_allclose(real.T_world_obj_rest[2, 3], before[2, 3])  # still standing on the table
@@ -230,7 +240,7 @@ def test_tracking_on_the_ideal_rig_keeps_the_exact_poses():
     rejected = sum(v.frames_rejected for v in state.views)
     unregistered = sum(v.frames_unregistered for v in state.views)
     assert rejected + unregistered <= len(ids) // 2, (rejected, unregistered, len(ids))
-    errors = scanner.world.pose_errors(ids, poses, state.first_fused_frame())
+    errors = scanner.truth.pose_errors(ids, poses, state.first_fused_frame())
     assert np.median(errors.translation_mm) < 2.0 and np.max(errors.translation_mm) < 6.0, errors.translation_mm
     assert np.median(errors.rotation_deg) < 0.5, errors.rotation_deg
 

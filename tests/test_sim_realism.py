@@ -24,7 +24,6 @@ from nbvjax.sim.realism import (
     apply_planar,
     joint_readings,
     sample_kinematic_error,
-    sample_rest_estimate_error,
     sample_settle,
     sample_slip,
     true_joints,
@@ -89,7 +88,7 @@ def test_ideal_is_identity_and_draws_nothing(rig):
     q = np.asarray(wam_default_configuration(rig.robot), np.float64)
     assert true_joints(err, q) is q
     assert joint_readings(ideal, q, rng, error=err) is q
-    for sample in (sample_slip, sample_settle, sample_rest_estimate_error):
+    for sample in (sample_slip, sample_settle):
         assert np.array_equal(sample(ideal, rng), np.eye(4))
     assert _state(rng) == before
 
@@ -266,7 +265,6 @@ def test_slip_statistics():
     "sample, t_name, yaw_name",
     [
         (sample_settle, "settle_translation_sigma_m", "settle_yaw_sigma_rad"),
-        (sample_rest_estimate_error, "rest_estimate_translation_sigma_m", "rest_estimate_yaw_sigma_rad"),
     ],
 )
 def test_planar_statistics(sample, t_name, yaw_name):
@@ -322,7 +320,7 @@ def test_json_round_trip():
         ("slip_rotation_sigma_rad", 2.0),  # degrees passed as radians
         ("slip_translation_sigma_m", 3.0),  # millimetres passed as metres
         ("settle_yaw_sigma_rad", True),
-        ("rest_estimate_translation_sigma_m", "0.003"),
+        ("settle_translation_sigma_m", "0.003"),
         ("disparity_step_px", 8.0),
         ("flying_pixel_fraction", 1.5),
         ("dropout_fraction", -0.1),

@@ -41,10 +41,10 @@ import trimesh
 from nbvjax.bench.objects import ycb_dir, ycb_mesh
 from nbvjax.metrics import evaluate
 from nbvjax.scan.model import initial_volume
-from nbvjax.scan.world import object_name
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim import Body, Realism, apply_depth_artifacts, bounding_radius, make_scene, object_body, render
 from nbvjax.sim.objects import PROCEDURAL, load_mesh, validate_mesh
+from nbvjax.sim.world import object_name
 from nbvjax.strategies import STRATEGIES
 from nbvjax.surface import extract_mesh
 from nbvjax.views import candidate_poses, fibonacci_lattice
@@ -218,7 +218,7 @@ class FreeCameraResult:
 def resolve_object(obj) -> tuple[str, trimesh.Trimesh]:
     """``(name, mesh)`` of a Trimesh (name ``"mesh"``), a procedural name (``nbvjax.sim.PROCEDURAL``), a
     YCB name (``nbvjax.bench.objects.ycb_mesh``) or a mesh file path (named as the scan names it,
-    ``nbvjax.scan.world.object_name``: ``.../003_cracker_box/nontextured.stl`` is ``003_cracker_box``).
+    ``nbvjax.sim.world.object_name``: ``.../003_cracker_box/nontextured.stl`` is ``003_cracker_box``).
     ValueError naming ``obj`` otherwise."""
     if isinstance(obj, trimesh.Trimesh):
         return "mesh", validate_mesh(obj, "obj")

@@ -25,7 +25,7 @@ from nbvjax.grasps.closing import close_fingers
 from nbvjax.grasps.evaluation import CandidateBatch
 from nbvjax.grasps.field import metric_distance, metric_field
 from nbvjax.grasps.hand import HAND_FRAME, N_TABLE
-from nbvjax.grasps.initial import initial_grasp
+from nbvjax.grasps.initial import initial_grasp, initial_grasps
 from nbvjax.grasps.pinch import LOW_OBJECT_HEIGHT, model_height
 from nbvjax.grasps.quality import epsilon_quality
 from nbvjax.grasps.results import Grasp, InitialGrasp
@@ -45,6 +45,7 @@ __all__ = [
     "close_fingers",
     "epsilon_quality",
     "initial_grasp",
+    "initial_grasps",
     "metric_distance",
     "metric_field",
     "model_height",

@@ -41,7 +41,7 @@ from nbvjax.kinematics.fk import check_q
 from nbvjax.robots import BH_SPREAD_MAX
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["initial_grasp"]
+__all__ = ["approach_and_close", "finger_contacts", "initial_grasp", "initial_grasps", "pinch_from_above"]
 
 _BACKOFF_STEP = 0.005  # m
 
@@ -70,7 +70,13 @@ class _Placed:
     a: np.ndarray
 
 
-def initial_grasp(
+def initial_grasp(depth, T_world_cam, sensor: DepthSensor, robot: Robot, q_rest, **options) -> InitialGrasp:
+    """The paper's initial grasp (Sec. V) from one depth image of the object standing on the table (the
+    procedure: this module's docstring): the best of :func:`initial_grasps` (same arguments)."""
+    return initial_grasps(depth, T_world_cam, sensor, robot, q_rest, **options)[0]
+
+
+def initial_grasps(
     depth,
     T_world_cam,
     sensor: DepthSensor,
@@ -91,9 +97,11 @@ def initial_grasp(
     ik: bool = True,
     ik_seeds: int = IK_SEEDS,
     ik_batch: int = IK_BATCH,
-) -> InitialGrasp:
-    """The paper's initial grasp (Sec. V) from one depth image of the object standing on the table (the
-    procedure: this module's docstring).
+) -> list[InitialGrasp]:
+    """Every placement of the paper's initial grasp (Sec. V) from one depth image of the object standing on
+    the table (the procedure: this module's docstring), best first: the valid ones, then the narrowest grip,
+    then the least motion (where no ordinary grasp is valid, the valid pinches go first). A rig executing
+    the plans tries them in this order; :func:`initial_grasp` is the first.
 
     Args:
         depth: (H, W) z-depth (m) of ``sensor``'s image; 0 or NaN where invalid.
@@ -103,7 +111,7 @@ def initial_grasp(
         table_z: table height (m) if known; else a RANSAC plane fit (near-horizontal planes only, the most inliers
             within ``table_tolerance`` (``ransac_iterations`` triples, seeded by ``seed``), refined by least squares).
         sdf: callable world points (N, 3) -> signed distance (N,) m (positive outside) the hand closes
-            against (the simulator passes the true object's); None: the distance to the nearest object
+            against (a true object's, in tests); None: the distance to the nearest object
             point minus ``proxy_radius`` (unsigned: the unseen back of the object is not there).
         spread: hand spread (rad); 0 puts F1/F2 side by side opposing F3.
         max_height, cluster_radius: object points lie between ``table_tolerance`` and ``max_height`` above the plane,
@@ -116,14 +124,14 @@ def initial_grasp(
         ik: solve the arm's IK (``ik_seeds`` seeds, targets padded to ``ik_batch`` so the compiled solver
             is shared with ``candidate_grasps``); False skips it (``q_arm`` None, validity ignores IK).
 
-    Returns an :class:`InitialGrasp` (world frame). Raises ValueError naming the argument for an empty
+    Returns a list of :class:`InitialGrasp` (world frame). Raises ValueError naming the argument for an empty
     depth image, no table plane, no points above the table, a non-rigid pose or a bad configuration.
     """
     depth, T_wc, q_rest = _check_inputs(depth, T_world_cam, sensor, robot, q_rest, table_z, spread, sdf)
     segmentation = SegmentationOptions(table_tolerance, max_height, cluster_radius, ransac_iterations)
     obj, obj_sdf = _seen_object(depth, T_wc, sensor, table_z, segmentation, seed, sdf, proxy_radius)
     axes = _grasp_axes(obj, horizontal_threshold)
-    return _grasp_along_axes(robot, q_rest, obj, axes, obj_sdf, spread, max_backoff, ik, ik_seeds, ik_batch, seed)
+    return _grasps_along_axes(robot, q_rest, obj, axes, obj_sdf, spread, max_backoff, ik, ik_seeds, ik_batch, seed)
 
 
 def _check_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spread, sdf):
@@ -153,54 +161,67 @@ def _seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: Segmen
     return obj, (proxy_sdf(obj.points, proxy_radius) if sdf is None else sdf)
 
 
-def _grasp_along_axes(
+def _grasps_along_axes(
     robot, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff, ik: bool, ik_seeds, ik_batch, seed
-) -> InitialGrasp:
+) -> list[InitialGrasp]:
     """The hand placed along every approach with both rolls, the arm solved for each (unless ``ik`` is
-    False) and the best placement chosen (:func:`_choose`)."""
+    False), best first (:func:`_ranked`); where none is valid, the valid pinches go before them."""
     model = hand_model(robot)
     placed = _place_hands(robot, model, q_rest, obj, axes, obj_sdf, spread, max_backoff)
     q, ik_ok = _arm_configurations(robot, q_rest, placed, axes.table_at, ik, ik_seeds, ik_batch, seed)
-    best = _choose(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
-    if best.valid:
-        return best
+    ranked = _ranked(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
+    if ranked[0].valid:
+        return ranked
     # No ordinary grasp: the object may be lower than the fingers are long (nbvjax.grasps.pinch).
     pinches = _place_pinches(robot, model, q_rest, obj, axes, obj_sdf)
     if not pinches:
-        return best
+        return ranked
     q, ik_ok = _arm_configurations(robot, q_rest, pinches, axes.table_at, ik, ik_seeds, ik_batch, seed)
-    pinch = _choose(model, obj, replace(axes, mode="pinch"), pinches, q, ik_ok, q_rest, obj_sdf, ik)
-    return pinch if pinch.valid else best
+    pinched = _ranked(model, obj, replace(axes, mode="pinch"), pinches, q, ik_ok, q_rest, obj_sdf, ik)
+    return [g for g in pinched if g.valid] + ranked + [g for g in pinched if not g.valid]
 
 
 def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf) -> list[_Placed]:
     """The fingertip pinches (:mod:`nbvjax.grasps.pinch`) from straight above, closing across the short and
-    along the long side of the footprint, F3 on either side: the open hand slides down until it touches the
-    object or the table, the palm rises to the lowest pinch, and the fingers close against the object and
-    the table (a pinch whose closed hand is not clear of the table is marked not ok)."""
-    n_tab, d_tab = obj.normal, obj.offset
+    along the long side of the footprint, F3 on either side (:func:`pinch_from_above` each)."""
+    s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
+    long, short = footprint_axes(obj.points, obj.normal)
+    placed = []
+    for R in pinch_frames(long, short, obj.normal):
+        p = pinch_from_above(robot, model, q_rest, R, axes.centre, s_max, obj_sdf, obj.normal, obj.offset)
+        if p is not None:
+            placed.append(p)
+    return placed
+
+
+def pinch_from_above(
+    robot, model: HandModel, q_rest, R, centre, s_max: float, obj_sdf, table_normal, table_offset: float
+) -> _Placed | None:
+    """One fingertip pinch along the hand's z axis ``R[:, 2]`` through ``centre`` (world): the open hand
+    slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the table
+    plane ``table_normal . p = table_offset``, the palm rises to the lowest pinch, and the fingers close
+    against the object and the table. None where no height pinches; a pinch whose closed hand is not clear
+    of the table is marked not ok. The planner calls it on the seen points' proxy, the simulated rig on
+    the true object (the guarded approach)."""
+    n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
     table_fn = lambda p: np.asarray(p, np.float64).reshape(-1, 3) @ n_tab - d_tab
     env_fn = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))
     search = PinchSearch(env_fn, obj_sdf, table_fn, model)
     table, static = hand_tables(model, jnp.float32(PINCH_SPREAD))
     pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
     rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
-    s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
-    long, short = footprint_axes(obj.points, n_tab)
-    placed = []
-    for R in pinch_frames(long, short, n_tab):
-        a = R[:, 2]
-        Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, axes.centre, a))
-        s0, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, s_max, 128, 12)
-        s = lowest_pinch(search, R, axes.centre, a, float(s0))
-        if s is None:
-            continue
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, axes.centre - s * a
-        hq = close_fingers(robot, q_rest, T, env_fn, spread=PINCH_SPREAD)
-        clear = hand_clearance(search, T, hq) >= 0.5 * TABLE_CLEARANCE
-        placed.append(_Placed(T, hq, bool(ok) and clear, a))
-    return placed
+    R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
+    a = R[:, 2]
+    Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, centre, a))
+    s0, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, float(s_max), 128, 12)
+    s = lowest_pinch(search, R, centre, a, float(s0))
+    if s is None:
+        return None
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, centre - s * a
+    hq = close_fingers(robot, q_rest, T, env_fn, spread=PINCH_SPREAD)
+    clear = hand_clearance(search, T, hq) >= 0.5 * TABLE_CLEARANCE
+    return _Placed(T, hq, bool(ok) and clear, a)
 
 
 def _arm_configurations(robot, q_rest, placed, table_at: float, ik: bool, ik_seeds, ik_batch, seed):
@@ -256,77 +277,105 @@ def _side_approaches(pts: np.ndarray, centre: np.ndarray, axis: np.ndarray, n_ta
 
 
 def _place_hands(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff):
-    """Every approach with both rolls: slide the open hand in until it touches the object or the table,
-    then back off until the closed fingers clear the table (:func:`_back_off`)."""
-    n_tab, d_tab = obj.normal, obj.offset
-    table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab
-    env = host_field(lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p)))
+    """Every approach with both rolls (:func:`approach_and_close` each)."""
     s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
-    table, static = hand_tables(model, jnp.float32(spread))
-    pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
-    rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
-    centre = jnp.asarray(axes.centre, jnp.float32)
     placed = []
     for a, roll_sign in [(a, s) for a in axes.approaches for s in (1.0, -1.0)]:
         y = np.cross(a, axes.axis)
         y /= np.linalg.norm(y)
         yy = roll_sign * y
         R = np.stack([np.cross(yy, a), yy, a], axis=1)
-        Rj, aj = jnp.asarray(R, jnp.float32), jnp.asarray(a, jnp.float32)
-        s, ok = approach_until_contact(env, pts_open, rad, Rj, centre, aj, float(s_max), 128, 12)
-        T, hq = _back_off(robot, model, q_rest, R, axes, a, float(s), obj_sdf, spread, max_backoff)
-        placed.append(_Placed(T, hq, bool(ok), a))
+        placed.append(
+            approach_and_close(
+                robot, model, q_rest, R, axes.centre, s_max, obj_sdf, obj.normal, obj.offset, spread, max_backoff
+            )
+        )
     return placed
 
 
-def _back_off(robot, model: HandModel, q_rest, R, axes: _Axes, a, s: float, obj_sdf, spread, max_backoff):
+def approach_and_close(
+    robot,
+    model: HandModel,
+    q_rest,
+    R,
+    centre,
+    s_max: float,
+    obj_sdf,
+    table_normal,
+    table_offset: float,
+    spread,
+    max_backoff,
+) -> _Placed:
+    """The guarded approach along the hand's z axis ``R[:, 2]`` through ``centre`` (world): the open hand
+    slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the table
+    plane ``table_normal . p = table_offset``, then backs off until the closed fingers clear the table
+    (:func:`_back_off`); the fingers close against ``obj_sdf``. The planner calls it on the seen points'
+    proxy, the simulated rig on the true object."""
+    n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
+    table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab
+    env = host_field(lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p)))
+    table, static = hand_tables(model, jnp.float32(spread))
+    pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
+    rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
+    R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
+    a = R[:, 2]
+    Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, centre, a))
+    s, ok = approach_until_contact(env, pts_open, rad, Rj, cj, aj, float(s_max), 128, 12)
+    table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])
+    T, hq = _back_off(robot, model, q_rest, R, centre, table_at, a, float(s), obj_sdf, spread, max_backoff)
+    return _Placed(T, hq, bool(ok), a)
+
+
+def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s: float, obj_sdf, spread, max_backoff):
     """Back the palm off from ``s`` in 5 mm steps (up to ``max_backoff``) until the closed fingers clear
-    the table with two touching (a low object would otherwise have the fingertips closing into the
-    table); returns (T, hand_q) there, or at ``s`` when no step does."""
+    the table (at height ``table_at``) with two touching (a low object would otherwise have the fingertips
+    closing into the table); returns (T, hand_q) there, or at ``s`` when no step does."""
     first = None
     for extra in np.arange(0.0, max_backoff + 1e-9, _BACKOFF_STEP):
         T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, axes.centre - (s + extra) * a
+        T[:3, :3], T[:3, 3] = R, centre - (s + extra) * a
         hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread)
-        _, touch, z_low = _finger_contacts(model, T, hq, obj_sdf)
+        _, touch, z_low = finger_contacts(model, T, hq, obj_sdf)
         if first is None:
             first = (T, hq)
-        if touch.sum() >= 2 and z_low >= axes.table_at - 1e-3:
+        if touch.sum() >= 2 and z_low >= table_at - 1e-3:
             return T, hq
     assert first is not None  # the range holds 0.0
     return first
 
 
-def _choose(model: HandModel, obj: TabletopObject, axes: _Axes, placed, q, ik_ok, q_rest, obj_sdf, ik: bool):
-    """The valid placement first, then the narrowest grip (the object's extent across the closing
-    fingers, cm), then the least joint motion from ``q_rest``, as an :class:`InitialGrasp`."""
+def _ranked(model: HandModel, obj: TabletopObject, axes: _Axes, placed, q, ik_ok, q_rest, obj_sdf, ik: bool):
+    """Every placement as an :class:`InitialGrasp`, the valid ones first, then the narrowest grip (the
+    object's extent across the closing fingers, cm), then the least joint motion from ``q_rest``."""
     pts, centre, axis = obj.points, axes.centre, axes.axis
     infos = []
     for i, p in enumerate(placed):
-        contacts, touch, z_low = _finger_contacts(model, p.T, p.hand_q, obj_sdf)
+        contacts, touch, z_low = finger_contacts(model, p.T, p.hand_q, obj_sdf)
         valid = bool(p.ok and ik_ok[i] and touch.sum() >= 2 and z_low >= axes.table_at - 1e-3)
         width = float(np.ptp((pts - centre) @ p.T[:3, 1]))
         dist = float(np.max(np.abs(q[i] - q_rest)))
         infos.append((not valid, round(width, 2), dist, i, contacts))
     infos.sort(key=lambda t: t[:3])
-    invalid, _, _, i, contacts = infos[0]
-    best = placed[i]
-    return InitialGrasp(
-        best.T,
-        best.hand_q,
-        pts,
-        centre,
-        axis * np.sign(axis @ np.array([1.0, 1.0, 1.0]) + 1e-12),
-        best.a,
-        axes.mode,
-        axes.table_at,
-        contacts,
-        q[i] if (ik and ik_ok[i]) else None,
-        not invalid,
-    )
+    signed_axis = axis * np.sign(axis @ np.array([1.0, 1.0, 1.0]) + 1e-12)
+    return [
+        InitialGrasp(
+            placed[i].T,
+            placed[i].hand_q,
+            pts,
+            centre,
+            signed_axis,
+            placed[i].a,
+            axes.mode,
+            axes.table_at,
+            contacts,
+            q[i] if (ik and ik_ok[i]) else None,
+            not invalid,
+        )
+        for invalid, _, _, i, contacts in infos
+    ]
 
 
-def _finger_contacts(model: HandModel, T: np.ndarray, hand_q: np.ndarray, sdf, tol: float = 0.003):
+def finger_contacts(model: HandModel, T: np.ndarray, hand_q: np.ndarray, sdf, tol: float = 0.003):
     """Finger contact points (k, 3), which fingers touch (3,), and the hand's lowest point z - r (frame of T)."""
     table, static = hand_tables(model, jnp.float32(hand_q[0]))
     mp = np.asarray(interp_fingers(table, jnp.asarray(hand_q[1:], jnp.float32)), np.float64)

@@ -24,7 +24,7 @@ from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
 from nbvjax.scan.run import ScanResult, run_scan, write_checkpoint
 from nbvjax.scan.state import ScanError, ScanState
-from nbvjax.scan.world import SimWorld
+from nbvjax.sim.world import SimRig, SimWorld
 
 __all__ = [
     "FRAME_BATCH",
@@ -42,6 +42,7 @@ __all__ = [
     "ScanResult",
     "ScanState",
     "Scanner",
+    "SimRig",
     "SimWorld",
     "ViewCandidates",
     "ViewRecord",

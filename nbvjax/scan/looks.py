@@ -6,8 +6,9 @@ The first look aims the camera at that spot, ``LOOK_HEIGHT`` above the table top
 its seen centre, and the second look aims there, so that an object the first look framed badly (a tall one
 cut by the image border) is seen whole. Each look keeps only what lies within ``SEARCH_RADIUS`` (horizontally)
 of where it aimed (:func:`near`): the table around the object, not the room behind it. The initial grasp is
-planned on the second look (paper Sec. V), and the volume is sized from the object points of both. Nothing
-here reads the ground truth: the simulator (or a real rig) only renders the looks it is asked for.
+planned on the second look (paper Sec. V), and the volume is sized from the object points of both. The
+object frame the scan works in comes from the same points (:func:`object_frame`). Nothing here reads the
+ground truth: the simulator (or a real rig) only renders the looks it is asked for.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from nbvjax.camera import pixel_rays
 from nbvjax.grasps.perception import SegmentationOptions, object_points
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["LOOK_HEIGHT", "SEARCH_RADIUS", "TABLETOP", "FirstLook", "first_look", "near"]
+__all__ = ["LOOK_HEIGHT", "SEARCH_RADIUS", "TABLETOP", "FirstLook", "first_look", "near", "object_frame"]
 
 LOOK_HEIGHT = 0.1
 """m above the table top that the first look aims at, over the place the object was put: the middle of the
@@ -53,10 +54,10 @@ def near(depth: np.ndarray, T_world_cam: np.ndarray, sensor: DepthSensor, centre
 
 
 def first_look(look, sensor: DepthSensor, object_xy, table_z: float, seed: int) -> FirstLook:
-    """Aim ``look`` (a callable world target (3,) -> (depth, T_world_cam), e.g. ``SimWorld.look_at`` with its
-    noise stream bound) at ``object_xy`` (world m), ``LOOK_HEIGHT`` above the table top ``table_z`` (m), and
-    find the object in what it sees :func:`near` there (the table plane fitted by RANSAC seeded by ``seed``).
-    Raises ValueError when that look shows no table or no object on it."""
+    """Aim ``look`` (a callable world target (3,) -> (depth, T_world_cam), e.g. from a ``Rig.look_at``) at
+    ``object_xy`` (world m), ``LOOK_HEIGHT`` above the table top ``table_z`` (m), and find the object in
+    what it sees :func:`near` there (the table plane fitted by RANSAC seeded by ``seed``). Raises
+    ValueError when that look shows no table or no object on it."""
     target = np.array([float(object_xy[0]), float(object_xy[1]), float(table_z) + LOOK_HEIGHT])
     depth, T_world_cam = look(target)
     T_world_cam = np.asarray(T_world_cam, np.float64)
@@ -64,3 +65,26 @@ def first_look(look, sensor: DepthSensor, object_xy, table_z: float, seed: int) 
     seen = object_points(depth, T_world_cam, sensor, None, TABLETOP, np.random.default_rng(seed))
     lo, hi = seen.points.min(axis=0), seen.points.max(axis=0)
     return FirstLook(seen.points, 0.5 * (lo + hi))
+
+
+def object_frame(points, table_z: float) -> np.ndarray:
+    """The object frame the scan works in (T_world_obj, 4x4 float64), perceived from the object's seen
+    ``points`` (N, 3; world, m) on a table whose top is at world z = ``table_z`` (m): z up, the x axis along
+    the points' principal horizontal direction (turned to point away from the robot, the world origin, in
+    its half plane: deterministic), the origin on the table top below the centre of the points' bounding box
+    in those axes. Any rigid frame would do (the model lives in it, the metrics map it into the truth's by
+    the first fused frame's known error); this one aligns the volume with the object's sides. Raises
+    ValueError for fewer than 3 finite points."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) < 3:
+        raise ValueError(f"points must hold at least 3 finite object points, got {len(pts)}")
+    xy = pts[:, :2] - pts[:, :2].mean(axis=0)
+    _, V = np.linalg.eigh(np.cov(xy.T))
+    x = V[:, 1] if V[:, 1] @ pts[:, :2].mean(axis=0) >= 0 else -V[:, 1]
+    R = np.array([[x[0], -x[1], 0.0], [x[1], x[0], 0.0], [0.0, 0.0, 1.0]])
+    local = pts[:, :2] @ R[:2, :2]
+    centre = R[:2, :2] @ (0.5 * (local.min(axis=0) + local.max(axis=0)))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, (centre[0], centre[1], float(table_z))
+    return T

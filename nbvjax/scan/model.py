@@ -24,9 +24,9 @@ from nbvjax.components import split_components
 from nbvjax.gain import sphere_window
 from nbvjax.geometry import transform_occluder
 from nbvjax.geometry.manipulator import manipulator_occluder
+from nbvjax.rig.protocol import Frames
 from nbvjax.robots import ARM_LINKS, HAND_LINKS
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim.trajectory import Capture
 from nbvjax.surface import ConfidenceMesh
 from nbvjax.volume import BRICK, Volume, grow, integrate_frames
 
@@ -39,10 +39,11 @@ __all__ = [
     "Growth",
     "ModelFigures",
     "away_from",
+    "believed_object_poses",
     "boundary_faces",
     "box_window",
     "follow_object",
-    "fuse_capture",
+    "fuse_frames",
     "growth_step",
     "held_hand",
     "initial_volume",
@@ -124,13 +125,22 @@ def integrate_padded(
     return jax.block_until_ready(volume)
 
 
-def fuse_capture(volume: Volume, cap: Capture, sensor: DepthSensor, robot, thin_walls: bool) -> Volume:
-    """Fuse every frame of a move (``nbvjax.sim.trajectory.Capture``), each at the object pose the robot
-    believes (no tracking): its kinematic pose and camera (``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
-    T_obj_worlds = np.stack(
-        [T_oc @ np.linalg.inv(T_wc) for T_oc, T_wc in zip(np.asarray(cap.T_obj_cams, np.float64), cap.T_world_cams)]
+def believed_object_poses(frames: Frames, T_hand_obj) -> np.ndarray:
+    """T_obj_cam (N, 4, 4) float64 of a move's frames as the robot believes them without tracking: the
+    object held at ``T_hand_obj`` (4, 4; the object in the hand frame) by the hand at each frame's
+    kinematic pose, ``inv(T_world_hand @ T_hand_obj) @ T_world_cam``."""
+    T_world_objs = np.asarray(frames.T_world_hands, np.float64) @ np.asarray(T_hand_obj, np.float64)
+    return np.linalg.inv(T_world_objs) @ np.asarray(frames.T_world_cams, np.float64)
+
+
+def fuse_frames(volume: Volume, frames: Frames, T_obj_cams, sensor: DepthSensor, robot, thin_walls: bool) -> Volume:
+    """Fuse every frame of a move (``nbvjax.rig.Frames``) at the object poses ``T_obj_cams`` (N, 4, 4),
+    the robot occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
+    T_obj_cams = np.asarray(T_obj_cams, np.float64)
+    T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
+    return integrate_padded(
+        volume, frames.depths, T_obj_cams.astype(np.float32), sensor, robot, frames.q, T_obj_worlds, thin_walls
     )
-    return integrate_padded(volume, cap.depths, cap.T_obj_cams, sensor, robot, cap.q, T_obj_worlds, thin_walls)
 
 
 class ModelFigures(NamedTuple):

@@ -2,8 +2,8 @@
 scored with Alg. 1 (Sec. IV), and the IK that lifts a grasped object off the table.
 
 :class:`ScanPlanner` holds what every call shares (the settings, the sensor and robot models, the
-candidate directions, the table height) and reads the model, never the true object, with one exception
-kept from the simulated rig: the initial grasp closes its fingers on ``sdf``, the object as it is.
+candidate directions, the table height) and reads the model or, for the initial grasp, the seen points;
+never the true object (the rig executes the grasps).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from nbvjax.grasps import (
     Grasp,
     InitialGrasp,
     candidate_grasps,
-    initial_grasp,
+    initial_grasps,
     model_height,
     pinch_grasps,
     solve_arm,
@@ -102,10 +102,11 @@ class ScanPlanner:
             timings=timings,
         )
 
-    def initial_grasp(self, depth, T_world_cam, q_home, sdf, timings: dict) -> InitialGrasp:
-        """The paper's initial grasp (Sec. V) planned on one depth image of the object on the table."""
+    def initial_grasps(self, depth, T_world_cam, q_home, timings: dict) -> list[InitialGrasp]:
+        """The paper's initial grasp (Sec. V) planned on one depth image of the object on the table, on the
+        seen points alone (their proxy surface): every placement, best first, for the rig to try."""
         with Clock(timings)("grasping"):
-            return initial_grasp(depth, T_world_cam, self.sensor, self.robot, q_home, sdf=sdf, seed=self.config.seed)
+            return initial_grasps(depth, T_world_cam, self.sensor, self.robot, q_home, seed=self.config.seed)
 
     def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
         """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). A model lower

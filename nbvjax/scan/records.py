@@ -101,7 +101,7 @@ class ViewRecord(_Record):
     and estimated poses (``frame_poses``, T_obj_cam), where their hand occluders were placed
     (``frame_hand_poses``, T_obj_hand), and, when the views are evaluated, the median errors
     of those poses against the truth (``pose_error_mm`` at the object's centre, ``pose_error_deg``; see
-    ``nbvjax.scan.truth.PoseErrors``) and of the
+    ``nbvjax.sim.truth.PoseErrors``) and of the
     hand occluder's position (``hand_error_mm``)."""
 
     index: int

@@ -9,6 +9,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from nbvjax._checks import require
 from nbvjax.components import ModelComponents, split_components
@@ -20,7 +21,7 @@ from nbvjax.scan.loop import Scanner
 from nbvjax.scan.model import touches_boundary
 from nbvjax.scan.persist import load_state, save_state
 from nbvjax.scan.state import ScanError, ScanState
-from nbvjax.scan.world import object_name
+from nbvjax.sim.world import object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
 
 __all__ = ["RunDirectoryExists", "ScanResult", "prepare_run_directory", "run_scan", "write_checkpoint"]
@@ -130,7 +131,7 @@ class _Progress:
 
 
 def run_scan(
-    obj="box",
+    obj: Any = "box",
     config: ScanConfig = ScanConfig(),
     *,
     out=None,
@@ -139,15 +140,20 @@ def run_scan(
     progress: bool = False,
     scanner: Scanner | None = None,
     name: str | None = None,
+    record=None,
 ) -> ScanResult:
     """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
+
+    ``record``: a new directory where the rig's side of the scan is recorded as it runs
+    (``nbvjax.rig.RecordingRig``: depth PNGs in millimetres, joints, poses, grasp outcomes), for
+    :func:`replay_scan` to play back; not with ``resume`` or ``scanner``.
 
     With ``out`` the run directory (``nbvjax.rundir`` layout) is written after every step, so an
     interrupted scan keeps what it did; ``resume=True`` continues the scan saved there (same settings
     required) and gives the same result as an uninterrupted one. A run directory that already holds a
     scan is never written over unless ``overwrite=True`` (:func:`prepare_run_directory`). ``progress``
     shows a tqdm bar over views. ``name``: the object's name in the records (default
-    ``nbvjax.scan.world.object_name(obj)``).
+    ``nbvjax.sim.world.object_name(obj)``).
     Raises ValueError for a bad object (missing, not a mesh, too large to hold), :class:`RunDirectoryExists`
     (a ValueError) for an occupied run directory, and :class:`ScanError` when the scan cannot go on (after
     saving).
@@ -158,6 +164,9 @@ def run_scan(
     saved = _resumed_state(obj, config, out) if resume else None
     if saved is not None:
         obj = saved[1]
+    if record is not None:
+        require(not resume and scanner is None, "record starts a new scan: not with resume or scanner")
+        scanner = recording_scanner(obj, config, record, name=name)
     scanner = Scanner(obj, config, name=name) if scanner is None else scanner
     state = scanner.new_state() if saved is None else saved[0]
     names = scanner.robot.joint_names
@@ -184,11 +193,41 @@ def run_scan(
         parts = split_components(mesh, float(volume.voxel_size))
         state.clipped = state.clipped or touches_boundary(parts.object_mesh, volume)
         first = state.first_fused_frame()
-        metrics = scanner.world.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
-        metrics.update(scanner.world.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())
+        metrics: dict = {}
+        if scanner.truth is not None:  # a simulation: the truth reaches the metrics, never the loop
+            metrics = scanner.truth.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
+            poses = scanner.truth.pose_errors(*state.fused_frames(), first, state.fused_hand_poses())
+            metrics.update(poses.summary())
         metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start
     if out is not None:
         write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True, parts=parts)
     return ScanResult(state, mesh, metrics, out)
+
+
+def recording_scanner(obj, config: ScanConfig, record, *, name: str | None = None) -> Scanner:
+    """A simulated scan of ``obj`` whose rig is recorded into the new directory ``record`` (with the
+    config and the object's name, so that :func:`replay_scan` can run the same scan)."""
+    from nbvjax.rig import RecordingRig
+    from nbvjax.scan.loop import simulated_rig
+
+    label = object_name(obj) if name is None else name
+    scan = dict(config=config.to_json(), object_name=label)
+    return Scanner(rig=RecordingRig(simulated_rig(obj, config), record, scan=scan), config=config, name=label)
+
+
+def replay_scan(recording, *, out=None, overwrite: bool = False, progress: bool = False) -> ScanResult:
+    """Play back the scan recorded in ``recording`` (``run_scan(..., record=...)``, ``nbvjax scan
+    --record``) through ``nbvjax.rig.ReplayRig``, with the recorded config: the same model, bit for bit.
+    There is no ground truth in a recording: the result's metrics are empty. Raises ValueError for a
+    missing or malformed recording, ``ReplayDiverged`` (a ValueError) when the scan asks for something
+    that was not recorded."""
+    from nbvjax.rig import ReplayRig
+
+    rig = ReplayRig(recording)
+    require(rig.scan is not None and "config" in rig.scan, f"{str(recording)!r} does not record its scan's config")
+    assert rig.scan is not None
+    config = ScanConfig.from_json(rig.scan["config"])
+    scanner = Scanner.on_rig(rig, config, name=str(rig.scan.get("object_name", "object")))
+    return run_scan(None, config, out=out, overwrite=overwrite, progress=progress, scanner=scanner)

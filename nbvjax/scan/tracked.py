@@ -46,11 +46,11 @@ import numpy as np
 
 from nbvjax.kinematics import link_poses, trajectory_time
 from nbvjax.raycast import surface_field
+from nbvjax.rig.protocol import Frames
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.model import FRAME_BATCH, integrate_padded, posed_manipulator
-from nbvjax.scan.truth import rotation_angle_deg
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim.trajectory import Capture
+from nbvjax.sim.truth import rotation_angle_deg
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
 from nbvjax.tracking.arm import register_arm
 from nbvjax.tracking.articulated import (
@@ -162,7 +162,7 @@ class _Track:
     """The per-frame bookkeeping of one move: the predictions and estimates, what was fused, registered or
     dead-reckoned, residuals, and the arm's calibration as the move's registrations refit it."""
 
-    def __init__(self, cap: Capture, robot, calibration: ArmCalibration, sensor: DepthSensor):
+    def __init__(self, cap: Frames, robot, calibration: ArmCalibration, sensor: DepthSensor):
         n = len(cap.times)
         self.robot, self.calib, self.q = robot, calibration, np.asarray(cap.q, np.float64)
         self.depths, self.sensor = cap.depths, sensor
@@ -305,7 +305,7 @@ def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig,
 
 def fuse_tracked(
     volume: Volume,
-    cap: Capture,
+    cap: Frames,
     sensor: DepthSensor,
     robot,
     thin_walls: bool,

@@ -35,8 +35,10 @@ In-hand slip and settling:
   the same distribution whichever way the object frame is turned in the hand.
 * ``sample_settle``: a planar D (rotation by a yaw about z, translation in x, y) applied with
   ``apply_planar`` to the resting pose where the object is put down.
-* ``sample_rest_estimate_error``: a planar E with T_world_obj_estimated = apply_planar(E, T_world_obj_true)
-  for the tabletop perception of the first resting pose, the pose that defines the scan's object frame.
+
+There is no perception error to sample: the scan perceives the object's first resting pose itself, from
+its looks at the table (``nbvjax.scan.looks.object_frame``), so the camera's error and the sensor's
+artefacts reach it as they would on a real robot.
 
 ``apply_planar(D, T_world_obj)`` moves the object by D in a frame at its origin with axes parallel to
 the world's (z up): rotation about the vertical through the object's origin, then the shift in world x, y.
@@ -61,13 +63,13 @@ from nbvjax.sim.render.artifacts import check_depth, dropout, flying_pixels, qua
 
 __all__ = [
     "CAMERA_JOINTS",
+    "RETIRED_FIELDS",
     "KinematicError",
     "Realism",
     "apply_depth_artifacts",
     "apply_planar",
     "joint_readings",
     "sample_kinematic_error",
-    "sample_rest_estimate_error",
     "sample_settle",
     "sample_slip",
     "true_joints",
@@ -78,6 +80,10 @@ CAMERA_JOINTS = ("ptu_pan", "ptu_tilt")  # the bundled rig's pan-tilt joints
 _MAX_SIGMA_RAD = 0.5  # larger rotation sigmas are taken for a degrees/radians mix-up
 _MAX_SIGMA_M = 0.1  # larger translation sigmas are taken for a millimetres/metres mix-up
 _FRACTIONS = ("flying_pixel_fraction", "dropout_fraction")
+
+
+RETIRED_FIELDS = frozenset({"rest_estimate_translation_sigma_m", "rest_estimate_yaw_sigma_rad"})
+"""Realism fields of saved scans that are read and dropped (``Realism.from_json``)."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +98,6 @@ class Realism:
         slip_rotation_sigma_rad: in-hand slip, per component of the rotation vector, rad.
         settle_translation_sigma_m: settling on the table per world x and y, m.
         settle_yaw_sigma_rad: settling on the table about the vertical, rad.
-        rest_estimate_translation_sigma_m: tabletop perception of the first resting pose, per x and y, m.
-        rest_estimate_yaw_sigma_rad: the same about the vertical, rad.
         disparity_step_px: disparity quantisation step, px (1/8 for PrimeSense); 0: no quantisation.
         flying_pixel_fraction: fraction of depth-edge pixels that report a depth between the two sides.
         dropout_fraction: fraction of pixels that randomly return nothing.
@@ -109,8 +113,6 @@ class Realism:
     slip_rotation_sigma_rad: float = 0.0
     settle_translation_sigma_m: float = 0.0
     settle_yaw_sigma_rad: float = 0.0
-    rest_estimate_translation_sigma_m: float = 0.0
-    rest_estimate_yaw_sigma_rad: float = 0.0
     disparity_step_px: float = 0.0
     flying_pixel_fraction: float = 0.0
     dropout_fraction: float = 0.0
@@ -149,8 +151,6 @@ class Realism:
             slip_rotation_sigma_rad=math.radians(2.0),  # angle median 3.1 deg, p95 5.6 deg
             settle_translation_sigma_m=0.003,
             settle_yaw_sigma_rad=math.radians(2.0),
-            rest_estimate_translation_sigma_m=0.003,
-            rest_estimate_yaw_sigma_rad=math.radians(1.5),
             disparity_step_px=0.125,
             flying_pixel_fraction=0.25,
             dropout_fraction=0.005,
@@ -182,8 +182,11 @@ class Realism:
 
     @classmethod
     def from_json(cls, data: Mapping) -> Realism:
-        """The inverse of ``to_json``. Missing fields take their defaults (off); unknown keys raise."""
+        """The inverse of ``to_json``. Missing fields take their defaults (off); unknown keys raise, except
+        ``RETIRED_FIELDS`` (saved before the scan perceived its object frame itself), which are read and
+        dropped: they configured the simulated perception the scan no longer asks for."""
         require(isinstance(data, Mapping), f"Realism JSON must be a dict, got {type(data).__name__}")
+        data = {k: v for k, v in data.items() if k not in RETIRED_FIELDS}
         known = {f.name for f in fields(cls)}
         unknown = sorted(str(k) for k in data if k not in known)
         require(not unknown, f"Realism JSON has unknown fields {unknown}; known: {sorted(known)}")
@@ -370,13 +373,6 @@ def sample_settle(realism: Realism, rng) -> np.ndarray:
     settle_translation_sigma_m > 0, then ``rng.standard_normal()`` (yaw) if settle_yaw_sigma_rad > 0."""
     require(isinstance(realism, Realism), f"realism must be a Realism, got {type(realism).__name__}")
     return _sample_planar(realism.settle_translation_sigma_m, realism.settle_yaw_sigma_rad, rng)
-
-
-def sample_rest_estimate_error(realism: Realism, rng) -> np.ndarray:
-    """Error E (4, 4) float64 of the perceived first resting pose: T_world_obj_estimated =
-    ``apply_planar(E, T_world_obj_true)``. Draws as ``sample_settle`` with the rest_estimate sigmas."""
-    require(isinstance(realism, Realism), f"realism must be a Realism, got {type(realism).__name__}")
-    return _sample_planar(realism.rest_estimate_translation_sigma_m, realism.rest_estimate_yaw_sigma_rad, rng)
 
 
 def apply_planar(delta, T_world_obj) -> np.ndarray:

@@ -1,0 +1,345 @@
+"""The grasp steps of the modeling loop (paper Sec. IV-V): :class:`GraspSteps`, the part of
+``nbvjax.scan.Scanner`` that looks at the table, takes the initial grasp, puts the object down and
+re-grasps it, all through the ``nbvjax.rig.Rig`` protocol.
+
+The initial grasp is planned on the seen points alone (``ScanPlanner.initial_grasps``) and executed by
+the rig with a guarded approach (``APPROACH_STANDOFF`` back, at most ``APPROACH_OVERTRAVEL`` past the plan):
+the hand stops where it touches, wherever the unseen side of the object is. A grasp that does not hold
+(fewer than two fingers touching) is released and the next plan tried (``INITIAL_GRASP_TRIES``). After a
+grasp, the object's pose in the hand is what the hand's believed pose gives with the object where the
+robot believes it rests; tracking corrects it from the frames. The completion thresholds live here too
+(they decide whether a re-grasp is worth it). Frames: world = robot base; radians, metres.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from nbvjax.grasps import Grasp, InitialGrasp
+from nbvjax.grasps.hand import HAND_FRAME
+from nbvjax.kinematics import link_poses, set_joints
+from nbvjax.planner import GraspSelection
+from nbvjax.rig.protocol import GraspRequest, GraspResult, Rig
+from nbvjax.robots import HAND_FINGER_JOINTS
+from nbvjax.scan.clock import Clock
+from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
+from nbvjax.scan.looks import first_look, near, object_frame
+from nbvjax.scan.model import initial_volume
+from nbvjax.scan.planning import ScanPlanner
+from nbvjax.scan.records import GraspCandidate, GraspRecord
+from nbvjax.scan.state import ScanError, ScanState
+from nbvjax.sensor import DepthSensor
+from nbvjax.tracking.articulated import add_grasp, corrected_joints, new_calibration
+
+__all__ = ["APPROACH_OVERTRAVEL", "APPROACH_STANDOFF", "INITIAL_GRASP_TRIES", "MAX_BACKOFF", "GraspSteps"]
+
+APPROACH_STANDOFF = 0.05
+"""m the hand starts back from the initial grasp's planned pose for its guarded approach: the plan was made
+on the seen points, and the object's unseen near side may stand before them."""
+APPROACH_OVERTRAVEL = 0.03
+"""m past the planned pose the guarded approach may go before it gives up touching."""
+INITIAL_GRASP_TRIES = 3
+"""Planned grasps the rig tries, best first, until one holds (two fingers touching)."""
+MAX_BACKOFF = 0.06
+"""m the guarded approach backs off in 5 mm steps until the closed fingers clear the table."""
+
+
+class GraspSteps:
+    """The grasp steps and thresholds of a scan (a base of ``nbvjax.scan.Scanner``, which sets ``config``,
+    ``rig``, ``planner`` and the camera's own joints ``camera_joints``)."""
+
+    config: ScanConfig
+    rig: Rig
+    planner: ScanPlanner
+    camera_joints: list[int]
+
+    @property
+    def robot(self):
+        return self.rig.robot
+
+    @property
+    def sensor(self) -> DepthSensor:
+        return self.rig.sensor
+
+    # --- thresholds -----------------------------------------------------------------------------------
+    def completion_threshold(self, state: ScanState) -> float:
+        """t_c = min(t_q, t_q_final_per_area x model area), the area of the model after the last view
+        (t_q before any view, or with ``t_q_final_per_area=None``)."""
+        cfg = self.config
+        area = state.views[-1].model_area if state.views else None
+        if cfg.t_q_final_per_area is None or area is None:
+            return float(cfg.t_q)
+        return float(min(cfg.t_q, cfg.t_q_final_per_area * area))
+
+    def view_threshold(self, state: ScanState) -> float:
+        """The quality a view of the current grasp must reach: t_c for the last grasp, else t_q."""
+        final = bool(state.grasps and state.grasps[-1].final)
+        return self.completion_threshold(state) if final else float(self.config.t_q)
+
+    def _regrasp_threshold(self, state: ScanState) -> float:
+        """Only eq. (9) is on t_q's scale; another strategy re-grasps, like it takes views, while it sees
+        anything."""
+        return self.completion_threshold(state) if self.config.uses_t_q else SEES_ANYTHING
+
+    def with_home_camera(self, q) -> np.ndarray:
+        """A copy of joints ``q`` (dof,) or (n, dof) with the joints that move the camera and not the hand
+        (a pan-tilt) at their home values (none for a camera on the wrist)."""
+        q = np.array(q, np.float64)
+        q[..., self.camera_joints] = np.asarray(self.rig.q_home, np.float64)[self.camera_joints]
+        return q
+
+    def _lift(self, state: ScanState, q_grasp) -> np.ndarray:
+        """Joints that raise the object ``lift_height`` off the table from ``q_grasp`` (``q_grasp`` itself
+        where IK fails)."""
+        q = self.planner.lift(q_grasp, state.timings)
+        q_lift = np.asarray(q_grasp, np.float64) if q is None else self.with_home_camera(q)
+        self.rig.move(q_grasp, q_lift)
+        return q_lift
+
+    # --- step: the initial grasp ------------------------------------------------------------------------
+    def _look_at_table(self, state: ScanState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The first looks (``nbvjax.scan.looks``): one where the object was put, one at what it showed.
+        Returns the second look's depth and believed camera pose and the first look's object points
+        (world). A first look that shows no object on the table ends the scan (ScanError)."""
+        cfg, rig = self.config, self.rig
+
+        def look(target):
+            seen = rig.look_at(target)
+            return seen.depth, seen.T_world_cam
+
+        with Clock(state.timings)("rendering"):
+            try:
+                seen = first_look(look, self.sensor, cfg.object_xy, rig.table_z, cfg.seed)
+            except ValueError as error:
+                state.finish(f"no object seen where it was put, at {tuple(cfg.object_xy)}: {error}", failed=True)
+                raise ScanError(state.stop_reason) from error
+            depth, T_world_cam = look(seen.target)
+        return near(depth, T_world_cam, self.sensor, seen.target[:2]), T_world_cam, seen.points
+
+    def _execute_initial_grasp(self, state: ScanState, depth, T_world_cam) -> tuple[InitialGrasp, GraspResult]:
+        """Plan the initial grasp on the look (``ScanPlanner.initial_grasps``: on the seen points alone) and
+        have the rig execute it with a guarded approach, best plan first, until one holds (at most
+        ``INITIAL_GRASP_TRIES``). Ends the scan (ScanError) when none does."""
+        plans = self.planner.initial_grasps(depth, T_world_cam, self.rig.q_home, state.timings)
+        tried = 0
+        for plan in plans:
+            if plan.q_arm is None or not plan.valid or tried >= INITIAL_GRASP_TRIES:
+                continue
+            tried += 1
+            request = GraspRequest(
+                q_arm=np.asarray(plan.q_arm, np.float64),
+                spread=float(plan.hand_q[0]),
+                approach=APPROACH_STANDOFF,
+                overtravel=APPROACH_OVERTRAVEL,
+                max_backoff=MAX_BACKOFF,
+                mode=plan.mode,
+            )
+            with Clock(state.timings)("grasping"):
+                result = self.rig.grasp(request)
+            if result.holds:
+                return plan, result
+            self.rig.release()
+        why = "no reachable grasp with two finger contacts" if tried == 0 else f"none of {tried} tried held"
+        state.finish(f"the initial grasp is not feasible ({why})", failed=True)
+        raise ScanError(state.stop_reason)
+
+    def _initial_grasp(self, state: ScanState) -> None:
+        cfg = self.config
+        # Look at the object on the table (the arm folded away) twice, plan the grasp on the second look.
+        depth, T_world_cam, first_points = self._look_at_table(state)
+        plan, result = self._execute_initial_grasp(state, depth, T_world_cam)
+        seen = np.concatenate([first_points, np.asarray(plan.points, np.float64)])  # both looks' object points
+        T_world_obj = object_frame(seen, self.rig.table_z)  # the object frame the scan works in
+        T_obj_world = np.linalg.inv(T_world_obj)
+        state.volume, state.window = initial_volume(
+            seen @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
+            grid=cfg.grid,
+            voxel_size=cfg.voxel_size,
+            margin=cfg.margin,
+            min_range=min(cfg.ranges),
+            sensor=self.sensor,
+            stride=cfg.stride,
+        )
+        T_hand_obj = np.linalg.inv(np.asarray(result.T_world_hand, np.float64)) @ T_world_obj
+        state.T_hand_obj = T_hand_obj.tolist()
+        if cfg.tracking:
+            state.arm_calibration = new_calibration(self.robot, T_hand_obj).to_json()
+        state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
+        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        state.grasps.append(
+            GraspRecord(
+                index=0,
+                T_hand_obj=T_hand_obj,
+                T_obj_hand=np.linalg.inv(T_hand_obj),
+                hand_q=np.asarray(result.hand_q, np.float64),
+                T_world_obj_rest=T_world_obj,
+                q_grasp=q_grasp,
+                quality=None,
+                score=None,
+                first_view=len(state.views),
+                candidates=(),
+                mode=plan.mode,
+                final=cfg.max_grasps == 1,
+            )
+        )
+        state.q = self._lift(state, q_grasp).tolist()
+        state.phase = "views"
+
+    def _with_fingers(self, q, hand_q) -> np.ndarray:
+        """Joints ``q`` with the hand's finger joints at ``hand_q`` (spread, proximal angles)."""
+        q_arm = jnp.asarray(np.asarray(q, np.float64), jnp.float32)
+        return np.asarray(
+            set_joints(self.robot, q_arm, HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)), np.float64
+        )
+
+    # --- step: one re-grasp -----------------------------------------------------------------------------
+    def _regrasp(self, state: ScanState) -> None:
+        cfg = self.config
+        if len(state.grasps) >= cfg.max_grasps:
+            return state.finish(f"grasp limit ({cfg.max_grasps}) reached")
+        # Put the object back where it was taken: the hand returns to the pose it grasped from.
+        q_place = np.asarray(state.grasps[-1].q_grasp, np.float64)
+        self.rig.move(state.joints(), q_place)
+        state.q = q_place.tolist()
+        self._put_down(state, q_place)
+        q_open = set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4))
+        grasps = self.planner.regrasps(state, state.rest_pose(), np.asarray(q_open, np.float64), state.timings)
+        if not grasps:
+            if not self._image_current_grasp_to_completion(state):
+                state.finish("no legal re-grasp on the partial model")
+            return None
+        q_grasps = self.with_home_camera(np.stack([np.asarray(g.q_arm, np.float64) for g in grasps]))
+        T_obj_hands = np.stack([np.asarray(g.T_obj_hand, np.float64) for g in grasps])
+        threshold = self._regrasp_threshold(state)
+        choice = self.planner.score_regrasps(state, q_grasps, T_obj_hands, threshold, state.timings)
+        quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
+        candidates = tuple(GraspCandidate.from_grasp(g, quality[k], score[k]) for k, g in enumerate(grasps))
+        if not bool(choice.found):
+            return self._no_regrasp_worth_it(state, candidates, threshold)
+        self._take_regrasp(state, grasps, q_grasps, choice, candidates, threshold)
+
+    def _no_regrasp_worth_it(self, state: ScanState, candidates: tuple[GraspCandidate, ...], threshold: float) -> None:
+        """No candidate re-grasp reaches ``threshold``: image the current grasp down to the completion
+        threshold if it stopped above it, else the model is complete."""
+        state.update_grasp(next_candidates=candidates)
+        if self._image_current_grasp_to_completion(state):
+            return
+        if not self.config.uses_t_q:
+            return state.finish("no candidate grasp sees anything new")
+        state.finish(
+            "no candidate grasp reaches t_q: the model is complete"
+            if threshold >= self.config.t_q
+            else f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete"
+        )
+
+    def _believed_hand_pose(self, state: ScanState, q) -> np.ndarray:
+        """T_world_hand (4, 4) the robot believes at joints ``q``: with tracking, forward kinematics of the
+        corrected joints (the estimated offsets added); without, of ``q`` itself."""
+        q = np.asarray(q, np.float64)
+        if self.config.tracking:
+            q = corrected_joints(self.robot, state.calibration(), q)
+        return np.asarray(link_poses(self.robot, jnp.asarray(q, jnp.float32), (HAND_FRAME,))[0], np.float64)
+
+    def _put_down(self, state: ScanState, q_place: np.ndarray) -> None:
+        """Open the hand at ``q_place``. Where the robot believes the object now rests: with tracking, where
+        the tracked grasp puts it with the hand at the corrected joints; without, where it was taken from."""
+        self.rig.place(q_place)
+        if self.config.tracking:
+            state.T_world_obj_rest = (self._believed_hand_pose(state, q_place) @ state.hand_from_object()).tolist()
+
+    def _pick_up(self, state: ScanState, q_grasp, spread: float) -> GraspResult | None:
+        """Have the rig close the hand at ``q_grasp`` on the object resting where the robot believes it
+        does; the object's pose in the hand is then the one the hand's believed pose there gives, until
+        tracking says otherwise. None (the hand released) when the grasp did not hold."""
+        with Clock(state.timings)("grasping"):
+            result = self.rig.grasp(GraspRequest(q_arm=np.asarray(q_grasp, np.float64), spread=float(spread)))
+        if not result.holds:
+            self.rig.release()
+            return None
+        T_hand_obj = np.linalg.inv(self._believed_hand_pose(state, result.q_arm)) @ state.rest_pose()
+        state.T_hand_obj = T_hand_obj.tolist()
+        state.register_wide = self.config.tracking
+        if self.config.tracking:
+            state.arm_calibration = add_grasp(state.calibration(), T_hand_obj).to_json()
+        return result
+
+    def _image_current_grasp_to_completion(self, state: ScanState) -> bool:
+        """With no re-grasp to take, pick the object up again with the grasp it was just put down from and
+        image it down to the completion threshold, if that grasp stopped at t_q above it (eq. (9) only).
+        Returns whether it did."""
+        current, cfg = state.grasps[-1], self.config
+        if (
+            not cfg.uses_t_q
+            or current.final
+            or current.no_view
+            or self.completion_threshold(state) >= cfg.t_q
+            or len(state.grasp_views()) >= cfg.max_views_per_grasp
+            or len(state.views) >= cfg.max_views
+        ):
+            return False
+        result = self._pick_up(state, current.q_grasp, float(current.hand_q[0]))
+        if result is None:
+            return False
+        current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
+        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        state.q = self._lift(state, q_grasp).tolist()
+        state.phase = "views"
+        return True
+
+    def _take_regrasp(
+        self,
+        state: ScanState,
+        grasps: list[Grasp],
+        q_grasps: np.ndarray,
+        choice: GraspSelection,
+        candidates: tuple[GraspCandidate, ...],
+        threshold: float,
+    ) -> None:
+        """Execute the chosen re-grasp: the rig closes the hand on the object (the fingers may stop elsewhere
+        than planned); a grasp that does not hold is released and the next best candidate above the
+        threshold tried (``INITIAL_GRASP_TRIES`` in all); record the one that held and lift the object."""
+        quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
+        order = [int(choice.index)] + [
+            int(k) for k in np.argsort(-score, kind="stable") if int(k) != int(choice.index) and quality[k] >= threshold
+        ]
+        for k in order[:INITIAL_GRASP_TRIES]:
+            result = self._pick_up(state, q_grasps[k], float(grasps[k].hand_q[0]))
+            if result is not None:
+                return self._record_regrasp(state, result, k, float(quality[k]), float(score[k]), candidates, threshold)
+        state.update_grasp(next_candidates=candidates)
+        state.finish(f"no re-grasp held (tried {min(len(order), INITIAL_GRASP_TRIES)})")
+
+    def _record_regrasp(
+        self,
+        state: ScanState,
+        result: GraspResult,
+        k: int,
+        quality: float,
+        score: float,
+        candidates: tuple[GraspCandidate, ...],
+        threshold: float,
+    ) -> None:
+        """Record the re-grasp candidate ``k`` that held (``result``) and lift the object."""
+        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        T_hand_obj = state.hand_from_object()
+        state.grasps.append(
+            GraspRecord(
+                index=len(state.grasps),
+                T_hand_obj=T_hand_obj,
+                T_obj_hand=np.linalg.inv(T_hand_obj),
+                hand_q=np.asarray(result.hand_q, np.float64),
+                T_world_obj_rest=state.rest_pose(),
+                q_grasp=q_grasp,
+                quality=quality,
+                score=score,
+                first_view=len(state.views),
+                candidates=candidates,
+                chosen=k,
+                mode="regrasp",
+                threshold=threshold,
+                final=len(state.grasps) + 1 >= self.config.max_grasps or quality < self.config.t_q,
+            )
+        )
+        state.q = self._lift(state, q_grasp).tolist()
+        state.phase = "views"
