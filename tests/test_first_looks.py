@@ -64,3 +64,29 @@ def test_near_keeps_what_lies_within_the_radius_of_the_aim(world):
     dropped = backproject(np.where(kept == 0, depth, 0), T_world_cam, world.sensor)
     assert np.all(np.linalg.norm(inside[:, :2] - [0.66, 0.1], axis=1) <= 0.2 + 1e-6)
     assert np.all(np.linalg.norm(dropped[:, :2] - [0.66, 0.1], axis=1) > 0.2 - 1e-6)
+
+
+def test_object_frame_is_perceived_from_the_points_alone():
+    """``object_frame`` on the points of a box turned by a known yaw, seen on two sides: z up, the x axis
+    along the box's long side (either way round), the origin on the table below the box's centre."""
+    from nbvjax.scan.looks import object_frame
+
+    rng = np.random.default_rng(1)
+    yaw, centre, half = 0.4, np.array([0.62, 0.12]), np.array([0.09, 0.03, 0.1])
+    # two visible faces (x = -half, y = -half in the box frame) and the top, densely sampled
+    u = rng.uniform(-1, 1, size=(3, 4000, 2))
+    faces = [
+        np.stack([-np.full(4000, half[0]), u[0, :, 0] * half[1], (u[0, :, 1] + 1) * half[2]], 1),
+        np.stack([u[1, :, 0] * half[0], -np.full(4000, half[1]), (u[1, :, 1] + 1) * half[2]], 1),
+        np.stack([u[2, :, 0] * half[0], u[2, :, 1] * half[1], np.full(4000, 2 * half[2])], 1),
+    ]
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    pts = np.concatenate(faces) @ R.T + [centre[0], centre[1], 0.02]
+    T = object_frame(pts, table_z=0.02)
+    np.testing.assert_allclose(T[:3, 2], [0, 0, 1], atol=1e-12)
+    assert abs(abs(T[:3, 0] @ R[:, 0]) - 1) < 1e-3  # the long side
+    np.testing.assert_allclose(T[:3, 3], [centre[0], centre[1], 0.02], atol=2e-3)
+    assert T[:2, 0] @ T[:2, 3] >= 0  # x points away from the robot: the same frame for the same points
+    with pytest.raises(ValueError, match="at least 3 finite"):
+        object_frame(np.full((5, 3), np.nan), 0.0)

@@ -307,6 +307,9 @@ def test_json_round_trip():
         assert all(isinstance(v, float) for v in data.values())
         assert Realism.from_json(data) == r and hash(Realism.from_json(data)) == hash(r)
     assert Realism.from_json({"dropout_fraction": 0.01}) == Realism(dropout_fraction=0.01)
+    # the simulated tabletop perception is retired (the scan perceives its frame): saved scans still load
+    old = {"rest_estimate_translation_sigma_m": 0.003, "rest_estimate_yaw_sigma_rad": 0.02, "dropout_fraction": 0.01}
+    assert Realism.from_json(old) == Realism(dropout_fraction=0.01)
     with pytest.raises(ValueError, match="dropout_fractoin"):
         Realism.from_json({"dropout_fractoin": 0.01})
 

@@ -69,22 +69,26 @@ def first_look(look, sensor: DepthSensor, object_xy, table_z: float, seed: int) 
 
 def object_frame(points, table_z: float) -> np.ndarray:
     """The object frame the scan works in (T_world_obj, 4x4 float64), perceived from the object's seen
-    ``points`` (N, 3; world, m) on a table whose top is at world z = ``table_z`` (m): z up, the x axis along
-    the points' principal horizontal direction (turned to point away from the robot, the world origin, in
-    its half plane: deterministic), the origin on the table top below the centre of the points' bounding box
-    in those axes. Any rigid frame would do (the model lives in it, the metrics map it into the truth's by
-    the first fused frame's known error); this one aligns the volume with the object's sides. Raises
+    ``points`` (N, 3; world, m) on a table whose top is at world z = ``table_z`` (m): z up; x along the longer
+    side of the points' minimum-area bounding rectangle on the table (``trimesh.bounds.oriented_bounds_2D``:
+    a box's own sides, even from a view of two of them), turned to point away from the robot (the world
+    origin) so that the same points give the same frame; the origin on the table top below the rectangle's
+    centre. Any rigid frame would do (the model lives in it, the metrics map it into the truth's by the
+    first fused frame's known error); this one aligns the volume with the object's sides. Raises
     ValueError for fewer than 3 finite points."""
+    import trimesh
+
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) < 3:
         raise ValueError(f"points must hold at least 3 finite object points, got {len(pts)}")
-    xy = pts[:, :2] - pts[:, :2].mean(axis=0)
-    _, V = np.linalg.eigh(np.cov(xy.T))
-    x = V[:, 1] if V[:, 1] @ pts[:, :2].mean(axis=0) >= 0 else -V[:, 1]
-    R = np.array([[x[0], -x[1], 0.0], [x[1], x[0], 0.0], [0.0, 0.0, 1.0]])
-    local = pts[:, :2] @ R[:2, :2]
-    centre = R[:2, :2] @ (0.5 * (local.min(axis=0) + local.max(axis=0)))
+    to_box, extents = trimesh.bounds.oriented_bounds_2D(pts[:, :2])
+    box_to_world = np.linalg.inv(to_box)  # 2D homogeneous: the rectangle's frame in the world's x, y
+    axes, centre = box_to_world[:2, :2], box_to_world[:2, 2]
+    x = axes[:, int(np.argmax(extents))]
+    x = x / np.linalg.norm(x)
+    x = x if x @ centre >= 0 else -x
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, (centre[0], centre[1], float(table_z))
+    T[:3, :3] = [[x[0], -x[1], 0.0], [x[1], x[0], 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = (centre[0], centre[1], float(table_z))
     return T
