@@ -327,14 +327,15 @@ def approach_and_close(
 
 
 def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s: float, obj_sdf, spread, max_backoff):
-    """Back the palm off from ``s`` in 5 mm steps (up to ``max_backoff``) until the closed fingers clear
-    the table (at height ``table_at``) with two touching (a low object would otherwise have the fingertips
-    closing into the table); returns (T, hand_q) there, or at ``s`` when no step does."""
+    """Back the palm off from ``s`` in 5 mm steps (up to ``max_backoff``) until the fingers, closing until
+    they touch the object or the table (at height ``table_at``), clear the table with two touching the
+    object (a low object would otherwise have the fingertips stopping on the table); returns (T, hand_q)
+    there, or at ``s`` when no step does."""
     first = None
     for extra in np.arange(0.0, max_backoff + 1e-9, _BACKOFF_STEP):
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, centre - (s + extra) * a
-        hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread)
+        hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread, table_z=table_at)  # they stop on the table
         _, touch, z_low = finger_contacts(model, T, hq, obj_sdf)
         if first is None:
             first = (T, hq)

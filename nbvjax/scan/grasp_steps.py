@@ -34,11 +34,13 @@ from nbvjax.tracking.articulated import add_grasp, corrected_joints, new_calibra
 
 __all__ = ["APPROACH_OVERTRAVEL", "APPROACH_STANDOFF", "INITIAL_GRASP_TRIES", "MAX_BACKOFF", "GraspSteps"]
 
-APPROACH_STANDOFF = 0.05
-"""m the hand starts back from the initial grasp's planned pose for its guarded approach: the plan was made
-on the seen points, and the object's unseen near side may stand before them."""
-APPROACH_OVERTRAVEL = 0.03
-"""m past the planned pose the guarded approach may go before it gives up touching."""
+APPROACH_STANDOFF = 0.2
+"""m the hand starts back from the initial grasp's planned pose for its guarded approach (the pre-grasp
+pose): the plan was made on the seen points, and the object's unseen near side may stand before them;
+farther back than the open fingers reach beyond the palm (about 15 cm), so that the approach starts free."""
+APPROACH_OVERTRAVEL = 0.15
+"""m past the planned pose the guarded approach may go before it gives up touching: a plan made on one
+view's points may stop the palm well short of the object (the proxy's fingers close on what was seen)."""
 INITIAL_GRASP_TRIES = 3
 """Planned grasps the rig tries, best first, until one holds (two fingers touching)."""
 MAX_BACKOFF = 0.06
