@@ -117,7 +117,7 @@ def scan_config(args):
 
 
 def _scan(args) -> int:
-    from nbvjax.scan import GAINS, ScanError, run_scan
+    from nbvjax.scan import GAINS, run_scan
 
     if args.replay is not None:
         return _replay(args)
@@ -138,34 +138,43 @@ def _scan(args) -> int:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
     enable_compilation_cache()
+    run = lambda: run_scan(
+        obj,
+        config,
+        out=out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+        name=args.name,
+        record=args.record,
+    )
+    status = _run_and_report(run, out, "the scan")
+    if status == 0 and args.view:
+        from nbvjax.viewer import cli_view
+
+        return cli_view(out, port=args.port)
+    return status
+
+
+def _run_and_report(run, out: Path, what: str) -> int:
+    """Run a scan (``run()`` -> ``ScanResult``) and print its summary: exit status 0, 1 when it stopped
+    (``ScanError``: what it did is saved in ``out``) or 2 for bad input (``ValueError``)."""
+    from nbvjax.scan import ScanError
+
     try:
-        result = run_scan(
-            obj,
-            config,
-            out=out,
-            resume=args.resume,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-            name=args.name,
-            record=args.record,
-        )
+        result = run()
     except ScanError as e:
-        print(f"nbvjax scan: the scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
+        print(f"nbvjax scan: {what} stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
         return 1
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
     print(_summary_table(result))
-    if args.view:
-        from nbvjax.viewer import cli_view
-
-        return cli_view(out, port=args.port)
     return 0
 
 
 def _replay(args) -> int:
     """``nbvjax scan --replay DIR``: play a recorded scan back with its recorded settings."""
-    from nbvjax.scan import ScanError
     from nbvjax.scan.run import replay_scan
 
     if args.object is not None or args.record is not None or args.resume:
@@ -175,16 +184,8 @@ def _replay(args) -> int:
         return 2
     out = Path(args.out) if args.out else Path(args.replay) / "replayed"
     enable_compilation_cache()
-    try:
-        result = replay_scan(args.replay, out=out, overwrite=args.overwrite, progress=not args.quiet)
-    except ScanError as e:
-        print(f"nbvjax scan: the replayed scan stopped: {e}. What was done so far is saved in {out}", file=sys.stderr)
-        return 1
-    except ValueError as e:
-        print(f"nbvjax scan: {e}", file=sys.stderr)
-        return 2
-    print(_summary_table(result))
-    return 0
+    run = lambda: replay_scan(args.replay, out=out, overwrite=args.overwrite, progress=not args.quiet)
+    return _run_and_report(run, out, "the replayed scan")
 
 
 def _view(args) -> int:

@@ -61,3 +61,18 @@ def test_a_recording_directory_that_is_not_one_is_a_clear_error(tmp_path):
     (tmp_path / "rig.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         ReplayRig(tmp_path)
+
+
+def test_the_cli_replays_a_recording_and_refuses_mixed_flags(recorded, tmp_path, capsys):
+    from nbvjax.cli import main
+
+    root, live = recorded
+    assert main(["scan", "--replay", str(root / "recording"), "--out", str(tmp_path / "again"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "no ground truth" in out and live.state.object_name in out
+    summary = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert summary["views"] == len(live.state.views) and summary["coverage"] is None
+    assert main(["scan", "--replay", str(root / "recording"), "--object", "box"]) == 2
+    assert "not with --object" in capsys.readouterr().err
+    assert main(["scan", "--replay", str(tmp_path / "missing")]) == 2
+    assert "not a recorded scan" in capsys.readouterr().err

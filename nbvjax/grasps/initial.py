@@ -203,18 +203,12 @@ def pinch_from_above(
     against the object and the table. None where no height pinches; a pinch whose closed hand is not clear
     of the table is marked not ok. The planner calls it on the seen points' proxy, the simulated rig on
     the true object (the guarded approach)."""
-    n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
-    table_fn = lambda p: np.asarray(p, np.float64).reshape(-1, 3) @ n_tab - d_tab
-    env_fn = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p))
+    table_fn, env_fn = _table_fields(obj_sdf, table_normal, table_offset)
     search = PinchSearch(env_fn, obj_sdf, table_fn, model)
-    table, static = hand_tables(model, jnp.float32(PINCH_SPREAD))
-    pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
-    rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
     R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
     a = R[:, 2]
-    Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, centre, a))
-    s0, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, float(s_max), 128, 12)
-    s = lowest_pinch(search, R, centre, a, float(s0))
+    s0, ok = _slide_in(model, PINCH_SPREAD, R, centre, s_max, env_fn)
+    s = lowest_pinch(search, R, centre, a, s0)
     if s is None:
         return None
     T = np.eye(4)
@@ -312,18 +306,33 @@ def approach_and_close(
     (:func:`_back_off`); the fingers close against ``obj_sdf``. The planner calls it on the seen points'
     proxy, the simulated rig on the true object."""
     n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
-    table_fn = lambda p: np.asarray(p, np.float64) @ n_tab - d_tab
-    env = host_field(lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64), table_fn(p)))
+    R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
+    a = R[:, 2]
+    s, ok = _slide_in(model, spread, R, centre, s_max, _table_fields(obj_sdf, n_tab, d_tab)[1])
+    table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])
+    T, hq = _back_off(robot, model, q_rest, R, centre, table_at, a, s, obj_sdf, spread, max_backoff)
+    return _Placed(T, hq, ok, a)
+
+
+def _table_fields(obj_sdf, table_normal, table_offset: float):
+    """(the signed height above the table plane ``table_normal . p = table_offset``, the distance to the
+    object or the table, whichever is nearer): host callables of world points (N, 3)."""
+    n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
+    table_fn = lambda p: np.asarray(p, np.float64).reshape(-1, 3) @ n_tab - d_tab
+    env_fn = lambda p: np.minimum(np.asarray(obj_sdf(p), np.float64).reshape(-1), table_fn(p))
+    return table_fn, env_fn
+
+
+def _slide_in(model: HandModel, spread: float, R: np.ndarray, centre: np.ndarray, s_max: float, env_fn):
+    """The open hand (rotation R, spread) slid along its z axis from ``s_max`` m back towards ``centre`` until
+    it touches ``env_fn`` (``nbvjax.grasps.closing.approach_until_contact``): (s, whether a contact was found
+    after a free start)."""
     table, static = hand_tables(model, jnp.float32(spread))
     pts_open = jnp.concatenate([static, table[0].reshape(-1, 3)])
     rad = jnp.concatenate([jnp.asarray(model.static_radius), jnp.asarray(model.moving_radius)])
-    R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
-    a = R[:, 2]
-    Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, centre, a))
-    s, ok = approach_until_contact(env, pts_open, rad, Rj, cj, aj, float(s_max), 128, 12)
-    table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])
-    T, hq = _back_off(robot, model, q_rest, R, centre, table_at, a, float(s), obj_sdf, spread, max_backoff)
-    return _Placed(T, hq, bool(ok), a)
+    Rj, cj, aj = (jnp.asarray(v, jnp.float32) for v in (R, centre, R[:, 2]))
+    s, ok = approach_until_contact(host_field(env_fn), pts_open, rad, Rj, cj, aj, float(s_max), 128, 12)
+    return float(s), bool(ok)
 
 
 def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s: float, obj_sdf, spread, max_backoff):
