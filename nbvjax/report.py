@@ -134,6 +134,7 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float, com
         frames_unregistered=metrics.get("frames_unregistered", sum(v.frames_unregistered for v in state.views)),
         views=len(state.views),
         grasps=len(state.grasps),
+        grasps_not_held=state.grasps_not_held,
         seconds=float(seconds),
         timings={k: float(v) for k, v in state.timings.items()},
         complete=state.complete,

@@ -77,6 +77,7 @@ SUMMARY_KEYS = (
     "mean_entropy",
     "views",
     "grasps",
+    "grasps_not_held",
     "seconds",
     "timings",
     "complete",

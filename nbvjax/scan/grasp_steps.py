@@ -32,7 +32,14 @@ from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.articulated import add_grasp, corrected_joints, new_calibration
 
-__all__ = ["APPROACH_OVERTRAVEL", "APPROACH_STANDOFF", "INITIAL_GRASP_TRIES", "MAX_BACKOFF", "GraspSteps"]
+__all__ = [
+    "APPROACH_OVERTRAVEL",
+    "APPROACH_STANDOFF",
+    "INITIAL_GRASP_TRIES",
+    "MAX_BACKOFF",
+    "REGRASP_TRIES",
+    "GraspSteps",
+]
 
 APPROACH_STANDOFF = 0.2
 """m the hand starts back from the initial grasp's planned pose for its guarded approach (the pre-grasp
@@ -42,7 +49,10 @@ APPROACH_OVERTRAVEL = 0.15
 """m past the planned pose the guarded approach may go before it gives up touching: a plan made on one
 view's points may stop the palm well short of the object (the proxy's fingers close on what was seen)."""
 INITIAL_GRASP_TRIES = 3
-"""Planned grasps the rig tries, best first, until one holds (two fingers touching)."""
+"""Planned initial grasps the rig tries, best first, until one holds (two fingers touching the object)."""
+REGRASP_TRIES = 5
+"""Candidate re-grasps above the threshold the rig tries, best first, until one holds: a grasp planned on the
+partial model closes its fingers on the model's hole-filled hull, and the object inside may be smaller."""
 MAX_BACKOFF = 0.06
 """m the guarded approach backs off in 5 mm steps until the closed fingers clear the table."""
 
@@ -141,6 +151,7 @@ class GraspSteps:
                 result = self.rig.grasp(request)
             if result.holds:
                 return plan, result
+            state.grasps_not_held += 1
             self.rig.release()
         why = "no reachable grasp with two finger contacts" if tried == 0 else f"none of {tried} tried held"
         state.finish(f"the initial grasp is not feasible ({why})", failed=True)
@@ -257,6 +268,7 @@ class GraspSteps:
         with Clock(state.timings)("grasping"):
             result = self.rig.grasp(GraspRequest(q_arm=np.asarray(q_grasp, np.float64), spread=float(spread)))
         if not result.holds:
+            state.grasps_not_held += 1
             self.rig.release()
             return None
         T_hand_obj = np.linalg.inv(self._believed_hand_pose(state, result.q_arm)) @ state.rest_pose()
@@ -300,17 +312,20 @@ class GraspSteps:
     ) -> None:
         """Execute the chosen re-grasp: the rig closes the hand on the object (the fingers may stop elsewhere
         than planned); a grasp that does not hold is released and the next best candidate above the
-        threshold tried (``INITIAL_GRASP_TRIES`` in all); record the one that held and lift the object."""
+        threshold tried (``REGRASP_TRIES`` in all); record the one that held and lift the object. When
+        none holds, the grasp just put down is imaged down to the completion threshold if it can be, else the
+        scan ends and says why."""
         quality, score = np.asarray(choice.quality, np.float64), np.asarray(choice.score, np.float64)
         order = [int(choice.index)] + [
             int(k) for k in np.argsort(-score, kind="stable") if int(k) != int(choice.index) and quality[k] >= threshold
         ]
-        for k in order[:INITIAL_GRASP_TRIES]:
+        for k in order[:REGRASP_TRIES]:
             result = self._pick_up(state, q_grasps[k], float(grasps[k].hand_q[0]))
             if result is not None:
                 return self._record_regrasp(state, result, k, float(quality[k]), float(score[k]), candidates, threshold)
         state.update_grasp(next_candidates=candidates)
-        state.finish(f"no re-grasp held (tried {min(len(order), INITIAL_GRASP_TRIES)})")
+        if not self._image_current_grasp_to_completion(state):
+            state.finish(f"no re-grasp held (tried {min(len(order), REGRASP_TRIES)})")
 
     def _record_regrasp(
         self,

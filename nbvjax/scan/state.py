@@ -56,7 +56,8 @@ class ScanState:
     clipped: bool = False  # the object's observed surface reached the volume's faces (scan.model.touches_boundary)
     # and the volume could not grow there; one entry per growth: {"view", "below", "above", "shape"}
     volume_growth: list[dict[str, Any]] = field(default_factory=list)
-    sim_state: dict[str, Any] | None = None  # the simulator's own checkpoint (the loop never reads it)
+    sim_state: dict[str, Any] | None = None  # the rig's own checkpoint (the loop never reads it)
+    grasps_not_held: int = 0  # grasps the rig executed that did not hold the object (released, the next tried)
 
     def calibration(self):
         """The arm's estimate (``nbvjax.tracking.articulated.ArmCalibration``; RuntimeError without tracking)."""
