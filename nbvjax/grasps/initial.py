@@ -27,6 +27,7 @@ from nbvjax.grasps.hand import HandModel, hand_model, hand_tables, interp_finger
 from nbvjax.grasps.inputs import check_sdf, rigid64
 from nbvjax.grasps.perception import SegmentationOptions, TabletopObject, object_points, proxy_sdf
 from nbvjax.grasps.pinch import (
+    LOW_OBJECT_HEIGHT,
     PINCH_SPREAD,
     TABLE_CLEARANCE,
     PinchSearch,
@@ -100,8 +101,9 @@ def initial_grasps(
 ) -> list[InitialGrasp]:
     """Every placement of the paper's initial grasp (Sec. V) from one depth image of the object standing on
     the table (the procedure: this module's docstring), best first: the valid ones, then the narrowest grip,
-    then the least motion (where no ordinary grasp is valid, the valid pinches go first). A rig executing
-    the plans tries them in this order; :func:`initial_grasp` is the first.
+    then the least motion; the fingertip pinches among them, first for an object lower than
+    ``LOW_OBJECT_HEIGHT``, else after the ordinary grasps. A rig executing the plans tries them in this
+    order; :func:`initial_grasp` is the first.
 
     Args:
         depth: (H, W) z-depth (m) of ``sensor``'s image; 0 or NaN where invalid.
@@ -164,21 +166,22 @@ def _seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: Segmen
 def _grasps_along_axes(
     robot, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff, ik: bool, ik_seeds, ik_batch, seed
 ) -> list[InitialGrasp]:
-    """The hand placed along every approach with both rolls, the arm solved for each (unless ``ik`` is
-    False), best first (:func:`_ranked`); where none is valid, the valid pinches go before them."""
+    """The hand placed along every approach with both rolls and the fingertip pinches, the arm solved for
+    each (unless ``ik`` is False), best first: the valid ones, an object lower than ``LOW_OBJECT_HEIGHT``
+    above the table pinched first (the family for objects lower than the fingers are long, as for its
+    re-grasps), otherwise the ordinary grasps first; each family ranked by :func:`_ranked`."""
     model = hand_model(robot)
     placed = _place_hands(robot, model, q_rest, obj, axes, obj_sdf, spread, max_backoff)
     q, ik_ok = _arm_configurations(robot, q_rest, placed, axes.table_at, ik, ik_seeds, ik_batch, seed)
     ranked = _ranked(model, obj, axes, placed, q, ik_ok, q_rest, obj_sdf, ik)
-    if ranked[0].valid:
-        return ranked
-    # No ordinary grasp: the object may be lower than the fingers are long (nbvjax.grasps.pinch).
     pinches = _place_pinches(robot, model, q_rest, obj, axes, obj_sdf)
-    if not pinches:
-        return ranked
-    q, ik_ok = _arm_configurations(robot, q_rest, pinches, axes.table_at, ik, ik_seeds, ik_batch, seed)
-    pinched = _ranked(model, obj, replace(axes, mode="pinch"), pinches, q, ik_ok, q_rest, obj_sdf, ik)
-    return [g for g in pinched if g.valid] + ranked + [g for g in pinched if not g.valid]
+    pinched = []
+    if pinches:
+        q, ik_ok = _arm_configurations(robot, q_rest, pinches, axes.table_at, ik, ik_seeds, ik_batch, seed)
+        pinched = _ranked(model, obj, replace(axes, mode="pinch"), pinches, q, ik_ok, q_rest, obj_sdf, ik)
+    height = float(np.max(obj.points @ obj.normal - obj.offset))
+    first, second = (pinched, ranked) if height < LOW_OBJECT_HEIGHT else (ranked, pinched)
+    return [g for g in first + second if g.valid] + [g for g in first + second if not g.valid]
 
 
 def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf) -> list[_Placed]:
