@@ -1,18 +1,21 @@
-"""The autonomous modeling loop (paper Sec. III-V), run on the simulated rig.
+"""The autonomous modeling loop (paper Sec. III-V), driving any ``nbvjax.rig.Rig`` (the simulator by default).
 
 One module per idea: ``config`` (:class:`ScanConfig`, the strategies ``GAINS`` and their thresholds),
 ``state`` (:class:`ScanState`, :class:`ScanError`), ``records`` (the typed history: :class:`ViewRecord`,
-:class:`GraspRecord` and their candidates), ``world`` (the simulator and the ground truth), ``planning``
-(the planning calls), ``model`` (the volume and fusion), ``loop`` (:class:`Scanner`, the steps; its
-docstring describes the loop and its completion threshold), ``persist`` (:func:`save_state`,
-:func:`load_state`), ``run`` (:func:`run_scan`, :class:`ScanResult`, :func:`write_checkpoint`) and
-``clock`` (``TIMING_KEYS``, the time split).
+:class:`GraspRecord` and their candidates), ``looks`` (the first looks and the perceived object frame),
+``planning`` (the planning calls), ``model`` (the volume and fusion), ``tracked`` (fusion at tracked poses),
+``loop`` (:class:`Scanner`, the steps; its docstring describes the loop and its completion threshold),
+``grasp_steps`` (the initial grasp, put-down and re-grasp steps, executed by the rig), ``persist``
+(:func:`save_state`, :func:`load_state`), ``run`` (:func:`run_scan`, :func:`replay_scan`, :class:`ScanResult`,
+:func:`write_checkpoint`) and ``clock`` (``TIMING_KEYS``, the time split). The simulator and its ground
+truth are ``nbvjax.sim.SimRig`` and ``SimRig.truth`` (re-exported here as ``SimRig``; ``SimWorld`` is its
+former name).
 
 The state advances in *steps* (the initial grasp, one view, one re-grasp). After every step the whole
-state (volume bit for bit, the history, joints, the sensor-noise generator's state) can be written to a
-run directory and read back, so that a resumed scan continues exactly as an uninterrupted one.
-Frames: world = robot base (z up, metres); the volume and every view pose live in the object frame (the
-mesh's frame in the simulator, reported by the simulated tracker); radians, seconds.
+state (volume bit for bit, the history, joints, the rig's own checkpoint) can be written to a run
+directory and read back, so that a resumed scan continues exactly as an uninterrupted one. Frames: world =
+robot base (z up, metres); the volume and every view pose live in the object frame the scan perceived
+from its first looks; radians, seconds.
 """
 
 from nbvjax.scan.clock import TIMING_KEYS, Clock
@@ -22,7 +25,7 @@ from nbvjax.scan.model import FRAME_BATCH
 from nbvjax.scan.persist import STATE_VERSION, load_state, save_state
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord, ViewCandidates, ViewRecord
-from nbvjax.scan.run import ScanResult, run_scan, write_checkpoint
+from nbvjax.scan.run import ScanResult, replay_scan, run_scan, write_checkpoint
 from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.sim.world import SimRig, SimWorld
 
@@ -47,6 +50,7 @@ __all__ = [
     "ViewCandidates",
     "ViewRecord",
     "load_state",
+    "replay_scan",
     "run_scan",
     "save_state",
     "write_checkpoint",
