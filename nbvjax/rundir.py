@@ -77,7 +77,6 @@ SUMMARY_KEYS = (
     "mean_entropy",
     "views",
     "grasps",
-    "grasps_not_held",
     "seconds",
     "timings",
     "complete",
