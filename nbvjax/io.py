@@ -1,8 +1,11 @@
-"""Reading depth frames from disk (16-bit PNG depth as written by Kinect-style datasets)."""
+"""Reading from disk: depth frames (16-bit PNG depth as written by Kinect-style datasets), pose text files
+and JSON documents."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -33,4 +36,14 @@ def read_pose_txt(path: str | Path) -> np.ndarray:
     return pose
 
 
-__all__ = ["read_depth_png", "read_pose_txt"]
+__all__ = ["read_depth_png", "read_json", "read_pose_txt"]
+
+
+def read_json(path: str | Path) -> Any:
+    """The JSON document in the file ``path``; ValueError naming the file when it is not valid JSON (or not
+    UTF-8 text). The caller checks that the file exists, with its own message."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{str(path)!r} is not valid JSON: {e}") from None

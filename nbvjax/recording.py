@@ -41,7 +41,7 @@ from PIL import Image
 
 from nbvjax._checks import check_rigid, require
 from nbvjax.camera import Intrinsics
-from nbvjax.io import read_depth_png, read_pose_txt
+from nbvjax.io import read_depth_png, read_json, read_pose_txt
 
 __all__ = [
     "DEPTH_DIR",
@@ -277,10 +277,7 @@ def _index_error(path: Path, what: str) -> ValueError:
 def _read_index(root: Path) -> dict:
     path = root / INDEX
     require(path.is_file(), f"recording directory {str(root)!r} has no {INDEX!r}")
-    try:
-        doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise _index_error(path, f"not valid JSON: {e}") from None
+    doc = read_json(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise _index_error(path, f"not an {FORMAT} index (no 'format': {FORMAT!r})")
     if doc.get("version") != VERSION:

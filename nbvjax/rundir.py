@@ -24,13 +24,14 @@ them lack them and still load.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict
 
 import numpy as np
+
+from nbvjax.io import read_json
 
 __all__ = [
     "COVERAGE_PLOT",
@@ -289,9 +290,9 @@ def _read_json(root: Path, name: str) -> dict:
     if not p.is_file():
         raise RunDirError(f"run directory {str(root)!r} is incomplete: {name!r} is missing")
     try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise RunDirError(f"{str(p)!r} is not valid JSON: {e}") from None
+        data = read_json(p)
+    except ValueError as e:
+        raise RunDirError(str(e)) from None
     if not isinstance(data, dict):
         raise RunDirError(f"{str(p)!r} must hold a JSON object, got {type(data).__name__}")
     return data

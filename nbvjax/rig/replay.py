@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from nbvjax._checks import require
+from nbvjax.io import read_json
 from nbvjax.recording import read_recording
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.rig.record import RIG_FORMAT, RIG_INDEX, grasp_result_from_json, request_json
@@ -41,10 +42,7 @@ class ReplayRig:
         self.directory = Path(directory)
         index = self.directory / RIG_INDEX
         require(index.is_file(), f"{str(index)!r} does not exist: not a recorded scan (nbvjax scan --record)")
-        try:
-            doc = json.loads(index.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{str(index)!r} is not valid JSON: {e}") from None
+        doc = read_json(index)
         require(
             isinstance(doc, dict) and doc.get("format") == RIG_FORMAT and isinstance(doc.get("events"), list),
             f"{str(index)!r} is not an {RIG_FORMAT} file (format and events)",

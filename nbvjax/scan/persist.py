@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 from nbvjax._checks import require
+from nbvjax.io import read_json
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.records import GraspRecord, ViewRecord
 from nbvjax.scan.state import ScanState
@@ -43,10 +44,7 @@ def load_state(state_dir: str | Path) -> ScanState:
     state_dir = Path(state_dir)
     path = state_dir / STATE_FILE
     require(path.is_file(), f"no saved scan state at {str(path)!r}")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{str(path)!r} is not valid JSON: {error}") from error
+    doc = read_json(path)
     require(
         doc.get("version") == STATE_VERSION,
         f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}",
