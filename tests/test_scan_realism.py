@@ -169,8 +169,7 @@ def test_ideal_world_captures_bit_for_bit_what_the_plain_simulator_renders(world
     np.testing.assert_allclose(ideal.T_hand_obj, T_hand_obj, atol=1e-12)
     D = np.linalg.inv(plan.T_world_hand) @ result.T_world_hand
     assert np.linalg.norm(D[:2, 3]) < 2e-3 and abs(D[2, 3]) < 0.08, D  # along the approach (IK's 1 mm aside)
-    q0 = np.asarray(result.q_arm, np.float64)
-    q0[[ideal.robot.joint_index("ptu_pan"), ideal.robot.joint_index("ptu_tilt")]] = ideal.q_home[ideal.ptu_index]
+    q0 = ideal.with_home_camera(result.q_arm)
     q1 = q0.copy()
     q1[:7] += 0.2
     rng = np.random.default_rng()

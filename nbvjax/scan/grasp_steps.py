@@ -179,7 +179,7 @@ class GraspSteps:
         if cfg.tracking:
             state.arm_calibration = new_calibration(self.robot, T_hand_obj).to_json()
         state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
-        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        q_grasp = self._grasp_joints(result)
         state.grasps.append(
             GraspRecord(
                 index=0,
@@ -206,6 +206,10 @@ class GraspSteps:
             set_joints(self.robot, q_arm, HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)), np.float64
         )
 
+    def _grasp_joints(self, result: GraspResult) -> np.ndarray:
+        """The full joints of a grasp that held: the rig's arm readings, its fingers, the camera at home."""
+        return self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+
     # --- step: one re-grasp -----------------------------------------------------------------------------
     def _regrasp(self, state: ScanState) -> None:
         cfg = self.config
@@ -216,8 +220,8 @@ class GraspSteps:
         self.rig.move(state.joints(), q_place)
         state.q = q_place.tolist()
         self._put_down(state, q_place)
-        q_open = set_joints(self.robot, jnp.asarray(q_place, jnp.float32), HAND_FINGER_JOINTS, jnp.zeros(4))
-        grasps = self.planner.regrasps(state, state.rest_pose(), np.asarray(q_open, np.float64), state.timings)
+        q_open = self._with_fingers(q_place, np.zeros(len(HAND_FINGER_JOINTS)))
+        grasps = self.planner.regrasps(state, state.rest_pose(), q_open, state.timings)
         if not grasps:
             if not self._image_current_grasp_to_completion(state):
                 state.finish("no legal re-grasp on the partial model")
@@ -296,7 +300,7 @@ class GraspSteps:
         if result is None:
             return False
         current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
-        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        q_grasp = self._grasp_joints(result)
         state.q = self._lift(state, q_grasp).tolist()
         state.phase = "views"
         return True
@@ -338,7 +342,7 @@ class GraspSteps:
         threshold: float,
     ) -> None:
         """Record the re-grasp candidate ``k`` that held (``result``) and lift the object."""
-        q_grasp = self.with_home_camera(self._with_fingers(result.q_arm, result.hand_q))
+        q_grasp = self._grasp_joints(result)
         T_hand_obj = state.hand_from_object()
         state.grasps.append(
             GraspRecord(

@@ -146,12 +146,10 @@ class Scanner(GraspSteps):
         self.object_name = (object_name(obj) if obj is not None else "object") if name is None else name
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
         self.planner = ScanPlanner(config, rig.sensor, rig.robot, table_z=rig.table_z)
-        arm = set(rig.robot.chain_joints(HAND_FRAME))
-        self.camera_joints = [
-            k
-            for k, j in enumerate(rig.robot.joint_names)
-            if j in rig.robot.chain_joints(self.planner.plan_config.camera_link) and j not in arm
-        ]
+        camera_only = set(rig.robot.chain_joints(self.planner.plan_config.camera_link)) - set(
+            rig.robot.chain_joints(HAND_FRAME)
+        )
+        self.camera_joints = [k for k, j in enumerate(rig.robot.joint_names) if j in camera_only]
         self.last_mesh: ConfidenceMesh | None = None  # the model after the last view (until written)
         self.progress = progress
 

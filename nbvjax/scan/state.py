@@ -44,7 +44,7 @@ class ScanState:
     window: list[int] | None = None  # static ray window of the planner
     views: list[ViewRecord] = field(default_factory=list)
     grasps: list[GraspRecord] = field(default_factory=list)
-    rng_state: dict[str, Any] | None = None  # the sensor-noise generator's (numpy bit generator state)
+    rng_state: dict[str, Any] | None = None  # saved before the rig kept the noise stream: handed to it on resume
     timings: dict[str, float] = field(default_factory=zero_timings)
     stop_reason: str = ""
     failed: bool = False  # the scan stopped because it could not go on (ScanError), not by its own rule
@@ -138,16 +138,6 @@ class ScanState:
         return tuple(self.window)
 
     # --- bookkeeping --------------------------------------------------------------------------------
-    def rng(self) -> np.random.Generator:
-        """The sensor-noise generator where the scan left it (store it back with :meth:`keep_rng`)."""
-        rng = np.random.default_rng()
-        if self.rng_state is not None:
-            rng.bit_generator.state = self.rng_state
-        return rng
-
-    def keep_rng(self, rng: np.random.Generator) -> None:
-        self.rng_state = dict(rng.bit_generator.state)
-
     def update_grasp(self, **changes) -> GraspRecord:
         """Replace the current grasp's record by a copy with ``changes``; returns it."""
         self.grasps[-1] = dataclasses.replace(self.grasps[-1], **changes)
