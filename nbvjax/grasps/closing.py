@@ -64,13 +64,16 @@ def approach_until_contact(field_fn, pts_hand, radius, R, c, a, s_max, n_steps: 
 def close_until_contact(
     field_fn, finger_pts_fn, radius, max_angle: float, n_steps: int, n_bisect: int, loop=python_loop
 ):
-    """Close the three fingers from 0 until each first touches; ``finger_pts_fn(angles (..., 3))`` gives
-    their points (..., 3, Pm, 3) in the field's frame, ``radius`` (3, Pm). Returns (angles (3,), touched (3,)):
-    the first touching angle found by scan + bisection, or ``max_angle`` for a finger that touches nothing."""
+    """Close F fingers (F = ``radius.shape[0]``: three for the BarrettHand) from 0 until each first touches;
+    ``finger_pts_fn(angles (..., F))`` gives their points (..., F, Pm, 3) in the field's frame, ``radius``
+    (F, Pm). Returns (angles (F,), touched (F,)): the first touching angle found by scan + bisection, or
+    ``max_angle`` for a finger that touches nothing. (``nbvjax.hands.ParallelHand`` closes its coupled
+    jaws with F = 1 and a closing fraction for the angle.)"""
     grid = jnp.linspace(0.0, max_angle, n_steps + 1, dtype=jnp.float32)
+    n_fingers = jnp.shape(radius)[0]
     d = jnp.min(
-        field_fn(finger_pts_fn(jnp.broadcast_to(grid[:, None], (n_steps + 1, 3)))) - radius, axis=-1
-    )  # (n+1, 3)
+        field_fn(finger_pts_fn(jnp.broadcast_to(grid[:, None], (n_steps + 1, n_fingers)))) - radius, axis=-1
+    )  # (n+1, F)
     hit = d <= 0
     first = jnp.argmax(hit, axis=0)
     touched = jnp.any(hit, axis=0)

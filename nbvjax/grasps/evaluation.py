@@ -21,7 +21,7 @@ from nbvjax.grasps.quality import epsilon_quality
 from nbvjax.raycast import SurfaceField, sample_field
 from nbvjax.robots import BH_PROXIMAL_MAX
 
-__all__ = ["CandidateBatch", "EvaluationScene", "SearchSteps", "evaluate_batch", "rank"]
+__all__ = ["CandidateBatch", "EvaluationScene", "SearchSteps", "evaluate_batch", "finite_normal", "rank"]
 
 
 class CandidateBatch(eqx.Module):
@@ -99,7 +99,7 @@ class EvaluationScene(eqx.Module):
         return lambda p: jnp.minimum(field_fn(p), self._world_z(p) - self.table_z)
 
 
-def _finite_normal(field_fn, p, h):
+def finite_normal(field_fn, p, h):
     """Outward unit normals at points p (..., 3): the field's central-difference gradient (step h)."""
     e = jnp.eye(3, dtype=jnp.float32) * h
     g = (field_fn(p[..., None, :] + e) - field_fn(p[..., None, :] - e)) / (2 * h)
@@ -126,7 +126,7 @@ def _at_standoff(model: HandModel, steps: SearchSteps, scene: EvaluationScene, f
     kp = jnp.argmin(palm_d)
     pp = static_obj[kp]
     pc = jnp.concatenate([pf, pp[None]])  # (4, 3)
-    n = _finite_normal(field_fn, pc, scene.h_normal)
+    n = finite_normal(field_fn, pc, scene.h_normal)
     surf = pc - n * field_fn(pc)[:, None]
     palm_touch = palm_d[kp] <= scene.contact_tol
     penetration = -jnp.minimum(jnp.min(d_f), jnp.min(d_s))

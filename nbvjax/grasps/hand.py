@@ -21,7 +21,16 @@ from nbvjax._checks import require
 from nbvjax.kinematics import Robot, link_poses, set_joints
 from nbvjax.robots import BH_PROXIMAL_MAX, HAND_FINGER_JOINTS
 
-__all__ = ["HAND_FRAME", "N_TABLE", "HandModel", "hand_model", "hand_tables", "interp_fingers", "transform_points"]
+__all__ = [
+    "HAND_FRAME",
+    "N_TABLE",
+    "HandModel",
+    "box_surface_samples",
+    "hand_model",
+    "hand_tables",
+    "interp_fingers",
+    "transform_points",
+]
 
 HAND_FRAME = "bhand_grasp"
 N_TABLE = 281  # proximal angles tabulated from 0 to BH_PROXIMAL_MAX (0.5 deg apart)
@@ -67,7 +76,10 @@ def _capsule_samples(robot: Robot, link: str, n: int):
     return np.concatenate(pts), np.concatenate(rad)
 
 
-def _box_surface_samples(T_link_box: np.ndarray, half: np.ndarray, spacing: float) -> np.ndarray:
+def box_surface_samples(T_link_box: np.ndarray, half: np.ndarray, spacing: float) -> np.ndarray:
+    """Points (P, 3) on the surface of the box of half extents ``half`` (3,) posed by ``T_link_box`` (4, 4):
+    the grid nodes at most ``spacing`` apart along each axis (at least the corners) that lie on a face, in
+    the frame of ``T_link_box``'s parent (the link). Metres."""
     n = [max(2, int(math.ceil(2 * h / spacing)) + 1) for h in half]
     axes = [np.linspace(-h, h, k) for h, k in zip(half, n)]
     g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
@@ -92,7 +104,7 @@ def _static_samples(robot: Robot, samples_per_link: int, palm_spacing: float):
     boxes = [k for k, l in enumerate(robot.box_link) if l == palm]
     require(boxes, "robot link 'bhand_palm' has no collision box")
     for k in boxes:
-        p = _box_surface_samples(
+        p = box_surface_samples(
             np.asarray(robot.box_pose[k], np.float64), np.asarray(robot.box_half_extents[k], np.float64), palm_spacing
         )
         s_link.append(np.zeros(len(p), np.int32))
