@@ -20,7 +20,7 @@ from nbvjax._checks import require
 from nbvjax.geometry import Occluder, manipulator_occluder
 from nbvjax.grasps.closing import close_until_contact, python_loop
 from nbvjax.grasps.hand import HAND_FRAME, HandModel, hand_model, hand_tables, interp_fingers, transform_points
-from nbvjax.hands.base import FieldFn, HandPoints
+from nbvjax.hands.base import FieldFn, HandPoints, check_search
 from nbvjax.kinematics import Robot, set_joints
 from nbvjax.robots import BH_PROXIMAL_MAX, BH_SPREAD_MAX, HAND_FINGER_JOINTS, HAND_LINKS
 
@@ -104,11 +104,13 @@ class BarrettHand(eqx.Module):
         ``opening0`` None: from 0, exactly :func:`~nbvjax.grasps.closing.close_fingers`' search (bit for
         bit); (3,) angles: each finger scans from its start to the limit (its closing fraction in [0, 1]
         takes the place of the angle)."""
+        check_search(field_fn, n_steps, n_bisect)
         radius = self._radius()
         if opening0 is None:
             pts_fn = lambda ang: transform_points(R, t, interp_fingers(self.table, ang))
             return close_until_contact(field_fn, pts_fn, radius, float(BH_PROXIMAL_MAX), n_steps, n_bisect, loop)
         a0 = jnp.asarray(opening0, jnp.float32)
+        require(a0.shape == (3,), f"opening0 must have shape (3,) (proximal angles, rad), got {a0.shape}")
         span = BH_PROXIMAL_MAX - a0
         frac_pts = lambda u: transform_points(R, t, interp_fingers(self.table, a0 + u * span))
         u, touched = close_until_contact(field_fn, frac_pts, radius, 1.0, n_steps, n_bisect, loop)

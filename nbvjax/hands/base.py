@@ -23,10 +23,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from nbvjax._checks import require
 from nbvjax.geometry import Occluder
 from nbvjax.grasps.closing import approach_until_contact, python_loop
 
-__all__ = ["FieldFn", "Hand", "HandPoints", "approach"]
+__all__ = ["FieldFn", "Hand", "HandPoints", "approach", "check_search"]
 
 FieldFn = Callable[[Array], Array]
 """A signed distance field: points (..., 3) in the caller's frame (m) -> distances (...) (m, positive outside)."""
@@ -109,6 +110,16 @@ class Hand(Protocol):
         ...
 
 
+def check_search(field_fn, n_steps, n_bisect) -> None:
+    """``field_fn`` must be callable, the scan and bisection counts a positive and a non-negative int (static
+    loop counts); ValueError naming the argument otherwise."""
+    require(callable(field_fn), f"field_fn must be a callable signed distance field, got {type(field_fn).__name__}")
+    require(
+        isinstance(n_steps, int) and n_steps >= 1 and isinstance(n_bisect, int) and n_bisect >= 0,
+        f"n_steps must be a positive int and n_bisect a non-negative int, got {n_steps!r}, {n_bisect!r}",
+    )
+
+
 def approach(
     hand: Hand,
     field_fn: FieldFn,
@@ -125,5 +136,6 @@ def approach(
     Returns (s, ok) as :func:`nbvjax.grasps.closing.approach_until_contact`, which this calls with the
     hand's points at ``open_opening``: the largest free s before contact and whether the start was free
     and a contact was found."""
+    check_search(field_fn, n_steps, n_bisect)
     pts, rad = hand.points(hand.open_opening).all_points()
     return approach_until_contact(field_fn, pts, rad, R, c, R[:, 2], s_max, n_steps, n_bisect, loop)

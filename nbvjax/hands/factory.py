@@ -8,8 +8,11 @@ Panda's (``panda_grasp``, ``PANDA_FINGER_JOINTS``, ``PANDA_HAND_LINKS``). Metres
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from nbvjax.grasps.hand import HAND_FRAME
 from nbvjax.hands.barrett import BarrettHand
+from nbvjax.hands.base import Hand
 from nbvjax.hands.parallel import ParallelHand
 from nbvjax.kinematics import Robot
 from nbvjax.robots import (
@@ -22,6 +25,9 @@ from nbvjax.robots import (
 from nbvjax.robots.spec import HANDS, RobotSpec, RobotSpecError
 
 __all__ = ["PANDA_GRASP_LINK", "hand_for"]
+
+if TYPE_CHECKING:  # both implement the protocol (checked by pyright, nothing at run time)
+    _HANDS: tuple[type[Hand], ...] = (BarrettHand, ParallelHand)
 
 PANDA_GRASP_LINK = "panda_grasp"
 """The bundled Panda's grasp frame (``robots/panda.toml`` ``grasp_link``)."""

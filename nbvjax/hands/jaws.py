@@ -82,10 +82,10 @@ def _fixed_subtree(robot: Robot, root: int) -> tuple[str, ...]:
 
 def _jaw_joints(robot: Robot, finger_joints) -> list[int]:
     """The links of the two prismatic finger joints; HandError otherwise."""
-    if isinstance(finger_joints, str) or len(finger_joints) == 0:
+    if isinstance(finger_joints, str) or not finger_joints:
         raise HandError("finger_joints", f"a parallel hand needs its two finger joints, got {finger_joints!r}")
     jaws = []
-    for name in finger_joints:
+    for name in tuple(finger_joints):
         li = _joint_link(robot, name)
         if robot.link_type[li] == FIXED:
             raise HandError("finger_joints", f"joint {name!r} is fixed: a finger joint must move")
@@ -127,7 +127,8 @@ def _stroke(robot: Robot, name: str, k: int) -> tuple[float, float]:
     if not (np.isfinite(lo) and np.isfinite(hi)) or hi - lo <= 0:
         raise HandError(
             "finger_joints",
-            f"joint {name!r} (driven by {robot.joint_names[k]!r}) has zero stroke: limits [{lo}, {hi}] m",
+            f"joint {name!r} (driven by {robot.joint_names[k]!r}) has zero stroke: limits [{lo}, {hi}] m "
+            "(a finger needs finite limits, lower < upper)",
         )
     return lo, hi
 

@@ -27,10 +27,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from nbvjax._checks import require
 from nbvjax.geometry import Occluder, manipulator_occluder
 from nbvjax.grasps.closing import close_until_contact, python_loop
 from nbvjax.grasps.hand import transform_points
-from nbvjax.hands.base import FieldFn, HandPoints
+from nbvjax.hands.base import FieldFn, HandPoints, check_search
 from nbvjax.hands.jaws import HandError, jaw_geometry
 from nbvjax.kinematics import Robot, set_joints
 from nbvjax.robots.spec import RobotSpec, RobotSpecError
@@ -86,7 +87,15 @@ class ParallelHand(eqx.Module):
         close."""
         if not isinstance(robot, Robot):
             raise ValueError(f"robot must be an nbvjax.kinematics.Robot, got {type(robot).__name__}")
-        g = jaw_geometry(robot, grasp_link, tuple(finger_joints), hand_links, samples_per_capsule, box_spacing)
+        require(
+            isinstance(samples_per_capsule, int) and samples_per_capsule >= 2,
+            f"samples_per_capsule must be an int >= 2, got {samples_per_capsule!r}",
+        )
+        require(
+            isinstance(box_spacing, float | int) and 0 < box_spacing < 1,
+            f"box_spacing must be in (0, 1) m, got {box_spacing!r}",
+        )
+        g = jaw_geometry(robot, grasp_link, finger_joints, hand_links, samples_per_capsule, box_spacing)
         links = g.static_links + tuple(l for ls in g.links for l in ls)
         return cls(
             robot,
@@ -179,7 +188,14 @@ class ParallelHand(eqx.Module):
         Returns (opening (2,) jaw joint values at the first contact, m; touched (2,)): a jaw touches when its
         points come within ``contact_tol`` of the surface there. The opening is on the touching side of the
         bisection bracket (first contact within the stroke / (n_steps 2**n_bisect)); nothing touched: fully
-        closed, both False; touching at the start: ``opening0``."""
+        closed, both False. A hand already in the object at the start (an object wider than the opening, or
+        a jaw inside it) stays at ``opening0`` with both False: it could not have got there, so it touches
+        nothing it could hold."""
+        check_search(field_fn, n_steps, n_bisect)
+        if opening0 is not None:
+            require(
+                jnp.shape(opening0) == (2,), f"opening0 must have shape (2,) (jaw values, m), got {jnp.shape(opening0)}"
+            )
         u0 = jnp.zeros((), jnp.float32) if opening0 is None else self.fraction(opening0)
         radius = self.jaw_radius.reshape(1, -1)
 
@@ -190,8 +206,9 @@ class ParallelHand(eqx.Module):
 
         v, hit = close_until_contact(field_fn, pts_fn, radius, 1.0, n_steps, n_bisect, loop)
         u = u0 + v[0] * (1.0 - u0)
-        d = jnp.min(field_fn(transform_points(R, t, self.jaws_at(u))) - self.jaw_radius, axis=-1)  # (2,)
-        return self.opening_at(u), hit[0] & (d <= contact_tol)
+        clearance = lambda uu: jnp.min(field_fn(transform_points(R, t, self.jaws_at(uu))) - self.jaw_radius, axis=-1)
+        free_start = jnp.min(clearance(u0)) > 0
+        return self.opening_at(u), hit[0] & free_start & (clearance(u) <= contact_tol)
 
     def set_opening(
         self, q: Float[Array, "*batch dof"], opening: Float[Array, "*batch 2"]
