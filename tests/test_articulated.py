@@ -16,10 +16,13 @@ from nbvjax.tracking.articulated import (
     add_grasp,
     add_joint_measurements,
     add_measurements,
+    blend_information,
     corrected_joints,
     fit_calibration,
+    floor_whitening,
     new_calibration,
     predict_poses,
+    registration_information,
 )
 
 
@@ -108,7 +111,18 @@ def test_json_round_trip_is_exact(world):
     calib = add_joint_measurements(robot, calib, qs[:2], qs[:2] + 0.001, np.broadcast_to(1e-6 * np.eye(J), (2, J, J)))
     calib = add_measurements(fit_calibration(robot, calib), qs[4:5], truth[4:5], tracked=True, weight=3.0)
     back = ArmCalibration.from_json(json.loads(json.dumps(calib.to_json())))
-    names = ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam", "grasp", "weight", "tracked")
+    names = (
+        "offsets",
+        "grasps",
+        "corrections",
+        "covariance",
+        "q",
+        "T_obj_cam",
+        "grasp",
+        "weight",
+        "tracked",
+        "whitening",
+    )
     for name in names + ("joint_information", "joint_vector"):
         assert np.array_equal(getattr(back, name), getattr(calib, name)), name
     assert back.joints == calib.joints and back.model == calib.model
@@ -176,3 +190,54 @@ def test_tracked_rows_inform_the_grasp_only(world):
     assert np.all(pred.sigma[:, 0] < 2e-3)
     with pytest.raises(ValueError, match="joint_covariance"):
         predict_poses(robot, calib, q_true[:1], tracked=np.ones(1, bool))
+
+
+def _plane_information(n_points=400, seed=0):
+    """The point-to-plane information of points on the object-frame plane z = 0.05 with normal +z (a box face
+    seen square on), 1 mm axial sigma: it sees z translation and the tilts about x and y, nothing else."""
+    rng = np.random.default_rng(seed)
+    x = np.column_stack([rng.uniform(-0.05, 0.05, (n_points, 2)), np.full(n_points, 0.05)])
+    n = np.tile([0.0, 0.0, 1.0], (n_points, 1))
+    g = np.concatenate([n, np.cross(x, n)], axis=1)
+    return g.T @ g / 1e-6
+
+
+def test_registration_information_is_the_floor_where_seen_and_nothing_where_not():
+    model = ArmErrorModel()
+    F = floor_whitening(model).T @ floor_whitening(model)
+    strong = registration_information(1e6 * F * 64.0, model)  # seen a million times better than the floor
+    np.testing.assert_allclose(strong.T @ strong, F, rtol=2e-6)
+    info = _plane_information()
+    W = registration_information(info, model)
+    # Closed form where the plane sees: C = F^-1 + 64 I^-1 on the seen block (z, tilt x, tilt y).
+    seen = [2, 3, 4]
+    C_seen = np.linalg.inv(F)[np.ix_(seen, seen)] + 64.0 * np.linalg.inv(info[np.ix_(seen, seen)])
+    np.testing.assert_allclose((W.T @ W)[np.ix_(seen, seen)], np.linalg.inv(C_seen), rtol=1e-6)
+    for unseen in ([1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 0, 0, 0, 1]):  # slide x, y; turn about z
+        assert np.linalg.norm(W @ np.asarray(unseen, float)) < 1e-6 * np.linalg.norm(W[:, 2])
+    with pytest.raises(ValueError, match="information"):
+        registration_information(np.eye(5), model)
+
+
+def test_blend_keeps_the_prediction_where_the_registration_cannot_see():
+    T_pred, T_reg = np.eye(4), np.eye(4)
+    T_reg[:3, 3] = (0.004, 0.0, 0.003)  # 4 mm along the face (unseen) and 3 mm off it (seen)
+    P = np.diag([1e-6] * 3 + [1e-5] * 3)
+    W = registration_information(_plane_information(), ArmErrorModel())
+    T = blend_information(T_pred, T_reg, P, W.T @ W)
+    assert abs(T[0, 3]) < 1e-6  # the slide the face cannot see: the prediction's
+    seen_gain = 1e-6 * (W.T @ W)[2, 2] / (1.0 + 1e-6 * (W.T @ W)[2, 2])  # the z block decouples here
+    assert abs(T[2, 3] - 0.003 * seen_gain) < 2e-5
+
+
+def test_a_measurement_that_cannot_see_a_slide_does_not_move_the_grasp_along_it(world):
+    robot, _, H_believed, _, qs, _, nominal = world
+    # Every frame sees the object shifted 6 mm along the object frame's x, which the measurement cannot see.
+    shift = np.eye(4)
+    shift[0, 3] = 0.006
+    T = np.stack([shift @ nominal(q) for q in qs[:6]])
+    W_plane = np.broadcast_to(registration_information(_plane_information(), ArmErrorModel()), (6, 6, 6))
+    blind = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:6], T, whitening=W_plane))
+    seeing = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:6], T))
+    x_move = [abs(c.hand_from_object()[:3, 3] - H_believed[:3, 3]).max() for c in (blind, seeing)]
+    assert x_move[0] < 1e-4 and x_move[1] > 3e-3, x_move

@@ -180,6 +180,12 @@ def test_plane_is_not_converged():
     assert int(result.inliers) >= CONFIG.min_inliers
     assert float(result.condition) < CONFIG.min_condition  # ... but slides and spins in the plane are unseen
     assert not bool(result.converged)
+    # Its data information (object frame, about the origin on the plane z = 0) sees z and the tilts only.
+    info = np.asarray(result.information, np.float64)
+    seen = info[2, 2]
+    for k, lever in ((0, 1.0), (1, 1.0), (5, 0.05)):  # slide x, slide y, spin about z (m per rad at 5 cm)
+        assert info[k, k] / lever**2 < 0.01 * seen, (k, info[k, k], seen)
+    assert info[3, 3] / 0.05**2 > 0.1 * seen and info[4, 4] / 0.05**2 > 0.1 * seen
 
 
 def test_sphere_is_not_converged():
@@ -300,3 +306,40 @@ def test_register_to_hand_recovers_a_perturbed_camera():
     assert bool(result.converged[0]) and dt <= 0.002 and dr <= 0.3, (dt, dr, summary(result))
     with pytest.raises(ValueError, match="depths"):
         register_to_hand(occluders, depth[None, :10], guess, sensor)
+
+
+def test_data_information_is_the_residual_gradient_outer_product():
+    """``data_information`` against central differences (float64, scipy's rotation) of the point-to-plane
+    residuals n . (R(w) x + t - p) at random pairs, weights huber / variance over the inliers."""
+    import jax.numpy as jnp
+    from scipy.spatial.transform import Rotation
+
+    from nbvjax.tracking.solve import Pairs, data_information
+
+    rng = np.random.default_rng(4)
+    n_pairs = 50
+    x = rng.normal(0.0, 0.05, (3, n_pairs))
+    normal = rng.normal(size=(3, n_pairs))
+    normal /= np.linalg.norm(normal, axis=0)
+    huber, variance = rng.uniform(0.3, 1.0, n_pairs), rng.uniform(1e-7, 4e-6, n_pairs)
+    inlier = rng.uniform(size=n_pairs) > 0.2
+    pr = Pairs(
+        jnp.asarray(x),
+        jnp.asarray(normal),
+        jnp.zeros(n_pairs),
+        jnp.asarray(huber),
+        jnp.zeros(n_pairs),
+        jnp.asarray(inlier),
+        jnp.ones(n_pairs, bool),
+        jnp.asarray(variance),
+    )
+    info = np.asarray(data_information(pr), np.float64)
+
+    def residuals(xi):  # the motion (translation xi[:3], rotation vector xi[3:]) of the object frame
+        moved = Rotation.from_rotvec(xi[3:]).apply(x.T).T + xi[:3, None]
+        return np.einsum("an,an->n", normal, moved)
+
+    h = 1e-5
+    G = np.stack([(residuals(h * e) - residuals(-h * e)) / (2 * h) for e in np.eye(6)], axis=1)  # (n, 6)
+    w = np.where(inlier, huber / variance, 0.0)
+    np.testing.assert_allclose(info, G.T @ (w[:, None] * G), rtol=1e-4, atol=1e-3 * np.abs(info).max())

@@ -18,8 +18,11 @@ Frames are taken in chunks of ``FRAME_BATCH``: each chunk is predicted, register
 prediction) refit the arm's estimate, and its frames are fused: at the registered pose, or, where the
 registration did not converge, at the prediction if its spread is at most ``DEAD_RECKON_SIGMA``
 (``dead_reckoned``). Other frames are not fused and are counted. A registered frame is fused between the
-registration and the prediction, each weighted by its spread (``blend``): with the joints measured, the arm
-then holds the model against the drift of registering to a young model of itself. The next chunk sees the
+registration and the prediction, a Kalman update of the prediction's covariance by what the registration's
+data sees (``nbvjax.tracking.articulated.registration_information``: about the floor's precision where the
+frame sees a direction of motion, nothing where it cannot, as along a face seen square on), and enters the
+arm's fit with that information: with the joints measured, the arm then holds the model against the drift of
+registering to a young model of itself, and keeps what a frame could not see. The next chunk sees the
 grown model and the refitted arm, so a move that turns the object to sides the model has never seen is
 carried by the arm's prediction, which the frames registered so far have calibrated, instead of by nominal
 kinematics.
@@ -41,7 +44,6 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import jaxlie
 import numpy as np
 
 from nbvjax.kinematics import link_poses, trajectory_time
@@ -58,9 +60,12 @@ from nbvjax.tracking.articulated import (
     ArmCalibration,
     add_joint_measurements,
     add_measurements,
+    blend_information,
     corrected_joints,
     fit_calibration,
+    floor_whitening,
     predict_poses,
+    registration_information,
 )
 from nbvjax.volume import Volume
 
@@ -128,23 +133,15 @@ def model_field(volume: Volume):
     return jax.block_until_ready(surface_field(volume))
 
 
-def _registration_sigma(calib: ArmCalibration) -> tuple[float, float]:
-    return calib.model.measurement_translation_sigma, calib.model.measurement_rotation_sigma
-
-
 def blend(T_predicted: np.ndarray, T_registered: np.ndarray, sigma_predicted, sigma_registered) -> np.ndarray:
-    """The pose between a prediction and a registration, weighted by their spreads (m, rad; each a (2,)
-    translation, rotation pair): T = exp(K log(T_reg T_pred^-1)) T_pred with the gain K = s_p^2 / (s_p^2 + s_r^2)
-    per part (a Kalman update with isotropic spreads). A registration's data term claims far more certainty
-    than it has (its errors are the model's, and correlated), so its spread is the one the arm's fit assumes
-    for a registered pose (``ArmErrorModel.measurement_*_sigma``), not its solver's covariance."""
+    """The pose between a prediction and a registration, weighted by isotropic spreads (m, rad; each a (2,)
+    translation, rotation pair): ``blend_information`` with P = diag(s_p^2) and I = diag(s_r^-2), i.e. the
+    gain K = s_p^2 / (s_p^2 + s_r^2) per part. The scan blends with the full covariance and information
+    (:meth:`_Track.record`)."""
     sp, sr = np.asarray(sigma_predicted, np.float64), np.asarray(sigma_registered, np.float64)
-    gain = sp**2 / (sp**2 + sr**2)
-    step = np.asarray(
-        jaxlie.SE3.from_matrix(jnp.asarray(T_registered @ np.linalg.inv(T_predicted), jnp.float32)).log(), np.float64
-    )
-    step = np.concatenate([gain[0] * step[:3], gain[1] * step[3:]])
-    return np.asarray(jaxlie.SE3.exp(jnp.asarray(step)).as_matrix(), np.float64) @ T_predicted
+    P = np.diag(np.repeat(sp**2, 3))
+    information = np.diag(np.repeat(1.0 / sr**2, 3))
+    return blend_information(T_predicted, T_registered, P, information)
 
 
 def _chunk(n: int, start: int) -> np.ndarray:
@@ -169,7 +166,8 @@ class _Track:
         J = len(calibration.joints)
         self.q_measured, self.joint_cov = self.q.copy(), np.zeros((n, J, J))
         self.arm_tracked = np.zeros(n, bool)  # the robot's registration measured the frame's joints
-        self.estimates, self.sigma = np.zeros((n, 4, 4)), np.zeros((n, 2))
+        self.estimates, self.sigma, self.cov = np.zeros((n, 4, 4)), np.zeros((n, 2)), np.zeros((n, 6, 6))
+        self.whitening = np.broadcast_to(floor_whitening(calibration.model), (n, 6, 6)).copy()
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
         self.fused, self.residual = np.zeros(n, bool), np.full(n, np.nan)
         self.measured = np.zeros((n, 4, 4))  # what the fit is told: the registration itself, else the estimate
@@ -221,7 +219,7 @@ class _Track:
         tracked = self.arm_tracked[idx]
         q = np.where(tracked[:, None], self.q_measured[idx], self.q[idx])
         pred = predict_poses(self.robot, self.calib, q, tracked=tracked, joint_covariance=self.joint_cov[idx])
-        self.estimates[idx], self.sigma[idx] = pred.T_obj_cam, pred.sigma
+        self.estimates[idx], self.sigma[idx], self.cov[idx] = pred.T_obj_cam, pred.sigma, pred.covariance
         return np.maximum(pred.sigma, MIN_PRIOR_SIGMA)
 
     def measurement(self, frames, weight=1.0) -> None:
@@ -230,7 +228,8 @@ class _Track:
         tracked = self.arm_tracked[frames]
         q = np.where(tracked[:, None], self.q_measured[frames], self.q[frames])
         T = np.where(self.registered[frames, None, None], self.measured[frames], self.estimates[frames])
-        self.calib = add_measurements(self.calib, q, T, tracked=tracked, weight=weight)
+        W = np.where(self.registered[frames, None, None], self.whitening[frames], floor_whitening(self.calib.model))
+        self.calib = add_measurements(self.calib, q, T, tracked=tracked, weight=weight, whitening=W)
 
     def placement(self, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx`` from their
@@ -242,9 +241,20 @@ class _Track:
         return qc, T_obj_world, T_obj_world @ T[:, 1]
 
     def record(
-        self, k: int, T_obj_cam, converged: bool, residual: float, *, gate: bool = True, anchored: bool = True
+        self,
+        k: int,
+        T_obj_cam,
+        converged: bool,
+        residual: float,
+        information,
+        *,
+        gate: bool = True,
+        anchored: bool = True,
     ) -> bool:
-        """Take frame ``k``'s registration; returns whether the frame is to be fused. ``gate``: refuse a
+        """Take frame ``k``'s registration (its pose, convergence, residual and data ``information`` (6, 6),
+        ``Registration``'s); returns whether the frame is to be fused. A registered frame is fused at the
+        Kalman blend of the registration (what its data sees, ``registration_information``) and the
+        prediction (its covariance), and enters the fit with that information. ``gate``: refuse a
         registration too far from the prediction (off for the wide basin, whose starts span the slip);
         ``anchored``: some registration of the scan has converged (until then a frame that does not register
         is fused at its prediction whatever its spread: a model too small to register to must grow)."""
@@ -255,7 +265,9 @@ class _Track:
         limit_r = GATE_SIGMAS * self.sigma[k, 1] + 2 * MIN_PRIOR_SIGMA[1]
         if converged and (not gate or (moved <= limit_t and turned <= limit_r)):
             self.measured[k] = T
-            self.estimates[k] = blend(self.estimates[k], T, self.sigma[k], _registration_sigma(self.calib))
+            W = registration_information(information, self.calib.model)
+            self.whitening[k] = W
+            self.estimates[k] = blend_information(self.estimates[k], T, self.cov[k], W.T @ W)
             self.registered[k] = True
         else:
             close = bool(np.all(self.sigma[k] <= DEAD_RECKON_SIGMA))
@@ -298,7 +310,7 @@ def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig,
             seed=seed,
         )
     )
-    keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), gate=False)
+    keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), reg.information, gate=False)
     track.refit(first)
     return keep
 
@@ -372,7 +384,12 @@ def fuse_tracked(
                 int(k)
                 for j, k in enumerate(frames)
                 if track.record(
-                    int(k), regs.T_obj_cam[j], bool(regs.converged[j]), float(regs.residual[j]), anchored=anchored
+                    int(k),
+                    regs.T_obj_cam[j],
+                    bool(regs.converged[j]),
+                    float(regs.residual[j]),
+                    regs.information[j],
+                    anchored=anchored,
                 )
             ]
             track.refit(frames)

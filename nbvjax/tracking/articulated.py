@@ -22,7 +22,11 @@ Two kinds of measurement enter the fit:
 
 * registered object poses (:func:`add_measurements`) at the frame's joint readings, or, for a frame whose
   joints the robot's own registration measured (``nbvjax.tracking.arm``; ``tracked``), at those joints, which
-  already hold the offsets and the frame's jitter (such a row informs the grasp only);
+  already hold the offsets and the frame's jitter (such a row informs the grasp only). Each is whitened by its
+  own ``whitening`` (:func:`registration_information`): a registration measures a direction of motion about
+  as well as the floor ``measurement_*_sigma`` where its data sees that direction, and not at all where it
+  cannot (a box face seen square on does not see the object slide along it; a cylinder's turn about its axis
+  is invisible), so what the frame could not see stays with the arm's model and the other frames;
 * measured joints (:func:`add_joint_measurements`): z = q_measured - q_read = d - jitter, Gaussian with the
   registration's covariance plus the jitter's, kept as their summed information (the model is linear in d).
 
@@ -58,10 +62,12 @@ __all__ = [
     "add_grasp",
     "add_joint_measurements",
     "add_measurements",
+    "blend_information",
     "corrected_joints",
     "fit_calibration",
     "new_calibration",
     "predict_poses",
+    "registration_information",
 ]
 
 
@@ -123,6 +129,48 @@ DEFAULT_ARM_ERROR = ArmErrorModel()
 DEFINING_WEIGHT = 400.0
 """Information multiplier of the measurement that defines the model frame (its sigmas / 20)."""
 
+PIXEL_CORRELATION = 64.0
+"""A registration's data information (``Registration.information``) counts every pixel as independent; its
+errors are not (the model's surface errors are smooth over patches of about 8 x 8 samples), so
+:func:`registration_information` divides it by this many."""
+
+
+def floor_whitening(model: ArmErrorModel) -> np.ndarray:
+    """diag(1 / measurement sigmas) (6, 6): the whitening of a pose measurement known in every direction."""
+    return np.diag(1.0 / _sigmas_vector(model))
+
+
+def registration_information(information, model: ArmErrorModel, correlation: float = PIXEL_CORRELATION) -> np.ndarray:
+    """The whitening W (..., 6, 6) (W^T W the information) of registered poses as measurements for the fit,
+    from their data ``information`` (..., 6, 6; ``Registration.information``: object-frame motion about its
+    origin, translation m, rotation rad). Its covariance is the floor's (``model.measurement_*_sigma``: the
+    model's own errors) plus the data's, inflated by ``correlation``: C = F^-1 + correlation I_data^-1, so
+    a direction the data sees well is known to the floor and one it cannot see not at all. In the floor's
+    whitened coordinates S = F^-1/2 I_data F^-1/2 / correlation = V diag(mu) V^T, W = diag(sqrt(mu / (1 + mu)))
+    V^T F^1/2 (defined where I_data is singular)."""
+    info = np.asarray(information, np.float64)
+    require(info.shape[-2:] == (6, 6), f"information must be (..., 6, 6), got {info.shape}")
+    require(bool(np.all(np.isfinite(info))), "information must be finite")
+    require(correlation > 0, f"correlation must be positive, got {correlation}")
+    f = 1.0 / _sigmas_vector(model)  # F^1/2
+    S = info / (f[:, None] * f[None, :]) / correlation
+    mu, V = np.linalg.eigh(0.5 * (S + np.swapaxes(S, -1, -2)))
+    mu = np.maximum(mu, 0.0)
+    return np.sqrt(mu / (1.0 + mu))[..., :, None] * np.swapaxes(V, -1, -2) * f
+
+
+def blend_information(T_predicted, T_registered, covariance_predicted, information_registered) -> np.ndarray:
+    """The pose between a prediction (4, 4) of covariance P (6, 6) and a registration (4, 4) of information
+    I (6, 6) (both for the left motion exp(xi) T of the object frame: translation m, rotation rad): a
+    Kalman update T = exp(K log(T_reg T_pred^-1)) T_pred with K = (1 + P I)^-1 P I, which keeps the
+    prediction in the directions the registration does not see (I singular there)."""
+    T_p, T_r = np.asarray(T_predicted, np.float64), np.asarray(T_registered, np.float64)
+    P, I6 = np.asarray(covariance_predicted, np.float64), np.asarray(information_registered, np.float64)
+    step = np.asarray(jaxlie.SE3.from_matrix(jnp.asarray(T_r @ np.linalg.inv(T_p), jnp.float32)).log(), np.float64)
+    PI = P @ I6
+    step = np.linalg.solve(np.eye(6) + PI, PI @ step)
+    return np.asarray(jaxlie.SE3.exp(jnp.asarray(step)).as_matrix(), np.float64) @ T_p
+
 
 @dataclass(frozen=True, eq=False)
 class ArmCalibration:
@@ -139,6 +187,8 @@ class ArmCalibration:
         model: the ``ArmErrorModel``.
         weight: (M,) information multiplier of each pose measurement (1; ``DEFINING_WEIGHT`` for the first).
         tracked: (M,) bool, the row's ``q`` are measured joints (offsets and jitter included), not readings.
+        whitening: (M, 6, 6) each pose measurement's whitening (``registration_information``; the floor
+            ``floor_whitening`` where the measurement's own information is not known).
         joint_information: (J, J) summed information of the joint measurements (rad^-2).
         joint_vector: (J,) the information-weighted sum of their z = q_measured - q_read.
     """
@@ -154,6 +204,7 @@ class ArmCalibration:
     model: ArmErrorModel = field(default=DEFAULT_ARM_ERROR)
     weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tracked: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    whitening: np.ndarray = field(default_factory=lambda: np.zeros((0, 6, 6)))
     joint_information: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     joint_vector: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
@@ -163,6 +214,8 @@ class ArmCalibration:
             object.__setattr__(self, "weight", np.ones(M))
         if len(self.tracked) != M:
             object.__setattr__(self, "tracked", np.zeros(M, bool))
+        if self.whitening.shape != (M, 6, 6):
+            object.__setattr__(self, "whitening", np.broadcast_to(floor_whitening(self.model), (M, 6, 6)).copy())
         if self.joint_information.shape != (J, J):
             object.__setattr__(self, "joint_information", np.zeros((J, J)))
         if self.joint_vector.shape != (J,):
@@ -179,7 +232,17 @@ class ArmCalibration:
 
     def to_json(self) -> dict:
         """Plain JSON: every array as nested lists (float64 round-trips exactly)."""
-        keys = ("offsets", "grasps", "corrections", "covariance", "q", "T_obj_cam", "weight", "joint_vector")
+        keys = (
+            "offsets",
+            "grasps",
+            "corrections",
+            "covariance",
+            "q",
+            "T_obj_cam",
+            "weight",
+            "joint_vector",
+            "whitening",
+        )
         d = {k: getattr(self, k).tolist() for k in keys}
         d["joint_information"] = self.joint_information.tolist()
         d["grasp"] = self.grasp.tolist()
@@ -202,6 +265,8 @@ class ArmCalibration:
                 joint_information=np.asarray(d["joint_information"], np.float64).reshape(J, J),
                 joint_vector=np.asarray(d["joint_vector"], np.float64),
             )
+        if "whitening" in d:  # written before measurements had their own information: the floor's
+            extra["whitening"] = np.asarray(d["whitening"], np.float64).reshape(-1, 6, 6)
         return cls(
             tuple(d["joints"]),
             np.asarray(d["offsets"], np.float64),
@@ -217,11 +282,13 @@ class ArmCalibration:
 
 
 class PosePrediction(NamedTuple):
-    """Predicted ``T_obj_cam`` (N, 4, 4) float64 and their spread ``sigma`` (N, 2): the largest per-axis
-    standard deviation of the translation (m, at the object frame's origin) and of the rotation (rad)."""
+    """Predicted ``T_obj_cam`` (N, 4, 4) float64, their ``covariance`` (N, 6, 6) for the left motion
+    exp(xi) T_obj_cam (translation m at the object frame's origin, rotation rad) and their spread ``sigma``
+    (N, 2): the largest per-axis standard deviation of the translation and of the rotation."""
 
     T_obj_cam: np.ndarray
     sigma: np.ndarray
+    covariance: np.ndarray
 
 
 def _joint_indices(robot: Robot, names) -> np.ndarray:
@@ -273,12 +340,19 @@ def add_grasp(calib: ArmCalibration, T_hand_obj) -> ArmCalibration:
 
 
 def add_measurements(
-    calib: ArmCalibration, q, T_obj_cam, *, tracked: bool | np.ndarray = False, weight: float | np.ndarray = 1.0
+    calib: ArmCalibration,
+    q,
+    T_obj_cam,
+    *,
+    tracked: bool | np.ndarray = False,
+    weight: float | np.ndarray = 1.0,
+    whitening=None,
 ) -> ArmCalibration:
     """Registered poses ``T_obj_cam`` (N, 4, 4) at joints ``q`` (N, dof), taken in the latest grasp (not yet
     fitted: call :func:`fit_calibration`). ``tracked`` (bool or (N,)): ``q`` are measured joints, not readings;
-    ``weight`` (> 0, or (N,)): information multiplier. Each grasp keeps at most ``model.max_measurements``
-    (evenly thinned; its first row always kept)."""
+    ``weight`` (> 0, or (N,)): information multiplier; ``whitening`` ((N, 6, 6), from
+    :func:`registration_information`; default the floor's): what each measurement sees. Each grasp keeps at
+    most ``model.max_measurements`` (evenly thinned; its first row always kept)."""
     q = np.asarray(q, np.float64).reshape(-1, calib.q.shape[1])
     T = np.asarray(T_obj_cam, np.float64).reshape(-1, 4, 4)
     require(len(q) == len(T), f"q and T_obj_cam must have as many rows, got {len(q)} and {len(T)}")
@@ -286,16 +360,22 @@ def add_measurements(
     tracked = np.broadcast_to(np.asarray(tracked, bool), (len(q),))
     weight = np.broadcast_to(np.asarray(weight, np.float64), (len(q),))
     require(bool(np.all(np.isfinite(weight)) and np.all(weight > 0)), "weight must be positive and finite")
+    if whitening is None:
+        whitening = np.broadcast_to(floor_whitening(calib.model), (len(q), 6, 6))
+    whitening = np.asarray(whitening, np.float64)
+    require(whitening.shape == (len(q), 6, 6), f"whitening must be ({len(q)}, 6, 6), got {whitening.shape}")
+    require(bool(np.all(np.isfinite(whitening))), "whitening must be finite")
     g = calib.num_grasps - 1
     qs, Ts = np.vstack([calib.q, q]), np.concatenate([calib.T_obj_cam, T])
     gs = np.concatenate([calib.grasp, np.full(len(q), g, np.int64)])
     ws, tr = np.concatenate([calib.weight, weight]), np.concatenate([calib.tracked, tracked])
+    Ws = np.concatenate([calib.whitening, whitening])
     mine = np.flatnonzero(gs == g)
     if len(mine) > calib.model.max_measurements:
         keep = mine[np.unique(np.round(np.linspace(0, len(mine) - 1, calib.model.max_measurements)).astype(int))]
         rows = np.concatenate([np.flatnonzero(gs != g), keep])
-        qs, Ts, gs, ws, tr = qs[rows], Ts[rows], gs[rows], ws[rows], tr[rows]
-    return replace(calib, q=qs, T_obj_cam=Ts, grasp=gs, weight=ws, tracked=tr)
+        qs, Ts, gs, ws, tr, Ws = qs[rows], Ts[rows], gs[rows], ws[rows], tr[rows], Ws[rows]
+    return replace(calib, q=qs, T_obj_cam=Ts, grasp=gs, weight=ws, tracked=tr, whitening=Ws)
 
 
 def add_joint_measurements(robot: Robot, calib: ArmCalibration, q_read, q_measured, covariance) -> ArmCalibration:
@@ -394,11 +474,12 @@ def _sigmas_vector(model: ArmErrorModel) -> np.ndarray:
 
 
 def _normal_equations(calib: ArmCalibration, res, Jd, Jx):
-    """Whitened, Huber-weighted normal matrix and right-hand side with the priors (mean 0 for both)."""
+    """Whitened (each row by its ``whitening``), Huber-weighted normal matrix and right-hand side with the
+    priors (mean 0 for both)."""
     m = calib.model
     J, G = len(calib.joints), calib.num_grasps
-    w6 = 1.0 / _sigmas_vector(m)
-    r, Jd, Jx = res * w6, Jd * w6[:, None], Jx * w6[:, None]
+    W = calib.whitening
+    r, Jd, Jx = np.einsum("kab,kb->ka", W, res), np.einsum("kab,kbi->kai", W, Jd), np.einsum("kab,kbi->kai", W, Jx)
     norm = np.linalg.norm(r, axis=1)
     w = np.where(norm > m.huber, m.huber / np.maximum(norm, 1e-12), 1.0) * calib.weight
     A = np.zeros((J + 6 * G, J + 6 * G))
@@ -476,7 +557,7 @@ def predict_poses(
         cov[tracked] = measured[tracked]
     var = np.diagonal(cov, axis1=1, axis2=2)
     sigma = np.sqrt(np.stack([var[:, :3].max(axis=1), var[:, 3:].max(axis=1)], axis=1))
-    return PosePrediction(T, sigma)
+    return PosePrediction(T, sigma, cov)
 
 
 def corrected_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:

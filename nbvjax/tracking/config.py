@@ -165,6 +165,13 @@ class Registration(eqx.Module):
         converged: the last step was below tolerance, ``condition >= min_condition``, and there are
             enough inliers (``min_inliers``, ``min_inlier_fraction``). A frame that did not converge
             should not be fused.
+        information: (..., 6, 6) the data's Gauss-Newton information at the returned pose (the prior
+            left out): the inliers' Huber weights over their axial variances, for a motion
+            ``exp(xi) @ T_obj_cam`` of the object frame, xi = (translation m, rotation rad) about the object
+            frame's origin. It counts every pixel as independent, so it claims far more than the frame
+            knows where the data sees a direction, and zero where it cannot (a plane's slide, a
+            cylinder's turn): ``nbvjax.tracking.articulated.registration_information`` makes a measurement
+            of it.
     """
 
     T_obj_cam: Float[Array, "*b 4 4"]
@@ -174,3 +181,4 @@ class Registration(eqx.Module):
     condition: Float[Array, " *b"]
     iterations: Int[Array, " *b"]
     converged: Bool[Array, " *b"]
+    information: Float[Array, "*b 6 6"]

@@ -41,7 +41,17 @@ from nbvjax.tracking.config import Registration, TrackingConfig
 from nbvjax.tracking.measure import Samples
 from nbvjax.tracking.model import ModelMaps, lookup
 
-__all__ = ["Pairs", "Prior", "align", "condition_number", "gauss_newton_level", "pairs", "step", "summarize"]
+__all__ = [
+    "Pairs",
+    "Prior",
+    "align",
+    "condition_number",
+    "data_information",
+    "gauss_newton_level",
+    "pairs",
+    "step",
+    "summarize",
+]
 
 
 class Pairs(NamedTuple):
@@ -249,4 +259,18 @@ def summarize(
         condition=condition,
         iterations=iterations,
         converged=converged,
+        information=data_information(final),
     )
+
+
+def data_information(pr: Pairs) -> Float[Array, "6 6"]:
+    """The pairs' information (6, 6) for the motion ``exp(xi) @ T`` of the object frame, xi = (translation m,
+    rotation rad) about the object frame's origin: sum over inliers of huber / variance * g g^T with
+    g = (n, x x n), the point-to-plane residual's gradient at the object point x with model normal n."""
+    w = jnp.where(pr.inlier, pr.huber / pr.variance, 0.0)
+    n = pr.normal
+    x_cross_n = jnp.stack(
+        [pr.x[1] * n[2] - pr.x[2] * n[1], pr.x[2] * n[0] - pr.x[0] * n[2], pr.x[0] * n[1] - pr.x[1] * n[0]]
+    )
+    g = jnp.concatenate([n, x_cross_n])  # (6, n)
+    return (g * w) @ g.T
