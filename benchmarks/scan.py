@@ -148,6 +148,8 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         pose_error_deg=m.get("pose_error_deg"),
         pose_error_p95_mm=m.get("pose_error_p95_mm"),
         hand_error_mm=m.get("hand_error_mm"),
+        relative_pose_error_mm=m.get("relative_pose_error_mm"),
+        relative_pose_error_p95_mm=m.get("relative_pose_error_p95_mm"),
         frames_rejected=m.get("frames_rejected"),
         frames_unregistered=m.get("frames_unregistered"),
         frames=sum(v.frames for v in st.views),

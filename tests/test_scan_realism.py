@@ -224,24 +224,61 @@ def test_realistic_world_hides_kinematic_error_slip_and_settling(worlds):
     np.testing.assert_allclose(real.T_world_obj_rest[2, :3], before[2, :3], atol=1e-12)  # upright
 
 
-@pytest.mark.slow  # ~4 min here; xfail in session 13 (median 3.0 mm), passes since the arm is measured
+def test_relative_errors_ignore_a_constant_frame_error_and_catch_one_bad_frame():
+    log = FrameTruthLog()
+    T_mesh_cam = np.stack([_pose([0.1, 0.2 * k, 0.0], [0.5, 0.1 * k, 0.2]) for k in range(4)])
+    ids = log.add(T_mesh_cam, T_mesh_cam, np.broadcast_to(np.eye(4), (4, 4, 4)), [10, 0, 5, 7])
+    assert log.object_pixels == [10, 0, 5, 7]
+    M = _pose([0.0, 0.0, 0.05], [0.01, -0.02, 0.0])
+    center = np.array([0.01, 0.02, 0.05])
+    true_model = np.linalg.inv(M) @ T_mesh_cam
+    C = _pose([0.0, 0.01, 0.0], [0.003, 0.0, 0.0])  # every frame 3 mm and 0.6 deg off, alike
+    rpe = log.relative_errors(ids, C @ true_model, M, center)
+    assert rpe.translation_mm.shape == (3,)
+    assert np.max(rpe.translation_mm) < 1e-9 and np.max(rpe.rotation_deg) < 1e-6  # a constant error cancels
+    est = true_model.copy()
+    est[2, :3, 3] += (0.0, 0.002, 0.0)  # one frame 2 mm off: the motions into and out of it are 2 mm off
+    rpe = log.relative_errors(ids, est, M, center)
+    np.testing.assert_allclose(rpe.translation_mm, [0.0, 2.0, 2.0], atol=1e-9)
+    back = FrameTruthLog.from_json(log.to_json())
+    assert back.object_pixels == log.object_pixels
+    old = {k: v for k, v in log.to_json().items() if k != "object_pixels"}  # a log from before the counts
+    assert FrameTruthLog.from_json(old).object_pixels == [-1] * 4
+
+
+WELL_SEEN_PIXELS = 1000  # object pixels of a 640x480 frame that leave enough past the hand to register
+
+
+@pytest.mark.slow  # ~4 min here
 def test_tracking_on_the_ideal_rig_keeps_the_exact_poses():
     """The tracked fusion end to end (chunks, hand occluders, kinematic prior, bookkeeping) on the rig whose
-    kinematic poses are exact: the frames are fused, most of them registered, and registration moves the
-    estimates no farther from the truth than its own accuracy (the truth log answers)."""
+    kinematic poses are exact: the frames that see the object are fused, consecutive fused frames are placed
+    consistently (relative pose error), and registration moves the estimates no farther from the truth
+    than its own accuracy (the truth log answers). The pill bottle is small and held from the side: many
+    frames of a move see little of it past the fingers, and the scan's first frame, which defines the
+    model's frame, may see none of it (its error, the arm tracking's, then offsets every absolute error)."""
     from nbvjax.scan import Scanner
 
     cfg = ScanConfig(tracking=True, max_grasps=1, max_views=2, grid=64, n_directions=16, n_rolls=1, rate_hz=4.0)
     scanner = Scanner("pill_bottle", cfg)
     state = scanner.run()
+    truth = scanner.truth
+    assert truth is not None
     ids, poses = state.fused_frames()
-    assert len(ids) >= 4
-    rejected = sum(v.frames_rejected for v in state.views)
-    unregistered = sum(v.frames_unregistered for v in state.views)
-    assert rejected + unregistered <= len(ids) // 2, (rejected, unregistered, len(ids))
-    errors = scanner.truth.pose_errors(ids, poses, state.first_fused_frame())
+    rendered = np.arange(truth.frames_rendered)
+    seen = truth.object_pixels(rendered)
+    fused = np.isin(rendered, ids)
+    well_seen = seen >= WELL_SEEN_PIXELS
+    print("object pixels", seen.tolist(), "fused", fused.astype(int).tolist())
+    assert well_seen.sum() >= 8 and fused[well_seen].mean() >= 0.8, (seen.tolist(), fused.astype(int).tolist())
+    first = state.first_fused_frame()
+    relative = truth.relative_pose_errors(ids, poses, first)
+    errors = truth.pose_errors(ids, poses, first)
+    print("relative mm", np.round(relative.translation_mm, 2).tolist(), "deg", np.round(relative.rotation_deg, 2))
+    print("absolute mm", np.round(errors.translation_mm, 2).tolist(), "deg", np.round(errors.rotation_deg, 2))
+    assert np.median(relative.translation_mm) < 1.0 and np.median(relative.rotation_deg) < 0.3, relative
     assert np.median(errors.translation_mm) < 2.0 and np.max(errors.translation_mm) < 6.0, errors.translation_mm
-    assert np.median(errors.rotation_deg) < 0.5, errors.rotation_deg
+    assert np.median(errors.rotation_deg) < 1.0, errors.rotation_deg
 
 
 def test_blend_weighs_the_prediction_and_the_registration_by_their_spreads():

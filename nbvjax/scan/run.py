@@ -198,6 +198,8 @@ def run_scan(
             metrics = scanner.truth.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
             poses = scanner.truth.pose_errors(*state.fused_frames(), first, state.fused_hand_poses())
             metrics.update(poses.summary())
+            relative = scanner.truth.relative_pose_errors(*state.fused_frames(), first)
+            metrics.update({f"relative_{k}": v for k, v in relative.summary().items() if not k.startswith("hand")})
         metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start

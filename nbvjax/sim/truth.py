@@ -76,12 +76,16 @@ class FrameTruthLog:
     T_mesh_cam: list[np.ndarray] = field(default_factory=list)
     T_mesh_hand: list[np.ndarray] = field(default_factory=list)
     T_cam_hand_believed: list[np.ndarray] = field(default_factory=list)
+    object_pixels: list[int] = field(default_factory=list)
+    """Per frame, its valid depth pixels whose first hit is the object (-1: a log written before they were
+    counted)."""
 
     def __len__(self) -> int:
         return len(self.T_mesh_cam)
 
-    def add(self, T_mesh_cam, T_mesh_hand, T_cam_hand_believed) -> np.ndarray:
-        """Log N frames ((N, 4, 4) each); returns their ids (N,) int64."""
+    def add(self, T_mesh_cam, T_mesh_hand, T_cam_hand_believed, object_pixels=None) -> np.ndarray:
+        """Log N frames ((N, 4, 4) each; ``object_pixels`` (N,) int, default unknown: -1); returns their
+        ids (N,) int64."""
         start = len(self)
         for name, poses in (
             ("T_mesh_cam", T_mesh_cam),
@@ -89,6 +93,9 @@ class FrameTruthLog:
             ("T_cam_hand_believed", T_cam_hand_believed),
         ):
             getattr(self, name).extend(np.asarray(p, np.float64).copy() for p in np.asarray(poses).reshape(-1, 4, 4))
+        n = len(self) - start
+        counts = np.full(n, -1) if object_pixels is None else np.asarray(object_pixels, np.int64).reshape(n)
+        self.object_pixels.extend(int(c) for c in counts)
         return np.arange(start, len(self), dtype=np.int64)
 
     def model_to_mesh(self, first_id: int, T_model_cam_first) -> np.ndarray:
@@ -122,9 +129,35 @@ class FrameTruthLog:
         hand = 1000.0 * np.linalg.norm(est_hand[:, :3, 3] - true_hand[:, :3, 3], axis=1)
         return PoseErrors(translation, rotation, hand)
 
+    def relative_errors(self, ids, T_model_cam, T_mesh_model, center_mesh=(0.0, 0.0, 0.0)) -> PoseErrors:
+        """How consistently consecutive frames were placed (a relative pose error, as in the TUM RGB-D
+        benchmark): for frames ``ids`` (N,) with estimates ``T_model_cam`` (N, 4, 4), the model's frame being
+        ``T_mesh_model`` in the mesh's, the change of the pose error from each frame to the next,
+        E_k inv(E_k-1) with E = T_est inv(T_true) (:meth:`errors`' E), measured as :meth:`errors` measures
+        E at the object's centre ``center_mesh`` (3,; mesh frame, m). N - 1 rows, ``hand_mm`` zeros. A
+        constant error (the model frame's own) cancels exactly."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        est = np.asarray(T_model_cam, np.float64).reshape(-1, 4, 4)
+        if len(ids) < 2:
+            empty = np.zeros(0)
+            return PoseErrors(empty, empty, empty)
+        T_model_mesh = np.linalg.inv(T_mesh_model)
+        E = est @ np.linalg.inv(T_model_mesh @ np.stack([self.T_mesh_cam[i] for i in ids]))
+        step = E[1:] @ np.linalg.inv(E[:-1])
+        c = T_model_mesh[:3, :3] @ np.asarray(center_mesh, np.float64) + T_model_mesh[:3, 3]
+        translation = 1000.0 * np.linalg.norm(step[:, :3, :3] @ c + step[:, :3, 3] - c, axis=1)
+        return PoseErrors(translation, rotation_angle_deg(step[:, :3, :3]), np.zeros(len(step)))
+
     def to_json(self) -> dict[str, Any]:
-        return {name: [T.tolist() for T in getattr(self, name)] for name in self.__dataclass_fields__}
+        d: dict[str, Any] = {name: [T.tolist() for T in getattr(self, name)] for name in _POSE_FIELDS}
+        d["object_pixels"] = list(self.object_pixels)
+        return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> FrameTruthLog:
-        return cls(**{name: [np.asarray(T, np.float64) for T in d[name]] for name in cls.__dataclass_fields__})
+        T_mesh_cam, T_mesh_hand, T_cam_hand = ([np.asarray(T, np.float64) for T in d[name]] for name in _POSE_FIELDS)
+        pixels = [int(c) for c in d.get("object_pixels", [-1] * len(T_mesh_cam))]
+        return cls(T_mesh_cam, T_mesh_hand, T_cam_hand, pixels)
+
+
+_POSE_FIELDS = ("T_mesh_cam", "T_mesh_hand", "T_cam_hand_believed")

@@ -39,7 +39,7 @@ from nbvjax.metrics import coverage, evaluate, point_mesh_distance
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.robots import PTU_DEFAULT, wam_default_configuration
 from nbvjax.sensor import DepthSensor
-from nbvjax.sim.bodies import ARM, HAND
+from nbvjax.sim.bodies import ARM, HAND, OBJECT
 from nbvjax.sim.objects import check_holdable, make_object
 from nbvjax.sim.realism import (
     Realism,
@@ -251,7 +251,8 @@ class SimRig:
         )
         T_mesh_hand = np.broadcast_to(np.linalg.inv(self.T_hand_obj), (len(cap.times), 4, 4))
         T_cam_hands = np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
-        ids = self.frames.add(cap.T_obj_cams_true, T_mesh_hand, T_cam_hands)
+        seen = np.sum((np.asarray(cap.labels) == OBJECT) & (np.asarray(cap.depths) > 0), axis=(1, 2))
+        ids = self.frames.add(cap.T_obj_cams_true, T_mesh_hand, T_cam_hands, seen)
         return Frames(
             np.asarray(cap.times, np.float64),
             np.asarray(cap.q, np.float64),
@@ -417,6 +418,21 @@ class SimTruth:
         the loop placed them (``nbvjax.sim.truth``)."""
         center = np.asarray(self.mesh.bounds, np.float64).mean(axis=0)
         return self._rig.frames.errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame), center, T_obj_hands)
+
+    def relative_pose_errors(self, frame_ids, T_obj_cams, first_frame) -> PoseErrors:
+        """Errors of the motions between consecutive fused frames (``FrameTruthLog.relative_errors``) at the
+        object's centre: how consistently the frames were placed, whatever the model frame's own error."""
+        center = np.asarray(self.mesh.bounds, np.float64).mean(axis=0)
+        return self._rig.frames.relative_errors(frame_ids, T_obj_cams, self.model_to_mesh(first_frame), center)
+
+    @property
+    def frames_rendered(self) -> int:
+        """How many frames the rig has rendered (their ids are 0 .. frames_rendered - 1)."""
+        return len(self._rig.frames)
+
+    def object_pixels(self, frame_ids) -> np.ndarray:
+        """(N,) int: how many valid depth pixels of frames ``frame_ids`` saw the object (-1: not counted)."""
+        return np.asarray([self._rig.frames.object_pixels[int(i)] for i in np.asarray(frame_ids).reshape(-1)])
 
 
 SimWorld = SimRig
