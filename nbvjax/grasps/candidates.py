@@ -47,7 +47,17 @@ from nbvjax.robots import BH_SPREAD_MAX
 from nbvjax.views import fibonacci_lattice
 from nbvjax.volume import Volume
 
-__all__ = ["TABLE_Z", "CandidateOptions", "candidate_grasps", "pinch_grasps"]
+__all__ = [
+    "TABLE_Z",
+    "ApproachTarget",
+    "CandidateOptions",
+    "approach_target",
+    "candidate_grasps",
+    "candidate_rotations",
+    "check_candidate_inputs",
+    "or_half_voxel",
+    "pinch_grasps",
+]
 
 TABLE_Z = 0.0  # default table-top height (m, world z): the simulator's Table().top_z
 
@@ -119,7 +129,7 @@ class CandidateOptions:
 
 
 @dataclass(frozen=True)
-class _Target:
+class ApproachTarget:
     """Where the approach lines aim (object frame): ``center`` (3,) of the seen surface, ``radius`` of the
     occupied region about it (m), the approach start ``s_max`` (m) and its scan steps ``n_approach``."""
 
@@ -165,7 +175,7 @@ def candidate_grasps(
     Returns a list of :class:`Grasp` (``q_arm`` set unless ``q_rest`` is None), sorted by ``score``
     descending, at most ``top_k``. Raises ValueError for bad inputs (before anything is traced).
     """
-    T_wo, q_rest = _check_inputs(volume, T_world_obj, robot, q_rest)
+    T_wo, q_rest = check_candidate_inputs(volume, T_world_obj, robot, q_rest)
     options = CandidateOptions(
         table_z=table_z,
         n_approaches=n_approaches,
@@ -177,8 +187,8 @@ def candidate_grasps(
         max_upward=max_upward,
         mu=mu,
         torsion=torsion,
-        penetration_tolerance=_or_half_voxel(penetration_tolerance, volume),
-        contact_tolerance=_or_half_voxel(contact_tolerance, volume),
+        penetration_tolerance=or_half_voxel(penetration_tolerance, volume),
+        contact_tolerance=or_half_voxel(contact_tolerance, volume),
         ik_batch=ik_batch,
         ik_seeds=ik_seeds,
         chunk=chunk,
@@ -186,14 +196,14 @@ def candidate_grasps(
     return _best_grasps(volume, T_wo, robot, q_rest, options)
 
 
-def _check_inputs(volume: Volume, T_world_obj, robot: Robot, q_rest) -> tuple[np.ndarray, np.ndarray | None]:
+def check_candidate_inputs(volume: Volume, T_world_obj, robot: Robot, q_rest) -> tuple[np.ndarray, np.ndarray | None]:
     """The checked object pose (float64) and rest configuration (:func:`_check_robot`)."""
     require(isinstance(volume, Volume), f"volume must be a Volume, got {type(volume).__name__}")
     T_wo = rigid64(T_world_obj, "T_world_obj")
     return T_wo, _check_robot(robot, q_rest)
 
 
-def _or_half_voxel(tolerance: float | None, volume: Volume) -> float:
+def or_half_voxel(tolerance: float | None, volume: Volume) -> float:
     """``tolerance`` (m) as a float, or half the volume's voxel when it is None."""
     return 0.5 * float(volume.voxel_size) if tolerance is None else float(tolerance)
 
@@ -221,7 +231,7 @@ def pinch_grasps(
     one of ``pinch_standoffs()`` above the open hand's first contact, the approach and the closing fingers
     stopping on the table as on the model, and the closed hand at least ``TABLE_CLEARANCE`` above the
     table. Arguments as :func:`candidate_grasps`'. Raises ValueError for bad inputs."""
-    T_wo, q_rest = _check_inputs(volume, T_world_obj, robot, q_rest)
+    T_wo, q_rest = check_candidate_inputs(volume, T_world_obj, robot, q_rest)
     options = CandidateOptions(
         table_z=table_z,
         n_approaches=1,
@@ -233,8 +243,8 @@ def pinch_grasps(
         max_upward=math.sin(math.radians(20.0)),  # unused: the pinch has its own frames
         mu=mu,
         torsion=torsion,
-        penetration_tolerance=_or_half_voxel(penetration_tolerance, volume),
-        contact_tolerance=_or_half_voxel(contact_tolerance, volume),
+        penetration_tolerance=or_half_voxel(penetration_tolerance, volume),
+        contact_tolerance=or_half_voxel(contact_tolerance, volume),
         ik_batch=ik_batch,
         ik_seeds=ik_seeds,
         chunk=chunk,
@@ -268,13 +278,13 @@ def _best_grasps(
     on ``volume``, ranked by quality, the first ``top_k`` legal (and, with ``q_rest``, reachable) ones as
     :class:`Grasp` s (:func:`_select`)."""
     model = hand_model(robot)
-    target = _target(volume)
+    target = approach_target(volume)
     if pinch:
         frames = _pinch_rotations(volume, T_wo)
         Rs = np.concatenate([frames] * len(options.spreads))
         sp_index = np.repeat(np.arange(len(options.spreads), dtype=np.int32), len(frames))
     else:
-        Rs, sp_index = _rotations(T_wo, options)
+        Rs, sp_index = candidate_rotations(T_wo, options)
     ceiling = None
     if pinch:  # the seen object's top (a voxel above it): higher up the model is the last hand's own volume
         ceiling = options.table_z + model_height(volume, T_wo, options.table_z) + float(volume.voxel_size)
@@ -306,7 +316,7 @@ def _check_robot(robot: Robot, q_rest) -> np.ndarray | None:
     return q_rest
 
 
-def _target(volume: Volume) -> _Target:
+def approach_target(volume: Volume) -> ApproachTarget:
     """The approach target: the mean of the seen surface voxels (the seen object, not unknown space; all
     occupied voxels when none is seen), the occupied region's radius about it plus a voxel."""
     vox = float(volume.voxel_size)
@@ -319,7 +329,7 @@ def _target(volume: Volume) -> _Target:
     radius = float(np.max(np.linalg.norm(centers - c, axis=1))) + vox
     s_max = radius + 0.07  # the open hand reaches 5 cm in front of its palm: start clear of the object
     n_approach = int(np.clip(32 * math.ceil(s_max / vox / 32), 32, 160))  # ~1 voxel steps, in a few sizes
-    return _Target(c, radius, s_max, n_approach)
+    return ApproachTarget(c, radius, s_max, n_approach)
 
 
 def _frames(approach: np.ndarray, rolls: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -339,7 +349,7 @@ def _frames(approach: np.ndarray, rolls: np.ndarray, up: np.ndarray) -> np.ndarr
     return np.stack([x, y, np.broadcast_to(z[:, None], x.shape)], axis=-1)
 
 
-def _rotations(T_world_obj: np.ndarray, options: CandidateOptions) -> tuple[np.ndarray, np.ndarray]:
+def candidate_rotations(T_world_obj: np.ndarray, options: CandidateOptions) -> tuple[np.ndarray, np.ndarray]:
     """Candidate hand rotations (N, 3, 3) in the object frame, approach-major then roll, repeated per
     spread, and each one's spread index (N,) int32."""
     R_ow = T_world_obj[:3, :3].T
@@ -357,7 +367,7 @@ def _rotations(T_world_obj: np.ndarray, options: CandidateOptions) -> tuple[np.n
 def _evaluate(
     model: HandModel,
     volume: Volume,
-    target: _Target,
+    target: ApproachTarget,
     Rs,
     sp_index,
     T_world_obj,

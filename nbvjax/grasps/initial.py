@@ -42,13 +42,27 @@ from nbvjax.kinematics.fk import check_q
 from nbvjax.robots import BH_SPREAD_MAX
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["approach_and_close", "finger_contacts", "initial_grasp", "initial_grasps", "pinch_from_above"]
+__all__ = [
+    "BACKOFF_STEP",
+    "GraspAxes",
+    "PlacedHand",
+    "approach_and_close",
+    "check_initial_inputs",
+    "finger_contacts",
+    "grasp_axes",
+    "initial_grasp",
+    "initial_grasps",
+    "pinch_from_above",
+    "seen_object",
+    "table_fields",
+]
 
-_BACKOFF_STEP = 0.005  # m
+BACKOFF_STEP = 0.005
+"""m: the step the hand backs off in after it touches, until its closed fingers clear the table."""
 
 
 @dataclass(frozen=True)
-class _Axes:
+class GraspAxes:
     """The grasp's geometry (world): the target ``centre``, the ``axis`` the fingers close around, the
     ``mode`` ("top" or "side"), the unit ``approaches`` to try and the table height ``table_at`` below
     the centre (m)."""
@@ -61,7 +75,7 @@ class _Axes:
 
 
 @dataclass(frozen=True)
-class _Placed:
+class PlacedHand:
     """One approach and roll: hand pose ``T`` (4, 4, world), ``hand_q`` (4,) at contact, whether the
     approach touched after a free start (``ok``), and the approach ``a`` (3,)."""
 
@@ -129,14 +143,14 @@ def initial_grasps(
     Returns a list of :class:`InitialGrasp` (world frame). Raises ValueError naming the argument for an empty
     depth image, no table plane, no points above the table, a non-rigid pose or a bad configuration.
     """
-    depth, T_wc, q_rest = _check_inputs(depth, T_world_cam, sensor, robot, q_rest, table_z, spread, sdf)
+    depth, T_wc, q_rest = check_initial_inputs(depth, T_world_cam, sensor, robot, q_rest, table_z, spread, sdf)
     segmentation = SegmentationOptions(table_tolerance, max_height, cluster_radius, ransac_iterations)
-    obj, obj_sdf = _seen_object(depth, T_wc, sensor, table_z, segmentation, seed, sdf, proxy_radius)
-    axes = _grasp_axes(obj, horizontal_threshold)
+    obj, obj_sdf = seen_object(depth, T_wc, sensor, table_z, segmentation, seed, sdf, proxy_radius)
+    axes = grasp_axes(obj, horizontal_threshold)
     return _grasps_along_axes(robot, q_rest, obj, axes, obj_sdf, spread, max_backoff, ik, ik_seeds, ik_batch, seed)
 
 
-def _check_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spread, sdf):
+def check_initial_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spread, sdf):
     """The checked depth (float64), camera pose (float64) and rest configuration (float64)."""
     depth = np.asarray(as_float_array(depth, "depth"), np.float64)
     require(isinstance(sensor, DepthSensor), f"sensor must be a DepthSensor, got {type(sensor).__name__}")
@@ -156,7 +170,7 @@ def _check_inputs(depth, T_world_cam, sensor, robot: Robot, q_rest, table_z, spr
     return depth, T_wc, q_rest
 
 
-def _seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: SegmentationOptions, seed, sdf, proxy_radius):
+def seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: SegmentationOptions, seed, sdf, proxy_radius):
     """The object's points on the table (the plane fitted with a generator seeded by ``seed`` when ``table_z``
     is None) and the distance field the hand closes against: ``sdf``, else the points' proxy."""
     obj = object_points(depth, T_wc, sensor, table_z, segmentation, np.random.default_rng(seed))
@@ -164,7 +178,17 @@ def _seen_object(depth, T_wc, sensor: DepthSensor, table_z, segmentation: Segmen
 
 
 def _grasps_along_axes(
-    robot, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff, ik: bool, ik_seeds, ik_batch, seed
+    robot,
+    q_rest,
+    obj: TabletopObject,
+    axes: GraspAxes,
+    obj_sdf,
+    spread,
+    max_backoff,
+    ik: bool,
+    ik_seeds,
+    ik_batch,
+    seed,
 ) -> list[InitialGrasp]:
     """The hand placed along every approach with both rolls and the fingertip pinches, the arm solved for
     each (unless ``ik`` is False), best first: the valid ones, an object lower than ``LOW_OBJECT_HEIGHT``
@@ -184,7 +208,7 @@ def _grasps_along_axes(
     return [g for g in first + second if g.valid] + [g for g in first + second if not g.valid]
 
 
-def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf) -> list[_Placed]:
+def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: GraspAxes, obj_sdf) -> list[PlacedHand]:
     """The fingertip pinches (:mod:`nbvjax.grasps.pinch`) from straight above, closing across the short and
     along the long side of the footprint, F3 on either side (:func:`pinch_from_above` each)."""
     s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
@@ -199,14 +223,14 @@ def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _
 
 def pinch_from_above(
     robot, model: HandModel, q_rest, R, centre, s_max: float, obj_sdf, table_normal, table_offset: float
-) -> _Placed | None:
+) -> PlacedHand | None:
     """One fingertip pinch along the hand's z axis ``R[:, 2]`` through ``centre`` (world): the open hand
     slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the table
     plane ``table_normal . p = table_offset``, the palm rises to the lowest pinch, and the fingers close
     against the object and the table. None where no height pinches; a pinch whose closed hand is not clear
     of the table is marked not ok. The planner calls it on the seen points' proxy, the simulated rig on
     the true object (the guarded approach)."""
-    table_fn, env_fn = _table_fields(obj_sdf, table_normal, table_offset)
+    table_fn, env_fn = table_fields(obj_sdf, table_normal, table_offset)
     search = PinchSearch(env_fn, obj_sdf, table_fn, model)
     R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
     a = R[:, 2]
@@ -218,7 +242,7 @@ def pinch_from_above(
     T[:3, :3], T[:3, 3] = R, centre - s * a
     hq = close_fingers(robot, q_rest, T, env_fn, spread=PINCH_SPREAD)
     clear = hand_clearance(search, T, hq) >= 0.5 * TABLE_CLEARANCE
-    return _Placed(T, hq, bool(ok) and clear, a)
+    return PlacedHand(T, hq, bool(ok) and clear, a)
 
 
 def _arm_configurations(robot, q_rest, placed, table_at: float, ik: bool, ik_seeds, ik_batch, seed):
@@ -230,7 +254,7 @@ def _arm_configurations(robot, q_rest, placed, table_at: float, ik: bool, ik_see
     return np.broadcast_to(q_rest, (len(placed), len(q_rest))).copy(), np.ones(len(placed), bool)
 
 
-def _grasp_axes(obj: TabletopObject, horizontal_threshold: float) -> _Axes:
+def grasp_axes(obj: TabletopObject, horizontal_threshold: float) -> GraspAxes:
     """Principal axes of the object's points: the target (their bounding box's centre), the mode and the
     approaches perpendicular to the axis the fingers close around."""
     pts, n_tab, d_tab = obj.points, obj.normal, obj.offset
@@ -248,7 +272,7 @@ def _grasp_axes(obj: TabletopObject, horizontal_threshold: float) -> _Axes:
         approaches = _side_approaches(pts, centre, axis, n_tab)
     approaches = [v / np.linalg.norm(v) for v in approaches]
     table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])  # plane height below the centre
-    return _Axes(centre, axis, mode, approaches, table_at)
+    return GraspAxes(centre, axis, mode, approaches, table_at)
 
 
 def _side_approaches(pts: np.ndarray, centre: np.ndarray, axis: np.ndarray, n_tab: np.ndarray) -> list[np.ndarray]:
@@ -273,7 +297,7 @@ def _side_approaches(pts: np.ndarray, centre: np.ndarray, axis: np.ndarray, n_ta
     return out or [np.cross(axis, np.array([0.0, 0.0, 1.0]))]
 
 
-def _place_hands(robot, model: HandModel, q_rest, obj: TabletopObject, axes: _Axes, obj_sdf, spread, max_backoff):
+def _place_hands(robot, model: HandModel, q_rest, obj: TabletopObject, axes: GraspAxes, obj_sdf, spread, max_backoff):
     """Every approach with both rolls (:func:`approach_and_close` each)."""
     s_max = float(np.max(np.linalg.norm(obj.points - axes.centre, axis=1))) + 0.07
     placed = []
@@ -302,7 +326,7 @@ def approach_and_close(
     table_offset: float,
     spread,
     max_backoff,
-) -> _Placed:
+) -> PlacedHand:
     """The guarded approach along the hand's z axis ``R[:, 2]`` through ``centre`` (world): the open hand
     slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the table
     plane ``table_normal . p = table_offset``, then backs off until the closed fingers clear the table
@@ -311,13 +335,13 @@ def approach_and_close(
     n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
     R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
     a = R[:, 2]
-    s, ok = _slide_in(model, spread, R, centre, s_max, _table_fields(obj_sdf, n_tab, d_tab)[1])
+    s, ok = _slide_in(model, spread, R, centre, s_max, table_fields(obj_sdf, n_tab, d_tab)[1])
     table_at = float((d_tab - n_tab[:2] @ centre[:2]) / n_tab[2])
     T, hq = _back_off(robot, model, q_rest, R, centre, table_at, a, s, obj_sdf, spread, max_backoff)
-    return _Placed(T, hq, ok, a)
+    return PlacedHand(T, hq, ok, a)
 
 
-def _table_fields(obj_sdf, table_normal, table_offset: float):
+def table_fields(obj_sdf, table_normal, table_offset: float):
     """(the signed height above the table plane ``table_normal . p = table_offset``, the distance to the
     object or the table, whichever is nearer): host callables of world points (N, 3)."""
     n_tab, d_tab = np.asarray(table_normal, np.float64), float(table_offset)
@@ -344,7 +368,7 @@ def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s:
     object (a low object would otherwise have the fingertips stopping on the table); returns (T, hand_q)
     there, or at ``s`` when no step does."""
     first = None
-    for extra in np.arange(0.0, max_backoff + 1e-9, _BACKOFF_STEP):
+    for extra in np.arange(0.0, max_backoff + 1e-9, BACKOFF_STEP):
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, centre - (s + extra) * a
         hq = close_fingers(robot, q_rest, T, obj_sdf, spread=spread, table_z=table_at)  # they stop on the table
@@ -357,7 +381,7 @@ def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s:
     return first
 
 
-def _ranked(model: HandModel, obj: TabletopObject, axes: _Axes, placed, q, ik_ok, q_rest, obj_sdf, ik: bool):
+def _ranked(model: HandModel, obj: TabletopObject, axes: GraspAxes, placed, q, ik_ok, q_rest, obj_sdf, ik: bool):
     """Every placement as an :class:`InitialGrasp`, the valid ones first, then the narrowest grip (the
     object's extent across the closing fingers, cm), then the least joint motion from ``q_rest``."""
     pts, centre, axis = obj.points, axes.centre, axes.axis
