@@ -55,7 +55,9 @@ class Frames:
 class GraspRequest:
     """A grasp for the rig to execute.
 
-    ``q_arm`` (dof,): the planned joints, the hand open at ``spread`` (rad) and at its planned pose.
+    ``q_arm`` (dof,): the planned joints, the hand open and at its planned pose: a BarrettHand at ``spread``
+    (rad); any other hand at ``opening``, its finger openings (F,) to close from (joint values, m or rad;
+    None: fully open; a BarrettHand ignores it).
     ``approach`` (m): 0 closes the fingers where the hand is (a re-grasp on a model, planned to the
     surface); > 0 is a guarded approach: the hand starts ``approach`` back along its z axis and moves
     forward until it touches something, at most ``overtravel`` m past the planned pose, backing off (in
@@ -64,11 +66,12 @@ class GraspRequest:
     pinch that clears the table."""
 
     q_arm: np.ndarray
-    spread: float
+    spread: float = 0.0
     approach: float = 0.0
     overtravel: float = 0.0
     max_backoff: float = 0.0
     mode: str = "regrasp"
+    opening: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)

@@ -51,12 +51,16 @@ def request_json(request: GraspRequest) -> dict:
     d["q_arm"] = _list(request.q_arm)
     d["spread"], d["approach"] = float(request.spread), float(request.approach)
     d["overtravel"], d["max_backoff"] = float(request.overtravel), float(request.max_backoff)
+    d["opening"] = None if request.opening is None else [float(v) for v in request.opening]
     return d
 
 
 def grasp_request_from_json(d: dict) -> GraspRequest:
-    """The inverse of ``request_json``."""
-    return GraspRequest(**{**d, "q_arm": np.asarray(d["q_arm"], np.float64)})
+    """The inverse of ``request_json`` (a recording made before ``opening`` existed has none)."""
+    opening = d.get("opening")
+    return GraspRequest(
+        **{**d, "q_arm": np.asarray(d["q_arm"], np.float64), "opening": None if opening is None else tuple(opening)}
+    )
 
 
 def result_json(result: GraspResult) -> dict:

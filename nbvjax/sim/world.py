@@ -27,19 +27,23 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 import trimesh
 
 from nbvjax._checks import require
 from nbvjax.grasps import close_fingers
-from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, solve_arm
+from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, finger_joint_columns, solve_arm
 from nbvjax.grasps.hand import hand_model
 from nbvjax.grasps.initial import approach_and_close, finger_contacts, pinch_from_above
+from nbvjax.grasps.jaw_initial import place_jaws
+from nbvjax.hands import ParallelHand
 from nbvjax.metrics import coverage, evaluate, point_mesh_distance
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.robots import PTU_DEFAULT, wam_default_configuration
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.bodies import ARM, HAND
+from nbvjax.sim.jaw_grasp import close_on_truth
 from nbvjax.sim.objects import check_holdable, make_object
 from nbvjax.sim.realism import (
     Realism,
@@ -136,14 +140,18 @@ def _upright(T_carried: np.ndarray, T_rest: np.ndarray) -> np.ndarray:
 
 
 class SimRig:
-    """The simulated rig (``nbvjax.rig.Rig``): the WAM and its pan-tilt camera, the sensor, the table, and
+    """The simulated rig (``nbvjax.rig.Rig``): the robot (the WAM and its pan-tilt camera, or a ``RobotSpec``'s
+    arm, hand and fixed camera), the sensor, the table, and
     the true object standing on the table.
 
     ``obj``: a procedural name, mesh path or Trimesh (mesh frame: z up, base at z = 0); it stands at
     ``object_xy``/``object_yaw`` (world m, rad). ``realism`` (default ideal) and ``seed`` (the per-scan
     kinematic error, each grasp's slip and each put-down's settling, and the sensor-noise stream) set what
     the simulator does that the planner does not model; ``noise``: sensor noise on. Raises ValueError for an
-    unreadable or empty mesh or an object the hand cannot hold.
+    unreadable or empty mesh or an object the hand cannot hold. ``spec``: the robot's ``RobotSpec``
+    (``rig`` defaults to ``RobotRig.from_spec(spec)``, ``q_home`` to its ``home`` with the hand open, a
+    parallel hand's grasps are executed by ``nbvjax.sim.jaw_grasp``); None: the bundled WAM. A spec's
+    camera must be fixed (``camera_pose``).
     """
 
     def __init__(
@@ -158,21 +166,28 @@ class SimRig:
         realism: Realism | None = None,
         seed: int = 0,
         noise: bool = True,
+        spec=None,
     ):
         self.mesh = make_object(obj)
         check_holdable(self.mesh, name=f"object {object_name(obj)!r}")
         self.body = object_body(self.mesh)
-        self.bodies = rig if rig is not None else RobotRig()
+        self.spec = spec
+        """The robot's ``RobotSpec`` (None: the bundled WAM, built as before specs)."""
+        if rig is None:
+            rig = RobotRig() if spec is None else RobotRig.from_spec(spec)
+        self.bodies = rig
         self.robot = self.bodies.robot
+        self.hand: ParallelHand | None = (
+            None if spec is None or spec.hand == "barrett" else ParallelHand.from_spec(spec, self.robot)
+        )
+        """The ``ParallelHand`` of a parallel-jaw spec; None: the BarrettHand (``grasps.closing``)."""
         self.sensor = sensor if sensor is not None else DepthSensor.primesense()
         self.table = table
         self.table_z = float(table.top_z)
         self.realism = Realism.ideal() if realism is None else realism
         self.seed = int(seed)
         self.noise = bool(noise)
-        self.q_home = np.asarray(wam_default_configuration(self.robot, scan=False), np.float64)
-        self.ptu_index = [self.robot.joint_index("ptu_pan"), self.robot.joint_index("ptu_tilt")]
-        self.q_home[self.ptu_index] = PTU_DEFAULT
+        self.q_home, self.ptu_index = self._home()
         self.joint_error = sample_kinematic_error(self.realism, self.robot, self._event_rng(_EVENT_KINEMATICS, 0))
         self._hand_model = None
         # --- the true state (the simulator's own; saved with the scan by checkpoint) ---
@@ -185,6 +200,24 @@ class SimRig:
         self.truth_sdf_rest = signed_distance(self.mesh, self.T_world_obj_rest)
         self.initial_state = self.checkpoint()
         """The true state before anything happened (a new scan restores it)."""
+
+    def _home(self) -> tuple[np.ndarray, list[int]]:
+        """(q_home (dof,): the spec's ``home`` with the hand open (the WAM: its folded home, the pan-tilt at
+        ``PTU_DEFAULT``), the indices of the pan-tilt joints that aim the camera (none for a fixed camera))."""
+        if self.spec is None:
+            q = np.asarray(wam_default_configuration(self.robot, scan=False), np.float64)
+            ptu = [self.robot.joint_index("ptu_pan"), self.robot.joint_index("ptu_tilt")]
+            q[ptu] = PTU_DEFAULT
+            return q, ptu
+        require(self.bodies.fixed_camera, "SimRig: only a fixed camera (camera_pose) or the WAM's pan-tilt camera")
+        q = np.zeros(self.robot.num_joints)
+        if self.spec.home is not None:
+            q[[self.robot.joint_index(j) for j in self.spec.arm_joints]] = self.spec.home
+        if self.hand is not None:
+            cols = finger_joint_columns(self.robot, self.hand)
+            q_open = self.hand.set_opening(jnp.asarray(q, jnp.float32), self.hand.open_opening)
+            q[cols] = np.asarray(q_open, np.float64)[cols]
+        return q, []
 
     def _event_rng(self, event: int, index: int) -> np.random.Generator:
         """The generator of one simulated event (its own stream: the sensor-noise stream is not touched)."""
@@ -217,7 +250,7 @@ class SimRig:
         require(
             target.shape == (3,) and np.all(np.isfinite(target)), f"target must be a finite (3,) point, got {target}"
         )
-        q_look = self.bodies.aim_camera(self.q_home, target)
+        q_look = self.q_home if self.bodies.fixed_camera else self.bodies.aim_camera(self.q_home, target)
         scene = self.bodies.scene(self._true(q_look), self.body, T_world_obj=self.T_world_obj_rest, table=self.table)
         frame = render(scene, self.sensor, noise=self.noise, rng=self.rng)
         depth = np.where(np.isin(frame.labels, (HAND, ARM)), 0.0, frame.depth).astype(np.float32)
@@ -277,8 +310,13 @@ class SimRig:
             q = self._guarded_approach(request, q)
         T_true = np.asarray(self.bodies.state(self._true(q)).T_world_hand, np.float64)
         sdf = self.truth_sdf_rest
-        hand_q = close_fingers(self.robot, q, T_true, sdf, spread=float(request.spread), table_z=self.table_z)
-        _, touching, _ = finger_contacts(self._hand(), T_true, hand_q, sdf)
+        if self.hand is not None:  # the jaws close on the truth, the wrist complying (nbvjax.sim.jaw_grasp)
+            T_closed, hand_q, touching = close_on_truth(self.hand, T_true, sdf, self.table_z)
+            q = self._reach(q, T_true, T_closed, hand_q)
+            T_true = T_closed
+        else:
+            hand_q = close_fingers(self.robot, q, T_true, sdf, spread=float(request.spread), table_z=self.table_z)
+            _, touching, _ = finger_contacts(self._hand(), T_true, hand_q, sdf)
         self._hold(np.linalg.inv(T_true) @ self.T_world_obj_rest)
         T_world_hand = np.asarray(self.bodies.state(q).T_world_hand, np.float64)
         return GraspResult(q, T_world_hand, np.asarray(hand_q, np.float64), np.asarray(touching, bool))
@@ -315,6 +353,11 @@ class SimRig:
         centre = T0_true[:3, 3] + float(request.overtravel) * a
         s_max = float(request.approach + request.overtravel)
         n_tab = np.array([0.0, 0.0, 1.0])
+        if self.hand is not None:
+            jaws = place_jaws(
+                self.hand, R, centre, s_max, self.truth_sdf_rest, n_tab, self.table_z, float(request.max_backoff)
+            )
+            return self._reach(q, T0_true, jaws.T, jaws.opening)
         if request.mode == "pinch":
             placed = pinch_from_above(
                 self.robot, self._hand(), q, R, centre, s_max, self.truth_sdf_rest, n_tab, self.table_z
@@ -335,18 +378,26 @@ class SimRig:
             )
         if placed is None:
             return q
-        # The stop, in the hand's own frame (a move along its z), applied to the pose the robot believes.
-        T_hand_stop = np.linalg.inv(T0_true) @ placed.T
+        return self._reach(q, T0_true, placed.T, placed.hand_q)
+
+    def _reach(self, q: np.ndarray, T_from: np.ndarray, T_to: np.ndarray, hand_q) -> np.ndarray:
+        """The joint readings after the hand moved from its true pose ``T_from`` at joints ``q`` to the true
+        pose ``T_to``: the move in the hand's own frame applied to the pose the robot believes, nominal IK
+        of that (``q`` itself where the arm cannot reach it, or where a parallel hand did not move)."""
+        T_hand_stop = np.linalg.inv(T_from) @ T_to
+        if self.hand is not None and np.allclose(T_hand_stop, np.eye(4), atol=1e-9):
+            return q
         T_believed = np.asarray(self.bodies.state(q).T_world_hand, np.float64) @ T_hand_stop
         q_stop, ok = solve_arm(
             self.robot,
             q,
             T_believed[None],
-            np.asarray(placed.hand_q)[None],
+            np.asarray(hand_q)[None],
             self.table_z,
             IK_BATCH,
             IK_SEEDS,
             self.seed,
+            self.hand,
         )
         return np.asarray(q_stop[0], np.float64) if bool(ok[0]) else q
 
