@@ -116,6 +116,23 @@ def scan_config(args):
     return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
 
 
+def scan_robot_spec(name_or_path: str):
+    """The ``RobotSpec`` of ``nbvjax scan --robot``: None for ``wam`` (the bundled WAM, built as before
+    specs), the bundled spec of another bundled name (``panda``), else the TOML file at that path. A bad
+    spec raises ``RobotSpecError`` (a ValueError naming the key)."""
+    from nbvjax.robots import BUNDLED_SPECS, RobotSpec, bundled_spec_path
+
+    if name_or_path == "wam":
+        return None
+    if name_or_path in BUNDLED_SPECS:
+        return RobotSpec.load(bundled_spec_path(name_or_path))
+    if not name_or_path.endswith(".toml") and not Path(name_or_path).exists():
+        raise ValueError(
+            f"--robot must be one of {sorted(BUNDLED_SPECS)} or a robot spec TOML file, got {name_or_path!r}"
+        )
+    return RobotSpec.load(name_or_path)
+
+
 def _scan(args) -> int:
     from nbvjax.scan import GAINS, run_scan
 
@@ -133,7 +150,12 @@ def _scan(args) -> int:
     name = args.name or object_name(obj)
     out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{name}-{args.gain}-seed{args.seed}"
     try:
+        robot = scan_robot_spec(args.robot)
         config = scan_config(args)
+        if robot is not None and robot.object_xy is not None:
+            config = dataclasses.replace(config, object_xy=tuple(robot.object_xy))
+        if robot is not None and args.record is not None:
+            raise ValueError("--record records the bundled WAM's scans only (a replay rebuilds the WAM)")
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
@@ -147,6 +169,7 @@ def _scan(args) -> int:
         progress=not args.quiet,
         name=args.name,
         record=args.record,
+        robot=robot,
     )
     status = _run_and_report(run, out, "the scan")
     if status == 0 and args.view:
@@ -417,6 +440,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the view strategy (nbvjax.strategies): information (eq. 9, default), planetarium, average_entropy, "
         "random, or Isler et al.'s occlusion_aware, unobserved_voxel, rear_side_voxel, rear_side_entropy, "
         "proximity_count",
+    )
+    scan.add_argument(
+        "--robot",
+        default="wam",
+        metavar="NAME_OR_TOML",
+        help="the robot: wam (default; the paper's WAM + BarrettHand), panda (Franka Panda + Franka Hand, fixed "
+        "camera), or a robot spec TOML file (nbvjax.robots.RobotSpec); the object stands at the spec's object_xy",
     )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
     scan.add_argument(

@@ -57,7 +57,13 @@ class PlanConfig:
     hand_link: str = "bhand_grasp"
     """The robot link whose pose in the object frame is ``T_obj_hand`` (the grasp frame)."""
     camera_link: str = "camera_optical_frame"
-    """The robot link of the (fixed) depth camera's optical frame."""
+    """The robot link of the depth camera's optical frame (with ``camera_offset``: the link it is fixed to)."""
+    camera_offset: tuple[tuple[float, ...], ...] | None = None
+    """T_link_cam (4x4 row-major nested tuple, m): the camera in ``camera_link``'s frame (None: identity). A
+    camera fixed in the world is the robot's root link with its T_world_cam here."""
+    occluder_links: tuple[str, ...] | None = None
+    """The robot links whose capsules and boxes occlude each candidate view ("auto" occluder; None: the
+    WAM's hand and wrist, ``nbvjax.geometry.HAND_AND_WRIST_LINKS``)."""
     ik_steps: int = 30
     """Levenberg-Marquardt steps per IK attempt (>= 1)."""
     chunk: int = 64
@@ -100,6 +106,20 @@ class PlanConfig:
             value = getattr(self, name)
             require(isinstance(value, str) and value, f"{name} must be a link name, got {value!r}")
         object.__setattr__(self, "window", _checked_window(self.window))
+        if self.camera_offset is not None:
+            T = np.asarray(self.camera_offset, np.float64)
+            require(
+                T.shape == (4, 4) and bool(np.all(np.isfinite(T))) and np.allclose(T[3], [0, 0, 0, 1]),
+                f"camera_offset must be a finite 4x4 rigid transform, got {self.camera_offset!r}",
+            )
+            object.__setattr__(self, "camera_offset", tuple(tuple(float(v) for v in row) for row in T))
+        if self.occluder_links is not None:
+            links = self.occluder_links
+            require(
+                not isinstance(links, str) and all(isinstance(n, str) and n for n in links),
+                f"occluder_links must be a sequence of link names, got {links!r}",
+            )
+            object.__setattr__(self, "occluder_links", tuple(links))
 
     def replace(self, **options) -> PlanConfig:
         """A copy with the given fields changed; an unknown name raises a TypeError listing the fields."""

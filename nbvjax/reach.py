@@ -57,7 +57,10 @@ def robot_reach(robot, q_current, T_obj_hand, ik_seeds, occluder_fn, config: Pla
     require(q_current is not None and T_obj_hand is not None, "with a robot, q_current and T_obj_hand are required")
     q0 = jnp.asarray(as_float_array(q_current, "q_current", (robot.num_joints,)), jnp.float32)
     require(bool(jnp.all(jnp.isfinite(q0))), "q_current must be finite")
-    T_root_cam = jaxlie.SE3.from_matrix(forward_kinematics(robot, q0)[robot.link_index(config.camera_link)])
+    T_root_cam = forward_kinematics(robot, q0)[robot.link_index(config.camera_link)]
+    if config.camera_offset is not None:
+        T_root_cam = T_root_cam @ jnp.asarray(config.camera_offset, T_root_cam.dtype)
+    T_root_cam = jaxlie.SE3.from_matrix(T_root_cam)
     robot.link_index(config.hand_link)
     seeds = (
         None
@@ -65,7 +68,7 @@ def robot_reach(robot, q_current, T_obj_hand, ik_seeds, occluder_fn, config: Pla
         else jnp.asarray(as_float_array(ik_seeds, "ik_seeds", (-1, robot.num_joints)), jnp.float32)
     )
     if occluder_fn == "auto":
-        occluder_fn = ManipulatorOccluder(robot)
+        occluder_fn = ManipulatorOccluder(robot, config.occluder_links)
     free = robot.chain_joints(config.hand_link)
     return Reach(IKReach(robot, seeds, config.hand_link, free, config.ik_steps), T_root_cam, q0, occluder_fn)
 
@@ -107,14 +110,20 @@ class IKReach(eqx.Module):
 
 
 class ManipulatorOccluder(eqx.Module):
-    """q -> the hand and wrist of ``robot`` at q (root frame), for per-candidate occlusion."""
+    """q -> the hand and wrist of ``robot`` at q (root frame), for per-candidate occlusion: ``links`` (None:
+    the WAM's, ``HAND_AND_WRIST_LINKS``)."""
 
     robot: Robot
+    links: tuple[str, ...] | None = eqx.field(static=True, default=None)
 
     def __call__(self, q):
         from nbvjax.geometry.manipulator import manipulator_occluder
 
-        return manipulator_occluder(self.robot, q)
+        return (
+            manipulator_occluder(self.robot, q)
+            if self.links is None
+            else manipulator_occluder(self.robot, q, self.links)
+        )
 
 
 class Everywhere(eqx.Module):

@@ -17,11 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from nbvjax.grasps import Grasp, InitialGrasp
-from nbvjax.grasps.hand import HAND_FRAME
-from nbvjax.kinematics import link_poses, set_joints
+from nbvjax.kinematics import link_poses
 from nbvjax.planner import GraspSelection
 from nbvjax.rig.protocol import GraspRequest, GraspResult, Rig
-from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import SEES_ANYTHING, ScanConfig
 from nbvjax.scan.looks import first_look, near, object_frame
@@ -141,7 +139,7 @@ class GraspSteps:
             tried += 1
             request = GraspRequest(
                 q_arm=np.asarray(plan.q_arm, np.float64),
-                spread=float(plan.hand_q[0]),
+                spread=self.planner.parts.spread(plan.hand_q),
                 approach=APPROACH_STANDOFF,
                 overtravel=APPROACH_OVERTRAVEL,
                 max_backoff=MAX_BACKOFF,
@@ -200,11 +198,9 @@ class GraspSteps:
         state.phase = "views"
 
     def _with_fingers(self, q, hand_q) -> np.ndarray:
-        """Joints ``q`` with the hand's finger joints at ``hand_q`` (spread, proximal angles)."""
-        q_arm = jnp.asarray(np.asarray(q, np.float64), jnp.float32)
-        return np.asarray(
-            set_joints(self.robot, q_arm, HAND_FINGER_JOINTS, jnp.asarray(hand_q, jnp.float32)), np.float64
-        )
+        """Joints ``q`` with the hand's finger joints at ``hand_q`` (spread, proximal angles; a parallel
+        hand's openings)."""
+        return self.planner.parts.with_fingers(self.robot, q, hand_q)
 
     def _grasp_joints(self, result: GraspResult) -> np.ndarray:
         """The full joints of a grasp that held: the rig's arm readings, its fingers, the camera at home."""
@@ -220,7 +216,7 @@ class GraspSteps:
         self.rig.move(state.joints(), q_place)
         state.q = q_place.tolist()
         self._put_down(state, q_place)
-        q_open = self._with_fingers(q_place, np.zeros(len(HAND_FINGER_JOINTS)))
+        q_open = self._with_fingers(q_place, self.planner.parts.open_fingers())
         grasps = self.planner.regrasps(state, state.rest_pose(), q_open, state.timings)
         if not grasps:
             if not self._image_current_grasp_to_completion(state):
@@ -256,7 +252,8 @@ class GraspSteps:
         q = np.asarray(q, np.float64)
         if self.config.tracking:
             q = corrected_joints(self.robot, state.calibration(), q)
-        return np.asarray(link_poses(self.robot, jnp.asarray(q, jnp.float32), (HAND_FRAME,))[0], np.float64)
+        hand_link = self.planner.parts.hand_link
+        return np.asarray(link_poses(self.robot, jnp.asarray(q, jnp.float32), (hand_link,))[0], np.float64)
 
     def _put_down(self, state: ScanState, q_place: np.ndarray) -> None:
         """Open the hand at ``q_place``. Where the robot believes the object now rests: with tracking, where
@@ -296,7 +293,7 @@ class GraspSteps:
             or len(state.views) >= cfg.max_views
         ):
             return False
-        result = self._pick_up(state, current.q_grasp, float(current.hand_q[0]))
+        result = self._pick_up(state, current.q_grasp, self.planner.parts.spread(current.hand_q))
         if result is None:
             return False
         current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
@@ -324,7 +321,7 @@ class GraspSteps:
             int(k) for k in np.argsort(-score, kind="stable") if int(k) != int(choice.index) and quality[k] >= threshold
         ]
         for k in order[:REGRASP_TRIES]:
-            result = self._pick_up(state, q_grasps[k], float(grasps[k].hand_q[0]))
+            result = self._pick_up(state, q_grasps[k], self.planner.parts.spread(grasps[k].hand_q))
             if result is not None:
                 return self._record_regrasp(state, result, k, float(quality[k]), float(score[k]), candidates, threshold)
         state.update_grasp(next_candidates=candidates)

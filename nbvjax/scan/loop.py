@@ -32,9 +32,9 @@ from typing import NamedTuple
 import numpy as np
 
 from nbvjax._checks import require
-from nbvjax.grasps.hand import HAND_FRAME
 from nbvjax.planner import ViewSelection
 from nbvjax.rig.protocol import Frames, Rig
+from nbvjax.robots import RobotSpec
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.grasp_steps import (
@@ -55,6 +55,7 @@ from nbvjax.scan.model import (
 )
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import ViewCandidates, ViewRecord
+from nbvjax.scan.robot_links import scan_robot
 from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.scan.tracked import fuse_tracked, tracking_rate
 from nbvjax.sensor import DepthSensor
@@ -88,10 +89,17 @@ class FusedMove(NamedTuple):
 
 
 def simulated_rig(
-    obj, config: ScanConfig, *, bodies: RobotRig | None = None, sensor: DepthSensor | None = None, table=Table()
+    obj,
+    config: ScanConfig,
+    *,
+    bodies: RobotRig | None = None,
+    sensor: DepthSensor | None = None,
+    table=Table(),
+    robot: RobotSpec | None = None,
 ) -> SimRig:
     """The ``nbvjax.sim.SimRig`` a simulated scan of ``obj`` with ``config`` drives: the object where
-    ``config`` puts it, its realism, seed and sensor noise."""
+    ``config`` puts it, its realism, seed and sensor noise; ``robot`` the robot's spec (None: the WAM)."""
+    require(robot is None or isinstance(robot, RobotSpec), f"robot must be a RobotSpec or None, got {robot!r}")
     return SimRig(
         obj,
         object_xy=config.object_xy,
@@ -102,6 +110,7 @@ def simulated_rig(
         realism=config.realism,
         seed=config.seed,
         noise=config.noise,
+        spec=robot,
     )
 
 
@@ -111,7 +120,9 @@ class Scanner(GraspSteps):
 
     ``Scanner(obj, config)`` scans in simulation: ``obj`` (a procedural name, mesh path or Trimesh; object
     frame z up, base at z = 0) stands on the table of an ``nbvjax.sim.SimRig`` built from ``config``
-    (``bodies``: the simulated robot's ``RobotRig``, default the WAM). ``Scanner.on_rig(rig, config)``
+    (``bodies``: the simulated robot's ``RobotRig``, default the WAM; ``robot``: the robot's ``RobotSpec``,
+    e.g. ``RobotSpec.load(bundled_spec_path("panda"))``, default the WAM; the object stands at
+    ``config.object_xy``, which the spec's ``object_xy`` does not change). ``Scanner.on_rig(rig, config)``
     drives any other rig (a recording, a real robot). ``name``: what the records call the object (default
     ``object_name(obj)``). Raises ValueError for an unreadable or empty mesh or an object the hand cannot
     hold.
@@ -128,6 +139,7 @@ class Scanner(GraspSteps):
         progress=None,
         name: str | None = None,
         rig: Rig | None = None,
+        robot: RobotSpec | None = None,
     ):
         require(isinstance(config, ScanConfig), f"config must be a ScanConfig, got {type(config).__name__}")
         require(
@@ -137,7 +149,7 @@ class Scanner(GraspSteps):
         require((obj is None) != (rig is None), "give either obj (a simulated scan) or rig (any Rig), not both")
         self.config = config
         if rig is None:
-            rig = simulated_rig(obj, config, bodies=bodies, sensor=sensor, table=table)
+            rig = simulated_rig(obj, config, bodies=bodies, sensor=sensor, table=table, robot=robot)
         require(isinstance(rig, Rig), f"rig must implement nbvjax.rig.Rig, got {type(rig).__name__}")
         self.rig = rig
         self.truth = getattr(rig, "truth", None)
@@ -145,9 +157,11 @@ class Scanner(GraspSteps):
         self._rig_state_of: int | None = None  # id of the ScanState whose rig state the rig holds
         self.object_name = (object_name(obj) if obj is not None else "object") if name is None else name
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
-        self.planner = ScanPlanner(config, rig.sensor, rig.robot, table_z=rig.table_z)
+        self.parts = scan_robot(rig)
+        """The robot's grasp frame, hand, camera and links the scan uses (``nbvjax.scan.robot_links``)."""
+        self.planner = ScanPlanner(config, rig.sensor, rig.robot, table_z=rig.table_z, parts=self.parts)
         camera_only = set(rig.robot.chain_joints(self.planner.plan_config.camera_link)) - set(
-            rig.robot.chain_joints(HAND_FRAME)
+            rig.robot.chain_joints(self.parts.hand_link)
         )
         self.camera_joints = [k for k, j in enumerate(rig.robot.joint_names) if j in camera_only]
         self.last_mesh: ConfidenceMesh | None = None  # the model after the last view (until written)
@@ -257,7 +271,13 @@ class Scanner(GraspSteps):
             T_obj_cams = believed_object_poses(cap, state.hand_from_object())
             with clock("integration"):
                 state.volume = fuse_frames(
-                    state.fused(), cap, T_obj_cams, self.sensor, self.robot, self.config.thin_walls
+                    state.fused(),
+                    cap,
+                    T_obj_cams,
+                    self.sensor,
+                    self.robot,
+                    self.config.thin_walls,
+                    self.parts.fusion_links,
                 )
             if empty_model:
                 self._fix_model_frame(state, int(ids[0]), T_obj_cams[0])
@@ -376,7 +396,8 @@ class Scanner(GraspSteps):
         cfg = self.config
         if not cfg.grow_volume:
             return
-        hand = held_hand(self.robot, state.joints(), state.hand_from_object())
+        parts = self.parts
+        hand = held_hand(self.robot, state.joints(), state.hand_from_object(), parts.hand_link, parts.occluder_links)
         with Clock(state.timings)("evaluation"):
             growth = follow_object(state.fused(), mesh, cfg.max_volume_side, hand=hand)
         state.clipped = state.clipped or growth.clipped

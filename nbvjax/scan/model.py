@@ -11,6 +11,7 @@ measurements only carve and the space they fill is marked empty.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -94,31 +95,40 @@ def initial_volume(
     return volume, ray_window(radius, min_range, sensor, stride)
 
 
-@jax.jit
-def posed_manipulator(robot, qs, T_obj_worlds):
-    """The robot's links that the camera can see (``FUSION_LINKS``: the hand and the whole arm) at joints
-    ``qs`` (N, dof) in the object frame (``T_obj_worlds``, (N, 4, 4)): an ``Occluder`` with a leading axis N.
-    Every one of them that enters the volume only carves there; a link outside it costs a distance test."""
-    return jax.vmap(
-        lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q, FUSION_LINKS))
-    )(qs, T_obj_worlds)
+@functools.partial(jax.jit, static_argnames="links")
+def posed_manipulator(robot, qs, T_obj_worlds, links: tuple[str, ...] = FUSION_LINKS):
+    """The robot's links that the camera can see (``links``, default ``FUSION_LINKS``: the WAM's hand and
+    whole arm) at joints ``qs`` (N, dof) in the object frame (``T_obj_worlds``, (N, 4, 4)): an ``Occluder``
+    with a leading axis N. Every one of them that enters the volume only carves there; a link outside it
+    costs a distance test."""
+    return jax.vmap(lambda q, T: transform_occluder(jaxlie.SE3.from_matrix(T), manipulator_occluder(robot, q, links)))(
+        qs, T_obj_worlds
+    )
 
 
 def integrate_padded(
-    volume: Volume, depths, T_obj_cams, sensor: DepthSensor, robot, qs, T_obj_worlds, thin_walls: bool
+    volume: Volume,
+    depths,
+    T_obj_cams,
+    sensor: DepthSensor,
+    robot,
+    qs,
+    T_obj_worlds,
+    thin_walls: bool,
+    links: tuple[str, ...] = FUSION_LINKS,
 ) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the robot
     (``posed_manipulator``) at its joints ``qs`` in the object frame (``T_obj_worlds``): their measurements
     only carve and their volume is marked empty, so the space the wrist fills right behind the palm does not
-    stay unknown."""
+    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``)."""
     n = len(depths)
     qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
         idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
-        occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]))
+        occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]), tuple(links))
         volume = integrate_frames(
             volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls
         )
@@ -133,13 +143,21 @@ def believed_object_poses(frames: Frames, T_hand_obj) -> np.ndarray:
     return np.linalg.inv(T_world_objs) @ np.asarray(frames.T_world_cams, np.float64)
 
 
-def fuse_frames(volume: Volume, frames: Frames, T_obj_cams, sensor: DepthSensor, robot, thin_walls: bool) -> Volume:
+def fuse_frames(
+    volume: Volume,
+    frames: Frames,
+    T_obj_cams,
+    sensor: DepthSensor,
+    robot,
+    thin_walls: bool,
+    links: tuple[str, ...] = FUSION_LINKS,
+) -> Volume:
     """Fuse every frame of a move (``nbvjax.rig.Frames``) at the object poses ``T_obj_cams`` (N, 4, 4),
-    the robot occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
+    the robot's ``links`` occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
     T_obj_cams = np.asarray(T_obj_cams, np.float64)
     T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
     return integrate_padded(
-        volume, frames.depths, T_obj_cams.astype(np.float32), sensor, robot, frames.q, T_obj_worlds, thin_walls
+        volume, frames.depths, T_obj_cams.astype(np.float32), sensor, robot, frames.q, T_obj_worlds, thin_walls, links
     )
 
 
@@ -223,16 +241,18 @@ class Growth(NamedTuple):
         return dict(view=int(view), below=self.below.tolist(), above=self.above.tolist(), shape=shape)
 
 
-def held_hand(robot, q, T_hand_obj):
-    """The hand and wrist (the planner's model, ``manipulator_occluder``) at joints ``q`` (rad) in the object
-    frame of the grasp ``T_hand_obj`` (4, 4; the object in the ``bhand_grasp`` frame, as the robot believes)."""
+def held_hand(robot, q, T_hand_obj, hand_link: str = "bhand_grasp", links: tuple[str, ...] | None = None):
+    """The hand and wrist (the planner's model, ``manipulator_occluder``; ``links``, default the WAM's) at
+    joints ``q`` (rad) in the object frame of the grasp ``T_hand_obj`` (4, 4; the object in the
+    ``hand_link`` frame, as the robot believes)."""
     from nbvjax.kinematics import link_poses
 
     q = jnp.asarray(q, jnp.float32)
-    T_world_hand = np.asarray(link_poses(robot, q, ("bhand_grasp",))[0], np.float64)
+    T_world_hand = np.asarray(link_poses(robot, q, (hand_link,))[0], np.float64)
     T_obj_world = np.linalg.inv(T_world_hand @ np.asarray(T_hand_obj, np.float64))
     T = jaxlie.SE3.from_matrix(jnp.asarray(T_obj_world, jnp.float32))
-    return transform_occluder(T, manipulator_occluder(robot, q))
+    occluder = manipulator_occluder(robot, q) if links is None else manipulator_occluder(robot, q, links)
+    return transform_occluder(T, occluder)
 
 
 def away_from(mesh: ConfidenceMesh, occluder, margin: float) -> ConfidenceMesh:

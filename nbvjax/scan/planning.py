@@ -24,6 +24,8 @@ from nbvjax.grasps import (
     pinch_grasps,
     solve_arm,
 )
+from nbvjax.grasps.jaw_candidates import jaw_candidate_grasps
+from nbvjax.grasps.jaw_initial import jaw_initial_grasps
 from nbvjax.kinematics import link_poses
 from nbvjax.planner import (
     GraspSelection,
@@ -34,9 +36,9 @@ from nbvjax.planner import (
     select_grasp,
     select_view,
 )
-from nbvjax.robots import HAND_FINGER_JOINTS
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig, planner_gain
+from nbvjax.scan.robot_links import ScanRobot, scan_robot
 from nbvjax.scan.state import ScanState
 from nbvjax.sensor import DepthSensor
 from nbvjax.views import fibonacci_directions
@@ -45,13 +47,17 @@ __all__ = ["ScanPlanner"]
 
 
 class ScanPlanner:
-    """The planning calls of one scan (``config``'s settings; ``robot`` the planner's robot model)."""
+    """The planning calls of one scan (``config``'s settings; ``robot`` the planner's robot model; ``parts``
+    its grasp frame, hand, camera and occluding links, ``nbvjax.scan.robot_links.ScanRobot``, default the
+    WAM's: a parallel hand plans with ``jaw_initial_grasps`` / ``jaw_candidate_grasps``)."""
 
-    def __init__(self, config: ScanConfig, sensor: DepthSensor, robot, *, table_z: float):
+    def __init__(self, config: ScanConfig, sensor: DepthSensor, robot, *, table_z: float, parts=None):
         self.config = config
         self.sensor = sensor
         self.robot = robot
         self.table_z = float(table_z)
+        self.parts: ScanRobot = scan_robot(None) if parts is None else parts
+        """The robot's parts the scan uses (``nbvjax.scan.robot_links.ScanRobot``; default the WAM's)."""
         self.directions = np.asarray(fibonacci_directions(config.n_directions), np.float64)
         self.plan_config = PlanConfig(
             n_directions=config.n_directions,
@@ -63,6 +69,10 @@ class ScanPlanner:
             stride=config.stride,
             gain=planner_gain(config.gain),
             ik_steps=config.ik_steps,
+            hand_link=self.parts.hand_link,
+            camera_link=self.parts.camera_link,
+            camera_offset=self.parts.camera_offset,
+            occluder_links=self.parts.occluder_links,
         )
         """The planner's options (``select_view``, ``select_grasp``) at t_q, the ray window to come."""
 
@@ -106,6 +116,11 @@ class ScanPlanner:
         """The paper's initial grasp (Sec. V) planned on one depth image of the object on the table, on the
         seen points alone (their proxy surface): every placement, best first, for the rig to try."""
         with Clock(timings)("grasping"):
+            if self.parts.hand is not None:
+                hand = self.parts.hand
+                return jaw_initial_grasps(
+                    depth, T_world_cam, self.sensor, self.robot, hand, q_home, seed=self.config.seed
+                )
             return initial_grasps(depth, T_world_cam, self.sensor, self.robot, q_home, seed=self.config.seed)
 
     def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
@@ -116,6 +131,8 @@ class ScanPlanner:
         giving up."""
         cfg = self.config
         grasps: list[Grasp] = []
+        if self.parts.hand is not None:
+            return self._jaw_regrasps(state, T_world_obj_rest, q_open, timings)
         with Clock(timings)("grasping"):
             if model_height(state.fused(), T_world_obj_rest, self.table_z) < LOW_OBJECT_HEIGHT:
                 grasps = pinch_grasps(
@@ -132,6 +149,31 @@ class ScanPlanner:
                     state.fused(),
                     T_world_obj_rest,
                     self.robot,
+                    q_open,
+                    table_z=self.table_z,
+                    n_approaches=n_approaches,
+                    n_rolls=cfg.n_grasp_rolls,
+                    top_k=cfg.top_grasps,
+                    seed=cfg.seed + len(state.grasps),
+                )
+                if grasps:
+                    break
+        return grasps
+
+    def _jaw_regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
+        """Candidate re-grasps of a parallel-jaw hand (``jaw_candidate_grasps``), best first; as
+        :meth:`regrasps`, one denser lattice before giving up (no fingertip pinch: the lattice from above
+        closes the jaws on low objects too)."""
+        cfg, hand = self.config, self.parts.hand
+        assert hand is not None
+        grasps: list[Grasp] = []
+        with Clock(timings)("grasping"):
+            for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
+                grasps = jaw_candidate_grasps(
+                    state.fused(),
+                    T_world_obj_rest,
+                    self.robot,
+                    hand,
                     q_open,
                     table_z=self.table_z,
                     n_approaches=n_approaches,
@@ -165,9 +207,12 @@ class ScanPlanner:
         to ``q_grasp``; solved with the grasp planner's IK batch, so no extra compilation), None where IK
         fails."""
         q_grasp = np.asarray(q_grasp, np.float64)
-        T = np.asarray(link_poses(self.robot, jnp.asarray(q_grasp, jnp.float32), ("bhand_grasp",))[0], np.float64)
+        T = np.asarray(
+            link_poses(self.robot, jnp.asarray(q_grasp, jnp.float32), (self.parts.hand_link,))[0], np.float64
+        )
         T[2, 3] += self.config.lift_height
-        fingers = q_grasp[[self.robot.joint_index(j) for j in HAND_FINGER_JOINTS]]
+        cols = self.parts.finger_columns(self.robot)
+        fingers = q_grasp[cols] if self.parts.hand is None else self.parts.open_fingers()
         with Clock(timings)("ik"):
             q, ok = solve_arm(
                 self.robot,
@@ -178,5 +223,8 @@ class ScanPlanner:
                 IK_BATCH,
                 IK_SEEDS,
                 self.config.seed,
+                self.parts.hand,
             )
-        return np.asarray(q[0], np.float64) if bool(ok[0]) else None
+        q = np.asarray(q[0], np.float64)
+        q[cols] = q_grasp[cols]  # the fingers stay as they held
+        return q if bool(ok[0]) else None

@@ -24,15 +24,27 @@ from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.sim.world import object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
 
-__all__ = ["RunDirectoryExists", "ScanResult", "prepare_run_directory", "run_scan", "write_checkpoint"]
+__all__ = [
+    "ROBOT_SPEC",
+    "RunDirectoryExists",
+    "ScanResult",
+    "prepare_run_directory",
+    "run_scan",
+    "write_checkpoint",
+    "write_robot_spec",
+]
 
 
 class RunDirectoryExists(ValueError):
     """The run directory already holds something and neither resume nor overwrite was asked for."""
 
 
+ROBOT_SPEC = "robot.toml"
+"""The run directory's copy of the robot's spec (``nbvjax.robots.RobotSpec``) the scan ran on."""
+
+
 def _is_run_directory(out: Path) -> bool:
-    return (out / STATE_DIR).is_dir() or (out / SUMMARY).is_file()
+    return (out / STATE_DIR).is_dir() or (out / SUMMARY).is_file() or (out / ROBOT_SPEC).is_file()
 
 
 def prepare_run_directory(out: Path, *, resume: bool, overwrite: bool) -> None:
@@ -141,8 +153,13 @@ def run_scan(
     scanner: Scanner | None = None,
     name: str | None = None,
     record=None,
+    robot=None,
 ) -> ScanResult:
     """Scan ``obj`` (procedural name, mesh path or Trimesh) in simulation from start to finish.
+
+    ``robot``: the robot's ``nbvjax.robots.RobotSpec`` (None: the bundled WAM, as before specs); with
+    ``out``, the spec is written there as ``ROBOT_SPEC`` (``robot.toml``, its URDF path relative to the run
+    directory; for None the bundled WAM's spec), so the run directory records the robot it used.
 
     ``record``: a new directory where the rig's side of the scan is recorded as it runs
     (``nbvjax.rig.RecordingRig``: depth PNGs in millimetres, joints, poses, grasp outcomes), for
@@ -166,8 +183,11 @@ def run_scan(
         obj = saved[1]
     if record is not None:
         require(not resume and scanner is None, "record starts a new scan: not with resume or scanner")
+        require(robot is None, "record: only the bundled WAM's scans are recorded (a replay rebuilds the WAM)")
         scanner = recording_scanner(obj, config, record, name=name)
-    scanner = Scanner(obj, config, name=name) if scanner is None else scanner
+    scanner = Scanner(obj, config, name=name, robot=robot) if scanner is None else scanner
+    if out is not None and scanner.truth is not None:
+        write_robot_spec(out, robot)
     state = scanner.new_state() if saved is None else saved[0]
     names = scanner.robot.joint_names
     bar = _Progress(progress, config, state, scanner.object_name)
@@ -204,6 +224,18 @@ def run_scan(
     if out is not None:
         write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True, parts=parts)
     return ScanResult(state, mesh, metrics, out)
+
+
+def write_robot_spec(out, robot=None) -> Path:
+    """Write ``robot`` (a ``RobotSpec``; None: the bundled WAM's) to ``out / ROBOT_SPEC``, its URDF path
+    relative to ``out``; returns the file's path."""
+    from nbvjax.robots import RobotSpec, bundled_spec_path
+
+    spec = RobotSpec.load(bundled_spec_path("wam")) if robot is None else robot
+    path = Path(out) / ROBOT_SPEC
+    path.parent.mkdir(parents=True, exist_ok=True)
+    source = "the bundled WAM" if robot is None else str(spec.source or "a RobotSpec")
+    return spec.save(path, header=f"The robot this scan ran on ({source}); nbvjax.robots.RobotSpec.load reads it.")
 
 
 def recording_scanner(obj, config: ScanConfig, record, *, name: str | None = None) -> Scanner:
