@@ -13,12 +13,16 @@ __all__ = ["Grasp", "InitialGrasp"]
 
 @dataclass(frozen=True)
 class Grasp:
-    """A BarrettHand grasp of an object (NumPy, float64).
+    """A grasp of an object (NumPy, float64): a BarrettHand's, or a parallel-jaw hand's
+    (``nbvjax.grasps.jaw_candidates``).
 
     Attributes:
-        T_obj_hand: (4, 4) pose of the ``bhand_grasp`` frame in the object frame.
-        hand_q: (4,) values of ``HAND_FINGER_JOINTS`` (spread, F1, F2, F3 proximal), rad, at contact.
-        score: Ferrari-Canny epsilon quality (higher is better; > 0 means force closure).
+        T_obj_hand: (4, 4) pose of the grasp frame (``bhand_grasp``; a parallel hand's ``grasp_link``) in the
+            object frame.
+        hand_q: the hand's finger openings at contact: for the BarrettHand (4,) values of
+            ``HAND_FINGER_JOINTS`` (spread, F1, F2, F3 proximal), rad; for a parallel hand (2,) jaw values, m.
+        score: the BarrettHand's Ferrari-Canny epsilon quality (higher is better; > 0 means force closure);
+            a parallel hand's antipodal score in (0, 1] (``nbvjax.grasps.jaw_candidates``).
         contacts: (k, 3) finger contact points in the object frame (k = fingers in contact).
         q_arm: full configuration (``robot.joint_names`` order) reaching the grasp from the table pose,
             with the hand joints set to ``hand_q``; None when not (yet) solved.
@@ -36,8 +40,9 @@ class InitialGrasp:
     """The initial grasp of :func:`~nbvjax.grasps.initial_grasp`, in the WORLD frame (robot base, metres, float64).
 
     Attributes:
-        T_world_hand: (4, 4) ``bhand_grasp`` pose in the world.
-        hand_q: (4,) spread and proximal angles at contact (rad), ``HAND_FINGER_JOINTS`` order.
+        T_world_hand: (4, 4) grasp-frame pose in the world (``bhand_grasp``, or a parallel hand's grasp link).
+        hand_q: the finger openings at contact: the BarrettHand's (4,) spread and proximal angles (rad),
+            ``HAND_FINGER_JOINTS`` order; a parallel hand's (2,) jaw values (m).
         points: (n, 3) the object's points (world) the grasp was planned on.
         centroid: (3,) centre of the points' principal-axes bounding box (world), the grasp target.
         principal_axis: (3,) unit principal axis of the points (world).
@@ -46,7 +51,8 @@ class InitialGrasp:
         table_z: height (m) of the table plane at the centroid (fitted or given).
         contacts: (k, 3) finger contact points (world), k = fingers in contact.
         q_arm: full configuration from IK with the hand joints at ``hand_q``, or None when IK failed.
-        valid: IK succeeded, at least two fingers touch and no hand primitive is below the table.
+        valid: IK succeeded, at least two fingers touch (a parallel hand: both jaws, inside their friction
+            cones) and no hand primitive is below the table.
     """
 
     T_world_hand: np.ndarray

@@ -169,7 +169,8 @@ class ViewRecord(_Record):
 
 @dataclass(frozen=True, eq=False)
 class GraspCandidate(_Record):
-    """One candidate re-grasp: ``T_obj_hand`` (4, 4), planned finger joints ``hand_q`` (4,), grasp
+    """One candidate re-grasp: ``T_obj_hand`` (4, 4), planned finger openings ``hand_q`` (F,: the BarrettHand's
+    4 joints, a parallel hand's 2 jaws), grasp
     ``stability`` (Ferrari-Canny), ``quality`` of its best view and ``score`` (None where no view reaches
     the threshold)."""
 
