@@ -57,6 +57,28 @@ def test_small_panda_scan_holds_and_reports_coverage(panda, tmp_path):
     assert RobotSpec.load(tmp_path / "run" / ROBOT_SPEC) == panda
 
 
+@pytest.mark.slow
+def test_panda_scan_regrasps_with_the_jaw_planner(panda):
+    """Two grasps: the re-grasp planned on the partial model (``jaw_candidate_grasps``) holds and the model
+    covers the box (about 5 minutes here)."""
+    config = ScanConfig(
+        grid=48,
+        n_directions=24,
+        max_views=9,
+        max_views_per_grasp=6,
+        max_grasps=2,
+        object_xy=tuple(panda.object_xy),
+        n_eval_samples=5000,
+    )
+    result = run_scan("box", config, robot=panda)
+    state = result.state
+    assert [g.mode for g in state.grasps] == ["side", "regrasp"] and state.grasps_not_held == 0
+    regrasp = state.grasps[1]
+    assert regrasp.chosen is not None
+    assert 0 < regrasp.candidates[regrasp.chosen].stability <= 1  # the jaw planner's antipodal score
+    assert result.metrics["coverage"] >= 0.95
+
+
 def test_cli_robot_argument(panda, tmp_path, monkeypatch, capsys):
     seen = {}
 
