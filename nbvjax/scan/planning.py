@@ -8,6 +8,8 @@ never the true object (the rig executes the grasps).
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -124,17 +126,17 @@ class ScanPlanner:
             return initial_grasps(depth, T_world_cam, self.sensor, self.robot, q_home, seed=self.config.seed)
 
     def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
-        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). A model lower
-        than ``LOW_OBJECT_HEIGHT`` above the table is pinched first (``pinch_grasps``: the fingertip pinch,
-        the family for objects lower than the fingers are long). A flat or small object may have no legal
-        grasp on the first lattice of approach directions: one denser lattice (twice the directions) before
-        giving up."""
+        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). With the
+        BarrettHand, a model lower than ``LOW_OBJECT_HEIGHT`` above the table is pinched first
+        (``pinch_grasps``: the fingertip pinch, the family for objects lower than the fingers are long); a
+        parallel-jaw hand has no pinch (its lattice from above closes the jaws on low objects too). Then the
+        lattice of approach directions (:meth:`lattice_grasps`)."""
         cfg = self.config
-        grasps: list[Grasp] = []
-        if self.parts.hand is not None:
-            return self._jaw_regrasps(state, T_world_obj_rest, q_open, timings)
         with Clock(timings)("grasping"):
-            if model_height(state.fused(), T_world_obj_rest, self.table_z) < LOW_OBJECT_HEIGHT:
+            if (
+                self.parts.hand is None
+                and model_height(state.fused(), T_world_obj_rest, self.table_z) < LOW_OBJECT_HEIGHT
+            ):
                 grasps = pinch_grasps(
                     state.fused(),
                     T_world_obj_rest,
@@ -144,46 +146,32 @@ class ScanPlanner:
                     top_k=cfg.top_grasps,
                     seed=cfg.seed + len(state.grasps),
                 )
-            for n_approaches in () if grasps else (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
-                grasps = candidate_grasps(
-                    state.fused(),
-                    T_world_obj_rest,
-                    self.robot,
-                    q_open,
-                    table_z=self.table_z,
-                    n_approaches=n_approaches,
-                    n_rolls=cfg.n_grasp_rolls,
-                    top_k=cfg.top_grasps,
-                    seed=cfg.seed + len(state.grasps),
-                )
                 if grasps:
-                    break
-        return grasps
+                    return grasps
+            return self.lattice_grasps(state, T_world_obj_rest, q_open)
 
-    def _jaw_regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
-        """Candidate re-grasps of a parallel-jaw hand (``jaw_candidate_grasps``), best first; as
-        :meth:`regrasps`, one denser lattice before giving up (no fingertip pinch: the lattice from above
-        closes the jaws on low objects too)."""
+    def lattice_grasps(self, state: ScanState, T_world_obj_rest, q_open) -> list[Grasp]:
+        """Candidate re-grasps on the lattice of approach directions for the scan's hand
+        (``candidate_grasps`` for the BarrettHand, ``jaw_candidate_grasps`` for parallel jaws), best first.
+        A flat or small object may have no legal grasp on the first lattice: one denser lattice (twice the
+        directions) before giving up."""
         cfg, hand = self.config, self.parts.hand
-        assert hand is not None
-        grasps: list[Grasp] = []
-        with Clock(timings)("grasping"):
-            for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
-                grasps = jaw_candidate_grasps(
-                    state.fused(),
-                    T_world_obj_rest,
-                    self.robot,
-                    hand,
-                    q_open,
-                    table_z=self.table_z,
-                    n_approaches=n_approaches,
-                    n_rolls=cfg.n_grasp_rolls,
-                    top_k=cfg.top_grasps,
-                    seed=cfg.seed + len(state.grasps),
-                )
-                if grasps:
-                    break
-        return grasps
+        planner = candidate_grasps if hand is None else partial(jaw_candidate_grasps, hand=hand)
+        for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
+            grasps = planner(
+                state.fused(),
+                T_world_obj_rest,
+                self.robot,
+                q_rest=q_open,
+                table_z=self.table_z,
+                n_approaches=n_approaches,
+                n_rolls=cfg.n_grasp_rolls,
+                top_k=cfg.top_grasps,
+                seed=cfg.seed + len(state.grasps),
+            )
+            if grasps:
+                return grasps
+        return []
 
     def score_regrasps(self, state: ScanState, q_grasps, T_obj_hands, t_q: float, timings: dict) -> GraspSelection:
         """Every candidate re-grasp's best view (Alg. 1 with its hand model, Sec. IV), threshold ``t_q``."""
