@@ -11,6 +11,7 @@ from nbvjax.robots import wam_default_configuration
 from nbvjax.sim.realism import Realism, sample_kinematic_error, sample_slip
 from nbvjax.sim.rig import RobotRig
 from nbvjax.tracking.articulated import (
+    DEFINING_WEIGHT,
     ArmCalibration,
     ArmErrorModel,
     add_grasp,
@@ -241,3 +242,34 @@ def test_a_measurement_that_cannot_see_a_slide_does_not_move_the_grasp_along_it(
     seeing = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:6], T))
     x_move = [abs(c.hand_from_object()[:3, 3] - H_believed[:3, 3]).max() for c in (blind, seeing)]
     assert x_move[0] < 1e-4 and x_move[1] > 3e-3, x_move
+
+
+def test_the_defining_frame_at_its_readings_keeps_later_frames_in_its_model_frame(world):
+    """The scan's first frame defines the model frame at the pose its measured joints give. Those joints may
+    be off (on an empty model the hand's pixels cannot be told from the object's, so the arm is fitted to the
+    far links alone). Entered at its readings (the scan's way), with every frame's measured joints informing
+    the offsets, later frames are predicted in that model frame to a fraction of a millimetre. Entered at
+    its measured joints as exact, the defining frame freezes their error into the grasp, and later frames
+    land millimetres off."""
+    robot, error, H_believed, q0, qs, truth, nominal = world
+    calib0 = new_calibration(robot, H_believed)
+    J = len(calib0.joints)
+    k = [robot.joint_index(n) for n in calib0.joints]
+    bias = np.zeros(robot.num_joints)
+    bias[k] = np.random.default_rng(5).normal(0.0, 0.004, J)  # rad: the first frame's joint measurement
+    q_meas0 = q0 + error.joint_offsets + bias
+    est0 = nominal(q_meas0)  # its pose at the measured joints and the believed grasp
+    gauge = est0 @ np.linalg.inv(nominal(q0))  # truth maps into the model frame est0 defines
+    later = np.arange(8)
+    expected = np.stack([gauge @ T for T in truth[later]])
+    C = np.broadcast_to(1e-8 * np.eye(J), (len(later), J, J))
+    measured = qs[later] + error.joint_offsets  # the later frames' joints, measured well
+    errors = {}
+    for name, row_q, tracked in (("readings", q0, False), ("measured", q_meas0, True)):
+        calib = add_joint_measurements(robot, calib0, q0[None], q_meas0[None], 4 * 0.004**2 * np.eye(J)[None])
+        calib = add_measurements(calib, row_q[None], est0[None], tracked=tracked, weight=DEFINING_WEIGHT)
+        calib = fit_calibration(robot, add_joint_measurements(robot, calib, qs[later], measured, C))
+        pred = predict_poses(robot, calib, qs[later])
+        errors[name] = max(_error_mm(T, Te) for T, Te in zip(pred.T_obj_cam, expected))
+    assert errors["readings"] < 0.5, errors
+    assert errors["measured"] > 2.0, errors

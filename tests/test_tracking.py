@@ -343,3 +343,36 @@ def test_data_information_is_the_residual_gradient_outer_product():
     G = np.stack([(residuals(h * e) - residuals(-h * e)) / (2 * h) for e in np.eye(6)], axis=1)  # (n, 6)
     w = np.where(inlier, huber / variance, 0.0)
     np.testing.assert_allclose(info, G.T @ (w[:, None] * G), rtol=1e-4, atol=1e-3 * np.abs(info).max())
+
+
+def test_wide_support_counts_what_the_pose_explains(box_model):
+    """``wide_support`` (the wide basin's choice) is the truncated-quadratic sum over inliers of
+    1 - (r / g)^2, checked against the pairs summed in NumPy; at a pose slid 8 mm along the box's long
+    axis (its side faces still fit where they overlap) it is lower than at the truth."""
+    import jaxlie
+
+    from nbvjax.tracking.measure import sample_depth
+    from nbvjax.tracking.model import predict_model
+    from nbvjax.tracking.register import wide_support
+    from nbvjax.tracking.solve import Scene, pairs, summarize
+
+    config = CONFIG.replace(huber=1e6)  # unit Huber weights: the score is then exactly the sum below
+    T_true = camera(CORNER)
+    depth = jnp.asarray(render_box(T_true, noise=True, seed=3), jnp.float32)
+    samples = sample_depth(SENSOR, depth, 1, config.normal_radius)
+    gate = config.max_distance[-1]
+    slide = np.eye(4)
+    slide[2, 3] = 0.008  # object-frame motion along z, the box's long axis
+    supports, residuals = [], []
+    for T in (T_true, slide @ T_true):
+        se3 = jaxlie.SE3.from_matrix(jnp.asarray(T, jnp.float32))
+        maps = predict_model(box_model, se3, SENSOR.intrinsics, None, config, 0.5 * SENSOR.min_range)
+        pr = pairs(Scene(box_model, maps, SENSOR.intrinsics, None), samples, se3, gate, config)
+        reg = summarize(pr, se3, jnp.int32(0), jnp.bool_(True), config, condition_decides=False)
+        r = np.asarray(pr.residual, np.float64)[np.asarray(pr.inlier)]
+        expected = np.sum(1.0 - (r / gate) ** 2)
+        support = float(wide_support(reg, config))
+        assert support == pytest.approx(expected, rel=1e-3), (support, expected)
+        supports.append(support)
+        residuals.append(float(reg.residual))
+    assert supports[1] < 0.95 * supports[0], (supports, residuals)

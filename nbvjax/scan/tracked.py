@@ -30,8 +30,14 @@ kinematics.
 After a grasp the object may have slipped a centimetre and several degrees: the move's first frame is then
 registered with a wide basin (``register_wide``: many perturbed starts around the prediction), and a
 converged result enters the fit like any other. The very first frame of a scan meets an empty model: it is
-fused at its prediction (nominal kinematics and the believed grasp), which defines the object frame the
-model lives in, and enters the fit as its first measurement.
+fused at its prediction (its measured joints, else the readings plus the offsets, and the believed grasp),
+which defines the object frame the model lives in, and enters the fit as its first measurement at its joint
+*readings* (``DEFINING_WEIGHT``), not at its measured joints. One frame's measured joints are 1-3 mm and
+up to a degree off at the hand (on an empty model the robot's registration cannot tell the hand's pixels
+from the object's and fits the far links alone); a tracked row takes them as exact, and with the defining
+weight it would freeze that one error into the grasp, placing every later frame millimetres and about a
+degree away from the model frame. At its readings the row says where the object sits for whatever offsets
+the joint measurements of all the frames settle on.
 
 The hand and wrist occluders are placed at the corrected joints (readings plus estimated offsets), in the
 object frame of each frame's estimate. Frames: object (the model's), OpenCV camera; metres, radians.
@@ -222,10 +228,12 @@ class _Track:
         self.estimates[idx], self.sigma[idx], self.cov[idx] = pred.T_obj_cam, pred.sigma, pred.covariance
         return np.maximum(pred.sigma, MIN_PRIOR_SIGMA)
 
-    def measurement(self, frames, weight=1.0) -> None:
-        """Add the estimates of ``frames`` to the calibration's pose measurements (not refitted)."""
+    def measurement(self, frames, weight=1.0, *, at_readings: bool = False) -> None:
+        """Add the estimates of ``frames`` to the calibration's pose measurements (not refitted).
+        ``at_readings``: enter them at the joint readings even where the joints were measured (the frame
+        that defines the model frame: see :func:`fuse_tracked`)."""
         frames = np.asarray(frames)
-        tracked = self.arm_tracked[frames]
+        tracked = self.arm_tracked[frames] & (not at_readings)
         q = np.where(tracked[:, None], self.q_measured[frames], self.q[frames])
         T = np.where(self.registered[frames, None, None], self.measured[frames], self.estimates[frames])
         W = np.where(self.registered[frames, None, None], self.whitening[frames], floor_whitening(self.calib.model))
@@ -353,7 +361,7 @@ def fuse_tracked(
             track.predict(np.arange(1))
             track.measure_joints(np.arange(1), model_field(volume))
             track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
-            track.measurement([0], weight=DEFINING_WEIGHT)
+            track.measurement([0], weight=DEFINING_WEIGHT, at_readings=True)
             track.calib = fit_calibration(robot, track.calib)
         volume = fuse(np.arange(1))
     elif wide:

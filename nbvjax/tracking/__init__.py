@@ -11,7 +11,7 @@ whether it converged; a frame that did not converge should not be fused.
 
 * :func:`register_frame`: one frame from one guess;
 * :func:`register_frames`: N frames, each from its own guess, in one batch;
-* :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best by residual;
+* :func:`register_wide`: one frame from many perturbed starts (after a grasp), the best supported (``wide_support``);
 * :func:`register_to_hand`: N frames registered to the robot's own hand (its known primitives), which
   stays in view when the object shows sides the model has not seen;
 * :func:`register_arm` (``nbvjax.tracking.arm``): N frames registered to the whole visible robot, solving

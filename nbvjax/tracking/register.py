@@ -36,6 +36,7 @@ __all__ = [
     "register_frame",
     "register_frames",
     "register_wide",
+    "wide_support",
 ]
 
 Pose = Float[ArrayLike, "4 4"] | jaxlie.SE3
@@ -152,10 +153,22 @@ def _align_wide_jit(sf, maps, depth, T_starts, sensor, occluder, config):
     scene = _scene(sf, maps, sensor, occluder)
     levels = _levels(depth, sensor, config)
     results = jax.vmap(lambda T: align(scene, levels, T, config))(T_starts)
-    score = jnp.where(results.converged, results.residual, jnp.inf)
-    fallback = jnp.where(jnp.isfinite(results.residual), results.residual, jnp.inf)
-    best = jnp.where(jnp.any(results.converged), jnp.argmin(score), jnp.argmin(fallback))
+    support = wide_support(results, config)
+    score = jnp.where(results.converged, support, -jnp.inf)
+    fallback = jnp.where(jnp.isfinite(results.residual), support, -jnp.inf)
+    best = jnp.where(jnp.any(results.converged), jnp.argmax(score), jnp.argmax(fallback))
     return jax.tree_util.tree_map(lambda a: a[best], results)
+
+
+def wide_support(results: Registration, config: TrackingConfig):
+    """How well each of a wide basin's results explains its frame (higher is better): the truncated
+    quadratic (MSAC) score of the finest level, sum over inliers of 1 - (r / g)^2 with g its distance
+    gate, from the inliers' count and robust RMS residual. Unlike the residual alone it does not prefer a
+    pose that fits a few samples well and leaves the rest of the frame unexplained (a face slid along
+    itself, or a wrong face)."""
+    gate = config.max_distance[-1]
+    rms = jnp.where(jnp.isfinite(results.residual), results.residual, gate)
+    return results.inliers * jnp.maximum(1.0 - (rms / gate) ** 2, 0.0)
 
 
 # --- public API -------------------------------------------------------------------------------------
@@ -268,8 +281,9 @@ def register_wide(
 ) -> Registration:
     """Register one frame with a wide basin: ``n_starts`` perturbed starts (``perturbed_starts`` about
     the model's centre, the guess among them) are solved in one batch against the model's maps cast
-    from the guess, and the converged one with the smallest residual is returned (if none converged,
-    the smallest residual, with ``converged=False``). For the first frames after a grasp, when the
+    from the guess, and the converged one that best explains the frame (``wide_support``: most inliers,
+    discounted by their residuals) is returned (if none converged, the best supported, with
+    ``converged=False``). For the first frames after a grasp, when the
     object may sit in the hand ~1 cm / a few degrees away from where it was put down."""
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
