@@ -10,8 +10,13 @@ Where the held object is, frame by frame, comes from two sources that check each
 
 Each frame's joints are measured first (``nbvjax.tracking.arm.register_arm``: the robot's visible links fitted to
 the frame, the held object's pixels left out by the model's field at the prediction); where that converges
-within ``GATE_SIGMAS`` spreads of the readings plus the estimated offsets, the frame is predicted from the
-measured joints (its spread: the grasp's and the measurement's), and the measurement refits the offsets.
+within ``GATE_SIGMAS`` spreads of the readings plus the estimated offsets, the measurement refits the
+offsets (``add_joint_measurements``: remembered over ``joint_memory`` frames). Every frame is then predicted
+at its readings plus the offsets, not at its own measured joints: one frame's measured joints are biased by
+what hides the hand and by the sensor's artefacts, and on the realistic rig they placed the hand 1.4-2.7 mm
+and 0.3-0.9 degrees off in the camera, frame after frame, where the readings plus the offsets refitted over
+the recent frames were 0.8-2.0 mm and 0.1-0.2 degrees off (the cracker box's first grasp, seed 0;
+benchmarks/README.md, session 19). Fusing at those predictions also took F@2mm from 0.65 to 0.84 there.
 
 Frames are taken in chunks of ``FRAME_BATCH``: each chunk is predicted, registered to the model as it stands
 (ray-cast from each prediction), its converged registrations (those within ``GATE_SIGMAS`` spreads of the
@@ -21,8 +26,8 @@ registration did not converge, at the prediction if its spread is at most ``DEAD
 registration and the prediction, a Kalman update of the prediction's covariance by what the registration's
 data sees (``nbvjax.tracking.articulated.registration_information``: about the floor's precision where the
 frame sees a direction of motion, nothing where it cannot, as along a face seen square on), and enters the
-arm's fit with that information: with the joints measured, the arm then holds the model against the drift of
-registering to a young model of itself, and keeps what a frame could not see. The next chunk sees the
+arm's fit with that information: the arm then holds the model against the drift of registering to a young
+model of itself, and keeps what a frame could not see. The next chunk sees the
 grown model and the refitted arm, so a move that turns the object to sides the model has never seen is
 carried by the arm's prediction, which the frames registered so far have calibrated, instead of by nominal
 kinematics.
@@ -30,14 +35,13 @@ kinematics.
 After a grasp the object may have slipped a centimetre and several degrees: the move's first frame is then
 registered with a wide basin (``register_wide``: many perturbed starts around the prediction), and a
 converged result enters the fit like any other. The very first frame of a scan meets an empty model: it is
-fused at its prediction (its measured joints, else the readings plus the offsets, and the believed grasp),
-which defines the object frame the model lives in, and enters the fit as its first measurement at its joint
-*readings* (``DEFINING_WEIGHT``), not at its measured joints. One frame's measured joints are 1-3 mm and
-up to a degree off at the hand (on an empty model the robot's registration cannot tell the hand's pixels
-from the object's and fits the far links alone); a tracked row takes them as exact, and with the defining
-weight it would freeze that one error into the grasp, placing every later frame millimetres and about a
-degree away from the model frame. At its readings the row says where the object sits for whatever offsets
-the joint measurements of all the frames settle on.
+fused at its prediction (the readings plus the offsets its own joint measurement gives, and the believed
+grasp), which defines the object frame the model lives in, and enters the fit as its first measurement, at
+its joint readings, with ``DEFINING_WEIGHT``. (At its measured joints taken as exact, a "tracked" row of
+``nbvjax.tracking.articulated``, the defining weight would freeze that one measurement's error into the
+grasp: on an empty model the robot's registration cannot tell the hand's pixels from the object's and fits
+the far links alone; later frames then sat about a degree off the model frame.) At its readings the row
+says where the object sits for whatever offsets the joint measurements of all the frames settle on.
 
 The hand and wrist occluders are placed at the corrected joints (readings plus estimated offsets), in the
 object frame of each frame's estimate. Frames: object (the model's), OpenCV camera; metres, radians.
@@ -169,9 +173,6 @@ class _Track:
         n = len(cap.times)
         self.robot, self.calib, self.q = robot, calibration, np.asarray(cap.q, np.float64)
         self.depths, self.sensor = cap.depths, sensor
-        J = len(calibration.joints)
-        self.q_measured, self.joint_cov = self.q.copy(), np.zeros((n, J, J))
-        self.arm_tracked = np.zeros(n, bool)  # the robot's registration measured the frame's joints
         self.estimates, self.sigma, self.cov = np.zeros((n, 4, 4)), np.zeros((n, 2)), np.zeros((n, 6, 6))
         self.whitening = np.broadcast_to(floor_whitening(calibration.model), (n, 6, 6)).copy()
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
@@ -182,8 +183,9 @@ class _Track:
     def measure_joints(self, idx, field=None) -> None:
         """Register frames ``idx`` to the robot (``register_arm``) from the corrected joints, with the offsets'
         spread plus the jitter as the prior; a converged answer within ``GATE_SIGMAS`` spreads (+ 1 mrad) of
-        the prediction measures the frame's joints and refits the offsets. ``field``: the object's model
-        (its pixels are left out), posed at each frame's prediction (:meth:`predict` first)."""
+        the prediction measures the frame's joints, which refit the offsets (and nothing else: see the
+        module docstring). ``field``: the object's model (its pixels are left out), posed at each frame's
+        prediction (:meth:`predict` first)."""
         calib = self.calib
         J = len(calib.joints)
         q_pred = corrected_joints(self.robot, calib, self.q[idx])
@@ -208,36 +210,29 @@ class _Track:
         frames = np.asarray(idx)[ok]
         _, first = np.unique(frames, return_index=True)  # a padded chunk repeats its last frame
         frames, rows = frames[first], np.flatnonzero(ok)[first]
-        self.q_measured[frames], self.joint_cov[frames] = q_arm[rows], np.asarray(arm.covariance, np.float64)[rows]
-        self.arm_tracked[frames] = True
         if len(frames):
-            calib = add_joint_measurements(self.robot, calib, self.q[frames], q_arm[rows], self.joint_cov[frames])
+            covariance = np.asarray(arm.covariance, np.float64)[rows]
+            calib = add_joint_measurements(self.robot, calib, self.q[frames], q_arm[rows], covariance)
             self.calib = fit_calibration(self.robot, calib)
 
     def joints(self, idx) -> np.ndarray:
-        """Frames ``idx``' joints: measured where the robot registered, else the readings plus the offsets."""
-        idx = np.asarray(idx)
-        q = corrected_joints(self.robot, self.calib, self.q[idx])
-        return np.where(self.arm_tracked[idx, None], self.q_measured[idx], q)
+        """Frames ``idx``' joints: the readings plus the estimated offsets."""
+        return corrected_joints(self.robot, self.calib, self.q[np.asarray(idx)])
 
     def predict(self, idx) -> np.ndarray:
-        """Predict frames ``idx`` from the current calibration (estimates and spreads); their priors."""
-        tracked = self.arm_tracked[idx]
-        q = np.where(tracked[:, None], self.q_measured[idx], self.q[idx])
-        pred = predict_poses(self.robot, self.calib, q, tracked=tracked, joint_covariance=self.joint_cov[idx])
+        """Predict frames ``idx`` from the current calibration at their readings (estimates and spreads);
+        their priors."""
+        pred = predict_poses(self.robot, self.calib, self.q[idx])
         self.estimates[idx], self.sigma[idx], self.cov[idx] = pred.T_obj_cam, pred.sigma, pred.covariance
         return np.maximum(pred.sigma, MIN_PRIOR_SIGMA)
 
-    def measurement(self, frames, weight=1.0, *, at_readings: bool = False) -> None:
-        """Add the estimates of ``frames`` to the calibration's pose measurements (not refitted).
-        ``at_readings``: enter them at the joint readings even where the joints were measured (the frame
-        that defines the model frame: see :func:`fuse_tracked`)."""
+    def measurement(self, frames, weight=1.0) -> None:
+        """Add the estimates of ``frames`` to the calibration's pose measurements at their joint readings
+        (not refitted)."""
         frames = np.asarray(frames)
-        tracked = self.arm_tracked[frames] & (not at_readings)
-        q = np.where(tracked[:, None], self.q_measured[frames], self.q[frames])
         T = np.where(self.registered[frames, None, None], self.measured[frames], self.estimates[frames])
         W = np.where(self.registered[frames, None, None], self.whitening[frames], floor_whitening(self.calib.model))
-        self.calib = add_measurements(self.calib, q, T, tracked=tracked, weight=weight, whitening=W)
+        self.calib = add_measurements(self.calib, self.q[frames], T, weight=weight, whitening=W)
 
     def placement(self, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joints (len(idx), dof), T_obj_world and T_obj_hand (len(idx), 4, 4) of frames ``idx`` from their
@@ -361,7 +356,7 @@ def fuse_tracked(
             track.predict(np.arange(1))
             track.measure_joints(np.arange(1), model_field(volume))
             track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
-            track.measurement([0], weight=DEFINING_WEIGHT, at_readings=True)
+            track.measurement([0], weight=DEFINING_WEIGHT)
             track.calib = fit_calibration(robot, track.calib)
         volume = fuse(np.arange(1))
     elif wide:

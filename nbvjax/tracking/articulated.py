@@ -32,8 +32,8 @@ Two kinds of measurement enter the fit:
 
 The very first frame of a scan, fused at its prediction, defines the model's object frame; it enters as a
 measurement with a large ``weight`` (``DEFINING_WEIGHT``), which fixes the gauge (the model frame) of the
-first grasp's correction: while the arm's joints are measured, the first grasp's frames are then placed by
-the arm alone, and do not drift with a young model.
+first grasp's correction, so that the first grasp's frames are placed by the arm in that frame and do not
+drift with a young model. It enters at the frame's joint readings (untracked): see ``nbvjax.scan.tracked``.
 
 Frames: world = robot base (the URDF root), object = the model's frame, OpenCV camera; metres, radians.
 """
