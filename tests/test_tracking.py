@@ -376,3 +376,49 @@ def test_wide_support_counts_what_the_pose_explains(box_model):
         supports.append(support)
         residuals.append(float(reg.residual))
     assert supports[1] < 0.95 * supports[0], (supports, residuals)
+
+
+def jittered(T_obj_cam, rng, translation, rotation):
+    """``T_obj_cam`` with the object frame moved by a random rigid motion (normal translation of ``translation``
+    m per axis, rotation vector of ``rotation`` rad per axis)."""
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec(rotation * rng.standard_normal(3)).as_matrix()
+    D[:3, 3] = translation * rng.standard_normal(3)
+    return D @ T_obj_cam
+
+
+def toward_object(T_est, T_true, centre=CENTRE):
+    """How far (m) the estimate moves the model's centre along the true line of sight: E = T_est T_true^-1
+    maps a true point to where the estimate puts it; > 0 puts the seen surface deeper, as a camera placed
+    too close to the object does."""
+    E = np.asarray(T_est, np.float64) @ np.linalg.inv(T_true)
+    sight = centre - T_true[:3, 3]
+    return float((E[:3, :3] @ centre + E[:3, 3] - centre) @ sight / np.linalg.norm(sight))
+
+
+@pytest.mark.slow  # fuses two models of 24 frames and registers 8 frames to each (~1 min here)
+def test_the_thin_wall_band_pulls_registration_toward_the_object():
+    """A tracked scan fuses frames at poses a millimetre or two off. With the thin-wall band (narrower than that
+    spread) the model's zero crossing falls behind the measured surface, and a frame registered to it from
+    its true pose comes out closer to the object: the bias ``nbvjax.scan.tracked`` keeps registration away
+    from by reading a model fused with the full band. Measured along each camera's line of sight, the
+    mean over 8 frames seeing three faces each: thin walls more than 0.8 mm, the full band less than half of that."""
+    rng = np.random.default_rng(0)
+    poses = [camera(d) for d in fibonacci_directions(24)]
+    depths = [render_box(T, noise=True, seed=k) for k, T in enumerate(poses)]
+    placed = [jittered(T, rng, 0.0015, math.radians(0.2)) for T in poses]
+    corners = [np.array(s, float) for s in np.ndindex(2, 2, 2)]
+    truths = [camera((2 * c - 1) * np.array([1.0, 0.8, 0.9]) + 0.1 * rng.standard_normal(3)) for c in corners]
+    frames = np.stack([render_box(T, noise=True, seed=100 + k) for k, T in enumerate(truths)])
+    pulls = {}
+    for thin in (True, False):
+        volume = Volume.create(CENTRE - GRID * VOXEL / 2, CENTRE + GRID * VOXEL / 2, VOXEL)
+        volume = integrate_frames(
+            volume, jnp.asarray(np.stack(depths)), jnp.asarray(np.stack(placed), jnp.float32), SENSOR, thin_walls=thin
+        )
+        guesses = jnp.asarray(np.stack(truths), jnp.float32)
+        result = register_frames(surface_field(volume), jnp.asarray(frames), guesses, SENSOR, config=CONFIG)
+        pulls[thin] = np.mean([toward_object(T, T_true) for T, T_true in zip(np.asarray(result.T_obj_cam), truths)])
+    print("pull toward the object (mm):", {k: round(v * 1e3, 2) for k, v in pulls.items()})
+    assert pulls[True] > 0.0008, pulls
+    assert abs(pulls[False]) < 0.5 * pulls[True], pulls

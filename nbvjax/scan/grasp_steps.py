@@ -172,6 +172,8 @@ class GraspSteps:
             sensor=self.sensor,
             stride=cfg.stride,
         )
+        if cfg.tracking and cfg.thin_walls:  # registration's model: the same frames without the thin-wall band
+            state.registration_volume = state.volume
         T_hand_obj = np.linalg.inv(np.asarray(result.T_world_hand, np.float64)) @ T_world_obj
         state.T_hand_obj = T_hand_obj.tolist()
         if cfg.tracking:

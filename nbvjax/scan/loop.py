@@ -63,6 +63,7 @@ from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import Table
 from nbvjax.sim.world import SimRig, object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
+from nbvjax.volume import grow
 
 __all__ = [
     "APPROACH_OVERTRAVEL",
@@ -289,6 +290,7 @@ class Scanner(GraspSteps):
             self.sensor,
             self.robot,
             self.config.thin_walls,
+            registration_volume=state.registration_volume,
             calibration=state.calibration(),
             empty_model=empty_model,
             anchored=state.tracking_anchored,
@@ -297,6 +299,7 @@ class Scanner(GraspSteps):
             timings=state.timings,
         )
         state.volume, state.tracking_anchored = move.volume, move.anchored
+        state.registration_volume = move.registration_volume
         # After a grasp, the wide basin is kept for the next moves' first frames until one of the grasp's
         # frames registers: the slip is unknown until then, and a narrow registration cannot find it.
         state.register_wide = state.register_wide and not bool(move.registered.any())
@@ -404,6 +407,8 @@ class Scanner(GraspSteps):
         if growth.volume is None:
             return
         state.volume = growth.volume
+        if state.registration_volume is not None:
+            state.registration_volume = grow(state.registration_volume, growth.below, growth.above)
         state.window = box_window(growth.volume, min(cfg.ranges), self.sensor, cfg.stride)
         state.volume_growth.append(growth.record(view=len(state.views) - 1))
 

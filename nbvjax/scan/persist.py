@@ -1,6 +1,7 @@
 """Saving and resuming a scan: :func:`save_state` writes a ``ScanState`` to a directory (``volume.npz`` bit for
-bit and ``scan_state.json``: the settings, the history records, the joints, the sensor-noise generator's
-state), :func:`load_state` reads it back, so that a resumed scan continues exactly as an uninterrupted one.
+bit, ``registration_volume.npz`` where the scan keeps one, and ``scan_state.json``: the settings, the history
+records, the joints, the sensor-noise generator's state), :func:`load_state` reads it back, so that a resumed
+scan continues exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -15,11 +16,12 @@ from nbvjax.scan.records import GraspRecord, ViewRecord
 from nbvjax.scan.state import ScanState
 from nbvjax.volume import Volume
 
-__all__ = ["STATE_FILE", "STATE_VERSION", "VOLUME_FILE", "load_state", "save_state"]
+__all__ = ["REGISTRATION_VOLUME_FILE", "STATE_FILE", "STATE_VERSION", "VOLUME_FILE", "load_state", "save_state"]
 
 STATE_VERSION = 1
 STATE_FILE = "scan_state.json"
 VOLUME_FILE = "volume.npz"
+REGISTRATION_VOLUME_FILE = "registration_volume.npz"
 
 
 def save_state(state: ScanState, state_dir: str | Path) -> None:
@@ -28,19 +30,23 @@ def save_state(state: ScanState, state_dir: str | Path) -> None:
     state_dir.mkdir(parents=True, exist_ok=True)
     if state.volume is not None:
         state.volume.save(state_dir / VOLUME_FILE)
-    doc = {k: v for k, v in vars(state).items() if k not in ("volume", "config")}
+    if state.registration_volume is not None:
+        state.registration_volume.save(state_dir / REGISTRATION_VOLUME_FILE)
+    doc = {k: v for k, v in vars(state).items() if k not in ("volume", "registration_volume", "config")}
     doc["views"] = [v.to_json() for v in state.views]
     doc["grasps"] = [g.to_json() for g in state.grasps]
     doc["config"] = state.config.to_json()
     doc["version"] = STATE_VERSION
     doc["has_volume"] = state.volume is not None
+    doc["has_registration_volume"] = state.registration_volume is not None
     tmp = state_dir / (STATE_FILE + ".tmp")
     tmp.write_text(json.dumps(doc))
     tmp.replace(state_dir / STATE_FILE)
 
 
 def load_state(state_dir: str | Path) -> ScanState:
-    """Read a state written by :func:`save_state` (ValueError if missing or malformed)."""
+    """Read a state written by :func:`save_state` (ValueError if missing or malformed). A state saved before
+    scans kept a registration volume resumes with registration reading the volume itself."""
     state_dir = Path(state_dir)
     path = state_dir / STATE_FILE
     require(path.is_file(), f"no saved scan state at {str(path)!r}")
@@ -50,8 +56,10 @@ def load_state(state_dir: str | Path) -> ScanState:
         f"{str(path)!r} has state version {doc.get('version')!r}, expected {STATE_VERSION}",
     )
     volume = Volume.load(state_dir / VOLUME_FILE) if doc.pop("has_volume") else None
+    has_registration = doc.pop("has_registration_volume", False)
+    registration = Volume.load(state_dir / REGISTRATION_VOLUME_FILE) if has_registration else None
     doc.pop("version")
     config = ScanConfig.from_json(doc.pop("config"))
     doc["views"] = [ViewRecord.from_json(v) for v in doc["views"]]
     doc["grasps"] = [GraspRecord.from_json(g) for g in doc["grasps"]]
-    return ScanState(config=config, volume=volume, **doc)
+    return ScanState(config=config, volume=volume, registration_volume=registration, **doc)

@@ -37,6 +37,7 @@ class ScanState:
     object_name: str
     object_spec: str | None = None  # procedural name or mesh path (to resume), None for an in-memory mesh
     volume: Volume | None = None
+    registration_volume: Volume | None = None  # with tracking and thin walls: what registration reads (see below)
     phase: str = "start"  # one of PHASES
     q: list[float] | None = None  # current full configuration (robot.joint_names order)
     T_hand_obj: list | None = None  # the current grasp as the robot believes it (object in the bhand_grasp frame)
@@ -58,6 +59,12 @@ class ScanState:
     volume_growth: list[dict[str, Any]] = field(default_factory=list)
     sim_state: dict[str, Any] | None = None  # the rig's own checkpoint (the loop never reads it)
     grasps_not_held: int = 0  # grasps the rig executed that did not hold the object (released, the next tried)
+
+    def registration_model(self) -> Volume:
+        """The volume frame-to-model registration reads: ``registration_volume`` where the scan keeps one
+        (tracking with ``thin_walls``: the same frames fused at the same poses with the full band behind each
+        measurement, ``nbvjax.scan.tracked``), else the volume itself."""
+        return self.fused() if self.registration_volume is None else self.registration_volume
 
     def calibration(self):
         """The arm's estimate (``nbvjax.tracking.articulated.ArmCalibration``; RuntimeError without tracking)."""

@@ -43,6 +43,17 @@ grasp: on an empty model the robot's registration cannot tell the hand's pixels 
 the far links alone; later frames then sat about a degree off the model frame.) At its readings the row
 says where the object sits for whatever offsets the joint measurements of all the frames settle on.
 
+Registration reads its own model where the scan fuses with ``thin_walls`` (``registration_volume``: the
+same frames at the same poses, fused with the full band behind each measurement). The thin-wall band is
+narrower than the spread of a tracked scan's measurements (the sensor's noise plus each frame's pose error),
+so it drops the long ones behind the surface and puts the model's zero crossing behind the measured surface
+(``nbvjax._fusion``); registered to that model from its true pose, a frame comes out closer to the object
+than it is (1.8 mm where the fused frames were 1.5 mm and 0.2 degrees off, against -0.2 mm with the full
+band: a box, ``tests/test_tracking.py``), the arm's fit carries the pull into the predictions, the next
+frames are fused deeper still, and the model shrinks view by view (the foam brick and the pudding box lost
+their top faces 3 mm deep in a third grasp, session 20). The model the scan outputs keeps the band (a bowl's
+walls need it).
+
 The hand and wrist occluders are placed at the corrected joints (readings plus estimated offsets), in the
 object frame of each frame's estimate. Frames: object (the model's), OpenCV camera; metres, radians.
 """
@@ -105,7 +116,8 @@ GATE_SIGMAS = 4.0  # a registration farther than this many spreads (+ the floor)
 
 @dataclass(frozen=True)
 class TrackedMove:
-    """A move fused with tracking: the model after it, every frame's estimated ``T_obj_cams`` (N, 4, 4)
+    """A move fused with tracking: the model after it (and the ``registration_volume`` after it, None where
+    registration reads the model itself), every frame's estimated ``T_obj_cams`` (N, 4, 4)
     float64 (the prediction where registration failed), which frames were ``fused`` (N,) bool, ``registered``
     (N,) bool (converged and within the gate) and ``dead_reckoned`` (N,) bool (fused at the prediction), the
     registrations' ``residual`` (N,) m (nan where none ran), the predictions' spread ``sigma`` (N, 2) (m,
@@ -115,6 +127,7 @@ class TrackedMove:
     it was fused; NaN for frames not fused)."""
 
     volume: Volume
+    registration_volume: Volume | None
     T_obj_cams: np.ndarray
     fused: np.ndarray
     registered: np.ndarray
@@ -318,6 +331,39 @@ def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig,
     return keep
 
 
+def _register_chunk(track: _Track, field, idx, frames, config: TrackingConfig, anchored: bool) -> list[int]:
+    """Predict the chunk ``idx`` (padded; its own frames ``frames``), measure its joints, register it to the
+    model's ``field`` from the predictions and refit the arm; returns the frames to fuse (``_Track.record``)."""
+    track.predict(idx)
+    track.measure_joints(idx, field)
+    prior_sigma = track.predict(idx)
+    regs = jax.device_get(
+        register_frames(
+            field,
+            np.asarray(track.depths, np.float32)[idx],
+            track.estimates[idx].astype(np.float32),
+            track.sensor,
+            _occluders(track, idx),
+            config=config,
+            prior_sigma=prior_sigma,
+        )
+    )
+    keep = [
+        int(k)
+        for j, k in enumerate(frames)
+        if track.record(
+            int(k),
+            regs.T_obj_cam[j],
+            bool(regs.converged[j]),
+            float(regs.residual[j]),
+            regs.information[j],
+            anchored=anchored,
+        )
+    ]
+    track.refit(frames)
+    return keep
+
+
 def fuse_tracked(
     volume: Volume,
     cap: Frames,
@@ -325,6 +371,7 @@ def fuse_tracked(
     robot,
     thin_walls: bool,
     *,
+    registration_volume: Volume | None = None,
     calibration: ArmCalibration,
     empty_model: bool,
     anchored: bool,
@@ -336,71 +383,50 @@ def fuse_tracked(
     """Register and fuse every frame of ``cap`` (see the module docstring). ``calibration``: the arm's
     estimate so far, its latest grasp the one holding the object; ``empty_model``: nothing has been fused
     yet (the first frame is fused at its prediction); ``anchored``: a registration has converged before;
-    ``wide``: the first frame follows a grasp. Seconds go to ``timings`` ("tracking": the model's field,
-    the registrations and the arm's fit; "integration")."""
+    ``wide``: the first frame follows a grasp; ``registration_volume``: the model registration reads (fused
+    alike without the thin-wall band; None: ``volume`` itself). Seconds go to ``timings`` ("tracking": the
+    model's field, the registrations and the arm's fit; "integration")."""
     clock = Clock(timings)
     n = len(cap.times)
     track = _Track(cap, robot, calibration, sensor)
 
-    def fuse(idx):
+    def fuse(idx) -> tuple[Volume, Volume | None]:
         track.fused[idx] = True
         with clock("integration"):
             qc, T_obj_worlds, track.hands[idx] = track.placement(idx)
-            return integrate_padded(
-                volume, cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds, thin_walls
-            )
+            placed = (cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds)
+            model = integrate_padded(volume, *placed, thin_walls)
+            if registration_volume is None:
+                return model, None
+            return model, integrate_padded(registration_volume, *placed, False)
+
+    registration_model = lambda: volume if registration_volume is None else registration_volume
 
     start = 0 if not (empty_model or wide) else 1
     if empty_model:
         with clock("tracking"):
             track.predict(np.arange(1))
-            track.measure_joints(np.arange(1), model_field(volume))
+            track.measure_joints(np.arange(1), model_field(registration_model()))
             track.predict(np.arange(1))  # the first frame defines the object frame: its own measurement
             track.measurement([0], weight=DEFINING_WEIGHT)
             track.calib = fit_calibration(robot, track.calib)
-        volume = fuse(np.arange(1))
+        volume, registration_volume = fuse(np.arange(1))
     elif wide:
         with clock("tracking"):
-            keep = _register_after_grasp(track, volume, config, seed)
+            keep = _register_after_grasp(track, registration_model(), config, seed)
         if keep:
-            volume = fuse(np.arange(1))
+            volume, registration_volume = fuse(np.arange(1))
     for first in range(start, n, FRAME_BATCH):
         idx = _chunk(n, first)
         frames = idx[: min(FRAME_BATCH, n - first)]
         with clock("tracking"):
-            field = model_field(volume)
-            track.predict(idx)
-            track.measure_joints(idx, field)
-            prior_sigma = track.predict(idx)
-            regs = jax.device_get(
-                register_frames(
-                    field,
-                    np.asarray(cap.depths, np.float32)[idx],
-                    track.estimates[idx].astype(np.float32),
-                    sensor,
-                    _occluders(track, idx),
-                    config=config,
-                    prior_sigma=prior_sigma,
-                )
-            )
-            keep = [
-                int(k)
-                for j, k in enumerate(frames)
-                if track.record(
-                    int(k),
-                    regs.T_obj_cam[j],
-                    bool(regs.converged[j]),
-                    float(regs.residual[j]),
-                    regs.information[j],
-                    anchored=anchored,
-                )
-            ]
-            track.refit(frames)
+            keep = _register_chunk(track, model_field(registration_model()), idx, frames, config, anchored)
         if keep:
-            volume = fuse(np.asarray(keep))
+            volume, registration_volume = fuse(np.asarray(keep))
     anchored = anchored or bool(track.registered[start:].any())
     return TrackedMove(
         volume,
+        registration_volume,
         track.estimates,
         track.fused,
         track.registered,
