@@ -154,8 +154,6 @@ def _scan(args) -> int:
         config = scan_config(args)
         if robot is not None and robot.object_xy is not None:
             config = dataclasses.replace(config, object_xy=tuple(robot.object_xy))
-        if robot is not None and args.record is not None:
-            raise ValueError("--record records the bundled WAM's scans only (a replay rebuilds the WAM)")
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2

@@ -76,3 +76,52 @@ def test_the_cli_replays_a_recording_and_refuses_mixed_flags(recorded, tmp_path,
     assert "not with --object" in capsys.readouterr().err
     assert main(["scan", "--replay", str(tmp_path / "missing")]) == 2
     assert "not a recorded scan" in capsys.readouterr().err
+
+
+def test_a_recording_of_another_robot_replays_on_that_robot(tmp_path):
+    """A rig with a spec (the bundled Panda) is recorded with it: the replay rebuilds the Panda (its joints,
+    its spec, so its hand and links) and answers the recorded look with the recorded depth; the WAM's
+    recordings name no spec."""
+    from nbvjax.rig import RecordingRig
+    from nbvjax.rig.record import RIG_ROBOT_SPEC
+    from nbvjax.robots import RobotSpec, bundled_spec_path
+
+    panda = RobotSpec.load(bundled_spec_path("panda"))
+    rig = RecordingRig(SimRig("box", object_xy=tuple(panda.object_xy), object_yaw=0.0, spec=panda), tmp_path / "rec")
+    assert rig.spec == panda
+    target = np.array([*panda.object_xy, 0.05])
+    look = rig.look_at(target)
+    rig.flush()
+    assert json.loads((tmp_path / "rec" / "rig.json").read_text())["robot"] == RIG_ROBOT_SPEC
+    replay = ReplayRig(tmp_path / "rec")
+    assert replay.spec == panda
+    assert tuple(replay.robot.joint_names) == tuple(panda.load_robot().joint_names)
+    again = replay.look_at(target)
+    np.testing.assert_array_equal(again.depth, look.depth)
+    np.testing.assert_array_equal(again.T_world_cam, look.T_world_cam)
+    wam = RecordingRig(SimRig(OBJECT, object_xy=(0.6, 0.15), object_yaw=0.0), tmp_path / "wam")
+    wam.look_at([0.6, 0.15, 0.05])
+    wam.flush()
+    assert json.loads((tmp_path / "wam" / "rig.json").read_text())["robot"] is None
+    assert ReplayRig(tmp_path / "wam").spec is None
+    (tmp_path / "rec" / RIG_ROBOT_SPEC).unlink()
+    with pytest.raises(ValueError, match="robot spec is missing"):
+        ReplayRig(tmp_path / "rec")
+
+
+@pytest.mark.slow  # two small Panda scans (~2 min here)
+def test_a_panda_scan_recorded_and_replayed_gives_the_same_model(tmp_path):
+    from nbvjax.robots import RobotSpec, bundled_spec_path
+    from nbvjax.scan import ScanConfig
+    from nbvjax.scan.run import replay_scan, run_scan
+
+    panda = RobotSpec.load(bundled_spec_path("panda"))
+    config = ScanConfig(
+        grid=48, n_directions=16, max_views=2, max_grasps=1, object_xy=tuple(panda.object_xy), n_eval_samples=2000
+    )
+    live = run_scan("box", config, robot=panda, record=tmp_path / "rec")
+    replay = replay_scan(tmp_path / "rec")
+    a, b = live.state.fused(), replay.state.fused()
+    for field in ("sdf", "weight", "empty"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, field)), np.asarray(getattr(b, field)), err_msg=field)
+    assert len(replay.state.views) == len(live.state.views) == 2

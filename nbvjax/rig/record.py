@@ -6,6 +6,7 @@ plus ``rig.json``, the rig's side of the conversation in order::
 
     {"format": "nbvjax.rig-recording", "version": 1,
      "table_z": 0.0, "q_home": [..], "joint_names": [..],
+     "robot": "robot.toml",                           optional: the rig's RobotSpec (absent or null: the WAM)
      "scan": {...},                                   optional: what the scan was (config, object name)
      "events": [{"call": "look_at", "target": [x, y, z], "frame": k},
                 {"call": "observe", "q_from": [..], "q_to": [..], "rate_hz": 7.5,
@@ -14,7 +15,9 @@ plus ``rig.json``, the rig's side of the conversation in order::
                 {"call": "grasp", "request": {...GraspRequest}, "result": {...GraspResult}},
                 {"call": "release"}, {"call": "place", "q_place": [..]}, ...]}
 
-Depths are what a real driver gives: whole millimetres. The recording rig hands the loop each frame as
+A rig with a ``spec`` (a ``nbvjax.robots.RobotSpec``: a Panda, a user's robot) has it written beside
+``rig.json`` as ``robot.toml`` (its URDF path relative to the recording), so that a replay rebuilds the
+robot it ran on. Depths are what a real driver gives: whole millimetres. The recording rig hands the loop each frame as
 it reads back from its PNG, so the recorded scan and its replay see the same bits, and a replay
 reproduces the recorded model bit for bit. Poses and joints are JSON numbers (float64, exact).
 """
@@ -34,11 +37,19 @@ from nbvjax.io import read_depth_png
 from nbvjax.recording import RecordingWriter, frame_file
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look, Rig
 
-__all__ = ["RIG_FORMAT", "RIG_INDEX", "RecordingRig", "grasp_request_from_json", "grasp_result_from_json"]
+__all__ = [
+    "RIG_FORMAT",
+    "RIG_INDEX",
+    "RIG_ROBOT_SPEC",
+    "RecordingRig",
+    "grasp_request_from_json",
+    "grasp_result_from_json",
+]
 
 RIG_FORMAT = "nbvjax.rig-recording"
 RIG_VERSION = 1
 RIG_INDEX = "rig.json"
+RIG_ROBOT_SPEC = "robot.toml"
 
 
 def _list(x) -> list:
@@ -87,10 +98,12 @@ class RecordingRig:
     """Any ``Rig`` (``rig``), recorded into the directory ``out`` as it runs (module docstring).
 
     Forwards every call; the frames it hands back are the rig's, their depths in whole millimetres as
-    read back from the recording. ``scan``: JSON-able data saved with the recording (the scan's config
-    and object name, so that a replay can run the same scan). ``rig.json`` and ``index.json`` are
-    rewritten at every ``checkpoint`` (the loop takes one after every step), so a scan cut short keeps
-    a recording of what it did. Raises ValueError for an ``out`` that is not empty.
+    read back from the recording. The rig's ``spec`` (its ``RobotSpec``, None for the bundled WAM) is
+    recorded as ``RIG_ROBOT_SPEC`` and shown as this rig's own ``spec``. ``scan``: JSON-able data saved
+    with the recording (the scan's config and object name, so that a replay can run the same scan).
+    ``rig.json`` and ``index.json`` are rewritten at every ``checkpoint`` (the loop takes one after every
+    step), so a scan cut short keeps a recording of what it did. Raises ValueError for an ``out`` that is
+    not empty.
     """
 
     def __init__(self, rig: Rig, out: str | Path, *, scan: dict | None = None):
@@ -98,6 +111,8 @@ class RecordingRig:
         self.inner = rig
         self.out = Path(out)
         self.robot, self.sensor = rig.robot, rig.sensor
+        self.spec = getattr(rig, "spec", None)
+        """The inner rig's ``RobotSpec`` (None: the bundled WAM), which the scan's robot parts come from."""
         self.table_z, self.q_home = float(rig.table_z), np.asarray(rig.q_home, np.float64)
         self.truth = getattr(rig, "truth", None)
         self.writer = RecordingWriter(self.out, rig.sensor.intrinsics, joint_names=rig.robot.joint_names)
@@ -170,12 +185,15 @@ class RecordingRig:
     def flush(self) -> Path:
         """Write ``index.json`` and ``rig.json`` with what was recorded so far (atomically)."""
         self.writer.flush()
+        if self.spec is not None and not (self.out / RIG_ROBOT_SPEC).is_file():
+            self.spec.save(self.out / RIG_ROBOT_SPEC, header="The robot this recording was made on (nbvjax.rig).")
         doc = dict(
             format=RIG_FORMAT,
             version=RIG_VERSION,
             table_z=self.table_z,
             q_home=_list(self.q_home),
             joint_names=list(self.robot.joint_names),
+            robot=None if self.spec is None else RIG_ROBOT_SPEC,
             scan=self.scan,
             events=self.events,
         )

@@ -31,11 +31,12 @@ class ReplayDiverged(ValueError):
 class ReplayRig:
     """The rig recorded in ``directory`` (a ``RecordingRig``'s output), played back.
 
-    ``robot``: the robot model (``nbvjax.kinematics.Robot``; default the bundled WAM + BarrettHand, which
-    must have the recording's joint names); ``sensor``: the sensor model the planner uses (default the
-    PrimeSense model; its intrinsics must be the recording's). ``scan``: what the recording says the scan
-    was (its config and object name; None when not recorded). Raises ValueError naming the file for a
-    missing or malformed recording.
+    ``robot``: the robot model (``nbvjax.kinematics.Robot``; default the robot of the recording's
+    ``robot.toml`` where it has one, else the bundled WAM + BarrettHand; it must have the recording's joint
+    names). ``spec``: the recording's ``RobotSpec`` (None: the WAM), which the scan's robot parts come
+    from. ``sensor``: the sensor model the planner uses (default the PrimeSense model; its intrinsics must
+    be the recording's). ``scan``: what the recording says the scan was (its config and object name; None
+    when not recorded). Raises ValueError naming the file for a missing or malformed recording.
     """
 
     def __init__(self, directory: str | Path, *, robot=None, sensor: DepthSensor | None = None):
@@ -48,11 +49,12 @@ class ReplayRig:
             f"{str(index)!r} is not an {RIG_FORMAT} file (format and events)",
         )
         self.recording = read_recording(self.directory)
+        self.spec = self._recorded_spec(doc.get("robot"))
         if robot is None:
             from nbvjax.kinematics import Robot
             from nbvjax.robots import wam_bhand_urdf_path
 
-            robot = Robot.from_urdf(wam_bhand_urdf_path())
+            robot = Robot.from_urdf(wam_bhand_urdf_path()) if self.spec is None else self.spec.load_robot()
         self.robot = robot
         require(
             tuple(doc["joint_names"]) == tuple(robot.joint_names),
@@ -73,6 +75,16 @@ class ReplayRig:
         self.scan: dict | None = doc.get("scan")
         self.events: list[dict[str, Any]] = doc["events"]
         self.cursor = 0
+
+    def _recorded_spec(self, name):
+        """The ``RobotSpec`` the recording names (``rig.json``'s ``robot``), or None (the bundled WAM)."""
+        if name is None:
+            return None
+        from nbvjax.robots import RobotSpec
+
+        path = self.directory / str(name)
+        require(isinstance(name, str) and path.is_file(), f"{str(path)!r}: the recording's robot spec is missing")
+        return RobotSpec.load(path)
 
     def _next(self, call: str, **arguments) -> dict[str, Any]:
         """The next recorded event, checked to be ``call`` with these ``arguments`` (JSON-equal)."""

@@ -183,8 +183,7 @@ def run_scan(
         obj = saved[1]
     if record is not None:
         require(not resume and scanner is None, "record starts a new scan: not with resume or scanner")
-        require(robot is None, "record: only the bundled WAM's scans are recorded (a replay rebuilds the WAM)")
-        scanner = recording_scanner(obj, config, record, name=name)
+        scanner = recording_scanner(obj, config, record, name=name, robot=robot)
     scanner = Scanner(obj, config, name=name, robot=robot) if scanner is None else scanner
     if out is not None and scanner.truth is not None:
         write_robot_spec(out, robot)
@@ -240,15 +239,17 @@ def write_robot_spec(out, robot=None) -> Path:
     return spec.save(path, header=f"The robot this scan ran on ({source}); nbvjax.robots.RobotSpec.load reads it.")
 
 
-def recording_scanner(obj, config: ScanConfig, record, *, name: str | None = None) -> Scanner:
-    """A simulated scan of ``obj`` whose rig is recorded into the new directory ``record`` (with the
-    config and the object's name, so that :func:`replay_scan` can run the same scan)."""
+def recording_scanner(obj, config: ScanConfig, record, *, name: str | None = None, robot=None) -> Scanner:
+    """A simulated scan of ``obj`` on ``robot`` (a ``RobotSpec``; None: the bundled WAM) whose rig is
+    recorded into the new directory ``record`` (with the config, the object's name and the robot's spec, so
+    that :func:`replay_scan` can run the same scan)."""
     from nbvjax.rig import RecordingRig
     from nbvjax.scan.loop import simulated_rig
 
     label = object_name(obj) if name is None else name
     scan = dict(config=config.to_json(), object_name=label)
-    return Scanner(rig=RecordingRig(simulated_rig(obj, config), record, scan=scan), config=config, name=label)
+    rig = RecordingRig(simulated_rig(obj, config, robot=robot), record, scan=scan)
+    return Scanner(rig=rig, config=config, name=label)
 
 
 def replay_scan(recording, *, out=None, overwrite: bool = False, progress: bool = False) -> ScanResult:
