@@ -18,6 +18,7 @@ from nbvjax.tracking.articulated import (
     add_joint_measurements,
     add_measurements,
     blend_information,
+    commanded_joints,
     corrected_joints,
     fit_calibration,
     floor_whitening,
@@ -96,6 +97,7 @@ def test_corrected_joints_and_new_grasp(world):
     k = [robot.joint_index(n) for n in calib.joints]
     np.testing.assert_allclose(qc[k] - q0[k], calib.offsets)
     assert np.all(qc[7:11] == q0[7:11])  # fingers untouched
+    np.testing.assert_allclose(commanded_joints(robot, calib, qc), q0, atol=1e-12)  # the inverse
     H2 = H_believed.copy()
     H2[:3, 3] += 0.01
     two = add_grasp(calib, H2)

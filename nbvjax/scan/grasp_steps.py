@@ -28,7 +28,7 @@ from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord
 from nbvjax.scan.state import ScanError, ScanState
 from nbvjax.sensor import DepthSensor
-from nbvjax.tracking.articulated import add_grasp, corrected_joints, new_calibration
+from nbvjax.tracking.articulated import add_grasp, commanded_joints, corrected_joints, new_calibration
 
 __all__ = [
     "APPROACH_OVERTRAVEL",
@@ -257,6 +257,15 @@ class GraspSteps:
         hand_link = self.planner.parts.hand_link
         return np.asarray(link_poses(self.robot, jnp.asarray(q, jnp.float32), (hand_link,))[0], np.float64)
 
+    def _commanded(self, state: ScanState, q) -> np.ndarray:
+        """The joint readings to command for the arm to stand at ``q`` (rad), planned by IK where the robot
+        believes the object rests: with tracking, ``q`` less the estimated joint offsets (the resting pose
+        was placed at the corrected joints, so a plan at nominal readings would miss it by the offsets'
+        error at the hand, about 1.5 cm on the realistic rig); without, ``q`` itself."""
+        if not self.config.tracking:
+            return np.asarray(q, np.float64)
+        return commanded_joints(self.robot, state.calibration(), q)
+
     def _put_down(self, state: ScanState, q_place: np.ndarray) -> None:
         """Open the hand at ``q_place``. Where the robot believes the object now rests: with tracking, where
         the tracked grasp puts it with the hand at the corrected joints; without, where it was taken from."""
@@ -323,7 +332,9 @@ class GraspSteps:
             int(k) for k in np.argsort(-score, kind="stable") if int(k) != int(choice.index) and quality[k] >= threshold
         ]
         for k in order[:REGRASP_TRIES]:
-            result = self._pick_up(state, q_grasps[k], self.planner.parts.spread(grasps[k].hand_q))
+            result = self._pick_up(
+                state, self._commanded(state, q_grasps[k]), self.planner.parts.spread(grasps[k].hand_q)
+            )
             if result is not None:
                 return self._record_regrasp(state, result, k, float(quality[k]), float(score[k]), candidates, threshold)
         state.update_grasp(next_candidates=candidates)

@@ -63,6 +63,7 @@ __all__ = [
     "add_joint_measurements",
     "add_measurements",
     "blend_information",
+    "commanded_joints",
     "corrected_joints",
     "fit_calibration",
     "new_calibration",
@@ -564,4 +565,13 @@ def corrected_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:
     """The joint readings ``q`` (..., dof) with the estimated offsets added: where the joints really are."""
     q = np.array(q, np.float64)
     q[..., _joint_indices(robot, calib.joints)] += calib.offsets
+    return q
+
+
+def commanded_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:
+    """The joint readings (..., dof) to command for the joints to really be at ``q`` (..., dof): ``q`` less the
+    estimated offsets, the inverse of :func:`corrected_joints`. A pose planned with the kinematics (IK) in
+    the frame the corrected joints place things in is reached by commanding these."""
+    q = np.array(q, np.float64)
+    q[..., _joint_indices(robot, calib.joints)] -= calib.offsets
     return q
