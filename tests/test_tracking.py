@@ -401,8 +401,9 @@ def test_the_thin_wall_band_pulls_registration_toward_the_object():
     """A tracked scan fuses frames at poses a millimetre or two off. With the thin-wall band (narrower than that
     spread) the model's zero crossing falls behind the measured surface, and a frame registered to it from
     its true pose comes out closer to the object: the bias ``nbvjax.scan.tracked`` keeps registration away
-    from by reading a model fused with the full band. Measured along each camera's line of sight, the
-    mean over 8 frames seeing three faces each: thin walls more than 0.8 mm, the full band less than half of that."""
+    from by reading a model fused with the standard band. Measured along each camera's line of sight, the
+    mean over 8 frames seeing three faces each: thin walls more than 0.8 mm, the standard band less than half
+    of that."""
     rng = np.random.default_rng(0)
     poses = [camera(d) for d in fibonacci_directions(24)]
     depths = [render_box(T, noise=True, seed=k) for k, T in enumerate(poses)]

@@ -54,7 +54,7 @@ class ScanConfig:
         thin_walls: fuse with the narrow band behind each measurement (``nbvjax.volume.integrate``: 1.5
             head-on sigmas, at least a voxel), so that walls a few millimetres thick (a bowl's) keep their
             place. With tracking, registration then reads a second volume of the same frames fused with
-            the full band (``ScanState.registration_volume``): the narrow band puts the zero crossing behind
+            the standard band (``ScanState.registration_volume``): the narrow band puts the zero crossing behind
             the measured surface, which pulls registered frames toward the object (``nbvjax.scan.tracked``).
         n_directions, n_rolls, ranges, stride, t_q, t_theta, alpha_cost, ik_steps: Alg. 1 (see
             ``select_view``).

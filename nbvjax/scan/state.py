@@ -62,7 +62,7 @@ class ScanState:
 
     def registration_model(self) -> Volume:
         """The volume frame-to-model registration reads: ``registration_volume`` where the scan keeps one
-        (tracking with ``thin_walls``: the same frames fused at the same poses with the full band behind each
+        (tracking with ``thin_walls``: the same frames fused at the same poses with the standard band behind each
         measurement, ``nbvjax.scan.tracked``), else the volume itself."""
         return self.fused() if self.registration_volume is None else self.registration_volume
 

@@ -44,15 +44,15 @@ the far links alone; later frames then sat about a degree off the model frame.) 
 says where the object sits for whatever offsets the joint measurements of all the frames settle on.
 
 Registration reads its own model where the scan fuses with ``thin_walls`` (``registration_volume``: the
-same frames at the same poses, fused with the full band behind each measurement). The thin-wall band is
-narrower than the spread of a tracked scan's measurements (the sensor's noise plus each frame's pose error),
-so it drops the long ones behind the surface and puts the model's zero crossing behind the measured surface
-(``nbvjax._fusion``); registered to that model from its true pose, a frame comes out closer to the object
-than it is (1.8 mm where the fused frames were 1.5 mm and 0.2 degrees off, against -0.2 mm with the full
-band: a box, ``tests/test_tracking.py``), the arm's fit carries the pull into the predictions, the next
-frames are fused deeper still, and the model shrinks view by view (the foam brick and the pudding box lost
-their top faces 3 mm deep in a third grasp, session 20). The model the scan outputs keeps the band (a bowl's
-walls need it).
+same frames at the same poses, fused with the standard band behind each measurement: sigma, at least 2
+voxels). The thin-wall band is narrower than the spread of a tracked scan's measurements (the sensor's noise
+plus each frame's pose error), so it drops the long ones behind the surface and puts the model's zero
+crossing behind the measured surface (``nbvjax._fusion``); registered to that model from its true pose, a
+frame comes out closer to the object than it is (1.8 mm where the fused frames were 1.5 mm and 0.2 degrees
+off, against -0.2 mm with the standard band: a box, ``tests/test_tracking.py``), the arm's fit carries the
+pull into the predictions, the next frames are fused deeper still, and the model shrinks view by view (in a
+third grasp the pudding box's top face ended 3.4 mm inside the truth, the foam brick's side 3.2 mm: session
+20). The model the scan outputs keeps the thin-wall band (a bowl's walls need it).
 
 The hand and wrist occluders are placed at the corrected joints (readings plus estimated offsets), in the
 object frame of each frame's estimate. Frames: object (the model's), OpenCV camera; metres, radians.
