@@ -561,17 +561,20 @@ def predict_poses(
     return PosePrediction(T, sigma, cov)
 
 
+def _shifted_joints(robot: Robot, calib: ArmCalibration, q, sign: float) -> np.ndarray:
+    """``q`` (..., dof) as float64 with ``sign`` times the estimated offsets added to the calibrated joints."""
+    q = np.array(q, np.float64)
+    q[..., _joint_indices(robot, calib.joints)] += sign * np.asarray(calib.offsets, np.float64)
+    return q
+
+
 def corrected_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:
     """The joint readings ``q`` (..., dof) with the estimated offsets added: where the joints really are."""
-    q = np.array(q, np.float64)
-    q[..., _joint_indices(robot, calib.joints)] += calib.offsets
-    return q
+    return _shifted_joints(robot, calib, q, 1.0)
 
 
 def commanded_joints(robot: Robot, calib: ArmCalibration, q) -> np.ndarray:
     """The joint readings (..., dof) to command for the joints to really be at ``q`` (..., dof): ``q`` less the
     estimated offsets, the inverse of :func:`corrected_joints`. A pose planned with the kinematics (IK) in
     the frame the corrected joints place things in is reached by commanding these."""
-    q = np.array(q, np.float64)
-    q[..., _joint_indices(robot, calib.joints)] -= calib.offsets
-    return q
+    return _shifted_joints(robot, calib, q, -1.0)
