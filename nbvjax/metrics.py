@@ -326,23 +326,35 @@ class _SurfaceIndex:
     def empty(self) -> bool:
         return len(self.triangles) == 0
 
-    def distance(self, points: np.ndarray, cap: float | None = None) -> np.ndarray:
-        """(N,) distances from ``points`` to the surface (inf for an empty index).
-
-        With ``cap`` the search stops at ``cap``: distances <= cap are exact, larger ones are only
-        guaranteed to be > cap (they are upper bounds).
-        """
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) exact distances from ``points`` to the surface (inf for an empty index)."""
         out = np.full(len(points), np.inf)
         if self.empty:
             return out
         for start in range(0, len(points), _POINT_CHUNK):
             chunk = points[start : start + _POINT_CHUNK]
-            out[start : start + len(chunk)] = self._chunk_distance(chunk, cap)
+            best = self._upper_bound(chunk)
+            out[start : start + len(chunk)] = self._search(chunk, best, best)
         return out
 
-    def _chunk_distance(self, points: np.ndarray, cap: float | None) -> np.ndarray:
-        best = self._upper_bound(points)
-        search = best if cap is None else np.minimum(best, cap)
+    def within(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """(N,) bool: whether each of ``points`` lies within ``radius`` (m) of the surface; the same as
+        ``distance(points) <= radius``, but a point whose first bound is already within needs no search."""
+        out = np.zeros(len(points), bool)
+        if self.empty:
+            return out
+        for start in range(0, len(points), _POINT_CHUNK):
+            chunk = points[start : start + _POINT_CHUNK]
+            best = self._upper_bound(chunk)
+            near = best <= radius
+            far = np.flatnonzero(~near)
+            if len(far):
+                near[far] = self._search(chunk[far], np.full(len(far), float(radius)), best[far]) <= radius
+            out[start : start + len(chunk)] = near
+        return out
+
+    def _search(self, points: np.ndarray, search: np.ndarray, best: np.ndarray) -> np.ndarray:
+        """``best`` lowered to the exact distance wherever a triangle lies within ``search`` (per point)."""
         for cls in self.classes:
             # A hair of slack so that rounding in the KD-tree never drops the closest triangle.
             found = cls.tree.query_ball_point(points, search + cls.radius * (1 + 1e-9) + 1e-12)
@@ -449,17 +461,13 @@ class _Comparison:
         """Distance of each model sample to the truth surface."""
         return _SurfaceIndex(self.truth_vertices, self.truth_faces).distance(self.model_samples)
 
-    def truth_to_observed(self, cap: float) -> np.ndarray:
-        """Distance of each truth sample to the observed model surface (exact up to ``cap``)."""
-        if len(self.observed_faces) == len(self.model_faces):
-            return self.truth_to_model
-        return _SurfaceIndex(self.model_vertices, self.observed_faces).distance(self.truth_samples, cap=cap)
-
     def covered(self, radius: float) -> np.ndarray:
         """Per truth sample: within ``radius`` of the observed model surface."""
         if len(self.observed_faces) == 0:
             return np.zeros(len(self.truth_samples), bool)
-        return self.truth_to_observed(radius) <= radius
+        if len(self.observed_faces) == len(self.model_faces):
+            return self.truth_to_model <= radius
+        return _SurfaceIndex(self.model_vertices, self.observed_faces).within(self.truth_samples, radius)
 
     def coverage(self, radius: float) -> float:
         return float(np.mean(self.covered(radius)))

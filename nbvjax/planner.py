@@ -222,24 +222,22 @@ class _Candidates(NamedTuple):
 
 
 def _candidate_set(config: PlanConfig, directions, used_directions) -> _Candidates:
-    dirs = (
+    """The candidate set, checked on the host (NumPy: the used directions change shape with every view)."""
+    dirs = np.asarray(
         fibonacci_directions(config.n_directions)
         if directions is None
-        else jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
+        else as_float_array(directions, "directions", (-1, 3)),
+        np.float32,
     )
     require(dirs.shape[0] > 0, "no candidate viewing directions (directions is empty)")
     require(
-        bool(jnp.all(jnp.isfinite(dirs))) and bool(jnp.all(jnp.linalg.norm(dirs, axis=-1) > 0)),
+        bool(np.all(np.isfinite(dirs))) and bool(np.all(np.linalg.norm(dirs, axis=-1) > 0)),
         "directions must be finite and non-zero",
     )
     roll_values = rolls(config.n_rolls)
     ranges = jnp.asarray(np.asarray(config.ranges, np.float32))
-    used = (
-        jnp.zeros((0, 3), jnp.float32)
-        if used_directions is None
-        else jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
-    )
-    return _Candidates(dirs, roll_values, ranges, angular_filter(dirs, used, config.t_theta))
+    used = np.zeros((0, 3)) if used_directions is None else as_float_array(used_directions, "used_directions", (-1, 3))
+    return _Candidates(jnp.asarray(dirs), roll_values, ranges, angular_filter(dirs, used, config.t_theta))
 
 
 def _ray_window(field: SurfaceField, sensor: DepthSensor, cands: _Candidates, config: PlanConfig):

@@ -85,19 +85,21 @@ def angular_filter(directions, used_directions, t_theta: float = T_THETA) -> Boo
     """True for each direction at least ``t_theta`` from every used viewing direction (Alg. 1, line 5).
 
     ``used_directions`` (M, 3) may be empty (everything passes); neither needs unit length; zero or
-    non-finite used directions are ignored.
+    non-finite used directions are ignored. Computed on the host (float32 NumPy): M grows by one with
+    every view, and as eager JAX every operation compiled anew for each M.
     """
-    d = jnp.asarray(as_float_array(directions, "directions", (-1, 3)), jnp.float32)
-    u = jnp.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), jnp.float32)
+    d = np.asarray(as_float_array(directions, "directions", (-1, 3)), np.float32)
+    u = np.asarray(as_float_array(used_directions, "used_directions", (-1, 3)), np.float32)
     require(np.isfinite(t_theta) and 0 <= t_theta <= math.pi, f"t_theta must be an angle in [0, pi], got {t_theta}")
     if u.shape[0] == 0:
         return jnp.ones(d.shape[0], bool)
-    dn = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
-    un_len = jnp.linalg.norm(u, axis=-1, keepdims=True)
-    ok = jnp.all(jnp.isfinite(u), axis=-1) & (un_len[:, 0] > 0)
-    un = jnp.where(ok[:, None], u / jnp.where(un_len > 0, un_len, 1.0), 0.0)
-    cos = jnp.clip(dn @ un.T, -1.0, 1.0)  # (N, M)
-    return jnp.all(~ok[None, :] | (cos <= math.cos(t_theta) + 1e-7), axis=-1)
+    dn = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), np.float32(1e-12))
+    un_len = np.linalg.norm(u, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.isfinite(u), axis=-1) & (un_len[:, 0] > 0)
+        un = np.where(ok[:, None], u / np.where(un_len > 0, un_len, np.float32(1.0)), np.float32(0.0))
+    cos = np.clip(dn @ un.T, -1.0, 1.0)  # (N, M)
+    return jnp.asarray(np.all(~ok[None, :] | (cos <= math.cos(t_theta) + 1e-7), axis=-1))
 
 
 def rolls(n: int) -> Float[Array, " n"]:

@@ -177,16 +177,18 @@ def test_nearest_triangle_behind_nearer_centroids_is_found():
     assert point_mesh_distance(np.zeros((1, 3)), mesh)[0] == pytest.approx(0.92, abs=1e-12)
 
 
-def test_capped_distance_is_exact_up_to_the_cap():
+def test_within_radius_equals_the_exact_distance_test():
+    """``within`` (coverage's test: bounds first, a search only where they are too far) against exact
+    distances, for radii where some, most and all points are near."""
     vertices, faces = mixed_size_mesh()
     points = np.random.default_rng(2).uniform(-0.5, 1.5, (400, 3))
     index = metrics._SurfaceIndex(vertices, faces)
     exact = index.distance(points)
-    capped = index.distance(points, cap=0.1)
-    near = exact <= 0.1
-    assert 0 < near.sum() < len(points)
-    np.testing.assert_array_equal(capped[near], exact[near])
-    assert np.all(capped[~near] > 0.1)
+    np.testing.assert_allclose(exact, open3d_distance(points, vertices, faces), atol=2e-6)
+    for radius in (0.02, 0.1, 0.5, 5.0):
+        near = index.within(points, radius)
+        np.testing.assert_array_equal(near, exact <= radius)
+    assert 0 < index.within(points, 0.1).sum() < len(points)
 
 
 def test_sphere_distances_are_analytic():

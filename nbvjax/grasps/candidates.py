@@ -17,7 +17,9 @@ until ``top_k`` are legal.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import jax
@@ -26,7 +28,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, solve_arm
-from nbvjax.grasps.evaluation import CandidateBatch, EvaluationScene, SearchSteps, evaluate_batch, rank
+from nbvjax.grasps.evaluation import CandidateBatch, EvaluationScene, SearchSteps, best_first, evaluate_batch
 from nbvjax.grasps.field import metric_field
 from nbvjax.grasps.hand import HandModel, hand_model, hand_tables
 from nbvjax.grasps.inputs import rigid64, values_in
@@ -289,7 +291,7 @@ def _best_grasps(
     if pinch:  # the seen object's top (a voxel above it): higher up the model is the last hand's own volume
         ceiling = options.table_z + model_height(volume, T_wo, options.table_z) + float(volume.voxel_size)
     batch = _evaluate(model, volume, target, Rs, sp_index, T_wo, options, ceiling)
-    order, scores = rank(
+    ranked = best_first(
         batch,
         options.penetration_tolerance,
         target.center,
@@ -298,11 +300,13 @@ def _best_grasps(
         torsion=options.torsion,
         min_z_low=TABLE_CLEARANCE if pinch else -1e-3,
     )
-    if pinch:
+    if pinch:  # each frame's lowest palm height among those on the seen surface: the whole order is needed
+        scores = dict(ranked)
         seen = lambda i: bool(np.all(on_seen_surface(volume, batch.contacts[i][:3][batch.touch[i]])))
-        order = lowest_per_frame([i for i in order if seen(i)], len(options.standoffs))
+        order = lowest_per_frame([i for i in scores if seen(i)], len(options.standoffs))
+        ranked = iter([(i, scores[i]) for i in order])
     sp = np.repeat(np.asarray(options.spreads, np.float32)[sp_index], len(options.standoffs))
-    return _select(batch, order, scores, sp, robot, q_rest, T_wo, options)
+    return _select(batch, ranked, sp, robot, q_rest, T_wo, options)
 
 
 def _check_robot(robot: Robot, q_rest) -> np.ndarray | None:
@@ -397,26 +401,35 @@ def _evaluate(
     return jax.tree_util.tree_map(np.asarray, out)
 
 
-def _select(batch: CandidateBatch, order, scores, sp, robot: Robot, q_rest, T_world_obj, options: CandidateOptions):
-    """The first ``top_k`` of ``order`` as :class:`Grasp` s; with ``q_rest``, only those the arm reaches
-    (IK in batches of ``ik_batch`` down the order)."""
+def _select(
+    batch: CandidateBatch,
+    ranked: Iterator[tuple[int, float]],
+    sp,
+    robot: Robot,
+    q_rest,
+    T_world_obj,
+    options: CandidateOptions,
+):
+    """The first ``top_k`` of ``ranked`` ((index, score) best first, consumed only as far as needed) as
+    :class:`Grasp` s; with ``q_rest``, only those the arm reaches (IK in batches of ``ik_batch`` down the
+    order)."""
     T_obj_hand = np.asarray(batch.T_obj_hand, np.float64)
     hand_q = np.concatenate([sp[:, None], batch.angles], axis=1).astype(np.float64)
-    grasp = lambda i, q_arm: Grasp(
-        T_obj_hand[i], hand_q[i], float(scores[i]), np.asarray(batch.contacts[i][:3][batch.touch[i]], np.float64), q_arm
+    grasp = lambda i, score, q_arm: Grasp(
+        T_obj_hand[i], hand_q[i], float(score), np.asarray(batch.contacts[i][:3][batch.touch[i]], np.float64), q_arm
     )
     if q_rest is None:  # no reachability check
-        return [grasp(i, None) for i in order[: options.top_k]]
+        return [grasp(i, score, None) for i, score in itertools.islice(ranked, options.top_k)]
     result: list[Grasp] = []
-    for start in range(0, len(order), options.ik_batch):
-        idx = np.asarray(order[start : start + options.ik_batch])
+    while chunk := list(itertools.islice(ranked, options.ik_batch)):
+        idx = np.asarray([i for i, _ in chunk])
         T_world_hand = T_world_obj @ T_obj_hand[idx]
         q, ok = solve_arm(
             robot, q_rest, T_world_hand, hand_q[idx], options.table_z, options.ik_batch, options.ik_seeds, options.seed
         )
-        for j, i in enumerate(idx):
+        for j, (i, score) in enumerate(chunk):
             if ok[j]:
-                result.append(grasp(i, q[j]))
+                result.append(grasp(i, score, q[j]))
                 if len(result) == options.top_k:
                     return result
     return result

@@ -8,7 +8,9 @@ applies the checks and the Ferrari-Canny quality on the host. Metres, radians; o
 
 from __future__ import annotations
 
+import heapq
 import math
+from collections.abc import Iterator
 
 import equinox as eqx
 import jax
@@ -17,11 +19,32 @@ import numpy as np
 
 from nbvjax.grasps.closing import approach_until_contact, close_until_contact, jax_loop
 from nbvjax.grasps.hand import HandModel, interp_fingers, transform_points
-from nbvjax.grasps.quality import epsilon_quality
+from nbvjax.grasps.quality import (
+    bound_directions,
+    contact_wrenches,
+    epsilon_from_wrenches,
+    epsilon_upper_bounds,
+)
 from nbvjax.raycast import SurfaceField, sample_field
 from nbvjax.robots import BH_PROXIMAL_MAX
 
-__all__ = ["CandidateBatch", "EvaluationScene", "SearchSteps", "evaluate_batch", "finite_normal", "rank"]
+__all__ = [
+    "CandidateBatch",
+    "EvaluationScene",
+    "SearchSteps",
+    "best_first",
+    "evaluate_batch",
+    "finite_normal",
+    "legal_candidates",
+    "rank",
+]
+
+BOUND_DIRECTIONS = bound_directions()
+"""Unit wrench-space directions of the epsilon upper bounds that order :func:`best_first`'s hulls."""
+BOUND_SLACK = 1e-9
+"""Relative slack on those bounds, far above rounding (an epsilon is never put above its bound)."""
+EPSILON_FLOOR = 1e-12
+"""``epsilon_from_wrenches`` returns 0 at or below this: a bound there means no force closure."""
 
 
 class CandidateBatch(eqx.Module):
@@ -170,24 +193,68 @@ def evaluate_batch(model: HandModel, steps: SearchSteps, scene: EvaluationScene,
     return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
+def legal_candidates(batch: CandidateBatch, pen_tol: float, min_z_low: float = -1e-3) -> np.ndarray:
+    """(N,) bool: the approach touched, no primitive penetrates the object by more than ``pen_tol``, none
+    is lower than ``min_z_low`` above the table top (default: 1 mm below it is tolerated; the pinch asks for
+    a clearance, so that no finger rests on the table) and at least two fingers touch."""
+    ok, touch = np.asarray(batch.ok), np.asarray(batch.touch)
+    return (
+        ok & (np.asarray(batch.penetration) <= pen_tol) & (np.asarray(batch.z_low) >= min_z_low) & (touch.sum(1) >= 2)
+    )
+
+
+def best_first(
+    batch: CandidateBatch, pen_tol: float, center, radius: float, mu: float, torsion: float, min_z_low: float = -1e-3
+) -> Iterator[tuple[int, float]]:
+    """The legal candidates (:func:`legal_candidates`, NumPy ``batch``) with a positive Ferrari-Canny
+    epsilon of their touching fingers and palm (torques about ``center`` scaled by ``radius``), best first
+    as (index, epsilon), ties by index: the order of :func:`rank`, computed lazily.
+
+    Every candidate's epsilon is first bounded from above at once (``epsilon_upper_bounds``); the exact
+    epsilon (a convex hull in wrench space each) is computed in the order of the bounds, and a candidate is
+    yielded once its epsilon exceeds every bound not yet evaluated, so a caller that takes the first few
+    pays for a few hulls, not for every legal candidate's.
+    """
+    legal = np.flatnonzero(legal_candidates(batch, pen_tol, min_z_low))
+    if len(legal) == 0:
+        return
+    use = np.concatenate([batch.touch[legal], batch.palm_touch[legal][:, None]], axis=1)  # (L, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):  # contacts not in use may have no normal
+        wrenches = contact_wrenches(batch.contacts[legal], batch.normals[legal], center, radius, mu=mu, torsion=torsion)
+    per_contact = wrenches.shape[1] // use.shape[1]
+    bounds = epsilon_upper_bounds(wrenches, np.repeat(use, per_contact, axis=1), BOUND_DIRECTIONS)
+    bounds = bounds + BOUND_SLACK * (1.0 + np.abs(bounds))  # rounding never puts an epsilon above its bound
+    queue = np.argsort(-bounds, kind="stable")
+    evaluated: list[tuple[float, int]] = []  # heap of (-epsilon, index)
+    for position, j in enumerate(queue):
+        if bounds[j] <= EPSILON_FLOOR:  # no force closure here nor further down the queue
+            break
+        rows = np.repeat(use[j], per_contact)
+        eps = epsilon_from_wrenches(wrenches[j][rows])
+        if eps > 0:
+            heapq.heappush(evaluated, (-eps, int(legal[j])))
+        following = bounds[queue[position + 1]] if position + 1 < len(queue) else -np.inf
+        while evaluated and -evaluated[0][0] > following:
+            neg, i = heapq.heappop(evaluated)
+            yield i, -neg
+    while evaluated:
+        neg, i = heapq.heappop(evaluated)
+        yield i, -neg
+
+
 def rank(
     batch: CandidateBatch, pen_tol: float, center, radius: float, mu: float, torsion: float, min_z_low: float = -1e-3
 ):
     """Checks and quality of evaluated candidates (NumPy ``batch``): returns (order, scores (N,)).
 
-    A candidate is legal when its approach touched, no primitive penetrates the object by more than
-    ``pen_tol``, none is lower than ``min_z_low`` above the table top (default: 1 mm below it is tolerated;
-    the pinch asks for a clearance, so that no finger rests on the table) and at least two fingers touch;
-    its score is
-    the Ferrari-Canny epsilon of its touching fingers and palm (torques about ``center`` scaled by
-    ``radius``), 0 otherwise. ``order``: the legal candidates with a positive score, best first (stable).
+    A candidate is legal by :func:`legal_candidates`; its score is the Ferrari-Canny epsilon of its
+    touching fingers and palm (torques about ``center`` scaled by ``radius``), 0 otherwise. ``order``: the
+    legal candidates with a positive score, best first (stable). Every one of them is evaluated: a caller
+    that needs only the first few takes :func:`best_first`.
     """
-    legal = batch.ok & (batch.penetration <= pen_tol) & (batch.z_low >= min_z_low) & (batch.touch.sum(axis=1) >= 2)
-    scores = np.zeros(len(legal))
-    for i in np.flatnonzero(legal):
-        use = np.concatenate([batch.touch[i], [batch.palm_touch[i]]])
-        scores[i] = epsilon_quality(
-            batch.contacts[i][use], batch.normals[i][use], center, radius, mu=mu, torsion=torsion
-        )
-    order = [i for i in np.argsort(-scores, kind="stable") if legal[i] and scores[i] > 0]
+    scores = np.zeros(len(batch.ok))
+    order = []
+    for i, eps in best_first(batch, pen_tol, center, radius, mu, torsion, min_z_low):
+        order.append(i)
+        scores[i] = eps
     return order, scores

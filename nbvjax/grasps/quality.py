@@ -21,47 +21,74 @@ from scipy.spatial import ConvexHull, QhullError
 
 from nbvjax._checks import require
 
-__all__ = ["contact_wrenches", "epsilon_from_wrenches", "epsilon_quality"]
+__all__ = ["bound_directions", "contact_wrenches", "epsilon_from_wrenches", "epsilon_quality", "epsilon_upper_bounds"]
 
 
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents per unit normal ``n`` (k, 3), right-handed with n."""
-    ref = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    """Two unit tangents per unit normal ``n`` (..., 3), right-handed with n."""
+    ref = np.where(np.abs(n[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
     t1 = np.cross(n, ref)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
     return t1, np.cross(n, t1)
 
 
 def contact_wrenches(
     points, normals, center, torque_scale: float, mu: float = 0.5, n_edges: int = 8, torsion: float = 0.005
 ) -> np.ndarray:
-    """Wrench primitives ``(k * (n_edges + 2 [if torsion > 0]), 6)`` of k soft-finger contacts.
+    """Wrench primitives ``(..., k * (n_edges + 2 [if torsion > 0]), 6)`` of k soft-finger contacts.
 
-    ``points`` (k, 3) m and outward unit ``normals`` (k, 3); the applied force is along -normal. Rows:
-    the friction-pyramid edges f = -n + mu (cos a t1 + sin a t2) with torque (p - center) x f, then (if
-    ``torsion`` > 0) the pure normal push with +- ``torsion`` of torsional moment about n.
+    ``points`` (..., k, 3) m and outward unit ``normals`` (..., k, 3) (leading axes: a batch of contact
+    sets); the applied force is along -normal. Rows, contact by contact: the friction-pyramid edges
+    f = -n + mu (cos a t1 + sin a t2) with torque (p - center) x f, then (if ``torsion`` > 0) the pure normal
+    push with +- ``torsion`` of torsional moment about n.
     """
-    p = np.asarray(points, np.float64).reshape(-1, 3)
-    n = np.asarray(normals, np.float64).reshape(-1, 3)
-    require(p.shape == n.shape, f"points and normals must have the same shape (k, 3), got {p.shape} and {n.shape}")
+    p = np.asarray(points, np.float64)
+    n = np.asarray(normals, np.float64)
+    if p.ndim < 2:
+        p, n = p.reshape(-1, 3), n.reshape(-1, 3)
+    require(
+        p.shape == n.shape and p.shape[-1] == 3,
+        f"points and normals must have the same shape (..., k, 3), got {p.shape} and {n.shape}",
+    )
     require(torque_scale > 0, f"torque_scale must be positive, got {torque_scale}")
-    if p.shape[0] == 0:
-        return np.zeros((0, 6))
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    if p.shape[-2] == 0:
+        return np.zeros(p.shape[:-2] + (0, 6))
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     t1, t2 = _tangents(n)
     a = 2 * np.pi * np.arange(n_edges) / n_edges
-    f = -n[:, None, :] + mu * (np.cos(a)[None, :, None] * t1[:, None, :] + np.sin(a)[None, :, None] * t2[:, None, :])
-    r = (p - np.asarray(center, np.float64))[:, None, :]
+    cos_a, sin_a = np.cos(a)[:, None], np.sin(a)[:, None]
+    f = -n[..., None, :] + mu * (cos_a * t1[..., None, :] + sin_a * t2[..., None, :])  # (..., k, n_edges, 3)
+    r = (p - np.asarray(center, np.float64))[..., None, :]
     tau = np.cross(r, f) / torque_scale
-    w = [np.concatenate([f, tau], axis=-1)]  # (k, n_edges, 6)
+    w = [np.concatenate([f, tau], axis=-1)]  # (..., k, n_edges, 6)
     if torsion > 0:
-        fn = -n[:, None, :]
+        fn = -n[..., None, :]
         base = np.cross(r, fn) / torque_scale
-        spin = (torsion / torque_scale) * n[:, None, :]
+        spin = (torsion / torque_scale) * n[..., None, :]
         w.append(
-            np.concatenate([np.repeat(fn, 2, axis=1), np.concatenate([base + spin, base - spin], axis=1)], axis=-1)
+            np.concatenate([np.repeat(fn, 2, axis=-2), np.concatenate([base + spin, base - spin], axis=-2)], axis=-1)
         )
-    return np.concatenate(w, axis=1).reshape(-1, 6)
+    out = np.concatenate(w, axis=-2)
+    return out.reshape(out.shape[:-3] + (-1, 6))
+
+
+def epsilon_upper_bounds(wrenches, use, directions) -> np.ndarray:
+    """(N,) upper bounds of the epsilon quality of N wrench sets at once: for any unit direction u the
+    hull's support max_i w_i . u is at least the inscribed ball's radius, so the minimum over
+    ``directions`` (m, 6) unit vectors bounds epsilon from above (and a bound <= 0 means no force
+    closure). ``wrenches`` (N, P, 6); ``use`` (N, P) bool: the rows that belong to each set."""
+    w = np.asarray(wrenches, np.float64)
+    support = np.where(np.asarray(use, bool)[..., None], w @ np.asarray(directions, np.float64).T, -np.inf)
+    return support.max(axis=1).min(axis=1)
+
+
+def bound_directions(n: int = 256, seed: int = 0) -> np.ndarray:
+    """(n + 12, 6) unit directions for :func:`epsilon_upper_bounds`: the 12 axis directions and ``n``
+    fixed pseudo-random ones (the same for every call)."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.concatenate([np.eye(6), -np.eye(6), u])
 
 
 def epsilon_from_wrenches(wrenches) -> float:
