@@ -531,10 +531,16 @@ def _grasp_joints(robot, q_grasps, K: int, camera_link: str) -> list:
 
 def _best_grasp(per_grasp: list[ViewSelection]) -> GraspSelection:
     """Stack the grasps' view selections; the best score among those reaching t_q wins."""
-    views = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_grasp)
-    score = jnp.where(views.found, views.score, -jnp.inf)
-    best = jnp.argmax(score)
-    found = jnp.isfinite(score[best])
+    # On the host: the number of grasps changes from one re-grasp to the next, and eager JAX compiled anew
+    # for each.
+    views = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *per_grasp)
+    score = np.where(np.asarray(views.found), np.asarray(views.score), -np.inf)
+    best = int(np.argmax(score))
+    found = bool(np.isfinite(score[best]))
     return GraspSelection(
-        found=found, index=jnp.where(found, best, -1), quality=views.quality, score=score, views=views
+        found=jnp.asarray(found),
+        index=jnp.asarray(best if found else -1, jnp.int32),
+        quality=views.quality,
+        score=jnp.asarray(score),
+        views=views,
     )

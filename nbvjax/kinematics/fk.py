@@ -7,6 +7,7 @@ are composed with jaxlie, level by level down the tree, so the cost is one batch
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
@@ -65,6 +66,13 @@ def forward_kinematics(robot: Robot, q: Float[ArrayLike, "*batch dof"]) -> Float
     last axis is not ``robot.num_joints`` long or whose dtype is not floating.
     """
     q = check_q(robot, q)
+    return _all_link_matrices(robot, q)
+
+
+@eqx.filter_jit
+def _all_link_matrices(robot: Robot, q):
+    """``fk_se3`` as matrices, compiled once per shape: eager callers (the simulator, once a frame) would
+    otherwise dispatch every SE(3) product of the tree one operation at a time."""
     return fk_se3(robot, q).as_matrix()
 
 
@@ -100,13 +108,18 @@ def link_poses(
     q = check_q(robot, q)
     if isinstance(links, str):
         raise ValueError("links must be a sequence of link names, got a single string")
-    idx = np.array([robot.link_index(n) for n in links], dtype=np.int32)
+    idx = tuple(robot.link_index(n) for n in links)
+    ref = None if relative_to is None else robot.link_index(relative_to)
+    return _selected_link_matrices(robot, q, idx, ref)
+
+
+@eqx.filter_jit
+def _selected_link_matrices(robot: Robot, q, idx: tuple[int, ...], ref: int | None):
+    """The poses of links ``idx`` (root frame, or link ``ref``'s), compiled once per shape and selection."""
     T = fk_se3(robot, q)
-    sel = jaxlie.SE3(T.wxyz_xyz[..., idx, :])
-    if relative_to is not None:
-        r = robot.link_index(relative_to)
-        ref = jaxlie.SE3(T.wxyz_xyz[..., r : r + 1, :])
-        sel = ref.inverse() @ sel
+    sel = jaxlie.SE3(T.wxyz_xyz[..., np.array(idx, dtype=np.int32), :])
+    if ref is not None:
+        sel = jaxlie.SE3(T.wxyz_xyz[..., ref : ref + 1, :]).inverse() @ sel
     return sel.as_matrix()
 
 

@@ -98,4 +98,5 @@ def stack_occluders(occluders) -> Occluder:
     require(
         len(occluders) > 0 and all(isinstance(o, Occluder) for o in occluders), "need a non-empty list of Occluders"
     )
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *occluders)
+    # Stacked on the host: the number of frames changes with every move, and jnp.stack compiled anew for each.
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *occluders)
