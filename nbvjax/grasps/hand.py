@@ -193,9 +193,11 @@ def hand_tables(model: HandModel, spread):
     return _moving_points(model, spread, jnp.broadcast_to(grid[:, None], (N_TABLE, 3))), _static_points(model, spread)
 
 
+@jax.jit
 def interp_fingers(table, angles):
     """Finger points (..., 3, Pm, 3) at proximal ``angles`` (..., 3) (rad, clipped to the joint range),
-    interpolated linearly between the tabulated angles of ``table`` (N_TABLE, 3, Pm, 3)."""
+    interpolated linearly between the tabulated angles of ``table`` (N_TABLE, 3, Pm, 3). Compiled (one
+    program per shape, where eager host loops compiled each of its operations per shape)."""
     f = jnp.clip(jnp.asarray(angles, jnp.float32) * ((N_TABLE - 1) / BH_PROXIMAL_MAX), 0.0, N_TABLE - 1.0)
     i = jnp.clip(jnp.floor(f).astype(jnp.int32), 0, N_TABLE - 2)
     w = (f - i)[..., None, None]
