@@ -59,8 +59,8 @@ def test_best_first_gives_the_exhaustive_order(seed):
 def test_the_first_few_cost_fewer_hulls(monkeypatch):
     batch = random_batch(300, 2)
     calls = []
-    hull = evaluation.epsilon_from_wrenches
-    monkeypatch.setattr(evaluation, "epsilon_from_wrenches", lambda w: calls.append(1) or hull(w))
+    hull = evaluation.epsilon_and_facets
+    monkeypatch.setattr(evaluation, "epsilon_and_facets", lambda w, k: calls.append(1) or hull(w, k))
     first = list(itertools.islice(best_first(batch, 0.001, CENTER, RADIUS, mu=0.5, torsion=0.005), 5))
     assert first == exhaustive(batch, 0.001)[:5]
     legal = int((batch.ok & (batch.penetration <= 0.001) & (batch.touch.sum(axis=1) >= 2)).sum())

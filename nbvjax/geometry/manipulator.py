@@ -7,6 +7,7 @@ kinematics. Frame: the robot's root frame (``world`` for the bundled WAM); metre
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
@@ -35,6 +36,15 @@ def manipulator_occluder(
         raise ValueError(f"q must have shape ({robot.num_joints},) (vmap for batches), got {tuple(q.shape)}")
     if isinstance(links, str):
         links = (links,)
+    for name in links:
+        robot.link_index(name)  # ValueError naming the known links
+    return _posed_parts(robot, q, tuple(links))
+
+
+@eqx.filter_jit
+def _posed_parts(robot: Robot, q, links: tuple[str, ...]) -> Occluder:
+    """:func:`manipulator_occluder`'s primitives, compiled once per link selection (host callers pose the
+    hand once a view; eagerly, every product of the kinematic tree was an operation of its own)."""
     wanted = {robot.link_index(n) for n in links}
     T = fk_se3(robot, q)  # (n_links,)
     cap = np.array([k for k, li in enumerate(robot.capsule_link) if li in wanted], dtype=np.int32)

@@ -22,7 +22,7 @@ from nbvjax.grasps.hand import HandModel, interp_fingers, transform_points
 from nbvjax.grasps.quality import (
     bound_directions,
     contact_wrenches,
-    epsilon_from_wrenches,
+    epsilon_and_facets,
     epsilon_upper_bounds,
 )
 from nbvjax.raycast import SurfaceField, sample_field
@@ -43,6 +43,8 @@ BOUND_DIRECTIONS = bound_directions()
 """Unit wrench-space directions of the epsilon upper bounds that order :func:`best_first`'s hulls."""
 BOUND_SLACK = 1e-9
 """Relative slack on those bounds, far above rounding (an epsilon is never put above its bound)."""
+FACETS_PER_HULL = 8
+"""Facets (nearest the origin) of each computed hull that tighten the other candidates' bounds."""
 EPSILON_FLOOR = 1e-12
 """``epsilon_from_wrenches`` returns 0 at or below this: a bound there means no force closure."""
 
@@ -210,30 +212,38 @@ def best_first(
     epsilon of their touching fingers and palm (torques about ``center`` scaled by ``radius``), best first
     as (index, epsilon), ties by index: the order of :func:`rank`, computed lazily.
 
-    Every candidate's epsilon is first bounded from above at once (``epsilon_upper_bounds``); the exact
-    epsilon (a convex hull in wrench space each) is computed in the order of the bounds, and a candidate is
-    yielded once its epsilon exceeds every bound not yet evaluated, so a caller that takes the first few
-    pays for a few hulls, not for every legal candidate's.
+    Every candidate's epsilon is bounded from above at once (``epsilon_upper_bounds`` on fixed directions);
+    the exact epsilon (a convex hull in wrench space each) is computed for the candidate with the highest
+    bound, whose hull's facets nearest the origin then tighten every other bound (neighbouring candidates
+    have similar hulls); a candidate is yielded once its epsilon exceeds every bound not yet evaluated. A
+    caller that takes the first few pays for a few hulls, not for every legal candidate's.
     """
     legal = np.flatnonzero(legal_candidates(batch, pen_tol, min_z_low))
     if len(legal) == 0:
         return
-    use = np.concatenate([batch.touch[legal], batch.palm_touch[legal][:, None]], axis=1)  # (L, 4)
+    use = np.concatenate([np.asarray(batch.touch)[legal], np.asarray(batch.palm_touch)[legal][:, None]], axis=1)
+    contacts, normals = np.asarray(batch.contacts)[legal], np.asarray(batch.normals)[legal]
     with np.errstate(invalid="ignore", divide="ignore"):  # contacts not in use may have no normal
-        wrenches = contact_wrenches(batch.contacts[legal], batch.normals[legal], center, radius, mu=mu, torsion=torsion)
-    per_contact = wrenches.shape[1] // use.shape[1]
-    bounds = epsilon_upper_bounds(wrenches, np.repeat(use, per_contact, axis=1), BOUND_DIRECTIONS)
-    bounds = bounds + BOUND_SLACK * (1.0 + np.abs(bounds))  # rounding never puts an epsilon above its bound
-    queue = np.argsort(-bounds, kind="stable")
+        wrenches = contact_wrenches(contacts, normals, center, radius, mu=mu, torsion=torsion)
+    rows = np.repeat(use, wrenches.shape[1] // use.shape[1], axis=1)  # (L, P): each set's wrenches
+    slack = lambda b: b + BOUND_SLACK * (1.0 + np.abs(b))  # rounding never puts an epsilon above its bound
+    bounds = slack(epsilon_upper_bounds(wrenches, rows, BOUND_DIRECTIONS))
+    bounds = np.where(np.isnan(bounds), np.inf, bounds)  # a non-finite set: evaluated (its epsilon is 0)
     evaluated: list[tuple[float, int]] = []  # heap of (-epsilon, index)
-    for position, j in enumerate(queue):
-        if bounds[j] <= EPSILON_FLOOR:  # no force closure here nor further down the queue
+    pending = np.ones(len(legal), bool)
+    while pending.any():
+        j = int(np.argmax(np.where(pending, bounds, -np.inf)))
+        if bounds[j] <= EPSILON_FLOOR:  # no force closure here nor in any set still pending
             break
-        rows = np.repeat(use[j], per_contact)
-        eps = epsilon_from_wrenches(wrenches[j][rows])
+        pending[j] = False
+        eps, facets = epsilon_and_facets(wrenches[j][rows[j]], FACETS_PER_HULL)
         if eps > 0:
             heapq.heappush(evaluated, (-eps, int(legal[j])))
-        following = bounds[queue[position + 1]] if position + 1 < len(queue) else -np.inf
+        if len(facets) and pending.any():
+            with np.errstate(invalid="ignore"):
+                tighter = slack(epsilon_upper_bounds(wrenches[pending], rows[pending], facets))
+            bounds[pending] = np.fmin(bounds[pending], tighter)
+        following = float(np.max(bounds[pending])) if pending.any() else -np.inf
         while evaluated and -evaluated[0][0] > following:
             neg, i = heapq.heappop(evaluated)
             yield i, -neg

@@ -21,7 +21,14 @@ from scipy.spatial import ConvexHull, QhullError
 
 from nbvjax._checks import require
 
-__all__ = ["bound_directions", "contact_wrenches", "epsilon_from_wrenches", "epsilon_quality", "epsilon_upper_bounds"]
+__all__ = [
+    "bound_directions",
+    "contact_wrenches",
+    "epsilon_and_facets",
+    "epsilon_from_wrenches",
+    "epsilon_quality",
+    "epsilon_upper_bounds",
+]
 
 
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,18 +101,27 @@ def bound_directions(n: int = 256, seed: int = 0) -> np.ndarray:
 def epsilon_from_wrenches(wrenches) -> float:
     """Distance from the origin to the boundary of the convex hull of ``wrenches`` (m, 6); 0 when the
     origin is not strictly inside or the hull is degenerate (fewer than 7 points or flat)."""
+    return epsilon_and_facets(wrenches, 0)[0]
+
+
+def epsilon_and_facets(wrenches, n_facets: int) -> tuple[float, np.ndarray]:
+    """:func:`epsilon_from_wrenches` and the unit normals (k, 6), k <= ``n_facets``, of the hull's facets
+    nearest the origin (none for a degenerate hull): each is a direction in which the support of a similar
+    wrench set bounds its epsilon closely (``epsilon_upper_bounds``)."""
     w = np.asarray(wrenches, np.float64)
     require(w.ndim == 2 and w.shape[1] == 6, f"wrenches must have shape (m, 6), got {w.shape}")
+    none = np.zeros((0, 6))
     if w.shape[0] < 7 or not np.all(np.isfinite(w)):
-        return 0.0
+        return 0.0, none
     try:
         hull = ConvexHull(w)
     except (QhullError, ValueError):
-        return 0.0
+        return 0.0, none
     # Facets: normal . x + offset <= 0 inside (unit normals); the origin's distance to a facet is -offset.
     d = -hull.equations[:, -1]
     eps = float(np.min(d))
-    return eps if eps > 1e-12 else 0.0
+    nearest = hull.equations[np.argsort(d, kind="stable")[:n_facets], :6]
+    return (eps if eps > 1e-12 else 0.0), nearest
 
 
 def epsilon_quality(
