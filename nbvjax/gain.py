@@ -159,7 +159,10 @@ def resolve_gain(gain: str | GainFunction) -> GainFunction:
 
 
 # --- occluder rays in SoA form (the geometry module's rule, one fused pass per capsule) ------------------
-_SOA_CAPSULES = 48  # up to this many capsules the ray test is unrolled per capsule
+_SOA_CAPSULES = 4
+"""Up to this many capsules the ray test is unrolled per capsule; more go through one vmapped test. The scan's
+hand and wrist (11 capsules) unrolled at each of the gain's occlusion tests made its compilation about 8 s
+longer on this 2-core CPU, for no measurable speed once compiled (session 21, ``benchmarks/scan.py --quick``)."""
 
 
 def _ray_occluder_soa(occ: Occluder, o, d, per_lane: bool):
