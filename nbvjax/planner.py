@@ -32,6 +32,7 @@ from nbvjax.gain import evaluate_poses, occluder_is_batched, resolve_gain, windo
 from nbvjax.gain_volumetric import VOLUMETRIC_GAINS, OccupancyBelief, evaluate_volumetric, occupancy_belief
 from nbvjax.geometry import Occluder, transform_occluder
 from nbvjax.plan_config import ALPHA_COST, DEFAULT_CONFIG, T_Q, PlanConfig
+from nbvjax.pytrees import stack_on_host
 from nbvjax.raycast import DEFAULT_BISECT, DEFAULT_STEP, PROJECTOR_OFFSET, SurfaceField, surface_field
 from nbvjax.reach import (
     IKReach,
@@ -533,7 +534,7 @@ def _best_grasp(per_grasp: list[ViewSelection]) -> GraspSelection:
     """Stack the grasps' view selections; the best score among those reaching t_q wins."""
     # On the host: the number of grasps changes from one re-grasp to the next, and eager JAX compiled anew
     # for each.
-    views = jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *per_grasp)
+    views = stack_on_host(per_grasp)
     score = np.where(np.asarray(views.found), np.asarray(views.score), -np.inf)
     best = int(np.argmax(score))
     found = bool(np.isfinite(score[best]))

@@ -18,6 +18,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.geometry import Occluder, transform_occluder
+from nbvjax.pytrees import stack_on_host
 from nbvjax.sim.scene import Scene
 
 __all__ = ["TrackerNoise", "TrackerOutput", "stack_occluders", "track"]
@@ -98,5 +99,4 @@ def stack_occluders(occluders) -> Occluder:
     require(
         len(occluders) > 0 and all(isinstance(o, Occluder) for o in occluders), "need a non-empty list of Occluders"
     )
-    # Stacked on the host: the number of frames changes with every move, and jnp.stack compiled anew for each.
-    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *occluders)
+    return stack_on_host(occluders)  # the number of frames changes with every move
