@@ -3,6 +3,7 @@ poses, checked against poses of the simulator's own error model (true joints = r
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -275,3 +276,53 @@ def test_the_defining_frame_at_its_readings_keeps_later_frames_in_its_model_fram
         errors[name] = max(_error_mm(T, Te) for T, Te in zip(pred.T_obj_cam, expected))
     assert errors["readings"] < 0.5, errors
     assert errors["measured"] > 2.0, errors
+
+
+def test_a_fixed_camera_on_another_robot_is_the_root_link_with_its_pose():
+    """The Panda's camera stands beside the table (``camera_pose``): the model composes the root link with
+    that T_world_cam (``ArmErrorModel.camera_offset``, as ``ScanRobot.arm_error_model`` gives it). Checked
+    against the simulator's own rig (``RobotRig.state``): with nothing measured the prediction is nominal
+    kinematics, and poses registered under the Panda's joint offsets recover them."""
+    from nbvjax.robots import RobotSpec
+    from nbvjax.scan.robot_links import scan_robot
+
+    spec = RobotSpec.load(Path(__file__).resolve().parents[1] / "robots" / "panda.toml")
+    rig = RobotRig.from_spec(spec)
+    robot = rig.robot
+
+    class _Rig:  # what scan_robot reads of a rig
+        pass
+
+    holder = _Rig()
+    holder.spec, holder.robot = spec, robot  # pyright: ignore[reportAttributeAccessIssue]
+    model = scan_robot(holder).arm_error_model()
+    assert model.camera_link == robot.link_names[0] and model.hand_link == spec.grasp_link
+    T_world_cam = spec.T_world_cam
+    assert T_world_cam is not None
+    np.testing.assert_allclose(model.T_link_cam, T_world_cam)
+    rng = np.random.default_rng(5)
+    error = sample_kinematic_error(Realism.realistic(), robot, rng, arm_joints=spec.arm_joints, camera_joints=())
+    H = np.eye(4)
+    H[:3, 3] = (0.0, 0.0, 0.02)
+    q0 = np.zeros(robot.num_joints)
+    q0[[robot.joint_index(n) for n in spec.arm_joints]] = spec.home
+
+    def pose(q, offsets):  # T_obj_cam of the rig at joints q + offsets
+        st = rig.state(q + offsets)
+        return np.linalg.inv(st.T_world_hand @ H) @ st.T_world_cam
+
+    arm = np.zeros(robot.num_joints)
+    arm[[robot.joint_index(n) for n in spec.arm_joints]] = (0.4, -0.3, 0.5, 0.4, -0.6, 0.5, 1.0)
+    qs = q0 + np.linspace(-0.5, 0.5, 16)[:, None] * arm
+    calib = new_calibration(robot, H, model)
+    assert set(calib.joints) == set(spec.arm_joints)  # a fixed camera: only the joints that move the hand
+    for T, q in zip(predict_poses(robot, calib, qs[:3]).T_obj_cam, qs[:3]):
+        np.testing.assert_allclose(T, pose(q, 0.0), atol=5e-5)
+    model_from_true = pose(q0, 0.0) @ np.linalg.inv(pose(q0, error.joint_offsets))
+    truth = np.stack([model_from_true @ pose(q, error.joint_offsets) for q in qs])
+    calib = add_measurements(calib, q0[None], pose(q0, 0.0)[None])
+    calib = fit_calibration(robot, add_measurements(calib, qs[::2], truth[::2]))
+    pred = predict_poses(robot, calib, qs[1::2]).T_obj_cam
+    ours = [_error_mm(T, Tt) for T, Tt in zip(pred, truth[1::2])]
+    kinematic = [_error_mm(pose(q, 0.0), Tt) for q, Tt in zip(qs[1::2], truth[1::2])]
+    assert max(kinematic) > 5.0 and max(ours) < 0.5, (kinematic, ours)

@@ -7,6 +7,8 @@ as the spec it ran on. The CLI resolves ``--robot`` (bundled names, a TOML path)
 and a message naming the key for a bad spec. The WAM's parts are unchanged when no spec is given.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ from nbvjax.scan import ScanConfig
 from nbvjax.scan.model import FUSION_LINKS
 from nbvjax.scan.robot_links import scan_robot
 from nbvjax.scan.run import ROBOT_SPEC, run_scan
+from nbvjax.sim import Realism
 
 
 @pytest.fixture(scope="module")
@@ -109,3 +112,27 @@ def test_cli_bad_robot_names_the_key(panda, tmp_path, capsys):
     assert "--robot" in capsys.readouterr().err
     with pytest.raises(ValueError, match="robot"):
         run_scan("box", ScanConfig(), robot="panda")
+
+
+@pytest.mark.slow
+def test_small_panda_scan_tracks_on_the_realistic_rig(panda):
+    """Tracking on another robot (issue 18 on the rig of issue 19): the realistic rig draws its joint offsets
+    on the Panda's own arm joints, its jaw grasp slips, its sensor has the artefacts; the tracker composes
+    the Panda's fixed camera (the root link with ``camera_pose``) and holds the Panda's links out of the
+    model. The fused poses then stay within a millimetre or so of the truth, where the readings alone put
+    them several millimetres off (about 5 minutes here: 0.54 mm against 3.66 mm, hand 0.54 against 11.9)."""
+    config = ScanConfig(
+        grid=48,
+        n_directions=16,
+        max_views=2,
+        max_grasps=1,
+        object_xy=tuple(panda.object_xy),
+        n_eval_samples=5000,
+        realism=Realism.realistic(),
+        tracking=True,
+    )
+    tracked = run_scan("box", config, robot=panda)
+    assert len(tracked.state.views) == 2 and tracked.metrics["frames_rejected"] <= 2
+    untracked = run_scan("box", dataclasses.replace(config, tracking=False), robot=panda)
+    assert untracked.metrics["pose_error_mm"] > 2.5 and untracked.metrics["hand_error_mm"] > 6.0  # it matters
+    assert tracked.metrics["pose_error_mm"] < 1.5 and tracked.metrics["hand_error_mm"] < 3.0, tracked.metrics

@@ -232,6 +232,29 @@ def test_register_wide_after_a_slip(box_model):
     assert dt <= 0.001 and dr <= 0.1, (dt, dr)
 
 
+@pytest.mark.slow  # the wide basin's program with a prior
+def test_register_wide_with_a_prior_picks_its_basin_where_the_frame_sees_one_face(box_model):
+    """Seen square on, the box's top face fixes only its depth and tilt: without a prior every start fails
+    the conditioning test; with the prediction's spread as a prior centred on the guess, the basin converges
+    and recovers what the face shows. (What it does not show, the slide and the spin, the registration's
+    ``information`` leaves to the prediction when the scan fuses: ``registration_information``.)"""
+    T_true = camera([0.0, 0.0, -1.0])
+    depth = render_box(T_true)
+    guess = perturbed(T_true, 0.008, 3.0, 5).astype(np.float32)
+    plain = register_wide(box_model, depth, guess, SENSOR, config=CONFIG, n_starts=8)
+    assert not bool(plain.converged), summary(plain)
+    result = register_wide(box_model, depth, guess, SENSOR, config=CONFIG, n_starts=8, prior_sigma=(0.015, 0.14))
+    assert bool(result.converged), summary(result)
+
+    def motion(T):  # E = T T_true^-1: translation at the centre (m) and rotation vector (rad)
+        E = np.asarray(T, np.float64) @ np.linalg.inv(T_true)
+        return E[:3, :3] @ CENTRE + E[:3, 3] - CENTRE, Rotation.from_matrix(E[:3, :3]).as_rotvec()
+
+    (t, w), (t_guess, w_guess) = motion(result.T_obj_cam), motion(guess)
+    assert abs(t[2]) <= 0.001 and math.degrees(float(np.linalg.norm(w[:2]))) <= 0.15, (t, w)  # depth and tilt
+    assert abs(t_guess[2]) > 0.002 or np.linalg.norm(w_guess[:2]) > math.radians(1.0)  # which the guess had wrong
+
+
 def test_bad_input_raises(box_model):
     T = camera(CORNER).astype(np.float32)
     depth = np.zeros((SENSOR.intrinsics.height, SENSOR.intrinsics.width), np.float32)

@@ -177,7 +177,8 @@ class GraspSteps:
         T_hand_obj = np.linalg.inv(np.asarray(result.T_world_hand, np.float64)) @ T_world_obj
         state.T_hand_obj = T_hand_obj.tolist()
         if cfg.tracking:
-            state.arm_calibration = new_calibration(self.robot, T_hand_obj).to_json()
+            model = self.planner.parts.arm_error_model()
+            state.arm_calibration = new_calibration(self.robot, T_hand_obj, model).to_json()
         state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
         q_grasp = self._grasp_joints(result)
         state.grasps.append(
@@ -248,12 +249,20 @@ class GraspSteps:
             else f"no candidate grasp reaches the completion threshold t_c = {threshold:.2e}: the model is complete"
         )
 
+    def believed_joints(self, state: ScanState, q=None) -> np.ndarray:
+        """The joints (rad) the robot believes it stands at with readings ``q`` (default ``state.q``, the
+        readings last commanded): with tracking and an arm estimate, the readings plus the estimated offsets
+        (``corrected_joints``); otherwise ``q`` itself. Planning (IK, the held object's and the hand's
+        poses) is done at these joints, and its answers are commanded through :meth:`_commanded`."""
+        q = state.joints() if q is None else np.asarray(q, np.float64)
+        if self.config.tracking and state.arm_calibration is not None:
+            return corrected_joints(self.robot, state.calibration(), q)
+        return q
+
     def _believed_hand_pose(self, state: ScanState, q) -> np.ndarray:
-        """T_world_hand (4, 4) the robot believes at joints ``q``: with tracking, forward kinematics of the
-        corrected joints (the estimated offsets added); without, of ``q`` itself."""
-        q = np.asarray(q, np.float64)
-        if self.config.tracking:
-            q = corrected_joints(self.robot, state.calibration(), q)
+        """T_world_hand (4, 4) the robot believes at joint readings ``q`` (forward kinematics of
+        :meth:`believed_joints`)."""
+        q = self.believed_joints(state, q)
         hand_link = self.planner.parts.hand_link
         return np.asarray(link_poses(self.robot, jnp.asarray(q, jnp.float32), (hand_link,))[0], np.float64)
 
@@ -262,7 +271,7 @@ class GraspSteps:
         believes the object rests: with tracking, ``q`` less the estimated joint offsets (the resting pose
         was placed at the corrected joints, so a plan at nominal readings would miss it by the offsets'
         error at the hand, about 1.5 cm on the realistic rig); without, ``q`` itself."""
-        if not self.config.tracking:
+        if not self.config.tracking or state.arm_calibration is None:
             return np.asarray(q, np.float64)
         return commanded_joints(self.robot, state.calibration(), q)
 

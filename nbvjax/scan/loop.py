@@ -241,7 +241,9 @@ class Scanner(GraspSteps):
         candidate direction not within t_theta of this grasp's views, with the threshold
         ``view_threshold(state)``. ``gain``: a strategy of ``GAINS`` or a gain function (default: the
         configured one). Seconds spent are added to ``timings`` ("planning", "ik") when given."""
-        return self.planner.view(state, self.view_threshold(state), gain=gain, timings=timings)
+        return self.planner.view(
+            state, self.view_threshold(state), self.believed_joints(state), gain=gain, timings=timings
+        )
 
     def fuse_motion(self, state: ScanState, q_to, q_from=None) -> tuple[int, float]:
         """Move the held object from ``q_from`` (default ``state.q``) to ``q_to`` (full joints, rad),
@@ -297,6 +299,7 @@ class Scanner(GraspSteps):
             wide=state.register_wide,
             seed=self.config.seed * 1009 + len(state.views),
             timings=state.timings,
+            links=self.parts.fusion_links,
         )
         state.volume, state.tracking_anchored = move.volume, move.anchored
         state.registration_volume = move.registration_volume
@@ -352,12 +355,16 @@ class Scanner(GraspSteps):
         state.phase = "regrasp"
 
     def _take_view(self, state: ScanState, sel: ViewSelection, index: int, threshold: float) -> None:
-        """Move to candidate ``index`` fusing frames, record the view and the model after it."""
+        """Move to candidate ``index`` fusing frames, record the view and the model after it. The candidate's
+        joints were planned at the joints the robot believes in (:meth:`believed_joints`); the rig is
+        commanded the readings that put the arm there (:meth:`_commanded`: with tracking, less the
+        estimated offsets, which would otherwise move the view about 1.5 cm at the hand on the realistic
+        rig)."""
         table, cfg = sel.table, self.config
-        q_to = np.asarray(table.q[index], np.float64)
+        q_to = self._commanded(state, np.asarray(table.q[index], np.float64))
         move = self.fuse_move(state, q_to)
         state.q = q_to.tolist()
-        figures, coverage, errors = self._evaluate_model(state, move)
+        figures, coverage, errors = self._evaluate_model(state, move, np.asarray(table.T_obj_cam[index]))
         record = ViewRecord(
             index=len(state.views),
             grasp=len(state.grasps) - 1,
@@ -385,6 +392,8 @@ class Scanner(GraspSteps):
             pose_error_mm=errors.get("pose_error_mm"),
             pose_error_deg=errors.get("pose_error_deg"),
             hand_error_mm=errors.get("hand_error_mm"),
+            view_error_mm=errors.get("view_error_mm"),
+            view_error_deg=errors.get("view_error_deg"),
         )
         state.views.append(record)
         if self.last_mesh is not None:
@@ -400,7 +409,9 @@ class Scanner(GraspSteps):
         if not cfg.grow_volume:
             return
         parts = self.parts
-        hand = held_hand(self.robot, state.joints(), state.hand_from_object(), parts.hand_link, parts.occluder_links)
+        hand = held_hand(
+            self.robot, self.believed_joints(state), state.hand_from_object(), parts.hand_link, parts.occluder_links
+        )
         with Clock(state.timings)("evaluation"):
             growth = follow_object(state.fused(), mesh, cfg.max_volume_side, hand=hand)
         state.clipped = state.clipped or growth.clipped
@@ -412,9 +423,12 @@ class Scanner(GraspSteps):
         state.window = box_window(growth.volume, min(cfg.ranges), self.sensor, cfg.stride)
         state.volume_growth.append(growth.record(view=len(state.views) - 1))
 
-    def _evaluate_model(self, state: ScanState, move: FusedMove) -> tuple[ModelFigures, float | None, dict]:
-        """The model's figures and, with ``evaluate_views``, its coverage and the errors of the move's fused
-        poses (against the truth: the metrics' channel); its mesh is kept as ``last_mesh``."""
+    def _evaluate_model(
+        self, state: ScanState, move: FusedMove, T_obj_cam_planned: np.ndarray
+    ) -> tuple[ModelFigures, float | None, dict]:
+        """The model's figures and, with ``evaluate_views``, its coverage, the errors of the move's fused
+        poses and of the view as planned (``T_obj_cam_planned`` against the move's last frame) against the
+        truth (the metrics' channel); its mesh is kept as ``last_mesh``."""
         cfg = self.config
         with Clock(state.timings)("evaluation"):
             volume = state.fused()
@@ -427,4 +441,7 @@ class Scanner(GraspSteps):
                 errors = self.truth.pose_errors(
                     move.frame_ids, move.frame_poses, first, move.frame_hand_poses
                 ).summary()
+                last = np.asarray(move.capture.frame_ids, np.int64)[-1:]
+                view = self.truth.pose_errors(last, T_obj_cam_planned[None], first).summary()
+                errors.update(view_error_mm=view["pose_error_mm"], view_error_deg=view["pose_error_deg"])
         return figures, coverage, errors

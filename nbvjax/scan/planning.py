@@ -91,10 +91,15 @@ class ScanPlanner:
         with Clock(timings)("planning"):
             return jax.block_until_ready(planning_field(state.fused(), config.gain))
 
-    def view(self, state: ScanState, t_q: float, *, gain=None, timings: dict | None = None) -> ViewSelection:
+    def view(
+        self, state: ScanState, t_q: float, q_current=None, *, gain=None, timings: dict | None = None
+    ) -> ViewSelection:
         """Alg. 1 for the current grasp of ``state`` (not changed) with the threshold ``t_q``: every
-        candidate direction not within t_theta of this grasp's views. ``gain``: a strategy of ``GAINS`` or
-        a gain function (default: the configured one)."""
+        candidate direction not within t_theta of this grasp's views, from the joints ``q_current`` (rad;
+        default ``state.q``: the joints the robot believes it stands at, where its estimate of the held
+        object was made). ``gain``: a strategy of ``GAINS`` or a gain function (default: the configured
+        one)."""
+        q_current = state.joints() if q_current is None else np.asarray(q_current, np.float64)
         config = self._plan_config(state, t_q)
         if gain is not None:
             config = config.replace(gain=planner_gain(gain))
@@ -105,7 +110,7 @@ class ScanPlanner:
             field_,
             self.sensor,
             self.robot,
-            state.joints().astype(np.float32),
+            q_current.astype(np.float32),
             T_obj_hand,
             config=config,
             directions=self.directions,

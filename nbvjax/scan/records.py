@@ -102,7 +102,10 @@ class ViewRecord(_Record):
     (``frame_hand_poses``, T_obj_hand), and, when the views are evaluated, the median errors
     of those poses against the truth (``pose_error_mm`` at the object's centre, ``pose_error_deg``; see
     ``nbvjax.sim.truth.PoseErrors``) and of the
-    hand occluder's position (``hand_error_mm``)."""
+    hand occluder's position (``hand_error_mm``), and how far the camera ended from the planned view:
+    ``view_error_mm`` and ``view_error_deg``, the error of the planned ``T_obj_cam`` against the move's last
+    frame's true pose, measured alike (with tracking the arm is commanded through its estimated joint
+    offsets; what is left is the estimate's error)."""
 
     index: int
     grasp: int
@@ -130,6 +133,8 @@ class ViewRecord(_Record):
     pose_error_mm: float | None = None
     pose_error_deg: float | None = None
     hand_error_mm: float | None = None
+    view_error_mm: float | None = None
+    view_error_deg: float | None = None
 
     _ARRAYS: ClassVar = {
         "direction": (np.float64, (3,)),
@@ -149,6 +154,8 @@ class ViewRecord(_Record):
         "pose_error_mm",
         "pose_error_deg",
         "hand_error_mm",
+        "view_error_mm",
+        "view_error_deg",
     )
 
     def to_json(self) -> dict[str, Any]:

@@ -23,6 +23,7 @@ from nbvjax.kinematics import set_joints
 from nbvjax.robots import HAND_FINGER_JOINTS, RobotSpec
 from nbvjax.scan.model import FUSION_LINKS
 from nbvjax.sim.rig import mount_links
+from nbvjax.tracking.articulated import ArmErrorModel
 
 __all__ = ["WRIST_LINK_COUNT", "ScanRobot", "scan_robot"]
 
@@ -51,6 +52,12 @@ class ScanRobot(NamedTuple):
         out = np.array(q, np.float64)
         out[cols] = np.asarray(self.hand.set_opening(q32, jnp.asarray(hand_q, jnp.float32)), np.float64)[cols]
         return out
+
+    def arm_error_model(self) -> ArmErrorModel:
+        """The tracker's ``ArmErrorModel`` for this robot: its grasp frame and its camera (the link and the
+        optical frame in it; a fixed camera is the root link with its T_world_cam), the default spreads.
+        For the bundled WAM it is ``DEFAULT_ARM_ERROR``."""
+        return ArmErrorModel(hand_link=self.hand_link, camera_link=self.camera_link, camera_offset=self.camera_offset)
 
     def open_fingers(self) -> np.ndarray:
         """The hand open: the BarrettHand's zeros (4,), or the hand's ``open_opening``."""

@@ -33,8 +33,14 @@ carried by the arm's prediction, which the frames registered so far have calibra
 kinematics.
 
 After a grasp the object may have slipped a centimetre and several degrees: the move's first frame is then
-registered with a wide basin (``register_wide``: many perturbed starts around the prediction), and a
-converged result enters the fit like any other. The very first frame of a scan meets an empty model: it is
+registered with a wide basin (``register_wide``: many perturbed starts around the prediction, each solved
+with the prediction's spread as a prior centred on the prediction), and a converged result enters the fit
+like any other. Without that prior a frame that cannot see some direction (the cracker box's second grasp
+began with a frame whose conditioning was 0.02) failed the conditioning test in every start; the move's
+next frames, registered narrowly from the prediction 5 mm and 5 degrees off, then fell into a basin 14.7
+mm off, which the grasp's wide gate let in, and the arm's fit followed it (seed 0, session 22).
+
+The very first frame of a scan meets an empty model: it is
 fused at its prediction (the readings plus the offsets its own joint measurement gives, and the believed
 grasp), which defines the object frame the model lives in, and enters the fit as its first measurement, at
 its joint readings, with ``DEFINING_WEIGHT``. (At its measured joints taken as exact, a "tracked" row of
@@ -71,7 +77,7 @@ from nbvjax.kinematics import link_poses, trajectory_time
 from nbvjax.raycast import surface_field
 from nbvjax.rig.protocol import Frames
 from nbvjax.scan.clock import Clock
-from nbvjax.scan.model import FRAME_BATCH, integrate_padded, posed_manipulator
+from nbvjax.scan.model import FRAME_BATCH, FUSION_LINKS, integrate_padded, posed_manipulator
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.truth import rotation_angle_deg
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
@@ -182,9 +188,10 @@ class _Track:
     """The per-frame bookkeeping of one move: the predictions and estimates, what was fused, registered or
     dead-reckoned, residuals, and the arm's calibration as the move's registrations refit it."""
 
-    def __init__(self, cap: Frames, robot, calibration: ArmCalibration, sensor: DepthSensor):
+    def __init__(self, cap: Frames, robot, calibration: ArmCalibration, sensor: DepthSensor, links: tuple[str, ...]):
         n = len(cap.times)
         self.robot, self.calib, self.q = robot, calibration, np.asarray(cap.q, np.float64)
+        self.links = tuple(links)  # the robot's links that occlude (fusion and registration)
         self.depths, self.sensor = cap.depths, sensor
         self.estimates, self.sigma, self.cov = np.zeros((n, 4, 4)), np.zeros((n, 2)), np.zeros((n, 6, 6))
         self.whitening = np.broadcast_to(floor_whitening(calibration.model), (n, 6, 6)).copy()
@@ -212,6 +219,7 @@ class _Track:
                 joints=calib.joints,
                 prior_sigma=prior,
                 camera_link=calib.model.camera_link,
+                camera_offset=calib.model.T_link_cam,
                 object_field=field,
                 T_obj_cams=None if field is None else self.estimates[idx],
             )
@@ -253,7 +261,7 @@ class _Track:
         qc = self.joints(idx)
         links = (self.calib.model.camera_link, self.calib.model.hand_link)
         T = np.asarray(link_poses(self.robot, jnp.asarray(qc, jnp.float32), links), np.float64)
-        T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0])
+        T_obj_world = self.estimates[idx] @ np.linalg.inv(T[:, 0] @ self.calib.model.T_link_cam)
         return qc, T_obj_world, T_obj_world @ T[:, 1]
 
     def record(
@@ -300,7 +308,9 @@ class _Track:
 
 def _occluders(track: _Track, idx):
     qc, T_obj_worlds, _ = track.placement(idx)
-    return posed_manipulator(track.robot, jnp.asarray(qc, jnp.float32), jnp.asarray(T_obj_worlds, jnp.float32))
+    return posed_manipulator(
+        track.robot, jnp.asarray(qc, jnp.float32), jnp.asarray(T_obj_worlds, jnp.float32), track.links
+    )
 
 
 def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig, seed: int) -> bool:
@@ -310,7 +320,7 @@ def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig,
     first = np.arange(1)
     track.predict(first)
     track.measure_joints(first, field)
-    track.predict(first)
+    prior_sigma = track.predict(first)[0]
     occluder = jax.tree_util.tree_map(lambda x: x[0], _occluders(track, first))
     reg = jax.device_get(
         register_wide(
@@ -324,6 +334,7 @@ def _register_after_grasp(track: _Track, volume: Volume, config: TrackingConfig,
             translation_spread=WIDE_TRANSLATION,
             rotation_spread=WIDE_ROTATION,
             seed=seed,
+            prior_sigma=prior_sigma,
         )
     )
     keep = track.record(0, reg.T_obj_cam, bool(reg.converged), float(reg.residual), reg.information, gate=False)
@@ -379,26 +390,29 @@ def fuse_tracked(
     seed: int = 0,
     config: TrackingConfig = DEFAULT_TRACKING,
     timings: dict | None = None,
+    links: tuple[str, ...] = FUSION_LINKS,
 ) -> TrackedMove:
     """Register and fuse every frame of ``cap`` (see the module docstring). ``calibration``: the arm's
     estimate so far, its latest grasp the one holding the object; ``empty_model``: nothing has been fused
     yet (the first frame is fused at its prediction); ``anchored``: a registration has converged before;
     ``wide``: the first frame follows a grasp; ``registration_volume``: the model registration reads (fused
     alike without the thin-wall band; None: ``volume`` itself). Seconds go to ``timings`` ("tracking": the
-    model's field, the registrations and the arm's fit; "integration")."""
+    model's field, the registrations and the arm's fit; "integration"). ``links``: the robot's links that
+    occlude, in fusion and in registration (default the WAM's ``FUSION_LINKS``; the scan passes its
+    robot's ``ScanRobot.fusion_links``)."""
     clock = Clock(timings)
     n = len(cap.times)
-    track = _Track(cap, robot, calibration, sensor)
+    track = _Track(cap, robot, calibration, sensor, links)
 
     def fuse(idx) -> tuple[Volume, Volume | None]:
         track.fused[idx] = True
         with clock("integration"):
             qc, T_obj_worlds, track.hands[idx] = track.placement(idx)
             placed = (cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds)
-            model = integrate_padded(volume, *placed, thin_walls)
+            model = integrate_padded(volume, *placed, thin_walls, links)
             if registration_volume is None:
                 return model, None
-            return model, integrate_padded(registration_volume, *placed, False)
+            return model, integrate_padded(registration_volume, *placed, False, links)
 
     registration_model = lambda: volume if registration_volume is None else registration_volume
 

@@ -188,7 +188,9 @@ class SimRig:
         self.seed = int(seed)
         self.noise = bool(noise)
         self.q_home, self.ptu_index = self._home()
-        self.joint_error = sample_kinematic_error(self.realism, self.robot, self._event_rng(_EVENT_KINEMATICS, 0))
+        self.joint_error = sample_kinematic_error(
+            self.realism, self.robot, self._event_rng(_EVENT_KINEMATICS, 0), **self._error_joints(spec)
+        )
         self._hand_model = None
         # --- the true state (the simulator's own; saved with the scan by checkpoint) ---
         self.T_world_obj_rest = resting_pose(self.mesh, table, xy=object_xy, yaw=object_yaw)
@@ -200,6 +202,16 @@ class SimRig:
         self.truth_sdf_rest = signed_distance(self.mesh, self.T_world_obj_rest)
         self.initial_state = self.checkpoint()
         """The true state before anything happened (a new scan restores it)."""
+
+    @staticmethod
+    def _error_joints(spec) -> dict[str, tuple[str, ...]]:
+        """The joints the kinematic error acts on: the bundled WAM's arm and pan-tilt joints (None), or a
+        spec's ``arm_joints`` and the joints that move its camera alone (none for a fixed camera; an
+        eye-in-hand camera's are the arm's own)."""
+        if spec is None:
+            return {}
+        camera = tuple(j for j in spec.camera_joints if j not in spec.arm_joints)
+        return {"arm_joints": tuple(spec.arm_joints), "camera_joints": camera}
 
     def _home(self) -> tuple[np.ndarray, list[int]]:
         """(q_home (dof,): the spec's ``home`` with the hand open (the WAM: its folded home, the pan-tilt at

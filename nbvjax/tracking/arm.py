@@ -128,13 +128,14 @@ def _clear_of_object(samples: Samples, object_field: SurfaceField | None, T_obj_
 
 
 def _solve_frame(robot, links, joint_idx, cam, depth, q0, prior_sigma, sensor, config: TrackingConfig, objects):
-    """One frame's registration from ``q0`` (jit-side); ``objects``: (object field or None, T_obj_cam)."""
+    """One frame's registration from ``q0`` (jit-side); ``cam``: (the camera link's index, T_link_cam);
+    ``objects``: (object field or None, T_obj_cam)."""
     idx = jnp.asarray(joint_idx, jnp.int32)
     precision = 1.0 / prior_sigma**2
 
     def posed(delta):
         q = q0.at[idx].add(delta)
-        T_wc = jaxlie.SE3(fk_se3(robot, q).wxyz_xyz[cam])
+        T_wc = jaxlie.SE3(fk_se3(robot, q).wxyz_xyz[cam[0]]) @ jaxlie.SE3.from_matrix(cam[1])
         return manipulator_occluder(robot, q, links), T_wc
 
     def linearize(samples: Samples, delta, gate):
@@ -227,6 +228,7 @@ def register_arm(
     joints: tuple[str, ...],
     prior_sigma,
     camera_link: str,
+    camera_offset=None,
     links: tuple[str, ...] | None = None,
     object_field: SurfaceField | None = None,
     T_obj_cams=None,
@@ -243,7 +245,10 @@ def register_arm(
         sensor: the depth sensor.
         joints: the joints to estimate (names).
         prior_sigma: the prior's standard deviation per estimated joint, rad: a scalar, (J,) or (N, J).
-        camera_link: the camera's optical frame (OpenCV), a link of ``robot`` posed by the same joints.
+        camera_link: the link that carries the camera, posed by the same joints (for a fixed camera, the
+            robot's root link).
+        camera_offset: the camera's optical frame (OpenCV) in ``camera_link``'s frame, T_link_cam (4, 4);
+            None: the identity (the link is the optical frame).
         links: the links to fit (default ``visible_links(robot, camera_link)``).
         object_field: the held object's model (``nbvjax.raycast.surface_field`` of its volume), or None:
             samples it does not know to be empty are excluded (see the module docstring).
@@ -266,6 +271,8 @@ def register_arm(
     require(len(joints) >= 1, "joints must name at least one joint")
     joint_idx = tuple(robot.joint_index(name) for name in joints)
     require(camera_link in robot.link_names, f"camera_link {camera_link!r} is not a link of the robot")
+    T_link_cam = np.eye(4) if camera_offset is None else np.asarray(camera_offset, np.float64)
+    check_rigid(T_link_cam, "camera_offset", batch_ndim=0)
     links = visible_links(robot, camera_link) if links is None else tuple(links)
     require(len(links) >= 1, "links must name at least one link with collision geometry")
     sigma = np.asarray(prior_sigma, np.float64)
@@ -284,7 +291,7 @@ def register_arm(
         robot,
         links,
         joint_idx,
-        robot.link_index(camera_link),
+        (robot.link_index(camera_link), jnp.asarray(T_link_cam, jnp.float32)),
         depths,
         jnp.asarray(q0),
         jnp.asarray(sigma, jnp.float32),

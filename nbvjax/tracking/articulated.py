@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 
-from nbvjax._checks import require
+from nbvjax._checks import check_rigid, require
 from nbvjax.kinematics import Robot
 from nbvjax.kinematics.fk import fk_se3
 
@@ -91,8 +91,12 @@ class ArmErrorModel:
         huber: Huber threshold on a measurement's whitened residual norm.
         max_measurements: registered poses kept per grasp (evenly thinned beyond it; the first kept).
         iterations: Gauss-Newton iterations per fit.
-        hand_link, camera_link: the links whose poses the model composes (the grasp frame and the camera's
-            optical frame).
+        hand_link, camera_link: the links whose poses the model composes (the grasp frame and the link that
+            carries the camera).
+        camera_offset: the camera's optical frame (OpenCV) in ``camera_link``'s frame, T_link_cam as a 4x4
+            row-major nested tuple (a list is taken); None: the identity (the link is the optical frame, as
+            the bundled WAM's ``camera_optical_frame``). A fixed camera is the robot's root link with its
+            T_world_cam (``nbvjax.scan.robot_links.ScanRobot`` gives both for any robot).
     """
 
     joint_offset_sigma: float = 0.02
@@ -107,11 +111,17 @@ class ArmErrorModel:
     iterations: int = 6
     hand_link: str = "bhand_grasp"
     camera_link: str = "camera_optical_frame"
+    camera_offset: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name.endswith("_link"):
+            if f.name == "camera_offset":
+                if value is not None:
+                    check_rigid(value, "ArmErrorModel.camera_offset", batch_ndim=0)
+                    rows = tuple(tuple(float(x) for x in row) for row in np.asarray(value, np.float64))
+                    object.__setattr__(self, f.name, rows)
+            elif f.name.endswith("_link"):
                 require(isinstance(value, str) and value, f"ArmErrorModel.{f.name} must be a link name, got {value!r}")
             elif f.name in ("max_measurements", "iterations"):
                 require(
@@ -123,6 +133,11 @@ class ArmErrorModel:
                     isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
                     f"ArmErrorModel.{f.name} must be positive and finite, got {value!r}",
                 )
+
+    @property
+    def T_link_cam(self) -> np.ndarray:
+        """``camera_offset`` as a (4, 4) float64 array (the identity for None)."""
+        return np.eye(4) if self.camera_offset is None else np.array(self.camera_offset, np.float64)
 
 
 DEFAULT_ARM_ERROR = ArmErrorModel()
@@ -408,22 +423,22 @@ def add_joint_measurements(robot: Robot, calib: ArmCalibration, q_read, q_measur
 
 
 # --- the model and its Jacobians (jitted) -----------------------------------------------------------
-def _pose(robot, links, joint_idx, q, offsets, Hbar, xi, use):
+def _pose(robot, links, T_link_cam, joint_idx, q, offsets, Hbar, xi, use):
     """T_obj_cam (jaxlie.SE3) at readings q with the offsets (times ``use``: 0 where q are measured joints)
-    and the corrected grasp."""
+    and the corrected grasp; ``links`` (hand, camera link) and the camera in its link's frame."""
     poses = fk_se3(robot, q.at[joint_idx].add(offsets * use))
     hand = jaxlie.SE3(poses.wxyz_xyz[links[0]])
-    cam = jaxlie.SE3(poses.wxyz_xyz[links[1]])
+    cam = jaxlie.SE3(poses.wxyz_xyz[links[1]]) @ jaxlie.SE3.from_matrix(T_link_cam)
     T_world_obj = hand @ jaxlie.SE3.from_matrix(Hbar) @ jaxlie.SE3.exp(xi)
     return T_world_obj.inverse() @ cam
 
 
 @jax.jit
-def _residuals(robot, links, joint_idx, q, offsets, Hbar, xi, use, T_ref):
+def _residuals(robot, links, T_link_cam, joint_idx, q, offsets, Hbar, xi, use, T_ref):
     """Per row: r = log(T(q, offsets, xi) T_ref^-1) (6,) and its Jacobians wrt the offsets (6, J) and xi (6, 6)."""
 
     def r(offsets, xi, q, Hbar, use, T_ref):
-        T = _pose(robot, links, joint_idx, q, offsets, Hbar, xi, use)
+        T = _pose(robot, links, T_link_cam, joint_idx, q, offsets, Hbar, xi, use)
         return (T @ jaxlie.SE3.from_matrix(T_ref).inverse()).log()
 
     jac = jax.jacfwd(r, argnums=(0, 1))
@@ -433,8 +448,8 @@ def _residuals(robot, links, joint_idx, q, offsets, Hbar, xi, use, T_ref):
 
 
 @jax.jit
-def _poses_at(robot, links, joint_idx, q, offsets, Hbar, xi, use):
-    return jax.vmap(lambda q, H, x, u: _pose(robot, links, joint_idx, q, offsets, H, x, u).as_matrix())(
+def _poses_at(robot, links, T_link_cam, joint_idx, q, offsets, Hbar, xi, use):
+    return jax.vmap(lambda q, H, x, u: _pose(robot, links, T_link_cam, joint_idx, q, offsets, H, x, u).as_matrix())(
         q, Hbar, xi, use
     )
 
@@ -453,6 +468,7 @@ def _model_args(robot: Robot, calib: ArmCalibration, q: np.ndarray, grasp: np.nd
     args = (
         robot,
         links,
+        jnp.asarray(calib.model.T_link_cam, jnp.float32),
         jnp.asarray(_joint_indices(robot, calib.joints), jnp.int32),
         jnp.asarray(q[pad], jnp.float32),
         jnp.asarray(calib.offsets, jnp.float32),

@@ -149,10 +149,10 @@ def check_prior_sigma(prior_sigma, n: int | None):
 
 
 @eqx.filter_jit
-def _align_wide_jit(sf, maps, depth, T_starts, sensor, occluder, config):
+def _align_wide_jit(sf, maps, depth, T_starts, sensor, occluder, config, prior_sigma, T_guess):
     scene = _scene(sf, maps, sensor, occluder)
     levels = _levels(depth, sensor, config)
-    results = jax.vmap(lambda T: align(scene, levels, T, config))(T_starts)
+    results = jax.vmap(lambda T: align(scene, levels, T, config, prior_sigma, T_guess))(T_starts)
     support = wide_support(results, config)
     score = jnp.where(results.converged, support, -jnp.inf)
     fallback = jnp.where(jnp.isfinite(results.residual), support, -jnp.inf)
@@ -278,13 +278,20 @@ def register_wide(
     translation_spread: float = 0.01,
     rotation_spread: float = math.radians(5.0),
     seed: int = 0,
+    prior_sigma=None,
 ) -> Registration:
     """Register one frame with a wide basin: ``n_starts`` perturbed starts (``perturbed_starts`` about
     the model's centre, the guess among them) are solved in one batch against the model's maps cast
     from the guess, and the converged one that best explains the frame (``wide_support``: most inliers,
     discounted by their residuals) is returned (if none converged, the best supported, with
     ``converged=False``). For the first frames after a grasp, when the
-    object may sit in the hand ~1 cm / a few degrees away from where it was put down."""
+    object may sit in the hand ~1 cm / a few degrees away from where it was put down.
+
+    ``prior_sigma``: None, or (translation m, rotation rad) of a Gaussian prior centred on the guess (not
+    on each start), as the robot's kinematics and the grasp's spread give it: every start then solves
+    for the maximum a posteriori pose, and a direction the frame cannot see (a box face seen square on)
+    keeps the guess instead of failing the conditioning test, so such a frame can still pick its basin
+    (as in :func:`register_frame`)."""
     _check_common(field, sensor, occluder, config)
     depth = _check_depth(depth, sensor, "depth", batched=False)
     T = _f32(check_rigid(T_obj_cam_guess, "T_obj_cam_guess", batch_ndim=0))
@@ -295,10 +302,11 @@ def register_wide(
     for name, value in (("translation_spread", translation_spread), ("rotation_spread", rotation_spread)):
         require(np.isfinite(value) and value >= 0, f"{name} must be finite and >= 0, got {value}")
     require(isinstance(seed, (int, np.integer)), f"seed must be an integer, got {seed!r}")
+    prior = check_prior_sigma(prior_sigma, None)
     center = np.asarray(field.center, np.float32)
     starts = perturbed_starts(T, center, int(n_starts), float(translation_spread), float(rotation_spread), int(seed))
     maps = _predict(field, T, sensor, occluder, config)  # shared with register_frame
-    return _align_wide_jit(field, maps, depth, starts, sensor, occluder, config)
+    return _align_wide_jit(field, maps, depth, starts, sensor, occluder, config, prior, T)
 
 
 def _f32(T: jaxlie.SE3) -> jaxlie.SE3:

@@ -218,12 +218,14 @@ def align(
     T_start: jaxlie.SE3,
     config: TrackingConfig,
     prior_sigma: Float[Array, " 2"] | None = None,
+    T_prior: jaxlie.SE3 | None = None,
 ) -> Registration:
     """Coarse-to-fine registration of measured samples (one ``Samples`` per level) from ``T_start``,
     with the statistics of the returned pose (jit-side; one frame, one start). ``prior_sigma`` (m, rad):
-    a Gaussian prior centred on ``T_start`` (``Prior``); the conditioning then does not decide
-    convergence, since what the data cannot see keeps the prior."""
-    prior = None if prior_sigma is None else Prior(T_start, prior_sigma[0], prior_sigma[1])
+    a Gaussian prior centred on ``T_prior`` (default ``T_start``; ``Prior``); the conditioning then does
+    not decide convergence, since what the data cannot see keeps the prior."""
+    mean = T_start if T_prior is None else T_prior
+    prior = None if prior_sigma is None else Prior(mean, prior_sigma[0], prior_sigma[1])
     T, total, done = T_start, jnp.int32(0), jnp.bool_(False)
     for level, samples in enumerate(levels):
         T, k, done = _level(scene, samples, T, level, config, prior)
