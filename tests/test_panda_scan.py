@@ -26,6 +26,11 @@ def panda():
     return RobotSpec.load(bundled_spec_path("panda"))
 
 
+def small_config(panda, **settings) -> ScanConfig:
+    """A small Panda scan (grid 48, the object where the spec stands it, 5,000 evaluation samples)."""
+    return ScanConfig(grid=48, object_xy=tuple(panda.object_xy), n_eval_samples=5000, **settings)
+
+
 def test_scan_robot_parts(panda):
     wam = scan_robot(None)
     assert wam.hand is None and wam.hand_link == "bhand_grasp" and wam.fusion_links == FUSION_LINKS
@@ -49,9 +54,7 @@ def test_scan_robot_parts(panda):
 
 @pytest.mark.slow
 def test_small_panda_scan_holds_and_reports_coverage(panda, tmp_path):
-    config = ScanConfig(
-        grid=48, n_directions=16, max_views=2, max_grasps=1, object_xy=tuple(panda.object_xy), n_eval_samples=5000
-    )
+    config = small_config(panda, n_directions=16, max_views=2, max_grasps=1)
     result = run_scan("box", config, out=tmp_path / "run", robot=panda)
     state = result.state
     assert len(state.grasps) == 1 and np.asarray(state.grasps[0].hand_q).shape == (2,)
@@ -64,15 +67,7 @@ def test_small_panda_scan_holds_and_reports_coverage(panda, tmp_path):
 def test_panda_scan_regrasps_with_the_jaw_planner(panda):
     """Two grasps: the re-grasp planned on the partial model (``jaw_candidate_grasps``) holds and the model
     covers the box (about 5 minutes here)."""
-    config = ScanConfig(
-        grid=48,
-        n_directions=24,
-        max_views=9,
-        max_views_per_grasp=6,
-        max_grasps=2,
-        object_xy=tuple(panda.object_xy),
-        n_eval_samples=5000,
-    )
+    config = small_config(panda, n_directions=24, max_views=9, max_views_per_grasp=6, max_grasps=2)
     result = run_scan("box", config, robot=panda)
     state = result.state
     assert [g.mode for g in state.grasps] == ["side", "regrasp"] and state.grasps_not_held == 0
@@ -121,16 +116,7 @@ def test_small_panda_scan_tracks_on_the_realistic_rig(panda):
     the Panda's fixed camera (the root link with ``camera_pose``) and holds the Panda's links out of the
     model. The fused poses then stay within a millimetre or so of the truth, where the readings alone put
     them several millimetres off (about 5 minutes here: 0.54 mm against 3.66 mm, hand 0.54 against 11.9)."""
-    config = ScanConfig(
-        grid=48,
-        n_directions=16,
-        max_views=2,
-        max_grasps=1,
-        object_xy=tuple(panda.object_xy),
-        n_eval_samples=5000,
-        realism=Realism.realistic(),
-        tracking=True,
-    )
+    config = small_config(panda, n_directions=16, max_views=2, max_grasps=1, realism=Realism.realistic(), tracking=True)
     tracked = run_scan("box", config, robot=panda)
     assert len(tracked.state.views) == 2 and tracked.metrics["frames_rejected"] <= 2
     untracked = run_scan("box", dataclasses.replace(config, tracking=False), robot=panda)
