@@ -89,8 +89,9 @@ class ViewCandidates(_Record):
 
 @dataclass(frozen=True, eq=False)
 class ViewRecord(_Record):
-    """One view: where the camera went (``direction`` its optical axis in the object frame, ``T_obj_cam``,
-    ``T_world_cam``, joints ``q``), why (``quality`` against the threshold ``t_q`` in force, motion ``cost``
+    """One view: where the camera went (``direction`` its optical axis in the object frame, ``T_obj_cam`` as
+    planned, ``T_world_cam`` as the rig reported it, joints ``q``: the readings commanded, with tracking the
+    planned joints less the estimated offsets), why (``quality`` against the threshold ``t_q`` in force, motion ``cost``
     and ``score`` = quality - alpha cost), the move (``trajectory_time`` s, ``frames`` fused), the
     candidates, the model after it (``mean_entropy`` nats, nan for an empty mesh; ``hole_fraction`` of
     vertices hole-filled; ``model_area`` m^2; ``coverage`` 0..1 against the truth or None) and the scan's
