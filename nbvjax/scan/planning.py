@@ -95,10 +95,12 @@ class ScanPlanner:
         self, state: ScanState, t_q: float, q_current=None, *, gain=None, timings: dict | None = None
     ) -> ViewSelection:
         """Alg. 1 for the current grasp of ``state`` (not changed) with the threshold ``t_q``: every
-        candidate direction not within t_theta of this grasp's views, from the joints ``q_current`` (rad;
-        default ``state.q``: the joints the robot believes it stands at, where its estimate of the held
-        object was made). ``gain``: a strategy of ``GAINS`` or a gain function (default: the configured
-        one)."""
+        candidate direction not within t_theta of this grasp's views, from the joints ``q_current`` (rad):
+        the joints the robot believes it stands at, where its estimate of the held object was made. The
+        default, ``state.q``, is the readings last commanded, which are those joints only without tracking;
+        with tracking pass ``Scanner.believed_joints(state)`` (the readings plus the estimated offsets), as
+        ``Scanner.plan_view`` does. ``gain``: a strategy of ``GAINS`` or a gain function (default: the
+        configured one)."""
         q_current = state.joints() if q_current is None else np.asarray(q_current, np.float64)
         config = self._plan_config(state, t_q)
         if gain is not None:
