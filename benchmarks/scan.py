@@ -95,9 +95,11 @@ def _write_primitives(names: list[str] | None, root: Path) -> list[Path]:
 
 
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
+    from nbvjax.cli import scan_robot_spec
     from nbvjax.scan import ScanConfig, ScanError, run_scan
     from nbvjax.sim import Realism
 
+    robot = scan_robot_spec(args.robot)
     config = ScanConfig(
         max_grasps=args.grasps,
         max_views=args.max_views,
@@ -107,12 +109,14 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
         thin_walls=args.thin_walls,
-    )
+    ).for_robot(robot)
     rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
+    if args.robot != "wam":
+        rig = f"{args.robot}-{rig}"
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
     start = time.perf_counter()
     try:
-        result = run_scan(str(mesh_path), config, out=out, overwrite=True, progress=False)
+        result = run_scan(str(mesh_path), config, out=out, overwrite=True, progress=False, robot=robot)
     except ScanError as error:
         return dict(
             object=mesh_path.parent.name,
@@ -246,6 +250,12 @@ def main(argv=None) -> int:
         help="the simulator (nbvjax.sim.Realism presets; default ideal: its figures are an upper bound)",
     )
     parser.add_argument("--tracking", action="store_true", help="register every frame to the model (nbvjax.tracking)")
+    parser.add_argument(
+        "--robot",
+        default="wam",
+        metavar="NAME_OR_TOML",
+        help="the robot, as nbvjax scan --robot (wam, panda, panda_wrist: eye-in-hand, or a spec TOML)",
+    )
     parser.add_argument(
         "--no-tracking", dest="tracking", action="store_false", help="fuse at the kinematic poses (default)"
     )

@@ -74,7 +74,11 @@ def _truth_rows(m: dict) -> list[tuple[str, str]]:
         (
             "truth visible",
             f"{100 * m['truth_visible']:.2f} % of its area"
-            + ("" if m["truth_visible"] == 1.0 else "; the rest is enclosed by the mesh, not scored"),
+            + (
+                ""
+                if m["truth_visible"] == 1.0
+                else "; the rest no camera sees (enclosed by the mesh, or below the table when eye-in-hand), not scored"
+            ),
         ),
     ]
 
@@ -151,9 +155,7 @@ def _scan(args) -> int:
     out = Path(args.out) if args.out else Path("nbvjax_runs") / f"{name}-{args.gain}-seed{args.seed}"
     try:
         robot = scan_robot_spec(args.robot)
-        config = scan_config(args)
-        if robot is not None and robot.object_xy is not None:
-            config = dataclasses.replace(config, object_xy=tuple(robot.object_xy))
+        config = scan_config(args).for_robot(robot)
     except ValueError as e:
         print(f"nbvjax scan: {e}", file=sys.stderr)
         return 2
@@ -444,7 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="wam",
         metavar="NAME_OR_TOML",
         help="the robot: wam (default; the paper's WAM + BarrettHand), panda (Franka Panda + Franka Hand, fixed "
-        "camera), or a robot spec TOML file (nbvjax.robots.RobotSpec); the object stands at the spec's object_xy",
+        "camera), panda_wrist (the Panda with a camera on the hand: eye-in-hand, the object stays on the table), "
+        "or a robot spec TOML file (nbvjax.robots.RobotSpec); the object stands at the spec's object_xy; an "
+        "eye-in-hand camera views it from nbvjax.views.EYE_IN_HAND_RANGES",
     )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
     scan.add_argument(

@@ -27,34 +27,34 @@ its face normal (either sign) or along one of ``OUTSIDE_DIRECTIONS`` Fibonacci-s
 (``visible_from_outside``). Faces buried inside the solid, such as the coincident faces of touching parts
 or a whole part enclosed by another (common in CAD and ShapeNet-style meshes), can never be observed and
 would otherwise cap coverage and recall below 1. ``evaluate`` reports the kept fraction as
-``truth_visible``; a watertight scan-like mesh keeps (nearly) every sample.
+``truth_visible``; a watertight scan-like mesh keeps (nearly) every sample. ``view_directions`` narrows
+the test to where a camera can be: a sample counts only if a ray along one of those directions (unit
+vectors in the truth's frame, from the surface towards the camera) leaves the mesh. An eye-in-hand scan of
+an object standing on a table passes the directions above the table (``above_table_directions``), so the
+face it stands on and what only a camera below the table could see are not asked for.
 """
 
 from __future__ import annotations
 
-import itertools
 import numbers
 import sys
 import warnings
-from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 import trimesh
-from scipy.spatial import KDTree
 
 from nbvjax._checks import require
+from nbvjax.point_distance import SurfaceIndex
 from nbvjax.surface import EMPTY_MESH_MESSAGE, ConfidenceMesh
 
 FSCORE_THRESHOLDS_M = {"2mm": 0.002, "5mm": 0.005}
 OUTSIDE_DIRECTIONS = 64  # ray directions of the outside-visibility test, besides the face normal's two
 _OUTSIDE_OFFSET = 1e-5  # m: rays start this far from the sample along their direction (float32 ray casts)
-_PAIR_CHUNK = 262_144  # point-triangle pairs evaluated at once (bounds memory)
-_POINT_CHUNK = 8_192  # query points per KD-tree ball query
-_UPPER_BOUND_K = 2  # nearest centroids per size class tried for the first distance bound
 
 __all__ = [
     "EmptyMeshWarning",
+    "above_table_directions",
     "chamfer",
     "coverage",
     "covered_samples",
@@ -194,16 +194,46 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
     return np.asarray(fibonacci_directions(n), np.float64)
 
 
+def above_table_directions(up, min_elevation: float, n_directions: int = 4 * OUTSIDE_DIRECTIONS) -> np.ndarray:
+    """(M, 3) unit directions from which a camera above a table looks: those of ``n_directions`` spread over
+    the sphere at least ``min_elevation`` (rad) above the table's plane, whose normal is ``up`` (a vector in
+    the truth's frame)."""
+    up = np.asarray(up, np.float64)
+    require(
+        up.shape == (3,) and np.all(np.isfinite(up)) and np.linalg.norm(up) > 0,
+        f"up must be a non-zero 3-vector, got {up}",
+    )
+    require(0 <= min_elevation < np.pi / 2, f"min_elevation must be in [0, pi/2) rad, got {min_elevation}")
+    sphere = _fibonacci_sphere(_count(n_directions, "n_directions"))
+    return sphere[sphere @ (up / np.linalg.norm(up)) >= np.sin(min_elevation)]
+
+
+def _check_directions(directions, name: str) -> np.ndarray:
+    d = np.asarray(directions, np.float64)
+    require(d.ndim == 2 and d.shape[1] == 3 and len(d) > 0, f"{name} must have shape (M, 3), M >= 1, got {d.shape}")
+    norms = np.linalg.norm(d, axis=1)
+    require(bool(np.all(np.isfinite(d)) and np.all(norms > 0)), f"{name} must be finite and non-zero")
+    return d / norms[:, None]
+
+
 def _outside_visible(
-    scene: trimesh.Trimesh, points: np.ndarray, normals: np.ndarray | None, n_directions: int
+    scene: trimesh.Trimesh,
+    points: np.ndarray,
+    normals: np.ndarray | None,
+    n_directions: int,
+    view_directions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves
-    ``scene``. Each direction is tried only for the points no earlier one has shown visible."""
+    ``scene``; with ``view_directions`` (M, 3), along one of those only. Each direction is tried only for
+    the points no earlier one has shown visible."""
     visible = np.zeros(len(points), bool)
     if len(points) == 0 or len(scene.faces) == 0:
         return ~visible
-    directions = [] if normals is None else [normals, -normals]
-    directions += [np.broadcast_to(d, points.shape) for d in _fibonacci_sphere(n_directions)]
+    if view_directions is not None:
+        directions = [np.broadcast_to(d, points.shape) for d in view_directions]
+    else:
+        directions = [] if normals is None else [normals, -normals]
+        directions += [np.broadcast_to(d, points.shape) for d in _fibonacci_sphere(n_directions)]
     for direction in directions:
         todo = np.flatnonzero(~visible)
         if len(todo) == 0:
@@ -238,162 +268,6 @@ def visible_from_outside(mesh, points, normals=None, *, n_directions: int = OUTS
     )
 
 
-# ----------------------------------------------------------------------------- exact distances
-
-
-def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", x, y)
-
-
-def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-    return np.divide(num, den, out=np.zeros_like(num), where=den != 0)
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from each p to the segment [a, b] (a == b allowed)."""
-    ab = b - a
-    t = np.clip(_safe_div(_dot(p - a, ab), _dot(ab, ab)), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
-
-
-def _point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Exact Euclidean distance from p[i] to the triangle (a[i], b[i], c[i]); all (N, 3) float64.
-
-    Classifies p into the Voronoi regions of the triangle's vertices, edges and face (the test order
-    of Ericson, Real-Time Collision Detection, Sec. 5.1.5) and measures to the closest point there.
-    Degenerate (zero-area or needle) triangles fall back to the nearest of their three edges.
-    """
-    ab, ac, ap, bp, cp = b - a, c - a, p - a, p - b, p - c
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
-    vc, vb, va = d1 * d4 - d3 * d2, d5 * d2 - d1 * d6, d3 * d6 - d5 * d4
-    on_ab = a + _safe_div(d1, d1 - d3)[:, None] * ab
-    on_ac = a + _safe_div(d2, d2 - d6)[:, None] * ac
-    on_bc = b + _safe_div(d4 - d3, (d4 - d3) + (d5 - d6))[:, None] * (c - b)
-    denom = va + vb + vc
-    inside = a + _safe_div(vb, denom)[:, None] * ab + _safe_div(vc, denom)[:, None] * ac
-    regions = [
-        (d1 <= 0) & (d2 <= 0),  # vertex a
-        (d3 >= 0) & (d4 <= d3),  # vertex b
-        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge ab
-        (d6 >= 0) & (d5 <= d6),  # vertex c
-        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge ac
-        (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),  # edge bc
-    ]
-    closest = np.select([r[:, None] for r in regions], [a, b, on_ab, c, on_ac, on_bc], default=inside)
-    dist = np.linalg.norm(p - closest, axis=1)
-    # denom = |ab x ac|^2: near zero the barycentric division is meaningless; the edges are exact enough.
-    degenerate = denom <= 1e-12 * _dot(ab, ab) * _dot(ac, ac)
-    if degenerate.any():
-        q, x, y, z = p[degenerate], a[degenerate], b[degenerate], c[degenerate]
-        dist[degenerate] = np.minimum.reduce(
-            [_segment_distance(q, x, y), _segment_distance(q, x, z), _segment_distance(q, y, z)]
-        )
-    return dist
-
-
-@dataclass(frozen=True)
-class _SizeClass:
-    """Triangles whose centroid-to-vertex radius is at most ``radius``, with a KD-tree of centroids."""
-
-    faces: np.ndarray  # indices into the index's triangles
-    tree: KDTree
-    radius: float
-
-
-class _SurfaceIndex:
-    """Exact nearest-surface distance queries against a triangle set.
-
-    Every point of a triangle lies within its radius r (largest centroid-to-vertex distance) of its
-    centroid, so a triangle at distance <= u from a query has its centroid within u + r. Given any
-    upper bound u (the exact distance to a few nearby triangles), a ball query of radius u + r over
-    the centroids finds every triangle that can be closer, and the minimum over those is exact.
-    Triangles are grouped in size classes (radii within a factor of two, small ones pooled) so that a
-    few large triangles do not widen the search among many small ones.
-    """
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        self.triangles = vertices[faces]  # (F, 3, 3)
-        centroids = self.triangles.mean(axis=1)
-        radii = np.linalg.norm(self.triangles - centroids[:, None], axis=2).max(axis=1)
-        self.classes = [
-            _SizeClass(members, KDTree(centroids[members]), float(radii[members].max()))
-            for members in _size_classes(radii)
-        ]
-
-    @property
-    def empty(self) -> bool:
-        return len(self.triangles) == 0
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        """(N,) exact distances from ``points`` to the surface (inf for an empty index)."""
-        out = np.full(len(points), np.inf)
-        if self.empty:
-            return out
-        for start in range(0, len(points), _POINT_CHUNK):
-            chunk = points[start : start + _POINT_CHUNK]
-            best = self._upper_bound(chunk)
-            out[start : start + len(chunk)] = self._search(chunk, best, best)
-        return out
-
-    def within(self, points: np.ndarray, radius: float) -> np.ndarray:
-        """(N,) bool: whether each of ``points`` lies within ``radius`` (m) of the surface; the same as
-        ``distance(points) <= radius``, but a point whose first bound is already within needs no search."""
-        out = np.zeros(len(points), bool)
-        if self.empty:
-            return out
-        for start in range(0, len(points), _POINT_CHUNK):
-            chunk = points[start : start + _POINT_CHUNK]
-            best = self._upper_bound(chunk)
-            near = best <= radius
-            far = np.flatnonzero(~near)
-            if len(far):
-                near[far] = self._search(chunk[far], np.full(len(far), float(radius)), best[far]) <= radius
-            out[start : start + len(chunk)] = near
-        return out
-
-    def _search(self, points: np.ndarray, search: np.ndarray, best: np.ndarray) -> np.ndarray:
-        """``best`` lowered to the exact distance wherever a triangle lies within ``search`` (per point)."""
-        for cls in self.classes:
-            # A hair of slack so that rounding in the KD-tree never drops the closest triangle.
-            found = cls.tree.query_ball_point(points, search + cls.radius * (1 + 1e-9) + 1e-12)
-            counts = np.fromiter(map(len, found), np.intp, len(points))
-            local = np.fromiter(itertools.chain.from_iterable(found), np.intp, int(counts.sum()))
-            query = np.repeat(np.arange(len(points)), counts)
-            best = np.minimum(best, self._pair_minimum(points, query, cls.faces[local], len(points)))
-        return best
-
-    def _upper_bound(self, points: np.ndarray) -> np.ndarray:
-        """Exact distance to the few triangles with the nearest centroids in each class: >= the true one."""
-        best = np.full(len(points), np.inf)
-        for cls in self.classes:
-            k = min(_UPPER_BOUND_K, len(cls.faces))
-            _, nearest = cls.tree.query(points, k=k)
-            nearest = nearest.reshape(len(points), k)
-            query = np.repeat(np.arange(len(points)), k)
-            best = np.minimum(best, self._pair_minimum(points, query, cls.faces[nearest.ravel()], len(points)))
-        return best
-
-    def _pair_minimum(self, points: np.ndarray, query: np.ndarray, faces: np.ndarray, n: int) -> np.ndarray:
-        """Per query point, the minimum distance over its (query[i], faces[i]) pairs (inf if none)."""
-        best = np.full(n, np.inf)
-        for start in range(0, len(query), _PAIR_CHUNK):
-            q, f = query[start : start + _PAIR_CHUNK], faces[start : start + _PAIR_CHUNK]
-            tri = self.triangles[f]
-            np.minimum.at(best, q, _point_triangle_distance(points[q], tri[:, 0], tri[:, 1], tri[:, 2]))
-        return best
-
-
-def _size_classes(radii: np.ndarray) -> list[np.ndarray]:
-    """Face indices grouped by radius: all below twice the median together, then factor-of-two bands."""
-    if len(radii) == 0:
-        return []
-    base = max(float(np.median(radii)), float(radii.max()) * 1e-9, 1e-300)
-    band = np.floor(np.log2(np.maximum(radii, base) / base)).astype(np.int64)  # [base, 2 base) -> 0, ...
-    return [np.flatnonzero(band == b) for b in np.unique(band)]
-
-
 def point_mesh_distance(points, mesh) -> np.ndarray:
     """(N,) exact distances (m) from (N, 3) ``points`` to the triangles of ``mesh`` (Trimesh or ConfidenceMesh).
 
@@ -403,7 +277,7 @@ def point_mesh_distance(points, mesh) -> np.ndarray:
     require(points.ndim == 2 and points.shape[1] == 3, f"points must have shape (N, 3), got {points.shape}")
     require(np.all(np.isfinite(points)), "points must be finite")
     vertices, faces = _mesh_arrays(mesh, "mesh")
-    return _SurfaceIndex(vertices, faces).distance(points)
+    return SurfaceIndex(vertices, faces).distance(points)
 
 
 # ----------------------------------------------------------------------------- shared comparison
@@ -412,9 +286,13 @@ def point_mesh_distance(points, mesh) -> np.ndarray:
 class _Comparison:
     """Samples and distances shared by all metrics of one (truth, model) pair, each computed once."""
 
-    def __init__(self, truth, model, n_samples: int, seed: int, outside_only: bool = True):
+    def __init__(self, truth, model, n_samples: int, seed: int, outside_only: bool = True, view_directions=None):
         require(isinstance(outside_only, bool), f"outside_only must be True or False, got {outside_only!r}")
+        require(view_directions is None or outside_only, "view_directions needs outside_only=True")
         self.n_samples, self.seed, self.outside_only = n_samples, seed, outside_only
+        self.view_directions = (
+            None if view_directions is None else _check_directions(view_directions, "view_directions")
+        )
         self.truth_vertices, self.truth_faces = _truth_arrays(truth)
         self.model_vertices, self.model_faces = _mesh_arrays(model, "model")
         if len(self.model_vertices) == 0:
@@ -433,7 +311,8 @@ class _Comparison:
         if not self.outside_only:
             return points, np.ones(len(points), bool)
         scene = trimesh.Trimesh(self.truth_vertices, self.truth_faces, process=False)
-        return points, _outside_visible(scene, points, scene.face_normals[face], OUTSIDE_DIRECTIONS)
+        normals = scene.face_normals[face]
+        return points, _outside_visible(scene, points, normals, OUTSIDE_DIRECTIONS, self.view_directions)
 
     @cached_property
     def truth_samples(self) -> np.ndarray:
@@ -454,12 +333,12 @@ class _Comparison:
     @cached_property
     def truth_to_model(self) -> np.ndarray:
         """Distance of each truth sample to the whole model surface."""
-        return _SurfaceIndex(self.model_vertices, self.model_faces).distance(self.truth_samples)
+        return SurfaceIndex(self.model_vertices, self.model_faces).distance(self.truth_samples)
 
     @cached_property
     def model_to_truth(self) -> np.ndarray:
         """Distance of each model sample to the truth surface."""
-        return _SurfaceIndex(self.truth_vertices, self.truth_faces).distance(self.model_samples)
+        return SurfaceIndex(self.truth_vertices, self.truth_faces).distance(self.model_samples)
 
     def covered(self, radius: float) -> np.ndarray:
         """Per truth sample: within ``radius`` of the observed model surface."""
@@ -467,7 +346,7 @@ class _Comparison:
             return np.zeros(len(self.truth_samples), bool)
         if len(self.observed_faces) == len(self.model_faces):
             return self.truth_to_model <= radius
-        return _SurfaceIndex(self.model_vertices, self.observed_faces).within(self.truth_samples, radius)
+        return SurfaceIndex(self.model_vertices, self.observed_faces).within(self.truth_samples, radius)
 
     def coverage(self, radius: float) -> float:
         return float(np.mean(self.covered(radius)))
@@ -498,16 +377,24 @@ def coverage(
     n_samples: int = 20000,
     seed: int = 0,
     outside_only: bool = True,
+    view_directions=None,
 ) -> float:
     """Fraction in [0, 1] of the truth's surface area within ``radius_voxels * voxel_size`` (m) of the
     observed model surface (faces with no hole-filled vertex; all faces of a plain Trimesh).
 
     Estimated from ``n_samples`` area-uniform truth samples with exact point-to-triangle distances; with
-    ``outside_only`` (default) the truth area is the part visible from outside (module docstring).
-    A model with no observed face gives 0.0.
+    ``outside_only`` (default) the truth area is the part visible from outside, along ``view_directions``
+    when given (module docstring). A model with no observed face gives 0.0.
     """
     _, covered = covered_samples(
-        truth, model, voxel_size, radius_voxels=radius_voxels, n_samples=n_samples, seed=seed, outside_only=outside_only
+        truth,
+        model,
+        voxel_size,
+        radius_voxels=radius_voxels,
+        n_samples=n_samples,
+        seed=seed,
+        outside_only=outside_only,
+        view_directions=view_directions,
     )
     return float(np.mean(covered))
 
@@ -521,6 +408,7 @@ def covered_samples(
     n_samples: int = 20000,
     seed: int = 0,
     outside_only: bool = True,
+    view_directions=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The truth samples behind ``coverage`` and which of them count as covered.
 
@@ -531,20 +419,33 @@ def covered_samples(
     ``covered``. Same arguments as ``coverage``.
     """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only)
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions)
     return comparison.truth_samples, comparison.covered(radius)
 
 
-def chamfer(truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> float:
+def chamfer(
+    truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True, view_directions=None
+) -> float:
     """Symmetric Chamfer distance (m): mean of the two directions' mean sample-to-surface distances.
 
     The whole model surface counts (hole-filled faces too); truth samples as in ``coverage``. A model
     without area gives inf.
     """
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only).chamfer()
+    return _Comparison(
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions
+    ).chamfer()
 
 
-def fscore(truth, model, threshold: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True) -> dict:
+def fscore(
+    truth,
+    model,
+    threshold: float,
+    *,
+    n_samples: int = 20000,
+    seed: int = 0,
+    outside_only: bool = True,
+    view_directions=None,
+) -> dict:
     """Tanks and Temples F-score at ``threshold`` (m): dict of ``precision``, ``recall``, ``fscore``.
 
     precision: fraction of model samples within ``threshold`` of the truth surface (all of it); recall:
@@ -552,7 +453,9 @@ def fscore(truth, model, threshold: float, *, n_samples: int = 20000, seed: int 
     2PR / (P + R), 0 when both are 0.
     """
     threshold = _positive(threshold, "threshold")
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only).fscore(threshold)
+    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions).fscore(
+        threshold
+    )
 
 
 def mean_entropy(model) -> float:
@@ -567,7 +470,14 @@ def mean_entropy(model) -> float:
 
 
 def evaluate(
-    truth, model, voxel_size: float, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True
+    truth,
+    model,
+    voxel_size: float,
+    *,
+    n_samples: int = 20000,
+    seed: int = 0,
+    outside_only: bool = True,
+    view_directions=None,
 ) -> dict:
     """All metrics at once, sharing samples and distances: a dict of plain floats.
 
@@ -575,10 +485,10 @@ def evaluate(
     ``precision_2mm``, ``recall_2mm``, ``fscore_5mm``, ``precision_5mm``, ``recall_5mm``,
     ``mean_entropy`` (nats) and ``truth_visible`` (the fraction of the truth's area visible from outside,
     which the truth-side metrics are measured on; 1.0 without ``outside_only``). Values equal the single
-    metrics' for the same ``n_samples``, ``seed`` and ``outside_only``.
+    metrics' for the same ``n_samples``, ``seed``, ``outside_only`` and ``view_directions``.
     """
     voxel_size = _positive(voxel_size, "voxel_size")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only)
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions)
     result = {"coverage": comparison.coverage(2.0 * voxel_size), "chamfer_mm": 1000.0 * comparison.chamfer()}
     for name, threshold in FSCORE_THRESHOLDS_M.items():
         scores = comparison.fscore(threshold)

@@ -146,6 +146,7 @@ def _configured(config: PlanConfig, options: dict) -> PlanConfig:
 class _PerCall(NamedTuple):
     """select_view's per-call arguments (as opposed to the options of ``PlanConfig``)."""
 
+    T_root_obj: Any
     occluder: Occluder | None
     occluder_fn: Callable | str | None
     directions: Any
@@ -164,6 +165,7 @@ def select_view(
     q_current=None,
     T_obj_hand=None,
     *,
+    T_root_obj=None,
     config: PlanConfig = DEFAULT_CONFIG,
     occluder: Occluder | None = None,
     occluder_fn: Callable | str | None = "auto",
@@ -186,7 +188,11 @@ def select_view(
             candidate is reachable at zero cost (pure view-quality planning; the object frame is then
             the root frame) unless ``reach`` is given.
         q_current: current joints (dof,) (with a robot).
-        T_obj_hand: pose of ``config.hand_link`` in the object frame (4x4 or SE3), Alg. 1's T_hand.
+        T_obj_hand: pose of ``config.hand_link`` in the object frame (4x4 or SE3), Alg. 1's T_hand: the
+            object is held and the camera stays.
+        T_root_obj: instead of ``T_obj_hand``, with a robot whose ``config.camera_link`` is on the arm
+            (eye-in-hand): the object stands still at this pose in the root frame (4x4 or SE3) and IK
+            moves the camera's link to ``T_root_obj . T_obj_cam . inv(config.camera_offset)``.
         config: the planner's options (:class:`PlanConfig`: directions, rolls, ranges, thresholds, gain,
             links, IK steps, ray window).
         occluder: the hand model in the object frame (Alg. 1, line 3), used for every candidate when no
@@ -208,7 +214,9 @@ def select_view(
     TypeError for an unknown option.
     """
     config = _configured(config, options)
-    call = _PerCall(occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings)
+    call = _PerCall(
+        T_root_obj, occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings
+    )
     return _select_one(planning_field(field, config.gain), sensor, robot, q_current, T_obj_hand, config, call)
 
 
@@ -268,11 +276,13 @@ def _select_one(
             "occluder must be one unbatched Occluder",
         )
     gain_fn = config.gain if _is_volumetric(config.gain) else resolve_gain(config.gain)
+    T_oh = None if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
     if robot is not None:
-        reach = robot_reach(robot, q_current, T_obj_hand, call.ik_seeds, call.occluder_fn, config)
+        T_ro = None if call.T_root_obj is None else check_rigid(call.T_root_obj, "T_root_obj")
+        reach = robot_reach(robot, q_current, T_oh, call.ik_seeds, call.occluder_fn, config, T_ro)
     else:
-        reach = free_reach(call.occluder_fn)
-    T_oh = jaxlie.SE3.identity() if T_obj_hand is None else check_rigid(T_obj_hand, "T_obj_hand")
+        require(call.T_root_obj is None, "T_root_obj (an object standing still) needs a robot to move the camera")
+        reach = free_reach(call.occluder_fn, T_oh)
     if call.reach is not None:
         reach = reach._replace(fn=UserReach(call.reach))
     window = _ray_window(field.surface, sensor, cands, config)
@@ -280,15 +290,22 @@ def _select_one(
     key = jax.random.PRNGKey(0) if call.key is None else call.key
     st = _Static(reach.occluder_fn, gain_fn, config.stride, window, config.chunk, devices)
     consts = (jnp.float32(config.t_q), jnp.float32(config.alpha_cost), jnp.float32(config.t_hand))
-    return _run_stages(field, sensor, cands, reach, T_oh, call.occluder, key, consts, st, call.timings)
+    return _run_stages(field, sensor, cands, reach, call.occluder, key, consts, st, call.timings)
 
 
-def _run_stages(field, sensor, cands, reach: Reach, T_oh, occluder, key, consts, st, timings) -> ViewSelection:
+def _run_stages(field, sensor, cands, reach: Reach, occluder, key, consts, st, timings) -> ViewSelection:
     """Two jitted stages, so that callers can time IK and view quality apart (``timings``)."""
     clock = time.perf_counter()
-    T_root_cam7, T_oh7 = reach.T_root_cam.wxyz_xyz, T_oh.wxyz_xyz
     reached = reach_candidates(
-        cands.dirs, cands.rolls, cands.ranges, field.surface.center, T_root_cam7, T_oh7, reach.q0, reach.fn
+        cands.dirs,
+        cands.rolls,
+        cands.ranges,
+        field.surface.center,
+        reach.anchor.wxyz_xyz,
+        reach.tail.wxyz_xyz,
+        reach.q0,
+        reach.fn,
+        reach.fixed_object,
     )
     clock = _add_time(timings, "ik", reached, clock)
     out = _quality_jit(field, sensor, cands, occluder, key, reached, consts, st)
@@ -504,7 +521,7 @@ def select_grasp(
     view candidate of a grasp at once), so a scan compiles Alg. 1 once for its views and its re-grasps.
     """
     config = _configured(config, options)
-    call = _PerCall(occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings)
+    call = _PerCall(None, occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings)
     require(
         robot is not None or reach is not None or occluder is not None or occluder_fn not in (None, "auto"),
         "select_grasp needs a robot (or reach and an occluder model) to tell the grasps apart",

@@ -20,7 +20,10 @@ from nbvjax.camera import look_at
 __all__ = [
     "DEFAULT_RANGE",
     "DEFAULT_RANGES",
+    "EYE_IN_HAND_MIN_ELEVATION",
+    "EYE_IN_HAND_RANGES",
     "T_THETA",
+    "above_table_view_directions",
     "angular_filter",
     "candidate_poses",
     "fibonacci_directions",
@@ -32,6 +35,13 @@ __all__ = [
 T_THETA = math.radians(10.0)  # the paper's angular threshold to used views
 DEFAULT_RANGE = 0.7  # m
 DEFAULT_RANGES = (0.7, 0.8, 0.9, 0.6, 1.0)  # m: 0.7 first, then fallbacks used when IK fails at 0.7
+EYE_IN_HAND_MIN_ELEVATION = math.radians(15.0)
+"""rad: the lowest a camera on the arm looks at an object standing on the table from (its elevation above the
+table's plane, seen from the object): lower views graze the table and put the arm's wrist on it."""
+EYE_IN_HAND_RANGES = (0.6, 0.7, 0.55)
+"""m: an eye-in-hand scan's camera ranges, in the planner's order of preference (the first with a reachable
+roll is used): nearer than the in-hand 0.7 m, so that the arm reaches round to the object's far side,
+and above the sensor's 0.5 m minimum range."""
 
 
 def fibonacci_lattice(n: int, z_max: float = 1.0, *, start: str = "north") -> np.ndarray:
@@ -65,6 +75,14 @@ def fibonacci_lattice(n: int, z_max: float = 1.0, *, start: str = "north") -> np
         azimuth = i * math.pi * (3.0 - math.sqrt(5.0))
         r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
     return np.stack([r * np.cos(azimuth), r * np.sin(azimuth), z], axis=-1).reshape(n, 3)
+
+
+def above_table_view_directions(n: int, min_elevation: float = EYE_IN_HAND_MIN_ELEVATION) -> np.ndarray:
+    """``n`` near-uniform viewing directions (float64, (n, 3), object frame z up: the optical axis, from the
+    camera towards the object) of cameras at least ``min_elevation`` (rad) above the table's plane: the
+    :func:`fibonacci_lattice` over z <= -sin(min_elevation), the eye-in-hand scan's candidates."""
+    require(0.0 <= min_elevation < math.pi / 2, f"min_elevation must be in [0, pi/2) rad, got {min_elevation}")
+    return fibonacci_lattice(n, -math.sin(min_elevation))
 
 
 def fibonacci_directions(n: int) -> Float[Array, "n 3"]:

@@ -7,7 +7,7 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from nbvjax import metrics
+from nbvjax import metrics, point_distance
 from nbvjax.metrics import (
     EmptyMeshWarning,
     chamfer,
@@ -114,7 +114,7 @@ def test_point_triangle_distance_matches_qp_reference():
     # points exactly on the triangle
     w = rng.dirichlet(np.ones(3), 100)
     p[300:400] = w[:, :1] * a[300:400] + w[:, 1:2] * b[300:400] + w[:, 2:] * c[300:400]
-    got = metrics._point_triangle_distance(p, a, b, c)
+    got = point_distance.point_triangle_distance(p, a, b, c)
     ref = np.array([distance_ref(*row) for row in zip(p, a, b, c)])
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     assert np.all(got[300:400] < 1e-12)
@@ -182,7 +182,7 @@ def test_within_radius_equals_the_exact_distance_test():
     distances, for radii where some, most and all points are near."""
     vertices, faces = mixed_size_mesh()
     points = np.random.default_rng(2).uniform(-0.5, 1.5, (400, 3))
-    index = metrics._SurfaceIndex(vertices, faces)
+    index = point_distance.SurfaceIndex(vertices, faces)
     exact = index.distance(points)
     np.testing.assert_allclose(exact, open3d_distance(points, vertices, faces), atol=2e-6)
     for radius in (0.02, 0.1, 0.5, 5.0):

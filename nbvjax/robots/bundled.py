@@ -15,7 +15,7 @@ from pathlib import Path
 ROBOTS_DIR = Path(__file__).resolve().parents[2] / "robots"
 """The repository's ``robots/`` directory (absent in an installed wheel)."""
 
-BUNDLED_SPECS = {"wam": "wam_bhand.toml", "panda": "panda.toml"}
+BUNDLED_SPECS = {"wam": "wam_bhand.toml", "panda": "panda.toml", "panda_wrist": "panda_wrist.toml"}
 """Bundled robot names and their ``RobotSpec`` TOML files in :data:`ROBOTS_DIR`."""
 
 

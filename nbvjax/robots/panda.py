@@ -93,6 +93,11 @@ PANDA_CAMERA_TILT = math.radians(25.0)  # rad, optical axis below horizontal; it
 PANDA_TABLE_HEIGHT = 0.0  # m, world z of the table top (the simulator's Table().top_z, as for the WAM)
 PANDA_OBJECT_XY = (0.5, 0.15)  # m, world: where the object stands (the WAM's y offset, x scaled)
 
+# --- The wrist camera (robots/panda_wrist.toml; an estimate chosen here, after the common hand-side mounts) ----
+PANDA_WRIST_CAMERA_X = 0.065  # m, the optical centre off the hand's axis along the hand's x (clear of its body)
+PANDA_WRIST_CAMERA_Z = 0.04  # m, along the hand's z from the flange (level with the hand body's capsule)
+PANDA_WRIST_OBJECT_XY = (0.4, 0.0)  # m, world: where the eye-in-hand scan stands the object (the arm reaches round it)
+
 # Capsules (centre xyz in the link frame, axis "x"/"y"/"z", radius, segment length): Franka's coarse
 # self-collision model (franka_description franka_arm.xacro / franka_hand.xacro, without the safety margin).
 _AXIS_RPY = {"x": Z_TO_X, "y": Z_TO_Y, "z": (0.0, 0.0, 0.0)}
@@ -213,6 +218,17 @@ def panda_camera_pose() -> np.ndarray:
     return T
 
 
+def panda_wrist_camera_offset() -> np.ndarray:
+    """T_hand_cam (4, 4, float64): the wrist camera in ``panda_hand``'s frame, OpenCV frame, looking along the
+    hand's z (the approach direction) from ``PANDA_WRIST_CAMERA_X`` off its axis; image x along the hand's y
+    (the fingers' closing direction), image down towards the fingers (-x). The fingers, 2-7 cm in front of
+    it, are nearer than the sensor's 0.5 m minimum range."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    T[:3, 3] = (PANDA_WRIST_CAMERA_X, 0.0, PANDA_WRIST_CAMERA_Z)
+    return T
+
+
 __all__ = [
     "FRANKA_FINGER_BOXES",
     "FRANKA_FINGER_EFFORT",
@@ -237,7 +253,11 @@ __all__ = [
     "PANDA_VELOCITY",
     "PANDA_VIEW_RANGE",
     "PANDA_VIEW_TARGET",
+    "PANDA_WRIST_CAMERA_X",
+    "PANDA_WRIST_CAMERA_Z",
+    "PANDA_WRIST_OBJECT_XY",
     "panda_camera_pose",
     "panda_urdf_path",
     "panda_urdf_text",
+    "panda_wrist_camera_offset",
 ]

@@ -7,7 +7,7 @@ Thresholds: ``t_q`` (the paper's, an absolute amount of information, eq. 9: nats
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -16,7 +16,7 @@ from nbvjax._checks import require
 from nbvjax.planner import ALPHA_COST, T_Q
 from nbvjax.sim.realism import Realism
 from nbvjax.strategies import GAIN_OF_STRATEGY, STRATEGIES
-from nbvjax.views import T_THETA
+from nbvjax.views import EYE_IN_HAND_RANGES, T_THETA
 
 __all__ = ["GAINS", "GAIN_OF_STRATEGY", "SEES_ANYTHING", "ScanConfig", "planner_gain"]
 
@@ -166,6 +166,16 @@ class ScanConfig:
     def uses_t_q(self) -> bool:
         """Whether the strategy's quality is on t_q's scale (eq. 9, the ``information`` gain)."""
         return self.gain == "information"
+
+    def for_robot(self, robot) -> ScanConfig:
+        """These settings for the robot ``robot`` (an ``nbvjax.robots.RobotSpec``, or None: the bundled WAM,
+        unchanged): the object where the spec stands it (its ``object_xy``, when it has one) and, for a
+        camera on the arm (``eye_in_hand``), the candidate ranges ``EYE_IN_HAND_RANGES`` (the arm reaches
+        round the object's far side only from nearer than the in-hand 0.7 m)."""
+        if robot is None:
+            return self
+        config = self if robot.object_xy is None else replace(self, object_xy=tuple(robot.object_xy))
+        return replace(config, ranges=EYE_IN_HAND_RANGES) if robot.eye_in_hand else config
 
     def to_json(self) -> dict[str, Any]:
         """The settings as a JSON object (tuples as lists), as the saved scan state holds them."""

@@ -57,12 +57,14 @@ MAX_BACKOFF = 0.06
 
 class GraspSteps:
     """The grasp steps and thresholds of a scan (a base of ``nbvjax.scan.Scanner``, which sets ``config``,
-    ``rig``, ``planner`` and the camera's own joints ``camera_joints``)."""
+    ``rig``, ``planner``, the camera's own joints ``camera_joints`` and whether the camera rides on the arm,
+    ``eye_in_hand``)."""
 
     config: ScanConfig
     rig: Rig
     planner: ScanPlanner
     camera_joints: list[int]
+    eye_in_hand: bool
 
     @property
     def robot(self):
@@ -83,8 +85,9 @@ class GraspSteps:
         return float(min(cfg.t_q, cfg.t_q_final_per_area * area))
 
     def view_threshold(self, state: ScanState) -> float:
-        """The quality a view of the current grasp must reach: t_c for the last grasp, else t_q."""
-        final = bool(state.grasps and state.grasps[-1].final)
+        """The quality a view of the current grasp must reach: t_c for the last grasp (and for an eye-in-hand
+        scan, which has no grasp), else t_q."""
+        final = self.eye_in_hand or bool(state.grasps and state.grasps[-1].final)
         return self.completion_threshold(state) if final else float(self.config.t_q)
 
     def _regrasp_threshold(self, state: ScanState) -> float:
@@ -155,13 +158,11 @@ class GraspSteps:
         state.finish(f"the initial grasp is not feasible ({why})", failed=True)
         raise ScanError(state.stop_reason)
 
-    def _initial_grasp(self, state: ScanState) -> None:
+    def _start_model(self, state: ScanState, seen: np.ndarray) -> np.ndarray:
+        """The object frame the scan works in (T_world_obj, from the looks' object points ``seen``, (N, 3)
+        world) and the volume around those points in it (``state.volume``, ``state.window``)."""
         cfg = self.config
-        # Look at the object on the table (the arm folded away) twice, plan the grasp on the second look.
-        depth, T_world_cam, first_points = self._look_at_table(state)
-        plan, result = self._execute_initial_grasp(state, depth, T_world_cam)
-        seen = np.concatenate([first_points, np.asarray(plan.points, np.float64)])  # both looks' object points
-        T_world_obj = object_frame(seen, self.rig.table_z)  # the object frame the scan works in
+        T_world_obj = object_frame(seen, self.rig.table_z)
         T_obj_world = np.linalg.inv(T_world_obj)
         state.volume, state.window = initial_volume(
             seen @ T_obj_world[:3, :3].T + T_obj_world[:3, 3],
@@ -172,6 +173,15 @@ class GraspSteps:
             sensor=self.sensor,
             stride=cfg.stride,
         )
+        return T_world_obj
+
+    def _initial_grasp(self, state: ScanState) -> None:
+        cfg = self.config
+        # Look at the object on the table (the arm folded away) twice, plan the grasp on the second look.
+        depth, T_world_cam, first_points = self._look_at_table(state)
+        plan, result = self._execute_initial_grasp(state, depth, T_world_cam)
+        seen = np.concatenate([first_points, np.asarray(plan.points, np.float64)])  # both looks' object points
+        T_world_obj = self._start_model(state, seen)
         if cfg.tracking and cfg.thin_walls:  # registration's model: the same frames without the thin-wall band
             state.registration_volume = state.volume
         T_hand_obj = np.linalg.inv(np.asarray(result.T_world_hand, np.float64)) @ T_world_obj

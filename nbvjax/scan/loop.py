@@ -15,6 +15,13 @@ one more round; the last grasp (the grasp limit, or the best re-grasp worth less
 that last re-grasp is made at all, down to the completion threshold t_c = min(t_q, t_q_final_per_area x
 model area), which scales with the object. ``t_q_final_per_area=None`` is the paper's loop exactly.
 
+Eye-in-hand (a robot whose camera rides on the arm, ``RobotSpec.eye_in_hand``): the object stands on the
+table and is never grasped. The same first looks size the volume and fix the object frame; then Alg. 1
+with the same eq. (9) and IK cost chooses each view among cameras above the table
+(``nbvjax.views.above_table_view_directions``), IK placing the camera's link instead of the hand, until
+no view reaches the completion threshold (or the view budget). The table's measurements only carve and the
+space below its top is empty (``nbvjax.scan.model.under_table``). Tracking is not available there yet.
+
 The pieces: a ``Rig`` (``nbvjax.rig``: the robot the loop drives; ``nbvjax.sim.SimRig`` in simulation,
 whose ground truth reaches only the metrics), ``ScanPlanner`` (the planning calls), ``nbvjax.scan.model``
 (the volume and fusion), ``ScanState`` and its records (the bookkeeping); the Scanner decides, step by
@@ -32,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from nbvjax._checks import require
+from nbvjax.grasps.perception import object_points
 from nbvjax.planner import ViewSelection
 from nbvjax.rig.protocol import Frames, Rig
 from nbvjax.robots import RobotSpec
@@ -44,6 +52,7 @@ from nbvjax.scan.grasp_steps import (
     MAX_BACKOFF,
     GraspSteps,
 )
+from nbvjax.scan.looks import TABLETOP
 from nbvjax.scan.model import (
     ModelFigures,
     believed_object_poses,
@@ -52,6 +61,7 @@ from nbvjax.scan.model import (
     fuse_frames,
     held_hand,
     model_figures,
+    under_table,
 )
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import ViewCandidates, ViewRecord
@@ -63,7 +73,7 @@ from nbvjax.sim.rig import RobotRig
 from nbvjax.sim.scene import Table
 from nbvjax.sim.world import SimRig, object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
-from nbvjax.volume import grow
+from nbvjax.volume import grow, mark_empty
 
 __all__ = [
     "APPROACH_OVERTRAVEL",
@@ -160,6 +170,13 @@ class Scanner(GraspSteps):
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
         self.parts = scan_robot(rig)
         """The robot's grasp frame, hand, camera and links the scan uses (``nbvjax.scan.robot_links``)."""
+        self.eye_in_hand = bool(self.parts.spec is not None and self.parts.spec.eye_in_hand)
+        """The camera rides on the arm: the object stands on the table, never grasped (module docstring)."""
+        if self.eye_in_hand and config.tracking:
+            raise ValueError(
+                "config.tracking: tracking is not available for an eye-in-hand camera yet (the object is never "
+                "held); scan with tracking=False (CLI: --no-tracking)"
+            )
         self.planner = ScanPlanner(config, rig.sensor, rig.robot, table_z=rig.table_z, parts=self.parts)
         camera_only = set(rig.robot.chain_joints(self.planner.plan_config.camera_link)) - set(
             rig.robot.chain_joints(self.parts.hand_link)
@@ -203,7 +220,9 @@ class Scanner(GraspSteps):
         """Advance by one step: the initial grasp, one view, or one re-grasp."""
         require(state.config == self.config, "the state was made with another ScanConfig")
         self._sync_rig(state)
-        if state.phase == "start":
+        if state.phase == "start" and self.eye_in_hand:
+            self._look_on_table(state)
+        elif state.phase == "start":
             self._initial_grasp(state)
         elif state.phase == "views":
             self._view(state)
@@ -271,7 +290,10 @@ class Scanner(GraspSteps):
         ids = np.asarray(cap.frame_ids, np.int64)
         empty_model = state.first_frame is None
         if not self.config.tracking:
-            T_obj_cams = believed_object_poses(cap, state.hand_from_object())
+            if self.eye_in_hand:  # the object stands still where the looks put it
+                T_obj_cams = np.linalg.inv(state.rest_pose()) @ np.asarray(cap.T_world_cams, np.float64)
+            else:
+                T_obj_cams = believed_object_poses(cap, state.hand_from_object())
             with clock("integration"):
                 state.volume = fuse_frames(
                     state.fused(),
@@ -281,6 +303,7 @@ class Scanner(GraspSteps):
                     self.robot,
                     self.config.thin_walls,
                     self.parts.fusion_links,
+                    self.rig.table_z if self.eye_in_hand else None,
                 )
             if empty_model:
                 self._fix_model_frame(state, int(ids[0]), T_obj_cams[0])
@@ -335,10 +358,22 @@ class Scanner(GraspSteps):
             return index if index >= 0 and float(np.asarray(table.quality)[index]) > 0 else -1
         return int(sel.index) if bool(sel.found) else -1
 
+    def _look_on_table(self, state: ScanState) -> None:
+        """Eye-in-hand: the first looks (``nbvjax.scan.looks``) find the object on the table; the object
+        points of both give the object frame and the volume, the space below the table top marked empty."""
+        depth, T_world_cam, first_points = self._look_at_table(state)
+        second = object_points(depth, T_world_cam, self.sensor, None, TABLETOP, np.random.default_rng(self.config.seed))
+        T_world_obj = self._start_model(state, np.concatenate([first_points, second.points]))
+        state.T_world_obj_rest = np.asarray(T_world_obj, np.float64).tolist()
+        state.volume = mark_empty(state.fused(), under_table(np.linalg.inv(T_world_obj), self.rig.table_z))
+        state.phase = "views"
+
     def _view(self, state: ScanState) -> None:
         cfg = self.config
         if len(state.views) >= cfg.max_views:
             return state.finish(f"view limit ({cfg.max_views}) reached")
+        if self.eye_in_hand:
+            return self._view_on_table(state)
         if len(state.grasp_views()) >= cfg.max_views_per_grasp:
             state.phase = "regrasp"
             return None
@@ -353,6 +388,21 @@ class Scanner(GraspSteps):
         if not state.grasp_views():  # a re-grasp whose views, from the lifted pose, all fall below the threshold
             state.update_grasp(no_view=True)
         state.phase = "regrasp"
+
+    def _view_on_table(self, state: ScanState) -> None:
+        """Eye-in-hand: Alg. 1 among the cameras above the table, at the completion threshold (there is no
+        re-grasp to hand the rest to); none worth it ends the scan."""
+        threshold = self.view_threshold(state)
+        sel = self.plan_view(state, timings=state.timings)
+        index = self._choose(state, sel)
+        if index >= 0:
+            return self._take_view(state, sel, index, threshold)
+        if not state.views:
+            state.finish("no feasible view: no candidate camera pose above the table is reachable", failed=True)
+            raise ScanError(state.stop_reason)
+        if not self.config.uses_t_q:
+            return state.finish("no view sees anything new")
+        state.finish(f"no view reaches the completion threshold t_c = {threshold:.2e}: the model is complete")
 
     def _take_view(self, state: ScanState, sel: ViewSelection, index: int, threshold: float) -> None:
         """Move to candidate ``index`` fusing frames, record the view and the model after it. The candidate's
@@ -409,9 +459,11 @@ class Scanner(GraspSteps):
         if not cfg.grow_volume:
             return
         parts = self.parts
-        hand = held_hand(
-            self.robot, self.believed_joints(state), state.hand_from_object(), parts.hand_link, parts.occluder_links
-        )
+        hand = None
+        if not self.eye_in_hand:
+            hand = held_hand(
+                self.robot, self.believed_joints(state), state.hand_from_object(), parts.hand_link, parts.occluder_links
+            )
         with Clock(state.timings)("evaluation"):
             growth = follow_object(state.fused(), mesh, cfg.max_volume_side, hand=hand)
         state.clipped = state.clipped or growth.clipped

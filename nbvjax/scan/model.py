@@ -6,7 +6,11 @@ out (:func:`growth_step`, ``nbvjax.volume.grow``) at the same voxel size, so the
 (F@2mm depends on the voxel, a coarser grid would lose it) at the price of a new compiled shape per growth
 (steps of a quarter of the side, so a scan grows once or twice). Every frame is fused with the robot's
 links (``FUSION_LINKS``: the hand, as in paper Sec. IV, and the whole arm) as its occluder, so that their
-measurements only carve and the space they fill is marked empty.
+measurements only carve and the space they fill is marked empty. An object standing on the table (an
+eye-in-hand scan) is fused with the space below the table top as one more occluder (:func:`under_table`):
+the table's measurements, up to ``TABLE_CARVE_HEIGHT`` above its top, only carve, and the volume below the
+top is marked empty, as the hand's is, so that the model is the object alone and closes over the face it
+stands on (hole-filled: no camera above the table sees it).
 """
 
 from __future__ import annotations
@@ -23,13 +27,13 @@ import numpy as np
 from nbvjax._checks import require
 from nbvjax.components import split_components
 from nbvjax.gain import sphere_window
-from nbvjax.geometry import transform_occluder
+from nbvjax.geometry import Boxes, Occluder, transform_occluder
 from nbvjax.geometry.manipulator import manipulator_occluder
 from nbvjax.rig.protocol import Frames
 from nbvjax.robots import ARM_LINKS, HAND_LINKS
 from nbvjax.sensor import DepthSensor
 from nbvjax.surface import ConfidenceMesh
-from nbvjax.volume import BRICK, Volume, grow, integrate_frames
+from nbvjax.volume import BRICK, Volume, grow, integrate_frames, mark_empty
 
 __all__ = [
     "CLIP_MARGIN_VOXELS",
@@ -37,6 +41,7 @@ __all__ = [
     "FUSION_LINKS",
     "GROWTH_FRACTION",
     "HAND_REGION_MARGIN",
+    "TABLE_CARVE_HEIGHT",
     "Growth",
     "ModelFigures",
     "away_from",
@@ -53,6 +58,7 @@ __all__ = [
     "posed_manipulator",
     "ray_window",
     "touches_boundary",
+    "under_table",
 ]
 
 CLIP_MARGIN_VOXELS = 2.0  # observed surface this close (voxels) to the volume's faces is cut off by them
@@ -63,6 +69,10 @@ blobs of the arm). Not the camera's own mount, which the camera cannot see."""
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 HAND_REGION_MARGIN = 0.03  # m: t_hand (1 cm) plus a real arm's kinematic error at the hand (1-2 cm)
 GROWTH_FRACTION = 0.25  # a face that the object reaches moves out by this fraction of the axis (whole bricks)
+TABLE_CARVE_HEIGHT = 0.005  # m: table measurements up to this far above the top only carve (3-4 sigma at 0.6 m)
+T_HAND_FUSION = 0.01  # m: measurements this close to an occluder only carve (``integrate_frames``' t_hand)
+_UNDER_TABLE_HALF_SIDE = 5.0  # m: the under-table box's horizontal half side (far beyond any volume)
+_UNDER_TABLE_DEPTH = 1.0  # m: the under-table box's depth below its top
 
 
 def ray_window(radius: float, min_range: float, sensor: DepthSensor, stride: int) -> list[int]:
@@ -106,6 +116,26 @@ def posed_manipulator(robot, qs, T_obj_worlds, links: tuple[str, ...] = FUSION_L
     )
 
 
+def under_table(T_obj_world, table_z: float, top_offset: float = 0.0) -> Occluder:
+    """The space below the table top (world z = ``table_z`` + ``top_offset``, m) as an occluder of one box in
+    the object frame (``T_obj_world``, (4, 4)), reaching far beyond any volume sideways."""
+    T_world_box = np.eye(4)
+    T_world_box[2, 3] = float(table_z) + float(top_offset) - _UNDER_TABLE_DEPTH / 2
+    T_obj_box = np.asarray(T_obj_world, np.float64) @ T_world_box
+    half = [_UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_DEPTH / 2]
+    return Occluder.from_parts(boxes=Boxes(jnp.asarray(T_obj_box[None], jnp.float32), jnp.asarray([half], jnp.float32)))
+
+
+def _with_table(occluders: Occluder, table: Occluder) -> Occluder:
+    """Per-frame ``occluders`` (leading axis N) with the one ``table`` box added to each frame's boxes."""
+    n = occluders.boxes.T_frame_box.shape[0]
+    boxes = Boxes(
+        jnp.concatenate([occluders.boxes.T_frame_box, jnp.broadcast_to(table.boxes.T_frame_box, (n, 1, 4, 4))], 1),
+        jnp.concatenate([occluders.boxes.half_extents, jnp.broadcast_to(table.boxes.half_extents, (n, 1, 3))], 1),
+    )
+    return Occluder(occluders.capsules, boxes)
+
+
 def integrate_padded(
     volume: Volume,
     depths,
@@ -116,12 +146,14 @@ def integrate_padded(
     T_obj_worlds,
     thin_walls: bool,
     links: tuple[str, ...] = FUSION_LINKS,
+    table: Occluder | None = None,
 ) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the robot
     (``posed_manipulator``) at its joints ``qs`` in the object frame (``T_obj_worlds``): their measurements
     only carve and their volume is marked empty, so the space the wrist fills right behind the palm does not
-    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``)."""
+    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``). ``table``: one
+    more occluder box for every frame (object frame; :func:`under_table`), or None."""
     n = len(depths)
     qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
@@ -129,8 +161,10 @@ def integrate_padded(
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
         occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]), tuple(links))
+        if table is not None:
+            occ = _with_table(occ, table)
         volume = integrate_frames(
-            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, thin_walls=thin_walls
+            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, T_HAND_FUSION, thin_walls=thin_walls
         )
     return jax.block_until_ready(volume)
 
@@ -151,14 +185,30 @@ def fuse_frames(
     robot,
     thin_walls: bool,
     links: tuple[str, ...] = FUSION_LINKS,
+    table_z: float | None = None,
 ) -> Volume:
     """Fuse every frame of a move (``nbvjax.rig.Frames``) at the object poses ``T_obj_cams`` (N, 4, 4),
-    the robot's ``links`` occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``)."""
+    the robot's ``links`` occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``).
+    ``table_z`` (world m): the object stands on a table whose top is there, which only carves, and the
+    volume below the top is marked empty (:func:`under_table`); None: the object is held off the table."""
     T_obj_cams = np.asarray(T_obj_cams, np.float64)
     T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
-    return integrate_padded(
-        volume, frames.depths, T_obj_cams.astype(np.float32), sensor, robot, frames.q, T_obj_worlds, thin_walls, links
+    table = None
+    if table_z is not None:  # the table's own measurements only carve: its box sits t_hand below that height
+        table = under_table(T_obj_worlds[0], table_z, TABLE_CARVE_HEIGHT - T_HAND_FUSION)
+    volume = integrate_padded(
+        volume,
+        frames.depths,
+        T_obj_cams.astype(np.float32),
+        sensor,
+        robot,
+        frames.q,
+        T_obj_worlds,
+        thin_walls,
+        links,
+        table,
     )
+    return volume if table_z is None else mark_empty(volume, under_table(T_obj_worlds[0], table_z))
 
 
 class ModelFigures(NamedTuple):

@@ -43,7 +43,7 @@ from nbvjax.scan.config import ScanConfig, planner_gain
 from nbvjax.scan.robot_links import ScanRobot, scan_robot
 from nbvjax.scan.state import ScanState
 from nbvjax.sensor import DepthSensor
-from nbvjax.views import fibonacci_directions
+from nbvjax.views import above_table_view_directions, fibonacci_directions
 
 __all__ = ["ScanPlanner"]
 
@@ -60,7 +60,13 @@ class ScanPlanner:
         self.table_z = float(table_z)
         self.parts: ScanRobot = scan_robot(None) if parts is None else parts
         """The robot's parts the scan uses (``nbvjax.scan.robot_links.ScanRobot``; default the WAM's)."""
-        self.directions = np.asarray(fibonacci_directions(config.n_directions), np.float64)
+        self.eye_in_hand = bool(self.parts.spec is not None and self.parts.spec.eye_in_hand)
+        """The camera rides on the arm: views of the object standing on the table, from above it."""
+        self.directions = (
+            above_table_view_directions(config.n_directions)
+            if self.eye_in_hand
+            else np.asarray(fibonacci_directions(config.n_directions), np.float64)
+        )
         self.plan_config = PlanConfig(
             n_directions=config.n_directions,
             n_rolls=config.n_rolls,
@@ -107,13 +113,14 @@ class ScanPlanner:
             config = config.replace(gain=planner_gain(gain))
         field_ = self._field(state, config, timings)
         used = np.array([v.direction for v in state.grasp_views()], np.float64).reshape(-1, 3)
-        T_obj_hand = np.linalg.inv(state.hand_from_object())
+        held = not self.eye_in_hand  # eye-in-hand: the object stands at its resting pose, the camera moves
         return select_view(
             field_,
             self.sensor,
             self.robot,
             q_current.astype(np.float32),
-            T_obj_hand,
+            np.linalg.inv(state.hand_from_object()) if held else None,
+            T_root_obj=None if held else state.rest_pose(),
             config=config,
             directions=self.directions,
             used_directions=used,

@@ -20,6 +20,12 @@ planner's own model. Otherwise:
 
 Every grasp is physical in this sense, in the ideal rig too: the hand ends where the arm puts it, not
 where the plan wished it, and the object in the hand is wherever that leaves it.
+
+Eye-in-hand (a spec whose camera rides on the arm, ``RobotSpec.eye_in_hand``): the object stands on the
+table for the whole scan and is never grasped; the arm carries the camera around it. A look aims the camera
+by IK (:data:`LOOK_RANGE` from the target, from above on the robot's side), and :meth:`SimRig.observe`
+renders the moving camera's frames of the standing object. The truth's metrics then count the surface a
+camera above the table can see (``nbvjax.metrics.above_table_directions``).
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from nbvjax.grasps.hand import hand_model
 from nbvjax.grasps.initial import approach_and_close, finger_contacts, pinch_from_above
 from nbvjax.grasps.jaw_initial import place_jaws
 from nbvjax.hands import ParallelHand
-from nbvjax.metrics import coverage, evaluate, point_mesh_distance
+from nbvjax.metrics import above_table_directions, coverage, evaluate, point_mesh_distance
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.robots import PTU_DEFAULT, wam_default_configuration
 from nbvjax.sensor import DepthSensor
@@ -60,8 +66,21 @@ from nbvjax.sim.scene import Table, object_body, resting_pose
 from nbvjax.sim.trajectory import capture_trajectory
 from nbvjax.sim.truth import FrameTruthLog, PoseErrors
 from nbvjax.surface import ConfidenceMesh
+from nbvjax.views import EYE_IN_HAND_MIN_ELEVATION
 
-__all__ = ["GENERIC_PATH_NAMES", "SimRig", "SimTruth", "SimWorld", "object_name", "signed_distance"]
+__all__ = [
+    "GENERIC_PATH_NAMES",
+    "LOOK_ELEVATIONS",
+    "LOOK_RANGE",
+    "SimRig",
+    "SimTruth",
+    "SimWorld",
+    "object_name",
+    "signed_distance",
+]
+
+LOOK_RANGE = 0.6  # m: an eye-in-hand look's camera distance from its target
+LOOK_ELEVATIONS = (60.0, 75.0, 45.0, 89.0)  # deg: an eye-in-hand look's camera elevations, tried in turn
 
 _EVENT_KINEMATICS, _EVENT_SLIP, _EVENT_SETTLE = 1, 3, 4
 
@@ -151,7 +170,7 @@ class SimRig:
     unreadable or empty mesh or an object the hand cannot hold. ``spec``: the robot's ``RobotSpec``
     (``rig`` defaults to ``RobotRig.from_spec(spec)``, ``q_home`` to its ``home`` with the hand open, a
     parallel hand's grasps are executed by ``nbvjax.sim.jaw_grasp``); None: the bundled WAM. A spec's
-    camera must be fixed (``camera_pose``).
+    camera is fixed (``camera_pose``) or rides on the arm (eye-in-hand: the object is never grasped).
     """
 
     def __init__(
@@ -169,10 +188,13 @@ class SimRig:
         spec=None,
     ):
         self.mesh = make_object(obj)
-        check_holdable(self.mesh, name=f"object {object_name(obj)!r}")
-        self.body = object_body(self.mesh)
         self.spec = spec
         """The robot's ``RobotSpec`` (None: the bundled WAM, built as before specs)."""
+        self.eye_in_hand = bool(spec is not None and spec.eye_in_hand)
+        """Whether the camera rides on the arm: the object stands on the table and is never grasped."""
+        if not self.eye_in_hand:
+            check_holdable(self.mesh, name=f"object {object_name(obj)!r}")
+        self.body = object_body(self.mesh)
         if rig is None:
             rig = RobotRig() if spec is None else RobotRig.from_spec(spec)
         self.bodies = rig
@@ -221,7 +243,10 @@ class SimRig:
             ptu = [self.robot.joint_index("ptu_pan"), self.robot.joint_index("ptu_tilt")]
             q[ptu] = PTU_DEFAULT
             return q, ptu
-        require(self.bodies.fixed_camera, "SimRig: only a fixed camera (camera_pose) or the WAM's pan-tilt camera")
+        require(
+            self.bodies.fixed_camera or self.eye_in_hand,
+            "SimRig: a spec's camera must be fixed (camera_pose) or on the arm (camera_link moved by arm_joints)",
+        )
         q = np.zeros(self.robot.num_joints)
         if self.spec.home is not None:
             q[[self.robot.joint_index(j) for j in self.spec.arm_joints]] = self.spec.home
@@ -262,13 +287,40 @@ class SimRig:
         require(
             target.shape == (3,) and np.all(np.isfinite(target)), f"target must be a finite (3,) point, got {target}"
         )
-        q_look = self.q_home if self.bodies.fixed_camera else self.bodies.aim_camera(self.q_home, target)
+        if self.eye_in_hand:
+            q_look = self._arm_look(target)
+        else:
+            q_look = self.q_home if self.bodies.fixed_camera else self.bodies.aim_camera(self.q_home, target)
         scene = self.bodies.scene(self._true(q_look), self.body, T_world_obj=self.T_world_obj_rest, table=self.table)
         frame = render(scene, self.sensor, noise=self.noise, rng=self.rng)
         depth = np.where(np.isin(frame.labels, (HAND, ARM)), 0.0, frame.depth).astype(np.float32)
         depth = apply_depth_artifacts(depth, self.sensor, self.realism, self.rng)
         T_world_cam = frame.T_world_cam if self.realism.is_ideal else self.camera_pose(q_look)
         return Look(depth, np.asarray(T_world_cam, np.float64))
+
+    def _arm_look(self, target: np.ndarray) -> np.ndarray:
+        """Eye-in-hand: joints (nominal IK from ``q_home``, the hand as at home) that put the camera
+        ``LOOK_RANGE`` from ``target`` on the robot's side of it, looking down at it from the first of
+        ``LOOK_ELEVATIONS`` the arm reaches (image up towards the robot). The arm goes back to ``q_home``
+        after the look. ValueError when none is reachable."""
+        from nbvjax.camera import look_at
+        from nbvjax.kinematics import solve_ik
+
+        towards_base = -target[:2] / max(float(np.linalg.norm(target[:2])), 1e-9)
+        T_link_cam = np.eye(4) if self.bodies.camera_offset is None else self.bodies.camera_offset
+        link = self.spec.camera_link if self.spec is not None else None
+        if link is None:
+            raise ValueError("an eye-in-hand look needs the spec's camera_link")
+        for elevation in np.radians(LOOK_ELEVATIONS):
+            out = np.array([*(np.cos(elevation) * towards_base), np.sin(elevation)])
+            T_cam = np.asarray(look_at(-out, 0.0, LOOK_RANGE, target).as_matrix(), np.float64)
+            T_link = T_cam @ np.linalg.inv(T_link_cam)
+            res = solve_ik(
+                self.robot, link, jnp.asarray(T_link, jnp.float32), jnp.asarray(self.q_home, jnp.float32)[None]
+            )
+            if bool(res.success):
+                return np.asarray(res.q, np.float64)
+        raise ValueError(f"the arm cannot aim its camera at {target.tolist()} from {LOOK_RANGE} m above it")
 
     def look_at_object(self) -> Look:
         """:meth:`look_at` the true object's centre: a test convenience (the simulator knows where the object
@@ -277,25 +329,35 @@ class SimRig:
         return self.look_at(centre)
 
     def observe(self, q_from, q_to, rate_hz: float) -> Frames:
-        """Move the arm holding the object from ``q_from`` to ``q_to`` (full joints, rad), rendering frames at
-        ``rate_hz`` (plus the last). The frames' true poses go to the truth log (``frame_ids`` index it)."""
-        if self.T_hand_obj is None:
+        """Move the arm holding the object (eye-in-hand: carrying the camera around the object standing on
+        the table) from ``q_from`` to ``q_to`` (full joints, rad), rendering frames at ``rate_hz`` (plus the
+        last). The frames' true poses go to the truth log (``frame_ids`` index it)."""
+        held = self.T_hand_obj
+        if held is None and not self.eye_in_hand:
             raise RuntimeError("observe: the object is not held")
         cap = capture_trajectory(
             self.bodies,
             self.body,
             np.asarray(q_from),
             np.asarray(q_to),
-            T_hand_obj=self.T_hand_obj,
+            T_hand_obj=held,
+            T_world_obj=self.T_world_obj_rest if self.eye_in_hand else None,
             sensor=self.sensor,
             rate_hz=rate_hz,
             noise=self.noise,
             rng=self.rng,
             realism=self.realism,
             joint_error=self.joint_error,
+            table=self.table,
         )
-        T_mesh_hand = np.broadcast_to(np.linalg.inv(self.T_hand_obj), (len(cap.times), 4, 4))
-        T_cam_hands = np.linalg.inv(cap.T_world_cams) @ cap.T_world_hands
+        T_world_hands = np.asarray(cap.T_world_hands, np.float64)
+        if self.eye_in_hand:  # the hand where the readings put it (the ideal capture leaves it NaN when not held)
+            T_world_hands = np.stack([self.bodies.state(q).T_world_hand for q in cap.q])
+        T_cam_hands = np.linalg.inv(cap.T_world_cams) @ T_world_hands
+        if held is None:  # eye-in-hand: the camera is rigid on the hand, the true hand the true camera's
+            T_mesh_hand = np.asarray(cap.T_obj_cams_true, np.float64) @ T_cam_hands
+        else:
+            T_mesh_hand = np.broadcast_to(np.linalg.inv(held), (len(cap.times), 4, 4))
         seen = np.sum((np.asarray(cap.labels) == OBJECT) & (np.asarray(cap.depths) > 0), axis=(1, 2))
         ids = self.frames.add(cap.T_obj_cams_true, T_mesh_hand, T_cam_hands, seen)
         return Frames(
@@ -303,7 +365,7 @@ class SimRig:
             np.asarray(cap.q, np.float64),
             np.asarray(cap.depths, np.float32),
             np.asarray(cap.T_world_cams, np.float64),
-            np.asarray(cap.T_world_hands, np.float64),
+            T_world_hands,
             np.asarray(ids, np.int64),
         )
 
@@ -316,6 +378,8 @@ class SimRig:
         it touches the object or the table (a pinch rises to the lowest pinch), and the joint readings
         are where it stopped (nominal IK of the believed pose there). The fingers close on the true object
         and the table; the object is then held where the hand truly is, pushed by this grasp's slip."""
+        if self.eye_in_hand:
+            raise RuntimeError("grasp: an eye-in-hand rig scans the object standing on the table; it never grasps")
         if self.T_hand_obj is not None:
             raise RuntimeError("grasp: the object is already held")
         q = np.asarray(request.q_arm, np.float64)
@@ -457,6 +521,12 @@ class SimTruth:
     def __init__(self, rig: SimRig):
         self._rig = rig
         self.mesh = rig.mesh
+        self.view_directions: np.ndarray | None = None
+        """The directions (mesh frame) the truth surface is seen from: eye-in-hand, those above the table
+        (``nbvjax.metrics.above_table_directions`` at ``EYE_IN_HAND_MIN_ELEVATION``); None: all."""
+        if rig.eye_in_hand:
+            up = np.linalg.inv(rig.T_world_obj_rest)[:3, :3] @ np.array([0.0, 0.0, 1.0])
+            self.view_directions = above_table_directions(up, EYE_IN_HAND_MIN_ELEVATION)
 
     def model_to_mesh(self, first_frame: tuple[int, np.ndarray] | None) -> np.ndarray:
         """T_mesh_model of a model whose first fused frame was ``(id, T_obj_cam estimate)`` (identity:
@@ -469,12 +539,25 @@ class SimTruth:
 
     def coverage(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> float:
         """``nbvjax.metrics.coverage`` of the model ``mesh`` (mapped into the true object's frame by the
-        first fused frame's known error) against the true object."""
-        return coverage(self.mesh, self._in_mesh_frame(mesh, first_frame), voxel_size, n_samples=n_samples)
+        first fused frame's known error) against the true object (its surface seen from
+        ``view_directions``)."""
+        return coverage(
+            self.mesh,
+            self._in_mesh_frame(mesh, first_frame),
+            voxel_size,
+            n_samples=n_samples,
+            view_directions=self.view_directions,
+        )
 
     def evaluate(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> dict:
         """``nbvjax.metrics.evaluate`` of the model ``mesh`` (mapped as in :meth:`coverage`)."""
-        return evaluate(self.mesh, self._in_mesh_frame(mesh, first_frame), voxel_size, n_samples=n_samples)
+        return evaluate(
+            self.mesh,
+            self._in_mesh_frame(mesh, first_frame),
+            voxel_size,
+            n_samples=n_samples,
+            view_directions=self.view_directions,
+        )
 
     def pose_errors(self, frame_ids, T_obj_cams, first_frame, T_obj_hands=None) -> PoseErrors:
         """Errors of the fused frames' estimated poses and, with ``T_obj_hands``, of the hand occluders as
