@@ -29,9 +29,11 @@ or a whole part enclosed by another (common in CAD and ShapeNet-style meshes), c
 would otherwise cap coverage and recall below 1. ``evaluate`` reports the kept fraction as
 ``truth_visible``; a watertight scan-like mesh keeps (nearly) every sample. ``view_directions`` narrows
 the test to where a camera can be: a sample counts only if a ray along one of those directions (unit
-vectors in the truth's frame, from the surface towards the camera) leaves the mesh. An eye-in-hand scan of
-an object standing on a table passes the directions above the table (``above_table_directions``), so the
-face it stands on and what only a camera below the table could see are not asked for.
+vectors in the truth's frame, from the surface towards the camera) leaves the mesh, within ``max_incidence``
+of the sample's normal when given (the sensor's own limit: steeper surface returns no depth). An eye-in-hand
+scan of an object standing on a table passes the directions above the table (``above_table_directions``)
+and the sensor's ``max_incidence``, so the face it stands on and what only a camera below the table could
+measure are not asked for.
 """
 
 from __future__ import annotations
@@ -222,14 +224,19 @@ def _outside_visible(
     normals: np.ndarray | None,
     n_directions: int,
     view_directions: np.ndarray | None = None,
+    max_incidence: float | None = None,
 ) -> np.ndarray:
     """Per point: a ray along +-normal (if given) or one of ``n_directions`` sphere directions leaves
-    ``scene``; with ``view_directions`` (M, 3), along one of those only. Each direction is tried only for
-    the points no earlier one has shown visible."""
+    ``scene``; with ``view_directions`` (M, 3), along one of those only, and with ``max_incidence`` (rad)
+    only along those within that angle of the point's normal (either sign: a sensor returns nothing from
+    a surface seen more obliquely). Each direction is tried only for the points no earlier one has shown
+    visible."""
     visible = np.zeros(len(points), bool)
     if len(points) == 0 or len(scene.faces) == 0:
         return ~visible
     if view_directions is not None:
+        if max_incidence is not None and normals is not None:
+            return _visible_within(scene, points, normals, view_directions, max_incidence)
         directions = [np.broadcast_to(d, points.shape) for d in view_directions]
     else:
         directions = [] if normals is None else [normals, -normals]
@@ -240,6 +247,21 @@ def _outside_visible(
             break
         d = np.ascontiguousarray(direction[todo])
         blocked = scene.ray.intersects_any(points[todo] + _OUTSIDE_OFFSET * d, d)
+        visible[todo[~blocked]] = True
+    return visible
+
+
+def _visible_within(scene, points, normals, view_directions, max_incidence: float) -> np.ndarray:
+    """Per point: a ray along one of ``view_directions`` within ``max_incidence`` of its normal (either sign)
+    leaves ``scene``."""
+    visible = np.zeros(len(points), bool)
+    steep = np.abs(normals @ np.asarray(view_directions).T) >= np.cos(max_incidence)  # (N, M)
+    for k, d in enumerate(view_directions):
+        todo = np.flatnonzero(~visible & steep[:, k])
+        if len(todo) == 0:
+            continue
+        rays = np.ascontiguousarray(np.broadcast_to(d, (len(todo), 3)))
+        blocked = scene.ray.intersects_any(points[todo] + _OUTSIDE_OFFSET * rays, rays)
         visible[todo[~blocked]] = True
     return visible
 
@@ -286,9 +308,23 @@ def point_mesh_distance(points, mesh) -> np.ndarray:
 class _Comparison:
     """Samples and distances shared by all metrics of one (truth, model) pair, each computed once."""
 
-    def __init__(self, truth, model, n_samples: int, seed: int, outside_only: bool = True, view_directions=None):
+    def __init__(
+        self,
+        truth,
+        model,
+        n_samples: int,
+        seed: int,
+        outside_only: bool = True,
+        view_directions=None,
+        max_incidence: float | None = None,
+    ):
         require(isinstance(outside_only, bool), f"outside_only must be True or False, got {outside_only!r}")
         require(view_directions is None or outside_only, "view_directions needs outside_only=True")
+        require(
+            max_incidence is None or (view_directions is not None and 0 < max_incidence <= np.pi / 2),
+            f"max_incidence must be in (0, pi/2] rad and comes with view_directions, got {max_incidence!r}",
+        )
+        self.max_incidence = max_incidence
         self.n_samples, self.seed, self.outside_only = n_samples, seed, outside_only
         self.view_directions = (
             None if view_directions is None else _check_directions(view_directions, "view_directions")
@@ -312,7 +348,9 @@ class _Comparison:
             return points, np.ones(len(points), bool)
         scene = trimesh.Trimesh(self.truth_vertices, self.truth_faces, process=False)
         normals = scene.face_normals[face]
-        return points, _outside_visible(scene, points, normals, OUTSIDE_DIRECTIONS, self.view_directions)
+        return points, _outside_visible(
+            scene, points, normals, OUTSIDE_DIRECTIONS, self.view_directions, self.max_incidence
+        )
 
     @cached_property
     def truth_samples(self) -> np.ndarray:
@@ -378,6 +416,7 @@ def coverage(
     seed: int = 0,
     outside_only: bool = True,
     view_directions=None,
+    max_incidence: float | None = None,
 ) -> float:
     """Fraction in [0, 1] of the truth's surface area within ``radius_voxels * voxel_size`` (m) of the
     observed model surface (faces with no hole-filled vertex; all faces of a plain Trimesh).
@@ -395,6 +434,7 @@ def coverage(
         seed=seed,
         outside_only=outside_only,
         view_directions=view_directions,
+        max_incidence=max_incidence,
     )
     return float(np.mean(covered))
 
@@ -409,6 +449,7 @@ def covered_samples(
     seed: int = 0,
     outside_only: bool = True,
     view_directions=None,
+    max_incidence: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The truth samples behind ``coverage`` and which of them count as covered.
 
@@ -419,12 +460,12 @@ def covered_samples(
     ``covered``. Same arguments as ``coverage``.
     """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions)
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence)
     return comparison.truth_samples, comparison.covered(radius)
 
 
 def chamfer(
-    truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True, view_directions=None
+    truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True, view_directions=None, max_incidence=None
 ) -> float:
     """Symmetric Chamfer distance (m): mean of the two directions' mean sample-to-surface distances.
 
@@ -432,7 +473,7 @@ def chamfer(
     without area gives inf.
     """
     return _Comparison(
-        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
     ).chamfer()
 
 
@@ -445,6 +486,7 @@ def fscore(
     seed: int = 0,
     outside_only: bool = True,
     view_directions=None,
+    max_incidence: float | None = None,
 ) -> dict:
     """Tanks and Temples F-score at ``threshold`` (m): dict of ``precision``, ``recall``, ``fscore``.
 
@@ -453,7 +495,7 @@ def fscore(
     2PR / (P + R), 0 when both are 0.
     """
     threshold = _positive(threshold, "threshold")
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions).fscore(
+    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence).fscore(
         threshold
     )
 
@@ -478,6 +520,7 @@ def evaluate(
     seed: int = 0,
     outside_only: bool = True,
     view_directions=None,
+    max_incidence: float | None = None,
 ) -> dict:
     """All metrics at once, sharing samples and distances: a dict of plain floats.
 
@@ -488,7 +531,7 @@ def evaluate(
     metrics' for the same ``n_samples``, ``seed``, ``outside_only`` and ``view_directions``.
     """
     voxel_size = _positive(voxel_size, "voxel_size")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions)
+    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence)
     result = {"coverage": comparison.coverage(2.0 * voxel_size), "chamfer_mm": 1000.0 * comparison.chamfer()}
     for name, threshold in FSCORE_THRESHOLDS_M.items():
         scores = comparison.fscore(threshold)

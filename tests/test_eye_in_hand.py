@@ -70,6 +70,24 @@ def test_a_box_on_the_table_is_seen_all_but_its_base():
         above_table_directions([0.0, 0.0, 0.0], 0.2)
 
 
+def test_surface_a_sensor_sees_only_too_obliquely_is_not_asked_for():
+    """A flat inverted frustum (sides facing 70 deg below the horizon): its sides are in the line of sight
+    of the lowest cameras above the table (15-20 deg) but at over 85 deg of incidence, beyond the sensor's
+    75 deg; with ``max_incidence`` only its top counts (the analytic area fraction)."""
+    a, b, h = 0.02, 0.02 + 0.01 * math.tan(math.radians(70)), 0.01
+    corners = [(sx * w, sy * w, z) for w, z in ((a, 0.0), (b, h)) for sx in (-1, 1) for sy in (-1, 1)]
+    frustum = trimesh.convex.convex_hull(np.array(corners))
+    directions = above_table_directions([0.0, 0.0, 1.0], EYE_IN_HAND_MIN_ELEVATION)
+    kw = dict(n_samples=20000, view_directions=directions)
+    seen = evaluate(frustum, frustum, 0.002, **kw)["truth_visible"]
+    steep = evaluate(frustum, frustum, 0.002, **kw, max_incidence=math.radians(75))["truth_visible"]
+    top = (2 * b) ** 2 / frustum.area
+    assert steep == pytest.approx(top, abs=0.01)
+    assert seen > top + 0.2  # the sides' lines of sight exist
+    with pytest.raises(ValueError, match="max_incidence"):
+        evaluate(frustum, frustum, 0.002, max_incidence=0.5)
+
+
 @pytest.mark.slow
 def test_select_view_places_the_camera_link_around_an_object_standing_still(wrist):
     """With the object at rest (``T_root_obj``), the chosen joints put the camera (the hand link times its

@@ -524,9 +524,12 @@ class SimTruth:
         self.view_directions: np.ndarray | None = None
         """The directions (mesh frame) the truth surface is seen from: eye-in-hand, those above the table
         (``nbvjax.metrics.above_table_directions`` at ``EYE_IN_HAND_MIN_ELEVATION``); None: all."""
+        self.max_incidence: float | None = None
+        """With ``view_directions``: the sensor's ``max_incidence`` (rad), beyond which no depth returns."""
         if rig.eye_in_hand:
             up = np.linalg.inv(rig.T_world_obj_rest)[:3, :3] @ np.array([0.0, 0.0, 1.0])
             self.view_directions = above_table_directions(up, EYE_IN_HAND_MIN_ELEVATION)
+            self.max_incidence = float(rig.sensor.max_incidence)
 
     def model_to_mesh(self, first_frame: tuple[int, np.ndarray] | None) -> np.ndarray:
         """T_mesh_model of a model whose first fused frame was ``(id, T_obj_cam estimate)`` (identity:
@@ -540,13 +543,14 @@ class SimTruth:
     def coverage(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> float:
         """``nbvjax.metrics.coverage`` of the model ``mesh`` (mapped into the true object's frame by the
         first fused frame's known error) against the true object (its surface seen from
-        ``view_directions``)."""
+        ``view_directions`` within ``max_incidence``)."""
         return coverage(
             self.mesh,
             self._in_mesh_frame(mesh, first_frame),
             voxel_size,
             n_samples=n_samples,
             view_directions=self.view_directions,
+            max_incidence=self.max_incidence,
         )
 
     def evaluate(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> dict:
@@ -557,6 +561,7 @@ class SimTruth:
             voxel_size,
             n_samples=n_samples,
             view_directions=self.view_directions,
+            max_incidence=self.max_incidence,
         )
 
     def pose_errors(self, frame_ids, T_obj_cams, first_frame, T_obj_hands=None) -> PoseErrors:
