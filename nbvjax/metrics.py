@@ -460,12 +460,21 @@ def covered_samples(
     ``covered``. Same arguments as ``coverage``.
     """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence)
+    comparison = _Comparison(
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
+    )
     return comparison.truth_samples, comparison.covered(radius)
 
 
 def chamfer(
-    truth, model, *, n_samples: int = 20000, seed: int = 0, outside_only: bool = True, view_directions=None, max_incidence=None
+    truth,
+    model,
+    *,
+    n_samples: int = 20000,
+    seed: int = 0,
+    outside_only: bool = True,
+    view_directions=None,
+    max_incidence=None,
 ) -> float:
     """Symmetric Chamfer distance (m): mean of the two directions' mean sample-to-surface distances.
 
@@ -495,9 +504,9 @@ def fscore(
     2PR / (P + R), 0 when both are 0.
     """
     threshold = _positive(threshold, "threshold")
-    return _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence).fscore(
-        threshold
-    )
+    return _Comparison(
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
+    ).fscore(threshold)
 
 
 def mean_entropy(model) -> float:
@@ -531,7 +540,9 @@ def evaluate(
     metrics' for the same ``n_samples``, ``seed``, ``outside_only`` and ``view_directions``.
     """
     voxel_size = _positive(voxel_size, "voxel_size")
-    comparison = _Comparison(truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence)
+    comparison = _Comparison(
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
+    )
     result = {"coverage": comparison.coverage(2.0 * voxel_size), "chamfer_mm": 1000.0 * comparison.chamfer()}
     for name, threshold in FSCORE_THRESHOLDS_M.items():
         scores = comparison.fscore(threshold)
