@@ -372,9 +372,7 @@ class Scanner(GraspSteps):
         cfg = self.config
         if len(state.views) >= cfg.max_views:
             return state.finish(f"view limit ({cfg.max_views}) reached")
-        if self.eye_in_hand:
-            return self._view_on_table(state)
-        if len(state.grasp_views()) >= cfg.max_views_per_grasp:
+        if not self.eye_in_hand and len(state.grasp_views()) >= cfg.max_views_per_grasp:
             state.phase = "regrasp"
             return None
         threshold = self.view_threshold(state)
@@ -383,23 +381,17 @@ class Scanner(GraspSteps):
         if index >= 0:
             return self._take_view(state, sel, index, threshold)
         if not state.views:
-            state.finish("no feasible view: no candidate camera pose is reachable with this grasp", failed=True)
+            where = "above the table" if self.eye_in_hand else "with this grasp"
+            state.finish(f"no feasible view: no candidate camera pose is reachable {where}", failed=True)
             raise ScanError(state.stop_reason)
+        if self.eye_in_hand:  # no re-grasp to hand the rest to: the scan ends at the completion threshold
+            return self._finish_on_table(state, threshold)
         if not state.grasp_views():  # a re-grasp whose views, from the lifted pose, all fall below the threshold
             state.update_grasp(no_view=True)
         state.phase = "regrasp"
 
-    def _view_on_table(self, state: ScanState) -> None:
-        """Eye-in-hand: Alg. 1 among the cameras above the table, at the completion threshold (there is no
-        re-grasp to hand the rest to); none worth it ends the scan."""
-        threshold = self.view_threshold(state)
-        sel = self.plan_view(state, timings=state.timings)
-        index = self._choose(state, sel)
-        if index >= 0:
-            return self._take_view(state, sel, index, threshold)
-        if not state.views:
-            state.finish("no feasible view: no candidate camera pose above the table is reachable", failed=True)
-            raise ScanError(state.stop_reason)
+    def _finish_on_table(self, state: ScanState, threshold: float) -> None:
+        """Eye-in-hand: no view reaches ``threshold`` (the completion threshold, ``view_threshold``)."""
         if not self.config.uses_t_q:
             return state.finish("no view sees anything new")
         state.finish(f"no view reaches the completion threshold t_c = {threshold:.2e}: the model is complete")

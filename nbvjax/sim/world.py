@@ -540,11 +540,10 @@ class SimTruth:
         T = self.model_to_mesh(first_frame)
         return mesh if np.array_equal(T, np.eye(4)) else mesh.transformed(T)
 
-    def coverage(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> float:
-        """``nbvjax.metrics.coverage`` of the model ``mesh`` (mapped into the true object's frame by the
-        first fused frame's known error) against the true object (its surface seen from
-        ``view_directions`` within ``max_incidence``)."""
-        return coverage(
+    def _measure(self, metric, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame):
+        """``metric`` (``coverage`` or ``evaluate``) of ``mesh`` mapped into the truth's frame, on the truth
+        surface seen from ``view_directions`` within ``max_incidence``."""
+        return metric(
             self.mesh,
             self._in_mesh_frame(mesh, first_frame),
             voxel_size,
@@ -553,16 +552,15 @@ class SimTruth:
             max_incidence=self.max_incidence,
         )
 
+    def coverage(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> float:
+        """``nbvjax.metrics.coverage`` of the model ``mesh`` (mapped into the true object's frame by the
+        first fused frame's known error) against the true object (its surface seen from
+        ``view_directions`` within ``max_incidence``)."""
+        return self._measure(coverage, mesh, voxel_size, n_samples, first_frame)
+
     def evaluate(self, mesh: ConfidenceMesh, voxel_size: float, n_samples: int, first_frame=None) -> dict:
         """``nbvjax.metrics.evaluate`` of the model ``mesh`` (mapped as in :meth:`coverage`)."""
-        return evaluate(
-            self.mesh,
-            self._in_mesh_frame(mesh, first_frame),
-            voxel_size,
-            n_samples=n_samples,
-            view_directions=self.view_directions,
-            max_incidence=self.max_incidence,
-        )
+        return self._measure(evaluate, mesh, voxel_size, n_samples, first_frame)
 
     def pose_errors(self, frame_ids, T_obj_cams, first_frame, T_obj_hands=None) -> PoseErrors:
         """Errors of the fused frames' estimated poses and, with ``T_obj_hands``, of the hand occluders as
