@@ -136,6 +136,7 @@ def test_eye_in_hand_refuses_tracking_and_grasps(wrist):
     with pytest.raises(ValueError, match="config.tracking"):
         Scanner("box", config, robot=wrist)
     scanner = Scanner("box", dataclasses.replace(config, tracking=False), robot=wrist)
+    assert scanner.table.center_xy == PANDA_WRIST_OBJECT_XY  # the default table lies under the object
     with pytest.raises(RuntimeError, match="never grasps"):
         scanner.rig.grasp(None)  # pyright: ignore[reportArgumentType]
     assert config.for_robot(wrist).ranges == EYE_IN_HAND_RANGES

@@ -105,12 +105,17 @@ def simulated_rig(
     *,
     bodies: RobotRig | None = None,
     sensor: DepthSensor | None = None,
-    table=Table(),
+    table: Table | None = None,
     robot: RobotSpec | None = None,
 ) -> SimRig:
     """The ``nbvjax.sim.SimRig`` a simulated scan of ``obj`` with ``config`` drives: the object where
-    ``config`` puts it, its realism, seed and sensor noise; ``robot`` the robot's spec (None: the WAM)."""
+    ``config`` puts it, its realism, seed and sensor noise; ``robot`` the robot's spec (None: the WAM).
+    ``table`` None: ``Table()`` beside the robot, or for an eye-in-hand robot the same table centred under
+    the object (the arm stands at its edge), so that the table fills the looks from above."""
     require(robot is None or isinstance(robot, RobotSpec), f"robot must be a RobotSpec or None, got {robot!r}")
+    if table is None:
+        eye_in_hand = robot is not None and robot.eye_in_hand
+        table = Table(center_xy=tuple(config.object_xy)) if eye_in_hand else Table()
     return SimRig(
         obj,
         object_xy=config.object_xy,
@@ -146,7 +151,7 @@ class Scanner(GraspSteps):
         *,
         bodies: RobotRig | None = None,
         sensor: DepthSensor | None = None,
-        table: Table = Table(),
+        table: Table | None = None,
         progress=None,
         name: str | None = None,
         rig: Rig | None = None,
