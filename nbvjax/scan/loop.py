@@ -115,7 +115,8 @@ def simulated_rig(
     require(robot is None or isinstance(robot, RobotSpec), f"robot must be a RobotSpec or None, got {robot!r}")
     if table is None:
         eye_in_hand = robot is not None and robot.eye_in_hand
-        table = Table(center_xy=tuple(config.object_xy)) if eye_in_hand else Table()
+        x, y = config.object_xy
+        table = Table(center_xy=(float(x), float(y))) if eye_in_hand else Table()
     return SimRig(
         obj,
         object_xy=config.object_xy,
