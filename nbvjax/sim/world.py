@@ -80,7 +80,7 @@ __all__ = [
 ]
 
 LOOK_RANGE = 0.6  # m: an eye-in-hand look's camera distance from its target
-LOOK_ELEVATIONS = (75.0, 60.0, 89.0, 45.0)  # deg: an eye-in-hand look's camera elevations, tried in turn
+LOOK_ELEVATIONS = (60.0, 75.0, 45.0, 89.0)  # deg: an eye-in-hand look's camera elevations, tried in turn
 
 _EVENT_KINEMATICS, _EVENT_SLIP, _EVENT_SETTLE = 1, 3, 4
 
