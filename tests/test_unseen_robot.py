@@ -59,7 +59,9 @@ def test_a_robot_given_as_a_meshed_urdf_and_a_toml_scans_end_to_end(tmp_path):
     renamed["urdf"] = "arm7.urdf"
     spec_path = RobotSpec.from_dict(renamed, base_dir=urdf.parent).save(urdf.parent / "arm7.toml")
     out = tmp_path / "run"
-    status = main(["scan", "--robot", str(spec_path), "--object", "box", "--max-views", "4", "--out", str(out), "--quiet"])
+    status = main(
+        ["scan", "--robot", str(spec_path), "--object", "box", "--max-views", "4", "--out", str(out), "--quiet"]
+    )
     assert status == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["views"] >= 3 and summary["grasps"] == 0
