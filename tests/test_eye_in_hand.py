@@ -165,3 +165,17 @@ def test_small_eye_in_hand_scan_models_the_object_and_not_the_table(wrist):
     result = scanner.truth.evaluate(mesh, voxel, 20000, state.first_fused_frame())
     assert result["truth_visible"] < 0.97  # the base is not asked for
     assert result["coverage"] > 0.97 and result["fscore_2mm"] > 0.9
+
+
+@pytest.mark.slow
+def test_an_eye_in_hand_scan_recorded_and_replayed_gives_the_same_model(wrist, tmp_path):
+    """``--record`` then ``ReplayRig``: the replayed eye-in-hand scan fuses the same volume bit for bit."""
+    from nbvjax.scan.run import replay_scan, run_scan
+
+    config = ScanConfig(grid=48, n_directions=16, max_views=3, n_eval_samples=2000).for_robot(wrist)
+    live = run_scan("box", config, robot=wrist, record=tmp_path / "rec")
+    replay = replay_scan(tmp_path / "rec")
+    a, b = live.state.fused(), replay.state.fused()
+    for field in ("sdf", "weight", "empty"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, field)), np.asarray(getattr(b, field)), err_msg=field)
+    assert len(replay.state.views) == len(live.state.views) == 3 and replay.state.grasps == []
