@@ -403,6 +403,13 @@ class _Comparison:
         return {"precision": precision, "recall": recall, "fscore": float(f)}
 
 
+def _comparison(truth, model, n_samples, seed, outside_only, view_directions, max_incidence) -> _Comparison:
+    """The public metrics' shared comparison, ``n_samples`` and ``seed`` checked."""
+    return _Comparison(
+        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
+    )
+
+
 # ----------------------------------------------------------------------------- public metrics
 
 
@@ -460,9 +467,7 @@ def covered_samples(
     ``covered``. Same arguments as ``coverage``.
     """
     radius = _positive(voxel_size, "voxel_size") * _positive(radius_voxels, "radius_voxels")
-    comparison = _Comparison(
-        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
-    )
+    comparison = _comparison(truth, model, n_samples, seed, outside_only, view_directions, max_incidence)
     return comparison.truth_samples, comparison.covered(radius)
 
 
@@ -481,9 +486,7 @@ def chamfer(
     The whole model surface counts (hole-filled faces too); truth samples as in ``coverage``. A model
     without area gives inf.
     """
-    return _Comparison(
-        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
-    ).chamfer()
+    return _comparison(truth, model, n_samples, seed, outside_only, view_directions, max_incidence).chamfer()
 
 
 def fscore(
@@ -504,9 +507,7 @@ def fscore(
     2PR / (P + R), 0 when both are 0.
     """
     threshold = _positive(threshold, "threshold")
-    return _Comparison(
-        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
-    ).fscore(threshold)
+    return _comparison(truth, model, n_samples, seed, outside_only, view_directions, max_incidence).fscore(threshold)
 
 
 def mean_entropy(model) -> float:
@@ -540,9 +541,7 @@ def evaluate(
     metrics' for the same ``n_samples``, ``seed``, ``outside_only`` and ``view_directions``.
     """
     voxel_size = _positive(voxel_size, "voxel_size")
-    comparison = _Comparison(
-        truth, model, _count(n_samples, "n_samples"), _seed(seed), outside_only, view_directions, max_incidence
-    )
+    comparison = _comparison(truth, model, n_samples, seed, outside_only, view_directions, max_incidence)
     result = {"coverage": comparison.coverage(2.0 * voxel_size), "chamfer_mm": 1000.0 * comparison.chamfer()}
     for name, threshold in FSCORE_THRESHOLDS_M.items():
         scores = comparison.fscore(threshold)

@@ -176,7 +176,7 @@ class Scanner(GraspSteps):
         self.object_spec = str(obj) if isinstance(obj, (str, Path)) else None
         self.parts = scan_robot(rig)
         """The robot's grasp frame, hand, camera and links the scan uses (``nbvjax.scan.robot_links``)."""
-        self.eye_in_hand = bool(self.parts.spec is not None and self.parts.spec.eye_in_hand)
+        self.eye_in_hand = self.parts.eye_in_hand
         """The camera rides on the arm: the object stands on the table, never grasped (module docstring)."""
         if self.eye_in_hand and config.tracking:
             raise ValueError(

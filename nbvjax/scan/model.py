@@ -26,7 +26,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.components import split_components
-from nbvjax.gain import sphere_window
+from nbvjax.gain import DEFAULT_T_HAND, sphere_window
 from nbvjax.geometry import Boxes, Occluder, transform_occluder
 from nbvjax.geometry.manipulator import manipulator_occluder
 from nbvjax.rig.protocol import Frames
@@ -70,7 +70,6 @@ FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape fo
 HAND_REGION_MARGIN = 0.03  # m: t_hand (1 cm) plus a real arm's kinematic error at the hand (1-2 cm)
 GROWTH_FRACTION = 0.25  # a face that the object reaches moves out by this fraction of the axis (whole bricks)
 TABLE_CARVE_HEIGHT = 0.005  # m: table measurements up to this far above the top only carve (3-4 sigma at 0.6 m)
-T_HAND_FUSION = 0.01  # m: measurements this close to an occluder only carve (``integrate_frames``' t_hand)
 _UNDER_TABLE_HALF_SIDE = 5.0  # m: the under-table box's horizontal half side (far beyond any volume)
 _UNDER_TABLE_DEPTH = 1.0  # m: the under-table box's depth below its top
 
@@ -164,7 +163,7 @@ def integrate_padded(
         if table is not None:
             occ = _with_table(occ, table)
         volume = integrate_frames(
-            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, T_HAND_FUSION, thin_walls=thin_walls
+            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, DEFAULT_T_HAND, thin_walls=thin_walls
         )
     return jax.block_until_ready(volume)
 
@@ -195,7 +194,7 @@ def fuse_frames(
     T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
     table = None
     if table_z is not None:  # the table's own measurements only carve: its box sits t_hand below that height
-        table = under_table(T_obj_worlds[0], table_z, TABLE_CARVE_HEIGHT - T_HAND_FUSION)
+        table = under_table(T_obj_worlds[0], table_z, TABLE_CARVE_HEIGHT - DEFAULT_T_HAND)
     volume = integrate_padded(
         volume,
         frames.depths,

@@ -60,7 +60,7 @@ class ScanPlanner:
         self.table_z = float(table_z)
         self.parts: ScanRobot = scan_robot(None) if parts is None else parts
         """The robot's parts the scan uses (``nbvjax.scan.robot_links.ScanRobot``; default the WAM's)."""
-        self.eye_in_hand = bool(self.parts.spec is not None and self.parts.spec.eye_in_hand)
+        self.eye_in_hand = self.parts.eye_in_hand
         """The camera rides on the arm: views of the object standing on the table, from above it."""
         self.directions = (
             above_table_view_directions(config.n_directions)

@@ -42,6 +42,12 @@ class ScanRobot(NamedTuple):
     fusion_links: tuple[str, ...]
     occluder_links: tuple[str, ...] | None
 
+    @property
+    def eye_in_hand(self) -> bool:
+        """Whether the camera rides on the arm (``RobotSpec.eye_in_hand``): the object stands on the table and
+        is never grasped. False for the bundled WAM."""
+        return self.spec is not None and self.spec.eye_in_hand
+
     def with_fingers(self, robot, q, hand_q) -> np.ndarray:
         """Joints ``q`` (dof,) float64 with the finger joints at ``hand_q``: the BarrettHand's spread and
         proximal angles (4,), or the hand's openings (F,)."""

@@ -352,7 +352,7 @@ class SimRig:
         )
         T_world_hands = np.asarray(cap.T_world_hands, np.float64)
         if self.eye_in_hand:  # the hand where the readings put it (the ideal capture leaves it NaN when not held)
-            T_world_hands = np.stack([self.bodies.state(q).T_world_hand for q in cap.q])
+            T_world_hands = np.stack([self.bodies.link_poses(q)[self.bodies.hand_index] for q in cap.q])
         T_cam_hands = np.linalg.inv(cap.T_world_cams) @ T_world_hands
         if held is None:  # eye-in-hand: the camera is rigid on the hand, the true hand the true camera's
             T_mesh_hand = np.asarray(cap.T_obj_cams_true, np.float64) @ T_cam_hands
