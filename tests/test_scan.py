@@ -66,7 +66,7 @@ def _without_timings(history: dict) -> dict:
 
 @pytest.fixture
 def uninterrupted(small_scan_result):
-    """The session's short scan (``scan_fixture``): ``run_scan(OBJECT, SMALL, out=...)``, uninterrupted."""
+    """The session's short scan (``scan_fixture``): ``run_scan(OBJECT, SMALL, out=..., record=...)``, uninterrupted."""
     return small_scan_result
 
 
@@ -108,7 +108,10 @@ def test_mean_entropy_falls_view_after_view(uninterrupted):
 
 
 @pytest.mark.slow
-def test_same_seed_same_history_and_resume_matches_uninterrupted(uninterrupted, tmp_path):
+def test_same_seed_same_history_and_resume_matches_uninterrupted(tmp_path):
+    # The session's short scan is recorded, and a recording hands the loop whole-millimetre depths: the
+    # scan to match is the same one unrecorded (the recording rig cannot resume a scan).
+    uninterrupted = run_scan(OBJECT, SMALL, out=tmp_path / "uninterrupted")
     # Interrupt after the initial grasp and one view, save, and resume in a fresh scanner.
     scanner = Scanner(OBJECT, SMALL)
     state = scanner.new_state()

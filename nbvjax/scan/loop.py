@@ -286,6 +286,7 @@ class Scanner(GraspSteps):
 
     def fuse_move(self, state: ScanState, q_to, q_from=None) -> FusedMove:
         """:meth:`fuse_motion`, returning the move's frames and what tracking made of them."""
+        self._sync_rig(state)  # a copy of a state (a trial move) renders from its own noise stream
         clock = Clock(state.timings)
         q_from = state.joints() if q_from is None else np.asarray(q_from, np.float64)
         with clock("rendering"):
