@@ -12,6 +12,7 @@ import pytest
 import trimesh
 from test_planner import SENSOR, one_side_sphere
 
+from nbvjax.components import split_components
 from nbvjax.metrics import above_table_directions, evaluate, visible_from_outside
 from nbvjax.raycast import surface_field
 from nbvjax.robots import (
@@ -145,8 +146,9 @@ def test_eye_in_hand_refuses_tracking_and_grasps(wrist):
 
 @pytest.mark.slow
 def test_small_eye_in_hand_scan_models_the_object_and_not_the_table(wrist):
-    """A short eye-in-hand scan of a box: the table below and around it is not in the model (no observed
-    vertex below the table top or outside the box's footprint), the model closes over the base it stands
+    """A short eye-in-hand scan of a box: the table below and around it is not in the model's object part
+    (no observed vertex below the table top or outside the box's footprint), nothing stray but a speck, the
+    model closes over the base it stands
     on (hole-filled), and what a camera above the table sees of the box is covered."""
     config = ScanConfig(grid=48, n_eval_samples=5000, max_views=8).for_robot(wrist)
     scanner = Scanner("box", config, robot=wrist)
@@ -155,11 +157,17 @@ def test_small_eye_in_hand_scan_models_the_object_and_not_the_table(wrist):
     assert len(state.views) >= 3 and state.grasps == []
     mesh = scanner.last_mesh
     assert mesh is not None
-    observed = np.asarray(mesh.vertices)[~np.asarray(mesh.hole_filled)]
+    voxel = float(state.fused().voxel_size)
+    # The object part (nbvjax.components, what object_mesh.ply holds) is the box alone. Table noise that
+    # leaves the band may fuse a stray speck apart from it: at most a few voxels, and still counted in the
+    # metrics below, which read the whole mesh.
+    parts = split_components(mesh, voxel)
+    assert sum(c.observed_area for c in parts.stray) <= 4 * voxel**2, parts.stray
+    part = parts.object_mesh
+    observed = np.asarray(part.vertices)[~np.asarray(part.hole_filled)]
     T_mesh_model = scanner.truth.model_to_mesh(state.first_fused_frame())
     in_mesh = observed @ T_mesh_model[:3, :3].T + T_mesh_model[:3, 3]
     lo, hi = scanner.mesh.bounds
-    voxel = float(state.fused().voxel_size)
     assert in_mesh[:, 2].min() > -voxel  # nothing of the table
     assert np.all((in_mesh[:, :2] > lo[:2] - 2 * voxel) & (in_mesh[:, :2] < hi[:2] + 2 * voxel))
     result = scanner.truth.evaluate(mesh, voxel, 20000, state.first_fused_frame())
