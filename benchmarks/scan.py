@@ -94,6 +94,17 @@ def _write_primitives(names: list[str] | None, root: Path) -> list[Path]:
     return paths
 
 
+def _object_poses(parser: argparse.ArgumentParser, items: list[str]) -> dict[str, int]:
+    """``--object-pose NAME=K ...`` as {NAME: K} (a parser error for an item that is not NAME=K, K >= 0)."""
+    poses = {}
+    for item in items:
+        name, _, k = item.partition("=")
+        if not name or not k.isdigit():
+            parser.error(f"--object-pose takes NAME=K with K a non-negative integer, got {item!r}")
+        poses[name] = int(k)
+    return poses
+
+
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     from nbvjax.cli import scan_robot_spec
     from nbvjax.scan import ScanConfig, ScanError, run_scan
@@ -109,6 +120,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
         thin_walls=args.thin_walls,
+        object_pose=args.object_pose.get(mesh_path.parent.name),
     ).for_robot(robot)
     rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
     if args.robot != "wam":
@@ -123,6 +135,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
             gain=gain,
             seed=seed,
             rig=rig,
+            object_pose=config.object_pose,
             error=str(error),
             seconds=time.perf_counter() - start,
         )
@@ -148,6 +161,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         view_grasps=[v.grasp for v in st.views],
         truth_visible=m.get("truth_visible"),
         rig=rig,
+        object_pose=config.object_pose,
         pose_error_mm=m.get("pose_error_mm"),
         pose_error_deg=m.get("pose_error_deg"),
         pose_error_p95_mm=m.get("pose_error_p95_mm"),
@@ -266,6 +280,14 @@ def main(argv=None) -> int:
         help="fuse with the full band behind each measurement (ScanConfig.thin_walls=False)",
     )
     parser.add_argument(
+        "--object-pose",
+        nargs="*",
+        default=[],
+        metavar="NAME=K",
+        help="stand object NAME in its K-th most probable stable pose (ScanConfig.object_pose; default: as its "
+        "mesh stands)",
+    )
+    parser.add_argument(
         "--seeds",
         nargs="*",
         type=int,
@@ -285,6 +307,7 @@ def main(argv=None) -> int:
         help="scan the made-up shapes of _primitives() instead of the YCB meshes; --objects picks among them",
     )
     args = parser.parse_args(argv)
+    args.object_pose = _object_poses(parser, args.object_pose)
     if args.tables_from:
         rows = [row for path in args.tables_from for row in json.loads(Path(path).read_text())]
         print(table(rows))

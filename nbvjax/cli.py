@@ -116,6 +116,7 @@ def scan_config(args):
         evaluate_views=not args.no_eval_views,
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
+        object_pose=args.object_pose,
     )
     return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
 
@@ -417,11 +418,8 @@ def _add_bench(sub) -> None:
     bench.set_defaults(func=_bench)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011)."
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_scan(sub) -> None:
+    """The ``nbvjax scan`` subcommand."""
     scan = sub.add_parser("scan", help="run the autonomous modeling loop in simulation")
     scan.add_argument(
         "--object",
@@ -451,6 +449,14 @@ def build_parser() -> argparse.ArgumentParser:
         "eye-in-hand camera views it from nbvjax.views.EYE_IN_HAND_RANGES",
     )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
+    scan.add_argument(
+        "--object-pose",
+        type=int,
+        default=None,
+        metavar="K",
+        help="simulated rig: stand the object in its K-th most probable stable pose (ScanConfig.object_pose; "
+        "default: as its mesh stands)",
+    )
     scan.add_argument(
         "--out", default=None, metavar="DIR", help="run directory (default nbvjax_runs/<object>-<gain>-seed<S>)"
     )
@@ -507,6 +513,14 @@ def build_parser() -> argparse.ArgumentParser:
     scan.add_argument("--port", type=int, default=None, help="viewer port with --view (default: a free one)")
     scan.add_argument("--quiet", action="store_true", help="no progress bar")
     scan.set_defaults(func=_scan)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nbvjax", description="Next-best-view in-hand object modeling (Krainin et al. 2011)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_scan(sub)
     view = sub.add_parser("view", help="open a run directory in the browser viewer")
     view.add_argument("run_dir", metavar="RUN_DIR")
     view.add_argument("--port", type=int, default=None)

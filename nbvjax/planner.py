@@ -28,6 +28,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from nbvjax._checks import as_float_array, check_rigid, require
+from nbvjax.clearance import ModelClearance, clear_of_model
 from nbvjax.gain import evaluate_poses, occluder_is_batched, resolve_gain, window_shape
 from nbvjax.gain_volumetric import VOLUMETRIC_GAINS, OccupancyBelief, evaluate_volumetric, occupancy_belief
 from nbvjax.geometry import Occluder, transform_occluder
@@ -156,6 +157,7 @@ class _PerCall(NamedTuple):
     devices: Any
     key: Any
     timings: dict | None
+    clearance: ModelClearance | None = None
 
 
 def select_view(
@@ -176,6 +178,7 @@ def select_view(
     devices=None,
     key=None,
     timings: dict | None = None,
+    clearance: ModelClearance | None = None,
     **options,
 ) -> ViewSelection:
     """Choose the next best view (Alg. 1) over every direction x roll x range at once.
@@ -208,6 +211,9 @@ def select_view(
         key: PRNG key of random gains (default ``PRNGKey(0)``).
         timings: a dict to which the seconds spent in IK (``"ik"``) and in view quality (``"planning"``)
             are added (the two stages then block until done).
+        clearance: with a robot, a ``nbvjax.clearance.ModelClearance``: candidates whose IK joints put any
+            of its points (the model's shell, object frame) inside its links are infeasible (the arm would
+            strike the object); None: no such check.
         **options: fields of ``config`` to override for this call (``stride=4, t_q=0.0``).
 
     Raises ValueError for bad inputs (no directions, non-finite or non-rigid poses, unknown links) and
@@ -215,7 +221,17 @@ def select_view(
     """
     config = _configured(config, options)
     call = _PerCall(
-        T_root_obj, occluder, occluder_fn, directions, used_directions, ik_seeds, reach, devices, key, timings
+        T_root_obj,
+        occluder,
+        occluder_fn,
+        directions,
+        used_directions,
+        ik_seeds,
+        reach,
+        devices,
+        key,
+        timings,
+        clearance,
     )
     return _select_one(planning_field(field, config.gain), sensor, robot, q_current, T_obj_hand, config, call)
 
@@ -282,9 +298,13 @@ def _select_one(
         reach = robot_reach(robot, q_current, T_oh, call.ik_seeds, call.occluder_fn, config, T_ro)
     else:
         require(call.T_root_obj is None, "T_root_obj (an object standing still) needs a robot to move the camera")
+        require(call.clearance is None, "clearance (links kept clear of the model) needs a robot")
         reach = free_reach(call.occluder_fn, T_oh)
     if call.reach is not None:
         reach = reach._replace(fn=UserReach(call.reach))
+    if call.clearance is not None:
+        fn = clear_of_model(reach.fn, robot, call.clearance, reach.anchor, reach.tail, reach.fixed_object)
+        reach = reach._replace(fn=fn)
     window = _ray_window(field.surface, sensor, cands, config)
     devices = tuple(jax.devices() if call.devices is None else call.devices)
     key = jax.random.PRNGKey(0) if call.key is None else call.key

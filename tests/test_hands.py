@@ -208,6 +208,35 @@ def test_jit_vmap_over_candidates_off_centre(gripper, urdf):
     np.testing.assert_array_equal(touched[:, 1], ~left_near | (offs == 0))
 
 
+def test_close_centred_complies_until_both_jaws_touch_jitted_and_on_a_host_field(gripper, urdf):
+    # The 3 cm box at +e in the grasp frame: the wrist moves along the jaws' axis by e (half the free jaw's
+    # gap, exact for flat faces up to the bisection bracket), then both jaws stop at half the width.
+    from nbvjax.grasps.closing import jax_loop
+
+    width, offs = 0.03, np.array([-0.009, -0.002, 0.0, 0.004, 0.012])
+    half = np.array([0.05, width / 2, 0.05])
+    f = box_field(half)
+    ts = jnp.asarray(np.stack([np.zeros_like(offs), -offs, np.zeros_like(offs)], axis=1), jnp.float32)
+    centred = lambda t: gripper.close_centred(f, I3, t, n_steps=STEPS, n_bisect=BISECT, loop=jax_loop)
+    t, opening, touched = (np.asarray(a, np.float64) for a in jax.jit(jax.vmap(centred))(ts))
+    assert touched.all(), touched
+    np.testing.assert_allclose(t[:, 1], 0.0, atol=2 * TOL)  # the grasp frame is over the box's centre
+    np.testing.assert_allclose(t[:, [0, 2]], 0.0, atol=1e-8)  # it moved along the jaws' axis only
+    ref = width / 2 + inner_face_offset(urdf)
+    np.testing.assert_allclose(opening, ref, atol=2 * TOL)
+    # Eager, on a host callable (the rig's true object): the same poses.
+    host = host_field(lambda p: box_sdf_np(p, np.eye(4), half))
+    for k in (0, 4):
+        t_host, opening_host, touched_host = gripper.close_centred(host, I3, ts[k], n_steps=STEPS, n_bisect=BISECT)
+        np.testing.assert_allclose(np.asarray(t_host), t[k], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(opening_host), opening[k], atol=1e-6)
+        assert np.asarray(touched_host).all()
+    # A box wider than the stroke is never centred towards: nothing touches, the hand stays.
+    t_wide, _, touched_wide = gripper.close_centred(box_field([0.05, 0.045, 0.05]), I3, O3)
+    np.testing.assert_array_equal(np.asarray(t_wide), 0.0)
+    assert not np.asarray(touched_wide).any()
+
+
 def test_sphere_first_contact_matches_exact_boxes(panda, urdf):
     r, centre = 0.021, np.array([0.0, 0.003, 0.002])
     ref = sphere_first_contact(urdf, centre, r)

@@ -67,6 +67,38 @@ def test_planned_grasp_executed_with_a_guarded_approach_holds(rig):
     rig.release()
 
 
+def test_jaws_resting_on_the_table_close_on_a_low_object():
+    """A marker-like cylinder (19 mm across) lying on the table, the gripper from above with its lowest point
+    0.5 mm into the table top, as a guarded approach stops on the table (within TABLE_TOLERANCE): the jaws
+    slide along the table, both hold, their gap the cylinder's diameter."""
+    import trimesh
+
+    from nbvjax.grasps.initial import TABLE_TOLERANCE
+    from nbvjax.hands import ParallelHand
+    from nbvjax.kinematics import Robot
+    from nbvjax.robots import panda_urdf_path
+    from nbvjax.sim.jaw_grasp import close_on_truth
+    from nbvjax.sim.world import signed_distance
+
+    hand = ParallelHand.from_robot(
+        Robot.from_urdf(panda_urdf_path()), "panda_grasp", ("panda_finger_joint1", "panda_finger_joint2")
+    )
+    r = 0.0095
+    cylinder = trimesh.creation.cylinder(radius=r, height=0.12, sections=64)
+    T_obj = np.eye(4)
+    T_obj[:3, :3] = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])[:3, :3]  # lying along world y
+    T_obj[:3, 3] = [0.5, 0.15, r]
+    sdf = signed_distance(cylinder, T_obj)
+    R = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # approach -z, jaws closing along x
+    pts, rad = (np.asarray(a, np.float64) for a in hand.points(hand.open_opening).all_points())
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = [0.5, 0.15, -0.5 * TABLE_TOLERANCE - float(np.min((pts @ R.T)[:, 2] - rad))]
+    _, opening, holds = close_on_truth(hand, T, sdf, 0.0)
+    assert np.all(holds), (opening, holds)
+    np.testing.assert_allclose(opening, r + PAD, atol=1e-3)
+
+
 def test_closing_on_nothing_holds_nothing(rig):
     rig.restore(None)
     result = rig.grasp(GraspRequest(q_arm=rig.q_home))  # the hand at home, far above the table

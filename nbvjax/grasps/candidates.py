@@ -31,6 +31,7 @@ from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, solve_arm
 from nbvjax.grasps.evaluation import CandidateBatch, EvaluationScene, SearchSteps, best_first, evaluate_batch
 from nbvjax.grasps.field import metric_field
 from nbvjax.grasps.hand import HandModel, hand_model, hand_tables
+from nbvjax.grasps.initial import TABLE_TOLERANCE
 from nbvjax.grasps.inputs import rigid64, values_in
 from nbvjax.grasps.pinch import (
     PINCH_SPREADS,
@@ -298,7 +299,7 @@ def _best_grasps(
         target.radius,
         mu=options.mu,
         torsion=options.torsion,
-        min_z_low=TABLE_CLEARANCE if pinch else -1e-3,
+        min_z_low=TABLE_CLEARANCE if pinch else -TABLE_TOLERANCE,
     )
     if pinch:  # each frame's lowest palm height among those on the seen surface: the whole order is needed
         scores = dict(ranked)

@@ -44,6 +44,7 @@ from nbvjax.sensor import DepthSensor
 
 __all__ = [
     "BACKOFF_STEP",
+    "TABLE_TOLERANCE",
     "GraspAxes",
     "PlacedHand",
     "approach_and_close",
@@ -59,6 +60,10 @@ __all__ = [
 
 BACKOFF_STEP = 0.005
 """m: the step the hand backs off in after it touches, until its closed fingers clear the table."""
+
+TABLE_TOLERANCE = 1e-3
+"""m: how far a hand point may reach below the table top and the hand still count as clear of it (fingers
+resting on the table slide along it as they close; a guarded approach stops on the table within this)."""
 
 
 @dataclass(frozen=True)
@@ -375,7 +380,7 @@ def _back_off(robot, model: HandModel, q_rest, R, centre, table_at: float, a, s:
         _, touch, z_low = finger_contacts(model, T, hq, obj_sdf)
         if first is None:
             first = (T, hq)
-        if touch.sum() >= 2 and z_low >= table_at - 1e-3:
+        if touch.sum() >= 2 and z_low >= table_at - TABLE_TOLERANCE:
             return T, hq
     assert first is not None  # the range holds 0.0
     return first
@@ -388,7 +393,7 @@ def _ranked(model: HandModel, obj: TabletopObject, axes: GraspAxes, placed, q, i
     infos = []
     for i, p in enumerate(placed):
         contacts, touch, z_low = finger_contacts(model, p.T, p.hand_q, obj_sdf)
-        valid = bool(p.ok and ik_ok[i] and touch.sum() >= 2 and z_low >= axes.table_at - 1e-3)
+        valid = bool(p.ok and ik_ok[i] and touch.sum() >= 2 and z_low >= axes.table_at - TABLE_TOLERANCE)
         width = float(np.ptp((pts - centre) @ p.T[:3, 1]))
         dist = float(np.max(np.abs(q[i] - q_rest)))
         infos.append((not valid, round(width, 2), dist, i, contacts))

@@ -3,8 +3,10 @@
 The candidates are the BarrettHand's (:func:`nbvjax.grasps.candidate_grasps`): approach directions on a
 Fibonacci lattice in the world frame (from below up to ``max_upward``) through the centre of the seen
 surface, rolls about the approach axis; each open gripper slides in along its approach line until first
-contact with the model's metric field, backs off by each standoff and closes its jaws with ``hand.close``
-(coupled: the first contact stops both). All candidates are evaluated in one jitted, chunked ``lax.map``.
+contact with the model's metric field, backs off by each standoff and closes its jaws with
+``hand.close_centred`` (coupled: the first contact stops both; while one jaw alone touches, the wrist
+complies along the jaws' axis and they close again, as the initial grasp and the rig's grasp do). All
+candidates are evaluated in one jitted, chunked ``lax.map``.
 
 Legal: the approach started free and touched, no hand point penetrates the model by more than the
 tolerance, none is below the table top, both jaws touch and each pushes inside its friction cone (the
@@ -46,6 +48,7 @@ from nbvjax.grasps.closing import approach_until_contact, jax_loop
 from nbvjax.grasps.evaluation import finite_normal
 from nbvjax.grasps.field import metric_field
 from nbvjax.grasps.hand import transform_points
+from nbvjax.grasps.initial import TABLE_TOLERANCE
 from nbvjax.grasps.results import Grasp
 from nbvjax.hands import MU, ParallelHand, friction_cone_cos
 from nbvjax.raycast import SurfaceField, sample_field
@@ -106,8 +109,9 @@ def _patch_contacts(hand: ParallelHand, scene: _JawScene, field_fn, R, t, openin
 
 
 def _at(hand: ParallelHand, scene: _JawScene, field_fn, R, ok, t) -> JawBatch:
-    """Close the jaws with the grasp frame at (R, t) and evaluate the grasp (one row)."""
-    opening, _ = hand.close(field_fn, R, t, n_steps=32, n_bisect=10, loop=jax_loop)
+    """Close the jaws with the grasp frame at (R, t), the wrist complying along their axis
+    (``ParallelHand.close_centred``, as the rig's grasp does), and evaluate the grasp there (one row)."""
+    t, opening, _ = hand.close_centred(field_fn, R, t, n_steps=32, n_bisect=10, loop=jax_loop)
     contacts, normals, gap, cos_angle = _patch_contacts(hand, scene, field_fn, R, t, opening)
     pts, rad = hand.points(opening).all_points()
     p_obj = transform_points(R, t, pts)
@@ -133,7 +137,9 @@ def _evaluate(hand: ParallelHand, scene: _JawScene, R) -> JawBatch:
     return jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
-def jaw_scores(batch: JawBatch, pen_tol: float, center, radius: float, mu: float = MU, min_z_low: float = -1e-3):
+def jaw_scores(
+    batch: JawBatch, pen_tol: float, center, radius: float, mu: float = MU, min_z_low: float = -TABLE_TOLERANCE
+):
     """Checks and scores of evaluated candidates (NumPy ``batch``; this module's docstring): returns (order,
     scores (N,)): the legal candidates with a positive score, best first (stable), and every score (0 for
     an illegal candidate)."""

@@ -7,14 +7,16 @@ direction (the grasp frame's y: the Franka Hand's jaws move along it) perpendicu
 the axis the jaws close around, both rolls (y and -y) tried. The directions are the seen points' box's
 (:func:`seen_box`: the footprint's minimum-area rectangle, whose sides lie along the faces a view shows),
 so that the jaws close on opposite faces: from above across either side of the box, from the side along
-a box axis that faces the robot, closing along the other.
+a box axis that faces the robot, closing along the other. The other family is tried as well and ranked
+after the principal axis's: a round object's principal axis says little, and a side approach to an
+object lower than the hand is thick meets the table (a Franka Hand from the side cannot take an apple).
 
 Per approach (:func:`place_jaws`): the open gripper slides along its z axis from ``s_max`` towards the
 target until any of its points touches the object field or the table plane
 (:func:`nbvjax.hands.approach`), then backs off in ``BACKOFF_STEP`` steps (up to ``max_backoff``) until
 the jaws, closed on the object by ``hand.close`` (coupled: the first contact stops both; while one jaw
 alone touches, the hand moves along the jaws' axis by half the other's gap and closes again: the wrist
-complying, :func:`centred_close`), both touch and
+complying, ``ParallelHand.close_centred``), both touch and
 pass :func:`nbvjax.hands.antipodal_check` (mu = 0.5) with the whole hand above the table. A plan is valid
 when that holds and the arm reaches it (IK); plans are ranked valid first, then the narrowest grip (the
 points' extent across the jaws), then the least joint motion, as the BarrettHand's are.
@@ -37,14 +39,22 @@ import numpy as np
 
 from nbvjax.grasps.arm import IK_BATCH, IK_SEEDS, solve_arm
 from nbvjax.grasps.closing import host_field
-from nbvjax.grasps.initial import BACKOFF_STEP, GraspAxes, check_initial_inputs, grasp_axes, seen_object, table_fields
+from nbvjax.grasps.initial import (
+    BACKOFF_STEP,
+    TABLE_TOLERANCE,
+    GraspAxes,
+    check_initial_inputs,
+    grasp_axes,
+    seen_object,
+    table_fields,
+)
 from nbvjax.grasps.perception import SegmentationOptions, TabletopObject
 from nbvjax.grasps.results import InitialGrasp
 from nbvjax.hands import MU, ParallelHand, antipodal_check, approach
 from nbvjax.kinematics import Robot
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["JawPlacement", "SeenBox", "centred_close", "jaw_initial_grasps", "place_jaws", "seen_box", "seen_box_sdf"]
+__all__ = ["JawPlacement", "SeenBox", "jaw_initial_grasps", "place_jaws", "seen_box", "seen_box_sdf"]
 
 
 @dataclass(frozen=True)
@@ -133,30 +143,6 @@ def _hand_clearance(hand: ParallelHand, T: np.ndarray, opening: np.ndarray, tabl
     return float(np.min(table_fn(world) - np.asarray(rad, np.float64)))
 
 
-def centred_close(hand: ParallelHand, field, R: np.ndarray, t: np.ndarray, n_centre: int = 3):
-    """Close the jaws with the grasp frame at (R, t) (float64; ``field`` jnp-shaped, m) and, while only one
-    jaw touches, move the hand along the closing direction towards the touching jaw by half the other jaw's
-    gap (its distance to the surface: the coupled jaws then meet both faces) and close again, at most
-    ``n_centre`` times: the wrist complying along the jaws' axis (as a Franka arm under impedance control
-    does), the object standing still. Returns (t (3,), opening (2,),
-    touched (2,) bool)."""
-    R32 = jnp.asarray(R, jnp.float32)
-    dirs = np.asarray(hand.closing_directions, np.float64) @ np.asarray(R, np.float64).T  # (2, 3) world
-    t = np.asarray(t, np.float64)
-    for k in range(n_centre + 1):
-        opening, touched = hand.close(field, R32, jnp.asarray(t, jnp.float32))
-        touched = np.asarray(touched, bool)
-        if k == n_centre or touched.sum() != 1:
-            break
-        jaws = np.asarray(hand.jaws_at(hand.fraction(opening)), np.float64) @ np.asarray(R).T + t
-        free = int(np.flatnonzero(~touched)[0])
-        gap = float(np.min(np.asarray(field(jaws[free]), np.float64) - np.asarray(hand.jaw_radius[free])))
-        if not np.isfinite(gap) or gap <= 0 or gap > 0.1:
-            break
-        t = t - 0.5 * gap * dirs[1 - free]  # towards the touching jaw (the hand is off-centre towards the free one)
-    return t, np.asarray(opening, np.float64), touched
-
-
 def place_jaws(
     hand: ParallelHand,
     R,
@@ -171,7 +157,7 @@ def place_jaws(
     """The guarded approach of the open gripper along its z axis ``R[:, 2]`` through ``centre`` (world): it
     slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``, host callable
     world (N, 3) -> (N,) m) or the table plane ``table_normal . p = table_offset``, then backs off until the
-    jaws closed on the object (:func:`centred_close`) hold (this module's docstring); where no step holds,
+    jaws closed on the object (``ParallelHand.close_centred``) hold (this module's docstring); where no step holds,
     the placement at the first contact. The planner calls it on the seen points' box, the simulated rig on
     the true object."""
     R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
@@ -185,11 +171,12 @@ def place_jaws(
     for extra in np.arange(0.0, max_backoff + 1e-9, BACKOFF_STEP):
         T = np.eye(4)
         T[:3, :3] = R
-        T[:3, 3], opening, touched = centred_close(hand, field, R, centre - (s + extra) * a)
+        t, opening, touched = hand.close_centred(field, R32, jnp.asarray(centre - (s + extra) * a, jnp.float32))
+        T[:3, 3], opening, touched = np.asarray(t), np.asarray(opening, np.float64), np.asarray(touched, bool)
         t32, o32 = jnp.asarray(T[:3, 3], jnp.float32), jnp.asarray(opening, jnp.float32)
         check = antipodal_check(hand, field, R32, t32, o32, jnp.asarray(touched), mu=mu)
         contacts = np.asarray(check.contacts, np.float64)[touched]
-        clear = _hand_clearance(hand, T, np.asarray(opening), table_fn) >= -1e-3
+        clear = _hand_clearance(hand, T, np.asarray(opening), table_fn) >= -TABLE_TOLERANCE
         placed = JawPlacement(
             T, np.asarray(opening, np.float64), touched, np.asarray(check.in_cone, bool), contacts, slid, clear, a
         )
@@ -257,26 +244,30 @@ def jaw_initial_grasps(
     axes = grasp_axes(obj, horizontal_threshold)
     centre = box.centre
     s_max = float(np.max(np.linalg.norm(obj.points - centre, axis=1))) + 0.12
-    placed = [
-        place_jaws(hand, R, centre, s_max, obj_sdf, obj.normal, obj.offset, max_backoff, mu)
-        for R in _frames(box, axes.mode)
-    ]
+    # The principal axis's family first, then the other: a round object's axis says little, and a side
+    # approach to an object lower than the hand is thick meets the table.
+    modes = [axes.mode] + [mode for mode in ("top", "side") if mode != axes.mode]
+    framed = [(mode, R) for mode in modes for R in _frames(box, mode)]
+    placed = [place_jaws(hand, R, centre, s_max, obj_sdf, obj.normal, obj.offset, max_backoff, mu) for _, R in framed]
     Ts, openings = np.stack([p.T for p in placed]), np.stack([p.opening for p in placed])
     if ik:
         q, ik_ok = solve_arm(robot, q_rest, Ts, openings, axes.table_at, int(ik_batch), int(ik_seeds), seed, hand)
     else:
         q, ik_ok = np.broadcast_to(q_rest, (len(placed), len(q_rest))).copy(), np.ones(len(placed), bool)
-    return _ranked(obj, replace(axes, centre=centre), placed, q, ik_ok, q_rest, ik)
+    return _ranked(obj, replace(axes, centre=centre), placed, [mode for mode, _ in framed], q, ik_ok, q_rest, ik)
 
 
-def _ranked(obj: TabletopObject, axes: GraspAxes, placed: list[JawPlacement], q, ik_ok, q_rest, ik: bool):
-    """Every placement as an :class:`InitialGrasp`: valid ones first (IK reached, the approach touched, the
-    jaws hold), then the narrowest grip (the points' extent across the jaws, cm), then the least motion."""
+def _ranked(
+    obj: TabletopObject, axes: GraspAxes, placed: list[JawPlacement], modes: list[str], q, ik_ok, q_rest, ik: bool
+):
+    """Every placement (``modes[i]`` its family) as an :class:`InitialGrasp`: valid ones first (IK reached,
+    the approach touched, the jaws hold), then those of the principal axis's family (``axes.mode``), then
+    the narrowest grip (the points' extent across the jaws, cm), then the least motion."""
     keys = []
     for i, p in enumerate(placed):
         valid = bool(ik_ok[i] and p.slid and p.holds)
         width = float(np.ptp((obj.points - axes.centre) @ p.T[:3, 1]))
-        keys.append((not valid, round(width, 2), float(np.max(np.abs(q[i] - q_rest))), i))
+        keys.append((not valid, modes[i] != axes.mode, round(width, 2), float(np.max(np.abs(q[i] - q_rest))), i))
     keys.sort()
     signed_axis = axes.axis * np.sign(axes.axis @ np.array([1.0, 1.0, 1.0]) + 1e-12)
     return [
@@ -287,11 +278,11 @@ def _ranked(obj: TabletopObject, axes: GraspAxes, placed: list[JawPlacement], q,
             axes.centre,
             signed_axis,
             placed[i].a,
-            axes.mode,
+            modes[i],
             axes.table_at,
             placed[i].contacts,
             q[i] if (ik and ik_ok[i]) else None,
             not invalid,
         )
-        for invalid, _, _, i in keys
+        for invalid, _, _, _, i in keys
     ]

@@ -36,10 +36,16 @@ from nbvjax.hands.jaws import HandError, jaw_geometry
 from nbvjax.kinematics import Robot, set_joints
 from nbvjax.robots.spec import RobotSpec, RobotSpecError
 
-__all__ = ["CONTACT_TOL", "ParallelHand"]
+__all__ = ["CENTRING_STEPS", "CONTACT_TOL", "MAX_CENTRING_GAP", "ParallelHand"]
 
 CONTACT_TOL = 1e-4
 """m: a jaw whose points come within this of the surface at the stopping opening counts as touching."""
+
+CENTRING_STEPS = 3
+"""How many times :meth:`ParallelHand.close_centred` moves the wrist along the jaws' axis at most."""
+
+MAX_CENTRING_GAP = 0.1
+"""m: a free jaw farther than this from the surface is not centred towards (nothing between the jaws)."""
 
 
 def _f32(x) -> jax.Array:
@@ -209,6 +215,39 @@ class ParallelHand(eqx.Module):
         clearance = lambda uu: jnp.min(field_fn(transform_points(R, t, self.jaws_at(uu))) - self.jaw_radius, axis=-1)
         free_start = jnp.min(clearance(u0)) > 0
         return self.opening_at(u), hit[0] & free_start & (clearance(u) <= contact_tol)
+
+    def close_centred(
+        self,
+        field_fn: FieldFn,
+        R: Float[Array, "3 3"],
+        t: Float[Array, " 3"],
+        n_centre: int = CENTRING_STEPS,
+        n_steps: int = 32,
+        n_bisect: int = 12,
+        loop=python_loop,
+    ) -> tuple[Float[Array, " 3"], Float[Array, " 2"], Bool[Array, " 2"]]:
+        """Close the jaws (:meth:`close`) with the grasp frame at (R, t) and, while one jaw alone touches,
+        move the hand along the closing direction towards it by half the other jaw's gap (its clearance to
+        the surface: the coupled jaws then meet both faces) and close again from open, at most
+        ``n_centre`` times: the wrist complying along the jaws' axis (as a Franka arm under impedance
+        control does), the object standing still. A gap that is not finite, not positive or over
+        ``MAX_CENTRING_GAP`` stops the centring. Pure jnp with masked steps (no early exit): jit-able and
+        vmappable (``loop=jax_loop``), and eager on a host field. Returns (t (3,) the grasp frame's origin
+        after the wrist complied, opening (2,) m, touched (2,) bool)."""
+        dirs = self.closing_directions @ jnp.asarray(R, jnp.float32).T  # (2, 3), the field's frame
+        t = jnp.asarray(t, jnp.float32)
+        opening, touched = self.close(field_fn, R, t, n_steps=n_steps, n_bisect=n_bisect, loop=loop)
+        for _ in range(n_centre):
+            free = jnp.argmin(touched.astype(jnp.int32))  # the jaw that does not touch (when one does)
+            jaws = transform_points(R, t, self.jaws_at(self.fraction(opening)))  # (2, Pm, 3)
+            gap = jnp.min(field_fn(jaws[free]) - self.jaw_radius[free])
+            move = (jnp.sum(touched) == 1) & jnp.isfinite(gap) & (gap > 0) & (gap <= MAX_CENTRING_GAP)
+            t_next = t - jnp.where(move, 0.5 * gap, 0.0) * dirs[1 - free]
+            opening_next, touched_next = self.close(field_fn, R, t_next, n_steps=n_steps, n_bisect=n_bisect, loop=loop)
+            t = t_next
+            opening = jnp.where(move, opening_next, opening)
+            touched = jnp.where(move, touched_next, touched)
+        return t, opening, touched
 
     def set_opening(
         self, q: Float[Array, "*batch dof"], opening: Float[Array, "*batch 2"]

@@ -65,6 +65,9 @@ class ScanConfig:
             surface at t_c (below the 1 % a 99 % coverage target leaves). None: the paper's t_q throughout.
         rate_hz: frames rendered and fused per second of motion along each trajectory (plus the last).
         noise: sensor noise on; object_xy, object_yaw: where the object stands on the table (world m, rad).
+        object_pose: how the simulated object stands: None as its mesh does (z up), k its k-th most probable
+            stable pose (``trimesh.poses.compute_stable_poses``; a box on its side for a gripper whose stroke
+            its lying width exceeds). The simulator's alone: the scan perceives the object as it stands.
         lift_height: m the hand rises from the table before the first view of a grasp.
         n_grasp_approaches, n_grasp_rolls, top_grasps: candidate re-grasps (``nbvjax.grasps``).
         evaluate_views: compute coverage against the ground truth after every view (else only at the end).
@@ -111,6 +114,7 @@ class ScanConfig:
     noise: bool = True
     object_xy: tuple[float, float] = (0.6, 0.15)
     object_yaw: float = 0.0
+    object_pose: int | None = None
     lift_height: float = 0.25
     n_grasp_approaches: int = 48
     n_grasp_rolls: int = 4
@@ -142,6 +146,11 @@ class ScanConfig:
         require(
             isinstance(self.grid, (int, np.integer)) and self.grid >= 8,
             f"grid must be an integer >= 8, got {self.grid!r}",
+        )
+        pose = self.object_pose
+        require(
+            pose is None or (isinstance(pose, (int, np.integer)) and not isinstance(pose, bool) and pose >= 0),
+            f"object_pose must be a non-negative integer or None, got {self.object_pose!r}",
         )
         require(isinstance(self.grow_volume, bool), f"grow_volume must be a bool, got {self.grow_volume!r}")
         for name in ("rate_hz", "lift_height", "tracking_joint_step", "max_volume_side"):

@@ -121,6 +121,7 @@ def simulated_rig(
         obj,
         object_xy=config.object_xy,
         object_yaw=config.object_yaw,
+        object_pose=config.object_pose,
         rig=bodies,
         sensor=sensor,
         table=table,

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nbvjax.clearance import ModelClearance, model_shell_points
 from nbvjax.grasps import (
     IK_BATCH,
     IK_SEEDS,
@@ -114,6 +115,9 @@ class ScanPlanner:
         field_ = self._field(state, config, timings)
         used = np.array([v.direction for v in state.grasp_views()], np.float64).reshape(-1, 3)
         held = not self.eye_in_hand  # eye-in-hand: the object stands at its resting pose, the camera moves
+        # The arm keeps out of the model: a held object clear of the links other than the hand, an object on
+        # the table clear of every link (nbvjax.clearance).
+        links = self.parts.arm_links if held else self.parts.fusion_links
         return select_view(
             field_,
             self.sensor,
@@ -126,6 +130,7 @@ class ScanPlanner:
             used_directions=used,
             key=self._key(state),
             timings=timings,
+            clearance=ModelClearance(model_shell_points(state.fused()), links),
         )
 
     def initial_grasps(self, depth, T_world_cam, q_home, timings: dict) -> list[InitialGrasp]:

@@ -20,7 +20,7 @@ from nbvjax.grasps.arm import finger_joint_columns
 from nbvjax.grasps.hand import HAND_FRAME
 from nbvjax.hands import ParallelHand
 from nbvjax.kinematics import set_joints
-from nbvjax.robots import HAND_FINGER_JOINTS, RobotSpec
+from nbvjax.robots import ARM_LINKS, HAND_FINGER_JOINTS, RobotSpec
 from nbvjax.scan.model import FUSION_LINKS
 from nbvjax.sim.rig import mount_links
 from nbvjax.tracking.articulated import ArmErrorModel
@@ -41,6 +41,9 @@ class ScanRobot(NamedTuple):
     camera_offset: tuple[tuple[float, ...], ...] | None
     fusion_links: tuple[str, ...]
     occluder_links: tuple[str, ...] | None
+    arm_links: tuple[str, ...] = ARM_LINKS
+    """The links with geometry that are not the hand's: those a held object must keep clear of
+    (``nbvjax.clearance``)."""
 
     @property
     def eye_in_hand(self) -> bool:
@@ -113,6 +116,7 @@ def _from_spec(robot, spec: RobotSpec) -> ScanRobot:
         offset,
         tuple(l for l in hand_links if robot.link_index(l) in geometry) + arm,
         tuple(hand_links) + wrist,
+        arm,
     )
 
 

@@ -5,9 +5,10 @@ On the true object resting on the table (its exact signed distance) and the tabl
 * the guarded approach (a request with ``approach`` > 0) is :func:`nbvjax.grasps.jaw_initial.place_jaws` from
   the true pose of the commanded joints: the open gripper moves along its z axis until it touches the object
   or the table, then backs off (5 mm steps, up to ``max_backoff``) until the jaws hold;
-* the jaws close (:func:`close_on_truth`) on the object and the table together, coupled, the first contact
+* the jaws close (:func:`close_on_truth`) on the object and the table together (fingers resting on the table
+  within ``nbvjax.grasps.initial.TABLE_TOLERANCE`` slide along it), coupled, the first contact
   stopping both; while one jaw alone touches, the wrist complies along the jaws' axis (the hand moves by
-  half the other jaw's gap, the object stays: :func:`nbvjax.grasps.jaw_initial.centred_close`);
+  half the other jaw's gap, the object stays: :meth:`nbvjax.hands.ParallelHand.close_centred`);
 * a jaw *holds* when it touches the object (within ``CONTACT_TOL``) and its push lies inside the friction
   cone there (:func:`nbvjax.hands.antipodal_check`, mu = 0.5): a jaw outside its cone would slip. The rig
   reports these as the fingers' ``touching`` (two of two: the grasp holds).
@@ -21,8 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nbvjax.grasps.closing import host_field
-from nbvjax.grasps.initial import table_fields
-from nbvjax.grasps.jaw_initial import centred_close
+from nbvjax.grasps.initial import TABLE_TOLERANCE, table_fields
 from nbvjax.hands import ParallelHand, antipodal_check
 
 __all__ = ["CONTACT_TOL", "close_on_truth"]
@@ -40,8 +40,11 @@ def close_on_truth(
     which jaws hold the object (2,) bool)."""
     T = np.asarray(T_world_hand, np.float64)
     R = T[:3, :3]
-    _, env_fn = table_fields(sdf, np.array([0.0, 0.0, 1.0]), float(table_z))
-    t, opening, _ = centred_close(hand, host_field(env_fn), R, T[:3, 3])
+    # The table a hand clear of it within TABLE_TOLERANCE rests on: its fingers slide along it as they close.
+    _, env_fn = table_fields(sdf, np.array([0.0, 0.0, 1.0]), float(table_z) - TABLE_TOLERANCE)
+    R32, t32 = jnp.asarray(R, jnp.float32), jnp.asarray(T[:3, 3], jnp.float32)
+    t, opening, _ = hand.close_centred(host_field(env_fn), R32, t32)
+    t, opening = np.asarray(t, np.float64), np.asarray(opening, np.float64)
     obj = host_field(sdf)
     jaws = np.asarray(hand.jaws_at(hand.fraction(jnp.asarray(opening, jnp.float32))), np.float64) @ R.T + t
     gap = np.array([np.min(np.asarray(obj(jaws[i]), np.float64) - np.asarray(hand.jaw_radius[i])) for i in range(2)])

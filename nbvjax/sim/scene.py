@@ -21,7 +21,7 @@ from nbvjax.geometry import Occluder
 from nbvjax.sim.bodies import ARM, HAND, OBJECT, ROOM, TABLE, Body, Primitives, occluder_body
 from nbvjax.sim.objects import MAX_HELD_RADIUS, check_holdable, make_object
 
-__all__ = ["Placed", "Room", "Scene", "Table", "make_scene", "object_body", "resting_pose"]
+__all__ = ["Placed", "Room", "Scene", "Table", "make_scene", "object_body", "resting_pose", "stable_pose_rotation"]
 
 
 @dataclass(frozen=True)
@@ -125,12 +125,40 @@ def object_body(obj) -> Body:
     return Body(make_object(obj), OBJECT, "object")
 
 
-def resting_pose(mesh: trimesh.Trimesh, table: Table, xy=None, yaw: float = 0.0) -> np.ndarray:
-    """``T_world_obj`` that stands ``mesh`` (object frame, z up) on ``table`` at ``xy`` (default: its centre)."""
+def stable_pose_rotation(mesh: trimesh.Trimesh, index: int) -> np.ndarray:
+    """The rotation (3, 3, mesh frame to the standing pose) of the ``index``-th most probable of the mesh's
+    stable poses on a plane (``trimesh.poses.compute_stable_poses``: the probability of landing on each
+    face of the convex hull when dropped). Raises ValueError naming ``object_pose`` for an index the mesh
+    has no pose for."""
+    require(
+        isinstance(index, (int, np.integer)) and not isinstance(index, bool) and index >= 0,
+        f"object_pose must be a non-negative integer or None, got {index!r}",
+    )
+    transforms, _ = trimesh.poses.compute_stable_poses(mesh)
+    require(
+        int(index) < len(transforms),
+        f"object_pose {index} is not a stable pose of this mesh: it has {len(transforms)} (0..{len(transforms) - 1})",
+    )
+    return np.asarray(transforms[int(index)], np.float64)[:3, :3]
+
+
+def resting_pose(
+    mesh: trimesh.Trimesh, table: Table, xy=None, yaw: float = 0.0, stand: np.ndarray | None = None
+) -> np.ndarray:
+    """``T_world_obj`` that stands ``mesh`` on ``table`` at ``xy`` (default: its centre), turned by ``yaw``
+    (rad) about the vertical. ``stand`` None: as the mesh stands (its z up), its origin above ``xy``; else
+    the rotation (3, 3) that stands it (:func:`stable_pose_rotation`), the centre of its footprint's box at
+    ``xy``."""
     xy = table.center_xy if xy is None else xy
     T = np.asarray(trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]), np.float64)
-    z_min = float(np.min(np.asarray(mesh.vertices)[:, 2]))
-    T[:3, 3] = [xy[0], xy[1], table.top_z - z_min]
+    if stand is None:
+        z_min = float(np.min(np.asarray(mesh.vertices)[:, 2]))
+        T[:3, 3] = [xy[0], xy[1], table.top_z - z_min]
+        return T
+    T[:3, :3] = T[:3, :3] @ np.asarray(stand, np.float64)
+    v = np.asarray(mesh.vertices, np.float64) @ T[:3, :3].T
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    T[:3, 3] = [xy[0] - 0.5 * (lo[0] + hi[0]), xy[1] - 0.5 * (lo[1] + hi[1]), table.top_z - lo[2]]
     return T
 
 

@@ -62,7 +62,7 @@ from nbvjax.sim.realism import (
 )
 from nbvjax.sim.render import render
 from nbvjax.sim.rig import RobotRig
-from nbvjax.sim.scene import Table, object_body, resting_pose
+from nbvjax.sim.scene import Table, object_body, resting_pose, stable_pose_rotation
 from nbvjax.sim.trajectory import capture_trajectory
 from nbvjax.sim.truth import FrameTruthLog, PoseErrors
 from nbvjax.surface import ConfidenceMesh
@@ -164,9 +164,11 @@ class SimRig:
     the true object standing on the table.
 
     ``obj``: a procedural name, mesh path or Trimesh (mesh frame: z up, base at z = 0); it stands at
-    ``object_xy``/``object_yaw`` (world m, rad). ``realism`` (default ideal) and ``seed`` (the per-scan
-    kinematic error, each grasp's slip and each put-down's settling, and the sensor-noise stream) set what
-    the simulator does that the planner does not model; ``noise``: sensor noise on. Raises ValueError for an
+    ``object_xy``/``object_yaw`` (world m, rad), as the mesh stands or, with ``object_pose`` k, in its k-th
+    most probable stable pose (``nbvjax.sim.scene.stable_pose_rotation``). ``realism`` (default ideal) and
+    ``seed`` (the per-scan kinematic error, each grasp's slip and each put-down's settling, and the
+    sensor-noise stream) set what the simulator does that the planner does not model; ``noise``: sensor
+    noise on. Raises ValueError for an
     unreadable or empty mesh or an object the hand cannot hold. ``spec``: the robot's ``RobotSpec``
     (``rig`` defaults to ``RobotRig.from_spec(spec)``, ``q_home`` to its ``home`` with the hand open, a
     parallel hand's grasps are executed by ``nbvjax.sim.jaw_grasp``); None: the bundled WAM. A spec's
@@ -179,6 +181,7 @@ class SimRig:
         *,
         object_xy: tuple[float, float],
         object_yaw: float,
+        object_pose: int | None = None,
         rig: RobotRig | None = None,
         sensor: DepthSensor | None = None,
         table: Table = Table(),
@@ -215,7 +218,8 @@ class SimRig:
         )
         self._hand_model = None
         # --- the true state (the simulator's own; saved with the scan by checkpoint) ---
-        self.T_world_obj_rest = resting_pose(self.mesh, table, xy=object_xy, yaw=object_yaw)
+        stand = None if object_pose is None else stable_pose_rotation(self.mesh, object_pose)
+        self.T_world_obj_rest = resting_pose(self.mesh, table, xy=object_xy, yaw=object_yaw, stand=stand)
         self.T_hand_obj: np.ndarray | None = None  # the true object in the hand while held
         self.grasps = 0
         self.placements = 0
