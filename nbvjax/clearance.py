@@ -16,6 +16,7 @@ the whole scan. Object frame for the points, the robot's root frame for the link
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 import equinox as eqx
@@ -71,7 +72,7 @@ class ClearOfModel(eqx.Module):
     ``T_root_target . T_target_obj`` (a held object: the inverse of its grasp, T_hand_obj) or the fixed
     ``T_root_obj`` (an object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof))."""
 
-    inner: eqx.Module
+    inner: Callable
     robot: Robot
     points: Float[Array, "p 3"]
     T_target_obj: jaxlie.SE3 | None
@@ -82,9 +83,10 @@ class ClearOfModel(eqx.Module):
         from nbvjax.geometry.manipulator import manipulator_occluder
 
         feasible, cost, q = self.inner(T_root_target, q0)
-        if self.T_root_obj is None:
+        if self.T_target_obj is not None:
             T_root_obj = T_root_target @ self.T_target_obj
         else:
+            assert self.T_root_obj is not None  # one of the two is given (clear_of_model)
             T_root_obj = jaxlie.SE3(jnp.broadcast_to(self.T_root_obj.wxyz_xyz, T_root_target.wxyz_xyz.shape))
 
         def clear(q_n, T_n):

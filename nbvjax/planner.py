@@ -303,6 +303,7 @@ def _select_one(
     if call.reach is not None:
         reach = reach._replace(fn=UserReach(call.reach))
     if call.clearance is not None:
+        assert robot is not None  # required above
         fn = clear_of_model(reach.fn, robot, call.clearance, reach.anchor, reach.tail, reach.fixed_object)
         reach = reach._replace(fn=fn)
     window = _ray_window(field.surface, sensor, cands, config)
