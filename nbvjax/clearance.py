@@ -6,7 +6,8 @@ then chose views a real robot cannot take, and the simulator, which fuses each f
 volume marked empty, carved a held cracker box up to 26 mm deep (issue 19, session 24). So a candidate is
 also *clear*: no point of the model's shell lies inside the capsules or boxes of the robot's ``links`` at
 the candidate's IK joints (the links other than the hand for a held object, all of them for an object
-standing on the table with the camera on the arm).
+standing on the table with the camera on the arm), and a held object stays above the table top (a
+Panda brings it low enough to strike the table).
 
 The model is what the confidence mesh encloses (the combined field <= 0: observed inside or still
 unknown), so early in a scan the check is conservative: the arm keeps out of the unseen part too. Its
@@ -39,11 +40,13 @@ SHELL_POINTS = 1024
 
 
 class ModelClearance(NamedTuple):
-    """What a candidate's joints must keep clear: ``points`` (P, 3) of the model (object frame, m) and the
-    robot ``links`` that must not hold any of them."""
+    """What a candidate's joints must keep clear: ``points`` (P, 3) of the model (object frame, m), the
+    robot ``links`` that must not hold any of them and, for a held object, ``min_z``: the height (root frame
+    z, m: the table top) every point must stay above (None: no floor)."""
 
     points: np.ndarray
     links: tuple[str, ...]
+    min_z: float | None = None
 
 
 def model_shell_points(volume: Volume, count: int = SHELL_POINTS) -> np.ndarray:
@@ -68,7 +71,8 @@ def model_shell_points(volume: Volume, count: int = SHELL_POINTS) -> np.ndarray:
 class ClearOfModel(eqx.Module):
     """A reach function (``nbvjax.reach``) whose candidates must also be clear of the model (module
     docstring): ``inner``'s feasible candidates whose IK joints keep every point of ``points`` (P, 3, object
-    frame) outside the capsules and boxes of ``links``. The object's root pose per candidate is
+    frame) outside the capsules and boxes of ``links`` and, with ``min_z``, above that height (root z, m).
+    The object's root pose per candidate is
     ``T_root_target . T_target_obj`` (a held object: the inverse of its grasp, T_hand_obj) or the fixed
     ``T_root_obj`` (an object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof))."""
 
@@ -78,6 +82,7 @@ class ClearOfModel(eqx.Module):
     T_target_obj: jaxlie.SE3 | None
     T_root_obj: jaxlie.SE3 | None
     links: tuple[str, ...] = eqx.field(static=True)
+    min_z: float | None = eqx.field(static=True, default=None)
 
     def __call__(self, T_root_target: jaxlie.SE3, q0):
         from nbvjax.geometry.manipulator import manipulator_occluder
@@ -90,8 +95,9 @@ class ClearOfModel(eqx.Module):
             T_root_obj = jaxlie.SE3(jnp.broadcast_to(self.T_root_obj.wxyz_xyz, T_root_target.wxyz_xyz.shape))
 
         def clear(q_n, T_n):
-            occluder = manipulator_occluder(self.robot, q_n, self.links)
-            return jnp.min(occluder.signed_distance(T_n.apply(self.points))) > 0.0
+            points = T_n.apply(self.points)
+            ok = jnp.min(manipulator_occluder(self.robot, q_n, self.links).signed_distance(points)) > 0.0
+            return ok if self.min_z is None else ok & (jnp.min(points[:, 2]) > self.min_z)
 
         return feasible & jax.vmap(clear)(q, T_root_obj), cost, q
 
@@ -105,7 +111,9 @@ def clear_of_model(inner, robot: Robot, clearance: ModelClearance, anchor: jaxli
     links = tuple(clearance.links)
     for name in links:
         robot.link_index(name)  # ValueError naming the known links
-    if len(points) == 0 or not links:
+    min_z = None if clearance.min_z is None else float(clearance.min_z)
+    require(min_z is None or np.isfinite(min_z), f"clearance.min_z must be finite or None, got {min_z}")
+    if len(points) == 0 or (not links and min_z is None):
         return inner
     return ClearOfModel(
         inner,
@@ -114,4 +122,5 @@ def clear_of_model(inner, robot: Robot, clearance: ModelClearance, anchor: jaxli
         None if fixed else tail.inverse(),
         anchor if fixed else None,
         links,
+        min_z,
     )

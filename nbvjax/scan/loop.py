@@ -311,7 +311,7 @@ class Scanner(GraspSteps):
                     self.robot,
                     self.config.thin_walls,
                     self.parts.fusion_links,
-                    self.rig.table_z if self.eye_in_hand else None,
+                    self.rig.table_z,  # held above it or standing on it, the object is not the table
                 )
             if empty_model:
                 self._fix_model_frame(state, int(ids[0]), T_obj_cams[0])
@@ -331,6 +331,7 @@ class Scanner(GraspSteps):
             seed=self.config.seed * 1009 + len(state.views),
             timings=state.timings,
             links=self.parts.fusion_links,
+            table_z=self.rig.table_z,
         )
         state.volume, state.tracking_anchored = move.volume, move.anchored
         state.registration_volume = move.registration_volume

@@ -58,6 +58,7 @@ __all__ = [
     "posed_manipulator",
     "ray_window",
     "touches_boundary",
+    "table_carve_top",
     "under_table",
 ]
 
@@ -117,20 +118,31 @@ def posed_manipulator(robot, qs, T_obj_worlds, links: tuple[str, ...] = FUSION_L
 
 def under_table(T_obj_world, table_z: float, top_offset: float = 0.0) -> Occluder:
     """The space below the table top (world z = ``table_z`` + ``top_offset``, m) as an occluder of one box in
-    the object frame (``T_obj_world``, (4, 4)), reaching far beyond any volume sideways."""
+    the object frame (``T_obj_world``, (4, 4); (N, 4, 4): one box per frame, a batched occluder), reaching
+    far beyond any volume sideways."""
     T_world_box = np.eye(4)
     T_world_box[2, 3] = float(table_z) + float(top_offset) - _UNDER_TABLE_DEPTH / 2
     T_obj_box = np.asarray(T_obj_world, np.float64) @ T_world_box
-    half = [_UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_DEPTH / 2]
-    return Occluder.from_parts(boxes=Boxes(jnp.asarray(T_obj_box[None], jnp.float32), jnp.asarray([half], jnp.float32)))
+    half = np.broadcast_to(
+        [_UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_HALF_SIDE, _UNDER_TABLE_DEPTH / 2], (*T_obj_box.shape[:-2], 1, 3)
+    )
+    boxes = Boxes(jnp.asarray(T_obj_box[..., None, :, :], jnp.float32), jnp.asarray(half, jnp.float32))
+    return Occluder.from_parts(boxes=boxes)
+
+
+def table_carve_top(table_z: float) -> float:
+    """The top (world z, m) of the box below the table that fusion holds as an occluder: measurements up to
+    ``TABLE_CARVE_HEIGHT`` above the table top ``table_z`` only carve (an occluder's own measurements are
+    those within t_hand of it)."""
+    return float(table_z) + TABLE_CARVE_HEIGHT - DEFAULT_T_HAND
 
 
 def _with_table(occluders: Occluder, table: Occluder) -> Occluder:
-    """Per-frame ``occluders`` (leading axis N) with the one ``table`` box added to each frame's boxes."""
-    n = occluders.boxes.T_frame_box.shape[0]
+    """Per-frame ``occluders`` (leading axis N) with each frame's ``table`` box (``under_table`` of the N
+    frames' poses) added to its boxes."""
     boxes = Boxes(
-        jnp.concatenate([occluders.boxes.T_frame_box, jnp.broadcast_to(table.boxes.T_frame_box, (n, 1, 4, 4))], 1),
-        jnp.concatenate([occluders.boxes.half_extents, jnp.broadcast_to(table.boxes.half_extents, (n, 1, 3))], 1),
+        jnp.concatenate([occluders.boxes.T_frame_box, table.boxes.T_frame_box], 1),
+        jnp.concatenate([occluders.boxes.half_extents, table.boxes.half_extents], 1),
     )
     return Occluder(occluders.capsules, boxes)
 
@@ -145,23 +157,25 @@ def integrate_padded(
     T_obj_worlds,
     thin_walls: bool,
     links: tuple[str, ...] = FUSION_LINKS,
-    table: Occluder | None = None,
+    table_top: float | None = None,
 ) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the robot
     (``posed_manipulator``) at its joints ``qs`` in the object frame (``T_obj_worlds``): their measurements
     only carve and their volume is marked empty, so the space the wrist fills right behind the palm does not
-    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``). ``table``: one
-    more occluder box for every frame (object frame; :func:`under_table`), or None."""
+    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``). ``table_top``
+    (world z, m): one more occluder box per frame, the space below that height (:func:`under_table` at the
+    frame's pose), or None."""
     n = len(depths)
+    T_obj_worlds64 = np.asarray(T_obj_worlds, np.float64)
     qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
         idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
         occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]), tuple(links))
-        if table is not None:
-            occ = _with_table(occ, table)
+        if table_top is not None:
+            occ = _with_table(occ, under_table(T_obj_worlds64[idx], table_top))
         volume = integrate_frames(
             volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, DEFAULT_T_HAND, thin_walls=thin_walls
         )
@@ -188,13 +202,12 @@ def fuse_frames(
 ) -> Volume:
     """Fuse every frame of a move (``nbvjax.rig.Frames``) at the object poses ``T_obj_cams`` (N, 4, 4),
     the robot's ``links`` occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``).
-    ``table_z`` (world m): the object stands on a table whose top is there, which only carves, and the
-    volume below the top is marked empty (:func:`under_table`); None: the object is held off the table."""
+    ``table_z`` (world m): the top of the table the object stands on or is held above, whose measurements
+    only carve (up to ``TABLE_CARVE_HEIGHT`` above it), and the volume below the top at the first frame's
+    pose is marked empty (:func:`under_table`); None: no table."""
     T_obj_cams = np.asarray(T_obj_cams, np.float64)
     T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
-    table = None
-    if table_z is not None:  # the table's own measurements only carve: its box sits t_hand below that height
-        table = under_table(T_obj_worlds[0], table_z, TABLE_CARVE_HEIGHT - DEFAULT_T_HAND)
+    table_top = None if table_z is None else table_carve_top(table_z)
     volume = integrate_padded(
         volume,
         frames.depths,
@@ -205,7 +218,7 @@ def fuse_frames(
         T_obj_worlds,
         thin_walls,
         links,
-        table,
+        table_top,
     )
     return volume if table_z is None else mark_empty(volume, under_table(T_obj_worlds[0], table_z))
 

@@ -130,7 +130,7 @@ class ScanPlanner:
             used_directions=used,
             key=self._key(state),
             timings=timings,
-            clearance=ModelClearance(model_shell_points(state.fused()), links),
+            clearance=ModelClearance(model_shell_points(state.fused()), links, self.table_z if held else None),
         )
 
     def initial_grasps(self, depth, T_world_cam, q_home, timings: dict) -> list[InitialGrasp]:
