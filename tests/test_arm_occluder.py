@@ -2,7 +2,8 @@
 the camera can see as its occluder (``nbvjax.scan.model.FUSION_LINKS``), so an arm link seen inside the
 volume only carves. Reference: the link's capsule ray-cast by trimesh (an independent renderer) from a
 camera looking at it; fused with the hand and wrist alone (the old occluder) the same frames leave observed
-surface on it."""
+surface on it. The table is held the same way for a held object: its box below the top, placed at each
+frame's own object pose (a tilted second frame's table stays surface with the first frame's box)."""
 
 from __future__ import annotations
 
@@ -77,3 +78,42 @@ def test_an_arm_link_seen_inside_the_volume_only_carves(robot):
     for depth, T in zip(depths, poses):
         old = integrate(old, jnp.asarray(depth, jnp.float32), T, SENSOR, hand_and_wrist, thin_walls=True)
     assert int(np.asarray(old.observed).sum()) > 100
+
+
+def test_the_table_seen_inside_a_held_objects_volume_only_carves(robot):
+    """A held object near the table: frames at two object poses (the object moved between them) see the
+    table top inside the volume. Fused with the table's box (``table_carve_top``, placed at each frame's
+    own pose) nothing of it is observed; fused without, the table becomes surface."""
+    from nbvjax.scan.model import table_carve_top
+
+    q = np.asarray(wam_default_configuration(robot), np.float64)
+    table_z = 0.0
+    table = trimesh.creation.box(extents=(2.0, 2.0, 0.05))
+    table.apply_translation([0.6, 0.0, table_z - 0.025])
+    target = np.array([0.6, -0.5, 0.03])  # 3 cm above the top, away from the arm
+    eyes = [target + 0.6 * np.array(d) / np.linalg.norm(d) for d in ([0.3, -1, 0.8], [-0.4, -1, 0.9])]
+    T_world_cams = np.stack([look_at_matrix(eye, target) for eye in eyes])
+    depths = np.stack([render(table, T) for T in T_world_cams])
+    assert (depths > 0).mean() > 0.5
+    # the object frame at each frame: the object (centred on the target) turned and shifted between frames
+    T_world_objs = np.stack([np.eye(4), np.eye(4)])
+    T_world_objs[:, :3, 3] = target
+    T_world_objs[1, :3, :3] = trimesh.transformations.rotation_matrix(0.3, [1, 0, 0])[:3, :3]  # tilted
+    T_world_objs[1, :3, 3] += [0.01, 0.02, 0.01]
+    T_obj_worlds = np.linalg.inv(T_world_objs)
+    T_obj_cams = T_obj_worlds @ T_world_cams
+    volume = Volume.create(np.full(3, -0.08), np.full(3, 0.08), 0.005)  # the table top crosses it 3 cm down
+    qs = np.tile(q, (2, 1))
+    held = integrate_padded(
+        volume, depths, T_obj_cams, SENSOR, robot, qs, T_obj_worlds, True, FUSION_LINKS, table_carve_top(table_z)
+    )
+    assert not bool(np.asarray(held.observed).any())
+    assert bool(np.asarray(held.empty).any())  # the space in front of the table is carved
+    bare = integrate_padded(volume, depths, T_obj_cams, SENSOR, robot, qs, T_obj_worlds, True, FUSION_LINKS)
+    assert int(np.asarray(bare.observed).sum()) > 100
+    # the first frame's table box for both frames (the object standing still) misplaces the tilted frame's
+    first = np.stack([T_obj_worlds[0], T_obj_worlds[0]])
+    stale = integrate_padded(
+        volume, depths, T_obj_cams, SENSOR, robot, qs, first, True, FUSION_LINKS, table_carve_top(table_z)
+    )
+    assert int(np.asarray(stale.observed).sum()) > 100
