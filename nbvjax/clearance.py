@@ -33,10 +33,14 @@ if TYPE_CHECKING:
     from nbvjax.kinematics import Robot
     from nbvjax.volume import Volume
 
-__all__ = ["SHELL_POINTS", "ClearOfModel", "ModelClearance", "clear_of_model", "model_shell_points"]
+__all__ = ["PATH_SAMPLES", "SHELL_POINTS", "ClearOfModel", "ModelClearance", "clear_of_model", "model_shell_points"]
 
 SHELL_POINTS = 1024
 """How many points of the model's shell the clearance check tests (a fixed count: one compiled shape)."""
+
+PATH_SAMPLES = 8
+"""Configurations checked along each candidate's move, at fractions 1/8, 2/8, ..., 1 of the straight
+joint-space path from the current joints (the path the arm takes: ``nbvjax.sim.trajectory.joint_path``)."""
 
 
 class ModelClearance(NamedTuple):
@@ -70,46 +74,55 @@ def model_shell_points(volume: Volume, count: int = SHELL_POINTS) -> np.ndarray:
 
 class ClearOfModel(eqx.Module):
     """A reach function (``nbvjax.reach``) whose candidates must also be clear of the model (module
-    docstring): ``inner``'s feasible candidates whose IK joints keep every point of ``points`` (P, 3, object
-    frame) outside the capsules and boxes of ``links`` and, with ``min_z``, above that height (root z, m).
-    The object's root pose per candidate is
-    ``T_root_target . T_target_obj`` (a held object: the inverse of its grasp, T_hand_obj) or the fixed
-    ``T_root_obj`` (an object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof))."""
+    docstring): ``inner``'s feasible candidates whose joints keep every point of ``points`` (P, 3, object
+    frame) outside the capsules and boxes of ``links`` and, with ``min_z``, above that height (root z, m),
+    at ``PATH_SAMPLES`` configurations along the straight joint path from the current joints to the
+    candidate's IK joints. The object's root pose at joints q is ``T_root_link(q) . T_link_obj`` (a held
+    object: ``link`` the hand link, ``T_link_obj`` its grasp T_hand_obj) or the fixed ``T_root_obj`` (an
+    object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof))."""
 
     inner: Callable
     robot: Robot
     points: Float[Array, "p 3"]
-    T_target_obj: jaxlie.SE3 | None
+    T_link_obj: jaxlie.SE3 | None
     T_root_obj: jaxlie.SE3 | None
     links: tuple[str, ...] = eqx.field(static=True)
+    link: str | None = eqx.field(static=True, default=None)
     min_z: float | None = eqx.field(static=True, default=None)
 
     def __call__(self, T_root_target: jaxlie.SE3, q0):
-        from nbvjax.geometry.manipulator import manipulator_occluder
-
         feasible, cost, q = self.inner(T_root_target, q0)
-        if self.T_target_obj is not None:
-            T_root_obj = T_root_target @ self.T_target_obj
+        fractions = jnp.arange(1, PATH_SAMPLES + 1, dtype=jnp.float32) / PATH_SAMPLES
+        along = lambda q_n: jnp.all(jax.vmap(lambda s: self.clear_at(q0 + s * (q_n - q0)))(fractions))
+        return feasible & jax.vmap(along)(q), cost, q
+
+    def clear_at(self, q):
+        """Whether the robot at joints q (dof,) keeps clear of the model (a bool scalar)."""
+        from nbvjax.geometry.manipulator import manipulator_occluder
+        from nbvjax.kinematics import forward_kinematics
+
+        if self.T_root_obj is not None:
+            T_root_obj = self.T_root_obj
         else:
-            assert self.T_root_obj is not None  # one of the two is given (clear_of_model)
-            T_root_obj = jaxlie.SE3(jnp.broadcast_to(self.T_root_obj.wxyz_xyz, T_root_target.wxyz_xyz.shape))
-
-        def clear(q_n, T_n):
-            points = T_n.apply(self.points)
-            ok = jnp.min(manipulator_occluder(self.robot, q_n, self.links).signed_distance(points)) > 0.0
-            return ok if self.min_z is None else ok & (jnp.min(points[:, 2]) > self.min_z)
-
-        return feasible & jax.vmap(clear)(q, T_root_obj), cost, q
+            assert self.T_link_obj is not None and self.link is not None  # clear_of_model gives both
+            T_link = forward_kinematics(self.robot, q)[self.robot.link_index(self.link)]
+            T_root_obj = jaxlie.SE3.from_matrix(T_link) @ self.T_link_obj
+        points = T_root_obj.apply(self.points)
+        ok = jnp.min(manipulator_occluder(self.robot, q, self.links).signed_distance(points)) > 0.0
+        return ok if self.min_z is None else ok & (jnp.min(points[:, 2]) > self.min_z)
 
 
-def clear_of_model(inner, robot: Robot, clearance: ModelClearance, anchor: jaxlie.SE3, tail: jaxlie.SE3, fixed: bool):
+def clear_of_model(
+    inner, robot: Robot, clearance: ModelClearance, anchor: jaxlie.SE3, tail: jaxlie.SE3, fixed: bool, link: str
+):
     """``inner`` wrapped in :class:`ClearOfModel` for a ``nbvjax.reach.Reach``'s ``anchor``, ``tail`` and
-    ``fixed_object`` (``fixed``), or ``inner`` itself when ``clearance`` has no points or no links. Raises
-    ValueError for points that are not (P, 3) finite or links the robot does not have."""
+    ``fixed_object`` (``fixed``), ``link`` the hand link holding the object (unused when ``fixed``), or
+    ``inner`` itself when ``clearance`` has no points, or neither links nor a floor. Raises ValueError for
+    points that are not (P, 3) finite, a floor that is not finite or links the robot does not have."""
     points = as_float_array(clearance.points, "clearance.points", (-1, 3))
     require(bool(np.all(np.isfinite(points))), "clearance.points must be finite")
     links = tuple(clearance.links)
-    for name in links:
+    for name in (*links, link):
         robot.link_index(name)  # ValueError naming the known links
     min_z = None if clearance.min_z is None else float(clearance.min_z)
     require(min_z is None or np.isfinite(min_z), f"clearance.min_z must be finite or None, got {min_z}")
@@ -122,5 +135,6 @@ def clear_of_model(inner, robot: Robot, clearance: ModelClearance, anchor: jaxli
         None if fixed else tail.inverse(),
         anchor if fixed else None,
         links,
+        None if fixed else link,
         min_z,
     )

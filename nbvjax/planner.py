@@ -304,7 +304,9 @@ def _select_one(
         reach = reach._replace(fn=UserReach(call.reach))
     if call.clearance is not None:
         assert robot is not None  # required above
-        fn = clear_of_model(reach.fn, robot, call.clearance, reach.anchor, reach.tail, reach.fixed_object)
+        fn = clear_of_model(
+            reach.fn, robot, call.clearance, reach.anchor, reach.tail, reach.fixed_object, config.hand_link
+        )
         reach = reach._replace(fn=fn)
     window = _ray_window(field.surface, sensor, cands, config)
     devices = tuple(jax.devices() if call.devices is None else call.devices)

@@ -1,8 +1,9 @@
 """nbvjax.clearance: candidates whose joints put the arm through the model are infeasible.
 
 References: a point on the segment between two joint origins of the Panda's forearm (forward kinematics) lies
-inside the arm; a point a metre from every link origin does not. The object's pose per candidate is
-composed as documented (T_root_target . T_target_obj, or the fixed T_root_obj). The shell of a cube of
+inside the arm; a point a metre from every link origin does not. The object's pose is composed as
+documented (the hand's forward kinematics times T_hand_obj, or the fixed T_root_obj), and a move is checked
+at configurations along its joint path. The shell of a cube of
 occupied voxels is its boundary layer: (n^3 - (n-2)^3) voxel centres, none of them interior.
 """
 
@@ -42,41 +43,67 @@ def _world_points(panda, q):
     return inside, far
 
 
-def test_a_point_in_the_forearm_makes_the_candidate_infeasible(panda):
+def _bent(panda, elbow: float) -> np.ndarray:
     q = np.zeros(panda.num_joints, np.float32)
-    q[panda.joint_index("panda_joint4")] = -1.5
+    q[panda.joint_index("panda_joint4")] = elbow
+    return q
+
+
+def test_a_point_in_the_forearm_makes_the_candidate_infeasible(panda):
+    q = _bent(panda, -1.5)
     inside, far = _world_points(panda, q)
     targets = jaxlie.SE3.from_translation(jnp.asarray([[0.3, 0.0, 0.4], [0.5, 0.1, 0.3]], jnp.float32))
-    T_target_obj = jaxlie.SE3.from_translation(jnp.asarray([0.01, -0.02, 0.03], jnp.float32))
+    T_hand_obj = jaxlie.SE3.from_translation(jnp.asarray([0.01, -0.02, 0.1], jnp.float32))
+    T_root_hand = np.asarray(link_poses(panda, jnp.asarray(q), ["panda_hand"])[0], np.float64)
+    T_root_obj = T_root_hand @ np.asarray(T_hand_obj.as_matrix(), np.float64)
     for point, clear in ((inside, False), (far, True)):
-        # the point in each candidate's object frame, so that it lands on ``point`` in the root frame
-        T_root_obj = np.asarray((targets @ T_target_obj).as_matrix(), np.float64)
-        per_candidate = [np.linalg.inv(T)[:3, :3] @ point + np.linalg.inv(T)[:3, 3] for T in T_root_obj]
-        for k, p in enumerate(per_candidate):
-            fn = ClearOfModel(
-                _AllFeasible(jnp.asarray(q)), panda, jnp.asarray(p[None], jnp.float32), T_target_obj, None, FOREARM
-            )
-            feasible, cost, q_out = fn(targets, jnp.asarray(q))
-            assert bool(feasible[k]) == clear, (k, clear)
-            np.testing.assert_array_equal(np.asarray(cost), 0.0)
-            np.testing.assert_allclose(np.asarray(q_out[k]), q)
-    # A fixed object (a camera on the arm): the object's pose is T_root_obj for every candidate.
+        p = np.linalg.inv(T_root_obj)[:3, :3] @ point + np.linalg.inv(T_root_obj)[:3, 3]  # object frame
+        fn = ClearOfModel(
+            _AllFeasible(jnp.asarray(q)), panda, jnp.asarray(p[None], jnp.float32), T_hand_obj, None, FOREARM,
+            "panda_hand",
+        )  # fmt: skip
+        feasible, cost, q_out = fn(targets, jnp.asarray(q))
+        np.testing.assert_array_equal(np.asarray(feasible), clear)
+        np.testing.assert_array_equal(np.asarray(cost), 0.0)
+        np.testing.assert_allclose(np.asarray(q_out), np.broadcast_to(q, q_out.shape))
+    # The floor: the same object below min_z is not clear.
+    p = np.linalg.inv(T_root_obj)[:3, :3] @ far + np.linalg.inv(T_root_obj)[:3, 3]
+    high = ClearOfModel(
+        _AllFeasible(jnp.asarray(q)), panda, jnp.asarray(p[None], jnp.float32), T_hand_obj, None, FOREARM,
+        "panda_hand", float(far[2]) + 0.01,
+    )  # fmt: skip
+    assert not np.asarray(high(targets, jnp.asarray(q))[0]).any()
+
+
+def test_the_move_to_a_candidate_is_checked_along_its_joint_path(panda):
+    # A point on the forearm halfway through the elbow's move from -0.5 to -2.5 rad, clear of the arm at both
+    # ends: the candidate at the end is clear there, its move is not. The object stands still (fixed).
+    q0, q1 = _bent(panda, -0.5), _bent(panda, -2.5)
+    inside, _ = _world_points(panda, 0.5 * (q0 + q1))
     T_root_obj = jaxlie.SE3.from_translation(jnp.asarray([0.2, 0.1, 0.0], jnp.float32))
-    p = inside - np.array([0.2, 0.1, 0.0])
-    fn = ClearOfModel(_AllFeasible(jnp.asarray(q)), panda, jnp.asarray(p[None], jnp.float32), None, T_root_obj, FOREARM)
-    assert not np.asarray(fn(targets, jnp.asarray(q))[0]).any()
+    p = jnp.asarray((inside - np.array([0.2, 0.1, 0.0]))[None], jnp.float32)
+    fn = ClearOfModel(_AllFeasible(jnp.asarray(q1)), panda, p, None, T_root_obj, FOREARM)
+    assert bool(fn.clear_at(jnp.asarray(q0))) and bool(fn.clear_at(jnp.asarray(q1)))
+    assert not bool(fn.clear_at(jnp.asarray(0.5 * (q0 + q1))))
+    targets = jaxlie.SE3.from_translation(jnp.zeros((3, 3), jnp.float32))
+    assert not np.asarray(fn(targets, jnp.asarray(q0))[0]).any()
+    assert np.asarray(fn(targets, jnp.asarray(q1))[0]).all()  # already there: no move to check
 
 
 def test_clear_of_model_checks_its_input_and_skips_an_empty_model(panda):
     inner = _AllFeasible(jnp.zeros(panda.num_joints, jnp.float32))
     anchor, tail = jaxlie.SE3.identity(), jaxlie.SE3.identity()
-    assert clear_of_model(inner, panda, ModelClearance(np.zeros((0, 3)), FOREARM), anchor, tail, False) is inner
+    wrap = lambda clearance: clear_of_model(inner, panda, clearance, anchor, tail, False, "panda_hand")
+    assert wrap(ModelClearance(np.zeros((0, 3)), FOREARM)) is inner
+    assert isinstance(wrap(ModelClearance(np.zeros((1, 3)), FOREARM)), ClearOfModel)
     with pytest.raises(ValueError, match="clearance.points"):
-        clear_of_model(inner, panda, ModelClearance(np.zeros((4, 2)), FOREARM), anchor, tail, False)
+        wrap(ModelClearance(np.zeros((4, 2)), FOREARM))
     with pytest.raises(ValueError, match="clearance.points must be finite"):
-        clear_of_model(inner, panda, ModelClearance(np.full((1, 3), np.nan), FOREARM), anchor, tail, False)
+        wrap(ModelClearance(np.full((1, 3), np.nan), FOREARM))
+    with pytest.raises(ValueError, match="clearance.min_z"):
+        wrap(ModelClearance(np.zeros((1, 3)), FOREARM, float("inf")))
     with pytest.raises(ValueError, match="no_such_link"):
-        clear_of_model(inner, panda, ModelClearance(np.zeros((1, 3)), ("no_such_link",)), anchor, tail, False)
+        wrap(ModelClearance(np.zeros((1, 3)), ("no_such_link",)))
 
 
 def test_the_shell_of_a_cube_is_its_boundary_layer():

@@ -57,8 +57,8 @@ __all__ = [
     "model_figures",
     "posed_manipulator",
     "ray_window",
-    "touches_boundary",
     "table_carve_top",
+    "touches_boundary",
     "under_table",
 ]
 
