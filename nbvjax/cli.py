@@ -446,7 +446,7 @@ def _add_scan(sub) -> None:
         help="the robot: wam (default; the paper's WAM + BarrettHand), panda (Franka Panda + Franka Hand, fixed "
         "camera), panda_wrist (the Panda with a camera on the hand: eye-in-hand, the object stays on the table), "
         "or a robot spec TOML file (nbvjax.robots.RobotSpec); the object stands at the spec's object_xy; an "
-        "eye-in-hand camera views it from nbvjax.views.EYE_IN_HAND_RANGES",
+        "eye-in-hand camera views it from the spec's view_ranges (default nbvjax.views.EYE_IN_HAND_RANGES)",
     )
     scan.add_argument("--seed", type=int, default=0, metavar="S")
     scan.add_argument(

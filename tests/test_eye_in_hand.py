@@ -17,7 +17,9 @@ from nbvjax.metrics import above_table_directions, evaluate, visible_from_outsid
 from nbvjax.raycast import surface_field
 from nbvjax.robots import (
     PANDA_HOME,
+    PANDA_WRIST_DEPTH_RANGE,
     PANDA_WRIST_OBJECT_XY,
+    PANDA_WRIST_VIEW_RANGES,
     RobotSpec,
     bundled_spec_path,
     panda_wrist_camera_offset,
@@ -34,6 +36,8 @@ def wrist() -> RobotSpec:
 def test_the_bundled_wrist_spec_is_panda_py_s(wrist):
     assert wrist.eye_in_hand and wrist.camera_link == "panda_hand" and wrist.camera_pose is None
     assert wrist.home == PANDA_HOME and wrist.object_xy == PANDA_WRIST_OBJECT_XY
+    assert wrist.depth_range == PANDA_WRIST_DEPTH_RANGE and wrist.view_ranges == PANDA_WRIST_VIEW_RANGES
+    assert wrist.sensor().min_range == PANDA_WRIST_DEPTH_RANGE[0]
     T = wrist.T_link_cam
     assert T is not None
     np.testing.assert_allclose(T, panda_wrist_camera_offset(), atol=1e-15)
@@ -140,7 +144,11 @@ def test_eye_in_hand_refuses_tracking_and_grasps(wrist):
     assert scanner.table.center_xy == PANDA_WRIST_OBJECT_XY  # the default table lies under the object
     with pytest.raises(RuntimeError, match="never grasps"):
         scanner.rig.grasp(None)  # pyright: ignore[reportArgumentType]
-    assert config.for_robot(wrist).ranges == EYE_IN_HAND_RANGES
+    assert config.for_robot(wrist).ranges == PANDA_WRIST_VIEW_RANGES  # the spec's view_ranges
+    no_ranges = dataclasses.replace(wrist, view_ranges=None)
+    assert config.for_robot(no_ranges).ranges == EYE_IN_HAND_RANGES  # a camera on the arm without them
+    assert scanner.rig.sensor.min_range == PANDA_WRIST_DEPTH_RANGE[0]  # the spec's depth camera
+    assert scanner.planner.sensor is scanner.rig.sensor
     assert config.for_robot(None) == config
 
 

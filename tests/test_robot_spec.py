@@ -160,6 +160,23 @@ def test_eye_in_hand_spec(panda):
     np.testing.assert_array_equal(spec.T_link_cam, _t(0.05, 0, 0.02))
 
 
+def test_depth_range_and_view_ranges_reach_the_sensor_and_the_scan(panda, tmp_path):
+    from nbvjax.scan import ScanConfig
+    from nbvjax.sensor import DepthSensor
+    assert panda.depth_range is None and panda.view_ranges is None
+    plain = DepthSensor.primesense()
+    assert panda.sensor() == plain and ScanConfig().for_robot(panda).ranges == ScanConfig().ranges
+    d = {**panda.to_dict(), "depth_range": [0.28, 3], "view_ranges": [0.4, 0.35, 0.3]}
+    spec = RobotSpec.from_dict(d)
+    assert spec.depth_range == (0.28, 3.0) and spec.view_ranges == (0.4, 0.35, 0.3)
+    sensor = spec.sensor()
+    assert (sensor.min_range, sensor.max_range) == (0.28, 3.0)
+    assert sensor.intrinsics == plain.intrinsics and sensor.axial_c1 == plain.axial_c1  # the noise model stays
+    assert ScanConfig().for_robot(spec).ranges == (0.4, 0.35, 0.3)
+    saved = spec.save(tmp_path / "robot.toml")
+    assert RobotSpec.load(saved) == spec  # the round trip a run directory records keeps both
+
+
 def test_default_arm_joints_follow_the_grasp_link(panda):
     d = panda.to_dict()
     del d["arm_joints"], d["hand_links"]
@@ -219,6 +236,13 @@ BAD = {
     "table_height_bool": (_set(table_height=True), "table_height"),
     "object_xy_three": (_set(object_xy=[0.5, 0.1, 0.0]), "object_xy"),
     "hand_link_not_in_urdf": (_set(hand_links=["panda_hand", "panda_thumb"]), "hand_links"),
+    "depth_range_one_value": (_set(depth_range=[0.3]), "depth_range"),
+    "depth_range_reversed": (_set(depth_range=[3.0, 0.3]), "depth_range"),
+    "depth_range_from_zero": (_set(depth_range=[0.0, 3.0]), "depth_range"),
+    "view_ranges_empty": (_set(view_ranges=[]), "view_ranges"),
+    "view_ranges_nearer_than_the_primesense": (_set(view_ranges=[0.7, 0.4]), "view_ranges"),
+    "view_ranges_beyond_depth_range": (_set(depth_range=[0.28, 1.0], view_ranges=[0.4, 1.5]), "view_ranges"),
+    "view_ranges_strings": (_set(view_ranges=["near"]), "view_ranges"),
 }
 
 

@@ -61,7 +61,9 @@ class ReplayRig:
             f"{str(index)!r}: the recording's joints {doc['joint_names']} are not the robot's "
             f"{list(robot.joint_names)}",
         )
-        self.sensor = DepthSensor.primesense() if sensor is None else sensor
+        if sensor is None:  # the recorded spec's depth camera (its depth_range), else the PrimeSense
+            sensor = DepthSensor.primesense() if self.spec is None else self.spec.sensor()
+        self.sensor = sensor
         mine, theirs = self.sensor.intrinsics, self.recording.intrinsics
         require(
             all(

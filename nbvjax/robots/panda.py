@@ -97,6 +97,13 @@ PANDA_OBJECT_XY = (0.5, 0.15)  # m, world: where the object stands (the WAM's y 
 PANDA_WRIST_CAMERA_X = 0.065  # m, the optical centre off the hand's axis along the hand's x (clear of its body)
 PANDA_WRIST_CAMERA_Z = 0.04  # m, along the hand's z from the flange (level with the hand body's capsule)
 PANDA_WRIST_OBJECT_XY = (0.4, 0.0)  # m, world: where the eye-in-hand scan stands the object (the arm reaches round it)
+PANDA_WRIST_DEPTH_RANGE = (0.28, 3.0)
+"""m: the wrist camera's working range, an Intel RealSense D435's (minimum depth about 0.28 m at full resolution,
+Intel's datasheet; facts.md names the D435 as the common wrist camera). The noise model stays the PrimeSense's
+(noisier than a D435 at these ranges). From the PrimeSense's 0.5 m the arm holds no camera low on the object's
+far side: at 0.55 m and below 35 degrees of elevation it reaches none of the far-side candidates, at 0.35 m 43 %."""
+PANDA_WRIST_VIEW_RANGES = (0.4, 0.35, 0.3, 0.5, 0.6)
+"""m: the wrist camera's candidate distances to the object's centre, in the planner's order of preference."""
 
 # Capsules (centre xyz in the link frame, axis "x"/"y"/"z", radius, segment length): Franka's coarse
 # self-collision model (franka_description franka_arm.xacro / franka_hand.xacro, without the safety margin).
@@ -255,7 +262,9 @@ __all__ = [
     "PANDA_VIEW_TARGET",
     "PANDA_WRIST_CAMERA_X",
     "PANDA_WRIST_CAMERA_Z",
+    "PANDA_WRIST_DEPTH_RANGE",
     "PANDA_WRIST_OBJECT_XY",
+    "PANDA_WRIST_VIEW_RANGES",
     "panda_camera_pose",
     "panda_urdf_path",
     "panda_urdf_text",

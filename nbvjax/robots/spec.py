@@ -13,6 +13,12 @@ The keys are an interface (scripts outside the repository write these files; iss
 - optional ``home`` (arm joint values, rad, in ``arm_joints`` order), ``table_height`` (world z of the
   table top, m), ``object_xy`` (where the object stands, world x, y in m), ``arm_joints`` (default: the
   actuated joints that move ``grasp_link``, less the fingers'), ``hand_links`` (link names).
+- optional ``depth_range`` ([min, max] z-depths in m that the depth camera returns; default the
+  PrimeSense's 0.5 to 5 m) and ``view_ranges`` (the planner's candidate camera distances to the object's
+  centre, m, in order of preference, each within ``depth_range``; default ``ScanConfig.ranges`` for a
+  fixed camera, ``nbvjax.views.EYE_IN_HAND_RANGES`` for a camera on the arm). A wrist camera that measures
+  nearer than 0.5 m (an Intel RealSense D435 returns depth from about 0.28 m) sets both: from 0.5 m the
+  arm cannot hold a camera low on the far side of the object.
 
 "world" is the URDF's root link frame (z up). Any other key, a value of the wrong type or shape, a name
 the URDF lacks, or a ``home`` of the wrong length or outside the joint limits raises ``RobotSpecError``
@@ -34,6 +40,7 @@ import numpy as np
 from nbvjax.kinematics.joint_types import FIXED
 from nbvjax.kinematics.robot import Robot
 from nbvjax.robots.spec_values import Matrix4, RobotSpecError, SpecReader, toml_text
+from nbvjax.sensor import DepthSensor
 
 HANDS = ("barrett", "parallel")
 """The hand kinds a spec may name."""
@@ -47,6 +54,8 @@ OPTIONAL_KEYS = (
     "object_xy",
     "arm_joints",
     "hand_links",
+    "depth_range",
+    "view_ranges",
 )
 SPEC_KEYS = REQUIRED_KEYS + OPTIONAL_KEYS
 """Every key a spec TOML may hold, in the order ``to_dict`` writes them."""
@@ -80,6 +89,8 @@ class RobotSpec:
     table_height: float | None = None
     object_xy: tuple[float, float] | None = None
     hand_links: tuple[str, ...] | None = None
+    depth_range: tuple[float, float] | None = None
+    view_ranges: tuple[float, ...] | None = None
     camera_joints: tuple[str, ...] = ()
     source: Path | None = field(default=None, compare=False)
 
@@ -119,6 +130,7 @@ class RobotSpec:
         hand_links = r.names("hand_links") if r.has("hand_links") else None
         for name in hand_links or ():
             _link(r, robot, "hand_links", name)
+        depth_range, view_ranges = _ranges(r)
         return cls(
             urdf=urdf,
             hand=cast(Literal["barrett", "parallel"], hand),
@@ -132,6 +144,8 @@ class RobotSpec:
             table_height=r.number("table_height") if r.has("table_height") else None,
             object_xy=cast(tuple[float, float], r.numbers("object_xy", 2)) if r.has("object_xy") else None,
             hand_links=hand_links,
+            depth_range=depth_range,
+            view_ranges=view_ranges,
             camera_joints=robot.chain_joints(camera_link) if camera_link is not None else (),
             source=source,
         )
@@ -150,6 +164,14 @@ class RobotSpec:
     def eye_in_hand(self) -> bool:
         """Whether an arm joint moves the camera (a camera on the arm: no in-hand grasps)."""
         return bool(set(self.camera_joints) & set(self.arm_joints))
+
+    def sensor(self, intrinsics=None) -> DepthSensor:
+        """The depth camera's model (``nbvjax.sensor.DepthSensor``): the PrimeSense's (``intrinsics``, default
+        its own), measuring over the spec's ``depth_range`` when it has one."""
+        if self.depth_range is None:
+            return DepthSensor.primesense(intrinsics)
+        near, far = self.depth_range
+        return DepthSensor.primesense(intrinsics, min_range=near, max_range=far)
 
     def load_robot(self, dtype=np.float32) -> Robot:
         """The URDF as an ``nbvjax.kinematics.Robot``."""
@@ -241,6 +263,26 @@ def _arm_joints(r: SpecReader, robot: Robot, grasp_link: str, fingers: tuple[str
         if name in finger_sources:
             raise r.error("arm_joints", f"joint {name!r} drives a finger joint")
     return arm
+
+
+def _ranges(r: SpecReader) -> tuple[tuple[float, float] | None, tuple[float, ...] | None]:
+    """(depth_range, view_ranges), each None when absent: 0 < min < max; each view range positive and
+    within the depth range (the PrimeSense's 0.5 to 5 m without one)."""
+    depth_range = None
+    if r.has("depth_range"):
+        near, far = r.numbers("depth_range", 2)
+        if not 0 < near < far:
+            raise r.error("depth_range", f"must be [min, max] with 0 < min < max (m), got {[near, far]}")
+        depth_range = (near, far)
+    if not r.has("view_ranges"):
+        return depth_range, None
+    views = r.numbers("view_ranges")
+    primesense = DepthSensor.primesense()
+    near, far = depth_range or (float(primesense.min_range), float(primesense.max_range))
+    if not views or not all(near < v <= far for v in views):
+        source = "depth_range" if depth_range else "the PrimeSense's default range"
+        raise r.error("view_ranges", f"must be a non-empty list within {source} ({near}, {far}] m, got {list(views)}")
+    return depth_range, views
 
 
 def _camera(r: SpecReader, robot: Robot) -> tuple[Matrix4 | None, str | None, Matrix4 | None]:

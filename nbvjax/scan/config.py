@@ -180,10 +180,13 @@ class ScanConfig:
         """These settings for the robot ``robot`` (an ``nbvjax.robots.RobotSpec``, or None: the bundled WAM,
         unchanged): the object where the spec stands it (its ``object_xy``, when it has one) and, for a
         camera on the arm (``eye_in_hand``), the candidate ranges ``EYE_IN_HAND_RANGES`` (the arm reaches
-        round the object's far side only from nearer than the in-hand 0.7 m)."""
+        round the object's far side only from nearer than the in-hand 0.7 m); the spec's ``view_ranges``,
+        when it has them, for either camera."""
         if robot is None:
             return self
         config = self if robot.object_xy is None else replace(self, object_xy=tuple(robot.object_xy))
+        if robot.view_ranges is not None:
+            return replace(config, ranges=tuple(robot.view_ranges))
         return replace(config, ranges=EYE_IN_HAND_RANGES) if robot.eye_in_hand else config
 
     def to_json(self) -> dict[str, Any]:

@@ -173,6 +173,8 @@ class SimRig:
     (``rig`` defaults to ``RobotRig.from_spec(spec)``, ``q_home`` to its ``home`` with the hand open, a
     parallel hand's grasps are executed by ``nbvjax.sim.jaw_grasp``); None: the bundled WAM. A spec's
     camera is fixed (``camera_pose``) or rides on the arm (eye-in-hand: the object is never grasped).
+    ``sensor`` None: the spec's ``RobotSpec.sensor()`` (the PrimeSense over its ``depth_range``), the
+    PrimeSense for the WAM.
     """
 
     def __init__(
@@ -206,7 +208,9 @@ class SimRig:
             None if spec is None or spec.hand == "barrett" else ParallelHand.from_spec(spec, self.robot)
         )
         """The ``ParallelHand`` of a parallel-jaw spec; None: the BarrettHand (``grasps.closing``)."""
-        self.sensor = sensor if sensor is not None else DepthSensor.primesense()
+        if sensor is None:  # the spec's depth camera (its depth_range), else the PrimeSense
+            sensor = DepthSensor.primesense() if spec is None else spec.sensor()
+        self.sensor = sensor
         self.table = table
         self.table_z = float(table.top_z)
         self.realism = Realism.ideal() if realism is None else realism
