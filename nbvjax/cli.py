@@ -255,13 +255,13 @@ def _fuse(args) -> int:
     problem = _fuse_out_problem(out)
     if problem is not None:
         return _fuse_error("--out", problem)
-    from nbvjax.fuse import GridTooLarge, scene_volume, sequence_sensor
+    from nbvjax.fuse import GridTooLarge, recorded_spec, scene_volume, sequence_sensor
     from nbvjax.recording import load_sequence
 
     start = time.perf_counter()
     try:
         recording = load_sequence(args.dir)
-        sensor = sequence_sensor(recording)
+        sensor = sequence_sensor(recording, recorded_spec(args.dir))
         volume = scene_volume(recording, sensor, voxel)
     except GridTooLarge as e:
         return _fuse_error("--voxel-size", str(e))

@@ -10,7 +10,8 @@ voxels, rounded up to whole millimetres and at least 1 mm: about 1 cm for a room
 GB at the peak of mesh extraction) is refused with the smallest voxel size that fits. Frames are fused
 ``batch`` at a time (one compiled shape: the last batch is padded with frames without valid pixels, which
 change nothing), so memory stays bounded by the grid and one batch. The noise model is the PrimeSense /
-Kinect v1's (``DepthSensor.primesense``) with the sequence's intrinsics: a recording holds no sensor model.
+Kinect v1's (``DepthSensor.primesense``) with the sequence's intrinsics, over the depth range of the robot
+spec recorded beside it (``recorded_spec``: a wrist camera's nearer minimum range) when there is one.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ __all__ = [
     "GridTooLarge",
     "default_voxel_size",
     "fuse_recording",
+    "recorded_spec",
     "scene_bounds",
     "scene_points",
     "scene_volume",
@@ -52,9 +54,24 @@ class GridTooLarge(ValueError):
     voxel size that fits."""
 
 
-def sequence_sensor(recording: Recording) -> DepthSensor:
-    """The sensor model the sequence is fused with: Kinect v1 noise and range, the recording's intrinsics."""
-    return DepthSensor.primesense(recording.intrinsics)
+def sequence_sensor(recording: Recording, spec=None) -> DepthSensor:
+    """The sensor model the sequence is fused with: Kinect v1 noise and range with the recording's
+    intrinsics; with ``spec`` (the ``nbvjax.robots.RobotSpec`` it was recorded on) over the spec's
+    ``depth_range`` (``RobotSpec.sensor``)."""
+    return DepthSensor.primesense(recording.intrinsics) if spec is None else spec.sensor(recording.intrinsics)
+
+
+def recorded_spec(directory):
+    """The ``RobotSpec`` a recording ``directory`` was made on (``nbvjax scan --record`` writes it there as
+    ``nbvjax.rig.record.RIG_ROBOT_SPEC``), or None when it holds none (a 7-Scenes sequence, a recording
+    of the bundled WAM before specs). Raises ``RobotSpecError`` for a spec that does not load."""
+    from pathlib import Path
+
+    from nbvjax.rig.record import RIG_ROBOT_SPEC
+    from nbvjax.robots import RobotSpec
+
+    path = Path(directory) / RIG_ROBOT_SPEC
+    return RobotSpec.load(path) if path.is_file() else None
 
 
 def scene_points(recording: Recording, sensor: DepthSensor, stride: int = 4, max_frames: int = 200) -> np.ndarray:

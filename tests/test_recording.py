@@ -359,3 +359,28 @@ def test_load_run_and_the_viewer_accept_a_fused_run(tmp_path):
     (tmp_path / HISTORY).write_text(json.dumps(dict(history, grasps=[{}])))
     with pytest.raises(RunDirError, match="a fused run .* has no views or grasps"):
         load_run(tmp_path)
+
+
+def test_a_recording_beside_its_robot_spec_fuses_over_that_camera_s_depth_range(tmp_path, capsys):
+    """A wrist camera that measures from 0.28 m (its spec's depth_range, recorded beside the frames by
+    ``nbvjax scan --record``): ``nbvjax fuse`` keeps its 0.3-0.45 m depths, which the PrimeSense's 0.5 m
+    minimum would drop; a spec that does not load is a DIR error."""
+    from nbvjax.fuse import recorded_spec, scene_points
+    from nbvjax.rig.record import RIG_ROBOT_SPEC
+    from nbvjax.robots import RobotSpec, bundled_spec_path
+
+    rng = np.random.default_rng(3)
+    mm = rng.integers(300, 450, size=(2, SMALL.height, SMALL.width))
+    rec = write_recording(tmp_path / "rec", (mm / 1000.0).astype(np.float32), _rigid(rng, 2), SMALL)
+    rec_read = load_sequence(rec)
+    assert recorded_spec(rec) is None and sequence_sensor(rec_read).min_range == 0.5
+    assert len(scene_points(rec_read, sequence_sensor(rec_read))) == 0  # all nearer than 0.5 m
+    wrist = RobotSpec.load(bundled_spec_path("panda_wrist"))
+    wrist.save(rec / RIG_ROBOT_SPEC)
+    assert recorded_spec(rec) == wrist
+    sensor = sequence_sensor(rec_read, recorded_spec(rec))
+    assert sensor.min_range == wrist.sensor().min_range < 0.3 and sensor.intrinsics == SMALL
+    assert len(scene_points(rec_read, sensor, stride=1)) == 2 * SMALL.height * SMALL.width
+    (rec / RIG_ROBOT_SPEC).write_text('urdf = "nowhere.urdf"\n')
+    assert main(["fuse", str(rec), "--out", str(tmp_path / "run")]) == 2
+    assert "DIR: " in capsys.readouterr().err and not (tmp_path / "run").exists()

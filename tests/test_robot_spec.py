@@ -163,6 +163,7 @@ def test_eye_in_hand_spec(panda):
 def test_depth_range_and_view_ranges_reach_the_sensor_and_the_scan(panda, tmp_path):
     from nbvjax.scan import ScanConfig
     from nbvjax.sensor import DepthSensor
+
     assert panda.depth_range is None and panda.view_ranges is None
     plain = DepthSensor.primesense()
     assert panda.sensor() == plain and ScanConfig().for_robot(panda).ranges == ScanConfig().ranges
