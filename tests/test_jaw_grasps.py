@@ -117,6 +117,45 @@ def test_jaw_initial_grasps_on_a_rendered_box_with_ik(panda):
     assert valid == sorted(valid, reverse=True)
 
 
+@pytest.mark.slow
+def test_an_open_bowl_wider_than_the_stroke_is_taken_by_its_rim(panda):
+    """A 14 cm open bowl (4 mm wall, 4.5 cm tall) that the 8 cm stroke cannot span either way: no top or side
+    plan holds, and the valid plans take the rim from above, the jaws closing radially on the wall (checked
+    against the true mesh's surface, trimesh)."""
+    from nbvjax.scan.looks import near
+    from nbvjax.sim.bodies import ARM, HAND
+    from nbvjax.sim.render import render
+    from nbvjax.sim.rig import RobotRig
+    from nbvjax.sim.scene import resting_pose
+
+    spec, robot, hand, q = panda
+    wall = trimesh.creation.annulus(r_min=0.066, r_max=0.07, height=0.045)
+    wall.apply_translation([0.0, 0.0, 0.0225])
+    base = trimesh.creation.cylinder(radius=0.07, height=0.005)
+    base.apply_translation([0.0, 0.0, 0.0025])
+    bowl = trimesh.util.concatenate([wall, base])
+    T_wo = resting_pose(bowl, Table(), xy=spec.object_xy, yaw=0.0)
+    rig = RobotRig.from_spec(spec, robot)
+    f = render(rig.scene(q, bowl, T_world_obj=T_wo), DepthSensor.primesense(), noise=True, rng=1)
+    depth = np.where(np.isin(f.labels, (ARM, HAND)), 0.0, f.depth)
+    depth = near(depth, f.T_world_cam, DepthSensor.primesense(), spec.object_xy)
+    plans = jaw_initial_grasps(depth, f.T_world_cam, DepthSensor.primesense(), robot, hand, q, table_z=0.0, ik=False)
+    assert not any(p.valid for p in plans if p.mode != "rim")
+    rims = [p for p in plans if p.valid]
+    assert rims and all(p.mode == "rim" for p in rims) and plans[: len(rims)] == rims  # valid first
+    world = bowl.copy().apply_transform(T_wo)
+    axis_xy = T_wo[:2, 3]
+    for p in rims:
+        assert p.approach @ UP == pytest.approx(-1.0, abs=1e-6)
+        contact_xy = p.contacts[:, :2].mean(axis=0) - axis_xy
+        radial = np.append(contact_xy / np.linalg.norm(contact_xy), 0.0)
+        assert abs(radial @ p.T_world_hand[:3, 1]) > math.cos(math.radians(20))  # closing across the wall
+        _, distance, _ = trimesh.proximity.closest_point(world, p.contacts)
+        assert len(p.contacts) == 2 and np.all(distance < 0.01)  # a centimetre, as the box's (one view)
+        radii = np.linalg.norm(p.contacts[:, :2] - axis_xy, axis=1)
+        assert radii.min() < 0.068 < radii.max()  # one jaw inside the wall, one outside
+
+
 def test_jaw_initial_grasps_from_above_on_a_lying_box(panda):
     spec, robot, hand, q = panda
     depth, T_wc, sdf, R_box = _rendered_box(spec, robot, (0.16, 0.05, 0.06), yaw=0.4)

@@ -10,6 +10,11 @@ so that the jaws close on opposite faces: from above across either side of the b
 a box axis that faces the robot, closing along the other. The other family is tried as well and ranked
 after the principal axis's: a round object's principal axis says little, and a side approach to an
 object lower than the hand is thick meets the table (a Franka Hand from the side cannot take an apple).
+When neither family holds (an object wider than the jaws open both ways: a bowl, a plate), the hand takes
+the object's edge from above (the "rim" family, :func:`rim_frames`): at ``RIM_AZIMUTHS`` places around the
+seen points' outline, the jaws closing across it (radially), their midpoint aimed ``RIM_DEPTH`` below the
+highest seen point there, planned on the seen points themselves as a thin shell (:func:`seen_shell_sdf`;
+the box has no wall to close on): one jaw outside the wall, one inside.
 
 Per approach (:func:`place_jaws`): the open gripper slides along its z axis from ``s_max`` towards the
 target until any of its points touches the object field or the table plane
@@ -54,7 +59,28 @@ from nbvjax.hands import MU, ParallelHand, antipodal_check, approach
 from nbvjax.kinematics import Robot
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["JawPlacement", "SeenBox", "jaw_initial_grasps", "place_jaws", "seen_box", "seen_box_sdf"]
+__all__ = [
+    "RIM_AZIMUTHS",
+    "RIM_DEPTH",
+    "SEEN_SHELL",
+    "JawPlacement",
+    "SeenBox",
+    "jaw_initial_grasps",
+    "place_jaws",
+    "rim_frames",
+    "seen_box",
+    "seen_box_sdf",
+    "seen_shell_sdf",
+]
+
+RIM_AZIMUTHS = 12
+"""Places around the seen outline where the rim family takes the object's edge."""
+RIM_DEPTH = 0.06
+"""m: how far below the highest seen point at the edge the rim family aims the jaws' midpoint: deeper than
+the fingers are long, so that the guarded approach always meets something (a finger inside the object, the
+table, or the hand's body on the edge) and stops there."""
+SEEN_SHELL = 0.002
+"""m: the half thickness given to the seen points when the rim family plans on them (their noise)."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +160,44 @@ def seen_box(obj: TabletopObject) -> SeenBox:
 def seen_box_sdf(obj: TabletopObject):
     """Signed distance (m, positive outside) to :func:`seen_box` of ``obj``: world points (N, 3) -> (N,)."""
     return seen_box(obj).sdf
+
+
+def seen_shell_sdf(points):
+    """The seen points (world, (N, 3)) as a shell ``SEEN_SHELL`` thick on either side: the distance to the
+    nearest point less that, a host callable world points (M, 3) -> (M,) m (negative within the shell)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(points, np.float64))
+
+    def sdf(p):
+        distance, _ = tree.query(np.asarray(p, np.float64).reshape(-1, 3))
+        return distance - SEEN_SHELL
+
+    return sdf
+
+
+def rim_frames(obj: TabletopObject, box: SeenBox) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rim family's (rotation, aim) pairs (world): at ``RIM_AZIMUTHS`` azimuths about the box centre
+    with seen points within half a step of them, the hand from above (z = -n), closing along the
+    horizontal direction d out from the centre (y = d, both signs), aimed at the outermost seen point
+    there, ``RIM_DEPTH`` below the highest seen point within 1 cm of it."""
+    u, v, n = box.axes
+    rel = np.asarray(obj.points, np.float64) - box.centre
+    flat_u, flat_v, height = rel @ u, rel @ v, rel @ n
+    azimuth, radius = np.arctan2(flat_v, flat_u), np.hypot(flat_u, flat_v)
+    step = 2.0 * math.pi / RIM_AZIMUTHS
+    out = []
+    for k in range(RIM_AZIMUTHS):
+        phi = k * step
+        near = np.abs(np.angle(np.exp(1j * (azimuth - phi)))) < step / 2
+        if np.count_nonzero(near) < 3:
+            continue
+        r_out = float(radius[near].max())
+        top = float(height[near & (radius > r_out - 0.01)].max())
+        d = math.cos(phi) * u + math.sin(phi) * v
+        aim = box.centre + r_out * d + (top - RIM_DEPTH) * n
+        out.extend((np.stack([np.cross(y, -n), y, -n], axis=1), aim) for y in (d, -d))
+    return out
 
 
 def _hand_clearance(hand: ParallelHand, T: np.ndarray, opening: np.ndarray, table_fn) -> float:
@@ -249,6 +313,12 @@ def jaw_initial_grasps(
     modes = [axes.mode] + [mode for mode in ("top", "side") if mode != axes.mode]
     framed = [(mode, R) for mode in modes for R in _frames(box, mode)]
     placed = [place_jaws(hand, R, centre, s_max, obj_sdf, obj.normal, obj.offset, max_backoff, mu) for _, R in framed]
+    if not any(p.slid and p.holds for p in placed):  # wider than the jaws open both ways: take its edge
+        edge_sdf = seen_shell_sdf(obj.points) if sdf is None else sdf
+        for R, aim in rim_frames(obj, box):
+            framed.append(("rim", R))
+            reach = RIM_DEPTH + 0.12
+            placed.append(place_jaws(hand, R, aim, reach, edge_sdf, obj.normal, obj.offset, max_backoff, mu))
     Ts, openings = np.stack([p.T for p in placed]), np.stack([p.opening for p in placed])
     if ik:
         q, ik_ok = solve_arm(robot, q_rest, Ts, openings, axes.table_at, int(ik_batch), int(ik_seeds), seed, hand)
