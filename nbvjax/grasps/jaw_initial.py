@@ -165,9 +165,9 @@ def seen_box_sdf(obj: TabletopObject):
 def seen_shell_sdf(points):
     """The seen points (world, (N, 3)) as a shell ``SEEN_SHELL`` thick on either side: the distance to the
     nearest point less that, a host callable world points (M, 3) -> (M,) m (negative within the shell)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import KDTree
 
-    tree = cKDTree(np.asarray(points, np.float64))
+    tree = KDTree(np.asarray(points, np.float64))
 
     def sdf(p):
         distance, _ = tree.query(np.asarray(p, np.float64).reshape(-1, 3))
