@@ -117,6 +117,35 @@ def test_jaw_initial_grasps_on_a_rendered_box_with_ik(panda):
     assert valid == sorted(valid, reverse=True)
 
 
+def test_rim_frames_take_the_edge_from_above_closing_radially():
+    """On the seen points of a ring (radius 7 cm, 5 cm tall, centre (0.5, 0.1)): one aim per azimuth step at
+    the outermost point, RIM_DEPTH below the top, the hand looking down and closing along the radius (both
+    signs); rotations proper. An azimuth with no seen point gives none."""
+    from nbvjax.grasps.jaw_initial import RIM_AZIMUTHS, RIM_DEPTH, rim_frames, seen_box
+    from nbvjax.grasps.perception import TabletopObject
+
+    phi = np.linspace(0.0, 1.5 * np.pi, 270, endpoint=False)  # three quarters of the ring seen
+    z = np.linspace(0.0, 0.05, 6)
+    ring = np.array([[0.5 + 0.07 * math.cos(p), 0.1 + 0.07 * math.sin(p), h] for p in phi for h in z])
+    obj = TabletopObject(ring, UP, 0.0)
+    box = seen_box(obj)
+    frames = rim_frames(obj, box)
+    step = 2 * math.pi / RIM_AZIMUTHS
+    assert 2 * 8 <= len(frames) < 2 * RIM_AZIMUTHS  # both signs at the seen azimuths only
+    for R, aim in frames:
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(R[:, 2], -UP, atol=1e-12)  # from above
+        out = aim[:2] - box.centre[:2]
+        assert abs(R[:2, 1] @ out) / np.linalg.norm(out) > math.cos(step / 2)  # closing along the radius
+        assert abs(R[2, 1]) < 1e-12
+        assert aim[2] == pytest.approx(0.05 - RIM_DEPTH, abs=1e-9)
+        # the outermost seen point of its sector (about the box centre), brute force
+        rel = ring[:, :2] - box.centre[:2]
+        gap = np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - math.atan2(out[1], out[0]))))
+        assert np.linalg.norm(out) == pytest.approx(np.linalg.norm(rel[np.abs(gap) < step / 2], axis=1).max())
+
+
 @pytest.mark.slow
 def test_an_open_bowl_wider_than_the_stroke_is_taken_by_its_rim(panda):
     """A 14 cm open bowl (4 mm wall, 4.5 cm tall) that the 8 cm stroke cannot span either way: no top or side
