@@ -58,7 +58,9 @@ def sequence_sensor(recording: Recording, spec=None) -> DepthSensor:
     """The sensor model the sequence is fused with: Kinect v1 noise and range with the recording's
     intrinsics; with ``spec`` (the ``nbvjax.robots.RobotSpec`` it was recorded on) over the spec's
     ``depth_range`` (``RobotSpec.sensor``)."""
-    return DepthSensor.primesense(recording.intrinsics) if spec is None else spec.sensor(recording.intrinsics)
+    from nbvjax.robots import spec_sensor
+
+    return spec_sensor(spec, recording.intrinsics)
 
 
 def recorded_spec(directory):

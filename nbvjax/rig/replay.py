@@ -19,6 +19,7 @@ from nbvjax.io import read_json
 from nbvjax.recording import read_recording
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.rig.record import RIG_FORMAT, RIG_INDEX, grasp_result_from_json, request_json
+from nbvjax.robots import spec_sensor
 from nbvjax.sensor import DepthSensor
 
 __all__ = ["ReplayDiverged", "ReplayRig"]
@@ -61,9 +62,7 @@ class ReplayRig:
             f"{str(index)!r}: the recording's joints {doc['joint_names']} are not the robot's "
             f"{list(robot.joint_names)}",
         )
-        if sensor is None:  # the recorded spec's depth camera (its depth_range), else the PrimeSense
-            sensor = DepthSensor.primesense() if self.spec is None else self.spec.sensor()
-        self.sensor = sensor
+        self.sensor = spec_sensor(self.spec) if sensor is None else sensor
         mine, theirs = self.sensor.intrinsics, self.recording.intrinsics
         require(
             all(

@@ -205,6 +205,13 @@ class RobotSpec:
         return p
 
 
+def spec_sensor(spec: RobotSpec | None, intrinsics=None) -> DepthSensor:
+    """The depth camera of the robot ``spec`` (``RobotSpec.sensor``: the PrimeSense over its
+    ``depth_range``), or the PrimeSense for None (the bundled WAM, as before specs); ``intrinsics`` default
+    the PrimeSense's own."""
+    return DepthSensor.primesense(intrinsics) if spec is None else spec.sensor(intrinsics)
+
+
 def _plain(v: Any) -> Any:
     return list(v) if isinstance(v, tuple) else v
 
@@ -312,4 +319,13 @@ def _home(r: SpecReader, robot: Robot, arm: tuple[str, ...]) -> tuple[float, ...
     return home
 
 
-__all__ = ["HANDS", "LIMIT_TOLERANCE", "OPTIONAL_KEYS", "REQUIRED_KEYS", "SPEC_KEYS", "RobotSpec", "RobotSpecError"]
+__all__ = [
+    "HANDS",
+    "LIMIT_TOLERANCE",
+    "OPTIONAL_KEYS",
+    "REQUIRED_KEYS",
+    "SPEC_KEYS",
+    "RobotSpec",
+    "RobotSpecError",
+    "spec_sensor",
+]

@@ -46,7 +46,7 @@ from nbvjax.grasps.jaw_initial import place_jaws
 from nbvjax.hands import ParallelHand
 from nbvjax.metrics import above_table_directions, coverage, evaluate, point_mesh_distance
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
-from nbvjax.robots import PTU_DEFAULT, wam_default_configuration
+from nbvjax.robots import PTU_DEFAULT, spec_sensor, wam_default_configuration
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.bodies import ARM, HAND, OBJECT
 from nbvjax.sim.jaw_grasp import close_on_truth
@@ -208,9 +208,7 @@ class SimRig:
             None if spec is None or spec.hand == "barrett" else ParallelHand.from_spec(spec, self.robot)
         )
         """The ``ParallelHand`` of a parallel-jaw spec; None: the BarrettHand (``grasps.closing``)."""
-        if sensor is None:  # the spec's depth camera (its depth_range), else the PrimeSense
-            sensor = DepthSensor.primesense() if spec is None else spec.sensor()
-        self.sensor = sensor
+        self.sensor = spec_sensor(spec) if sensor is None else sensor
         self.table = table
         self.table_z = float(table.top_z)
         self.realism = Realism.ideal() if realism is None else realism
