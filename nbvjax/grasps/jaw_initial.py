@@ -60,6 +60,7 @@ from nbvjax.kinematics import Robot
 from nbvjax.sensor import DepthSensor
 
 __all__ = [
+    "APPROACH_START",
     "RIM_AZIMUTHS",
     "RIM_DEPTH",
     "SEEN_SHELL",
@@ -79,6 +80,9 @@ RIM_DEPTH = 0.06
 """m: how far below the highest seen point at the edge the rim family aims the jaws' midpoint: deeper than
 the fingers are long, so that the guarded approach always meets something (a finger inside the object, the
 table, or the hand's body on the edge) and stops there."""
+APPROACH_START = 0.12
+"""m: how far beyond the seen points (the box family) or the rim aim (the rim family) the guarded approach
+starts."""
 SEEN_SHELL = 0.002
 """m: the half thickness given to the seen points when the rim family plans on them (their noise)."""
 
@@ -307,7 +311,7 @@ def jaw_initial_grasps(
     obj_sdf = box.sdf if sdf is None else sdf
     axes = grasp_axes(obj, horizontal_threshold)
     centre = box.centre
-    s_max = float(np.max(np.linalg.norm(obj.points - centre, axis=1))) + 0.12
+    s_max = float(np.max(np.linalg.norm(obj.points - centre, axis=1))) + APPROACH_START
     # The principal axis's family first, then the other: a round object's axis says little, and a side
     # approach to an object lower than the hand is thick meets the table.
     modes = [axes.mode] + [mode for mode in ("top", "side") if mode != axes.mode]
@@ -315,9 +319,9 @@ def jaw_initial_grasps(
     placed = [place_jaws(hand, R, centre, s_max, obj_sdf, obj.normal, obj.offset, max_backoff, mu) for _, R in framed]
     if not any(p.slid and p.holds for p in placed):  # wider than the jaws open both ways: take its edge
         edge_sdf = seen_shell_sdf(obj.points) if sdf is None else sdf
+        reach = RIM_DEPTH + APPROACH_START
         for R, aim in rim_frames(obj, box):
             framed.append(("rim", R))
-            reach = RIM_DEPTH + 0.12
             placed.append(place_jaws(hand, R, aim, reach, edge_sdf, obj.normal, obj.offset, max_backoff, mu))
     Ts, openings = np.stack([p.T for p in placed]), np.stack([p.opening for p in placed])
     if ik:
