@@ -222,11 +222,22 @@ def integrate_frames(
     t_hand: float = 0.01,
     mark_occluder_empty: bool = True,
     thin_walls: bool = False,
+    carve_only: Bool[ArrayLike, "n h w"] | None = None,
 ) -> Volume:
-    """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame); the
-    other arguments as ``integrate``'s."""
+    """Fuse N frames with one ``lax.scan``; ``occluders`` has a leading axis of N (one per frame);
+    ``carve_only`` (N, H, W) marks pixels whose measurements only carve, as an occluder's own do (e.g. the
+    table's, ``nbvjax.scan.table_band``), or None; the other arguments as ``integrate``'s."""
     return _integrate_checked(
-        volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty, thin_walls, batched=True
+        volume,
+        depths,
+        T_obj_cams,
+        sensor,
+        occluders,
+        t_hand,
+        mark_occluder_empty,
+        thin_walls,
+        batched=True,
+        carve_only=carve_only,
     )
 
 
@@ -248,22 +259,27 @@ def mark_empty(volume: Volume, occluder: Occluder) -> Volume:
 
 
 def _integrate_checked(
-    volume, depth, T, sensor, occluder, t_hand, mark_occluder_empty, thin_walls, batched: bool
+    volume, depth, T, sensor, occluder, t_hand, mark_occluder_empty, thin_walls, batched: bool, carve_only=None
 ) -> Volume:
-    """``integrate`` (one frame) or, ``batched``, ``integrate_frames`` (a stack of frames, poses and occluders):
-    the inputs checked, then fused by the jitted kernel."""
+    """``integrate`` (one frame) or, ``batched``, ``integrate_frames`` (a stack of frames, poses and occluders,
+    and optionally per-pixel ``carve_only`` masks): the inputs checked, then fused by the jitted kernel."""
     _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched=batched)
     T = check_rigid(T, "T_obj_cams", batch_ndim=1) if batched else check_rigid(T, "T_obj_cam")
-    kernel = _integrate_frames_jit if batched else _integrate_jit
-    return kernel(
-        volume,
-        jnp.asarray(depth, jnp.float32),
-        T,
-        sensor,
-        occluder,
-        jnp.float32(t_hand),
-        mark_occluder_empty,
-        bool(thin_walls),
+    depth = jnp.asarray(depth, jnp.float32)
+    if not batched:
+        return _integrate_jit(volume, depth, T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty, thin_walls)
+    if carve_only is None:
+        carve_only = jnp.zeros(depth.shape, bool)
+    else:
+        mask = np.asarray(carve_only)
+        require(
+            mask.dtype == np.bool_ and mask.shape == depth.shape,
+            f"carve_only must be a boolean array of the depths' shape {tuple(depth.shape)}, "
+            f"got {mask.dtype} {mask.shape}",
+        )
+        carve_only = jnp.asarray(mask)
+    return _integrate_frames_jit(
+        volume, depth, T, sensor, occluder, jnp.float32(t_hand), mark_occluder_empty, bool(thin_walls), carve_only
     )
 
 
@@ -293,10 +309,11 @@ def _check_frame_inputs(volume, sensor, depth, T, occluder, t_hand, batched: boo
 
 
 # --- jitted kernels ---------------------------------------------------------------------------------
-def pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder: Occluder | None, t_hand):
+def pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder: Occluder | None, t_hand, carve_only=None):
     """Per pixel of a float32 depth image (jit-side, unchecked): the cleaned depth (0 where invalid), validity,
-    measurement variance (m^2, inf where invalid) and whether the measured point lies within ``t_hand`` (m) of
-    ``occluder`` (object frame; all False without one), i.e. only carves."""
+    measurement variance (m^2, inf where invalid) and whether the pixel only carves: its measured point lies
+    within ``t_hand`` (m) of ``occluder`` (object frame; never without one), or ``carve_only`` (h, w; None:
+    no such pixels) marks it."""
     valid = sensor.valid_mask(depth)
     depth = jnp.where(valid, depth, 0.0)
     variance = depth_variance(sensor, depth)
@@ -308,6 +325,8 @@ def pixel_data(sensor: DepthSensor, depth, T_obj_cam: jaxlie.SE3, occluder: Occl
         points_cam = [depth * rays[..., c] for c in range(3)]
         points_obj = jnp.stack([sum(R[r, c] * points_cam[c] for c in range(3)) + t[r] for r in range(3)], axis=-1)
         near_hand = valid & (occluder.signed_distance(points_obj) < t_hand)
+    if carve_only is not None:
+        near_hand = near_hand | (valid & carve_only)
     return depth, valid, variance, near_hand
 
 
@@ -330,8 +349,10 @@ def _mark_empty_kernel(volume: Volume, occluder: Occluder) -> Volume:
     return eqx.tree_at(lambda v: (v.sdf, v.weight, v.empty), volume, (sdf, weight, empty))
 
 
-def _integrate_one(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls):
-    depth, valid, variance, near_hand = pixel_data(sensor, depth, T_obj_cam, occluder, t_hand)
+def _integrate_one(
+    volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occluder_empty, thin_walls, carve_only=None
+):
+    depth, valid, variance, near_hand = pixel_data(sensor, depth, T_obj_cam, occluder, t_hand, carve_only)
     volume = _fuse(volume, sensor, T_obj_cam, depth, valid, variance, near_hand, thin_walls)
     if occluder is not None and mark_occluder_empty:
         volume = _mark_empty_kernel(volume, occluder)
@@ -344,12 +365,14 @@ def _integrate_jit(volume, depth, T_obj_cam, sensor, occluder, t_hand, mark_occl
 
 
 @eqx.filter_jit
-def _integrate_frames_jit(volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty, thin_walls):
+def _integrate_frames_jit(
+    volume, depths, T_obj_cams, sensor, occluders, t_hand, mark_occluder_empty, thin_walls, carve_only
+):
     def step(vol, frame):
-        depth, T, occ = frame
-        return _integrate_one(vol, depth, T, sensor, occ, t_hand, mark_occluder_empty, thin_walls), None
+        depth, T, occ, mask = frame
+        return _integrate_one(vol, depth, T, sensor, occ, t_hand, mark_occluder_empty, thin_walls, mask), None
 
-    volume, _ = jax.lax.scan(step, volume, (depths, T_obj_cams, occluders))
+    volume, _ = jax.lax.scan(step, volume, (depths, T_obj_cams, occluders, carve_only))
     return volume
 
 

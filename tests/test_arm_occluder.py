@@ -82,10 +82,9 @@ def test_an_arm_link_seen_inside_the_volume_only_carves(robot):
 
 def test_the_table_seen_inside_a_held_objects_volume_only_carves(robot):
     """A held object near the table: frames at two object poses (the object moved between them) see the
-    table top inside the volume. Fused with the table's box (``table_carve_top``, placed at each frame's
-    own pose) nothing of it is observed; fused without, the table becomes surface."""
-    from nbvjax.scan.model import table_carve_top
-
+    table top inside the volume. Fused with the table (``table_z``: its measurements only carve, the space
+    below it at each frame's own pose is marked empty) nothing of it is observed; fused without, the table
+    becomes surface."""
     q = np.asarray(wam_default_configuration(robot), np.float64)
     table_z = 0.0
     table = trimesh.creation.box(extents=(2.0, 2.0, 0.05))
@@ -104,16 +103,12 @@ def test_the_table_seen_inside_a_held_objects_volume_only_carves(robot):
     T_obj_cams = T_obj_worlds @ T_world_cams
     volume = Volume.create(np.full(3, -0.08), np.full(3, 0.08), 0.005)  # the table top crosses it 3 cm down
     qs = np.tile(q, (2, 1))
-    held = integrate_padded(
-        volume, depths, T_obj_cams, SENSOR, robot, qs, T_obj_worlds, True, FUSION_LINKS, table_carve_top(table_z)
-    )
+    held = integrate_padded(volume, depths, T_obj_cams, SENSOR, robot, qs, T_obj_worlds, True, FUSION_LINKS, table_z)
     assert not bool(np.asarray(held.observed).any())
     assert bool(np.asarray(held.empty).any())  # the space in front of the table is carved
     bare = integrate_padded(volume, depths, T_obj_cams, SENSOR, robot, qs, T_obj_worlds, True, FUSION_LINKS)
     assert int(np.asarray(bare.observed).sum()) > 100
     # the first frame's table box for both frames (the object standing still) misplaces the tilted frame's
     first = np.stack([T_obj_worlds[0], T_obj_worlds[0]])
-    stale = integrate_padded(
-        volume, depths, T_obj_cams, SENSOR, robot, qs, first, True, FUSION_LINKS, table_carve_top(table_z)
-    )
+    stale = integrate_padded(volume, depths, T_obj_cams, SENSOR, robot, qs, first, True, FUSION_LINKS, table_z)
     assert int(np.asarray(stale.observed).sum()) > 100

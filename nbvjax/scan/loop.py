@@ -312,6 +312,7 @@ class Scanner(GraspSteps):
                     self.config.thin_walls,
                     self.parts.fusion_links,
                     self.rig.table_z,  # held above it or standing on it, the object is not the table
+                    standing=self.eye_in_hand,
                 )
             if empty_model:
                 self._fix_model_frame(state, int(ids[0]), T_obj_cams[0])

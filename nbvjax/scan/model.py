@@ -7,10 +7,11 @@ out (:func:`growth_step`, ``nbvjax.volume.grow``) at the same voxel size, so the
 (steps of a quarter of the side, so a scan grows once or twice). Every frame is fused with the robot's
 links (``FUSION_LINKS``: the hand, as in paper Sec. IV, and the whole arm) as its occluder, so that their
 measurements only carve and the space they fill is marked empty. An object standing on the table (an
-eye-in-hand scan) is fused with the space below the table top as one more occluder (:func:`under_table`):
-the table's measurements, up to ``TABLE_CARVE_HEIGHT`` above its top, only carve, and the volume below the
-top is marked empty, as the hand's is, so that the model is the object alone and closes over the face it
-stands on (hole-filled: no camera above the table sees it).
+eye-in-hand scan) or held above it is fused with the table: the table's measurements, up to
+``TABLE_CARVE_HEIGHT`` above its top, only carve (``nbvjax.scan.table_band``: a standing object keeps its own
+bottom band), and the volume below the top is marked empty (:func:`under_tables`), as the hand's is, so that
+the model is the object alone and closes over the face it stands on (hole-filled: no camera above the table
+sees it).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from nbvjax.geometry import Boxes, Occluder, transform_occluder
 from nbvjax.geometry.manipulator import manipulator_occluder
 from nbvjax.rig.protocol import Frames
 from nbvjax.robots import ARM_LINKS, HAND_LINKS
+from nbvjax.scan.table_band import TABLE_CARVE_HEIGHT, FootprintGrid, table_pixels
 from nbvjax.sensor import DepthSensor
 from nbvjax.surface import ConfidenceMesh
 from nbvjax.volume import BRICK, Volume, grow, integrate_frames, mark_empty
@@ -57,9 +59,9 @@ __all__ = [
     "model_figures",
     "posed_manipulator",
     "ray_window",
-    "table_carve_top",
     "touches_boundary",
     "under_table",
+    "under_tables",
 ]
 
 CLIP_MARGIN_VOXELS = 2.0  # observed surface this close (voxels) to the volume's faces is cut off by them
@@ -70,7 +72,6 @@ blobs of the arm). Not the camera's own mount, which the camera cannot see."""
 FRAME_BATCH = 2  # frames fused per integrate_frames call: one compiled shape for every trajectory
 HAND_REGION_MARGIN = 0.03  # m: t_hand (1 cm) plus a real arm's kinematic error at the hand (1-2 cm)
 GROWTH_FRACTION = 0.25  # a face that the object reaches moves out by this fraction of the axis (whole bricks)
-TABLE_CARVE_HEIGHT = 0.005  # m: table measurements up to this far above the top only carve (3-4 sigma at 0.6 m)
 _UNDER_TABLE_HALF_SIDE = 5.0  # m: the under-table box's horizontal half side (far beyond any volume)
 _UNDER_TABLE_DEPTH = 1.0  # m: the under-table box's depth below its top
 
@@ -130,21 +131,13 @@ def under_table(T_obj_world, table_z: float, top_offset: float = 0.0) -> Occlude
     return Occluder.from_parts(boxes=boxes)
 
 
-def table_carve_top(table_z: float) -> float:
-    """The top (world z, m) of the box below the table that fusion holds as an occluder: measurements up to
-    ``TABLE_CARVE_HEIGHT`` above the table top ``table_z`` only carve (an occluder's own measurements are
-    those within t_hand of it)."""
-    return float(table_z) + TABLE_CARVE_HEIGHT - DEFAULT_T_HAND
-
-
-def _with_table(occluders: Occluder, table: Occluder) -> Occluder:
-    """Per-frame ``occluders`` (leading axis N) with each frame's ``table`` box (``under_table`` of the N
-    frames' poses) added to its boxes."""
-    boxes = Boxes(
-        jnp.concatenate([occluders.boxes.T_frame_box, table.boxes.T_frame_box], 1),
-        jnp.concatenate([occluders.boxes.half_extents, table.boxes.half_extents], 1),
-    )
-    return Occluder(occluders.capsules, boxes)
+def under_tables(T_obj_worlds, table_z: float) -> Occluder:
+    """The space below the table top (world z = ``table_z``, m) at each of N frames' object poses
+    (``T_obj_worlds``, (N, 4, 4)) as one occluder of N boxes in the object frame: what is empty at any of
+    them."""
+    table = under_table(T_obj_worlds, table_z)
+    boxes = table.boxes
+    return Occluder.from_parts(boxes=Boxes(boxes.T_frame_box.reshape(-1, 4, 4), boxes.half_extents.reshape(-1, 3)))
 
 
 def integrate_padded(
@@ -157,28 +150,42 @@ def integrate_padded(
     T_obj_worlds,
     thin_walls: bool,
     links: tuple[str, ...] = FUSION_LINKS,
-    table_top: float | None = None,
+    table_z: float | None = None,
+    standing: bool = False,
 ) -> Volume:
     """Fuse N frames in batches of ``FRAME_BATCH`` (one compiled shape; the last batch is padded with
     all-invalid frames at the last pose, which change nothing). Each frame's occluder is the robot
     (``posed_manipulator``) at its joints ``qs`` in the object frame (``T_obj_worlds``): their measurements
     only carve and their volume is marked empty, so the space the wrist fills right behind the palm does not
-    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``). ``table_top``
-    (world z, m): one more occluder box per frame, the space below that height (:func:`under_table` at the
-    frame's pose), or None."""
+    stay unknown. ``links``: the robot's links to hold (default the WAM's ``FUSION_LINKS``). ``table_z``
+    (world z, m): the table top, whose measurements only carve (``nbvjax.scan.table_band.table_pixels``; an
+    object ``standing`` on it keeps its own band inside its footprint) and below which the volume is marked
+    empty at each frame's pose; None: no table."""
     n = len(depths)
     T_obj_worlds64 = np.asarray(T_obj_worlds, np.float64)
+    T_obj_cams64 = np.asarray(T_obj_cams, np.float64)
+    grid = FootprintGrid.of_volume(volume) if standing else None
     qs, T_obj_worlds, T_obj_cams = (np.asarray(a, np.float32) for a in (qs, T_obj_worlds, T_obj_cams))
     for start in range(0, n, FRAME_BATCH):
         idx = np.minimum(np.arange(start, start + FRAME_BATCH), n - 1)
         d = np.asarray(depths[idx], np.float32)
         d[np.arange(start, start + FRAME_BATCH) >= n] = 0.0
         occ = posed_manipulator(robot, jnp.asarray(qs[idx]), jnp.asarray(T_obj_worlds[idx]), tuple(links))
-        if table_top is not None:
-            occ = _with_table(occ, under_table(T_obj_worlds64[idx], table_top))
+        table = None
+        if table_z is not None:
+            table = table_pixels(d, T_obj_cams64[idx], T_obj_worlds64[idx], sensor, table_z, grid)
         volume = integrate_frames(
-            volume, jnp.asarray(d), jnp.asarray(T_obj_cams[idx]), sensor, occ, DEFAULT_T_HAND, thin_walls=thin_walls
+            volume,
+            jnp.asarray(d),
+            jnp.asarray(T_obj_cams[idx]),
+            sensor,
+            occ,
+            DEFAULT_T_HAND,
+            thin_walls=thin_walls,
+            carve_only=table,
         )
+        if table_z is not None:
+            volume = mark_empty(volume, under_tables(T_obj_worlds64[idx], table_z))
     return jax.block_until_ready(volume)
 
 
@@ -199,16 +206,15 @@ def fuse_frames(
     thin_walls: bool,
     links: tuple[str, ...] = FUSION_LINKS,
     table_z: float | None = None,
+    standing: bool = False,
 ) -> Volume:
     """Fuse every frame of a move (``nbvjax.rig.Frames``) at the object poses ``T_obj_cams`` (N, 4, 4),
     the robot's ``links`` occluding at its readings (placed by ``T_obj_world = T_obj_cam inv(T_world_cam)``).
-    ``table_z`` (world m): the top of the table the object stands on or is held above, whose measurements
-    only carve (up to ``TABLE_CARVE_HEIGHT`` above it), and the volume below the top at the first frame's
-    pose is marked empty (:func:`under_table`); None: no table."""
+    ``table_z`` (world m): the top of the table the object stands on (``standing``) or is held above, as
+    :func:`integrate_padded` holds it; None: no table."""
     T_obj_cams = np.asarray(T_obj_cams, np.float64)
     T_obj_worlds = T_obj_cams @ np.linalg.inv(np.asarray(frames.T_world_cams, np.float64))
-    table_top = None if table_z is None else table_carve_top(table_z)
-    volume = integrate_padded(
+    return integrate_padded(
         volume,
         frames.depths,
         T_obj_cams.astype(np.float32),
@@ -218,9 +224,9 @@ def fuse_frames(
         T_obj_worlds,
         thin_walls,
         links,
-        table_top,
+        table_z,
+        standing,
     )
-    return volume if table_z is None else mark_empty(volume, under_table(T_obj_worlds[0], table_z))
 
 
 class ModelFigures(NamedTuple):

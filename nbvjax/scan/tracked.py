@@ -77,7 +77,7 @@ from nbvjax.kinematics import link_poses, trajectory_time
 from nbvjax.raycast import surface_field
 from nbvjax.rig.protocol import Frames
 from nbvjax.scan.clock import Clock
-from nbvjax.scan.model import FRAME_BATCH, FUSION_LINKS, integrate_padded, posed_manipulator, table_carve_top
+from nbvjax.scan.model import FRAME_BATCH, FUSION_LINKS, integrate_padded, posed_manipulator
 from nbvjax.sensor import DepthSensor
 from nbvjax.sim.truth import rotation_angle_deg
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_frames, register_wide
@@ -400,10 +400,9 @@ def fuse_tracked(
     alike without the thin-wall band; None: ``volume`` itself). Seconds go to ``timings`` ("tracking": the
     model's field, the registrations and the arm's fit; "integration"). ``links``: the robot's links that
     occlude, in fusion and in registration (default the WAM's ``FUSION_LINKS``; the scan passes its
-    robot's ``ScanRobot.fusion_links``). ``table_z``: the table top (world z, m), whose measurements only
-    carve in fusion (``nbvjax.scan.model.table_carve_top``); None: no table."""
+    robot's ``ScanRobot.fusion_links``). ``table_z``: the table top (world z, m) the object is held above,
+    whose measurements only carve in fusion (``nbvjax.scan.model.integrate_padded``); None: no table."""
     clock = Clock(timings)
-    table_top = None if table_z is None else table_carve_top(table_z)
     n = len(cap.times)
     track = _Track(cap, robot, calibration, sensor, links)
 
@@ -412,10 +411,10 @@ def fuse_tracked(
         with clock("integration"):
             qc, T_obj_worlds, track.hands[idx] = track.placement(idx)
             placed = (cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds)
-            model = integrate_padded(volume, *placed, thin_walls, links, table_top)
+            model = integrate_padded(volume, *placed, thin_walls, links, table_z)
             if registration_volume is None:
                 return model, None
-            return model, integrate_padded(registration_volume, *placed, False, links, table_top)
+            return model, integrate_padded(registration_volume, *placed, False, links, table_z)
 
     registration_model = lambda: volume if registration_volume is None else registration_volume
 
