@@ -19,7 +19,14 @@ from nbvjax.camera import Intrinsics, pixel_rays
 from nbvjax.kinematics import Robot
 from nbvjax.robots import wam_bhand_urdf_path, wam_default_configuration
 from nbvjax.scan.model import integrate_padded
-from nbvjax.scan.table_band import FOOTPRINT_MARGIN, TABLE_CARVE_HEIGHT, FootprintGrid, footprint, table_pixels
+from nbvjax.scan.table_band import (
+    FOOTPRINT_MARGIN,
+    FOOTPRINT_MIN_AREA,
+    TABLE_CARVE_HEIGHT,
+    FootprintGrid,
+    footprint,
+    table_pixels,
+)
 from nbvjax.sensor import DepthSensor
 from nbvjax.surface import extract_mesh
 from nbvjax.volume import Volume
@@ -82,6 +89,15 @@ def test_footprint_of_a_ring_is_the_filled_disc_grown_by_the_margin():
     assert not got[r > 0.03 + FOOTPRINT_MARGIN + 2 * cell].any()  # grown by the margin, no more
     assert got[r < 0.03 + FOOTPRINT_MARGIN - cell].all()
     assert not footprint(np.zeros((5, 5), bool), cell).any()
+    # The table's noise above the band: isolated cells and pairs away from the object make no footprint, and
+    # the object's stays as it was; a piece of FOOTPRINT_MIN_AREA is kept.
+    noisy = ring.copy()
+    noisy[5, 5] = noisy[5, 90] = noisy[90, 10] = noisy[12, 40:42] = noisy[88:90, 88] = True
+    np.testing.assert_array_equal(footprint(noisy, cell), got)
+    side = math.ceil(math.sqrt(FOOTPRINT_MIN_AREA) / cell)
+    square = np.zeros_like(ring)
+    square[5 : 5 + side, 5 : 5 + side] = True
+    assert footprint(square, cell)[square].all()
 
 
 def test_a_standing_objects_bottom_band_is_its_own_and_a_held_ones_is_the_tables(frames):

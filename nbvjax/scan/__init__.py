@@ -3,7 +3,8 @@
 One module per idea: ``config`` (:class:`ScanConfig`, the strategies ``GAINS`` and their thresholds),
 ``state`` (:class:`ScanState`, :class:`ScanError`), ``records`` (the typed history: :class:`ViewRecord`,
 :class:`GraspRecord` and their candidates), ``looks`` (the first looks and the perceived object frame),
-``planning`` (the planning calls), ``model`` (the volume and fusion), ``tracked`` (fusion at tracked poses),
+``planning`` (the planning calls), ``model`` (the volume and fusion), ``table_band`` (which of the table
+band's measurements are the object's), ``tracked`` (fusion at tracked poses),
 ``loop`` (:class:`Scanner`, the steps; its docstring describes the loop and its completion threshold),
 ``grasp_steps`` (the initial grasp, put-down and re-grasp steps, executed by the rig), ``persist``
 (:func:`save_state`, :func:`load_state`), ``run`` (:func:`run_scan`, :func:`replay_scan`, :class:`ScanResult`,

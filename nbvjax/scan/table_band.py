@@ -10,7 +10,8 @@ inner floor a few millimetres up) out of the model, and no camera can ever fill 
 What the camera cannot separate by height it can separate by place: where the object stands, the table is
 hidden under it. So for an object standing on the table each frame finds the object's footprint
 (:func:`footprint`): the table-plane projection of its own measurements above the band and inside the
-volume, closed, with its holes filled (a bowl's floor lies inside its rim) and grown by
+volume, closed, without pieces too small to be an object (the table's noise above the band), with its holes
+filled (a bowl's floor lies inside its rim) and grown by
 ``FOOTPRINT_MARGIN`` (lateral noise and a base that flares a little). Band measurements inside the footprint
 are fused as surface (the table under the margin with them: the volume below the table top is then marked
 empty, which removes its far side, so a table measured as surface leaves no face there); only those outside
@@ -28,11 +29,24 @@ from scipy import ndimage
 from nbvjax.camera import pixel_rays
 from nbvjax.sensor import DepthSensor
 
-__all__ = ["FOOTPRINT_CLOSING", "FOOTPRINT_MARGIN", "TABLE_CARVE_HEIGHT", "FootprintGrid", "footprint", "table_pixels"]
+__all__ = [
+    "FOOTPRINT_CLOSING",
+    "FOOTPRINT_MARGIN",
+    "FOOTPRINT_MIN_AREA",
+    "TABLE_CARVE_HEIGHT",
+    "FootprintGrid",
+    "footprint",
+    "table_pixels",
+]
 
 TABLE_CARVE_HEIGHT = 0.005  # m: measurements up to this far above the top may be the table (3-4 sigma at 0.6 m)
 FOOTPRINT_MARGIN = 0.003  # m: the footprint grown by this much (lateral noise, a slightly flared base)
 FOOTPRINT_CLOSING = 2  # cells: gaps of up to this many cells in the seen outline are closed before filling
+FOOTPRINT_MIN_AREA = 25e-6
+"""m^2: a piece of the closed outline smaller than this (5 x 5 mm) is not an object's. The table's own noise
+puts a few returns above the band at grazing incidence (36 pixels of one frame on the large marker's table),
+each a piece of one or two cells; grown into footprints, they had the table fused as surface some 10 cm from
+the object."""
 
 
 class FootprintGrid(NamedTuple):
@@ -64,14 +78,19 @@ class FootprintGrid(NamedTuple):
 
 def footprint(occupied: np.ndarray, cell: float) -> np.ndarray:
     """The footprint (bool grid) of the columns ``occupied`` (bool grid) by the object's measurements above
-    the band: closed over gaps of ``FOOTPRINT_CLOSING`` cells, holes filled, grown by ``FOOTPRINT_MARGIN``
-    (Euclidean, between cell centres; at least one cell of ``cell`` m)."""
+    the band: closed over gaps of ``FOOTPRINT_CLOSING`` cells, without the pieces smaller than
+    ``FOOTPRINT_MIN_AREA`` (8-connected), holes filled, grown by ``FOOTPRINT_MARGIN`` (Euclidean, between
+    cell centres; at least one cell of ``cell`` m)."""
     if not occupied.any():
         return occupied
     square = np.ones((3, 3), bool)
     pad = FOOTPRINT_CLOSING + 1  # closing near the border must not be cut by it
     closed = ndimage.binary_closing(np.pad(occupied, pad), square, iterations=FOOTPRINT_CLOSING)[pad:-pad, pad:-pad]
-    filled = np.asarray(ndimage.binary_fill_holes(closed | occupied), bool)
+    labels, n = ndimage.label(closed | occupied, structure=square)
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    large = sizes >= FOOTPRINT_MIN_AREA / cell**2 - 1e-6  # cells (less float rounding)
+    large[0] = False
+    filled = np.asarray(ndimage.binary_fill_holes(large[labels]), bool)
     return np.asarray(ndimage.distance_transform_edt(~filled), np.float64) * cell <= max(FOOTPRINT_MARGIN, cell)
 
 
