@@ -21,7 +21,7 @@ Nothing here reads ground truth: the table top is the robot's, the points are th
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 from scipy import ndimage
@@ -86,7 +86,7 @@ def footprint(occupied: np.ndarray, cell: float) -> np.ndarray:
     square = np.ones((3, 3), bool)
     pad = FOOTPRINT_CLOSING + 1  # closing near the border must not be cut by it
     closed = ndimage.binary_closing(np.pad(occupied, pad), square, iterations=FOOTPRINT_CLOSING)[pad:-pad, pad:-pad]
-    labels, n = ndimage.label(closed | occupied, structure=square)
+    labels, n = cast(tuple[np.ndarray, int], ndimage.label(closed | occupied, structure=square))
     sizes = np.bincount(labels.ravel(), minlength=n + 1)
     large = sizes >= FOOTPRINT_MIN_AREA / cell**2 - 1e-6  # cells (less float rounding)
     large[0] = False
