@@ -19,8 +19,9 @@ Eye-in-hand (a robot whose camera rides on the arm, ``RobotSpec.eye_in_hand``): 
 table and is never grasped. The same first looks size the volume and fix the object frame; then Alg. 1
 with the same eq. (9) and IK cost chooses each view among cameras above the table
 (``nbvjax.views.above_table_view_directions``), IK placing the camera's link instead of the hand, until
-no view reaches the completion threshold (or the view budget). The table's measurements only carve and the
-space below its top is empty (``nbvjax.scan.model.under_table``). Tracking is not available there yet.
+no view reaches the completion threshold (or the view budget). The table's measurements only carve, except
+the object's own bottom band inside each frame's footprint of it (``nbvjax.scan.table_band``), and the space
+below the table top is empty (``nbvjax.scan.model.under_tables``). Tracking is not available there yet.
 
 The pieces: a ``Rig`` (``nbvjax.rig``: the robot the loop drives; ``nbvjax.sim.SimRig`` in simulation,
 whose ground truth reaches only the metrics), ``ScanPlanner`` (the planning calls), ``nbvjax.scan.model``
