@@ -18,7 +18,7 @@ from mesh_render import render_depth
 from nbvjax.camera import Intrinsics, pixel_rays
 from nbvjax.kinematics import Robot
 from nbvjax.robots import wam_bhand_urdf_path, wam_default_configuration
-from nbvjax.scan.model import integrate_padded
+from nbvjax.scan.model import integrate_padded, under_tables
 from nbvjax.scan.table_band import (
     FOOTPRINT_MARGIN,
     FOOTPRINT_MIN_AREA,
@@ -118,6 +118,24 @@ def test_a_standing_objects_bottom_band_is_its_own_and_a_held_ones_is_the_tables
         assert standing[k][far_table].all()
         assert not standing[k][measured & (height >= TABLE_CARVE_HEIGHT)].any()
     assert foot_pixels > 200  # the cameras see the foot
+
+
+def test_under_tables_is_the_space_below_the_top_at_any_of_the_poses():
+    """The union of the per-frame under-table boxes, against the points' world heights at each pose."""
+    import jax.numpy as jnp
+
+    T_obj_worlds = np.tile(np.eye(4), (2, 1, 1))
+    T_obj_worlds[0, :3, 3] = [0.0, 0.0, -0.10]  # the object 0.10 m above the world origin, then 0.25 m
+    T_obj_worlds[1, :3, 3] = [0.05, 0.0, -0.25]
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-0.3, -0.3, -0.5], [0.3, 0.3, 0.2], size=(2000, 3))  # object frame
+    world_z = np.stack([(points - T[:3, 3])[:, 2] for T in T_obj_worlds])  # rotation-free poses
+    below = np.any(world_z < TABLE_Z - 1e-4, axis=0)
+    above = np.all(world_z > TABLE_Z + 1e-4, axis=0)
+    inside = np.asarray(under_tables(T_obj_worlds, TABLE_Z).signed_distance(jnp.asarray(points, jnp.float32))) < 0
+    assert below.sum() > 100 and above.sum() > 100
+    decided = np.logical_or(below, above)
+    np.testing.assert_array_equal(inside[decided], below[decided])
 
 
 @pytest.mark.slow

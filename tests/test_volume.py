@@ -338,3 +338,36 @@ def test_a_frame_without_valid_pixels_leaves_the_volume_as_it_was(upper):
             np.testing.assert_array_equal(
                 np.asarray(getattr(after, name)), np.asarray(getattr(vol, name)), err_msg=name
             )
+
+
+def test_carve_only_pixels_carve_and_the_others_fuse():
+    """``integrate_frames(carve_only=)``: a voxel takes its update from its own pixel, so a frame whose left
+    half only carves equals carving the left half and fusing the right (no edge weighting; the weights away
+    from the split line, where the halves' incidence estimates differ)."""
+    from nbvjax.volume import carve
+
+    sensor = DepthSensor.primesense(edge_variance_scale=1.0)
+    T = view([0.3, 0.2, 1.0])
+    depth = sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32)
+    left = np.zeros(depth.shape, bool)
+    left[:, : INTR.width // 2] = True
+    got = integrate_frames(sphere_volume(), depth[None], T[None].astype(np.float32), sensor, carve_only=left[None])
+    carved = carve(sphere_volume(), np.where(left, depth, 0.0), T, sensor)
+    ref = integrate(carved, np.where(left, 0.0, depth), T, sensor)
+    centres_cam = (np.asarray(ref.centers()) - T[:3, 3]) @ T[:3, :3]
+    u = INTR.fx * centres_cam[..., 0] / centres_cam[..., 2] + INTR.cx
+    away = np.abs(u - INTR.width / 2) > 4
+    np.testing.assert_allclose(np.asarray(got.sdf)[away], np.asarray(ref.sdf)[away], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got.weight)[away], np.asarray(ref.weight)[away], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(got.weight) > 0, np.asarray(ref.weight) > 0)
+    np.testing.assert_array_equal(np.asarray(got.empty), np.asarray(ref.empty))
+    weight = np.asarray(got.weight)
+    assert weight[u > INTR.width / 2 + 4].any() and not weight[u < INTR.width / 2 - 4].any()
+    none = integrate_frames(sphere_volume(), depth[None], T[None].astype(np.float32), sensor)
+    all_false = integrate_frames(
+        sphere_volume(), depth[None], T[None].astype(np.float32), sensor, carve_only=np.zeros((1, *depth.shape), bool)
+    )
+    for a, b in ((none.sdf, all_false.sdf), (none.weight, all_false.weight), (none.empty, all_false.empty)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="carve_only"):
+        integrate_frames(sphere_volume(), depth[None], T[None].astype(np.float32), sensor, carve_only=left)
