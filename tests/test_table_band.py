@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -122,8 +123,6 @@ def test_a_standing_objects_bottom_band_is_its_own_and_a_held_ones_is_the_tables
 
 def test_under_tables_is_the_space_below_the_top_at_any_of_the_poses():
     """The union of the per-frame under-table boxes, against the points' world heights at each pose."""
-    import jax.numpy as jnp
-
     T_obj_worlds = np.tile(np.eye(4), (2, 1, 1))
     T_obj_worlds[0, :3, 3] = [0.0, 0.0, -0.10]  # the object 0.10 m above the world origin, then 0.25 m
     T_obj_worlds[1, :3, 3] = [0.05, 0.0, -0.25]
