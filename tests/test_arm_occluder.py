@@ -80,6 +80,7 @@ def test_an_arm_link_seen_inside_the_volume_only_carves(robot):
     assert int(np.asarray(old.observed).sum()) > 100
 
 
+@pytest.mark.slow  # renders and fuses 640x480 frames (~12 s here)
 def test_the_table_seen_inside_a_held_objects_volume_only_carves(robot):
     """A held object near the table: frames at two object poses (the object moved between them) see the
     table top inside the volume. Fused with the table (``table_z``: its measurements only carve, the space

@@ -63,6 +63,7 @@ def test_visible_links_leave_out_the_camera_mount(rig):
     assert not any(name.startswith(("ptu_pan", "ptu_tilt", "camera_")) for name in links)
 
 
+@pytest.mark.slow  # renders the arm and compiles its registration (~45 s here)
 def test_recovers_the_hand_from_offset_readings_and_keeps_the_guess_when_blind(rig):
     """Two rendered frames and an empty one in one batch (one compile): the hand is recovered in the first
     two; nothing is seen in the third, which is not converged and keeps its guess."""

@@ -81,6 +81,7 @@ def test_offsets_recovered_and_predictions_beat_nominal_kinematics(world):
         assert abs(est[j] - true[j]) < 0.25 * abs(true[j]) + 2e-3
 
 
+@pytest.mark.slow  # its own jitted prediction program (~12 s here)
 def test_no_measurement_prediction_is_nominal_with_the_prior_spread(world):
     robot, _, H_believed, _, qs, _, nominal = world
     calib = new_calibration(robot, H_believed)
@@ -91,6 +92,7 @@ def test_no_measurement_prediction_is_nominal_with_the_prior_spread(world):
     assert np.all(pred.sigma[:, 0] >= calib.model.grasp_translation_sigma)
 
 
+@pytest.mark.slow  # compiles the arm fit's grasp update (~11 s here)
 def test_corrected_joints_and_new_grasp(world):
     robot, _, H_believed, q0, qs, truth, _ = world
     calib = fit_calibration(robot, add_measurements(new_calibration(robot, H_believed), qs[:6], truth[:6]))
@@ -278,6 +280,7 @@ def test_the_defining_frame_at_its_readings_keeps_later_frames_in_its_model_fram
     assert errors["measured"] > 2.0, errors
 
 
+@pytest.mark.slow  # the Panda's rig and arm fit compiled anew (~35 s here)
 def test_a_fixed_camera_on_another_robot_is_the_root_link_with_its_pose():
     """The Panda's camera stands beside the table (``camera_pose``): the model composes the root link with
     that T_world_cam (``ArmErrorModel.camera_offset``, as ``ScanRobot.arm_error_model`` gives it). Checked

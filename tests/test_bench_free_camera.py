@@ -221,6 +221,7 @@ def test_a_static_window_is_passed_to_score_views(monkeypatch):
     assert windows == [tuple(expected)] * 2
 
 
+@pytest.mark.slow  # a free-camera run to its end (~8 s here)
 def test_wide_t_theta_stops_when_no_candidate_is_left(stand_in):
     config = FreeCameraConfig(candidates=8, max_views=8, grid=32, n_eval_samples=500, t_theta=math.radians(100))
     result = run_free_camera(make_object("pill_bottle"), "random", seed=0, config=config)

@@ -158,6 +158,7 @@ def test_process_pool_sweep_runs_every_run(fake, tmp_path):
     assert rows[0]["options"] == {"max_views": 6}
 
 
+@pytest.mark.slow  # starts and kills worker processes (~9 s here)
 def test_a_worker_that_dies_does_not_lose_the_sweep(fake, tmp_path, monkeypatch):
     """A crash in native code kills its worker and breaks the whole process pool: the runs it had not
     finished go to a new pool, and the sweep ends with every row, each run saved once."""

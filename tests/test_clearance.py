@@ -49,6 +49,7 @@ def _bent(panda, elbow: float) -> np.ndarray:
     return q
 
 
+@pytest.mark.slow  # the Panda's clearance program (~12 s here)
 def test_a_point_in_the_forearm_makes_the_candidate_infeasible(panda):
     q = _bent(panda, -1.5)
     inside, far = _world_points(panda, q)
@@ -75,6 +76,7 @@ def test_a_point_in_the_forearm_makes_the_candidate_infeasible(panda):
     assert not np.asarray(high(targets, jnp.asarray(q))[0]).any()
 
 
+@pytest.mark.slow  # the joint-path check's own program (~7 s here)
 def test_the_move_to_a_candidate_is_checked_along_its_joint_path(panda):
     # A point on the forearm halfway through the elbow's move from -0.5 to -2.5 rad, clear of the arm at both
     # ends: the candidate at the end is clear there, its move is not. The object stands still (fixed).

@@ -58,6 +58,7 @@ def fused_box(top: float):
     return extract_mesh(volume), volume
 
 
+@pytest.mark.slow  # fuses two boxes at 640x480 (~11 s here)
 def test_a_box_taller_than_its_volume_is_cut_off_and_one_that_fits_is_not():
     mesh, volume = fused_box(0.08)  # the box reaches z = 0.11: its sides are seen up to the top face
     assert touches_boundary(mesh, volume)

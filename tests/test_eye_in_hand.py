@@ -136,6 +136,7 @@ def test_select_view_places_the_camera_link_around_an_object_standing_still(wris
         select_view(surface_field(one_side_sphere()), SENSOR, robot, q0, np.eye(4), T_root_obj=T_root_obj)
 
 
+@pytest.mark.slow  # builds the wrist-camera rig (~10 s here)
 def test_eye_in_hand_refuses_tracking_and_grasps(wrist):
     config = ScanConfig(grid=32, object_xy=PANDA_WRIST_OBJECT_XY, tracking=True)
     with pytest.raises(ValueError, match="config.tracking"):

@@ -356,6 +356,7 @@ def wam():
     return Robot.from_urdf(wam_bhand_urdf_path())
 
 
+@pytest.mark.slow  # compiles both closing programs (~9 s here)
 def test_barrett_close_is_close_fingers_bit_for_bit(wam):
     q = wam_default_configuration(wam, scan=False)
     rng = np.random.default_rng(3)

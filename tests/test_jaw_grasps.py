@@ -223,6 +223,7 @@ def _edge_distance(p):
     return gaps.min(axis=1)
 
 
+@pytest.mark.slow  # the jaw lattice's evaluation program (~15 s here)
 def test_jaw_candidates_legal_and_scored_as_documented(panda, box_case):
     _, robot, hand, _ = panda
     volume, T_wo = box_case

@@ -67,6 +67,7 @@ def test_planned_grasp_executed_with_a_guarded_approach_holds(rig):
     rig.release()
 
 
+@pytest.mark.slow  # the simulator's jaw closing on a mesh (~8 s here)
 def test_jaws_resting_on_the_table_close_on_a_low_object():
     """A marker-like cylinder (19 mm across) lying on the table, the gripper from above with its lowest point
     0.5 mm into the table top, as a guarded approach stops on the table (within TABLE_TOLERANCE): the jaws

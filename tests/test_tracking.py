@@ -368,6 +368,7 @@ def test_data_information_is_the_residual_gradient_outer_product():
     np.testing.assert_allclose(info, G.T @ (w[:, None] * G), rtol=1e-4, atol=1e-3 * np.abs(info).max())
 
 
+@pytest.mark.slow  # the wide basin's program (~20 s here)
 def test_wide_support_counts_what_the_pose_explains(box_model):
     """``wide_support`` (the wide basin's choice) is the truncated-quadratic sum over inliers of
     1 - (r / g)^2, checked against the pairs summed in NumPy; at a pose slid 8 mm along the box's long
