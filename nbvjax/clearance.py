@@ -33,10 +33,29 @@ if TYPE_CHECKING:
     from nbvjax.kinematics import Robot
     from nbvjax.volume import Volume
 
-__all__ = ["PATH_SAMPLES", "SHELL_POINTS", "ClearOfModel", "ModelClearance", "clear_of_model", "model_shell_points"]
+__all__ = [
+    "PATH_SAMPLES",
+    "SHELL_GROUPS",
+    "SHELL_POINTS",
+    "ClearOfModel",
+    "ModelClearance",
+    "clear_of_model",
+    "compact_order",
+    "model_shell_points",
+]
 
 SHELL_POINTS = 1024
 """How many points of the model's shell the clearance check tests (a fixed count: one compiled shape)."""
+
+SHELL_GROUPS = 32
+"""The groups of neighbouring shell points whose bounding spheres are tested first (``ClearOfModel``)."""
+
+SPARSE_FRACTION = 0.125
+"""The share of (configuration, group) pairs the point-by-point test is compiled for; a check with more
+groups near a link tests every point instead (``ClearOfModel.clear_along``)."""
+
+BOUND_MARGIN = 1e-4
+"""m added to each group's bounding radius, well above float32 rounding at a metre."""
 
 PATH_SAMPLES = 8
 """Configurations checked along each candidate's move, at fractions 1/8, 2/8, ..., 1 of the straight
@@ -79,7 +98,13 @@ class ClearOfModel(eqx.Module):
     at ``PATH_SAMPLES`` configurations along the straight joint path from the current joints to the
     candidate's IK joints. The object's root pose at joints q is ``T_root_link(q) . T_link_obj`` (a held
     object: ``link`` the hand link, ``T_link_obj`` its grasp T_hand_obj) or the fixed ``T_root_obj`` (an
-    object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof))."""
+    object standing still). Returns (feasible (N,), cost (N,) s, q (N, dof)).
+
+    The test is exact and bounded first (:meth:`clear_along`): consecutive runs of ``points`` form
+    ``SHELL_GROUPS`` groups (``clear_of_model`` orders the points so that each group is compact), and a
+    group whose bounding sphere lies outside every link (the links' signed distance at its centre exceeds
+    its radius: the distance is 1-Lipschitz) and above the floor holds no point inside them. Only the
+    groups left are tested point by point, at the feasible candidates' configurations alone."""
 
     inner: Callable
     robot: Robot
@@ -93,11 +118,48 @@ class ClearOfModel(eqx.Module):
     def __call__(self, T_root_target: jaxlie.SE3, q0):
         feasible, cost, q = self.inner(T_root_target, q0)
         fractions = jnp.arange(1, PATH_SAMPLES + 1, dtype=jnp.float32) / PATH_SAMPLES
-        along = lambda q_n: jnp.all(jax.vmap(lambda s: self.clear_at(q0 + s * (q_n - q0)))(fractions))
-        return feasible & jax.vmap(along)(q), cost, q
+        path = q0 + fractions[None, :, None] * (q - q0)[:, None, :]  # (N, S, dof)
+        needed = jnp.repeat(feasible, PATH_SAMPLES)
+        clear = self.clear_along(path.reshape(-1, q.shape[-1]), needed)
+        return feasible & jnp.all(clear.reshape(path.shape[:2]), axis=1), cost, q
 
     def clear_at(self, q):
         """Whether the robot at joints q (dof,) keeps clear of the model (a bool scalar)."""
+        occluder, T_root_obj = self._posed(q)
+        return self._clear_of(occluder, T_root_obj, self.points)
+
+    def clear_along(self, qs, needed):
+        """:meth:`clear_at` for each configuration of ``qs`` (C, dof) where ``needed`` (C,) (True
+        elsewhere): the groups whose bounding spheres may reach a link or the floor are tested point by
+        point, up to ``SPARSE_FRACTION`` of all (configuration, group) pairs (else every point everywhere)."""
+        groups = _grouped(self.points)  # (G, M, 3)
+        centres = jnp.mean(groups, axis=1)
+        radii = jnp.max(jnp.linalg.norm(groups - centres[:, None], axis=-1), axis=1) + BOUND_MARGIN
+        occluders, T7 = jax.vmap(lambda q: self._posed_wxyz_xyz(q))(qs)
+
+        def near(occluder, T_root_obj7):
+            c = jaxlie.SE3(T_root_obj7).apply(centres)
+            out = occluder.signed_distance(c) <= radii
+            return out if self.min_z is None else out | (c[:, 2] - radii <= self.min_z)
+
+        maybe = jax.vmap(near)(occluders, T7) & needed[:, None]  # (C, G)
+        budget = max(1, int(maybe.size * SPARSE_FRACTION))
+
+        def sparse():
+            ci, gi = jnp.nonzero(maybe, size=budget, fill_value=0)
+            pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], occluders)
+            ok = jax.vmap(lambda c, g: self._clear_of(pick(c), jaxlie.SE3(T7[c]), groups[g]))(ci, gi)
+            # A padded pair repeats pair (0, 0), whose own answer it writes again.
+            return jnp.ones(qs.shape[0], jnp.int32).at[ci].min(ok.astype(jnp.int32)).astype(bool)
+
+        def dense():
+            ok = jax.vmap(lambda occ, t7: self._clear_of(occ, jaxlie.SE3(t7), self.points))(occluders, T7)
+            return ok | ~needed
+
+        return jax.lax.cond(jnp.sum(maybe) <= budget, sparse, dense)
+
+    def _posed(self, q):
+        """The links' occluder (root frame) and the object's root pose at joints q (dof,)."""
         from nbvjax.geometry.manipulator import manipulator_occluder
         from nbvjax.kinematics import forward_kinematics
 
@@ -107,9 +169,43 @@ class ClearOfModel(eqx.Module):
             assert self.T_link_obj is not None and self.link is not None  # clear_of_model gives both
             T_link = forward_kinematics(self.robot, q)[self.robot.link_index(self.link)]
             T_root_obj = jaxlie.SE3.from_matrix(T_link) @ self.T_link_obj
-        points = T_root_obj.apply(self.points)
-        ok = jnp.min(manipulator_occluder(self.robot, q, self.links).signed_distance(points)) > 0.0
-        return ok if self.min_z is None else ok & (jnp.min(points[:, 2]) > self.min_z)
+        return manipulator_occluder(self.robot, q, self.links), T_root_obj
+
+    def _posed_wxyz_xyz(self, q):
+        occluder, T_root_obj = self._posed(q)
+        return occluder, jnp.broadcast_to(T_root_obj.wxyz_xyz, (7,))
+
+    def _clear_of(self, occluder, T_root_obj: jaxlie.SE3, points):
+        """Whether every point of ``points`` (M, 3, object frame) lies outside ``occluder`` and above the
+        floor."""
+        world = T_root_obj.apply(points)
+        ok = jnp.min(occluder.signed_distance(world)) > 0.0
+        return ok if self.min_z is None else ok & (jnp.min(world[:, 2]) > self.min_z)
+
+
+def _grouped(points):
+    """``points`` (P, 3) as ``SHELL_GROUPS`` runs of consecutive points (G, M, 3), the last point repeated
+    to fill the last runs (a repeated point changes no minimum)."""
+    groups = min(SHELL_GROUPS, points.shape[0])
+    size = -(-points.shape[0] // groups)
+    padded = jnp.concatenate([points, jnp.broadcast_to(points[-1], (groups * size - points.shape[0], 3))])
+    return padded.reshape(groups, size, 3)
+
+
+def compact_order(points: np.ndarray, groups: int = SHELL_GROUPS) -> np.ndarray:
+    """An order of ``points`` (P, 3) in which runs of about P / ``groups`` consecutive points are compact:
+    median splits along the widest axis, ``groups`` leaves (a power of two). Returns indices (P,)."""
+    order = np.arange(len(points))
+    parts = [order]
+    while len(parts) < groups and max(len(part) for part in parts) > 1:
+        split = []
+        for part in parts:
+            extent = np.ptp(points[part], axis=0) if len(part) else np.zeros(3)
+            ranked = part[np.argsort(points[part, int(np.argmax(extent))], kind="stable")]
+            half = -(-len(ranked) // 2)
+            split += [ranked[:half], ranked[half:]]
+        parts = split
+    return np.concatenate(parts)
 
 
 def clear_of_model(
@@ -131,7 +227,7 @@ def clear_of_model(
     return ClearOfModel(
         inner,
         robot,
-        jnp.asarray(points, jnp.float32),
+        jnp.asarray(points[compact_order(points)], jnp.float32),
         None if fixed else tail.inverse(),
         anchor if fixed else None,
         links,

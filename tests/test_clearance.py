@@ -135,3 +135,32 @@ def test_the_shell_of_a_cube_is_its_boundary_layer():
         truncation=3 * voxel,
     )  # fmt: skip
     assert model_shell_points(full).shape == (0, 3)
+
+
+@pytest.mark.parametrize("fraction", [0.125, 1e-6])  # the bounded path, and the dense one it falls back to
+def test_bounded_check_equals_the_point_by_point_one(panda, monkeypatch, fraction):
+    # Random configurations against a cloud round the hand: the groups' bounding spheres only skip points
+    # clear_at would have passed, so each configuration's answer is the same; where a configuration is not
+    # needed (an infeasible candidate) the answer is True.
+    import equinox as eqx
+    import jax
+
+    from nbvjax import clearance
+
+    monkeypatch.setattr(clearance, "SPARSE_FRACTION", fraction)
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-0.06, 0.06, (300, 3)).astype(np.float32) + np.float32([0.0, 0.0, 0.1])
+    T_hand_obj = jaxlie.SE3.from_translation(jnp.asarray([0.0, 0.0, 0.1], jnp.float32))
+    inner = _AllFeasible(jnp.zeros(panda.num_joints, jnp.float32))
+    fn = clear_of_model(
+        inner, panda, ModelClearance(points, ("panda_link3",) + FOREARM, 0.05), jaxlie.SE3.identity(),
+        T_hand_obj.inverse(), False, "panda_hand",
+    )  # fmt: skip
+    lower, upper = np.asarray(panda.lower), np.asarray(panda.upper)
+    qs = jnp.asarray(rng.uniform(lower, upper, (512, panda.num_joints)), jnp.float32)
+    needed = rng.uniform(size=512) < 0.7
+    reference = np.asarray(eqx.filter_jit(lambda m, q: jax.vmap(m.clear_at)(q))(fn, qs))
+    got = np.asarray(eqx.filter_jit(lambda m, q, n: m.clear_along(q, n))(fn, qs, jnp.asarray(needed)))
+    assert 0.2 < reference.mean() < 0.95  # both answers occur
+    np.testing.assert_array_equal(got[needed], reference[needed])
+    assert got[~needed].all()
