@@ -149,7 +149,7 @@ def test_bounded_check_equals_the_point_by_point_one(panda, monkeypatch, fractio
 
     monkeypatch.setattr(clearance, "SPARSE_FRACTION", fraction)
     rng = np.random.default_rng(0)
-    points = rng.uniform(-0.06, 0.06, (300, 3)).astype(np.float32) + np.float32([0.0, 0.0, 0.1])
+    points = rng.uniform(-0.06, 0.06, (300, 3)).astype(np.float32) + np.array([0.0, 0.0, 0.1], np.float32)
     T_hand_obj = jaxlie.SE3.from_translation(jnp.asarray([0.0, 0.0, 0.1], jnp.float32))
     inner = _AllFeasible(jnp.zeros(panda.num_joints, jnp.float32))
     fn = clear_of_model(
