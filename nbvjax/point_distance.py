@@ -14,11 +14,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import KDTree
 
-__all__ = ["SurfaceIndex", "point_triangle_distance"]
+__all__ = ["SurfaceIndex", "kd_workers", "point_triangle_distance"]
 
 _PAIR_CHUNK = 262_144  # point-triangle pairs evaluated at once (bounds memory)
 _POINT_CHUNK = 8_192  # query points per KD-tree ball query
 _UPPER_BOUND_K = 2  # nearest centroids per size class tried for the first distance bound
+_PARALLEL_QUERIES = 4_096  # below this many points a KD-tree query's threads cost more than they save
+
+
+def kd_workers(n_points: int) -> int:
+    """The ``workers`` argument for a SciPy KD-tree query of ``n_points`` points: every core for a large
+    query, one thread for a small one (the same answers either way)."""
+    return -1 if n_points >= _PARALLEL_QUERIES else 1
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -149,7 +156,7 @@ class SurfaceIndex:
         best = np.full(len(points), np.inf)
         for cls in self.classes:
             k = min(_UPPER_BOUND_K, len(cls.faces))
-            _, nearest = cls.tree.query(points, k=k)
+            _, nearest = cls.tree.query(points, k=k, workers=kd_workers(len(points)))
             nearest = nearest.reshape(len(points), k)
             query = np.repeat(np.arange(len(points)), k)
             best = np.minimum(best, self._pair_minimum(points, query, cls.faces[nearest.ravel()], len(points)))

@@ -120,9 +120,11 @@ class Volume(eqx.Module):
         return jnp.where(self.observed, self.sdf / self.truncation, jnp.where(self.empty, 1.0, -1.0))
 
     # --- persistence ------------------------------------------------------------------------------
-    def save(self, path: str | Path) -> None:
-        """Write the volume to a .npz file; ``Volume.load`` restores it bit for bit."""
-        np.savez_compressed(
+    def save(self, path: str | Path, *, compress: bool = True) -> None:
+        """Write the volume to a .npz file (zlib-compressed unless ``compress`` is False: about 20 times the
+        size at 128^3, written in a few milliseconds instead of a fifth of a second); ``Volume.load``
+        restores either bit for bit."""
+        (np.savez_compressed if compress else np.savez)(
             path,
             format=np.array(_FORMAT),
             lower=np.asarray(self.lower),

@@ -290,13 +290,15 @@ def test_save_load_round_trips_bit_for_bit(tmp_path):
     vol = integrate(
         sphere_volume(), sphere_depth(T, np.zeros(3), RADIUS, INTR, room_radius=2.0).astype(np.float32), T, SENSOR
     )
-    path = tmp_path / "vol.npz"
-    vol.save(path)
-    back = Volume.load(path)
-    for field in ("lower", "sdf", "weight", "empty"):
-        a, b = np.asarray(getattr(vol, field)), np.asarray(getattr(back, field))
-        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
-    assert (back.voxel_size, back.truncation) == (vol.voxel_size, vol.truncation)
+    for compress in (True, False):
+        path = tmp_path / f"vol_{compress}.npz"
+        vol.save(path, compress=compress)
+        back = Volume.load(path)
+        for field in ("lower", "sdf", "weight", "empty"):
+            a, b = np.asarray(getattr(vol, field)), np.asarray(getattr(back, field))
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+        assert (back.voxel_size, back.truncation) == (vol.voxel_size, vol.truncation)
+    assert (tmp_path / "vol_True.npz").stat().st_size < (tmp_path / "vol_False.npz").stat().st_size
     bogus = tmp_path / "bogus.npz"
     np.savez(bogus, x=np.zeros(3))
     with pytest.raises(ValueError, match="not an nbvjax volume"):

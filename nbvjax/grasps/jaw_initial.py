@@ -57,6 +57,7 @@ from nbvjax.grasps.perception import SegmentationOptions, TabletopObject
 from nbvjax.grasps.results import InitialGrasp
 from nbvjax.hands import MU, ParallelHand, antipodal_check, approach
 from nbvjax.kinematics import Robot
+from nbvjax.point_distance import kd_workers
 from nbvjax.sensor import DepthSensor
 
 __all__ = [
@@ -174,7 +175,8 @@ def seen_shell_sdf(points):
     tree = KDTree(np.asarray(points, np.float64))
 
     def sdf(p):
-        distance, _ = tree.query(np.asarray(p, np.float64).reshape(-1, 3))
+        p = np.asarray(p, np.float64).reshape(-1, 3)
+        distance, _ = tree.query(p, workers=kd_workers(len(p)))
         return distance - SEEN_SHELL
 
     return sdf

@@ -14,6 +14,7 @@ import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.camera import pixel_rays
+from nbvjax.point_distance import kd_workers
 from nbvjax.sensor import DepthSensor
 
 __all__ = [
@@ -140,4 +141,9 @@ def proxy_sdf(points: np.ndarray, contact_radius: float):
     from scipy.spatial import KDTree
 
     tree = KDTree(points)
-    return lambda p: tree.query(np.asarray(p, np.float64))[0] - contact_radius
+
+    def sdf(p):
+        p = np.asarray(p, np.float64)
+        return tree.query(p, workers=kd_workers(p.size // 3))[0] - contact_radius
+
+    return sdf

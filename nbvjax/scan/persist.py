@@ -24,14 +24,15 @@ VOLUME_FILE = "volume.npz"
 REGISTRATION_VOLUME_FILE = "registration_volume.npz"
 
 
-def save_state(state: ScanState, state_dir: str | Path) -> None:
-    """Write ``state`` to ``state_dir`` (``volume.npz`` bit for bit and ``scan_state.json``)."""
+def save_state(state: ScanState, state_dir: str | Path, *, compress: bool = True) -> None:
+    """Write ``state`` to ``state_dir`` (``volume.npz`` bit for bit, compressed unless ``compress`` is False,
+    and ``scan_state.json``)."""
     state_dir = Path(state_dir)
     state_dir.mkdir(parents=True, exist_ok=True)
     if state.volume is not None:
-        state.volume.save(state_dir / VOLUME_FILE)
+        state.volume.save(state_dir / VOLUME_FILE, compress=compress)
     if state.registration_volume is not None:
-        state.registration_volume.save(state_dir / REGISTRATION_VOLUME_FILE)
+        state.registration_volume.save(state_dir / REGISTRATION_VOLUME_FILE, compress=compress)
     doc = {k: v for k, v in vars(state).items() if k not in ("volume", "registration_volume", "config")}
     doc["views"] = [v.to_json() for v in state.views]
     doc["grasps"] = [g.to_json() for g in state.grasps]

@@ -91,12 +91,14 @@ def write_checkpoint(
     metrics: dict | None = None,
     plots: bool = False,
     parts: ModelComponents | None = None,
+    compress: bool = True,
 ) -> None:
-    """Write the run directory ``out_dir`` of ``state``: the scan state (``state/``, to resume from) and
-    what ``nbvjax.report.write_run`` writes (history, summary, the newest mesh, with ``plots`` the curves and
-    the mesh's object part: ``parts`` where the caller has split it already)."""
+    """Write the run directory ``out_dir`` of ``state``: the scan state (``state/``, to resume from; its
+    volumes zlib-compressed unless ``compress`` is False, as after each step but the last) and what
+    ``nbvjax.report.write_run`` writes (history, summary, the newest mesh, with ``plots`` the curves and the
+    mesh's object part: ``parts`` where the caller has split it already)."""
     out = Path(out_dir)
-    save_state(state, out / STATE_DIR)
+    save_state(state, out / STATE_DIR, compress=compress)
     write_run(out, state, joint_names, mesh=mesh, metrics=metrics, seconds=state.seconds, plots=plots, parts=parts)
 
 
@@ -194,7 +196,7 @@ def run_scan(
     def on_step(st: ScanState) -> None:
         bar.update(st)
         if out is not None:
-            write_checkpoint(out, st, names, mesh=scanner.last_mesh)
+            write_checkpoint(out, st, names, mesh=scanner.last_mesh, compress=False)
             scanner.last_mesh = None
 
     try:
