@@ -51,8 +51,8 @@ SHELL_GROUPS = 32
 """The groups of neighbouring shell points whose bounding spheres are tested first (``ClearOfModel``)."""
 
 SPARSE_FRACTION = 0.125
-"""The share of (configuration, group) pairs the point-by-point test is compiled for; a check with more
-groups near a link tests every point instead (``ClearOfModel.clear_along``)."""
+"""The share of (configuration, group) pairs one pass of the point-by-point test takes (as many passes run
+as the pairs near a link need: ``ClearOfModel.clear_along``)."""
 
 BOUND_MARGIN = 1e-4
 """m added to each group's bounding radius, well above float32 rounding at a metre."""
@@ -130,8 +130,8 @@ class ClearOfModel(eqx.Module):
 
     def clear_along(self, qs, needed):
         """:meth:`clear_at` for each configuration of ``qs`` (C, dof) where ``needed`` (C,) (True
-        elsewhere): the groups whose bounding spheres may reach a link or the floor are tested point by
-        point, up to ``SPARSE_FRACTION`` of all (configuration, group) pairs (else every point everywhere)."""
+        elsewhere): only the groups whose bounding spheres may reach a link or the floor are tested point by
+        point, ``SPARSE_FRACTION`` of all (configuration, group) pairs at a time."""
         groups = _grouped(self.points)  # (G, M, 3)
         centres = jnp.mean(groups, axis=1)
         radii = jnp.max(jnp.linalg.norm(groups - centres[:, None], axis=-1), axis=1) + BOUND_MARGIN
@@ -144,19 +144,18 @@ class ClearOfModel(eqx.Module):
 
         maybe = jax.vmap(near)(occluders, T7) & needed[:, None]  # (C, G)
         budget = max(1, int(maybe.size * SPARSE_FRACTION))
+        pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], occluders)
 
-        def sparse():
-            ci, gi = jnp.nonzero(maybe, size=budget, fill_value=0)
-            pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], occluders)
+        def test_next(carry):
+            left, clear = carry
+            ci, gi = jnp.nonzero(left, size=budget, fill_value=0)
             ok = jax.vmap(lambda c, g: self._clear_of(pick(c), jaxlie.SE3(T7[c]), groups[g]))(ci, gi)
             # A padded pair repeats pair (0, 0), whose own answer it writes again.
-            return jnp.ones(qs.shape[0], jnp.int32).at[ci].min(ok.astype(jnp.int32)).astype(bool)
+            return left.at[ci, gi].set(False), clear.at[ci].min(ok.astype(jnp.int32))
 
-        def dense():
-            ok = jax.vmap(lambda occ, t7: self._clear_of(occ, jaxlie.SE3(t7), self.points))(occluders, T7)
-            return ok | ~needed
-
-        return jax.lax.cond(jnp.sum(maybe) <= budget, sparse, dense)
+        init = (maybe, jnp.ones(qs.shape[0], jnp.int32))
+        _, clear = jax.lax.while_loop(lambda carry: jnp.any(carry[0]), test_next, init)
+        return clear.astype(bool)
 
     def _posed(self, q):
         """The links' occluder (root frame) and the object's root pose at joints q (dof,)."""

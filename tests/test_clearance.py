@@ -137,7 +137,7 @@ def test_the_shell_of_a_cube_is_its_boundary_layer():
     assert model_shell_points(full).shape == (0, 3)
 
 
-@pytest.mark.parametrize("fraction", [0.125, 1e-6])  # the bounded path, and the dense one it falls back to
+@pytest.mark.parametrize("fraction", [0.125, 1e-3])  # one pass, and many passes of the point-by-point test
 def test_bounded_check_equals_the_point_by_point_one(panda, monkeypatch, fraction):
     # Random configurations against a cloud round the hand: the groups' bounding spheres only skip points
     # clear_at would have passed, so each configuration's answer is the same; where a configuration is not
