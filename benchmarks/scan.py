@@ -105,10 +105,27 @@ def _object_poses(parser: argparse.ArgumentParser, items: list[str]) -> dict[str
     return poses
 
 
+def realism_preset(name: str):
+    """The simulator of ``--realism``: ``ideal``, ``realistic``, or ``depth-artefacts`` (the realistic rig's
+    sensor effects alone: disparity steps, flying pixels and dropout, with exact poses and no slip; a
+    diagnosis of what the sensor costs apart from tracking)."""
+    from nbvjax.sim import Realism
+
+    if name == "ideal":
+        return Realism.ideal()
+    real = Realism.realistic()
+    if name == "realistic":
+        return real
+    return Realism(
+        disparity_step_px=real.disparity_step_px,
+        flying_pixel_fraction=real.flying_pixel_fraction,
+        dropout_fraction=real.dropout_fraction,
+    )
+
+
 def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     from nbvjax.cli import scan_robot_spec
     from nbvjax.scan import ScanConfig, ScanError, run_scan
-    from nbvjax.sim import Realism
 
     robot = scan_robot_spec(args.robot)
     config = ScanConfig(
@@ -117,7 +134,7 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         gain=gain,
         seed=seed,
         stop_coverage=args.stop_coverage,
-        realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
+        realism=realism_preset(args.realism),
         tracking=args.tracking,
         thin_walls=args.thin_walls,
         object_pose=args.object_pose.get(mesh_path.parent.name),
@@ -259,9 +276,10 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
     parser.add_argument(
         "--realism",
-        choices=("ideal", "realistic"),
+        choices=("ideal", "realistic", "depth-artefacts"),
         default="ideal",
-        help="the simulator (nbvjax.sim.Realism presets; default ideal: its figures are an upper bound)",
+        help="the simulator (nbvjax.sim.Realism presets; default ideal: its figures are an upper bound; "
+        "depth-artefacts: the realistic sensor alone, exact poses)",
     )
     parser.add_argument("--tracking", action="store_true", help="register every frame to the model (nbvjax.tracking)")
     parser.add_argument(
