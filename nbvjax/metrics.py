@@ -63,7 +63,6 @@ __all__ = [
     "evaluate",
     "fscore",
     "mean_entropy",
-    "mesh_index",
     "point_mesh_distance",
     "sample_surface",
     "visible_from_outside",
@@ -299,13 +298,8 @@ def point_mesh_distance(points, mesh) -> np.ndarray:
     points = np.asarray(points, np.float64)
     require(points.ndim == 2 and points.shape[1] == 3, f"points must have shape (N, 3), got {points.shape}")
     require(np.all(np.isfinite(points)), "points must be finite")
-    return mesh_index(mesh).distance(points)
-
-
-def mesh_index(mesh) -> SurfaceIndex:
-    """The ``SurfaceIndex`` of all triangles of ``mesh`` (Trimesh or ConfidenceMesh; hole-filled faces
-    included), for callers that query the same mesh many times."""
-    return SurfaceIndex(*_mesh_arrays(mesh, "mesh"))
+    vertices, faces = _mesh_arrays(mesh, "mesh")
+    return SurfaceIndex(vertices, faces).distance(points)
 
 
 # ----------------------------------------------------------------------------- shared comparison

@@ -113,18 +113,15 @@ class SurfaceIndex:
     def empty(self) -> bool:
         return len(self.triangles) == 0
 
-    def distance(self, points: np.ndarray, cap: float | None = None) -> np.ndarray:
-        """(N,) exact distances from ``points`` to the surface (inf for an empty index). With ``cap`` (m), exact
-        where the distance is at most ``cap`` and, elsewhere, an upper bound of it (so above ``cap``): all
-        that a contact test against radii up to ``cap`` needs, at a fraction of the search."""
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) exact distances from ``points`` to the surface (inf for an empty index)."""
         out = np.full(len(points), np.inf)
         if self.empty:
             return out
         for start in range(0, len(points), _POINT_CHUNK):
             chunk = points[start : start + _POINT_CHUNK]
             best = self._upper_bound(chunk)
-            search = best if cap is None else np.minimum(best, float(cap))
-            out[start : start + len(chunk)] = self._search(chunk, search, best)
+            out[start : start + len(chunk)] = self._search(chunk, best, best)
         return out
 
     def within(self, points: np.ndarray, radius: float) -> np.ndarray:

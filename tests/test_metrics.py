@@ -191,21 +191,6 @@ def test_within_radius_equals_the_exact_distance_test():
     assert 0 < index.within(points, 0.1).sum() < len(points)
 
 
-def test_capped_distance_is_exact_up_to_the_cap_and_above_it_beyond():
-    """``distance(cap=)`` (the simulator's contact field) against the brute-force distance to every triangle:
-    the same where it is at most the cap, an upper bound above the cap elsewhere."""
-    vertices, faces = mixed_size_mesh()
-    points = np.random.default_rng(3).uniform(-0.5, 1.5, (400, 3))
-    index = point_distance.SurfaceIndex(vertices, faces)
-    exact = mesh_distance_ref(points, vertices, faces)
-    for cap in (0.01, 0.05, 0.3):
-        got = index.distance(points, cap=cap)
-        near = exact <= cap
-        assert 0 < near.sum() < len(points)
-        np.testing.assert_allclose(got[near], exact[near], rtol=1e-9, atol=1e-12)
-        assert np.all(got[~near] > cap) and np.all(got[~near] >= exact[~near] - 1e-12)
-
-
 def test_sphere_distances_are_analytic():
     """Points at radius rho off an inscribed icosphere: distance between rho - R and rho - R cos(max angle)."""
     mesh = sphere(R, 3)

@@ -44,7 +44,7 @@ from nbvjax.grasps.hand import hand_model
 from nbvjax.grasps.initial import approach_and_close, finger_contacts, pinch_from_above
 from nbvjax.grasps.jaw_initial import place_jaws
 from nbvjax.hands import ParallelHand
-from nbvjax.metrics import above_table_directions, coverage, evaluate, mesh_index
+from nbvjax.metrics import above_table_directions, coverage, evaluate, point_mesh_distance
 from nbvjax.rig.protocol import Frames, GraspRequest, GraspResult, Look
 from nbvjax.robots import PTU_DEFAULT, spec_sensor, wam_default_configuration
 from nbvjax.sensor import DepthSensor
@@ -127,20 +127,18 @@ def object_name(spec) -> str:
 def signed_distance(mesh: trimesh.Trimesh, T_world_obj: np.ndarray, near: float = 0.03):
     """World points -> signed distance (m, positive outside) to the true object at ``T_world_obj``.
 
-    Exact point-to-triangle distance (``nbvjax.metrics.mesh_index``, built once) where it is at most
-    ``near``, signed by a ray-parity inside test. Farther away the magnitude is a bound beyond ``near``: the
-    distance to the object's bounding box outside ``near`` of it (a lower bound), else an upper bound above
-    ``near``. That is all the contact tests need (their radii and tolerances are millimetres)."""
+    Exact point-to-triangle distance (``nbvjax.metrics.point_mesh_distance``) within ``near`` of the
+    object's bounding box, signed by a ray-parity inside test; farther away the distance to the box (a
+    lower bound, all that contact tests need there)."""
     T_obj_world = np.linalg.inv(T_world_obj)
     lo, hi = mesh.bounds
-    index = mesh_index(mesh)
 
     def sdf(points):
         p = np.asarray(points, np.float64).reshape(-1, 3) @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
         out = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
         close = out < near
         if close.any():
-            d = index.distance(p[close], cap=near)
+            d = point_mesh_distance(p[close], mesh)
             inside = mesh.contains(p[close])
             out[close] = np.where(inside, -d, d)
         return out
