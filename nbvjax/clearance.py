@@ -135,21 +135,21 @@ class ClearOfModel(eqx.Module):
         groups = _grouped(self.points)  # (G, M, 3)
         centres = jnp.mean(groups, axis=1)
         radii = jnp.max(jnp.linalg.norm(groups - centres[:, None], axis=-1), axis=1) + BOUND_MARGIN
-        occluders, T7 = jax.vmap(lambda q: self._posed_wxyz_xyz(q))(qs)
+        posed = jax.vmap(self._posed)(qs)  # (occluder, T_root_obj), each batched over the configurations
 
-        def near(occluder, T_root_obj7):
-            c = jaxlie.SE3(T_root_obj7).apply(centres)
+        def near(occluder, T_root_obj):
+            c = T_root_obj.apply(centres)
             out = occluder.signed_distance(c) <= radii
             return out if self.min_z is None else out | (c[:, 2] - radii <= self.min_z)
 
-        maybe = jax.vmap(near)(occluders, T7) & needed[:, None]  # (C, G)
+        maybe = jax.vmap(near)(*posed) & needed[:, None]  # (C, G)
         budget = max(1, int(maybe.size * SPARSE_FRACTION))
-        pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], occluders)
+        pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], posed)
 
         def test_next(carry):
             left, clear = carry
             ci, gi = jnp.nonzero(left, size=budget, fill_value=0)
-            ok = jax.vmap(lambda c, g: self._clear_of(pick(c), jaxlie.SE3(T7[c]), groups[g]))(ci, gi)
+            ok = jax.vmap(lambda c, g: self._clear_of(*pick(c), groups[g]))(ci, gi)
             # A padded pair repeats pair (0, 0), whose own answer it writes again.
             return left.at[ci, gi].set(False), clear.at[ci].min(ok.astype(jnp.int32))
 
@@ -169,10 +169,6 @@ class ClearOfModel(eqx.Module):
             T_link = forward_kinematics(self.robot, q)[self.robot.link_index(self.link)]
             T_root_obj = jaxlie.SE3.from_matrix(T_link) @ self.T_link_obj
         return manipulator_occluder(self.robot, q, self.links), T_root_obj
-
-    def _posed_wxyz_xyz(self, q):
-        occluder, T_root_obj = self._posed(q)
-        return occluder, jnp.broadcast_to(T_root_obj.wxyz_xyz, (7,))
 
     def _clear_of(self, occluder, T_root_obj: jaxlie.SE3, points):
         """Whether every point of ``points`` (M, 3, object frame) lies outside ``occluder`` and above the
