@@ -144,12 +144,15 @@ class ClearOfModel(eqx.Module):
 
         maybe = jax.vmap(near)(*posed) & needed[:, None]  # (C, G)
         budget = max(1, int(maybe.size * SPARSE_FRACTION))
-        pick = lambda c: jax.tree_util.tree_map(lambda leaf: leaf[c], posed)
+
+        def pair_clear(c, g):
+            occluder, T_root_obj = jax.tree_util.tree_map(lambda leaf: leaf[c], posed)
+            return self._clear_of(occluder, T_root_obj, groups[g])
 
         def test_next(carry):
             left, clear = carry
             ci, gi = jnp.nonzero(left, size=budget, fill_value=0)
-            ok = jax.vmap(lambda c, g: self._clear_of(*pick(c), groups[g]))(ci, gi)
+            ok = jax.vmap(pair_clear)(ci, gi)
             # A padded pair repeats pair (0, 0), whose own answer it writes again.
             return left.at[ci, gi].set(False), clear.at[ci].min(ok.astype(jnp.int32))
 
