@@ -136,10 +136,13 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         stop_coverage=args.stop_coverage,
         realism=realism_preset(args.realism),
         tracking=args.tracking,
+        align_grasps=args.align_grasps,
         thin_walls=args.thin_walls,
         object_pose=args.object_pose.get(mesh_path.parent.name),
     ).for_robot(robot)
     rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
+    if args.tracking and not args.align_grasps:
+        rig += "-noalign"
     if args.robot != "wam":
         rig = f"{args.robot}-{rig}"
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
@@ -188,6 +191,8 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         frames_rejected=m.get("frames_rejected"),
         frames_unregistered=m.get("frames_unregistered"),
         frames=sum(v.frames for v in st.views),
+        before_alignment=m.get("before_alignment"),
+        grasp_alignment=st.grasp_alignment,
     )
 
 
@@ -290,6 +295,12 @@ def main(argv=None) -> int:
     )
     parser.add_argument(
         "--no-tracking", dest="tracking", action="store_false", help="fuse at the kinematic poses (default)"
+    )
+    parser.add_argument(
+        "--no-align-grasps",
+        dest="align_grasps",
+        action="store_false",
+        help="with --tracking, no grasp alignment at the end (ScanConfig.align_grasps=False)",
     )
     parser.add_argument(
         "--no-thin-walls",

@@ -94,6 +94,21 @@ def _tracking_rows(m: dict) -> list[tuple[str, str]]:
         ),
         ("hand occluder error", _figure(m["hand_error_mm"], ".2f", " mm (median)")),
         ("frames rejected", str(m.get("frames_rejected", 0))),
+        *_alignment_rows(m),
+    ]
+
+
+def _alignment_rows(m: dict) -> list[tuple[str, str]]:
+    """What aligning the grasps changed (``summary.json``'s ``before_alignment``)."""
+    b = m.get("before_alignment")
+    if not b or b.get("fscore_2mm") is None:
+        return []
+    return [
+        (
+            "before grasp alignment",
+            f"coverage {100 * b['coverage']:.2f} %, F@2mm {b['fscore_2mm']:.3f}, "
+            f"pose error {b['pose_error_mm']:.2f} mm",
+        )
     ]
 
 
@@ -116,6 +131,7 @@ def scan_config(args):
         evaluate_views=not args.no_eval_views,
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
+        align_grasps=args.align_grasps,
         object_pose=args.object_pose,
     )
     return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
@@ -494,6 +510,13 @@ def _add_scan(sub) -> None:
         dest="tracking",
         action="store_false",
         help="fuse every frame at its kinematic pose (the default for now)",
+    )
+    scan.add_argument(
+        "--no-align-grasps",
+        dest="align_grasps",
+        action="store_false",
+        help="with tracking, keep the model as tracked: do not align each grasp's surface to the others' "
+        "and fuse again at the end (nbvjax.scan.alignment)",
     )
     scan.add_argument(
         "--record",

@@ -88,6 +88,9 @@ class ScanConfig:
             along a move: the frame rate rises above ``rate_hz`` as a move needs, up to the sensor's
             ``TRACKING_MAX_RATE_HZ`` (the arm's error changes with the configuration, and registration
             follows it only in small steps).
+        align_grasps: with tracking, once the scan is over, align each grasp's fused surface to the
+            others' and fuse the model again at the corrected poses (``nbvjax.scan.alignment``; the scan
+            keeps its fused frames for it, ``nbvjax.scan.kept_frames``). No effect without tracking.
     """
 
     max_grasps: int = 3
@@ -125,6 +128,7 @@ class ScanConfig:
     realism: Realism = Realism.ideal()
     tracking: bool = False
     tracking_joint_step: float = 0.1
+    align_grasps: bool = True
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
@@ -165,6 +169,7 @@ class ScanConfig:
             f"realism must be an nbvjax.sim.Realism, got {type(self.realism).__name__}",
         )
         require(isinstance(self.tracking, bool), f"tracking must be a bool, got {self.tracking!r}")
+        require(isinstance(self.align_grasps, bool), f"align_grasps must be a bool, got {self.align_grasps!r}")
         require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
         require(
             self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
@@ -201,8 +206,10 @@ class ScanConfig:
     def from_json(cls, d: dict[str, Any]) -> ScanConfig:
         """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys). Settings saved
         before realism and tracking existed are those of the ideal rig without tracking, and those saved
-        before the volume could grow keep a fixed volume."""
+        before the volume could grow keep a fixed volume; those saved before the grasps were aligned kept no
+        frames to align."""
         d = dict(d)
+        d.setdefault("align_grasps", False)
         d.setdefault("grow_volume", False)
         d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
         d.setdefault("tracking", False)

@@ -44,6 +44,7 @@ from nbvjax.grasps.perception import object_points
 from nbvjax.planner import ViewSelection
 from nbvjax.rig.protocol import Frames, Rig
 from nbvjax.robots import RobotSpec
+from nbvjax.scan.alignment import GraspAlignment, align_grasps
 from nbvjax.scan.clock import Clock
 from nbvjax.scan.config import ScanConfig
 from nbvjax.scan.grasp_steps import (
@@ -53,6 +54,7 @@ from nbvjax.scan.grasp_steps import (
     MAX_BACKOFF,
     GraspSteps,
 )
+from nbvjax.scan.kept_frames import KeptMove
 from nbvjax.scan.looks import TABLETOP
 from nbvjax.scan.model import (
     ModelFigures,
@@ -342,6 +344,18 @@ class Scanner(GraspSteps):
         state.register_wide = state.register_wide and not bool(move.registered.any())
         if empty_model:
             self._fix_model_frame(state, int(ids[0]), move.T_obj_cams[0])
+        if self.config.align_grasps and move.fused.any():  # kept for nbvjax.scan.alignment at the end
+            f = move.fused
+            state.kept_moves.append(
+                KeptMove.of(
+                    len(state.grasps) - 1,
+                    ids[f],
+                    cap.depths[f],
+                    move.T_obj_cams[f],
+                    move.joints[f],
+                    move.T_obj_worlds[f],
+                )
+            )
         state.arm_calibration = move.calibration.to_json()
         state.T_hand_obj = move.calibration.hand_from_object().tolist()
         return FusedMove(
@@ -352,6 +366,33 @@ class Scanner(GraspSteps):
             int((~move.fused).sum()),
             int(move.dead_reckoned.sum()),
         )
+
+    def align_grasps(self, state: ScanState) -> GraspAlignment | None:
+        """Once a tracked scan is over: align each grasp's fused surface to the others' and fuse the model
+        again at the corrected poses (``nbvjax.scan.alignment``, with ``ScanConfig.align_grasps``). Updates
+        ``state``: its volumes, the views' frame poses and hand poses (moved with their grasp) and
+        ``grasp_alignment`` (which marks it done: a second call does nothing). Seconds go to "tracking".
+        Returns None where there is nothing to do (no kept frames, or aligned already)."""
+        if not state.kept_moves or state.grasp_alignment is not None:
+            return None
+        with Clock(state.timings)("tracking"):
+            result = align_grasps(
+                state.fused(),
+                state.kept_moves,
+                self.sensor,
+                self.robot,
+                self.parts.fusion_links,
+                self.rig.table_z,
+                self.config.thin_walls,
+                registration=state.registration_volume is not None,
+                seed=self.config.seed,
+            )
+        state.grasp_alignment = result.to_json()
+        if result.volume is not None:
+            state.volume = result.volume
+            state.registration_volume = result.registration_volume
+            state.views = [v.moved(result.motions[v.grasp]) for v in state.views]
+        return result
 
     # --- step: one view ---------------------------------------------------------------------------------
     def _choose(self, state: ScanState, sel: ViewSelection) -> int:

@@ -1,5 +1,6 @@
 """Saving and resuming a scan: :func:`save_state` writes a ``ScanState`` to a directory (``volume.npz`` bit for
-bit, ``registration_volume.npz`` where the scan keeps one, and ``scan_state.json``: the settings, the history
+bit, ``registration_volume.npz`` where the scan keeps one, the kept frames of a tracked scan
+(``nbvjax.scan.kept_frames``, each move written once), and ``scan_state.json``: the settings, the history
 records, the joints, the sensor-noise generator's state), :func:`load_state` reads it back, so that a resumed
 scan continues exactly as an uninterrupted one.
 """
@@ -12,6 +13,7 @@ from pathlib import Path
 from nbvjax._checks import require
 from nbvjax.io import read_json
 from nbvjax.scan.config import ScanConfig
+from nbvjax.scan.kept_frames import load_moves, save_moves
 from nbvjax.scan.records import GraspRecord, ViewRecord
 from nbvjax.scan.state import ScanState
 from nbvjax.volume import Volume
@@ -33,7 +35,10 @@ def save_state(state: ScanState, state_dir: str | Path, *, compress: bool = True
         state.volume.save(state_dir / VOLUME_FILE, compress=compress)
     if state.registration_volume is not None:
         state.registration_volume.save(state_dir / REGISTRATION_VOLUME_FILE, compress=compress)
-    doc = {k: v for k, v in vars(state).items() if k not in ("volume", "registration_volume", "config")}
+    save_moves(state.kept_moves, state_dir)
+    skip = ("volume", "registration_volume", "config", "kept_moves")
+    doc = {k: v for k, v in vars(state).items() if k not in skip}
+    doc["kept_moves"] = len(state.kept_moves)
     doc["views"] = [v.to_json() for v in state.views]
     doc["grasps"] = [g.to_json() for g in state.grasps]
     doc["config"] = state.config.to_json()
@@ -63,4 +68,5 @@ def load_state(state_dir: str | Path) -> ScanState:
     config = ScanConfig.from_json(doc.pop("config"))
     doc["views"] = [ViewRecord.from_json(v) for v in doc["views"]]
     doc["grasps"] = [GraspRecord.from_json(g) for g in doc["grasps"]]
+    doc["kept_moves"] = load_moves(state_dir, int(doc.get("kept_moves", 0)))
     return ScanState(config=config, volume=volume, registration_volume=registration, **doc)

@@ -167,6 +167,18 @@ class ViewRecord(_Record):
         d["timings"] = dict(self.timings)
         return d
 
+    def moved(self, motion) -> ViewRecord:
+        """This view with its fused frames' poses and hand poses moved by ``motion`` (4, 4) on the left, in
+        the object frame (``nbvjax.scan.alignment``). The planned ``T_obj_cam`` and the errors measured
+        during the scan (``pose_error_mm`` ...) are left as they were: they say how the view was tracked."""
+        M = np.asarray(motion, np.float64)
+        changes = {}
+        for name in ("frame_poses", "frame_hand_poses"):
+            poses = getattr(self, name)
+            if poses is not None:
+                changes[name] = M @ poses
+        return dataclasses.replace(self, **changes)
+
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ViewRecord:
         fields = {f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d or f.name not in cls._OPTIONAL}

@@ -25,6 +25,7 @@ from nbvjax.sim.world import object_name
 from nbvjax.surface import ConfidenceMesh, extract_mesh
 
 __all__ = [
+    "ALIGNMENT_FIGURES",
     "ROBOT_SPEC",
     "RunDirectoryExists",
     "ScanResult",
@@ -208,25 +209,41 @@ def run_scan(
     finally:
         bar.close()
     start = time.perf_counter()
+    before = None
+    if state.kept_moves and state.grasp_alignment is None and scanner.truth is not None:
+        with Clock(state.timings)("evaluation"):  # what the alignment changed, for the record
+            before = _truth_metrics(scanner, state, extract_mesh(state.fused()))
+    scanner.align_grasps(state)
     with Clock(state.timings)("evaluation"):
         volume = state.fused()
         mesh = extract_mesh(volume)
         parts = split_components(mesh, float(volume.voxel_size))
         state.clipped = state.clipped or touches_boundary(parts.object_mesh, volume)
-        first = state.first_fused_frame()
-        metrics: dict = {}
-        if scanner.truth is not None:  # a simulation: the truth reaches the metrics, never the loop
-            metrics = scanner.truth.evaluate(mesh, float(volume.voxel_size), config.n_eval_samples, first)
-            poses = scanner.truth.pose_errors(*state.fused_frames(), first, state.fused_hand_poses())
-            metrics.update(poses.summary())
-            relative = scanner.truth.relative_pose_errors(*state.fused_frames(), first)
-            metrics.update({f"relative_{k}": v for k, v in relative.summary().items() if not k.startswith("hand")})
+        metrics: dict = {} if scanner.truth is None else _truth_metrics(scanner, state, mesh)
+        if before is not None:
+            metrics["before_alignment"] = {k: before.get(k) for k in ALIGNMENT_FIGURES}
         metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
     state.seconds += time.perf_counter() - start
     if out is not None:
         write_checkpoint(out, state, names, mesh=mesh, metrics=metrics, plots=True, parts=parts)
     return ScanResult(state, mesh, metrics, out)
+
+
+ALIGNMENT_FIGURES = ("coverage", "fscore_2mm", "fscore_5mm", "chamfer_mm", "pose_error_mm", "pose_error_p95_mm")
+"""The figures ``summary.json`` keeps of a tracked scan before its grasps were aligned (``before_alignment``)."""
+
+
+def _truth_metrics(scanner: Scanner, state: ScanState, mesh: ConfidenceMesh) -> dict:
+    """A simulated scan's metrics against the ground truth (the truth reaches the metrics, never the loop):
+    the model ``mesh``, the fused frames' pose errors and those of their consecutive motions."""
+    truth, first = scanner.truth, state.first_fused_frame()
+    assert truth is not None
+    metrics = truth.evaluate(mesh, float(state.fused().voxel_size), state.config.n_eval_samples, first)
+    metrics.update(truth.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())
+    relative = truth.relative_pose_errors(*state.fused_frames(), first)
+    metrics.update({f"relative_{k}": v for k, v in relative.summary().items() if not k.startswith("hand")})
+    return metrics
 
 
 def write_robot_spec(out, robot=None) -> Path:

@@ -16,6 +16,7 @@ import numpy as np
 
 from nbvjax.scan.clock import zero_timings
 from nbvjax.scan.config import ScanConfig
+from nbvjax.scan.kept_frames import KeptMove
 from nbvjax.scan.records import GraspRecord, ViewRecord
 from nbvjax.tracking.articulated import ArmCalibration
 from nbvjax.volume import Volume
@@ -59,6 +60,9 @@ class ScanState:
     volume_growth: list[dict[str, Any]] = field(default_factory=list)
     sim_state: dict[str, Any] | None = None  # the rig's own checkpoint (the loop never reads it)
     grasps_not_held: int = 0  # grasps the rig executed that did not hold the object (released, the next tried)
+    # with tracking and ScanConfig.align_grasps: every fused move's frames as fused (saved under kept_frames/)
+    kept_moves: list[KeptMove] = field(default_factory=list)
+    grasp_alignment: list[dict[str, Any]] | None = None  # nbvjax.scan.alignment, once done: per grasp, its motion
 
     def registration_model(self) -> Volume:
         """The volume frame-to-model registration reads: ``registration_volume`` where the scan keeps one

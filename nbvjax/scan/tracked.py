@@ -130,7 +130,8 @@ class TrackedMove:
     rad; before the frame's own registration), whether the scan is ``anchored`` (some registration has
     converged) after it, the arm's ``calibration`` refitted to the move's registrations, and where each
     fused frame's hand occluder was placed, ``T_obj_hands`` (N, 4, 4) (the hand at the corrected joints when
-    it was fused; NaN for frames not fused)."""
+    it was fused; NaN for frames not fused), and the robot occluder's placement when each was fused: its
+    ``joints`` (N, dof) and ``T_obj_worlds`` (N, 4, 4) (NaN for frames not fused)."""
 
     volume: Volume
     registration_volume: Volume | None
@@ -143,6 +144,8 @@ class TrackedMove:
     anchored: bool
     calibration: ArmCalibration
     T_obj_hands: np.ndarray
+    joints: np.ndarray
+    T_obj_worlds: np.ndarray
 
 
 def tracking_rate(robot, q_from, q_to, rate_hz: float, joint_step: float) -> float:
@@ -196,6 +199,8 @@ class _Track:
         self.estimates, self.sigma, self.cov = np.zeros((n, 4, 4)), np.zeros((n, 2)), np.zeros((n, 6, 6))
         self.whitening = np.broadcast_to(floor_whitening(calibration.model), (n, 6, 6)).copy()
         self.hands = np.full((n, 4, 4), np.nan)  # where each fused frame's hand occluder was placed
+        self.fused_joints = np.full((n, len(cap.q[0])), np.nan)  # the robot occluder's joints, as fused
+        self.fused_worlds = np.full((n, 4, 4), np.nan)  # and its base in the object frame
         self.fused, self.residual = np.zeros(n, bool), np.full(n, np.nan)
         self.measured = np.zeros((n, 4, 4))  # what the fit is told: the registration itself, else the estimate
         self.registered, self.dead_reckoned = np.zeros(n, bool), np.zeros(n, bool)
@@ -410,6 +415,7 @@ def fuse_tracked(
         track.fused[idx] = True
         with clock("integration"):
             qc, T_obj_worlds, track.hands[idx] = track.placement(idx)
+            track.fused_joints[idx], track.fused_worlds[idx] = qc, T_obj_worlds
             placed = (cap.depths[idx], track.estimates[idx], sensor, robot, qc, T_obj_worlds)
             model = integrate_padded(volume, *placed, thin_walls, links, table_z)
             if registration_volume is None:
@@ -452,4 +458,6 @@ def fuse_tracked(
         anchored,
         track.calib,
         track.hands,
+        track.fused_joints,
+        track.fused_worlds,
     )
