@@ -434,6 +434,31 @@ def _add_bench(sub) -> None:
     bench.set_defaults(func=_bench)
 
 
+def _add_tracking_flags(scan) -> None:
+    """``nbvjax scan``'s tracking flags: --tracking / --no-tracking and --no-align-grasps."""
+    tracking = scan.add_mutually_exclusive_group()
+    tracking.add_argument(
+        "--tracking",
+        dest="tracking",
+        action="store_true",
+        default=False,
+        help="register every frame to the model (nbvjax.tracking) instead of trusting its kinematic pose",
+    )
+    tracking.add_argument(
+        "--no-tracking",
+        dest="tracking",
+        action="store_false",
+        help="fuse every frame at its kinematic pose (the default for now)",
+    )
+    scan.add_argument(
+        "--no-align-grasps",
+        dest="align_grasps",
+        action="store_false",
+        help="with tracking, keep the model as tracked: do not align each grasp's surface to the others' "
+        "and fuse again at the end (nbvjax.scan.alignment)",
+    )
+
+
 def _add_scan(sub) -> None:
     """The ``nbvjax scan`` subcommand."""
     scan = sub.add_parser("scan", help="run the autonomous modeling loop in simulation")
@@ -497,27 +522,7 @@ def _add_scan(sub) -> None:
         help="the simulator: ideal (agrees with the planner by construction: an upper bound; default) or "
         "realistic (kinematic error, in-hand slip, sensor artefacts)",
     )
-    tracking = scan.add_mutually_exclusive_group()
-    tracking.add_argument(
-        "--tracking",
-        dest="tracking",
-        action="store_true",
-        default=False,
-        help="register every frame to the model (nbvjax.tracking) instead of trusting its kinematic pose",
-    )
-    tracking.add_argument(
-        "--no-tracking",
-        dest="tracking",
-        action="store_false",
-        help="fuse every frame at its kinematic pose (the default for now)",
-    )
-    scan.add_argument(
-        "--no-align-grasps",
-        dest="align_grasps",
-        action="store_false",
-        help="with tracking, keep the model as tracked: do not align each grasp's surface to the others' "
-        "and fuse again at the end (nbvjax.scan.alignment)",
-    )
+    _add_tracking_flags(scan)
     scan.add_argument(
         "--record",
         default=None,

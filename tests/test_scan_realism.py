@@ -96,6 +96,10 @@ def test_scan_config_carries_realism_and_tracking_through_json():
         ScanConfig(tracking=1)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="tracking_joint_step"):
         ScanConfig(tracking_joint_step=0.0)
+    with pytest.raises(ValueError, match="align_grasps"):
+        ScanConfig(align_grasps=1)  # type: ignore[arg-type]
+    del old["align_grasps"]  # saved before the grasps were aligned: resumes with today's default
+    assert ScanConfig.from_json(old) == ScanConfig.from_json(ScanConfig().to_json())
 
 
 def test_tracking_rate_keeps_every_joint_step_small():
@@ -124,6 +128,8 @@ def test_cli_realism_and_tracking_flags():
     real = scan_config(parser.parse_args(["scan", "--realism", "realistic", "--tracking"]))
     assert not real.realism.is_ideal and real.tracking
     assert not scan_config(parser.parse_args(["scan", "--no-tracking"])).tracking
+    assert real.align_grasps
+    assert not scan_config(parser.parse_args(["scan", "--tracking", "--no-align-grasps"])).align_grasps
     with pytest.raises(ValueError, match="--realism must be one of ideal, realistic"):
         scan_config(parser.parse_args(["scan", "--realism", "exact"]))
 

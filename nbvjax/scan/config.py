@@ -206,10 +206,11 @@ class ScanConfig:
     def from_json(cls, d: dict[str, Any]) -> ScanConfig:
         """Inverse of :meth:`to_json` (ValueError for bad values, TypeError for unknown keys). Settings saved
         before realism and tracking existed are those of the ideal rig without tracking, and those saved
-        before the volume could grow keep a fixed volume; those saved before the grasps were aligned kept no
-        frames to align."""
+        before the volume could grow keep a fixed volume. Those saved before the grasps were aligned read as
+        ``align_grasps=True`` (the default, so that they resume with today's settings); their scans kept no
+        frames before the resume, and ``Scanner.align_grasps`` then skips the alignment and says why."""
         d = dict(d)
-        d.setdefault("align_grasps", False)
+        d.setdefault("align_grasps", True)
         d.setdefault("grow_volume", False)
         d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
         d.setdefault("tracking", False)

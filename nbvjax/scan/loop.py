@@ -372,8 +372,16 @@ class Scanner(GraspSteps):
         again at the corrected poses (``nbvjax.scan.alignment``, with ``ScanConfig.align_grasps``). Updates
         ``state``: its volumes, the views' frame poses and hand poses (moved with their grasp) and
         ``grasp_alignment`` (which marks it done: a second call does nothing). Seconds go to "tracking".
-        Returns None where there is nothing to do (no kept frames, or aligned already)."""
+        Returns None where there is nothing to do (no kept frames, or aligned already) or where some fused frame
+        was not kept (a state saved before scans kept them, resumed): ``grasp_alignment`` then says so."""
         if not state.kept_moves or state.grasp_alignment is not None:
+            return None
+        kept = {int(i) for m in state.kept_moves for i in m.frame_ids}
+        missing = sorted(set(state.fused_frames()[0].tolist()) - kept)
+        if missing:  # a state saved before the scan kept its frames, resumed
+            state.grasp_alignment = [
+                {"skipped": f"{len(missing)} fused frames were not kept (from frame {missing[0]})"}
+            ]
             return None
         with Clock(state.timings)("tracking"):
             result = align_grasps(

@@ -63,6 +63,7 @@ class ScanState:
     # with tracking and ScanConfig.align_grasps: every fused move's frames as fused (saved under kept_frames/)
     kept_moves: list[KeptMove] = field(default_factory=list)
     grasp_alignment: list[dict[str, Any]] | None = None  # nbvjax.scan.alignment, once done: per grasp, its motion
+    # (or one {"skipped": why})
 
     def registration_model(self) -> Volume:
         """The volume frame-to-model registration reads: ``registration_volume`` where the scan keeps one
