@@ -62,7 +62,7 @@ class GraspAlignment:
         for g, M in enumerate(self.motions):
             rounds = []
             for r in self.rounds:
-                a = r[g] if g < len(r) else None
+                a = r[g]
                 if a is not None:
                     rounds.append(
                         dict(
@@ -174,13 +174,14 @@ def align_grasps(
     def corrected(g: int | None = None) -> list[KeptMove]:
         return [m.moved(motions[m.grasp]) for m in moves if g is None or m.grasp == g]
 
+    held = {m.grasp for m in moves}  # the grasps with frames
     fragments = [fuse(corrected(g), False) for g in range(n_grasps)]
     history: list[list[FragmentAlignment | None]] = []
     for r in range(rounds):
         done: list[FragmentAlignment | None] = [None] * n_grasps
         for g in range(1, n_grasps):
             others = [h for h in range(n_grasps) if (h < g if r == 0 else h != g)]
-            if not corrected(g) or not any(corrected(h) for h in others):
+            if g not in held or not held.intersection(others):
                 continue
             points, valid = _surface_points(fragments[g], rng)
             if not valid.any():

@@ -21,6 +21,7 @@ from nbvjax._checks import require
 __all__ = ["KEPT_FRAMES_DIR", "KeptMove", "load_moves", "save_moves"]
 
 KEPT_FRAMES_DIR = "kept_frames"
+_ARRAYS = ("frame_ids", "depths", "T_obj_cams", "joints", "T_obj_worlds")  # a move's arrays, in field order
 
 
 @dataclass(frozen=True)
@@ -89,15 +90,7 @@ def save_moves(moves: list[KeptMove], state_dir: str | Path) -> None:
         if path.is_file() and _holds(path, move):
             continue
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(
-            tmp,
-            grasp=move.grasp,
-            frame_ids=move.frame_ids,
-            depths=move.depths,
-            T_obj_cams=move.T_obj_cams,
-            joints=move.joints,
-            T_obj_worlds=move.T_obj_worlds,
-        )
+        np.savez(tmp, grasp=move.grasp, **{name: getattr(move, name) for name in _ARRAYS})
         tmp.replace(path)
 
 
@@ -108,10 +101,5 @@ def load_moves(state_dir: str | Path, count: int) -> list[KeptMove]:
         path = _path(Path(state_dir), index)
         require(path.is_file(), f"the scan state keeps {count} moves' frames, but {str(path)!r} is missing")
         with np.load(path) as data:
-            moves.append(
-                KeptMove(
-                    int(data["grasp"]),
-                    *(data[k] for k in ("frame_ids", "depths", "T_obj_cams", "joints", "T_obj_worlds")),
-                )
-            )
+            moves.append(KeptMove(int(data["grasp"]), *(data[name] for name in _ARRAYS)))
     return moves

@@ -7,7 +7,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -209,10 +209,8 @@ def run_scan(
     finally:
         bar.close()
     start = time.perf_counter()
-    before = None
-    if state.kept_moves and state.grasp_alignment is None and scanner.truth is not None:
-        with Clock(state.timings)("evaluation"):  # what the alignment changed, for the record
-            before = _truth_metrics(scanner, state, extract_mesh(state.fused()))
+    tracked = replace(state)  # the model as tracked (the alignment replaces fields, never mutates them)
+    aligning = bool(state.kept_moves) and state.grasp_alignment is None
     scanner.align_grasps(state)
     with Clock(state.timings)("evaluation"):
         volume = state.fused()
@@ -220,7 +218,10 @@ def run_scan(
         parts = split_components(mesh, float(volume.voxel_size))
         state.clipped = state.clipped or touches_boundary(parts.object_mesh, volume)
         metrics: dict = {} if scanner.truth is None else _truth_metrics(scanner, state, mesh)
-        if before is not None:
+        if aligning and scanner.truth is not None:  # what the alignment changed, for the record
+            before = metrics
+            if tracked.volume is not state.volume:
+                before = _truth_metrics(scanner, tracked, extract_mesh(tracked.fused()))
             metrics["before_alignment"] = {k: before.get(k) for k in ALIGNMENT_FIGURES}
         metrics["frames_rejected"] = sum(v.frames_rejected for v in state.views)
         metrics["frames_unregistered"] = sum(v.frames_unregistered for v in state.views)
@@ -237,11 +238,11 @@ ALIGNMENT_FIGURES = ("coverage", "fscore_2mm", "fscore_5mm", "chamfer_mm", "pose
 def _truth_metrics(scanner: Scanner, state: ScanState, mesh: ConfidenceMesh) -> dict:
     """A simulated scan's metrics against the ground truth (the truth reaches the metrics, never the loop):
     the model ``mesh``, the fused frames' pose errors and those of their consecutive motions."""
-    truth, first = scanner.truth, state.first_fused_frame()
+    truth, first, frames = scanner.truth, state.first_fused_frame(), state.fused_frames()
     assert truth is not None
     metrics = truth.evaluate(mesh, float(state.fused().voxel_size), state.config.n_eval_samples, first)
-    metrics.update(truth.pose_errors(*state.fused_frames(), first, state.fused_hand_poses()).summary())
-    relative = truth.relative_pose_errors(*state.fused_frames(), first)
+    metrics.update(truth.pose_errors(*frames, first, state.fused_hand_poses()).summary())
+    relative = truth.relative_pose_errors(*frames, first)
     metrics.update({f"relative_{k}": v for k, v in relative.summary().items() if not k.startswith("hand")})
     return metrics
 
