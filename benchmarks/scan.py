@@ -137,12 +137,15 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         realism=realism_preset(args.realism),
         tracking=args.tracking,
         align_grasps=args.align_grasps,
+        relocate=args.relocate,
         thin_walls=args.thin_walls,
         object_pose=args.object_pose.get(mesh_path.parent.name),
     ).for_robot(robot)
     rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
     if args.tracking and not args.align_grasps:
         rig += "-noalign"
+    if args.tracking and not args.relocate:
+        rig += "-noreloc"
     if args.robot != "wam":
         rig = f"{args.robot}-{rig}"
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
@@ -193,6 +196,8 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
         frames=sum(v.frames for v in st.views),
         before_alignment=m.get("before_alignment"),
         grasp_alignment=st.grasp_alignment,
+        relocations=st.relocations,
+        regrasp_models=st.regrasp_models,
     )
 
 
@@ -301,6 +306,12 @@ def main(argv=None) -> int:
         dest="align_grasps",
         action="store_false",
         help="with --tracking, no grasp alignment at the end (ScanConfig.align_grasps=False)",
+    )
+    parser.add_argument(
+        "--no-relocate",
+        dest="relocate",
+        action="store_false",
+        help="with --tracking, no look at the put-down object before a re-grasp (ScanConfig.relocate=False)",
     )
     parser.add_argument(
         "--no-thin-walls",

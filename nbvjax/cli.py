@@ -132,6 +132,7 @@ def scan_config(args):
         realism=Realism.ideal() if args.realism == "ideal" else Realism.realistic(),
         tracking=args.tracking,
         align_grasps=args.align_grasps,
+        relocate=args.relocate,
         object_pose=args.object_pose,
     )
     return dataclasses.replace(config, t_q_final_per_area=None) if args.paper_stop else config
@@ -456,6 +457,13 @@ def _add_tracking_flags(scan) -> None:
         action="store_false",
         help="with tracking, keep the model as tracked: do not align each grasp's surface to the others' "
         "and fuse again at the end (nbvjax.scan.alignment)",
+    )
+    scan.add_argument(
+        "--no-relocate",
+        dest="relocate",
+        action="store_false",
+        help="with tracking, plan re-grasps where the robot believes it put the object down, without looking "
+        "at where it came to rest (nbvjax.scan.relocation)",
     )
 
 

@@ -16,23 +16,38 @@ never part of the object, listed apart. A mesh with no observed area at all has 
 The gap of two parts is the least distance from a vertex of either to the other's triangles (exact where
 the closest pair is a vertex and a face; an edge-edge closest pair, as of two crossed edges, can read up to
 an edge longer). Everything is in the mesh's frame (the object frame) and metres; areas in m^2.
+
+The same rule on a volume (:func:`object_volume`), for what plans on the model's field (the re-grasps): the
+*solid* voxels (the combined field <= 0: observed inside the surface, or unknown) grouped by 26-connectivity
+after a dilation by ``gap_voxels`` (so that solids up to about twice that apart join); the object is the group
+with the most observed solid voxels, and every other group with an observed voxel is stray and is emptied
+(weight 0, marked empty, as the hand's volume is), with the observed band in front of it (the voxels with
+0 < D < mu whose nearest solid voxel is the stray's). Unknown pockets alone are kept: nothing says they are empty.
+Voxels below a given table plane join no group (the table is not the object, and the never-seen space under
+it would otherwise join everything that stands on it).
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from nbvjax._checks import require
 from nbvjax.surface import ConfidenceMesh
+from nbvjax.volume import Volume
 
 __all__ = [
     "DEFAULT_GAP_VOXELS",
     "ModelComponents",
+    "ObjectVolume",
     "StrayComponent",
     "object_only",
+    "object_volume",
     "split_components",
 ]
 
@@ -288,3 +303,59 @@ def _submesh(mesh: ConfidenceMesh, keep: np.ndarray) -> ConfidenceMesh:
         variance=np.asarray(mesh.variance)[keep],
         hole_sigma=mesh.hole_sigma,
     )
+
+
+class ObjectVolume(NamedTuple):
+    """:func:`object_volume`'s result: the ``volume`` with the stray solids emptied, how many voxels that
+    emptied (``stray_voxels``) in how many groups (``stray_groups``)."""
+
+    volume: Volume
+    stray_voxels: int
+    stray_groups: int
+
+
+def object_volume(
+    volume: Volume, T_world_obj=None, table_z: float | None = None, *, gap_voxels: int = 1
+) -> ObjectVolume:
+    """``volume`` with every solid group but the object's emptied (the rule: module docstring). With
+    ``T_world_obj`` (4, 4, the volume's frame in the world) and ``table_z`` (world z of the table top, m),
+    voxels whose centres lie below the table join no group. ``gap_voxels`` (>= 0): the dilation before the
+    grouping. A volume with no observed solid voxel comes back as it is."""
+    from scipy import ndimage
+
+    require(isinstance(gap_voxels, int) and gap_voxels >= 0, f"gap_voxels must be an integer >= 0, got {gap_voxels!r}")
+    require((T_world_obj is None) == (table_z is None), "T_world_obj and table_z must be given together (or neither)")
+    solid = np.asarray(volume.combined_field()) <= 0
+    if table_z is not None:
+        T = np.asarray(T_world_obj, np.float64)
+        finite = T.shape == (4, 4) and bool(np.all(np.isfinite(T)))
+        require(finite, f"T_world_obj must be a finite (4, 4) pose, got shape {T.shape}")
+        z = np.asarray(volume.centers(), np.float64) @ T[2, :3] + T[2, 3]
+        solid &= z >= float(table_z)
+    observed_solid = solid & np.asarray(volume.observed)
+    if not observed_solid.any():
+        return ObjectVolume(volume, 0, 0)
+    grown = ndimage.binary_dilation(solid, iterations=gap_voxels) if gap_voxels else solid
+    labelled: tuple[np.ndarray, int] = ndimage.label(grown, structure=np.ones((3, 3, 3), bool))  # pyright: ignore[reportAssignmentType]
+    labels = labelled[0]
+    counts = np.bincount(labels[observed_solid])
+    counts[0] = 0
+    seen_groups = np.flatnonzero(counts)
+    stray_groups = seen_groups[seen_groups != int(np.argmax(counts))]
+    stray = solid & np.isin(labels, stray_groups)
+    if not stray.any():
+        return ObjectVolume(volume, 0, 0)
+    # the observed band in front of each surface (0 < D < mu) goes with the solid it fronts
+    band = np.asarray(volume.observed) & ~solid & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    if band.any():
+        nearest = np.asarray(ndimage.distance_transform_edt(~solid, return_distances=False, return_indices=True))
+        stray |= band & np.isin(labels[tuple(nearest)], stray_groups)
+    sdf = np.where(stray, np.float32(volume.truncation), np.asarray(volume.sdf))
+    weight = np.where(stray, np.float32(0.0), np.asarray(volume.weight))
+    empty = np.asarray(volume.empty) | stray
+    cleaned = eqx.tree_at(
+        lambda v: (v.sdf, v.weight, v.empty),
+        volume,
+        (jnp.asarray(sdf, volume.sdf.dtype), jnp.asarray(weight, volume.weight.dtype), jnp.asarray(empty)),
+    )
+    return ObjectVolume(cleaned, int(stray.sum()), len(stray_groups))

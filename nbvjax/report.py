@@ -132,6 +132,8 @@ def summary_document(state: ScanState, metrics: dict | None, seconds: float, com
         hand_error_mm=metrics.get("hand_error_mm"),
         before_alignment=metrics.get("before_alignment"),
         grasp_alignment=state.grasp_alignment,
+        relocations=state.relocations,
+        regrasp_models=state.regrasp_models,
         frames_rejected=metrics.get("frames_rejected", sum(v.frames_rejected for v in state.views)),
         frames_unregistered=metrics.get("frames_unregistered", sum(v.frames_unregistered for v in state.views)),
         views=len(state.views),

@@ -98,7 +98,10 @@ def test_scan_config_carries_realism_and_tracking_through_json():
         ScanConfig(tracking_joint_step=0.0)
     with pytest.raises(ValueError, match="align_grasps"):
         ScanConfig(align_grasps=1)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="relocate"):
+        ScanConfig(relocate=1)  # type: ignore[arg-type]
     del old["align_grasps"]  # saved before the grasps were aligned: resumes with today's default
+    del old["relocate"]  # saved before put-down objects were looked at again: the same
     assert ScanConfig.from_json(old) == ScanConfig.from_json(ScanConfig().to_json())
 
 
@@ -130,6 +133,8 @@ def test_cli_realism_and_tracking_flags():
     assert not scan_config(parser.parse_args(["scan", "--no-tracking"])).tracking
     assert real.align_grasps
     assert not scan_config(parser.parse_args(["scan", "--tracking", "--no-align-grasps"])).align_grasps
+    assert real.relocate
+    assert not scan_config(parser.parse_args(["scan", "--tracking", "--no-relocate"])).relocate
     with pytest.raises(ValueError, match="--realism must be one of ideal, realistic"):
         scan_config(parser.parse_args(["scan", "--realism", "exact"]))
 

@@ -307,7 +307,7 @@ def _best_grasps(
         order = lowest_per_frame([i for i in scores if seen(i)], len(options.standoffs))
         ranked = iter([(i, scores[i]) for i in order])
     sp = np.repeat(np.asarray(options.spreads, np.float32)[sp_index], len(options.standoffs))
-    return _select(batch, ranked, sp, robot, q_rest, T_wo, options)
+    return _select(batch, ranked, sp, robot, q_rest, T_wo, options, "pinch" if pinch else "regrasp")
 
 
 def _check_robot(robot: Robot, q_rest) -> np.ndarray | None:
@@ -410,14 +410,20 @@ def _select(
     q_rest,
     T_world_obj,
     options: CandidateOptions,
+    mode: str,
 ):
     """The first ``top_k`` of ``ranked`` ((index, score) best first, consumed only as far as needed) as
-    :class:`Grasp` s; with ``q_rest``, only those the arm reaches (IK in batches of ``ik_batch`` down the
-    order)."""
+    :class:`Grasp` s of the family ``mode``; with ``q_rest``, only those the arm reaches (IK in batches of
+    ``ik_batch`` down the order)."""
     T_obj_hand = np.asarray(batch.T_obj_hand, np.float64)
     hand_q = np.concatenate([sp[:, None], batch.angles], axis=1).astype(np.float64)
     grasp = lambda i, score, q_arm: Grasp(
-        T_obj_hand[i], hand_q[i], float(score), np.asarray(batch.contacts[i][:3][batch.touch[i]], np.float64), q_arm
+        T_obj_hand[i],
+        hand_q[i],
+        float(score),
+        np.asarray(batch.contacts[i][:3][batch.touch[i]], np.float64),
+        q_arm,
+        mode,
     )
     if q_rest is None:  # no reachability check
         return [grasp(i, score, None) for i, score in itertools.islice(ranked, options.top_k)]

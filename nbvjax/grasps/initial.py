@@ -227,25 +227,35 @@ def _place_pinches(robot, model: HandModel, q_rest, obj: TabletopObject, axes: G
 
 
 def pinch_from_above(
-    robot, model: HandModel, q_rest, R, centre, s_max: float, obj_sdf, table_normal, table_offset: float
+    robot,
+    model: HandModel,
+    q_rest,
+    R,
+    centre,
+    s_max: float,
+    obj_sdf,
+    table_normal,
+    table_offset: float,
+    spread: float = PINCH_SPREAD,
 ) -> PlacedHand | None:
-    """One fingertip pinch along the hand's z axis ``R[:, 2]`` through ``centre`` (world): the open hand
-    slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the table
-    plane ``table_normal . p = table_offset``, the palm rises to the lowest pinch, and the fingers close
+    """One fingertip pinch along the hand's z axis ``R[:, 2]`` through ``centre`` (world), the hand at
+    ``spread`` (rad; the initial grasp's ``PINCH_SPREAD``, a re-grasp's one of ``PINCH_SPREADS``): the open
+    hand slides from ``s_max`` m back towards ``centre`` until it touches the object (``obj_sdf``) or the
+    table plane ``table_normal . p = table_offset``, the palm rises to the lowest pinch, and the fingers close
     against the object and the table. None where no height pinches; a pinch whose closed hand is not clear
     of the table is marked not ok. The planner calls it on the seen points' proxy, the simulated rig on
     the true object (the guarded approach)."""
     table_fn, env_fn = table_fields(obj_sdf, table_normal, table_offset)
-    search = PinchSearch(env_fn, obj_sdf, table_fn, model)
+    search = PinchSearch(env_fn, obj_sdf, table_fn, model, float(spread))
     R, centre = np.asarray(R, np.float64), np.asarray(centre, np.float64)
     a = R[:, 2]
-    s0, ok = _slide_in(model, PINCH_SPREAD, R, centre, s_max, env_fn)
+    s0, ok = _slide_in(model, float(spread), R, centre, s_max, env_fn)
     s = lowest_pinch(search, R, centre, a, s0)
     if s is None:
         return None
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, centre - s * a
-    hq = close_fingers(robot, q_rest, T, env_fn, spread=PINCH_SPREAD)
+    hq = close_fingers(robot, q_rest, T, env_fn, spread=float(spread))
     clear = hand_clearance(search, T, hq) >= 0.5 * TABLE_CLEARANCE
     return PlacedHand(T, hq, bool(ok) and clear, a)
 

@@ -126,11 +126,14 @@ def pinch_frames(long: np.ndarray, short: np.ndarray, up: np.ndarray, tilts=(0.0
 
 
 def model_height(volume: Volume, T_world_obj, table_z: float) -> float:
-    """How high the partial model rises above the table (m): the highest seen surface voxel centre (world
-    z at ``T_world_obj``) minus ``table_z``; every occupied voxel when nothing is seen yet."""
+    """How high the partial model rises above the table (m): the highest centre (world z at ``T_world_obj``)
+    of a seen voxel on or just inside the surface (observed, -mu < D <= 0), minus ``table_z``; every occupied
+    voxel when nothing is seen yet. (The band in front of the surface, 0 < D < mu, would add up to mu: a
+    marker 1.9 cm thick read 3.75 cm with it, above ``LOW_OBJECT_HEIGHT``.)"""
     T = np.asarray(T_world_obj, np.float64)
     centers = np.asarray(volume.centers(), np.float64)
-    surface = np.asarray(volume.observed) & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    sdf = np.asarray(volume.sdf)
+    surface = np.asarray(volume.observed) & (sdf <= 0) & (sdf > -volume.truncation)
     pick = surface if surface.any() else np.asarray(volume.combined_field()) <= 0
     if not pick.any():
         return 0.0

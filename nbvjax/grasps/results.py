@@ -26,6 +26,9 @@ class Grasp:
         contacts: (k, 3) finger contact points in the object frame (k = fingers in contact).
         q_arm: full configuration (``robot.joint_names`` order) reaching the grasp from the table pose,
             with the hand joints set to ``hand_q``; None when not (yet) solved.
+        mode: the grasp family, as a ``nbvjax.rig.GraspRequest`` names it: "pinch" for the fingertip
+            pinch (``nbvjax.grasps.pinch_grasps``), which a rig executes with a guarded approach that rises
+            to the lowest pinch; "regrasp" for the others, closed where planned.
     """
 
     T_obj_hand: np.ndarray
@@ -33,6 +36,7 @@ class Grasp:
     score: float
     contacts: np.ndarray
     q_arm: np.ndarray | None = None
+    mode: str = "regrasp"
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,9 @@ class ScanConfig:
         align_grasps: with tracking, once the scan is over, align each grasp's fused surface to the
             others' and fuse the model again at the corrected poses (``nbvjax.scan.alignment``; the scan
             keeps its fused frames for it, ``nbvjax.scan.kept_frames``). No effect without tracking.
+        relocate: with tracking, after each put-down, look at the object on the table and register the model to
+            the look (``nbvjax.scan.relocation``): the re-grasps are planned where it came to rest, not where the
+            robot believes it let go of it. No effect without tracking.
     """
 
     max_grasps: int = 3
@@ -129,6 +132,7 @@ class ScanConfig:
     tracking: bool = False
     tracking_joint_step: float = 0.1
     align_grasps: bool = True
+    relocate: bool = True
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
@@ -170,6 +174,7 @@ class ScanConfig:
         )
         require(isinstance(self.tracking, bool), f"tracking must be a bool, got {self.tracking!r}")
         require(isinstance(self.align_grasps, bool), f"align_grasps must be a bool, got {self.align_grasps!r}")
+        require(isinstance(self.relocate, bool), f"relocate must be a bool, got {self.relocate!r}")
         require(np.isfinite(self.t_q) and self.t_q > 0, f"t_q must be positive, got {self.t_q!r}")
         require(
             self.t_q_final_per_area is None or (np.isfinite(self.t_q_final_per_area) and self.t_q_final_per_area > 0),
@@ -208,9 +213,11 @@ class ScanConfig:
         before realism and tracking existed are those of the ideal rig without tracking, and those saved
         before the volume could grow keep a fixed volume. Those saved before the grasps were aligned read as
         ``align_grasps=True`` (the default, so that they resume with today's settings); their scans kept no
-        frames before the resume, and ``Scanner.align_grasps`` then skips the alignment and says why."""
+        frames before the resume, and ``Scanner.align_grasps`` then skips the alignment and says why. Those
+        saved before the put-down object was looked at again read as ``relocate=True`` (today's setting)."""
         d = dict(d)
         d.setdefault("align_grasps", True)
+        d.setdefault("relocate", True)
         d.setdefault("grow_volume", False)
         d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
         d.setdefault("tracking", False)

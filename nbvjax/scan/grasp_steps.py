@@ -26,7 +26,9 @@ from nbvjax.scan.looks import first_look, near, object_frame
 from nbvjax.scan.model import initial_volume
 from nbvjax.scan.planning import ScanPlanner
 from nbvjax.scan.records import GraspCandidate, GraspRecord
+from nbvjax.scan.relocation import relocate
 from nbvjax.scan.state import ScanError, ScanState
+from nbvjax.scan.tracked import model_field
 from nbvjax.sensor import DepthSensor
 from nbvjax.tracking.articulated import add_grasp, commanded_joints, corrected_joints, new_calibration
 
@@ -229,6 +231,8 @@ class GraspSteps:
         self.rig.move(state.joints(), q_place)
         state.q = q_place.tolist()
         self._put_down(state, q_place)
+        if cfg.tracking and cfg.relocate:
+            self._relocate(state, q_place)
         q_open = self._with_fingers(q_place, self.planner.parts.open_fingers())
         grasps = self.planner.regrasps(state, state.rest_pose(), q_open, state.timings)
         if not grasps:
@@ -292,12 +296,50 @@ class GraspSteps:
         if self.config.tracking:
             state.T_world_obj_rest = (self._believed_hand_pose(state, q_place) @ state.hand_from_object()).tolist()
 
-    def _pick_up(self, state: ScanState, q_grasp, spread: float) -> GraspResult | None:
+    def _relocate(self, state: ScanState, q_place: np.ndarray) -> None:
+        """With the hand open at ``q_place``, fold the arm away, look at the object where the robot believes it
+        rests and register the model to the look (``nbvjax.scan.relocation``); an accepted registration
+        becomes the resting pose the re-grasps are planned at. Recorded in ``state.relocations``; seconds go
+        to "tracking"."""
+        rest = state.rest_pose()
+        q_home = np.asarray(self.rig.q_home, np.float64)
+        self.rig.move(q_place, q_home)
+        state.q = q_home.tolist()
+        field = model_field(state.registration_model())
+        target = rest[:3, :3] @ np.asarray(field.center, np.float64) + rest[:3, 3]
+        with Clock(state.timings)("tracking"):
+            seen = self.rig.look_at(target)
+            found = relocate(
+                field,
+                seen.depth,
+                seen.T_world_cam,
+                rest,
+                self.sensor,
+                self.rig.table_z,
+                seed=self.config.seed * 1009 + 977 + len(state.grasps),
+            )
+        state.relocations.append(dict(grasp=len(state.grasps) - 1, **found.to_json()))
+        if found.accepted:
+            state.T_world_obj_rest = np.asarray(found.T_world_obj, np.float64).tolist()
+
+    def _pick_up(self, state: ScanState, q_grasp, spread: float, mode: str = "regrasp") -> GraspResult | None:
         """Have the rig close the hand at ``q_grasp`` on the object resting where the robot believes it
-        does; the object's pose in the hand is then the one the hand's believed pose there gives, until
-        tracking says otherwise. None (the hand released) when the grasp did not hold."""
+        does (a fingertip pinch, ``mode`` "pinch", with the guarded approach that rises to the lowest pinch:
+        its fingertips meet the object a few millimetres above the table, closer than the model and the
+        believed resting pose are known; any other grasp closed where it was planned); the object's pose in
+        the hand is then the one the hand's believed pose there gives, until tracking says otherwise. None
+        (the hand released) when the grasp did not hold."""
+        guarded = mode == "pinch"
+        request = GraspRequest(
+            q_arm=np.asarray(q_grasp, np.float64),
+            spread=float(spread),
+            approach=APPROACH_STANDOFF if guarded else 0.0,
+            overtravel=APPROACH_OVERTRAVEL if guarded else 0.0,
+            max_backoff=MAX_BACKOFF if guarded else 0.0,
+            mode=mode,
+        )
         with Clock(state.timings)("grasping"):
-            result = self.rig.grasp(GraspRequest(q_arm=np.asarray(q_grasp, np.float64), spread=float(spread)))
+            result = self.rig.grasp(request)
         if not result.holds:
             state.grasps_not_held += 1
             self.rig.release()
@@ -323,7 +365,7 @@ class GraspSteps:
             or len(state.views) >= cfg.max_views
         ):
             return False
-        result = self._pick_up(state, current.q_grasp, self.planner.parts.spread(current.hand_q))
+        result = self._pick_up(state, current.q_grasp, self.planner.parts.spread(current.hand_q), current.mode)
         if result is None:
             return False
         current = state.update_grasp(final=True, taken_again_at_view=len(state.views))
@@ -352,10 +394,12 @@ class GraspSteps:
         ]
         for k in order[:REGRASP_TRIES]:
             result = self._pick_up(
-                state, self._commanded(state, q_grasps[k]), self.planner.parts.spread(grasps[k].hand_q)
+                state, self._commanded(state, q_grasps[k]), self.planner.parts.spread(grasps[k].hand_q), grasps[k].mode
             )
             if result is not None:
-                return self._record_regrasp(state, result, k, float(quality[k]), float(score[k]), candidates, threshold)
+                return self._record_regrasp(
+                    state, result, k, grasps[k].mode, (float(quality[k]), float(score[k])), candidates, threshold
+                )
         state.update_grasp(next_candidates=candidates)
         if not self._image_current_grasp_to_completion(state):
             state.finish(f"no re-grasp held (tried {min(len(order), REGRASP_TRIES)})")
@@ -365,12 +409,14 @@ class GraspSteps:
         state: ScanState,
         result: GraspResult,
         k: int,
-        quality: float,
-        score: float,
+        mode: str,
+        quality_score: tuple[float, float],
         candidates: tuple[GraspCandidate, ...],
         threshold: float,
     ) -> None:
-        """Record the re-grasp candidate ``k`` that held (``result``) and lift the object."""
+        """Record the re-grasp candidate ``k`` (of the family ``mode``, with its view ``quality_score``) that
+        held (``result``) and lift the object."""
+        quality, score = quality_score
         q_grasp = self._grasp_joints(result)
         T_hand_obj = state.hand_from_object()
         state.grasps.append(
@@ -386,7 +432,7 @@ class GraspSteps:
                 first_view=len(state.views),
                 candidates=candidates,
                 chosen=k,
-                mode="regrasp",
+                mode=mode,
                 threshold=threshold,
                 final=len(state.grasps) + 1 >= self.config.max_grasps or quality < self.config.t_q,
             )

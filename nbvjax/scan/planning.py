@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nbvjax.clearance import ModelClearance, model_shell_points
+from nbvjax.components import object_volume
 from nbvjax.grasps import (
     IK_BATCH,
     IK_SEEDS,
@@ -45,6 +46,7 @@ from nbvjax.scan.robot_links import ScanRobot, scan_robot
 from nbvjax.scan.state import ScanState
 from nbvjax.sensor import DepthSensor
 from nbvjax.views import above_table_view_directions, fibonacci_directions
+from nbvjax.volume import Volume
 
 __all__ = ["ScanPlanner"]
 
@@ -145,19 +147,29 @@ class ScanPlanner:
             return initial_grasps(depth, T_world_cam, self.sensor, self.robot, q_home, seed=self.config.seed)
 
     def regrasps(self, state: ScanState, T_world_obj_rest, q_open, timings: dict) -> list[Grasp]:
-        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``). With the
-        BarrettHand, a model lower than ``LOW_OBJECT_HEIGHT`` above the table is pinched first
-        (``pinch_grasps``: the fingertip pinch, the family for objects lower than the fingers are long); a
-        parallel-jaw hand has no pinch (its lattice from above closes the jaws on low objects too). Then the
-        lattice of approach directions (:meth:`lattice_grasps`)."""
+        """Candidate re-grasps on the partial model, best first (hand open at ``q_open``), planned on the
+        object's part of the model alone (``nbvjax.components.object_volume``: solids apart from the object,
+        such as flying pixels or robot links fused where no occluder covered them, are emptied; how much is
+        recorded in ``state.regrasp_models``). With the BarrettHand, a model lower than ``LOW_OBJECT_HEIGHT``
+        above the table is pinched first (``pinch_grasps``: the fingertip pinch, the family for objects
+        lower than the fingers are long); a parallel-jaw hand has no pinch (its lattice from above closes the
+        jaws on low objects too). Then the lattice of approach directions (:meth:`lattice_grasps`)."""
         cfg = self.config
         with Clock(timings)("grasping"):
-            if (
-                self.parts.hand is None
-                and model_height(state.fused(), T_world_obj_rest, self.table_z) < LOW_OBJECT_HEIGHT
-            ):
+            found = object_volume(state.fused(), T_world_obj_rest, self.table_z)
+            model = found.volume
+            height = model_height(model, T_world_obj_rest, self.table_z)
+            state.regrasp_models.append(
+                dict(
+                    grasp=len(state.grasps) - 1,
+                    stray_voxels=found.stray_voxels,
+                    stray_groups=found.stray_groups,
+                    model_height=height,
+                )
+            )
+            if self.parts.hand is None and height < LOW_OBJECT_HEIGHT:
                 grasps = pinch_grasps(
-                    state.fused(),
+                    model,
                     T_world_obj_rest,
                     self.robot,
                     q_open,
@@ -167,18 +179,18 @@ class ScanPlanner:
                 )
                 if grasps:
                     return grasps
-            return self.lattice_grasps(state, T_world_obj_rest, q_open)
+            return self.lattice_grasps(model, T_world_obj_rest, q_open, len(state.grasps))
 
-    def lattice_grasps(self, state: ScanState, T_world_obj_rest, q_open) -> list[Grasp]:
+    def lattice_grasps(self, model: Volume, T_world_obj_rest, q_open, grasps_so_far: int) -> list[Grasp]:
         """Candidate re-grasps on the lattice of approach directions for the scan's hand
-        (``candidate_grasps`` for the BarrettHand, ``jaw_candidate_grasps`` for parallel jaws), best first.
-        A flat or small object may have no legal grasp on the first lattice: one denser lattice (twice the
-        directions) before giving up."""
+        (``candidate_grasps`` for the BarrettHand, ``jaw_candidate_grasps`` for parallel jaws) on ``model``,
+        best first (seeded by ``grasps_so_far``). A flat or small object may have no legal grasp on the first
+        lattice: one denser lattice (twice the directions) before giving up."""
         cfg, hand = self.config, self.parts.hand
         planner = candidate_grasps if hand is None else partial(jaw_candidate_grasps, hand=hand)
         for n_approaches in (cfg.n_grasp_approaches, 2 * cfg.n_grasp_approaches):
             grasps = planner(
-                state.fused(),
+                model,
                 T_world_obj_rest,
                 self.robot,
                 q_rest=q_open,
@@ -186,7 +198,7 @@ class ScanPlanner:
                 n_approaches=n_approaches,
                 n_rolls=cfg.n_grasp_rolls,
                 top_k=cfg.top_grasps,
-                seed=cfg.seed + len(state.grasps),
+                seed=cfg.seed + grasps_so_far,
             )
             if grasps:
                 return grasps

@@ -231,10 +231,11 @@ class GraspRecord(_Record):
     (``hand_q``) as they closed on the object, where it stood (``T_world_obj_rest``), the joints holding it
     on the table (``q_grasp``), its view ``quality`` and ``score`` (None for the initial grasp), the first
     view taken with it, the candidate re-grasps it was chosen from (``chosen`` their index) and the
-    ``threshold`` it had to reach, ``mode`` ("regrasp" or the initial grasp's), whether it is the ``final``
-    grasp (imaged down to the completion threshold), and what happened later: ``no_view`` (no view of it
-    reached the threshold), ``next_candidates`` (the re-grasps considered after it, when none was taken),
-    ``taken_again_at_view`` (picked up again, for the completion threshold, before that view)."""
+    ``threshold`` it had to reach, ``mode`` (the initial grasp's; a re-grasp's "pinch" or "regrasp"),
+    whether it is the ``final`` grasp (imaged down to the completion threshold), and what happened later:
+    ``no_view`` (no view of it reached the threshold), ``next_candidates`` (the re-grasps considered after
+    it, when none was taken), ``taken_again_at_view`` (picked up again, for the completion threshold,
+    before that view)."""
 
     index: int
     T_hand_obj: np.ndarray

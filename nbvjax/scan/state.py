@@ -64,6 +64,10 @@ class ScanState:
     kept_moves: list[KeptMove] = field(default_factory=list)
     grasp_alignment: list[dict[str, Any]] | None = None  # nbvjax.scan.alignment, once done: per grasp, its motion
     # (or one {"skipped": why})
+    # with tracking and ScanConfig.relocate: one entry per put-down (nbvjax.scan.relocation.Relocation.to_json)
+    relocations: list[dict[str, Any]] = field(default_factory=list)
+    # one entry per re-grasp planning: what the planner left out of the model (ScanPlanner.regrasps)
+    regrasp_models: list[dict[str, Any]] = field(default_factory=list)
 
     def registration_model(self) -> Volume:
         """The volume frame-to-model registration reads: ``registration_volume`` where the scan keeps one

@@ -443,7 +443,16 @@ class SimRig:
             return self._reach(q, T0_true, jaws.T, jaws.opening)
         if request.mode == "pinch":
             placed = pinch_from_above(
-                self.robot, self._hand(), q, R, centre, s_max, self.truth_sdf_rest, n_tab, self.table_z
+                self.robot,
+                self._hand(),
+                q,
+                R,
+                centre,
+                s_max,
+                self.truth_sdf_rest,
+                n_tab,
+                self.table_z,
+                float(request.spread),
             )
         else:
             placed = approach_and_close(
