@@ -185,9 +185,10 @@ def analytic_box_volume(half, T_world_box, voxel=0.002, extent=0.1):
 def test_model_height_of_a_low_box():
     half, T = box_on_table((0.11, 0.08, 0.02))
     volume = analytic_box_volume(half, T, voxel=0.004)
-    # surface voxels (|D| < mu) reach up to a truncation above the top face
+    # the surface itself (-mu < D <= 0): the top voxel centres lie within a voxel of the top face (the band
+    # in front of the surface, 0 < D < mu, would read up to a truncation higher)
     h = grasps.model_height(volume, T, 0.0)
-    assert 2 * half[2] - 0.004 <= h <= 2 * half[2] + float(volume.truncation) + 0.004
+    assert 2 * half[2] - 0.004 <= h <= 2 * half[2] + 0.004 < 2 * half[2] + float(volume.truncation)
     assert h < grasps.LOW_OBJECT_HEIGHT
 
 
@@ -234,6 +235,7 @@ def test_pinch_grasps_on_a_low_box_volume(wam):
     assert 1 <= len(gs) <= 5
     assert [g.score for g in gs] == sorted((g.score for g in gs), reverse=True)
     for g in gs:
+        assert g.mode == "pinch"  # executed as a pinch (GraspSteps._pick_up: the guarded approach)
         T_world_hand = T_box @ g.T_obj_hand
         assert T_world_hand[2, 2] == pytest.approx(-1.0, abs=1e-6)  # straight from above
         # planned on the model: a legal grasp penetrates the model's field by at most half a voxel, and

@@ -441,33 +441,12 @@ class SimRig:
                 self.hand, R, centre, s_max, self.truth_sdf_rest, n_tab, self.table_z, float(request.max_backoff)
             )
             return self._reach(q, T0_true, jaws.T, jaws.opening)
+        # the hand's approach (from the commanded pose, along its z axis) against the true object and table
+        approach = (self.robot, self._hand(), q, R, centre, s_max, self.truth_sdf_rest, n_tab, self.table_z)
         if request.mode == "pinch":
-            placed = pinch_from_above(
-                self.robot,
-                self._hand(),
-                q,
-                R,
-                centre,
-                s_max,
-                self.truth_sdf_rest,
-                n_tab,
-                self.table_z,
-                float(request.spread),
-            )
+            placed = pinch_from_above(*approach, float(request.spread))
         else:
-            placed = approach_and_close(
-                self.robot,
-                self._hand(),
-                q,
-                R,
-                centre,
-                s_max,
-                self.truth_sdf_rest,
-                n_tab,
-                self.table_z,
-                float(request.spread),
-                float(request.max_backoff),
-            )
+            placed = approach_and_close(*approach, float(request.spread), float(request.max_backoff))
         if placed is None:
             return q
         return self._reach(q, T0_true, placed.T, placed.hand_q)
