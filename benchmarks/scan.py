@@ -144,8 +144,8 @@ def run_one(mesh_path: Path, gain: str, seed: int, args) -> dict:
     rig = f"{args.realism}{'' if args.tracking else '-notrack'}{'' if args.thin_walls else '-nothin'}"
     if args.tracking and not args.align_grasps:
         rig += "-noalign"
-    if args.tracking and not args.relocate:
-        rig += "-noreloc"
+    if args.tracking and args.relocate:
+        rig += "-reloc"
     if args.robot != "wam":
         rig = f"{args.robot}-{rig}"
     out = Path(args.out) / f"{mesh_path.parent.name}-{gain}-seed{seed}-{rig}"
@@ -308,10 +308,9 @@ def main(argv=None) -> int:
         help="with --tracking, no grasp alignment at the end (ScanConfig.align_grasps=False)",
     )
     parser.add_argument(
-        "--no-relocate",
-        dest="relocate",
-        action="store_false",
-        help="with --tracking, no look at the put-down object before a re-grasp (ScanConfig.relocate=False)",
+        "--relocate",
+        action="store_true",
+        help="with --tracking, look at the put-down object before a re-grasp (ScanConfig.relocate=True)",
     )
     parser.add_argument(
         "--no-thin-walls",

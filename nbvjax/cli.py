@@ -459,11 +459,10 @@ def _add_tracking_flags(scan) -> None:
         "and fuse again at the end (nbvjax.scan.alignment)",
     )
     scan.add_argument(
-        "--no-relocate",
-        dest="relocate",
-        action="store_false",
-        help="with tracking, plan re-grasps where the robot believes it put the object down, without looking "
-        "at where it came to rest (nbvjax.scan.relocation)",
+        "--relocate",
+        action="store_true",
+        help="with tracking, look at the put-down object on the table and plan re-grasps where the look, "
+        "registered to the model, finds it (nbvjax.scan.relocation; off by default)",
     )
 
 

@@ -101,7 +101,7 @@ def test_scan_config_carries_realism_and_tracking_through_json():
     with pytest.raises(ValueError, match="relocate"):
         ScanConfig(relocate=1)  # type: ignore[arg-type]
     del old["align_grasps"]  # saved before the grasps were aligned: resumes with today's default
-    del old["relocate"]  # saved before put-down objects were looked at again: the same
+    del old["relocate"]  # saved before put-down objects could be looked at again: the default
     assert ScanConfig.from_json(old) == ScanConfig.from_json(ScanConfig().to_json())
 
 
@@ -133,8 +133,8 @@ def test_cli_realism_and_tracking_flags():
     assert not scan_config(parser.parse_args(["scan", "--no-tracking"])).tracking
     assert real.align_grasps
     assert not scan_config(parser.parse_args(["scan", "--tracking", "--no-align-grasps"])).align_grasps
-    assert real.relocate
-    assert not scan_config(parser.parse_args(["scan", "--tracking", "--no-relocate"])).relocate
+    assert not real.relocate
+    assert scan_config(parser.parse_args(["scan", "--tracking", "--relocate"])).relocate
     with pytest.raises(ValueError, match="--realism must be one of ideal, realistic"):
         scan_config(parser.parse_args(["scan", "--realism", "exact"]))
 

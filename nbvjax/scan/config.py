@@ -93,7 +93,9 @@ class ScanConfig:
             keeps its fused frames for it, ``nbvjax.scan.kept_frames``). No effect without tracking.
         relocate: with tracking, after each put-down, look at the object on the table and register the model to
             the look (``nbvjax.scan.relocation``): the re-grasps are planned where it came to rest, not where the
-            robot believes it let go of it. No effect without tracking.
+            robot believes it let go of it. No effect without tracking. Off by default: on the realistic rig a
+            wrong registration of that look (the foam brick, seed 0) sent a re-grasp's tracking 17 mm astray
+            (benchmarks/README.md, session 29).
     """
 
     max_grasps: int = 3
@@ -132,7 +134,7 @@ class ScanConfig:
     tracking: bool = False
     tracking_joint_step: float = 0.1
     align_grasps: bool = True
-    relocate: bool = True
+    relocate: bool = False
 
     def __post_init__(self):
         require(self.gain in GAINS, f"gain must be one of {GAINS}, got {self.gain!r}")
@@ -214,10 +216,10 @@ class ScanConfig:
         before the volume could grow keep a fixed volume. Those saved before the grasps were aligned read as
         ``align_grasps=True`` (the default, so that they resume with today's settings); their scans kept no
         frames before the resume, and ``Scanner.align_grasps`` then skips the alignment and says why. Those
-        saved before the put-down object was looked at again read as ``relocate=True`` (today's setting)."""
+        saved before the put-down object could be looked at again read as ``relocate=False`` (the default)."""
         d = dict(d)
         d.setdefault("align_grasps", True)
-        d.setdefault("relocate", True)
+        d.setdefault("relocate", False)
         d.setdefault("grow_volume", False)
         d["realism"] = Realism.from_json(d["realism"]) if "realism" in d else Realism.ideal()
         d.setdefault("tracking", False)
