@@ -85,6 +85,7 @@ def test_bad_input_raises(box_model):  # noqa: F811
         relocate(box_model, depth, T_WORLD_CAM[:3], np.eye(4), SENSOR, 0.0, config=CONFIG)
 
 
+@pytest.mark.slow  # a tracked scan's first grasp and view, then the look: 330 s here with other jobs running
 def test_a_scan_finds_its_put_down_object_where_it_settled(monkeypatch):
     """The loop's side (``Scanner._relocate``): the pill bottle, put down after its first view, settles 6 mm
     and 4 degrees from where the hand let go of it (a known settle, patched into the simulator); the
