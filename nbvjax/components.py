@@ -325,6 +325,7 @@ def object_volume(
 
     require(isinstance(gap_voxels, int) and gap_voxels >= 0, f"gap_voxels must be an integer >= 0, got {gap_voxels!r}")
     require((T_world_obj is None) == (table_z is None), "T_world_obj and table_z must be given together (or neither)")
+    observed, sdf = np.asarray(volume.observed), np.asarray(volume.sdf)
     solid = np.asarray(volume.combined_field()) <= 0
     if table_z is not None:
         T = np.asarray(T_world_obj, np.float64)
@@ -332,7 +333,7 @@ def object_volume(
         require(finite, f"T_world_obj must be a finite (4, 4) pose, got shape {T.shape}")
         z = np.asarray(volume.centers(), np.float64) @ T[2, :3] + T[2, 3]
         solid &= z >= float(table_z)
-    observed_solid = solid & np.asarray(volume.observed)
+    observed_solid = solid & observed
     if not observed_solid.any():
         return ObjectVolume(volume, 0, 0)
     grown = ndimage.binary_dilation(solid, iterations=gap_voxels) if gap_voxels else solid
@@ -346,11 +347,11 @@ def object_volume(
     if not stray.any():
         return ObjectVolume(volume, 0, 0)
     # the observed band in front of each surface (0 < D < mu) goes with the solid it fronts
-    band = np.asarray(volume.observed) & ~solid & (np.abs(np.asarray(volume.sdf)) < volume.truncation)
+    band = observed & ~solid & (np.abs(sdf) < volume.truncation)
     if band.any():
         nearest = np.asarray(ndimage.distance_transform_edt(~solid, return_distances=False, return_indices=True))
         stray |= band & np.isin(labels[tuple(nearest)], stray_groups)
-    sdf = np.where(stray, np.float32(volume.truncation), np.asarray(volume.sdf))
+    sdf = np.where(stray, np.float32(volume.truncation), sdf)
     weight = np.where(stray, np.float32(0.0), np.asarray(volume.weight))
     empty = np.asarray(volume.empty) | stray
     cleaned = eqx.tree_at(

@@ -29,6 +29,7 @@ from nbvjax.camera import pixel_rays
 from nbvjax.raycast import SurfaceField
 from nbvjax.scan.looks import near
 from nbvjax.sensor import DepthSensor
+from nbvjax.sim.truth import rotation_angle_deg
 from nbvjax.tracking import DEFAULT_TRACKING, TrackingConfig, register_wide
 
 __all__ = [
@@ -36,13 +37,13 @@ __all__ = [
     "RELOCATION_PRIOR",
     "RELOCATION_STARTS",
     "RELOCATION_TRACKING",
-    "TABLE_CLEARANCE",
+    "TABLE_PIXEL_CLEARANCE",
     "Relocation",
     "above_table",
     "relocate",
 ]
 
-TABLE_CLEARANCE = 0.005
+TABLE_PIXEL_CLEARANCE = 0.005
 """m above the table top below which a look's pixels are the table (removed before the registration)."""
 RELOCATION_STARTS = 32
 """Perturbed starts of the look's wide-basin registration."""
@@ -82,7 +83,7 @@ class Relocation(NamedTuple):
         return d
 
 
-def above_table(depth, T_world_cam, sensor: DepthSensor, table_z: float, clearance: float = TABLE_CLEARANCE):
+def above_table(depth, T_world_cam, sensor: DepthSensor, table_z: float, clearance: float = TABLE_PIXEL_CLEARANCE):
     """``depth`` (h, w; m) with 0 wherever the pixel's world point (``T_world_cam``: the camera in the world)
     lies less than ``clearance`` (m) above the table top at world z = ``table_z`` (m), or below it."""
     depth = np.asarray(depth, np.float32)
@@ -91,10 +92,6 @@ def above_table(depth, T_world_cam, sensor: DepthSensor, table_z: float, clearan
     with np.errstate(invalid="ignore"):
         z = (rays * depth[..., None]) @ T[2, :3] + T[2, 3]
     return np.where(np.isfinite(z) & (z >= float(table_z) + clearance), depth, np.float32(0.0)).astype(np.float32)
-
-
-def _angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def relocate(
@@ -112,7 +109,7 @@ def relocate(
     (``depth`` (h, w) m, taken from ``T_world_cam`` (4, 4), the pose the robot believes) where the robot
     believes the object rests (``T_world_obj_believed`` (4, 4)), on a table top at world z = ``table_z`` (m).
     The look keeps what lies within ``nbvjax.scan.looks.SEARCH_RADIUS`` of the believed object and at least
-    ``TABLE_CLEARANCE`` above the table; the registration is ``register_wide`` from the believed pose with
+    ``TABLE_PIXEL_CLEARANCE`` above the table; the registration is ``register_wide`` from the believed pose with
     ``RELOCATION_STARTS`` starts and the ``RELOCATION_PRIOR``. Raises ValueError for non-rigid poses or a
     depth image that does not match the sensor."""
     T_cam = np.asarray(T_world_cam, np.float64)
@@ -150,7 +147,7 @@ def relocate(
     move = np.linalg.inv(T_bel) @ T_found
     centre_found = T_found[:3, :3] @ np.asarray(field.center, np.float64) + T_found[:3, 3]
     moved_mm = float(np.linalg.norm(centre_found - centre) * 1e3)
-    moved_deg = _angle_deg(move[:3, :3])
+    moved_deg = float(rotation_angle_deg(move[:3, :3]))
     converged = bool(reg.converged)
     max_mm, max_deg = RELOCATION_MAX_MOVE[0] * 1e3, math.degrees(RELOCATION_MAX_MOVE[1])
     accepted = converged and moved_mm <= max_mm and moved_deg <= max_deg
